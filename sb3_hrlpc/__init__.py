@@ -1,0 +1,13 @@
+"""sb3_hrlpc: human-in-the-loop reinforcement learning with policy constraints for shared autonomy."""
+
+from gymnasium.envs.registration import register
+
+from sb3_hrlpc.version import __version__
+
+register(
+    id="sb3_hrlpc/LunarLanderTarget-v0",
+    entry_point="sb3_hrlpc.envs.lunar_lander_target:LunarLanderTarget",
+    max_episode_steps=1000,
+)
+
+__all__ = ["__version__"]

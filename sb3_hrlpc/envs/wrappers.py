@@ -1,0 +1,174 @@
+"""Wrappers: the human's feedback reward, the shared-autonomy world and constraint masks served as ``action_masks()``."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+if TYPE_CHECKING:
+    from sb3_hrlpc.constraints.base import PolicyConstraint
+    from sb3_hrlpc.pilots import Pilot
+
+#: Number of state values the agent sees in shared control (the target, index 8, is hidden).
+STATE_DIM = 8
+
+
+class HumanFeedback(gym.Wrapper):
+    """Adds the human's verdict ``R_feedback`` at the end of each episode: ``R = R_task + R_feedback``.
+
+    At the last step of an episode (terminated or truncated) the reward gets ``+success_bonus`` when
+    ``info["is_success"]`` is True (a safe landing at the target) and ``-failure_penalty`` otherwise. Feedback can stop
+    once the agent has succeeded: after ``stop_after_successes`` successful episodes no more feedback is given (the
+    human's effort is bounded), which ``info["feedback_active"]`` shows.
+
+    ``info`` at the end of every episode holds ``feedback`` (the reward added this episode, 0.0 once stopped),
+    ``feedback_given`` (episodes that received feedback so far) and ``feedback_active``.
+
+    :param env: an env whose final ``info`` has ``is_success`` (such as LunarLanderTarget)
+    :param success_bonus: reward added for a success (>= 0)
+    :param failure_penalty: magnitude of the penalty for a failure (>= 0)
+    :param stop_after_successes: stop giving feedback after this many successes; ``None`` never stops
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        success_bonus: float = 100.0,
+        failure_penalty: float = 100.0,
+        stop_after_successes: int | None = None,
+    ) -> None:
+        super().__init__(env)
+        if success_bonus < 0 or failure_penalty < 0:
+            raise ValueError(
+                f"success_bonus and failure_penalty are magnitudes and must be >= 0, got {success_bonus} and "
+                f"{failure_penalty}."
+            )
+        if stop_after_successes is not None and stop_after_successes < 1:
+            raise ValueError(f"stop_after_successes must be None or >= 1, got {stop_after_successes}.")
+        self.success_bonus = float(success_bonus)
+        self.failure_penalty = float(failure_penalty)
+        self.stop_after_successes = stop_after_successes
+        self.feedback_given = 0
+        self.successes = 0
+
+    @property
+    def feedback_active(self) -> bool:
+        """Whether the human still gives feedback."""
+        return self.stop_after_successes is None or self.successes < self.stop_after_successes
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            if "is_success" not in info:
+                raise KeyError(
+                    "HumanFeedback needs info['is_success'] at the end of an episode; wrap an env that reports it "
+                    "(such as sb3_hrlpc/LunarLanderTarget-v0)."
+                )
+            success = bool(info["is_success"])
+            feedback = 0.0
+            if self.feedback_active:
+                feedback = self.success_bonus if success else -self.failure_penalty
+                self.feedback_given += 1
+            self.successes += int(success)
+            reward = float(reward) + feedback
+            info = {
+                **info,
+                "feedback": feedback,
+                "feedback_given": self.feedback_given,
+                "feedback_active": self.feedback_active,
+            }
+        return obs, reward, terminated, truncated, info
+
+
+class SharedAutonomyEnv(gym.Wrapper):
+    """The test-time world: a pilot who knows the target flies with an agent who does not.
+
+    The wrapped env gives the full 9-float observation; the pilot (a human or a simulated one) sees it and proposes an
+    action ``a_h`` each step. The agent observes ``s* = [8 state values; one-hot(a_h)]`` (``8 + n_actions`` floats,
+    the target hidden) and the action passed to :meth:`step` is the final (arbitrated) action that is applied.
+
+    ``info`` holds ``pilot_action`` (the pilot's proposal for the new observation), ``target_x`` and, at the end of
+    an episode, the env's ``outcome`` and ``is_success``. :attr:`full_observation` is the last full observation, for
+    evaluation and for training intent decoders; the agent must not use it.
+
+    :param env: a LunarLanderTarget (or a wrapper of it) with 9-float observations
+    :param pilot: any object with ``reset(seed)`` and ``act(obs) -> int``
+    """
+
+    def __init__(self, env: gym.Env, pilot: Pilot) -> None:
+        super().__init__(env)
+        if not isinstance(env.action_space, spaces.Discrete):
+            raise TypeError(f"SharedAutonomyEnv needs a Discrete action space, got {env.action_space}.")
+        if env.observation_space.shape != (STATE_DIM + 1,):
+            raise ValueError(
+                f"SharedAutonomyEnv expects the full observation of shape ({STATE_DIM + 1},) "
+                f"(8 state values and the target's x), got {env.observation_space.shape}."
+            )
+        self.pilot = pilot
+        self.n_actions = int(env.action_space.n)
+        low = np.concatenate([env.observation_space.low[:STATE_DIM], np.zeros(self.n_actions)]).astype(np.float32)
+        high = np.concatenate([env.observation_space.high[:STATE_DIM], np.ones(self.n_actions)]).astype(np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.full_observation: np.ndarray | None = None
+        self.pilot_action = 0
+
+    def _agent_observation(self, full_obs: np.ndarray) -> np.ndarray:
+        self.full_observation = np.asarray(full_obs, dtype=np.float32)
+        self.pilot_action = int(self.pilot.act(self.full_observation))
+        if not 0 <= self.pilot_action < self.n_actions:
+            raise ValueError(f"Pilot {getattr(self.pilot, 'name', self.pilot)!r} returned action {self.pilot_action}.")
+        one_hot = np.zeros(self.n_actions, dtype=np.float32)
+        one_hot[self.pilot_action] = 1.0
+        return np.concatenate([self.full_observation[:STATE_DIM], one_hot])
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        full_obs, info = self.env.reset(seed=seed, options=options)
+        # The pilot's own randomness is seeded from the episode's seed so that a seeded episode is repeatable.
+        self.pilot.reset(seed=None if seed is None else seed + 7919)
+        obs = self._agent_observation(full_obs)
+        return obs, {**info, "pilot_action": self.pilot_action}
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        full_obs, reward, terminated, truncated, info = self.env.step(action)
+        obs = self._agent_observation(full_obs)
+        return obs, reward, terminated, truncated, {**info, "pilot_action": self.pilot_action}
+
+
+class ConstraintActionMask(gym.Wrapper):
+    """Serves a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` as the env's ``action_masks()``.
+
+    This is sb3-contrib's convention (``True`` = allowed), so MaskablePPO, ``get_action_masks`` and
+    :class:`~sb3_hrlpc.qrdqn_mask.MaskableQRDQN` can use any constraint.
+
+    :param env: the env whose observations the constraint reads
+    :param constraint: the policy constraint
+    """
+
+    def __init__(self, env: gym.Env, constraint: PolicyConstraint) -> None:
+        super().__init__(env)
+        if not isinstance(env.action_space, spaces.Discrete) or constraint.n_actions != env.action_space.n:
+            raise ValueError(
+                f"Constraint '{constraint.name}' has {constraint.n_actions} actions but the env's action space is "
+                f"{env.action_space}."
+            )
+        self.constraint = constraint
+        self._last_obs: np.ndarray | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
+        obs, info = self.env.reset(**kwargs)
+        self._last_obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._last_obs = obs
+        return obs, reward, terminated, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """The constraint's mask for the current observation."""
+        if self._last_obs is None:
+            raise RuntimeError("Call reset() before action_masks().")
+        return self.constraint.mask(self._last_obs)
