@@ -1,0 +1,327 @@
+"""Arbitration between the human's action and the agent's Q-values (shared control at test time).
+
+The HRLPC rule (the paper's equations 5 and 6), for one state ``s`` with human action ``a_h``::
+
+    a*  = argmax_{a allowed} Q(s, a)          a' = argmin_{a allowed} Q(s, a)
+    Omega_x = { a allowed : Q(s, a) - Q(s, a') >= x * (Q(s, a*) - Q(s, a')) }
+
+    pi(s) = argmax_{a in Omega_alpha} rho(a, a_h)   if a_h in Omega_beta
+            a*                                       otherwise
+
+``Omega_x`` shrinks as ``x`` grows: ``Omega_0`` is every allowed action, ``Omega_1`` the allowed actions of
+maximal Q. ``beta`` decides whether the human's action is safe enough to be honoured at all; ``alpha`` decides
+how far from optimal the action actually taken may be, and ``rho`` picks, among those, the one closest to what
+the human asked for.
+
+The baseline of Reddy et al. (2018) keeps the human action when it is in ``Omega_{1 - alpha}`` and takes
+``a*`` otherwise (:func:`reddy_arbitrate`).
+
+Everything here is pure numpy and batched over rows (one row per state).
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+#: Relative tolerance of the ``Omega_x`` test: an action is in ``Omega_x`` when
+#: ``Q(a) - Q(a') >= x * gap - RELATIVE_TOLERANCE * gap`` with ``gap = Q(a*) - Q(a')``. It absorbs rounding in
+#: ``x * gap`` (e.g. ``0.3 * 10 > 3`` in floating point), so thresholds that are met exactly count as met.
+RELATIVE_TOLERANCE = 1e-9
+
+ArbitrationRule = Callable[..., Any]
+
+
+def _check_fraction(value: Any, name: str, meaning: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a real number in [0, 1] ({meaning}), got {value!r}.")
+    value = float(value)
+    if not 0.0 <= value <= 1.0:  # also False for NaN
+        raise ValueError(
+            f"{name} must be in [0, 1] ({meaning}), got {value!r}. "
+            f"Pass 0 for the most tolerant setting and 1 for the strictest."
+        )
+    return value
+
+
+def _prepare(
+    q_values: Any,
+    human_actions: Any,
+    allowed: Any,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Validate the inputs; return ``q (B, A) float64, human (B,) int64, allowed (B, A) bool, single``."""
+    q = np.asarray(q_values)
+    if q.dtype == bool or not (np.issubdtype(q.dtype, np.floating) or np.issubdtype(q.dtype, np.integer)):
+        raise ValueError(f"q_values must be a real (float or int) array, got dtype {q.dtype}.")
+    single = q.ndim == 1
+    if single:
+        q = q[None]
+    if q.ndim != 2:
+        raise ValueError(
+            f"q_values must have shape (batch_size, n_actions) or (n_actions,), got shape {q.shape}. "
+            "Pass one row of Q-values per state."
+        )
+    batch_size, n_actions = q.shape
+    if n_actions == 0:
+        raise ValueError("q_values has no action column (shape (B, 0)): there is nothing to choose from.")
+    q = q.astype(np.float64)
+
+    human = np.asarray(human_actions)
+    expected_shape = () if single else (batch_size,)
+    if human.shape != expected_shape:
+        what = "a scalar" if single else f"shape ({batch_size},), one action per row of q_values"
+        raise ValueError(f"human_actions must be {what}, got shape {human.shape}.")
+    if human.dtype == bool:
+        raise ValueError("human_actions must hold integer action indices, got booleans.")
+    if not np.issubdtype(human.dtype, np.integer):
+        if not np.issubdtype(human.dtype, np.floating) or not np.all(
+            np.isfinite(human) & (human == np.round(human))
+        ):
+            raise ValueError(f"human_actions must hold integer action indices, got {human!r}.")
+    human = human.astype(np.int64).reshape(batch_size)
+    bad = (human < 0) | (human >= n_actions)
+    if np.any(bad):
+        row = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"human action {int(human[row])} (row {row}) is out of range: actions are 0..{n_actions - 1}."
+        )
+
+    if allowed is None:
+        mask = np.ones((batch_size, n_actions), dtype=bool)
+    else:
+        mask = np.asarray(allowed)
+        if single and mask.ndim == 1:
+            mask = mask[None]
+        if mask.shape != (batch_size, n_actions):
+            raise ValueError(
+                f"allowed must have the shape of q_values {q.shape[1:] if single else q.shape}, "
+                f"got {np.asarray(allowed).shape}."
+            )
+        if mask.dtype != bool:
+            if not np.issubdtype(mask.dtype, np.integer) or not np.all((mask == 0) | (mask == 1)):
+                raise ValueError(f"allowed must be a boolean mask (True = allowed), got dtype {mask.dtype}.")
+            mask = mask.astype(bool)
+        empty = ~mask.any(axis=1)
+        if np.any(empty):
+            row = int(np.flatnonzero(empty)[0])
+            raise ValueError(
+                f"allowed row {row} allows no action: every state needs at least one allowed action "
+                "(an empty constraint mask is a bug in the constraint, fix it there)."
+            )
+
+    if np.any(np.isnan(q[mask])):
+        row = int(np.flatnonzero(np.isnan(np.where(mask, q, 0.0)).any(axis=1))[0])
+        raise ValueError(f"q_values row {row} contains NaN for an allowed action: {q[row]}.")
+    if not np.all(np.isfinite(q[mask])):
+        row = int(np.flatnonzero((~np.isfinite(np.where(mask, q, 0.0))).any(axis=1))[0])
+        raise ValueError(
+            f"q_values row {row} is infinite for an allowed action: {q[row]}. "
+            "Mark actions you want excluded in `allowed` instead of setting their Q to -inf."
+        )
+    return q, human, mask, single
+
+
+def _prepare_similarity(similarity: Any, n_actions: int) -> np.ndarray:
+    if similarity is None:
+        return np.eye(n_actions)
+    rho = np.asarray(similarity, dtype=np.float64)
+    if rho.shape != (n_actions, n_actions):
+        raise ValueError(
+            f"similarity must be an (n_actions, n_actions) = ({n_actions}, {n_actions}) matrix "
+            f"rho[a, a_h], got shape {rho.shape}."
+        )
+    if not np.all(np.isfinite(rho)):
+        raise ValueError(f"similarity must be finite, got {rho}.")
+    return rho
+
+
+class _Omegas:
+    """The ingredients shared by both rules for a batch: ``a*`` and the ``Omega_x`` test."""
+
+    def __init__(self, q: np.ndarray, allowed: np.ndarray) -> None:
+        self.q = np.where(allowed, q, 0.0)  # disallowed entries may hold anything; never read below
+        self.allowed = allowed
+        rows = np.arange(len(q))
+        self.best = np.where(allowed, self.q, -np.inf).argmax(axis=1)  # a*, lowest index among ties
+        worst_q = np.where(allowed, self.q, np.inf).min(axis=1)  # Q(s, a')
+        self.gap = self.q[rows, self.best] - worst_q
+        if not np.all(np.isfinite(self.gap)):
+            raise ValueError("The range of q_values overflows float64; rescale the Q-values.")
+        self.advantage = self.q - worst_q[:, None]  # Q(s, a) - Q(s, a')
+
+    def omega(self, x: float) -> np.ndarray:
+        """Boolean ``(B, A)`` membership of ``Omega_x`` (always inside ``allowed``)."""
+        threshold = (x - RELATIVE_TOLERANCE) * self.gap
+        return self.allowed & (self.advantage >= threshold[:, None])
+
+
+def _finish(
+    actions: np.ndarray,
+    info: dict[str, np.ndarray],
+    single: bool,
+    return_info: bool,
+) -> Any:
+    if single:
+        actions = int(actions[0])
+        info = {key: value[0] for key, value in info.items()}
+        info = {key: (value.item() if value.ndim == 0 else value) for key, value in info.items()}
+    if return_info:
+        return actions, info
+    return actions
+
+
+def arbitrate(
+    q_values: Any,
+    human_actions: Any,
+    alpha: float,
+    beta: float,
+    similarity: Any = None,
+    allowed: Any = None,
+    return_info: bool = False,
+) -> Any:
+    """Combine the human's actions with the agent's Q-values by the HRLPC rule (the paper's eqs. 5 and 6).
+
+    For each row: ``a*`` and ``a'`` are the allowed actions of highest and lowest Q (lowest index among
+    ties), ``Omega_x`` the allowed actions with ``Q(a) - Q(a') >= x (Q(a*) - Q(a'))`` (with a relative
+    tolerance of :data:`RELATIVE_TOLERANCE`, so ``a*`` is always in ``Omega_1``). If the human action ``a_h``
+    is allowed and in ``Omega_beta``, the result is the action of ``Omega_alpha`` most similar to ``a_h``
+    (``argmax rho(a, a_h)``; ties broken by the highest Q, then the lowest index); otherwise it is ``a*``.
+    A disallowed action, the human's included, is never returned. When all allowed Q are equal, every allowed
+    action is in every ``Omega_x``, so an allowed human action is kept (with a similarity whose diagonal is
+    maximal).
+
+    :param q_values: the agent's Q(s, a), shape ``(B, A)`` (or ``(A,)`` for a single state).
+        Entries of disallowed actions are ignored (they may be anything, even ``-inf``).
+    :param human_actions: the human's action a_h per row, integers of shape ``(B,)`` (a scalar for one state).
+    :param alpha: alpha in [0, 1], the tolerance for suboptimal actions: the action taken must be in
+        ``Omega_alpha``. 0 lets any allowed action through, 1 only the optimal ones.
+    :param beta: beta in [0, 1], the tolerance for dangerous human actions: the human is listened to only when
+        ``a_h`` is in ``Omega_beta``. 0 always listens (to allowed actions), 1 only when ``a_h`` is optimal.
+    :param similarity: rho, an ``(A, A)`` matrix with ``similarity[a, a_h]`` the similarity of action ``a``
+        to the human's ``a_h``. ``None`` means the identity (the human action itself, else the best-Q action).
+    :param allowed: ``(B, A)`` boolean mask of the actions the member's constraint allows (True = allowed), or
+        ``None`` for all allowed. Every row needs at least one True.
+    :param return_info: also return a dict of diagnostics (one entry per row): ``kept`` (the final action
+        is ``a_h``), ``replaced`` (``a_h`` in ``Omega_beta`` but a different, more similar near-optimal
+        action was taken), ``overridden`` (``a_h`` not in ``Omega_beta``, or disallowed: ``a*`` was taken),
+        ``best_actions`` (``a*``), ``omega_alpha`` and ``omega_beta`` (``(B, A)`` boolean memberships).
+        Exactly one of ``kept``, ``replaced`` and ``overridden`` is True in each row.
+    :return: the final actions, int64 of shape ``(B,)`` (a Python ``int`` for a single state), and the info
+        dict when ``return_info`` is True.
+    :raises ValueError: on alpha or beta outside [0, 1] or NaN, mismatching shapes, out-of-range human
+        actions, a row of ``allowed`` with no True, or NaN / infinite Q-values of allowed actions.
+    """
+    alpha = _check_fraction(alpha, "alpha", "the tolerance for suboptimal actions")
+    beta = _check_fraction(beta, "beta", "the tolerance for dangerous human actions")
+    q, human, mask, single = _prepare(q_values, human_actions, allowed)
+    rho = _prepare_similarity(similarity, q.shape[1])
+
+    omegas = _Omegas(q, mask)
+    omega_alpha = omegas.omega(alpha)
+    omega_beta = omegas.omega(beta)
+    rows = np.arange(len(q))
+
+    # argmax over Omega_alpha of rho(a, a_h), ties by the highest Q, then the lowest index
+    scores = rho[:, human].T  # (B, A): scores[b, a] = rho(a, a_h[b])
+    candidates = omega_alpha & (scores == np.where(omega_alpha, scores, -np.inf).max(axis=1, keepdims=True))
+    candidates &= omegas.q == np.where(candidates, omegas.q, -np.inf).max(axis=1, keepdims=True)
+    most_similar = candidates.argmax(axis=1)
+
+    listened = omega_beta[rows, human]
+    actions = np.where(listened, most_similar, omegas.best).astype(np.int64)
+    kept = actions == human
+    info = {
+        "kept": kept,
+        "replaced": listened & ~kept,
+        "overridden": ~listened,
+        "best_actions": omegas.best.astype(np.int64),
+        "omega_alpha": omega_alpha,
+        "omega_beta": omega_beta,
+    }
+    return _finish(actions, info, single, return_info)
+
+
+def reddy_arbitrate(
+    q_values: Any,
+    human_actions: Any,
+    alpha: float,
+    allowed: Any = None,
+    return_info: bool = False,
+) -> Any:
+    """The baseline arbitration of Reddy, Dragan and Levine (2018), "Shared Autonomy via Deep RL".
+
+    Keep the human action when ``Q(a_h) - min Q >= (1 - alpha) (max Q - min Q)`` (max and min over allowed
+    actions), i.e. when ``a_h`` is in ``Omega_{1 - alpha}``; otherwise take ``a*``. It equals
+    ``arbitrate(..., alpha=a, beta=b)`` with the identity similarity whenever ``max(a, b) = 1 - alpha``
+    (e.g. ``a = 0, b = 1 - alpha``).
+
+    :param q_values: the agent's Q(s, a), shape ``(B, A)`` (or ``(A,)``); disallowed entries are ignored.
+    :param human_actions: the human's action a_h per row, integers of shape ``(B,)`` (or a scalar).
+    :param alpha: Reddy's alpha in [0, 1], the tolerance for suboptimal human actions: 0 keeps only optimal
+        human actions, 1 keeps every allowed one (the opposite direction to HRLPC's alpha and beta).
+    :param allowed: ``(B, A)`` boolean mask of allowed actions (True = allowed) or ``None`` for all allowed.
+    :param return_info: also return the diagnostics dict of :func:`arbitrate` (``replaced`` is always False,
+        ``omega_alpha`` and ``omega_beta`` both hold ``Omega_{1 - alpha}``).
+    :return: the final actions, int64 of shape ``(B,)`` (an ``int`` for one state), and the info dict when
+        ``return_info`` is True.
+    :raises ValueError: as :func:`arbitrate`.
+    """
+    alpha = _check_fraction(alpha, "alpha", "Reddy's tolerance for suboptimal human actions")
+    q, human, mask, single = _prepare(q_values, human_actions, allowed)
+    omegas = _Omegas(q, mask)
+    omega = omegas.omega(1.0 - alpha)
+    listened = omega[np.arange(len(q)), human]
+    actions = np.where(listened, human, omegas.best).astype(np.int64)
+    info = {
+        "kept": listened.copy(),
+        "replaced": np.zeros_like(listened),
+        "overridden": ~listened,
+        "best_actions": omegas.best.astype(np.int64),
+        "omega_alpha": omega,
+        "omega_beta": omega.copy(),
+    }
+    return _finish(actions, info, single, return_info)
+
+
+def _reddy_rule(
+    q_values: Any,
+    human_actions: Any,
+    alpha: float,
+    beta: float | None = None,
+    similarity: Any = None,
+    allowed: Any = None,
+    return_info: bool = False,
+) -> Any:
+    """:func:`reddy_arbitrate` under the common signature of :data:`ARBITRATION_RULES` (beta and similarity
+    are not part of Reddy's rule and are ignored)."""
+    return reddy_arbitrate(q_values, human_actions, alpha, allowed=allowed, return_info=return_info)
+
+
+#: Arbitration rules by name, all callable as
+#: ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False)``.
+#: ``"hrlpc"`` is :func:`arbitrate`; ``"reddy"`` is :func:`reddy_arbitrate` (it ignores beta and similarity,
+#: and its alpha is Reddy's: keep the human action when it is in ``Omega_{1 - alpha}``).
+ARBITRATION_RULES: dict[str, ArbitrationRule] = {"hrlpc": arbitrate, "reddy": _reddy_rule}
+
+
+def get_arbitration_rule(rule: str | ArbitrationRule) -> ArbitrationRule:
+    """Return the arbitration function for ``rule``.
+
+    :param rule: a name in :data:`ARBITRATION_RULES` (``"hrlpc"`` or ``"reddy"``), or a callable with the same
+        signature, returned unchanged.
+    :return: a callable ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None,
+        return_info=False)``.
+    :raises ValueError: when the name is unknown.
+    """
+    if callable(rule):
+        return rule
+    try:
+        return ARBITRATION_RULES[rule]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"Unknown arbitration rule {rule!r}: choose one of {sorted(ARBITRATION_RULES)} "
+            "or pass a callable."
+        ) from None
