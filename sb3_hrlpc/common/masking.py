@@ -39,3 +39,8 @@ def sample_allowed(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     k = (rng.random(len(masks)) * counts).astype(np.int64)
     cum = np.cumsum(masks, axis=1)
     return (cum > k[:, None]).argmax(axis=1)
+
+
+def masked_argmax_np(values: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """Numpy argmax over the last dimension among allowed actions (``masks`` True = allowed)."""
+    return np.where(np.asarray(masks, dtype=bool), values, -np.inf).argmax(axis=-1)

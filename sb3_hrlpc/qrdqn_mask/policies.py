@@ -1,0 +1,99 @@
+"""QR-DQN policies whose greedy action is the argmax of the mean quantile over the allowed actions only."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.qrdqn.policies import CnnPolicy as QRDQNCnnPolicy
+from sb3_contrib.qrdqn.policies import QRDQNPolicy
+from stable_baselines3.common.type_aliases import PyTorchObs
+
+from sb3_hrlpc.common.masking import masked_argmax
+
+
+def as_mask_batch(action_masks: np.ndarray | th.Tensor, n_batch: int, n_actions: int) -> np.ndarray:
+    """Check a boolean action mask (``True`` = allowed) and return it as a ``(n_batch, n_actions)`` array.
+
+    :param action_masks: ``(n_actions,)`` for one observation, ``(n_batch, n_actions)`` for a batch (a flat
+        ``(n_batch * n_actions,)`` array is accepted too, as in sb3-contrib's MaskablePPO)
+    :param n_batch: the number of observations the mask is for
+    :param n_actions: the size ``A`` of the discrete action space
+    :raises ValueError: when the shape does not match, or a row allows no action
+    """
+    if isinstance(action_masks, th.Tensor):
+        action_masks = action_masks.detach().cpu().numpy()
+    masks = np.asarray(action_masks)
+    if masks.size != n_batch * n_actions:
+        raise ValueError(
+            f"Action mask of shape {masks.shape} does not match {n_batch} observation(s) and the action "
+            f"space Discrete({n_actions}): expected shape {(n_batch, n_actions)} "
+            f"(or {(n_actions,)} for one observation)."
+        )
+    masks = masks.astype(bool).reshape(n_batch, n_actions)
+    empty = ~masks.any(axis=1)
+    if empty.any():
+        raise ValueError(
+            f"Action mask row {int(np.flatnonzero(empty)[0])} allows no action ({int(empty.sum())} of "
+            f"{n_batch} rows): every state must allow at least one action."
+        )
+    return masks
+
+
+class MaskableQRDQNPolicy(QRDQNPolicy):
+    """sb3-contrib's :class:`~sb3_contrib.qrdqn.policies.QRDQNPolicy` with ``action_masks`` in ``predict``.
+
+    The quantile and target networks, the optimiser and all constructor arguments are QRDQNPolicy's. The
+    greedy action is ``argmax_{a allowed} mean_i theta_i(s, a)``; without a mask it is QRDQNPolicy's.
+    """
+
+    def _predict(
+        self, obs: PyTorchObs, deterministic: bool = True, action_masks: th.Tensor | None = None
+    ) -> th.Tensor:
+        """Greedy actions, among the allowed ones when ``action_masks`` ``(B, A)`` bool is given."""
+        if action_masks is None:
+            return super()._predict(obs, deterministic=deterministic)
+        q_values = self.quantile_net(obs).mean(dim=1)
+        return masked_argmax(q_values, action_masks).reshape(-1)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Greedy action for one observation or a batch, restricted to the allowed actions.
+
+        :param observation: one observation or a batch
+        :param state: unused (no recurrent state), returned as is
+        :param episode_start: unused (no recurrent state)
+        :param deterministic: unused: the policy is greedy; exploration lives in the algorithm
+        :param action_masks: ``True`` = allowed, ``(A,)`` or ``(B, A)``; ``None`` = every action allowed
+        :return: the actions and ``state``
+        """
+        if action_masks is None:
+            return super().predict(observation, state, episode_start, deterministic)
+        self.set_training_mode(False)
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        assert isinstance(self.action_space, spaces.Discrete)
+        n_batch = len(next(iter(obs_tensor.values()))) if isinstance(obs_tensor, dict) else len(obs_tensor)
+        masks_np = as_mask_batch(action_masks, n_batch, int(self.action_space.n))
+        masks = th.as_tensor(masks_np, device=self.device)
+        with th.no_grad():
+            actions = self._predict(obs_tensor, deterministic=deterministic, action_masks=masks)
+        actions_np = actions.cpu().numpy().reshape((-1, *self.action_space.shape))
+        if not vectorized_env:
+            actions_np = actions_np.squeeze(axis=0)
+        return actions_np, state
+
+
+MlpPolicy = MaskableQRDQNPolicy
+
+
+class MaskableCnnPolicy(MaskableQRDQNPolicy, QRDQNCnnPolicy):
+    """:class:`MaskableQRDQNPolicy` with sb3-contrib's QR-DQN ``CnnPolicy`` defaults (NatureCNN features)."""
+
+
+CnnPolicy = MaskableCnnPolicy

@@ -1,0 +1,553 @@
+"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks honoured wherever an action is chosen or maximised.
+
+Masks are boolean, ``True`` = allowed (sb3-contrib's convention).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar, NamedTuple, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib import QRDQN
+from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported
+from sb3_contrib.common.utils import quantile_huber_loss
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_hrlpc.common.masking import masked_argmax
+from sb3_hrlpc.constraints.base import PolicyConstraint
+from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MaskableQRDQNPolicy, MlpPolicy, as_mask_batch
+
+SelfMaskableQRDQN = TypeVar("SelfMaskableQRDQN", bound="MaskableQRDQN")
+
+#: ``info`` key holding the action mask of the observation a step returned (see :class:`ActionMaskInInfo`).
+ACTION_MASK_INFO_KEY = "action_mask"
+
+
+class ActionMaskInInfo(gym.Wrapper):
+    """Puts the env's ``action_masks()`` for the observation each step returns into ``info["action_mask"]``.
+
+    A VecEnv resets a finished env inside ``step``, so afterwards ``action_masks()`` describes the *reset*
+    observation. This wrapper keeps the mask of the terminal observation, which :class:`MaskableQRDQN` stores
+    as the next-state mask of a time-limit truncation (whose bootstrap is not cut by ``done``). Wrap it around
+    the whole env, ``TimeLimit`` included; the env (or an inner wrapper) must provide ``action_masks()``.
+
+    :param env: the env that provides ``action_masks()``
+    """
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        mask = np.asarray(self.env.get_wrapper_attr("action_masks")(), dtype=bool)
+        return obs, reward, terminated, truncated, {**info, ACTION_MASK_INFO_KEY: mask}
+
+
+class MaskableReplayBufferSamples(NamedTuple):
+    """SB3's ``ReplayBufferSamples`` fields plus ``next_action_masks`` ``(B, A)`` bool of the next states."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    next_action_masks: th.Tensor
+    discounts: th.Tensor | None = None
+
+
+class MaskableReplayBuffer(ReplayBuffer):
+    """An SB3 :class:`~stable_baselines3.common.buffers.ReplayBuffer` that also stores next-state masks.
+
+    ``next_action_masks[pos, env]`` (bool, ``True`` = allowed) is the mask of ``next_observations[pos, env]``:
+    the bootstrap ``max_{a' allowed in s'}`` needs it. :meth:`add` takes it as ``next_action_masks=`` or, when
+    called by SB3's ``_store_transition`` (which passes no extra argument), from
+    :meth:`stage_next_action_masks` called just before. The other parameters are ReplayBuffer's.
+
+    :param buffer_size: the maximum number of transitions kept
+    :param observation_space: the observation space (not ``Dict``)
+    :param action_space: the action space (``Discrete``)
+    :param device: the PyTorch device of the sampled tensors
+    :param n_envs: the number of parallel environments
+    :param optimize_memory_usage: ReplayBuffer's memory-efficient variant
+    :param handle_timeout_termination: treat time-limit truncations as non-terminal (bootstrap from them)
+    """
+
+    next_action_masks: np.ndarray
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"MaskableReplayBuffer needs a Discrete action space, got {action_space}.")
+        if isinstance(observation_space, spaces.Dict):
+            raise ValueError("MaskableReplayBuffer does not support Dict observation spaces.")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self.n_actions = int(action_space.n)
+        self.next_action_masks = np.ones((self.buffer_size, self.n_envs, self.n_actions), dtype=bool)
+        self._staged_next_action_masks: np.ndarray | None = None
+
+    def stage_next_action_masks(self, next_action_masks: np.ndarray) -> None:
+        """Give the next-state masks ``(n_envs, A)`` that the following :meth:`add` call stores."""
+        self._staged_next_action_masks = as_mask_batch(next_action_masks, self.n_envs, self.n_actions).copy()
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+        next_action_masks: np.ndarray | None = None,
+    ) -> None:
+        """ReplayBuffer's ``add`` plus the mask of ``next_obs``.
+
+        :param next_action_masks: ``(n_envs, A)`` bool mask of ``next_obs``; ``None`` = the staged one
+        :raises ValueError: when no mask is given and none was staged
+        """
+        if next_action_masks is None:
+            next_action_masks = self._staged_next_action_masks
+        if next_action_masks is None:
+            raise ValueError(
+                "MaskableReplayBuffer.add() needs the next state's action masks: pass next_action_masks="
+                f"(n_envs={self.n_envs}, {self.n_actions}) or call stage_next_action_masks() before add()."
+            )
+        self.next_action_masks[self.pos] = as_mask_batch(next_action_masks, self.n_envs, self.n_actions)
+        self._staged_next_action_masks = None
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> MaskableReplayBufferSamples:
+        # ReplayBuffer._get_samples draws each sample's env index inside and exposes no hook to read it, so
+        # the lookup is restated here (with the same draws from SB3's global numpy generator) to fetch the
+        # matching next-state masks.
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # noqa: NPY002
+        if self.optimize_memory_usage:
+            next_obs = self.observations[(batch_inds + 1) % self.buffer_size, env_indices, :]
+        else:
+            next_obs = self.next_observations[batch_inds, env_indices, :]
+        data = (
+            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
+            self.actions[batch_inds, env_indices, :],
+            self._normalize_obs(next_obs, env),
+            # dones that come from time limits do not cut the bootstrap (handle_timeout_termination)
+            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(
+                -1, 1
+            ),
+            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+            self.next_action_masks[batch_inds, env_indices],
+        )
+        return MaskableReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+
+class MaskableQRDQN(QRDQN):
+    """sb3-contrib's Quantile Regression DQN with action masks (``True`` = allowed).
+
+    Masks are honoured wherever an action is chosen or maximised: warm-up sampling before
+    ``learning_starts`` (uniform among allowed actions), epsilon-greedy exploration (uniform among allowed
+    actions), the greedy action ``argmax_{a allowed} mean_i theta_i(s, a)``, and the bootstrap of the TD
+    target, whose next action is ``argmax_{a' in C(s')}`` of the target network's mean quantiles. Everything
+    else is QRDQN's: with every action allowed, MaskableQRDQN takes the same actions and makes the same
+    updates as QRDQN with the same seed.
+
+    Where the masks come from:
+
+    * ``constraint=None``: the env's ``action_masks()`` (sb3-contrib's convention, e.g. ``ActionMasker`` or
+      :class:`~sb3_hrlpc.envs.wrappers.ConstraintActionMask`). The next state's mask is stored in a
+      :class:`MaskableReplayBuffer`. A VecEnv resets a finished env inside ``step``, so the terminal state's
+      mask is read from ``info["action_mask"]`` (see :class:`ActionMaskInInfo`); where it is missing an
+      all-true mask is stored. That is harmless for terminations (the bootstrap is multiplied by
+      ``1 - done``) but not for time-limit truncations (``handle_timeout_termination`` bootstraps from
+      them): a warning says so once.
+      At evaluation, env masks reach the model only through ``predict(..., action_masks=...)``: SB3's
+      ``evaluate_policy`` does not pass them, sb3-contrib's
+      ``sb3_contrib.common.maskable.evaluation.evaluate_policy`` does. N-step returns are not supported here.
+    * ``constraint=C``: a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` ``C(s)``, applied to the
+      observations the network reads (after ``VecNormalize``, if any); the env's own masks are not used. Masks
+      are computed from observations when acting and from the sampled ``next_observations`` at train time, and
+      ``predict`` applies the constraint by itself, so SB3's ``evaluate_policy`` honours it. The constraint is
+      saved with the model (SB3 pickles it with cloudpickle, lambdas included).
+
+    :param policy: the policy model to use (``"MlpPolicy"``, ``"CnnPolicy"`` or a
+        :class:`MaskableQRDQNPolicy` subclass)
+    :param env: the environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: the learning rate, constant or a function of the remaining progress (from 1 to 0)
+    :param buffer_size: size of the replay buffer
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+        (actions are then drawn uniformly among the allowed ones)
+    :param batch_size: minibatch size for each gradient update
+    :param tau: the soft update coefficient ("Polyak update", between 0 and 1), 1 for a hard update
+    :param gamma: the discount factor
+    :param train_freq: update the model every ``train_freq`` steps, or a tuple like ``(5, "step")``
+    :param gradient_steps: gradient steps after each rollout (-1: as many as environment steps)
+    :param replay_buffer_class: replay buffer class (default: :class:`MaskableReplayBuffer` with env masks,
+        SB3's choice with a constraint); with env masks it must be a :class:`MaskableReplayBuffer`
+    :param replay_buffer_kwargs: keyword arguments for the replay buffer
+    :param optimize_memory_usage: enable ReplayBuffer's memory-efficient variant
+    :param n_steps: n-step returns (only with a constraint)
+    :param target_update_interval: update the target network every ``target_update_interval`` env steps
+    :param exploration_fraction: fraction of the training period over which epsilon decays
+    :param exploration_initial_eps: initial probability of a random (allowed) action
+    :param exploration_final_eps: final probability of a random (allowed) action
+    :param max_grad_norm: the maximum gradient norm (``None``: no clipping)
+    :param stats_window_size: window size for the rollout logging (episodes)
+    :param tensorboard_log: the log location for tensorboard (``None``: no logging)
+    :param policy_kwargs: additional arguments for the policy (``n_quantiles``, ``net_arch``, ...)
+    :param verbose: verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: seed for the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code should be run
+    :param constraint: the policy constraint ``C(s)`` that gives the masks; ``None`` = the env's
+        ``action_masks()``
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "CnnPolicy": CnnPolicy}
+    policy: MaskableQRDQNPolicy
+
+    def __init__(
+        self,
+        policy: str | type[MaskableQRDQNPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 5e-5,
+        buffer_size: int = 1000000,
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        target_update_interval: int = 10000,
+        exploration_fraction: float = 0.005,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.01,
+        max_grad_norm: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        constraint: PolicyConstraint | None = None,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if constraint is not None and not isinstance(constraint, PolicyConstraint):
+            raise TypeError(
+                f"constraint must be a PolicyConstraint or None, got {type(constraint).__name__}."
+            )
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            if not isinstance(env.action_space, spaces.Discrete):
+                raise ValueError(
+                    f"MaskableQRDQN needs a Discrete action space, got {env.action_space}: action masks "
+                    "choose among finitely many actions."
+                )
+        # set before QRDQN.__init__, which may call _setup_model()
+        self.constraint = constraint
+        self._uses_constraint = constraint is not None
+        self._warned_missing_terminal_mask = False
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            target_update_interval=target_update_interval,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+        if _init_setup_model and self.env is not None:
+            self._check_mask_source()
+
+    @property
+    def n_actions(self) -> int:
+        """The size ``A`` of the discrete action space."""
+        assert isinstance(self.action_space, spaces.Discrete)
+        return int(self.action_space.n)
+
+    def _setup_model(self) -> None:
+        if self._uses_constraint and self.constraint is None:
+            raise RuntimeError(
+                "This model was saved with a constraint that could not be restored (see the warning above). "
+                "Pass it again: MaskableQRDQN.load(path, custom_objects={'constraint': constraint})."
+            )
+        if self.constraint is not None and self.constraint.n_actions != self.n_actions:
+            raise ValueError(
+                f"Constraint '{self.constraint.name}' has n_actions={self.constraint.n_actions} but the "
+                f"action space is {self.action_space}: build the constraint with n_actions={self.n_actions}."
+            )
+        if self.constraint is None:
+            if isinstance(self.observation_space, spaces.Dict):
+                raise ValueError("MaskableQRDQN with env masks does not support Dict observation spaces.")
+            if self.n_steps > 1:
+                raise ValueError(
+                    f"n_steps={self.n_steps} needs the mask of the state n steps ahead, which env masks do "
+                    "not give: use n_steps=1, or pass constraint= (masks then come from observations)."
+                )
+            if self.replay_buffer_class is None:
+                self.replay_buffer_class = MaskableReplayBuffer
+            elif not issubclass(self.replay_buffer_class, MaskableReplayBuffer):
+                raise TypeError(
+                    "With env masks the replay buffer must store next-state masks: replay_buffer_class must "
+                    f"be a MaskableReplayBuffer, got {self.replay_buffer_class.__name__}."
+                )
+        super()._setup_model()
+        if not isinstance(self.policy, MaskableQRDQNPolicy):
+            raise TypeError(
+                f"MaskableQRDQN needs a MaskableQRDQNPolicy (or 'MlpPolicy'/'CnnPolicy'), got "
+                f"{type(self.policy).__name__}."
+            )
+
+    def _check_mask_source(self) -> None:
+        """Raise when neither a constraint nor the env's ``action_masks()`` can give masks."""
+        if self.constraint is None and not is_masking_supported(self.env):
+            raise ValueError(
+                "MaskableQRDQN needs action masks: the env has no action_masks() method and no constraint "
+                "was given. Wrap the env with sb3_contrib.common.wrappers.ActionMasker (or "
+                "sb3_hrlpc.envs.wrappers.ConstraintActionMask), or pass constraint=PolicyConstraint(...)."
+            )
+
+    # ----------------------------------------------------------------------------------------------- masks
+    def _n_batch(self, observation: np.ndarray | dict[str, np.ndarray]) -> int:
+        if not self.policy.is_vectorized_observation(observation):
+            return 1
+        if isinstance(observation, dict):
+            return len(observation[next(iter(observation.keys()))])
+        return len(observation)
+
+    def _constraint_masks(self, observations: np.ndarray, n_batch: int) -> np.ndarray:
+        assert self.constraint is not None
+        return as_mask_batch(self.constraint.mask(observations), n_batch, self.n_actions)
+
+    def _rollout_action_masks(self) -> np.ndarray:
+        """Masks ``(n_envs, A)`` of the current observations ``self._last_obs``."""
+        if self.constraint is not None:
+            assert self._last_obs is not None, "self._last_obs was not set"
+            return self._constraint_masks(self._last_obs, self.n_envs)  # type: ignore[arg-type]
+        return as_mask_batch(get_action_masks(self.env), self.n_envs, self.n_actions)
+
+    def _random_allowed_actions(self, masks: np.ndarray) -> np.ndarray:
+        """One action per row of ``masks``, uniform among the allowed ones, from the action space's generator.
+
+        A row that allows every action uses the unmasked sampler, so the draws are QRDQN's.
+        """
+        space = self.action_space
+        return np.array(
+            [space.sample() if row.all() else space.sample(mask=row.astype(np.int8)) for row in masks]
+        )
+
+    def _next_state_masks(self, replay_data: ReplayBufferSamples | MaskableReplayBufferSamples) -> th.Tensor:
+        """The masks ``C(s')`` ``(B, A)`` of the sampled next states, for the bootstrap max.
+
+        With a constraint they are computed from ``next_observations`` for non-terminal transitions (terminal
+        ones get all-true masks: their bootstrap is multiplied by zero); else they come from the buffer.
+        """
+        if self.constraint is None:
+            masks = getattr(replay_data, "next_action_masks", None)
+            if masks is None:
+                raise RuntimeError(
+                    "The replay buffer gives no next_action_masks: with env masks use a MaskableReplayBuffer."
+                )
+            return masks
+        live = replay_data.dones.cpu().numpy().reshape(-1) == 0
+        masks = np.ones((len(live), self.n_actions), dtype=bool)
+        if live.any():
+            next_obs = replay_data.next_observations.cpu().numpy()  # type: ignore[union-attr]
+            masks[live] = self._constraint_masks(next_obs[live], int(live.sum()))
+        return th.as_tensor(masks, device=self.device)
+
+    # --------------------------------------------------------------------------------------------- acting
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The rollout action: uniform among allowed ones before ``learning_starts``, else :meth:`predict`."""
+        masks = self._rollout_action_masks()
+        if self.num_timesteps < learning_starts:
+            action = self._random_allowed_actions(masks)
+        else:
+            action, _ = self.predict(self._last_obs, deterministic=False, action_masks=masks)  # type: ignore[arg-type]
+        return action, action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        if isinstance(replay_buffer, MaskableReplayBuffer):
+            replay_buffer.stage_next_action_masks(self._next_env_masks(dones, infos))
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    def _next_env_masks(self, dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
+        """Masks ``(n_envs, A)`` of the next observations just returned by ``env.step``.
+
+        For a finished env the VecEnv has already reset it, so its mask is taken from ``info["action_mask"]``
+        (the terminal observation's) or, when absent, set all-true.
+        """
+        if self.constraint is not None:
+            # computed from next_observations at train time
+            return np.ones((self.n_envs, self.n_actions), dtype=bool)
+        masks = as_mask_batch(get_action_masks(self.env), self.n_envs, self.n_actions).copy()
+        for i, done in enumerate(dones):
+            if not done:
+                continue
+            terminal_mask = infos[i].get(ACTION_MASK_INFO_KEY)
+            if terminal_mask is not None:
+                masks[i] = as_mask_batch(terminal_mask, 1, self.n_actions)[0]
+                continue
+            masks[i] = True
+            if infos[i].get("TimeLimit.truncated", False) and not self._warned_missing_terminal_mask:
+                self._warned_missing_terminal_mask = True
+                warnings.warn(
+                    "An episode was truncated by a time limit and the env gave no action mask for its final "
+                    "observation, so its bootstrap maximises over all actions. Wrap the env with "
+                    "sb3_hrlpc.qrdqn_mask.ActionMaskInInfo (outermost) to keep the final state's mask."
+                )
+        return masks
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        action_masks: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The action for one observation or a batch, among the allowed actions.
+
+        With probability ``exploration_rate`` (unless ``deterministic``) a uniformly random allowed action,
+        else the greedy allowed action.
+
+        :param observation: one observation or a batch
+        :param state: unused (no recurrent state), returned as is
+        :param episode_start: unused (no recurrent state)
+        :param deterministic: whether to skip epsilon-greedy exploration
+        :param action_masks: ``True`` = allowed, ``(A,)`` or ``(B, A)``; ``None`` = the constraint's mask of
+            ``observation`` when a constraint is set, else every action allowed (env masks are not read here)
+        :return: the actions and ``state``
+        :raises ValueError: when the mask's shape does not match the observations and the action space
+        """
+        n_batch = self._n_batch(observation)
+        if action_masks is not None:
+            masks = as_mask_batch(action_masks, n_batch, self.n_actions)
+        elif self.constraint is not None:
+            masks = self._constraint_masks(observation, n_batch)  # type: ignore[arg-type]
+        else:
+            masks = None
+        # SB3's global numpy generator, as in QRDQN.predict, so that the draws are QRDQN's
+        if not deterministic and np.random.rand() < self.exploration_rate:  # noqa: NPY002
+            if masks is None:
+                masks = np.ones((n_batch, self.n_actions), dtype=bool)
+            actions = self._random_allowed_actions(masks)
+            if not self.policy.is_vectorized_observation(observation):
+                actions = actions[0]
+            return np.asarray(actions), state
+        return self.policy.predict(observation, state, episode_start, deterministic, action_masks=masks)
+
+    # -------------------------------------------------------------------------------------------- learning
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """QRDQN's update, with the bootstrap action ``argmax_{a' in C(s')}`` of the target's mean quantiles.
+
+        QRDQN.train has no hook for the bootstrap action, so the update is restated; the loss (sb3-contrib's
+        ``quantile_huber_loss``), optimiser step, clipping and logging are QRDQN's.
+        """
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+
+        losses = []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            with th.no_grad():
+                next_quantiles = self.quantile_net_target(replay_data.next_observations)
+                # greedy next action among the allowed ones only: (B,) -> (B, n_quantiles, 1)
+                next_masks = self._next_state_masks(replay_data)
+                next_greedy_actions = masked_argmax(next_quantiles.mean(dim=1), next_masks)
+                next_greedy_actions = next_greedy_actions.view(-1, 1, 1).expand(
+                    batch_size, self.n_quantiles, 1
+                )
+                next_quantiles = next_quantiles.gather(dim=2, index=next_greedy_actions).squeeze(dim=2)
+                target_quantiles = replay_data.rewards + (1 - replay_data.dones) * discounts * next_quantiles
+
+            current_quantiles = self.quantile_net(replay_data.observations)
+            actions = replay_data.actions[..., None].long().expand(batch_size, self.n_quantiles, 1)
+            current_quantiles = th.gather(current_quantiles, dim=2, index=actions).squeeze(dim=2)
+
+            loss = quantile_huber_loss(current_quantiles, target_quantiles, sum_over_quantiles=True)
+            losses.append(loss.item())
+
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            if self.max_grad_norm is not None:
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(losses))
+
+    def learn(
+        self: SelfMaskableQRDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "MaskableQRDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMaskableQRDQN:
+        """QRDQN's ``learn``; raises first when no masks can be had (see :meth:`_check_mask_source`)."""
+        self._check_mask_source()
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
