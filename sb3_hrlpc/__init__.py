@@ -2,6 +2,8 @@
 
 from gymnasium.envs.registration import register
 
+from sb3_hrlpc.qrdqn_mask import MaskableQRDQN
+from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.version import __version__
 
 register(
@@ -10,4 +12,4 @@ register(
     max_episode_steps=1000,
 )
 
-__all__ = ["__version__"]
+__all__ = ["MaskableQRDQN", "SharedControlPolicy", "__version__"]

@@ -1,4 +1,4 @@
-"""Wrappers: the human's feedback reward, the shared-autonomy world and constraint masks served as ``action_masks()``."""
+"""Wrappers: the human feedback reward, the shared-autonomy world, constraint masks as ``action_masks()``."""
 
 from __future__ import annotations
 

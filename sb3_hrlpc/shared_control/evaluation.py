@@ -1,0 +1,269 @@
+"""Evaluate shared control: each pilot alone, the agent alone (target known) and the pair, on the same seeds."""
+
+from __future__ import annotations
+
+import copy
+import pathlib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from sb3_hrlpc.common.masking import masked_argmax_np
+from sb3_hrlpc.envs.lunar_lander_target import LunarLanderTarget
+from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
+
+#: The three ways of flying an episode.
+MODES = ("pilot", "agent", "shared")
+
+
+@dataclass
+class EpisodeRecord:
+    """One evaluated episode."""
+
+    pilot: str
+    mode: str
+    seed: int
+    outcome: str
+    steps: int
+    episode_return: float
+    #: steps on which the final action differed from the human's proposal (0 when the pilot flies alone)
+    overridden_steps: int
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a rate (95% by default), well behaved at 0 and 1."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(centre - half), float(centre + half)
+
+
+class EvaluationResults:
+    """Rows of an evaluation (one per pilot and mode) and the episodes behind them.
+
+    ``rows`` is a list of dicts with ``pilot``, ``mode``, ``win_rate`` (with a 95% Wilson interval ``win_low`` /
+    ``win_high``), ``crash_rate``, ``timeout_rate``, ``off_target_rate``, ``out_of_bounds_rate``, ``mean_steps``,
+    ``mean_return``, ``override_rate`` and ``n_episodes``. ``str(results)`` is a table; :meth:`to_csv` and
+    :meth:`plot` write files.
+    """
+
+    def __init__(self, episodes: Sequence[EpisodeRecord]) -> None:
+        self.episodes = list(episodes)
+        self.rows = self._summarise(self.episodes)
+
+    @staticmethod
+    def _summarise(episodes: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
+        groups: dict[tuple[str, str], list[EpisodeRecord]] = {}
+        for episode in episodes:
+            groups.setdefault((episode.pilot, episode.mode), []).append(episode)
+        rows = []
+        for (pilot, mode), group in groups.items():
+            outcomes = np.array([e.outcome for e in group])
+            n = len(group)
+            wins = int((outcomes == "landed").sum())
+            low, high = wilson_interval(wins, n)
+            steps = np.array([e.steps for e in group])
+            rows.append(
+                {
+                    "pilot": pilot,
+                    "mode": mode,
+                    "win_rate": wins / n,
+                    "win_low": low,
+                    "win_high": high,
+                    "crash_rate": float((outcomes == "crashed").mean()),
+                    "timeout_rate": float((outcomes == "timeout").mean()),
+                    "off_target_rate": float((outcomes == "landed_off_target").mean()),
+                    "out_of_bounds_rate": float((outcomes == "out_of_bounds").mean()),
+                    "mean_steps": float(steps.mean()),
+                    "mean_return": float(np.mean([e.episode_return for e in group])),
+                    "override_rate": float(sum(e.overridden_steps for e in group) / max(1, steps.sum())),
+                    "n_episodes": n,
+                }
+            )
+        return rows
+
+    def to_frame(self) -> pd.DataFrame:
+        """The rows as a DataFrame."""
+        return pd.DataFrame(self.rows)
+
+    def episodes_frame(self) -> pd.DataFrame:
+        """Every episode as a DataFrame."""
+        return pd.DataFrame([asdict(e) for e in self.episodes])
+
+    def to_csv(self, path: str | pathlib.Path) -> pathlib.Path:
+        """Write the rows to a CSV file and return its path."""
+        path = pathlib.Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.to_frame().to_csv(path, index=False)
+        return path
+
+    def summary(self) -> pd.DataFrame:
+        """Per mode: the mean and median over pilots of the win and crash rates."""
+        frame = self.to_frame()
+        return frame.groupby("mode", sort=False)[["win_rate", "crash_rate", "timeout_rate", "mean_steps"]].agg(
+            ["mean", "median"]
+        )
+
+    def __str__(self) -> str:
+        frame = self.to_frame()
+        columns = ["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "off_target_rate", "mean_steps"]
+        columns += ["mean_return", "override_rate", "n_episodes"]
+        return frame[columns].to_string(index=False, float_format=lambda x: f"{x:.3f}")
+
+    def plot(self, path: str | pathlib.Path) -> pathlib.Path:
+        """Box plots over pilots of the win and crash rates per mode (as the paper's Figure 4); returns the path."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        frame = self.to_frame()
+        modes = [m for m in MODES if m in set(frame["mode"])]
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), sharey=True)
+        for ax, metric, title in zip(axes, ("win_rate", "crash_rate"), ("Win rate", "Crash rate")):
+            data = [frame.loc[frame["mode"] == m, metric].to_numpy() for m in modes]
+            ax.boxplot(data, tick_labels=modes)
+            for i, values in enumerate(data, start=1):
+                ax.scatter(np.full(len(values), i) + np.linspace(-0.08, 0.08, len(values)), values, s=12, alpha=0.6)
+            ax.set_title(f"{title} over {frame['pilot'].nunique()} pilots")
+            ax.set_ylim(-0.05, 1.05)
+            ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        path = pathlib.Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return path
+
+
+def _named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
+    if isinstance(pilots, Mapping):
+        return list(pilots.items())
+    named = []
+    for pilot in pilots:
+        if not hasattr(pilot, "name"):
+            raise ValueError(f"Pilot {pilot!r} has no `name`; pass a mapping name -> pilot instead.")
+        named.append((pilot.name, pilot))
+    return named
+
+
+def _run_episodes(
+    policy: Any,
+    pilot_name: str,
+    pilot: Any,
+    mode: str,
+    seeds: Sequence[int],
+    n_envs: int,
+    env_kwargs: dict[str, Any],
+    progress: tqdm | None,
+) -> list[EpisodeRecord]:
+    """Fly ``len(seeds)`` episodes in ``n_envs`` environments stepped together, with batched policy inference."""
+    n_envs = max(1, min(n_envs, len(seeds)))
+    envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(pilot)) for _ in range(n_envs)]
+    queue = list(seeds)
+    slot_seed = [queue.pop(0) for _ in range(n_envs)]
+    observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, slot_seed)])
+    active = np.ones(n_envs, dtype=bool)
+    episode_start = np.ones(n_envs, dtype=bool)
+    returns, steps, overridden = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
+    state = None
+    records: list[EpisodeRecord] = []
+    while active.any():
+        human = np.array([env.pilot_action for env in envs])
+        if mode == "pilot":
+            actions = human
+        elif mode == "agent":
+            full = np.stack([env.full_observation for env in envs])
+            q_values = policy.view.q_values(full)
+            actions = masked_argmax_np(q_values, policy.constraint.mask(full))
+        else:
+            actions, state = policy.predict(observations, state=state, episode_start=episode_start)
+        episode_start[:] = False
+        for i in np.flatnonzero(active):
+            obs, reward, terminated, truncated, info = envs[i].step(int(actions[i]))
+            returns[i] += reward
+            steps[i] += 1
+            overridden[i] += int(actions[i] != human[i])
+            observations[i] = obs
+            if terminated or truncated:
+                records.append(
+                    EpisodeRecord(
+                        pilot_name,
+                        mode,
+                        slot_seed[i],
+                        info["outcome"],
+                        int(steps[i]),
+                        float(returns[i]),
+                        int(overridden[i]) if mode == "shared" else 0,
+                    )
+                )
+                if progress is not None:
+                    progress.update(1)
+                returns[i], steps[i], overridden[i] = 0.0, 0, 0
+                if queue:
+                    slot_seed[i] = queue.pop(0)
+                    observations[i] = envs[i].reset(seed=slot_seed[i])[0]
+                    episode_start[i] = True
+                else:
+                    active[i] = False
+    for env in envs:
+        env.close()
+    return sorted(records, key=lambda r: r.seed)
+
+
+def evaluate_shared_control(
+    policy: Any,
+    pilots: Mapping[str, Any] | Iterable[Any],
+    n_episodes: int,
+    seed: int = 0,
+    modes: Sequence[str] = MODES,
+    n_envs: int = 16,
+    env_kwargs: dict[str, Any] | None = None,
+    progress_bar: bool = False,
+) -> EvaluationResults:
+    """Evaluate a :class:`~sb3_hrlpc.SharedControlPolicy` with each pilot, in three modes, on the same seeds.
+
+    - ``"pilot"``: the pilot flies alone (its own action is applied);
+    - ``"agent"``: the agent flies alone and knows the target (greedy action of the policy's member over its
+      allowed actions, on the full 9-float observation);
+    - ``"shared"``: the pilot proposes, the shared-control policy (intent decoder + arbitration) decides.
+
+    Episode ``j`` of every pilot and mode uses seed ``seed + j`` (the same target and terrain), so modes are compared on
+    paired episodes; the same seed gives the same numbers. Each mode's episodes run in ``n_envs`` environments stepped
+    together with one batched policy call per step.
+
+    :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode)
+    :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``
+    :param n_episodes: episodes per pilot and mode
+    :param seed: the first episode's seed
+    :param modes: which of ``"pilot"``, ``"agent"``, ``"shared"`` to run
+    :param n_envs: environments stepped together
+    :param env_kwargs: keyword arguments for :class:`~sb3_hrlpc.envs.LunarLanderTarget`
+    :param progress_bar: show a tqdm progress bar over episodes
+    :return: the rows (pilot x mode) and the episodes
+    """
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
+    unknown = [m for m in modes if m not in MODES]
+    if unknown:
+        raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")
+    named = _named_pilots(pilots)
+    if not named:
+        raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots.")
+    seeds = [seed + j for j in range(n_episodes)]
+    env_kwargs = dict(env_kwargs or {})
+    progress = tqdm(total=len(named) * len(modes) * n_episodes, desc="evaluating", disable=not progress_bar)
+    episodes: list[EpisodeRecord] = []
+    try:
+        for name, pilot in named:
+            for mode in modes:
+                episodes += _run_episodes(policy, name, pilot, mode, seeds, n_envs, env_kwargs, progress)
+    finally:
+        progress.close()
+    return EvaluationResults(episodes)

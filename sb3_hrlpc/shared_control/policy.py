@@ -1,0 +1,229 @@
+"""The shared-control policy: infer the target from the human's actions, then arbitrate with the agent's Q-values."""
+
+from __future__ import annotations
+
+import importlib
+import io
+import pathlib
+from typing import Any
+
+import cloudpickle
+import numpy as np
+import torch as th
+
+from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
+from sb3_hrlpc.envs.wrappers import STATE_DIM
+from sb3_hrlpc.shared_control.arbitration import get_arbitration_rule
+from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
+
+_FILE_FORMAT = "sb3_hrlpc.SharedControlPolicy/1"
+
+
+class _MemberView:
+    """The part of a trained model that shared control needs: Q-values and the constraint of one member.
+
+    Works with :class:`~sb3_hrlpc.HRLPC` (``q_values(obs, member=...)`` and ``members``) and with sb3-contrib's
+    QR-DQN family (``MaskableQRDQN``, ``QRDQN``): their Q-values are the mean over quantiles of the quantile net.
+    """
+
+    def __init__(self, model: Any, member: int | str | None) -> None:
+        self.model = model
+        if hasattr(model, "members") and hasattr(model, "q_values"):
+            record = model.best_member() if member is None else self._find(model, member)
+            self.member: int | str | None = record.name
+            self.constraint: PolicyConstraint = record.constraint
+        else:
+            if member is not None:
+                raise ValueError(
+                    f"member={member!r} is only meaningful for an HRLPC model, got {type(model).__name__}."
+                )
+            self.member = None
+            n_actions = int(model.action_space.n)
+            self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
+
+    @staticmethod
+    def _find(model: Any, member: int | str) -> Any:
+        if isinstance(member, (int, np.integer)):
+            if not 0 <= int(member) < len(model.members):
+                raise ValueError(f"member index {member} out of range: the model has {len(model.members)} members.")
+            return model.members[int(member)]
+        for record in model.members:
+            if record.name == member:
+                return record
+        names = [record.name for record in model.members]
+        raise ValueError(f"No member named {member!r}; the model's members are {names}.")
+
+    def q_values(self, observations: np.ndarray) -> np.ndarray:
+        if hasattr(self.model, "members"):
+            return np.asarray(self.model.q_values(observations, member=self.member))
+        policy = self.model.policy
+        with th.no_grad():
+            obs_tensor, _ = policy.obs_to_tensor(observations)
+            return policy.quantile_net(obs_tensor).mean(dim=1).cpu().numpy()
+
+
+class SharedControlPolicy:
+    """Shared control at test time (the paper's Section "Testing"): the human flies, the agent assists.
+
+    Each step it takes a batch of :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` observations
+    ``s* = [8 state values; one-hot(a_h)]``, lets the intent decoder estimate the hidden target from the history of
+    ``s*``, rebuilds the agent's 9-float observation ``[state; target estimate]``, takes the member's Q-values over its
+    allowed actions ``C_k(s)`` and arbitrates between them and the human's action ``a_h``:
+    ``pi(s) = argmax_{a in Omega_alpha} rho(a, a_h)`` if ``a_h in Omega_beta`` else ``a*``.
+
+    ``predict`` has SB3's signature: the decoder's recurrent state travels in ``state`` and is reset where
+    ``episode_start`` is True, so :func:`stable_baselines3.common.evaluation.evaluate_policy` runs it unchanged.
+
+    :param model: a trained :class:`~sb3_hrlpc.HRLPC` (or ``MaskableQRDQN``/``QRDQN``) on the 9-float observation
+    :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal human actions (``Omega_alpha``)
+    :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (``Omega_beta``)
+    :param intent: an intent decoder (``initial_state``/``step``); ``None`` uses a
+        :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`
+    :param similarity: the action similarity ``rho`` (A x A); ``None`` uses the LunarLander default
+    :param member: which HRLPC member assists (index or name); ``None`` is the best active member at construction
+    :param rule: ``"hrlpc"`` (the paper's two-threshold arbitration) or ``"reddy"`` (Reddy et al. 2018, where
+        ``alpha`` has Reddy's meaning and ``beta`` is ignored)
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        alpha: float,
+        beta: float,
+        intent: Any | None = None,
+        similarity: np.ndarray | None = None,
+        member: int | str | None = None,
+        rule: str = "hrlpc",
+    ) -> None:
+        self._rule = get_arbitration_rule(rule)
+        self.rule = rule
+        # validate alpha/beta now rather than at the first step
+        self._rule(np.zeros((1, 1)), np.zeros(1, dtype=np.int64), alpha, beta)
+        self.alpha, self.beta = float(alpha), float(beta)
+        self.model = model
+        self.view = _MemberView(model, member)
+        self.n_actions = int(model.action_space.n)
+        self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
+        if intent is None:
+            from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+
+            intent = BayesianIntentDecoder()
+        self.intent = intent
+        self.last_info: dict[str, np.ndarray] = {}
+
+    @property
+    def member(self) -> int | str | None:
+        """The assisting member's name (HRLPC) or ``None``."""
+        return self.view.member
+
+    @property
+    def constraint(self) -> PolicyConstraint:
+        """The assisting member's policy constraint, honoured at test time too."""
+        return self.view.constraint
+
+    def _check_observation(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
+        observation = np.asarray(observation, dtype=np.float32)
+        single = observation.ndim == 1
+        batch = observation[None] if single else observation
+        expected = STATE_DIM + self.n_actions
+        if batch.ndim != 2 or batch.shape[1] != expected:
+            raise ValueError(
+                f"SharedControlPolicy expects SharedAutonomyEnv observations of shape ({expected},) or (B, {expected}) "
+                f"(8 state values and a one-hot of the human's action), got {observation.shape}. Wrap the env in "
+                "sb3_hrlpc.envs.SharedAutonomyEnv(env, pilot)."
+            )
+        return batch, single
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Arbitrated actions for a batch of ``SharedAutonomyEnv`` observations.
+
+        :param observation: ``(B, 8 + A)`` or ``(8 + A,)`` observations ``s*``
+        :param state: the intent decoder's recurrent state from the previous call (``None`` starts fresh)
+        :param episode_start: ``(B,)`` True where an episode starts (the decoder forgets its history there)
+        :param deterministic: kept for SB3 compatibility; arbitration is deterministic
+        :return: the actions (``(B,)``, or a scalar-shaped array for one observation) and the new state
+        """
+        batch, single = self._check_observation(observation)
+        n = len(batch)
+        if state is None:
+            state = self.intent.initial_state(n)
+            episode_start = np.ones(n, dtype=bool)
+        episode_start = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+        target, state = self.intent.step(batch, state, episode_start)
+        human = batch[:, STATE_DIM:].argmax(axis=1)
+        agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
+        q_values = self.view.q_values(agent_obs)
+        allowed = self.constraint.mask(agent_obs)
+        actions, info = self._rule(
+            q_values,
+            human,
+            self.alpha,
+            self.beta,
+            similarity=self.similarity,
+            allowed=allowed,
+            return_info=True,
+        )
+        self.last_info = {**info, "target_estimate": np.asarray(target), "human_actions": human}
+        actions = np.asarray(actions, dtype=np.int64)
+        return (actions[0] if single else actions), state
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | pathlib.Path) -> None:
+        """Save the policy, its model and its intent decoder as one file."""
+        buffer = io.BytesIO()
+        self.model.save(buffer)
+        model_class = type(self.model)
+        payload = {
+            "format": _FILE_FORMAT,
+            "model_class": f"{model_class.__module__}:{model_class.__qualname__}",
+            "model": buffer.getvalue(),
+            "intent": cloudpickle.dumps(self.intent),
+            "alpha": self.alpha,
+            "beta": self.beta,
+            "rule": self.rule,
+            "member": self.member,
+            "similarity": self.similarity,
+        }
+        with open(path, "wb") as file:
+            cloudpickle.dump(payload, file)
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path, device: str = "auto", **overrides: Any) -> SharedControlPolicy:
+        """Load a policy saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ...) override saved values."""
+        try:
+            with open(path, "rb") as file:
+                payload = cloudpickle.load(file)
+        except FileNotFoundError:
+            raise
+        except Exception as e:
+            raise ValueError(
+                f"{path} is not a readable SharedControlPolicy file ({type(e).__name__}: {e}). It may be truncated or "
+                "corrupt: save it again with SharedControlPolicy.save()."
+            ) from e
+        if not isinstance(payload, dict) or payload.get("format") != _FILE_FORMAT:
+            raise ValueError(f"{path} is not a SharedControlPolicy file (expected format {_FILE_FORMAT}).")
+        module_name, class_name = payload["model_class"].split(":")
+        model_class = getattr(importlib.import_module(module_name), class_name)
+        model = model_class.load(io.BytesIO(payload["model"]), device=device)
+        kwargs = {
+            "alpha": payload["alpha"],
+            "beta": payload["beta"],
+            "intent": cloudpickle.loads(payload["intent"]),
+            "similarity": payload["similarity"],
+            "member": payload["member"],
+            "rule": payload["rule"],
+        }
+        kwargs.update(overrides)
+        return cls(model, **kwargs)
+
+    def __repr__(self) -> str:
+        return (
+            f"SharedControlPolicy(member={self.member!r}, alpha={self.alpha}, beta={self.beta}, rule={self.rule!r}, "
+            f"intent={type(self.intent).__name__})"
+        )
