@@ -122,3 +122,22 @@ def test_constraint_served_as_action_masks_to_sb3_contrib():
     np.testing.assert_array_equal(get_action_masks(vec), constraint.mask(vec_obs))
     with pytest.raises(ValueError, match="actions"):
         ConstraintActionMask(gym.make("CartPole-v1"), constraint)
+
+
+def test_paper_family_from_the_real_pilot_population_masks_real_states():
+    from sb3_hrlpc.pilots import pilot_population
+
+    pilots = pilot_population()
+    family = pilot_constraint_family(pilots)
+    env = LunarLanderTarget()
+    obs, _ = env.reset(seed=0)
+    states = [obs]
+    for _ in range(60):
+        obs, *_ = env.step(int(pilots[0].act(obs)))
+        states.append(obs)
+    states = np.array(states)
+    masks = np.stack([c.mask(states) for c in family])  # (K, B, A)
+    assert masks.any(axis=2).all()  # every constraint allows something everywhere
+    singles = masks[1:11]
+    assert (singles.sum(axis=2) == 1).all()  # a single pilot allows exactly its intended action
+    assert len({m.tobytes() for m in singles}) > 3  # the pilots' knowledge differs

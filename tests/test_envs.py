@@ -231,3 +231,18 @@ def test_shared_autonomy_applies_the_agents_action_not_the_pilots():
     env.reset(seed=9)
     obs, *_ = env.step(0)  # the pilot wants the main engine; the agent's noop is applied
     np.testing.assert_allclose(obs[:8], expected[:8])
+
+
+def test_the_heuristic_expert_lands_on_the_moved_pad():
+    from sb3_hrlpc.pilots import HeuristicPilot
+
+    env = gym.make(ENV_ID)
+    pilot = HeuristicPilot("expert")
+    for seed, target in ((0, -0.45), (1, 0.45), (2, 0.1)):
+        obs, _ = env.reset(seed=seed, options={"target_x": target})
+        while True:
+            obs, _, terminated, truncated, info = env.step(pilot.act(obs))
+            if terminated or truncated:
+                break
+        assert info["outcome"] == "landed" and info["is_success"]
+        assert env.unwrapped.helipad_x1 <= env.unwrapped.lander.position.x <= env.unwrapped.helipad_x2

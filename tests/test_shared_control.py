@@ -34,7 +34,7 @@ class TowardTargetPilot:
     def act(self, obs):
         if obs[3] < -0.3:
             return 2
-        return 1 if obs[0] < obs[8] else 3
+        return 3 if obs[0] < obs[8] else 1  # action 3 pushes right, 1 pushes left
 
 
 NO_MAIN = RuleConstraint(lambda o: np.tile([True, True, False, True], (len(o), 1)), "no_main_engine")

@@ -3,20 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
-
-
-@runtime_checkable
-class KnowsIntendedAction(Protocol):
-    """A pilot whose deterministic knowledge can be queried on a batch of observations."""
-
-    name: str
-
-    def intended_action(self, obs: np.ndarray) -> np.ndarray: ...
+from sb3_hrlpc.pilots.base import KnowledgePilot
 
 
 class PilotConstraint(PolicyConstraint):
@@ -30,11 +21,11 @@ class PilotConstraint(PolicyConstraint):
     :param name: the constraint's name; defaults to the pilots' names joined by ``+``
     """
 
-    def __init__(self, pilots: Sequence[KnowsIntendedAction], n_actions: int = 4, name: str | None = None) -> None:
+    def __init__(self, pilots: Sequence[KnowledgePilot], n_actions: int = 4, name: str | None = None) -> None:
         if len(pilots) == 0:
             raise ValueError("PilotConstraint needs at least one pilot; use Unconstrained for no constraint.")
         for pilot in pilots:
-            if not isinstance(pilot, KnowsIntendedAction):
+            if not isinstance(pilot, KnowledgePilot):
                 raise TypeError(
                     f"{pilot!r} has no name or no intended_action(obs); PilotConstraint needs pilots whose "
                     "deterministic intended action can be queried (see sb3_hrlpc.pilots.pilot_population())."
@@ -63,7 +54,7 @@ class PilotConstraint(PolicyConstraint):
 
 
 def pilot_constraint_family(
-    pilots: Sequence[KnowsIntendedAction],
+    pilots: Sequence[KnowledgePilot],
     n_actions: int = 4,
     unions: Sequence[Sequence[int]] | None = None,
     include_unconstrained: bool = True,

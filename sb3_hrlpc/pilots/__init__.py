@@ -1,0 +1,38 @@
+"""Simulated and real pilots: the target-aware expert, mistake models, the two populations and the keyboard.
+
+Importing this package does not import pygame: :class:`KeyboardPilot` imports it when one is created.
+"""
+
+from __future__ import annotations
+
+from sb3_hrlpc.pilots.base import (
+    DeterministicPilot,
+    EpisodeResult,
+    KnowledgePilot,
+    Pilot,
+    PilotWrapper,
+    run_episode,
+)
+from sb3_hrlpc.pilots.heuristic import HeuristicPilot
+from sb3_hrlpc.pilots.keyboard import KeyboardPilot
+from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, NoisyPilot, SensorPilot
+from sb3_hrlpc.pilots.populations import describe, pilot_population, volunteer_population
+
+__all__ = [
+    "BiasedPilot",
+    "DeterministicPilot",
+    "EpisodeResult",
+    "FatiguePilot",
+    "HeuristicPilot",
+    "KeyboardPilot",
+    "KnowledgePilot",
+    "LaggyPilot",
+    "NoisyPilot",
+    "Pilot",
+    "PilotWrapper",
+    "SensorPilot",
+    "describe",
+    "pilot_population",
+    "run_episode",
+    "volunteer_population",
+]

@@ -1,0 +1,234 @@
+"""What a pilot is, the base class of deterministic pilots and of mistake wrappers, and pilot rollouts.
+
+A *pilot* is whoever flies the lander without help: a scripted expert, a simulated human with mistakes, or a
+person at the keyboard. Every pilot sees the full 9-float observation of
+:class:`~sb3_hrlpc.envs.LunarLanderTarget` (``x, y, vx, vy, angle, angular velocity, left leg, right leg,
+target x``): the human knows the target.
+
+Pilots whose behaviour has a deterministic core (their *knowledge*) also expose
+``intended_action(obs)``, vectorised over a batch of observations. Policy constraints are built from it and
+call it on batches at every gradient step, so it must be pure numpy, with no Python loop over rows.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+#: Size of the observation a pilot sees (8 LunarLander values and the target's x).
+OBS_DIM = 9
+#: Index of the target's x in the observation.
+TARGET_INDEX = 8
+#: Number of discrete actions: 0 noop, 1 left engine, 2 main engine, 3 right engine.
+N_ACTIONS = 4
+#: Action that fires the left orientation engine: the lander turns counter-clockwise (angle grows) and is
+#: pushed to the left (vx falls); measured in ``tests/test_pilots.py``.
+FIRE_LEFT = 1
+#: Action that fires the main engine.
+FIRE_MAIN = 2
+#: Action that fires the right orientation engine: the lander turns clockwise and is pushed to the right.
+FIRE_RIGHT = 3
+NOOP = 0
+
+
+@runtime_checkable
+class Pilot(Protocol):
+    """Anything that flies the lander: ``reset`` at the start of an episode, then ``act`` at every step.
+
+    ``obs`` is the full 9-float observation (the pilot sees the target at index 8). ``act`` returns an action
+    in ``{0, 1, 2, 3}`` and may be stochastic (its randomness comes from the generator seeded in ``reset``)
+    and stateful (for example it may remember its previous action).
+    """
+
+    name: str
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode; ``seed`` seeds the pilot's own random generator (``None``: fresh entropy)."""
+        ...
+
+    def act(self, obs: np.ndarray) -> int:
+        """Return the action for observation ``obs`` of shape ``(9,)``."""
+        ...
+
+
+@runtime_checkable
+class KnowledgePilot(Protocol):
+    """A pilot with a deterministic, vectorised ``intended_action``: what it means to do, mistakes aside.
+
+    ``intended_action(obs)`` takes one observation ``(9,)`` and returns an integer scalar (``np.int64``), or a
+    batch ``(B, 9)`` and returns an ``int64`` array ``(B,)``. It is a pure function of the observation: it
+    never draws random numbers and never changes the pilot's state. Mistake wrappers expose their inner
+    pilot's ``intended_action`` only when the inner pilot has one, so ``isinstance(pilot, KnowledgePilot)``
+    tells whether a pilot can be used to build a constraint.
+    """
+
+    name: str
+
+    def intended_action(self, obs: np.ndarray) -> np.ndarray | np.integer:
+        """Return the deterministic action(s) for ``obs`` of shape ``(9,)`` or ``(B, 9)``."""
+        ...
+
+
+def as_observation_batch(obs: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Return ``obs`` as a float ``(B, 9)`` array and whether it was a single observation.
+
+    :param obs: one observation ``(9,)`` or a batch ``(B, 9)``
+    :return: ``(batch, single)``
+    :raises ValueError: if the last dimension is not 9 or the array has more than 2 dimensions
+    """
+    array = np.asarray(obs, dtype=np.float64)
+    single = array.ndim == 1
+    batch = array[None, :] if single else array
+    if batch.ndim != 2 or batch.shape[1] != OBS_DIM:
+        raise ValueError(
+            f"A pilot needs the full LunarLanderTarget observation of shape ({OBS_DIM},) or (B, {OBS_DIM}) "
+            f"(8 state values and the target's x), got shape {array.shape}."
+        )
+    return batch, single
+
+
+class DeterministicPilot(ABC):
+    """Base class of pilots that act by a deterministic, vectorised rule: ``act(obs) = intended_action(obs)``.
+
+    Subclasses implement :meth:`_intended_actions` on a ``(B, 9)`` batch with numpy only.
+
+    :param name: the pilot's name (unique within a population)
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def reset(self, seed: int | None = None) -> None:  # noqa: B027 (deliberately empty, not abstract)
+        """Nothing to reset: the pilot is deterministic and has no memory."""
+
+    def act(self, obs: np.ndarray) -> int:
+        """Return the intended action for one observation ``(9,)``."""
+        return int(self.intended_action(obs))
+
+    def intended_action(self, obs: np.ndarray) -> np.ndarray | np.integer:
+        """Return the intended action: ``np.int64`` for ``(9,)``, ``int64`` array ``(B,)`` for ``(B, 9)``."""
+        batch, single = as_observation_batch(obs)
+        actions = self._intended_actions(batch).astype(np.int64, copy=False)
+        return actions[0] if single else actions
+
+    @abstractmethod
+    def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
+        """Return the integer actions ``(B,)`` for a float batch ``obs`` of shape ``(B, 9)``."""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+def spawn_seeds(seed: int | None, n: int) -> list[int | None]:
+    """Derive ``n`` independent integer seeds from ``seed`` (all ``None`` when ``seed`` is ``None``).
+
+    Nested pilots each get their own stream, so two wrappers reset with the same seed never draw the same
+    numbers.
+    """
+    if seed is None:
+        return [None] * n
+    return [int(child.generate_state(1)[0]) for child in np.random.SeedSequence(seed).spawn(n)]
+
+
+class PilotWrapper:
+    """Base class of mistake models: a pilot that wraps another one and changes what it does.
+
+    The wrapper owns a random generator seeded in :meth:`reset` (the inner pilot gets an independent seed
+    derived from the same one). When the inner pilot has a deterministic ``intended_action``, the wrapper
+    exposes it (transformed by :meth:`_transform_obs`, which is the identity except for pilots whose
+    *knowledge* differs, such as :class:`~sb3_hrlpc.pilots.BiasedPilot`); otherwise ``intended_action`` is
+    absent (``hasattr`` is False).
+
+    :param pilot: the pilot to wrap (any :class:`Pilot`)
+    :param name: the wrapper's name; default ``"<kind>(<inner name>)"``
+    """
+
+    kind = "wrapper"
+
+    def __init__(self, pilot: Pilot, name: str | None = None) -> None:
+        if not isinstance(pilot, Pilot):
+            raise TypeError(
+                f"{type(self).__name__} wraps a pilot (an object with name, reset(seed) and act(obs)), got {pilot!r}."
+            )
+        self.pilot = pilot
+        self.name = name if name is not None else f"{self.kind}({pilot.name})"
+        self.rng = np.random.default_rng()
+        if hasattr(pilot, "intended_action"):
+            # An instance attribute (not a class one), so that ``isinstance(w, KnowledgePilot)`` is False when
+            # the inner pilot has no intended action, also where protocols are checked with
+            # ``inspect.getattr_static``.
+            self.intended_action = self._intended_action
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reseed the wrapper's generator; reset the inner pilot with an independent seed from ``seed``."""
+        own, inner = spawn_seeds(seed, 2)
+        self.rng = np.random.default_rng(own)
+        self.pilot.reset(seed=inner)
+
+    def act(self, obs: np.ndarray) -> int:
+        """Return the inner pilot's action (subclasses add their mistakes)."""
+        return int(self.pilot.act(self._transform_obs(np.asarray(obs))))
+
+    def _transform_obs(self, obs: np.ndarray) -> np.ndarray:
+        """What the inner pilot is shown; the identity by default."""
+        return obs
+
+    def _intended_action(self, obs: np.ndarray) -> np.ndarray | np.integer:
+        """The inner pilot's deterministic intended action(s) on the transformed observation(s)."""
+        return self.pilot.intended_action(self._transform_obs(np.asarray(obs)))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.pilot!r}, name={self.name!r})"
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What happened in one pilot episode.
+
+    :param outcome: ``info["outcome"]`` at the end (landed, landed_off_target, crashed, out_of_bounds,
+        timeout), or ``"quit"`` when the pilot asked to stop
+    :param steps: number of steps taken
+    :param episode_return: sum of the env's rewards (R_task)
+    :param actions: the actions taken, in order
+    """
+
+    outcome: str
+    steps: int
+    episode_return: float
+    actions: tuple[int, ...]
+
+    @property
+    def is_success(self) -> bool:
+        """Whether the lander landed on the target."""
+        return self.outcome == "landed"
+
+
+def run_episode(pilot: Pilot, env: Any, seed: int | None = None, options: dict | None = None) -> EpisodeResult:
+    """Let ``pilot`` fly one episode of ``env`` (a LunarLanderTarget, possibly wrapped) alone.
+
+    :param pilot: the pilot
+    :param env: a gymnasium env with the 9-float LunarLanderTarget observation
+    :param seed: seeds both the env (``reset(seed=seed)``) and the pilot (an independent stream derived from
+        it)
+    :param options: passed to ``env.reset`` (e.g. ``{"target_x": 0.3}``)
+    :return: the episode's outcome, length, return and actions; the outcome is ``"quit"`` when the pilot sets
+        ``quit_requested`` (see :class:`~sb3_hrlpc.pilots.KeyboardPilot`), and the episode stops there
+    """
+    env_seed, pilot_seed = (seed, None) if seed is None else (seed, spawn_seeds(seed, 1)[0])
+    obs, info = env.reset(seed=env_seed, options=options)
+    pilot.reset(seed=pilot_seed)
+    total, actions = 0.0, []
+    while True:
+        action = int(pilot.act(obs))
+        if getattr(pilot, "quit_requested", False):  # a person closed the window or pressed ESC
+            return EpisodeResult(outcome="quit", steps=len(actions), episode_return=total, actions=tuple(actions))
+        actions.append(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        if terminated or truncated:
+            break
+    outcome = info.get("outcome", "timeout" if truncated else "unknown")
+    return EpisodeResult(outcome=outcome, steps=len(actions), episode_return=total, actions=tuple(actions))

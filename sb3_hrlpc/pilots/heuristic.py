@@ -1,0 +1,107 @@
+"""A target-aware expert pilot: a cascaded PD controller that flies to the pad at the target x."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, TARGET_INDEX, DeterministicPilot
+
+
+class HeuristicPilot(DeterministicPilot):
+    """Scripted expert that lands on the target at observation index 8.
+
+    The controller is a cascade, evaluated on a whole batch at once:
+
+    1. **Where to go.** With the horizontal error ``e = x - (target_x + aim_offset)``, the wanted horizontal
+       speed is ``v* = -clip(position_gain * e, -max_speed, max_speed)``.
+    2. **How to lean.** Leaning (positive angle is counter-clockwise) turns the main engine's thrust to the
+       left, so the wanted angle is ``angle* = clip(velocity_gain * (vx - v*), -max_tilt, max_tilt)``.
+    3. **Turning.** A PD law on the angle gives the turn command
+       ``turn = angle_gain * (angle* - angle) - spin_gain * angular_velocity`` (positive: turn
+       counter-clockwise, which the left engine, action 1, does; negative: the right engine, action 3).
+    4. **Height.** The lander hovers while far from the target: the wanted height is ``hover_gain * |e|`` and
+       a PD law gives ``lift = altitude_gain * (height* - y) - sink_gain * vy``.
+    5. Once a leg touches the ground, it stops turning and only brakes its fall (``lift = -sink_gain * vy``).
+    6. **Choice.** The main engine (2) if ``lift`` exceeds both ``|turn|`` and ``threshold``; otherwise the
+       left engine (1) if ``turn > threshold``, the right engine (3) if ``turn < -threshold``; else noop (0).
+
+    Every gain is a parameter, so worse pilots are made by detuning them: a larger ``threshold`` reacts late,
+    a non-zero ``aim_offset`` lands beside the pad, small ``sink_gain`` lands hard, and so on.
+
+    :param name: the pilot's name
+    :param aim_offset: added to the target's x (observation units; the pad's half-width is 0.2)
+    :param position_gain: wanted horizontal speed per unit of horizontal error
+    :param max_speed: largest wanted horizontal speed (observation units per step)
+    :param velocity_gain: wanted lean (rad) per unit of horizontal speed error
+    :param max_tilt: largest wanted lean (rad)
+    :param angle_gain: turn command per radian of angle error (P of the attitude loop)
+    :param spin_gain: turn command per unit of angular velocity (D of the attitude loop)
+    :param hover_gain: wanted height per unit of horizontal error (hover while far from the target)
+    :param altitude_gain: lift command per unit of height error (P of the height loop)
+    :param sink_gain: lift command per unit of vertical speed (D of the height loop)
+    :param threshold: reaction threshold: smallest command that makes the pilot fire an engine
+    """
+
+    def __init__(
+        self,
+        name: str = "expert",
+        aim_offset: float = 0.0,
+        position_gain: float = 0.6,
+        max_speed: float = 0.3,
+        velocity_gain: float = 1.5,
+        max_tilt: float = 0.35,
+        angle_gain: float = 0.6,
+        spin_gain: float = 1.0,
+        hover_gain: float = 0.5,
+        altitude_gain: float = 0.5,
+        sink_gain: float = 0.8,
+        threshold: float = 0.05,
+    ) -> None:
+        super().__init__(name)
+        if max_speed <= 0 or max_tilt <= 0:
+            raise ValueError(f"max_speed and max_tilt must be > 0, got {max_speed} and {max_tilt}.")
+        if threshold < 0:
+            raise ValueError(f"threshold must be >= 0, got {threshold}.")
+        self.aim_offset = float(aim_offset)
+        self.position_gain = float(position_gain)
+        self.max_speed = float(max_speed)
+        self.velocity_gain = float(velocity_gain)
+        self.max_tilt = float(max_tilt)
+        self.angle_gain = float(angle_gain)
+        self.spin_gain = float(spin_gain)
+        self.hover_gain = float(hover_gain)
+        self.altitude_gain = float(altitude_gain)
+        self.sink_gain = float(sink_gain)
+        self.threshold = float(threshold)
+
+    @property
+    def gains(self) -> dict[str, float]:
+        """The controller's parameters by name (everything but ``name``)."""
+        keys = (
+            "aim_offset position_gain max_speed velocity_gain max_tilt angle_gain spin_gain hover_gain "
+            "altitude_gain sink_gain threshold"
+        ).split()
+        return {key: getattr(self, key) for key in keys}
+
+    def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
+        x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
+        touching = (obs[:, 6] > 0.5) | (obs[:, 7] > 0.5)
+        error = x - (obs[:, TARGET_INDEX] + self.aim_offset)
+
+        wanted_speed = -np.clip(self.position_gain * error, -self.max_speed, self.max_speed)
+        wanted_angle = np.clip(self.velocity_gain * (vx - wanted_speed), -self.max_tilt, self.max_tilt)
+        turn = self.angle_gain * (wanted_angle - angle) - self.spin_gain * spin
+        lift = self.altitude_gain * (self.hover_gain * np.abs(error) - y) - self.sink_gain * vy
+        turn = np.where(touching, 0.0, turn)
+        lift = np.where(touching, -self.sink_gain * vy, lift)
+
+        fire_main = (lift > np.abs(turn)) & (lift > self.threshold)
+        return np.select(
+            [fire_main, turn > self.threshold, turn < -self.threshold],
+            [FIRE_MAIN, FIRE_LEFT, FIRE_RIGHT],
+            default=NOOP,
+        )
+
+    def __repr__(self) -> str:
+        gains = ", ".join(f"{k}={v:g}" for k, v in self.gains.items())
+        return f"HeuristicPilot(name={self.name!r}, {gains})"

@@ -1,0 +1,92 @@
+"""A real person flying the lander with the arrow keys (pygame)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP
+
+
+class KeyboardPilot:
+    """A human at the keyboard: the arrow keys fire the engines.
+
+    =========  ======  ===========================================================================
+    key        action  effect
+    =========  ======  ===========================================================================
+    UP         2       main engine
+    LEFT       1       left orientation engine: pushes the lander **left** and turns it
+                       counter-clockwise (its main engine then also pushes left)
+    RIGHT      3       right orientation engine: pushes the lander **right**, turns it clockwise
+    (none)     0       noop
+    =========  ======  ===========================================================================
+
+    The directions were measured on the env (``tests/test_pilots.py`` checks them): firing action 1 lowers the
+    horizontal speed and raises the angle compared with noop, action 3 the reverse. So LEFT moves the lander
+    left.
+
+    When several arrow keys are held, the one pressed last wins (hold UP and tap LEFT: left engine while LEFT
+    is held, then main engine again). ``act`` reads the pygame event queue (KEYDOWN / KEYUP, which also works
+    under ``SDL_VIDEODRIVER=dummy``) and sets ``quit_requested`` on a window close or ESC; after that it
+    returns noop.
+
+    pygame is imported when the pilot is created, not when :mod:`sb3_hrlpc.pilots` is imported.
+
+    :param name: the pilot's name
+    :param open_window: open a small pygame window at ``reset`` when none is open, so that key presses have a
+        window to go to (an env with ``render_mode="human"`` opens its own, which serves as well)
+    """
+
+    def __init__(self, name: str = "keyboard", open_window: bool = True) -> None:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+        try:
+            import pygame
+        except ImportError as e:  # pragma: no cover - gymnasium[box2d] brings pygame
+            raise ImportError('KeyboardPilot needs pygame: pip install "gymnasium[box2d]" (or pygame).') from e
+        self._pygame: Any = pygame
+        self.name = name
+        self.open_window = open_window
+        self.key_to_action = {pygame.K_UP: FIRE_MAIN, pygame.K_LEFT: FIRE_LEFT, pygame.K_RIGHT: FIRE_RIGHT}
+        self.quit_requested = False
+        self._held: list[int] = []  # arrow keys held down, oldest first
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: bring pygame's display up and forget the keys held (``seed`` is unused)."""
+        pygame = self._pygame
+        if not pygame.display.get_init():
+            pygame.display.init()
+        if self.open_window and pygame.display.get_surface() is None:
+            pygame.display.set_mode((400, 120))
+            pygame.display.set_caption("sb3_hrlpc: arrow keys fly, ESC quits")
+        self._held = []
+        self.quit_requested = False
+
+    def poll(self) -> None:
+        """Read pending pygame events: track the arrow keys held and notice quit requests."""
+        pygame = self._pygame
+        if not pygame.display.get_init():
+            raise RuntimeError("KeyboardPilot needs pygame's display: call reset() before act().")
+        for event in pygame.event.get():
+            if event.type == pygame.QUIT or (event.type == pygame.KEYDOWN and event.key == pygame.K_ESCAPE):
+                self.quit_requested = True
+            elif event.type in (pygame.KEYDOWN, pygame.KEYUP) and event.key in self.key_to_action:
+                if event.key in self._held:
+                    self._held.remove(event.key)
+                if event.type == pygame.KEYDOWN:
+                    self._held.append(event.key)
+
+    def act(self, obs: np.ndarray) -> int:
+        """Return the action of the arrow key pressed last among those held (noop if none, or after quit)."""
+        self.poll()
+        if self.quit_requested or not self._held:
+            return NOOP
+        return self.key_to_action[self._held[-1]]
+
+    def close(self) -> None:
+        """Close pygame's display (the env's own window too, if it shares it)."""
+        self._pygame.display.quit()
+
+    def __repr__(self) -> str:
+        return f"KeyboardPilot(name={self.name!r})"

@@ -1,0 +1,449 @@
+"""Tests of the simulated and keyboard pilots (sb3_hrlpc.pilots)."""
+
+from __future__ import annotations
+
+import ast
+import csv
+import pickle
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sb3_hrlpc  # noqa: F401  (registers the env)
+import sb3_hrlpc.pilots
+from sb3_hrlpc.pilots import (
+    BiasedPilot,
+    FatiguePilot,
+    HeuristicPilot,
+    KeyboardPilot,
+    KnowledgePilot,
+    LaggyPilot,
+    NoisyPilot,
+    Pilot,
+    SensorPilot,
+    pilot_population,
+    run_episode,
+    volunteer_population,
+)
+from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, spawn_seeds
+from sb3_hrlpc.pilots.mistakes import SWAP_SIDES
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "pilots.csv"
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = gym.make("sb3_hrlpc/LunarLanderTarget-v0")
+    yield env
+    env.close()
+
+
+def random_observations(n: int, seed: int = 0) -> np.ndarray:
+    """Plausible LunarLanderTarget observations (airborne mostly, some with a leg down)."""
+    rng = np.random.default_rng(seed)
+    obs = np.column_stack(
+        [
+            rng.uniform(-1, 1, n),
+            rng.uniform(0, 1.5, n),
+            rng.uniform(-0.6, 0.6, n),
+            rng.uniform(-0.8, 0.3, n),
+            rng.uniform(-0.5, 0.5, n),
+            rng.uniform(-0.5, 0.5, n),
+            rng.random(n) < 0.1,
+            rng.random(n) < 0.1,
+            rng.uniform(-0.5, 0.5, n),
+        ]
+    )
+    return obs.astype(np.float32)
+
+
+class CyclingPilot:
+    """A stub pilot that never repeats itself: action t % 4 at step t."""
+
+    name = "cycling"
+
+    def __init__(self) -> None:
+        self.t = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.t = 0
+
+    def act(self, obs: np.ndarray) -> int:
+        self.t += 1
+        return (self.t - 1) % 4
+
+
+def actions_on(pilot, observations: np.ndarray, seed: int = 0) -> np.ndarray:
+    pilot.reset(seed=seed)
+    return np.array([pilot.act(o) for o in observations])
+
+
+# ---------------------------------------------------------------------------------------------- the env's actions
+def test_left_engine_pushes_lander_left_and_right_engine_right(env):
+    # KeyboardPilot maps LEFT to action 1 and RIGHT to action 3; this is the physics that justifies it.
+    final = {}
+    for action in (NOOP, FIRE_LEFT, FIRE_RIGHT):
+        obs, _ = env.reset(seed=3, options={"target_x": 0.0})
+        for _ in range(5):
+            obs, *_ = env.step(action)
+        final[action] = obs
+    assert final[FIRE_LEFT][2] < final[NOOP][2] < final[FIRE_RIGHT][2]  # horizontal speed
+    assert final[FIRE_LEFT][4] > final[NOOP][4] > final[FIRE_RIGHT][4]  # angle (counter-clockwise positive)
+
+
+# ---------------------------------------------------------------------------------------------- protocol, shapes
+def test_every_pilot_satisfies_the_protocol_and_wrappers_expose_knowledge_only_when_inner_has_it():
+    expert = HeuristicPilot()
+    wrappers = [
+        NoisyPilot(expert, 0.1),
+        LaggyPilot(expert, 0.5),
+        FatiguePilot(expert),
+        BiasedPilot(expert, 0.1),
+        SensorPilot(),
+    ]
+    for pilot in [expert, *wrappers, KeyboardPilot(open_window=False)]:
+        assert isinstance(pilot, Pilot)
+    for pilot in [expert, *wrappers]:
+        assert isinstance(pilot, KnowledgePilot)
+    no_knowledge = NoisyPilot(CyclingPilot(), 0.1)
+    assert isinstance(no_knowledge, Pilot)
+    assert not isinstance(no_knowledge, KnowledgePilot)
+    assert not hasattr(LaggyPilot(no_knowledge, 0.5), "intended_action")
+
+
+@pytest.mark.parametrize("pilot", [HeuristicPilot(), SensorPilot(), *pilot_population()], ids=lambda p: p.name)
+def test_intended_action_on_a_batch_equals_per_row_calls(pilot):
+    obs = random_observations(64)
+    batch = pilot.intended_action(obs)
+    assert batch.shape == (64,)
+    assert batch.dtype == np.int64
+    rows = np.array([pilot.intended_action(o) for o in obs])
+    np.testing.assert_array_equal(batch, rows)
+    assert np.ndim(pilot.intended_action(obs[0])) == 0
+    assert set(np.unique(batch)) <= {0, 1, 2, 3}
+
+
+def test_intended_action_rejects_an_observation_without_the_target():
+    with pytest.raises(ValueError, match=r"shape \(9,\)"):
+        HeuristicPilot().intended_action(np.zeros(8))
+
+
+def test_wrappers_reject_bad_parameters_and_non_pilots():
+    with pytest.raises(ValueError, match="epsilon"):
+        NoisyPilot(HeuristicPilot(), 1.5)
+    with pytest.raises(ValueError, match="p_repeat"):
+        LaggyPilot(HeuristicPilot(), -0.1)
+    with pytest.raises(ValueError, match="mode"):
+        FatiguePilot(HeuristicPilot(), mode="sleepy")
+    with pytest.raises(ValueError, match="burst_length"):
+        FatiguePilot(HeuristicPilot(), burst_length=(5, 2))
+    with pytest.raises(TypeError, match="wraps a pilot"):
+        NoisyPilot(object(), 0.1)
+
+
+# ---------------------------------------------------------------------------------------------- the expert
+def test_expert_lands_on_target_in_most_seeded_episodes(env):
+    expert = HeuristicPilot()
+    outcomes = [run_episode(expert, env, seed=100 + k).outcome for k in range(10)]
+    assert outcomes.count("landed") >= 8, outcomes
+
+
+def test_expert_lands_on_a_target_fixed_far_to_the_side(env):
+    for target in (-0.6, 0.6):
+        result = run_episode(HeuristicPilot(), env, seed=7, options={"target_x": target})
+        assert result.outcome == "landed"
+
+
+def test_detuned_expert_with_hard_landing_gains_crashes_more_than_the_expert(env):
+    poor = [run_episode(HeuristicPilot(sink_gain=0.3), env, seed=200 + k).outcome for k in range(6)]
+    good = [run_episode(HeuristicPilot(), env, seed=200 + k).outcome for k in range(6)]
+    assert good.count("landed") - poor.count("landed") >= 4, (good, poor)
+
+
+def test_sensor_pilot_steers_toward_the_target_and_never_fires_the_main_engine():
+    obs = random_observations(500)
+    actions = SensorPilot(deadband=0.1).intended_action(obs)
+    assert not np.any(actions == FIRE_MAIN)
+    to_target = obs[:, 8] - obs[:, 0]
+    assert np.all(actions[to_target > 0.1] == FIRE_RIGHT)
+    assert np.all(actions[to_target < -0.1] == FIRE_LEFT)
+    assert np.all(actions[np.abs(to_target) < 0.1] == NOOP)
+
+
+# ---------------------------------------------------------------------------------------------- mistake models
+def test_noisy_pilot_changes_about_three_quarters_of_epsilon_of_the_actions():
+    expert = HeuristicPilot()
+    obs = random_observations(6000, seed=1)
+    noisy = NoisyPilot(expert, epsilon=0.2)
+    changed = np.mean(actions_on(noisy, obs, seed=5) != expert.intended_action(obs))
+    assert changed == pytest.approx(0.2 * 3 / 4, abs=0.02)
+    np.testing.assert_array_equal(noisy.intended_action(obs), expert.intended_action(obs))
+
+
+class AvoidingPilot(CyclingPilot):
+    """A stub pilot whose action always differs from its wrapper's previous one, so any repeat is the lag."""
+
+    wrapper: LaggyPilot | None = None
+
+    def act(self, obs: np.ndarray) -> int:
+        last = self.wrapper.last_action
+        return 0 if last is None else (last + 1) % 4
+
+
+def test_laggy_pilot_repeats_its_previous_action_with_probability_p():
+    inner = AvoidingPilot()
+    laggy = LaggyPilot(inner, p_repeat=0.8)
+    inner.wrapper = laggy
+    actions = actions_on(laggy, np.zeros((5000, 9)), seed=2)
+    repeats = np.mean(actions[1:] == actions[:-1])
+    assert repeats == pytest.approx(0.8, abs=0.02)
+    assert actions[0] == 0  # the first action is the inner pilot's
+
+
+def fatigue_trace(pilot: FatiguePilot, obs: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    pilot.reset(seed=seed)
+    actions, bursts = [], []
+    for o in obs:
+        actions.append(pilot.act(o))
+        bursts.append(pilot.in_burst)
+    return np.array(actions), np.array(bursts)
+
+
+def runs_of(flags: np.ndarray) -> list[int]:
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(int), [0]])))
+    return list(edges[1::2] - edges[::2])
+
+
+def test_fatigue_pilot_has_bursts_of_swapped_steering():
+    expert = HeuristicPilot()
+    obs = random_observations(3000, seed=3)
+    intended = expert.intended_action(obs)
+    fatigue = FatiguePilot(expert, burst_rate=0.01, burst_length=(10, 30))
+    actions, bursts = fatigue_trace(fatigue, obs, seed=4)
+
+    lengths = runs_of(bursts)
+    assert len(lengths) >= 5  # bursts exist
+    assert all(10 <= n <= 30 for n in lengths[:-1])  # the last one may be cut by the end of the trace
+    np.testing.assert_array_equal(actions[~bursts], intended[~bursts])
+    np.testing.assert_array_equal(actions[bursts], SWAP_SIDES[intended[bursts]])
+    steering = np.isin(intended[bursts], [FIRE_LEFT, FIRE_RIGHT])
+    assert steering.any() and np.all(actions[bursts][steering] != intended[bursts][steering])
+    assert fatigue.n_bursts == len(lengths)
+
+
+def test_fatigue_bursts_become_more_frequent_when_fatigue_grows():
+    obs = random_observations(2000, seed=5)
+    rested = FatiguePilot(HeuristicPilot(), burst_rate=0.002, burst_length=(5, 5))
+    tiring = FatiguePilot(HeuristicPilot(), burst_rate=0.002, burst_length=(5, 5), fatigue_growth=0.01)
+    _, rested_bursts = fatigue_trace(rested, obs, seed=6)
+    _, tiring_bursts = fatigue_trace(tiring, obs, seed=6)
+    assert tiring.n_bursts > 3 * max(rested.n_bursts, 1)
+    assert tiring_bursts[1000:].sum() > tiring_bursts[:1000].sum()  # more of them late in the episode
+    assert tiring.current_rate() > rested.current_rate()
+
+
+def test_fatigue_mirror_mode_steers_toward_the_mirrored_target():
+    expert = HeuristicPilot()
+    obs = random_observations(2000, seed=7)
+    fatigue = FatiguePilot(expert, burst_rate=0.02, mode="mirror")
+    actions, bursts = fatigue_trace(fatigue, obs, seed=8)
+    mirrored = obs.astype(np.float64)
+    mirrored[:, 8] = 2 * mirrored[:, 0] - mirrored[:, 8]
+    assert bursts.sum() > 100
+    np.testing.assert_array_equal(actions[bursts], expert.intended_action(mirrored[bursts]))
+    np.testing.assert_array_equal(actions[~bursts], expert.intended_action(obs[~bursts]))
+
+
+def test_biased_pilot_knowledge_is_the_inner_pilot_at_a_shifted_target():
+    expert = HeuristicPilot()
+    biased = BiasedPilot(expert, bias=0.3)
+    obs = random_observations(500, seed=9)
+    original = obs.copy()
+    shifted = obs.astype(np.float64)
+    shifted[:, 8] += 0.3
+    np.testing.assert_array_equal(biased.intended_action(obs), expert.intended_action(shifted))
+    np.testing.assert_array_equal(actions_on(biased, obs), expert.intended_action(shifted))
+    assert np.any(biased.intended_action(obs) != expert.intended_action(obs))
+    np.testing.assert_array_equal(obs, original)  # the caller's observations are not modified
+
+
+def test_biased_pilot_lands_beside_the_target(env):
+    biased = BiasedPilot(HeuristicPilot(), bias=0.35)
+    for seed in (11, 12, 13):
+        obs, _ = env.reset(seed=seed, options={"target_x": 0.0})
+        biased.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(biased.act(obs))
+            done = terminated or truncated
+        assert info["outcome"] == "landed_off_target"
+        assert obs[0] == pytest.approx(0.35, abs=0.12)
+
+
+# ---------------------------------------------------------------------------------------------- seeding
+@pytest.mark.parametrize("index", [2, 3, 4, 7, 11], ids=lambda i: f"volunteer_{i + 1:02d}")
+def test_same_seed_gives_the_same_actions(env, index):
+    first = run_episode(volunteer_population()[index], env, seed=21)
+    again = run_episode(volunteer_population()[index], env, seed=21)
+    assert first.actions == again.actions
+
+
+def test_different_seeds_give_different_mistakes():
+    obs = random_observations(300)
+    noisy = NoisyPilot(HeuristicPilot(), 0.3)
+    assert np.any(actions_on(noisy, obs, seed=1) != actions_on(noisy, obs, seed=2))
+
+
+def test_nested_wrappers_draw_independent_random_numbers():
+    seeds = spawn_seeds(123, 2)
+    assert len(set(seeds)) == 2 and spawn_seeds(123, 2) == seeds
+    assert spawn_seeds(None, 2) == [None, None]
+    # If both layers drew the same stream, a noisy-on-laggy pilot would lag exactly when it is noisy.
+    inner = LaggyPilot(CyclingPilot(), 0.5)
+    pilot = NoisyPilot(inner, 0.5)
+    pilot.reset(seed=0)
+    assert pilot.rng.random() != inner.rng.random()
+
+
+# ---------------------------------------------------------------------------------------------- populations
+def read_measurement() -> list[dict]:
+    with RESULTS.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_pilot_population_has_ten_named_pilots_with_distinct_knowledge():
+    pilots = pilot_population()
+    assert len(pilots) == 10
+    assert len({p.name for p in pilots}) == 10
+    assert all(isinstance(p, KnowledgePilot) for p in pilots)
+    obs = random_observations(256, seed=10)
+    knowledge = [p.intended_action(obs) for p in pilots]
+    for i in range(10):
+        for j in range(i + 1, 10):
+            assert np.any(knowledge[i] != knowledge[j]), (pilots[i].name, pilots[j].name)
+
+
+def test_pilot_population_is_graded_from_poor_to_good():
+    rows = [r for r in read_measurement() if r["population"] == "pilots"]
+    assert [r["pilot"] for r in rows] == [p.name for p in pilot_population()]
+    assert all(int(r["n_episodes"]) >= 200 for r in rows)
+    success = [float(r["success_rate"]) for r in rows]
+    assert max(success) >= 0.8 and max(success) - min(success) >= 0.4
+    assert success[0] == max(success)  # listed best first
+
+
+def test_population_best_and_worst_pilots_differ_on_a_small_sample(env):
+    pilots = pilot_population()
+    best = [run_episode(pilots[0], env, seed=300 + k).is_success for k in range(5)]
+    worst = [run_episode(pilots[-1], env, seed=300 + k).is_success for k in range(5)]
+    assert np.mean(best) - np.mean(worst) >= 0.4
+
+
+def test_population_pilots_survive_pickling_with_their_knowledge():
+    # HRLPC.save pickles the constraints, and with them the pilots.
+    obs = random_observations(32, seed=11)
+    for pilot in pilot_population():
+        copy = pickle.loads(pickle.dumps(pilot))
+        assert copy.name == pilot.name
+        np.testing.assert_array_equal(copy.intended_action(obs), pilot.intended_action(obs))
+
+
+def test_volunteer_population_has_twelve_varied_humans():
+    volunteers = volunteer_population()
+    assert len(volunteers) == 12
+    names = [v.name for v in volunteers]
+    assert len(set(names)) == 12 and all(n.startswith("volunteer_") for n in names)
+    assert all(isinstance(v, Pilot) for v in volunteers)
+    kinds = {type(v).__name__ for v in volunteers}
+    assert {"NoisyPilot", "LaggyPilot", "FatiguePilot"} <= kinds
+    rows = [r for r in read_measurement() if r["population"] == "volunteers"]
+    assert [r["pilot"] for r in rows] == names
+    success = [float(r["success_rate"]) for r in rows]
+    assert max(success) >= 0.8 and min(success) <= 0.2  # some good, some poor
+
+
+# ---------------------------------------------------------------------------------------------- keyboard
+def test_keyboard_pilot_follows_synthetic_arrow_key_events(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    import pygame
+
+    pilot = KeyboardPilot()
+    pilot.reset()
+    obs = np.zeros(9, dtype=np.float32)
+
+    def press(key: int, down: bool = True) -> int:
+        pygame.event.post(pygame.event.Event(pygame.KEYDOWN if down else pygame.KEYUP, key=key))
+        return pilot.act(obs)
+
+    try:
+        assert pilot.act(obs) == NOOP
+        assert press(pygame.K_UP) == FIRE_MAIN
+        assert pilot.act(obs) == FIRE_MAIN  # still held
+        assert press(pygame.K_LEFT) == FIRE_LEFT  # the key pressed last wins
+        assert press(pygame.K_LEFT, down=False) == FIRE_MAIN
+        assert press(pygame.K_UP, down=False) == NOOP
+        assert press(pygame.K_RIGHT) == FIRE_RIGHT
+        assert press(pygame.K_a) == FIRE_RIGHT  # other keys are ignored
+        assert not pilot.quit_requested
+        assert press(pygame.K_ESCAPE) == NOOP
+        assert pilot.quit_requested
+        pilot.reset()
+        assert not pilot.quit_requested and pilot.act(obs) == NOOP
+        pygame.event.post(pygame.event.Event(pygame.QUIT))
+        pilot.act(obs)
+        assert pilot.quit_requested
+    finally:
+        pilot.close()
+
+
+def module_level_imports(path: Path) -> set[str]:
+    """Modules imported when ``path`` is imported (imports inside functions and methods excluded)."""
+    names: set[str] = set()
+    pending = list(ast.parse(path.read_text()).body)
+    while pending:
+        node = pending.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module.split(".")[0])
+        pending.extend(ast.iter_child_nodes(node))
+    return names
+
+
+class QuittingPilot(CyclingPilot):
+    """A stub person who closes the window after 5 steps."""
+
+    quit_requested = False
+
+    def act(self, obs: np.ndarray) -> int:
+        self.quit_requested = self.t >= 5
+        return super().act(obs)
+
+
+def test_run_episode_stops_when_the_pilot_requests_quit(env):
+    result = run_episode(QuittingPilot(), env, seed=0)
+    assert result.outcome == "quit"
+    assert result.steps == 5 and not result.is_success
+
+
+def test_the_pilots_package_imports_pygame_only_when_a_keyboard_pilot_is_made():
+    # (``import sb3_hrlpc`` may still bring pygame in through gymnasium's box2d package.)
+    package = Path(sb3_hrlpc.pilots.__file__).parent
+    files = sorted(package.glob("*.py"))
+    assert len(files) >= 6
+    for path in files:
+        assert "pygame" not in module_level_imports(path), path.name
+    assert "pygame" in {n.split(".")[0] for n in _imports_anywhere(package / "keyboard.py")}
+
+
+def _imports_anywhere(path: Path) -> set[str]:
+    return {
+        alias.name
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Import)
+        for alias in node.names
+    }
