@@ -1,4 +1,4 @@
-"""Shared control at test time: arbitration between the human's action and the agent's Q-values."""
+"""Shared control at test time: intent inference, arbitration, the shared-control policy and its evaluation."""
 
 from sb3_hrlpc.shared_control.arbitration import (
     ARBITRATION_RULES,
@@ -6,10 +6,39 @@ from sb3_hrlpc.shared_control.arbitration import (
     get_arbitration_rule,
     reddy_arbitrate,
 )
+from sb3_hrlpc.shared_control.evaluation import EvaluationResults, evaluate_shared_control
+from sb3_hrlpc.shared_control.intent import (
+    BayesianIntentDecoder,
+    IntentDataset,
+    IntentDecoder,
+    LSTMIntentDecoder,
+    PriorMeanDecoder,
+    TrainingHistory,
+    collect_pilot_rollouts,
+    default_intent_decoder,
+    mean_target_error,
+    target_errors,
+    train_lstm_decoder,
+)
+from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 
 __all__ = [
     "ARBITRATION_RULES",
+    "BayesianIntentDecoder",
+    "EvaluationResults",
+    "IntentDataset",
+    "IntentDecoder",
+    "LSTMIntentDecoder",
+    "PriorMeanDecoder",
+    "SharedControlPolicy",
+    "TrainingHistory",
+    "collect_pilot_rollouts",
+    "default_intent_decoder",
+    "evaluate_shared_control",
+    "mean_target_error",
+    "target_errors",
+    "train_lstm_decoder",
     "arbitrate",
     "get_arbitration_rule",
     "lunar_lander_similarity",

@@ -77,17 +77,13 @@ def _prepare(
     if human.dtype == bool:
         raise ValueError("human_actions must hold integer action indices, got booleans.")
     if not np.issubdtype(human.dtype, np.integer):
-        if not np.issubdtype(human.dtype, np.floating) or not np.all(
-            np.isfinite(human) & (human == np.round(human))
-        ):
+        if not np.issubdtype(human.dtype, np.floating) or not np.all(np.isfinite(human) & (human == np.round(human))):
             raise ValueError(f"human_actions must hold integer action indices, got {human!r}.")
     human = human.astype(np.int64).reshape(batch_size)
     bad = (human < 0) | (human >= n_actions)
     if np.any(bad):
         row = int(np.flatnonzero(bad)[0])
-        raise ValueError(
-            f"human action {int(human[row])} (row {row}) is out of range: actions are 0..{n_actions - 1}."
-        )
+        raise ValueError(f"human action {int(human[row])} (row {row}) is out of range: actions are 0..{n_actions - 1}.")
 
     if allowed is None:
         mask = np.ones((batch_size, n_actions), dtype=bool)
@@ -322,6 +318,5 @@ def get_arbitration_rule(rule: str | ArbitrationRule) -> ArbitrationRule:
         return ARBITRATION_RULES[rule]
     except (KeyError, TypeError):
         raise ValueError(
-            f"Unknown arbitration rule {rule!r}: choose one of {sorted(ARBITRATION_RULES)} "
-            "or pass a callable."
+            f"Unknown arbitration rule {rule!r}: choose one of {sorted(ARBITRATION_RULES)} or pass a callable."
         ) from None

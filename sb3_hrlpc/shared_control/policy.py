@@ -77,8 +77,8 @@ class SharedControlPolicy:
     :param model: a trained :class:`~sb3_hrlpc.HRLPC` (or ``MaskableQRDQN``/``QRDQN``) on the 9-float observation
     :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal human actions (``Omega_alpha``)
     :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (``Omega_beta``)
-    :param intent: an intent decoder (``initial_state``/``step``); ``None`` uses a
-        :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`
+    :param intent: an intent decoder (``initial_state``/``step``); ``None`` uses
+        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder` (Bayesian, over the pilot population)
     :param similarity: the action similarity ``rho`` (A x A); ``None`` uses the LunarLander default
     :param member: which HRLPC member assists (index or name); ``None`` is the best active member at construction
     :param rule: ``"hrlpc"`` (the paper's two-threshold arbitration) or ``"reddy"`` (Reddy et al. 2018, where
@@ -105,9 +105,9 @@ class SharedControlPolicy:
         self.n_actions = int(model.action_space.n)
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
         if intent is None:
-            from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+            from sb3_hrlpc.shared_control.intent import default_intent_decoder
 
-            intent = BayesianIntentDecoder()
+            intent = default_intent_decoder()
         self.intent = intent
         self.last_info: dict[str, np.ndarray] = {}
 
