@@ -2,6 +2,7 @@
 
 from gymnasium.envs.registration import register
 
+from sb3_hrlpc.hrlpc import HRLPC
 from sb3_hrlpc.qrdqn_mask import MaskableQRDQN
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.version import __version__
@@ -12,4 +13,4 @@ register(
     max_episode_steps=1000,
 )
 
-__all__ = ["MaskableQRDQN", "SharedControlPolicy", "__version__"]
+__all__ = ["HRLPC", "MaskableQRDQN", "SharedControlPolicy", "__version__"]

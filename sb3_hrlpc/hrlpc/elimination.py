@@ -1,0 +1,106 @@
+"""HRLPC's elimination rule, as a pure function of the members' statistics (no networks, no env)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_hrlpc.constraints.base import PolicyConstraint
+
+
+@dataclass(frozen=True)
+class Elimination:
+    """One decision of :class:`EliminationRule`.
+
+    :param index: the eliminated member
+    :param by: the active member with a strictly looser constraint and a higher mean return
+    :param reason: a human-readable reason, kept on the member's record and logged
+    """
+
+    index: int
+    by: int
+    reason: str
+
+
+class EliminationRule:
+    """Decides which active members to eliminate after an update.
+
+    An active member ``k`` is eliminated when both hold:
+
+    (a) **stable**: it has at least ``T_n`` TD errors and each of its last ``T_n`` per-episode TD errors
+        ``delta_tau^k`` is strictly below ``T_l`` (a ``nan`` TD error is never below);
+    (b) some other active member ``j`` has a strictly looser constraint
+        (``C_j.is_looser_than(C_k, observations)``) and a strictly higher mean return (``mu_j > mu_k``).
+
+    A member that no other member is looser than (a loosest one, e.g. ``Unconstrained``) cannot satisfy (b)
+    and is never eliminated; at least one member therefore stays active. All members are judged against the
+    active set as it was before this call (simultaneous decisions); since "strictly looser" is a strict
+    partial order, the loosest members survive regardless.
+
+    :param stable_episodes: ``T_n``, the number of latest episodes over which the TD error must stay low (>=
+        1)
+    :param stability_threshold: ``T_l``, the TD-error threshold, in units of the return scale, in (0, 1]
+    """
+
+    def __init__(self, stable_episodes: int = 40, stability_threshold: float = 0.0125) -> None:
+        if int(stable_episodes) != stable_episodes or stable_episodes < 1:
+            raise ValueError(f"stable_episodes (T_n) must be a positive integer, got {stable_episodes!r}.")
+        if not 0.0 < stability_threshold <= 1.0:
+            raise ValueError(
+                "stability_threshold (T_l) must be in (0, 1] (it is a TD error normalised by the "
+                f"return scale), "
+                f"got {stability_threshold!r}."
+            )
+        self.stable_episodes = int(stable_episodes)
+        self.stability_threshold = float(stability_threshold)
+
+    def is_stable(self, td_errors: Sequence[float]) -> bool:
+        """Condition (a): at least ``T_n`` TD errors and the last ``T_n`` all below ``T_l``."""
+        if len(td_errors) < self.stable_episodes:
+            return False
+        last = np.asarray(td_errors[-self.stable_episodes :], dtype=np.float64)
+        return bool(np.all(last < self.stability_threshold))
+
+    def __call__(
+        self,
+        constraints: Sequence[PolicyConstraint],
+        active: Sequence[bool],
+        mean_returns: Sequence[float],
+        td_errors: Sequence[Sequence[float]],
+        observations: np.ndarray | None = None,
+    ) -> list[Elimination]:
+        """Return the eliminations to apply now (possibly none).
+
+        :param constraints: ``C_k`` of every member
+        :param active: whether each member is still active
+        :param mean_returns: each member's mean episode return ``mu_k`` (``nan`` if it has no episode)
+        :param td_errors: each member's per-episode TD-error history
+        :param observations: ``(B, obs_dim)`` states on which the looser-than relation is checked where the
+            constraints do not declare it structurally
+        :return: one :class:`Elimination` per eliminated member, in member order
+        """
+        n = len(constraints)
+        if not (len(active) == len(mean_returns) == len(td_errors) == n):
+            raise ValueError("constraints, active, mean_returns and td_errors must have one entry per member.")
+        decisions = []
+        for k in range(n):
+            if not active[k] or not self.is_stable(td_errors[k]):
+                continue
+            mu_k = mean_returns[k]
+            for j in range(n):
+                if j == k or not active[j]:
+                    continue
+                # nan compares False, so a member without episodes never eliminates another
+                if not mean_returns[j] > mu_k:
+                    continue
+                if constraints[j].is_looser_than(constraints[k], observations=observations):
+                    reason = (
+                        f"stable (last {self.stable_episodes} TD errors < {self.stability_threshold:g}) and "
+                        f"'{constraints[j].name}' is strictly looser with a higher mean return "
+                        f"({mean_returns[j]:.3f} > {mu_k:.3f})"
+                    )
+                    decisions.append(Elimination(index=k, by=j, reason=reason))
+                    break
+        return decisions

@@ -1,0 +1,83 @@
+"""The per-member record of HRLPC: one constraint, its episodes, returns, TD errors and elimination state."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sb3_hrlpc.constraints.base import PolicyConstraint
+
+
+@dataclass
+class MemberRecord:
+    """What HRLPC knows about one member ``k``: its constraint ``C_k`` and its history.
+
+    :param index: the member's row ``k`` in the stacked ensemble
+    :param constraint: the member's policy constraint ``C_k(s)``
+    :param active: ``False`` once the member is eliminated (it then neither explores nor learns)
+    :param returns: the return of every episode this member explored, in order
+    :param td_errors: ``delta_tau^k`` of every episode this member explored (normalised by the return scale;
+        ``nan`` for episodes that ended before learning started)
+    :param eliminated_reason: why the member was eliminated (``None`` while active)
+    :param eliminated_at_episode: the total number of finished episodes (all members) when it was eliminated
+    :param eliminated_at_timestep: ``num_timesteps`` when it was eliminated
+    """
+
+    index: int
+    constraint: PolicyConstraint
+    active: bool = True
+    returns: list[float] = field(default_factory=list)
+    td_errors: list[float] = field(default_factory=list)
+    eliminated_reason: str | None = None
+    eliminated_at_episode: int | None = None
+    eliminated_at_timestep: int | None = None
+
+    @property
+    def name(self) -> str:
+        """The constraint's name, used in logs and tables."""
+        return self.constraint.name
+
+    @property
+    def n_episodes(self) -> int:
+        """``n_k``: the number of finished episodes this member explored."""
+        return len(self.returns)
+
+    @property
+    def mean_return(self) -> float:
+        """``mu_k`` before normalisation: the mean return of its episodes (``nan`` before its first
+        episode)."""
+        return float(np.mean(self.returns)) if self.returns else float("nan")
+
+    @property
+    def last_td_error(self) -> float:
+        """The TD error of its latest episode (``nan`` if none)."""
+        return float(self.td_errors[-1]) if self.td_errors else float("nan")
+
+
+def members_table(members: list[MemberRecord]) -> str:
+    """A printable table of the members: name, status, episodes, mean return, latest TD error, reason.
+
+    :param members: the member records
+    :return: the table as a multi-line string
+    """
+    header = ("#", "member", "status", "episodes", "mean_return", "last_td_error", "eliminated")
+    rows = []
+    for m in members:
+        reason = "" if m.eliminated_reason is None else f"{m.eliminated_reason} (episode {m.eliminated_at_episode})"
+        rows.append(
+            (
+                str(m.index),
+                m.name,
+                "active" if m.active else "eliminated",
+                str(m.n_episodes),
+                f"{m.mean_return:.2f}",
+                f"{m.last_td_error:.4f}",
+                reason,
+            )
+        )
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=False))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=False)).rstrip() for r in rows]
+    return "\n".join(lines)

@@ -1,0 +1,152 @@
+"""The UCB bandit that picks, before each episode, which HRLPC member explores."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class UCBScheduler:
+    """Upper-confidence-bound choice of the exploring member.
+
+    Before an episode the member
+
+        k* = argmax_k ( mu_k + c * sqrt(log t) / sqrt(n_k) )
+
+    over the active members explores, where ``t`` is the number of episodes started so far (all members),
+    ``n_k`` the number of episodes started by member ``k`` and ``mu_k`` its normalised mean return. Every
+    active member that has never been picked is tried first, in member order. Ties go to the earlier member.
+
+    **Normalisation.** ``mu_k = (mean_k - low) / (high - low)`` where ``mean_k`` is the member's mean episode
+    return and ``(low, high)`` is either the fixed ``return_range`` or, when it is ``None``, the running
+    minimum and maximum of all episode returns observed so far (all members); ``high - low`` is floored at
+    ``eps``. With a running range ``mu_k`` lies in ``[0, 1]``, so ``c`` has a scale-free meaning (``c =
+    sqrt(2)`` is UCB1).
+
+    **Several envs.** Each env's episode gets its own pick. ``n_k`` and ``t`` count episodes *started*, so an
+    episode still running counts as a try (one env cannot pick a member that another env is already trying for
+    the first time); a member picked but with no finished episode yet gets the optimistic ``mu_k = 1``. With
+    one env a member is only picked after its previous episode finished, so this is exactly the rule above.
+
+    :param n_members: the number of members ``K``
+    :param c: the exploration coefficient ``c`` (>= 0)
+    :param return_range: ``(low, high)`` for the normalisation, or ``None`` for the running min/max
+    :param eps: floor of the return scale ``high - low``
+    """
+
+    def __init__(
+        self,
+        n_members: int,
+        c: float = 1.0,
+        return_range: tuple[float, float] | None = None,
+        eps: float = 1e-8,
+    ) -> None:
+        if n_members < 1:
+            raise ValueError(f"UCBScheduler needs at least one member, got n_members={n_members}.")
+        if not c >= 0:
+            raise ValueError(f"The UCB coefficient c must be >= 0, got {c!r}.")
+        if return_range is not None:
+            low, high = (float(v) for v in return_range)
+            if not high > low:
+                raise ValueError(f"return_range must be a (low, high) pair with high > low, got {return_range!r}.")
+            return_range = (low, high)
+        self.n_members = int(n_members)
+        self.c = float(c)
+        self.return_range = return_range
+        self.eps = float(eps)
+        self.n_started = np.zeros(self.n_members, dtype=np.int64)
+        self.n_finished = np.zeros(self.n_members, dtype=np.int64)
+        self.return_sums = np.zeros(self.n_members, dtype=np.float64)
+        self.observed_low = float("inf")
+        self.observed_high = float("-inf")
+
+    # ----------------------------------------------------------------------------------------------- statisti
+    @property
+    def total_started(self) -> int:
+        """``t``: the number of episodes started so far, all members."""
+        return int(self.n_started.sum())
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """``(low, high)`` of the normalisation (``(0, 1)`` before any return when the range is running)."""
+        if self.return_range is not None:
+            return self.return_range
+        if not np.isfinite(self.observed_low):
+            return 0.0, 1.0
+        return self.observed_low, self.observed_high
+
+    @property
+    def scale(self) -> float:
+        """The return scale ``high - low`` (floored at ``eps``), also used to normalise TD errors."""
+        low, high = self.bounds
+        return max(high - low, self.eps)
+
+    def mean_returns(self) -> np.ndarray:
+        """Each member's raw mean episode return (``nan`` where it has none)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.n_finished > 0, self.return_sums / np.maximum(self.n_finished, 1), np.nan)
+
+    def normalised_means(self) -> np.ndarray:
+        """``mu_k``: normalised mean returns (``1.0``, optimistic, for a member with no finished episode)."""
+        low, _ = self.bounds
+        mu = (self.mean_returns() - low) / self.scale
+        return np.where(self.n_finished > 0, mu, 1.0)
+
+    def ucb_values(self, active: Sequence[bool] | None = None) -> np.ndarray:
+        """``mu_k + c sqrt(log t) / sqrt(n_k)`` per member: ``+inf`` if never picked, ``nan`` if inactive."""
+        active = np.ones(self.n_members, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        t = max(self.total_started, 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bonus = self.c * np.sqrt(np.log(t)) / np.sqrt(self.n_started)
+        values = np.where(self.n_started > 0, self.normalised_means() + bonus, np.inf)
+        return np.where(active, values, np.nan)
+
+    # --------------------------------------------------------------------------------------------------- even
+    def select(self, active: Sequence[bool] | None = None) -> int:
+        """The member that should explore the next episode (does not count it as started; see :meth:`start`).
+
+        :param active: which members may be picked (default: all)
+        """
+        active = np.ones(self.n_members, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        if active.shape != (self.n_members,) or not active.any():
+            raise ValueError(f"select() needs a boolean vector of {self.n_members} entries with one True at least.")
+        untried = np.flatnonzero(active & (self.n_started == 0))
+        if len(untried) > 0:
+            return int(untried[0])
+        values = np.where(active, self.ucb_values(active), -np.inf)
+        return int(np.argmax(values))  # first maximum: ties go to the earlier member
+
+    def start(self, k: int) -> None:
+        """Count a new episode of member ``k`` (``n_k`` and ``t`` grow by one)."""
+        self.n_started[k] += 1
+
+    def pick(self, active: Sequence[bool] | None = None) -> int:
+        """:meth:`select` then :meth:`start` the chosen member; return it."""
+        k = self.select(active)
+        self.start(k)
+        return k
+
+    def record(self, k: int, episode_return: float) -> None:
+        """Record the return of a finished episode of member ``k``."""
+        episode_return = float(episode_return)
+        self.n_finished[k] += 1
+        self.return_sums[k] += episode_return
+        self.observed_low = min(self.observed_low, episode_return)
+        self.observed_high = max(self.observed_high, episode_return)
+
+    def abandon(self, k: int) -> None:
+        """Undo :meth:`start` for an episode that was cut off (e.g. an env reset) and will never finish."""
+        if self.n_started[k] <= self.n_finished[k]:
+            raise ValueError(f"Member {k} has no running episode to abandon.")
+        self.n_started[k] -= 1
+
+    def state_dict(self) -> dict:
+        """The bandit statistics, for inspection and tests."""
+        return {
+            "n_started": self.n_started.copy(),
+            "n_finished": self.n_finished.copy(),
+            "return_sums": self.return_sums.copy(),
+            "observed_low": self.observed_low,
+            "observed_high": self.observed_high,
+        }
