@@ -590,14 +590,14 @@ class HRLPC(OffPolicyAlgorithm):
         for m in self.members:
             tag = f"members/{m.name}"
             if m.n_episodes:
-                self.logger.record(f"{tag}/mean_return", m.mean_return)
+                self.logger.record(f"{tag}/mean_return", m.mean_return, exclude="stdout")
             ucb = self._last_ucb[m.index] if m.index < len(self._last_ucb) else np.nan
             if np.isfinite(ucb):
-                self.logger.record(f"{tag}/ucb", float(ucb))
-            self.logger.record(f"{tag}/episodes", m.n_episodes)
+                self.logger.record(f"{tag}/ucb", float(ucb), exclude="stdout")
+            self.logger.record(f"{tag}/episodes", m.n_episodes, exclude="stdout")
             if m.td_errors and np.isfinite(m.td_errors[-1]):
-                self.logger.record(f"{tag}/td_error", m.td_errors[-1])
-            self.logger.record(f"{tag}/active", int(m.active))
+                self.logger.record(f"{tag}/td_error", m.td_errors[-1], exclude="stdout")
+            self.logger.record(f"{tag}/active", int(m.active), exclude="stdout")
         self.logger.record("hrlpc/episodes", self.n_finished_episodes)
         self.logger.record("hrlpc/successes", self.n_successes)
         self.logger.record("hrlpc/crashes", self.n_crashes)
