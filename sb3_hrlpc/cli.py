@@ -1,4 +1,4 @@
-"""The ``hrlpc`` command line: ``demo``, ``train``, ``train-decoder``, ``evaluate``, ``play``.
+"""The ``hrlpc`` command line: ``demo``, ``train``, ``train-decoder``, ``evaluate``, ``tune``, ``play``.
 
 Run ``hrlpc <command> --help`` for each command's options.
 """
@@ -150,6 +150,52 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    import optuna
+
+    from sb3_hrlpc.pilots import volunteer_population
+    from sb3_hrlpc.tuning import tune_copilot
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the progress bar shows the best trial so far
+    console = _console()
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    copilot = _load_copilot(args.model, None, None, args.decoder, args.member)
+    try:
+        study, tuned = tune_copilot(
+            copilot,
+            volunteer_population(),
+            args.trials,
+            study_name=args.study_name,
+            storage=args.storage,
+            folder=out,
+            n_episodes=args.episodes,
+            seed=args.seed,
+            sampler_seed=args.sampler_seed,
+            n_jobs=args.n_jobs,
+            total_trials=args.total_trials,
+            crash_weight=args.crash_weight,
+            rule=args.rule or copilot.rule,
+            pruner=args.pruner,
+            progress_bar=True,
+        )
+    except ValueError as e:  # a storage that cannot be opened, a worker whose set-up differs from the study's, ...
+        raise SystemExit(f"hrlpc tune: {e}") from None
+    frame = study.trials_dataframe(attrs=("number", "value", "params", "user_attrs", "state"))
+    trials_csv = out / "trials.csv"
+    frame.to_csv(trials_csv, index=False)
+    best = study.best_trial
+    console.print(
+        f"Best of {len(frame)} trials in study {study.study_name!r} (trial {best.number}): "
+        f"alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, score = {best.value:.3f} "
+        f"(win rate {best.user_attrs['win_rate']:.3f}, crash rate {best.user_attrs['crash_rate']:.3f})"
+    )
+    path = out / "copilot_tuned.pkl"
+    tuned.save(path)
+    console.print(f"tuned copilot: {path}   trials: {trials_csv}   (check it: hrlpc evaluate --model {path})")
+    return 0
+
+
 def cmd_play(args: argparse.Namespace) -> int:
     from sb3_hrlpc.shared_control.play import play
 
@@ -277,6 +323,31 @@ def build_parser() -> argparse.ArgumentParser:
     decoder.add_argument("--seed", type=int, default=0)
     decoder.add_argument("--out", default=f"{DEFAULT_OUT}/lstm_decoder.pt")
     decoder.set_defaults(func=cmd_train_decoder)
+
+    tune = sub.add_parser("tune", help="tune the arbitration thresholds alpha and beta with Optuna")
+    tune.add_argument("--model", required=True, help="an HRLPC .zip or a SharedControlPolicy .pkl (copilot)")
+    tune.add_argument("--trials", type=int, default=50, help="trials this process runs (default 50)")
+    tune.add_argument("--episodes", type=int, default=10, help="episodes per volunteer and trial (default 10)")
+    tune.add_argument(
+        "--storage",
+        default=None,
+        help="Optuna storage: a .log journal file, sqlite:///file.db or postgresql://user@host:port/db "
+        "(default: hrlpc_tuning.db in --out)",
+    )
+    tune.add_argument(
+        "--study-name", default="hrlpc_alpha_beta", help="workers with the same study name and storage share trials"
+    )
+    tune.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (the same for all workers)")
+    tune.add_argument("--sampler-seed", type=int, default=None, help="sampler seed (default --seed); one per worker")
+    tune.add_argument("--n-jobs", type=int, default=1, help="trials run in parallel threads of this process")
+    tune.add_argument("--total-trials", type=int, default=None, help="stop when the study has this many trials")
+    tune.add_argument("--crash-weight", type=float, default=1.0, help="score = win rate - W * crash rate (W=1)")
+    tune.add_argument("--rule", choices=["hrlpc", "reddy"], default=None, help="default: the copilot's, else hrlpc")
+    tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median")
+    tune.add_argument("--decoder", default="bayes", help="bayes, prior or a saved decoder path (HRLPC .zip only)")
+    tune.add_argument("--member", default=None, help="which HRLPC member assists (default: the best; .zip only)")
+    tune.add_argument("--out", default=f"{DEFAULT_OUT}/tune", help="folder for the study database, trials.csv, copilot")
+    tune.set_defaults(func=cmd_tune)
 
     commands = (("evaluate", "evaluate shared control with the 12 volunteers"), ("play", "fly it yourself"))
     for name, help_text in commands:

@@ -1,0 +1,188 @@
+"""The Optuna objective that tunes the arbitration thresholds alpha and beta of shared control."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import optuna
+
+from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES
+from sb3_hrlpc.shared_control.evaluation import _named_pilots, evaluate_shared_control
+from sb3_hrlpc.shared_control.policy import SharedControlPolicy, _MemberView
+
+
+def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (low, high), got {value!r}.") from None
+    if not 0.0 <= low <= high <= 1.0:
+        raise ValueError(f"{name} must satisfy 0 <= low <= high <= 1 (thresholds are fractions), got {value!r}.")
+    return low, high
+
+
+def shared_control_score(win_rate: float, crash_rate: float, crash_weight: float) -> float:
+    """The tuning score: ``win_rate - crash_weight * crash_rate`` (higher is better).
+
+    :param win_rate: fraction of episodes that landed on the target (mean over pilots)
+    :param crash_rate: fraction of episodes that crashed (mean over pilots)
+    :param crash_weight: how much a crash costs, in wins
+    """
+    return float(win_rate) - float(crash_weight) * float(crash_rate)
+
+
+class SharedControlObjective:
+    """Optuna objective: shared control's score with sampled arbitration thresholds alpha and beta.
+
+    A trial samples ``alpha`` in ``alpha_range`` and ``beta`` in ``beta_range`` (``trial.suggest_float``; with
+    ``rule="reddy"`` only ``alpha``, as Reddy's rule has no ``beta``), builds a
+    :class:`~sb3_hrlpc.SharedControlPolicy` on ``model`` and flies ``n_episodes`` shared-control episodes with each
+    pilot in turn (:func:`~sb3_hrlpc.shared_control.evaluation.evaluate_shared_control`, mode ``"shared"``). The
+    score is::
+
+        score = mean over pilots of win_rate - crash_weight * mean over pilots of crash_rate
+
+    After each pilot the score over the pilots so far is reported (``trial.report(score, step)``, step = pilots
+    done - 1) and the trial stops early when the pruner says so. Every trial flies the same episodes (episode ``j``
+    of every pilot has seed ``seed + j``, pilots in the same order), so trials are paired comparisons and the
+    pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``,
+    ``pilot_win_rates``, ``pilot_crash_rates``, ``pilots_done`` and ``worker`` (host:pid) as user attributes.
+
+    :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
+    :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
+    :param n_episodes: shared-control episodes per pilot and trial
+    :param seed: seed of the first episode (the same for every trial)
+    :param intent_factory: returns a fresh intent decoder for each trial; ``None`` makes the
+        :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder` that ``SharedControlPolicy`` uses by default
+    :param member: which HRLPC member assists (index or name); ``None``: the best active member
+    :param crash_weight: the cost of a crash in wins in the score (>= 0); 1 makes a crash count as much as a
+        win, 0 scores the win rate alone
+    :param alpha_range: ``(low, high)`` search range of ``alpha``, the tolerance for suboptimal human actions
+    :param beta_range: ``(low, high)`` search range of ``beta``, the tolerance for dangerous human actions
+    :param rule: ``"hrlpc"`` (the paper's arbitration, tunes alpha and beta) or ``"reddy"`` (tunes alpha alone)
+    :param similarity: the action similarity ``rho`` (A x A); ``None``: the LunarLander default
+    :param n_envs: environments stepped together in the evaluation
+    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``max_episode_steps``)
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        pilots: Mapping[str, Any] | Iterable[Any],
+        n_episodes: int = 10,
+        seed: int = 0,
+        intent_factory: Callable[[], Any] | None = None,
+        member: int | str | None = None,
+        crash_weight: float = 1.0,
+        alpha_range: Sequence[float] = (0.0, 1.0),
+        beta_range: Sequence[float] = (0.0, 1.0),
+        rule: str = "hrlpc",
+        similarity: np.ndarray | None = None,
+        n_envs: int = 16,
+        env_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if int(n_episodes) < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
+        if not np.isfinite(crash_weight) or crash_weight < 0:
+            raise ValueError(f"crash_weight must be a finite number >= 0 (a crash's cost in wins), got {crash_weight}.")
+        if rule not in ARBITRATION_RULES:
+            raise ValueError(f"Unknown arbitration rule {rule!r}; choose from {sorted(ARBITRATION_RULES)}.")
+        self.model = model
+        self.pilots = _named_pilots(pilots)
+        if not self.pilots:
+            raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
+        self.n_episodes = int(n_episodes)
+        self.seed = int(seed)
+        self.intent_factory = intent_factory or _default_decoder
+        self.crash_weight = float(crash_weight)
+        self.alpha_range = _check_range(alpha_range, "alpha_range")
+        self.beta_range = _check_range(beta_range, "beta_range")
+        self.rule = rule
+        self.similarity = similarity
+        self.n_envs = int(n_envs)
+        self.env_kwargs = dict(env_kwargs or {})
+        # resolve the member once (``None``: the best member now), so that every trial uses the same one
+        self.member = _MemberView(model, member).member
+
+    @property
+    def tunes_beta(self) -> bool:
+        """Whether ``beta`` is searched (not with Reddy's rule, which has none)."""
+        return self.rule != "reddy"
+
+    def sample(self, trial: optuna.Trial) -> dict[str, float]:
+        """Sample the trial's thresholds: ``{"alpha": ..., "beta": ...}`` (``beta`` is 0, unused, for Reddy's rule)."""
+        alpha = trial.suggest_float("alpha", *self.alpha_range)
+        beta = trial.suggest_float("beta", *self.beta_range) if self.tunes_beta else 0.0
+        return {"alpha": alpha, "beta": beta}
+
+    def make_policy(self, params: Mapping[str, float]) -> SharedControlPolicy:
+        """The shared-control policy with thresholds ``params`` and a fresh intent decoder."""
+        return SharedControlPolicy(
+            self.model,
+            alpha=params["alpha"],
+            beta=params.get("beta", 0.0),
+            intent=self.intent_factory(),
+            similarity=self.similarity,
+            member=self.member,
+            rule=self.rule,
+        )
+
+    def config(self) -> dict[str, Any]:
+        """What must agree between workers of one study for their scores to be comparable (JSON-ready)."""
+        config = {
+            "rule": self.rule,
+            "member": self.member,
+            "pilots": [name for name, _ in self.pilots],
+            "n_episodes": self.n_episodes,
+            "seed": self.seed,
+            "crash_weight": self.crash_weight,
+            "alpha_range": list(self.alpha_range),
+            "beta_range": list(self.beta_range) if self.tunes_beta else None,
+            "env_kwargs": self.env_kwargs,
+        }
+        return json.loads(json.dumps(config, default=repr))
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        """Evaluate one trial, pilot by pilot, reporting the running score and pruning when told to."""
+        policy = self.make_policy(self.sample(trial))
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        wins: dict[str, float] = {}
+        crashes: dict[str, float] = {}
+        score = float("nan")
+        for step, (name, pilot) in enumerate(self.pilots):
+            results = evaluate_shared_control(
+                policy,
+                {name: pilot},
+                self.n_episodes,
+                seed=self.seed,
+                modes=("shared",),
+                n_envs=self.n_envs,
+                env_kwargs=self.env_kwargs,
+            )
+            (row,) = results.rows
+            wins[name], crashes[name] = float(row["win_rate"]), float(row["crash_rate"])
+            win_rate, crash_rate = float(np.mean(list(wins.values()))), float(np.mean(list(crashes.values())))
+            score = shared_control_score(win_rate, crash_rate, self.crash_weight)
+            for key, value in (
+                ("win_rate", win_rate),
+                ("crash_rate", crash_rate),
+                ("pilot_win_rates", wins),
+                ("pilot_crash_rates", crashes),
+                ("pilots_done", step + 1),
+            ):
+                trial.set_user_attr(key, value)
+            trial.report(score, step)
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"pruned after {step + 1}/{len(self.pilots)} pilots with score {score:.3f}")
+        return score
+
+
+def _default_decoder() -> Any:
+    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+
+    return BayesianIntentDecoder()

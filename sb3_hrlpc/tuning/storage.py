@@ -1,0 +1,180 @@
+"""Where an Optuna study lives: a SQLite file (default), a journal file, or a database server shared by many workers.
+
+:func:`make_storage` turns what a user types (``None``, a file path, a database URL) into an Optuna storage and
+turns every way that can fail into one :class:`ValueError` that says what was wrong and what to do.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+
+import sqlalchemy.exc
+from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage
+from sqlalchemy.engine import URL, make_url
+
+try:  # optuna >= 4
+    from optuna.storages.journal import JournalFileBackend
+except ImportError:  # pragma: no cover (optuna 3.x)
+    from optuna.storages import JournalFileStorage as JournalFileBackend
+
+#: File name of the default SQLite storage (in the working directory or the given folder).
+DEFAULT_STORAGE_FILE = "hrlpc_tuning.db"
+
+#: Database backends accepted in a storage URL, with the Python drivers that can serve each (first found is used
+#: when the URL names no driver) and the package to install for the first.
+_BACKENDS: dict[str, tuple[tuple[tuple[str, str], ...], str]] = {
+    "sqlite": ((("pysqlite", "sqlite3"),), "(part of Python)"),
+    "postgresql": ((("psycopg2", "psycopg2"), ("psycopg", "psycopg")), "psycopg2-binary"),
+    "mysql": ((("mysqldb", "MySQLdb"), ("pymysql", "pymysql")), "PyMySQL"),
+    "mariadb": ((("mysqldb", "MySQLdb"), ("pymysql", "pymysql")), "PyMySQL"),
+}
+_SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3")
+_CHOICES = (
+    "Give None (a SQLite file hrlpc_tuning.db), a path ending in .db (SQLite) or .log (an Optuna journal file), "
+    "'memory' (in memory, not shared), or a database URL such as sqlite:///tuning.db or "
+    "postgresql://user@host:5432/dbname."
+)
+
+
+def default_storage_url(folder: str | pathlib.Path | None = None) -> str:
+    """Return the URL of the default SQLite storage, ``sqlite:///hrlpc_tuning.db`` in ``folder``.
+
+    :param folder: folder of the database file (created if missing); ``None`` is the working directory
+    :return: an SQLAlchemy URL ``sqlite:///<folder>/hrlpc_tuning.db``
+    """
+    if folder is None:
+        return f"sqlite:///{DEFAULT_STORAGE_FILE}"
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{folder / DEFAULT_STORAGE_FILE}"
+
+
+def _require_folder(path: pathlib.Path, what: str, shown: str) -> None:
+    parent = path.parent if str(path.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise ValueError(
+            f"Cannot use the Optuna storage {shown!r}: the folder {str(parent)!r} of its {what} does not exist. "
+            "Create the folder first, or give a path inside an existing one."
+        )
+
+
+def _journal_storage(path: pathlib.Path) -> JournalStorage:
+    _require_folder(path, "journal file", str(path))
+    if path.is_dir():
+        raise ValueError(f"Cannot use {str(path)!r} as an Optuna journal file: it is a folder. Give a file path.")
+    try:
+        return JournalStorage(JournalFileBackend(str(path)))
+    except OSError as e:
+        raise ValueError(
+            f"Cannot open the Optuna journal file {str(path)!r}: {e.strerror or e}. Check that the folder is "
+            "writable, or give another path ending in .log."
+        ) from None
+
+
+def _with_driver(url: URL, shown: str) -> URL:
+    """Check the URL's backend and pick an installed driver when the URL names none."""
+    backend, _, driver = url.drivername.partition("+")
+    if backend == "postgres":
+        raise ValueError(
+            f"Unknown storage URL scheme 'postgres' in {shown!r}: SQLAlchemy spells it 'postgresql'. "
+            f"Use {shown.replace('postgres://', 'postgresql://', 1)!r}."
+        )
+    if backend not in _BACKENDS:
+        raise ValueError(
+            f"Unknown storage URL scheme {url.drivername!r} in {shown!r}: Optuna storages here are "
+            f"{', '.join(_BACKENDS)} databases or journal files. {_CHOICES}"
+        )
+    drivers, package = _BACKENDS[backend]
+    if driver:
+        return url
+    for name, module in drivers:
+        if importlib.util.find_spec(module) is not None:
+            return url.set(drivername=f"{backend}+{name}")
+    raise ValueError(
+        f"No Python driver for {backend} is installed, so the storage {shown!r} cannot be opened. "
+        f"Install one (pip install {package}), or use a SQLite file or a journal file (.log) instead."
+    )
+
+
+def _rdb_storage(url_text: str) -> RDBStorage:
+    try:
+        url = make_url(url_text)
+    except sqlalchemy.exc.ArgumentError:
+        raise ValueError(f"Cannot parse the storage URL {url_text!r}. {_CHOICES}") from None
+    shown = url.render_as_string(hide_password=True)
+    url = _with_driver(url, shown)
+    backend = url.get_backend_name()
+    engine_kwargs = {}
+    if backend == "sqlite":
+        if not url.database or url.database == ":memory:":
+            raise ValueError(
+                f"The storage URL {shown!r} names no database file: an in-memory SQLite database is not shared and "
+                "is lost at the end. Use sqlite:///path/to/file.db, or 'memory' for a throwaway study."
+            )
+        _require_folder(pathlib.Path(url.database), "database file", shown)
+    elif backend == "postgresql":
+        # fail within seconds, not minutes, when the server cannot be reached
+        engine_kwargs["connect_args"] = {"connect_timeout": 10}
+    try:
+        return RDBStorage(url.render_as_string(hide_password=False), engine_kwargs=engine_kwargs)
+    except ImportError:
+        raise ValueError(
+            f"The database driver for {shown!r} ({url.drivername}) cannot be imported. Install it "
+            f"(pip install {_BACKENDS[backend][1]}), or use a SQLite file or a journal file (.log) instead."
+        ) from None
+    except sqlalchemy.exc.SQLAlchemyError as e:
+        cause = str(getattr(e, "orig", None) or e).strip().splitlines()
+        reason = cause[0] if cause else type(e).__name__
+        hint = (
+            "Check that the file's folder is writable."
+            if backend == "sqlite"
+            else "Check that the database server is running and reachable at that host and port, that the user may "
+            "log in and that the database exists (createdb). For a throwaway local PostgreSQL server run "
+            "`bash .ci/postgres.sh`; or use a SQLite file or a journal file (.log) instead."
+        )
+        raise ValueError(f"Cannot open the Optuna storage {shown!r}: {reason}. {hint}") from None
+
+
+def make_storage(
+    storage: str | pathlib.Path | BaseStorage | None = None, folder: str | pathlib.Path | None = None
+) -> BaseStorage:
+    """Open the storage of an Optuna study.
+
+    - ``None``: a SQLite file ``hrlpc_tuning.db`` in ``folder`` (or the working directory);
+    - a path ending in ``.log``: an Optuna journal file (:class:`optuna.storages.JournalStorage`), safe for several
+      processes on one machine or a shared file system, no database needed (as RL Baselines3 Zoo does);
+    - a path ending in ``.db``, ``.sqlite`` or ``.sqlite3``: that SQLite file;
+    - ``"memory"``: :class:`optuna.storages.InMemoryStorage` (one process, lost at exit);
+    - a database URL ``sqlite:///...``, ``postgresql://...``, ``mysql://...`` (optionally with a driver,
+      ``postgresql+psycopg2://``): :class:`optuna.storages.RDBStorage`; a URL without a driver gets an installed one;
+    - an Optuna storage object: returned as it is.
+
+    :param storage: what to open (see above)
+    :param folder: folder of the default SQLite file when ``storage`` is ``None``
+    :return: the Optuna storage
+    :raises ValueError: for an unknown scheme, a missing driver, a folder that does not exist or a server that
+        cannot be reached; the message says what was wrong and what to do
+    """
+    if isinstance(storage, BaseStorage):
+        return storage
+    if storage is None:
+        return _rdb_storage(default_storage_url(folder))
+    if not isinstance(storage, (str, pathlib.Path)):
+        raise ValueError(f"storage must be None, a path, a URL or an Optuna storage, got {type(storage).__name__}.")
+    text = str(storage).strip()
+    if not text:
+        raise ValueError(f"The storage is an empty string. {_CHOICES}")
+    if text == "memory":
+        return InMemoryStorage()
+    if "://" in text:
+        return _rdb_storage(text)
+    path = pathlib.Path(text).expanduser()
+    if path.suffix == ".log":
+        return _journal_storage(path)
+    if path.suffix in _SQLITE_SUFFIXES:
+        return _rdb_storage(f"sqlite:///{path}")
+    raise ValueError(f"Cannot tell what kind of Optuna storage {text!r} is. {_CHOICES}")
+
+
+__all__ = ["DEFAULT_STORAGE_FILE", "default_storage_url", "make_storage"]

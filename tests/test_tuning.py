@@ -1,0 +1,246 @@
+import multiprocessing
+import os
+import pathlib
+import subprocess
+import uuid
+
+import optuna
+import pytest
+from optuna.storages import JournalStorage
+from optuna.trial import TrialState
+
+import sb3_hrlpc.tuning.objective as objective_module
+from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
+from sb3_hrlpc.constraints.base import Unconstrained
+from sb3_hrlpc.envs import LunarLanderTarget
+from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
+from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
+from sb3_hrlpc.tuning import (
+    SharedControlObjective,
+    best_shared_control,
+    create_study,
+    make_storage,
+    shared_control_score,
+    tune_alpha_beta,
+    tune_copilot,
+)
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+#: cheap evaluation: 2 episodes of at most 60 steps per pilot, a decoder that costs nothing
+FAST = {"n_episodes": 2, "n_envs": 2, "env_kwargs": {"max_episode_steps": 60}, "intent_factory": PriorMeanDecoder}
+
+
+def make_model():
+    return MaskableQRDQN(
+        "MlpPolicy",
+        LunarLanderTarget(),
+        constraint=Unconstrained(4),
+        policy_kwargs={"net_arch": [16], "n_quantiles": 5},
+        buffer_size=1000,
+        learning_starts=0,
+        seed=0,
+    )
+
+
+def make_pilots():
+    return [HeuristicPilot("expert"), NoisyPilot(HeuristicPilot(), 0.3, name="noisy")]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return make_model()
+
+
+@pytest.fixture(scope="module")
+def pilots():
+    return make_pilots()
+
+
+def test_study_on_sqlite_runs_every_trial_and_keeps_the_best_thresholds_in_range(model, pilots, tmp_path):
+    storage = f"sqlite:///{tmp_path / 'tuning.db'}"
+    study = tune_alpha_beta(
+        model, pilots, 4, storage=storage, alpha_range=(0.2, 0.8), beta_range=(0.1, 0.4), pruner="none", **FAST
+    )
+    assert study.direction == optuna.study.StudyDirection.MAXIMIZE
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 4
+    assert 0.2 <= study.best_params["alpha"] <= 0.8 and 0.1 <= study.best_params["beta"] <= 0.4
+    for trial in study.trials:
+        attrs = trial.user_attrs
+        assert 0 <= attrs["win_rate"] <= 1 and 0 <= attrs["crash_rate"] <= 1
+        assert set(attrs["pilot_win_rates"]) == {"expert", "noisy"} and attrs["pilots_done"] == 2
+        assert trial.value == pytest.approx(attrs["win_rate"] - 1.0 * attrs["crash_rate"])
+        assert sorted(trial.intermediate_values) == [0, 1]  # one report per pilot
+    # the study is on disk: reopening it finds the same trials
+    assert len(optuna.load_study(study_name=study.study_name, storage=storage).trials) == 4
+    policy = best_shared_control(study, model, intent=PriorMeanDecoder())
+    assert isinstance(policy, SharedControlPolicy) and policy.rule == "hrlpc"
+    assert (policy.alpha, policy.beta) == (study.best_params["alpha"], study.best_params["beta"])
+
+
+def test_default_storage_is_a_sqlite_file_in_the_given_folder(tmp_path):
+    study = create_study("default", folder=tmp_path / "runs")
+    assert (tmp_path / "runs" / "hrlpc_tuning.db").stat().st_size > 0
+    assert study.direction == optuna.study.StudyDirection.MAXIMIZE
+    assert isinstance(study.sampler, optuna.samplers.TPESampler)
+    assert isinstance(study.pruner, optuna.pruners.MedianPruner)
+
+
+def test_journal_log_file_storage_keeps_the_trials(model, pilots, tmp_path):
+    path = tmp_path / "tuning.log"
+    assert isinstance(make_storage(path), JournalStorage)
+    tune_alpha_beta(model, pilots, 2, study_name="journal", storage=str(path), n_jobs=2, **FAST)  # 2 threads
+    assert path.stat().st_size > 0
+    reopened = create_study("journal", storage=str(path))
+    assert len(reopened.trials) == 2 and all(t.state == TrialState.COMPLETE for t in reopened.trials)
+
+
+def test_runs_with_the_same_study_name_and_storage_share_one_study(model, pilots, tmp_path):
+    storage = f"sqlite:///{tmp_path / 'shared.db'}"
+    first = tune_alpha_beta(model, pilots, 2, study_name="shared", storage=storage, sampler_seed=1, **FAST)
+    second = tune_alpha_beta(model, pilots, 2, study_name="shared", storage=storage, sampler_seed=2, **FAST)
+    assert first.study_name == second.study_name
+    assert len(second.trials) == 4 and [t.number for t in second.trials] == [0, 1, 2, 3]
+    # a worker that would score differently (other episodes) is refused rather than mixed in
+    other = {**FAST, "n_episodes": 3}
+    with pytest.raises(ValueError, match="another set-up.*n_episodes"):
+        tune_alpha_beta(model, pilots, 1, study_name="shared", storage=storage, **other)
+    assert len(create_study("shared", storage=storage).trials) == 4
+    with pytest.raises(ValueError, match="already exists.*load_if_exists=True"):
+        create_study("shared", storage=storage, load_if_exists=False)
+
+
+def test_every_trial_flies_the_same_episodes_so_equal_thresholds_score_equally(model, pilots):
+    study = create_study("paired", storage="memory", pruner="none")
+    for _ in range(2):
+        study.enqueue_trial({"alpha": 0.3, "beta": 0.6})
+    study.optimize(SharedControlObjective(model, pilots, seed=5, **FAST), n_trials=2)
+    first, second = study.trials
+    assert first.params == second.params
+    assert first.value == second.value
+    assert first.user_attrs["pilot_win_rates"] == second.user_attrs["pilot_win_rates"]
+
+
+def test_a_pruner_stops_the_trial_after_the_first_pilot(model, pilots):
+    # any score (<= 1) is below this threshold, so the first report prunes
+    study = create_study("pruned", storage="memory", pruner=optuna.pruners.ThresholdPruner(lower=2.0))
+    study.optimize(SharedControlObjective(model, pilots, **FAST), n_trials=1)
+    (trial,) = study.trials
+    assert trial.state == TrialState.PRUNED
+    assert list(trial.intermediate_values) == [0] and trial.user_attrs["pilots_done"] == 1
+
+
+def test_median_pruner_prunes_a_trial_whose_running_score_is_below_the_median(model, pilots, monkeypatch):
+    class Results:
+        def __init__(self, win_rate):
+            self.rows = [{"win_rate": win_rate, "crash_rate": 0.0}]
+
+    # scripted scores: the win rate equals alpha, so a low alpha is a poor trial from the first pilot on
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", lambda policy, *a, **k: Results(policy.alpha))
+    study = create_study("median", storage="memory", pruner="median")
+    for alpha in (0.9, 0.8, 0.9, 0.8, 0.9, 0.1):
+        study.enqueue_trial({"alpha": alpha, "beta": 0.5})
+    study.optimize(SharedControlObjective(model, pilots, **FAST), n_trials=6)
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 5 + [TrialState.PRUNED]
+    assert study.trials[-1].intermediate_values == {0: pytest.approx(0.1)}
+
+
+@pytest.mark.parametrize(
+    "storage, message",
+    [
+        ("redis://127.0.0.1:6379", "Unknown storage URL scheme 'redis'"),
+        ("postgres://user@127.0.0.1/db", "spells it 'postgresql'"),
+        ("sqlite:////no/such/folder/tuning.db", "folder '/no/such/folder' .* does not exist"),
+        ("/no/such/folder/tuning.log", "folder '/no/such/folder' of its journal file does not exist"),
+        ("tuning.txt", "Cannot tell what kind of Optuna storage"),
+        ("postgresql://postgres@127.0.0.1:1/hrlpc", "Connection refused.*database server is running"),
+    ],
+)
+def test_a_broken_storage_is_a_clear_error_without_a_chain(storage, message):
+    with pytest.raises(ValueError, match=message) as error:
+        create_study("broken", storage=storage)
+    # nothing chained above the message: no "During handling of the above exception..." wall of tracebacks
+    assert error.value.__cause__ is None
+    assert error.value.__context__ is None or error.value.__suppress_context__
+
+
+def test_reddy_rule_tunes_alpha_alone(model, pilots):
+    study = tune_alpha_beta(model, pilots, 2, storage="memory", rule="reddy", **FAST)
+    assert all(set(t.params) == {"alpha"} for t in study.trials)
+    policy = best_shared_control(study, model, intent=PriorMeanDecoder())
+    assert policy.rule == "reddy" and policy.alpha == study.best_params["alpha"]
+
+
+def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, pilots):
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
+    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    assert (tuned.alpha, tuned.beta) == (study.best_params["alpha"], study.best_params["beta"])
+    assert isinstance(tuned.intent, PriorMeanDecoder) and tuned.intent is not copilot.intent
+    assert (copilot.alpha, copilot.beta) == (0.5, 0.5)
+
+
+def test_bad_settings_are_clear_errors(model, pilots):
+    with pytest.raises(ValueError, match="no completed trial"):
+        best_shared_control(create_study("empty", storage="memory"), model)
+    with pytest.raises(ValueError, match="alpha_range"):
+        SharedControlObjective(model, pilots, alpha_range=(0.5, 1.5))
+    with pytest.raises(ValueError, match="crash_weight"):
+        SharedControlObjective(model, pilots, crash_weight=-1)
+    with pytest.raises(ValueError, match="Unknown sampler"):
+        create_study("x", storage="memory", sampler="grid-search")
+    assert shared_control_score(0.5, 0.25, crash_weight=2.0) == pytest.approx(0.0)
+
+
+# ---------------------------------------------------------------------------- a real PostgreSQL server
+@pytest.fixture(scope="module")
+def postgres_url():
+    """The test server's URL: ``HRLPC_TEST_POSTGRES_URL``, or a server this fixture starts with .ci/postgres.sh."""
+    url = os.environ.get("HRLPC_TEST_POSTGRES_URL")
+    if url:
+        yield url
+        return
+    script = REPO / ".ci" / "postgres.sh"
+    started = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=120)
+    assert started.returncode == 0, f".ci/postgres.sh failed:\n{started.stderr}"
+    (line,) = [x for x in started.stdout.splitlines() if x.startswith("HRLPC_TEST_POSTGRES_URL=")]
+    yield line.split("=", 1)[1]
+    if "starting PostgreSQL" in started.stderr:  # we started it: leave nothing running
+        subprocess.run(["bash", str(script), "stop"], capture_output=True, timeout=60)
+
+
+def _postgres_worker(model_path, storage, study_name, sampler_seed):
+    import torch
+
+    torch.set_num_threads(1)
+    model = MaskableQRDQN.load(model_path)
+    where = {"study_name": study_name, "storage": storage}
+    tune_alpha_beta(model, make_pilots(), 1, sampler_seed=sampler_seed, **where, **FAST)
+
+
+def test_worker_processes_on_a_postgres_server_fill_one_study(model, postgres_url, tmp_path):
+    model_path = tmp_path / "model.zip"
+    model.save(model_path)
+    study_name = f"workers-{uuid.uuid4().hex[:8]}"
+    context = multiprocessing.get_context("spawn")
+    workers = [
+        context.Process(target=_postgres_worker, args=(str(model_path), postgres_url, study_name, seed))
+        for seed in (1, 2)
+    ]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(timeout=120)
+    try:
+        assert [w.exitcode for w in workers] == [0, 0]
+        study = create_study(study_name, storage=postgres_url)
+        assert len(study.trials) == 2 and all(t.state == TrialState.COMPLETE for t in study.trials)
+        pids = {t.user_attrs["worker"].rsplit(":", 1)[1] for t in study.trials}
+        assert pids == {str(w.pid) for w in workers}  # both processes' trials are in the one study
+        assert study.user_attrs["objective"]["n_episodes"] == FAST["n_episodes"]
+    finally:
+        for worker in workers:
+            if worker.is_alive():
+                worker.kill()
+        optuna.delete_study(study_name=study_name, storage=make_storage(postgres_url))
