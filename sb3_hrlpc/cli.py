@@ -19,7 +19,7 @@ DEFAULT_OUT = "hrlpc_runs"
 def _console() -> Any:
     from rich.console import Console
 
-    return Console()
+    return Console(soft_wrap=True)  # long paths stay on one line, so they can be copied
 
 
 def _frame_table(frame: Any, title: str) -> Any:
@@ -115,7 +115,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         path = out / "hrlpc_model.zip"
         model.save(path)
         console.print(f"Model saved to {path}")
-    console.print(model.members_table())
+    print(model.members_table())
     return 0
 
 
@@ -255,7 +255,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     model.learn(args.timesteps, progress_bar=True, tb_log_name="demo")
     model_path = out / "hrlpc_model.zip"
     model.save(model_path)
-    console.print(model.members_table())
+    print(model.members_table())
 
     console.rule("3. Shared control with the 12 simulated volunteers")
     copilot = SharedControlPolicy(model, alpha=args.alpha, beta=args.beta, intent=default_intent_decoder())
@@ -296,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="the whole method end to end, with a table of results")
-    demo.add_argument("--timesteps", type=int, default=30_000, help="HRLPC training steps (default 30000)")
+    demo.add_argument("--timesteps", type=int, default=20_000, help="HRLPC training steps (default 20000)")
     demo.add_argument("--episodes", type=int, default=10, help="evaluation episodes per volunteer and mode")
     demo.add_argument("--pilot-episodes", type=int, default=20, help="episodes per pilot in the pilot table")
     demo.add_argument("--alpha", type=float, default=0.6, help="alpha: tolerance for suboptimal human actions")
