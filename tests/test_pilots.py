@@ -447,3 +447,30 @@ def _imports_anywhere(path: Path) -> set[str]:
         if isinstance(node, ast.Import)
         for alias in node.names
     }
+
+
+def test_heuristic_bank_computes_every_population_pilot_at_once_exactly():
+    from sb3_hrlpc.pilots import SensorPilot
+    from sb3_hrlpc.pilots.heuristic import HeuristicBank
+
+    obs = np.random.default_rng(3).uniform(-1.5, 1.5, size=(3000, 9))
+    obs[:, 6:8] = obs[:, 6:8] > 0.7
+    for population in (pilot_population(), volunteer_population()):
+        bank = HeuristicBank.from_models(population)
+        actions = bank.intended_actions(obs)
+        assert actions.shape == (len(population), len(obs))
+        for row, pilot in zip(actions, population):
+            np.testing.assert_array_equal(row, pilot.intended_action(obs))
+    assert HeuristicBank.from_models([HeuristicPilot(), SensorPilot()]) is None
+
+
+def test_bayesian_decoder_likelihood_is_the_same_with_and_without_the_bank():
+    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+
+    decoder = BayesianIntentDecoder(pilot_population(), repeat_probability=0.5)
+    assert decoder._bank is not None
+    obs = np.random.default_rng(4).uniform(-1, 1, size=(7, 12))
+    obs[:, 8:] = np.eye(4)[np.arange(7) % 4]
+    fast = decoder.likelihood(obs, np.arange(7) % 4)
+    decoder._bank = None
+    np.testing.assert_array_equal(fast, decoder.likelihood(obs, np.arange(7) % 4))

@@ -2,9 +2,52 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
-from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, TARGET_INDEX, DeterministicPilot
+from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, TARGET_INDEX, DeterministicPilot, PilotWrapper
+
+GAIN_NAMES = (
+    "aim_offset",
+    "position_gain",
+    "max_speed",
+    "velocity_gain",
+    "max_tilt",
+    "angle_gain",
+    "spin_gain",
+    "hover_gain",
+    "altitude_gain",
+    "sink_gain",
+    "threshold",
+)
+
+
+def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
+    """The :class:`HeuristicPilot` control law on a batch ``obs (N, 9)``.
+
+    Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
+    """
+    g = gains
+    x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
+    touching = (obs[:, 6] > 0.5) | (obs[:, 7] > 0.5)
+    error = x - (obs[:, TARGET_INDEX] + g["aim_offset"])
+    # np.minimum/np.maximum and boolean assignment rather than np.clip/np.select: the same values with far less
+    # per-call overhead, which matters because decoders and constraints call this at every step.
+    wanted_speed = -np.minimum(np.maximum(g["position_gain"] * error, -g["max_speed"]), g["max_speed"])
+    wanted_angle = np.minimum(np.maximum(g["velocity_gain"] * (vx - wanted_speed), -g["max_tilt"]), g["max_tilt"])
+    turn = g["angle_gain"] * (wanted_angle - angle) - g["spin_gain"] * spin
+    lift = g["altitude_gain"] * (g["hover_gain"] * np.abs(error) - y) - g["sink_gain"] * vy
+    turn = np.where(touching, 0.0, turn)
+    lift = np.where(touching, -g["sink_gain"] * vy, lift)
+
+    actions = np.full(np.broadcast_shapes(turn.shape, lift.shape), NOOP, dtype=np.int64)
+    threshold = np.broadcast_to(g["threshold"], actions.shape)
+    actions[turn < -threshold] = FIRE_RIGHT
+    actions[turn > threshold] = FIRE_LEFT
+    actions[(lift > np.abs(turn)) & (lift > threshold)] = FIRE_MAIN
+    return actions
 
 
 class HeuristicPilot(DeterministicPilot):
@@ -77,31 +120,55 @@ class HeuristicPilot(DeterministicPilot):
     @property
     def gains(self) -> dict[str, float]:
         """The controller's parameters by name (everything but ``name``)."""
-        keys = (
-            "aim_offset position_gain max_speed velocity_gain max_tilt angle_gain spin_gain hover_gain "
-            "altitude_gain sink_gain threshold"
-        ).split()
-        return {key: getattr(self, key) for key in keys}
+        return {key: getattr(self, key) for key in GAIN_NAMES}
 
     def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
-        x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
-        touching = (obs[:, 6] > 0.5) | (obs[:, 7] > 0.5)
-        error = x - (obs[:, TARGET_INDEX] + self.aim_offset)
-
-        wanted_speed = -np.clip(self.position_gain * error, -self.max_speed, self.max_speed)
-        wanted_angle = np.clip(self.velocity_gain * (vx - wanted_speed), -self.max_tilt, self.max_tilt)
-        turn = self.angle_gain * (wanted_angle - angle) - self.spin_gain * spin
-        lift = self.altitude_gain * (self.hover_gain * np.abs(error) - y) - self.sink_gain * vy
-        turn = np.where(touching, 0.0, turn)
-        lift = np.where(touching, -self.sink_gain * vy, lift)
-
-        fire_main = (lift > np.abs(turn)) & (lift > self.threshold)
-        return np.select(
-            [fire_main, turn > self.threshold, turn < -self.threshold],
-            [FIRE_MAIN, FIRE_LEFT, FIRE_RIGHT],
-            default=NOOP,
-        )
+        return heuristic_actions(obs, **self.gains)
 
     def __repr__(self) -> str:
         gains = ", ".join(f"{k}={v:g}" for k, v in self.gains.items())
         return f"HeuristicPilot(name={self.name!r}, {gains})"
+
+
+class HeuristicBank:
+    r"""Several heuristic pilots' intended actions computed together: ``(N, 9) -> (M, N)`` in one pass.
+
+    Built from pilot models that are :class:`HeuristicPilot`\ s, possibly inside mistake wrappers (which keep the
+    inner pilot's knowledge) and :class:`~sb3_hrlpc.pilots.BiasedPilot`\ s (which shift the target they aim at).
+    Intent decoders that query every model of a population at every step use it to replace M calls by one.
+
+    :param models: the pilot models, in order
+    :raises TypeError: when a model is not a (wrapped) HeuristicPilot; see :meth:`from_models`
+    """
+
+    def __init__(self, models: Sequence[Any]) -> None:
+        rows = []
+        for model in models:
+            resolved = self._resolve(model)
+            if resolved is None:
+                raise TypeError(f"{model!r} is not a HeuristicPilot or a mistake wrapper of one.")
+            rows.append(resolved)
+        self.gains = {key: np.array([row[key] for row in rows], dtype=np.float64)[:, None] for key in GAIN_NAMES}
+
+    @staticmethod
+    def _resolve(model: Any) -> dict[str, float] | None:
+        shift = 0.0
+        while isinstance(model, PilotWrapper):
+            shift += float(getattr(model, "bias", 0.0))  # BiasedPilot shows the inner pilot target + bias
+            model = model.pilot
+        if not isinstance(model, HeuristicPilot):
+            return None
+        gains = model.gains
+        gains["aim_offset"] += shift
+        return gains
+
+    @classmethod
+    def from_models(cls, models: Sequence[Any]) -> HeuristicBank | None:
+        """A bank of ``models``, or ``None`` when some model is not a (wrapped) HeuristicPilot."""
+        if any(cls._resolve(model) is None for model in models):
+            return None
+        return cls(models)
+
+    def intended_actions(self, obs: np.ndarray) -> np.ndarray:
+        """The M models' intended actions on ``obs (N, 9)``: ``(M, N)`` int64."""
+        return heuristic_actions(np.asarray(obs, dtype=np.float64), **self.gains)

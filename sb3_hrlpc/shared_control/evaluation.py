@@ -118,28 +118,33 @@ class EvaluationResults:
 
     def plot(self, path: str | pathlib.Path) -> pathlib.Path:
         """Box plots over pilots of the win and crash rates per mode (as the paper's Figure 4); returns the path."""
-        import matplotlib
+        return plot_rates(self.to_frame(), path)
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
 
-        frame = self.to_frame()
-        modes = [m for m in MODES if m in set(frame["mode"])]
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), sharey=True)
-        for ax, metric, title in zip(axes, ("win_rate", "crash_rate"), ("Win rate", "Crash rate")):
-            data = [frame.loc[frame["mode"] == m, metric].to_numpy() for m in modes]
-            ax.boxplot(data, tick_labels=modes)
-            for i, values in enumerate(data, start=1):
-                ax.scatter(np.full(len(values), i) + np.linspace(-0.08, 0.08, len(values)), values, s=12, alpha=0.6)
-            ax.set_title(f"{title} over {frame['pilot'].nunique()} pilots")
-            ax.set_ylim(-0.05, 1.05)
-            ax.grid(axis="y", alpha=0.3)
-        fig.tight_layout()
-        path = pathlib.Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        return path
+def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode") -> pathlib.Path:
+    """Box plots over pilots of ``win_rate`` and ``crash_rate``, one box per value of ``group``; returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(dict.fromkeys(frame[group]))
+    fig, axes = plt.subplots(1, 2, figsize=(max(9, 2.2 * len(groups)), 3.8), sharey=True)
+    for ax, metric, title in zip(axes, ("win_rate", "crash_rate"), ("Win rate", "Crash rate")):
+        data = [frame.loc[frame[group] == g, metric].to_numpy() for g in groups]
+        ax.boxplot(data, tick_labels=groups)
+        for i, values in enumerate(data, start=1):
+            ax.scatter(np.full(len(values), i) + np.linspace(-0.08, 0.08, len(values)), values, s=12, alpha=0.6)
+        ax.set_title(f"{title} over {frame['pilot'].nunique()} pilots")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(axis="y", alpha=0.3)
+        ax.tick_params(axis="x", labelrotation=15)
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
@@ -155,23 +160,35 @@ def _named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, 
 
 def _run_episodes(
     policy: Any,
-    pilot_name: str,
-    pilot: Any,
+    jobs: Sequence[tuple[str, Any, int]],
     mode: str,
-    seeds: Sequence[int],
     n_envs: int,
     env_kwargs: dict[str, Any],
     progress: tqdm | None,
 ) -> list[EpisodeRecord]:
-    """Fly ``len(seeds)`` episodes in ``n_envs`` environments stepped together, with batched policy inference."""
-    n_envs = max(1, min(n_envs, len(seeds)))
-    envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(pilot)) for _ in range(n_envs)]
-    queue = list(seeds)
-    slot_seed = [queue.pop(0) for _ in range(n_envs)]
-    observations = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, slot_seed)])
-    active = np.ones(n_envs, dtype=bool)
+    """Fly the episodes ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together.
+
+    A slot that finishes an episode takes the next job (a fresh copy of its pilot, its seed), so the batch stays full
+    across pilots and the policy is called once per step for every running environment.
+    """
+    n_envs = max(1, min(n_envs, len(jobs)))
+    queue = list(jobs)
+    envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(queue[0][1])) for _ in range(n_envs)]
+    slot_job: list[tuple[str, Any, int]] = [queue[0]] * n_envs
+    observations = np.zeros((n_envs, *envs[0].observation_space.shape), dtype=np.float32)
+    active = np.zeros(n_envs, dtype=bool)
     episode_start = np.ones(n_envs, dtype=bool)
     returns, steps, overridden = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
+
+    def start_next(i: int) -> None:
+        name, pilot, seed = slot_job[i] = queue.pop(0)
+        envs[i].pilot = copy.deepcopy(pilot)  # pilots keep state (laggy, fatigue): every episode gets its own copy
+        observations[i] = envs[i].reset(seed=seed)[0]
+        active[i], episode_start[i] = True, True
+        returns[i], steps[i], overridden[i] = 0.0, 0, 0
+
+    for i in range(n_envs):
+        start_next(i)
     state = None
     records: list[EpisodeRecord] = []
     while active.any():
@@ -180,8 +197,7 @@ def _run_episodes(
             actions = human
         elif mode == "agent":
             full = np.stack([env.full_observation for env in envs])
-            q_values = policy.view.q_values(full)
-            actions = masked_argmax_np(q_values, policy.constraint.mask(full))
+            actions = masked_argmax_np(policy.view.q_values(full), policy.constraint.mask(full))
         else:
             actions, state = policy.predict(observations, state=state, episode_start=episode_start)
         episode_start[:] = False
@@ -192,29 +208,20 @@ def _run_episodes(
             overridden[i] += int(actions[i] != human[i])
             observations[i] = obs
             if terminated or truncated:
+                name, _, seed = slot_job[i]
+                shared_overrides = int(overridden[i]) if mode == "shared" else 0
                 records.append(
-                    EpisodeRecord(
-                        pilot_name,
-                        mode,
-                        slot_seed[i],
-                        info["outcome"],
-                        int(steps[i]),
-                        float(returns[i]),
-                        int(overridden[i]) if mode == "shared" else 0,
-                    )
+                    EpisodeRecord(name, mode, seed, info["outcome"], int(steps[i]), float(returns[i]), shared_overrides)
                 )
                 if progress is not None:
                     progress.update(1)
-                returns[i], steps[i], overridden[i] = 0.0, 0, 0
                 if queue:
-                    slot_seed[i] = queue.pop(0)
-                    observations[i] = envs[i].reset(seed=slot_seed[i])[0]
-                    episode_start[i] = True
+                    start_next(i)
                 else:
                     active[i] = False
     for env in envs:
         env.close()
-    return sorted(records, key=lambda r: r.seed)
+    return records
 
 
 def evaluate_shared_control(
@@ -223,7 +230,7 @@ def evaluate_shared_control(
     n_episodes: int,
     seed: int = 0,
     modes: Sequence[str] = MODES,
-    n_envs: int = 16,
+    n_envs: int = 32,
     env_kwargs: dict[str, Any] | None = None,
     progress_bar: bool = False,
 ) -> EvaluationResults:
@@ -236,7 +243,7 @@ def evaluate_shared_control(
 
     Episode ``j`` of every pilot and mode uses seed ``seed + j`` (the same target and terrain), so modes are compared on
     paired episodes; the same seed gives the same numbers. Each mode's episodes run in ``n_envs`` environments stepped
-    together with one batched policy call per step.
+    together (the episodes of all pilots share the batch) with one batched policy call per step.
 
     :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode)
     :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``
@@ -260,10 +267,12 @@ def evaluate_shared_control(
     env_kwargs = dict(env_kwargs or {})
     progress = tqdm(total=len(named) * len(modes) * n_episodes, desc="evaluating", disable=not progress_bar)
     episodes: list[EpisodeRecord] = []
+    jobs = [(name, pilot, s) for name, pilot in named for s in seeds]
     try:
-        for name, pilot in named:
-            for mode in modes:
-                episodes += _run_episodes(policy, name, pilot, mode, seeds, n_envs, env_kwargs, progress)
+        for mode in modes:
+            episodes += _run_episodes(policy, jobs, mode, n_envs, env_kwargs, progress)
     finally:
         progress.close()
+    order = {name: i for i, (name, _) in enumerate(named)}
+    episodes.sort(key=lambda e: (order[e.pilot], MODES.index(e.mode), e.seed))
     return EvaluationResults(episodes)

@@ -42,6 +42,8 @@ import torch as th
 from torch import nn
 from tqdm.auto import tqdm
 
+from sb3_hrlpc.pilots.heuristic import HeuristicBank
+
 #: Number of state values in ``s*`` (the target is hidden).
 STATE_DIM = 8
 #: Default number of actions (LunarLander).
@@ -446,6 +448,7 @@ class BayesianIntentDecoder(IntentDecoder):
         if not 0.0 <= float(repeat_probability) < 1.0:
             raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
         self.pilot_models = models
+        self._bank = HeuristicBank.from_models(models)
         self.n_candidates = int(n_candidates)
         self.epsilon = float(epsilon)
         self.forgetting = float(forgetting)
@@ -470,10 +473,11 @@ class BayesianIntentDecoder(IntentDecoder):
         full[:, :, :STATE_DIM] = states[:, None, :]
         full[:, :, STATE_DIM] = self.candidates[None, :]
         full = full.reshape(n * g, STATE_DIM + 1)
-        agree = np.stack(
-            [np.asarray(model.intended_action(full)).reshape(n, g) == human[:, None] for model in self.pilot_models],
-            axis=1,
-        )
+        if self._bank is not None:  # all models are (wrapped) heuristic pilots: one vectorised pass for all of them
+            actions = self._bank.intended_actions(full).reshape(len(self.pilot_models), n, g).transpose(1, 0, 2)
+        else:
+            actions = np.stack([np.asarray(m.intended_action(full)).reshape(n, g) for m in self.pilot_models], axis=1)
+        agree = actions == human[:, None, None]
         likelihood = (1.0 - self.epsilon) * agree + self.epsilon / self.n_actions
         if self.repeat_probability > 0 and previous_actions is not None:
             previous = np.asarray(previous_actions)[:, None, None]
