@@ -284,6 +284,22 @@ def test_ensemble_members_are_independent_linear_layers():
     assert th.all(layer.weight.grad[[0, 2]] == 0) and th.any(layer.weight.grad[1] != 0)
 
 
+@pytest.mark.parametrize("dueling", [False, True])
+def test_forward_of_selected_members_equals_their_rows_of_the_full_forward(dueling):
+    model = small_model(
+        constraints=[Unconstrained(2), *cartpole_constraints()[1:], Unconstrained(2, name="u2")], dueling=dueling
+    )
+    net = model.quantile_net
+    obs = th.randn(6, 4)
+    full = net(obs)
+    for members in ([2], [0, 2], [2, 0, 1]):
+        th.testing.assert_close(net(obs, th.tensor(members)), full[members])
+    # acting computes only the exploring member, with the same Q-values as the full ensemble
+    picks = np.array([2, 0, 2, 1, 1, 0])
+    q = model._member_q_values(obs.numpy(), picks)
+    th.testing.assert_close(th.as_tensor(q), full.mean(dim=2)[picks, np.arange(6)])
+
+
 def test_loss_is_the_sum_of_per_member_quantile_losses():
     model = small_model()
     cur, tgt = th.randn(16, 3, model.n_quantiles), th.randn(16, 3, model.n_quantiles)

@@ -405,11 +405,14 @@ class HRLPC(OffPolicyAlgorithm):
             return self._vec_normalize_env.unnormalize_obs(obs)
         return obs
 
-    def _all_q_values(self, obs: np.ndarray) -> np.ndarray:
-        """``(K, B, A)`` mean-quantile Q-values of every member (online nets, network-input observations)."""
-        with th.no_grad():
+    def _member_q_values(self, obs: np.ndarray, members: np.ndarray) -> np.ndarray:
+        """``(B, A)`` mean-quantile Q-values where row ``i`` is member ``members[i]``'s (online nets,
+        network-input observations). Only the members named are computed (one, when acting with one env)."""
+        unique, rows = np.unique(members, return_inverse=True)
+        with th.inference_mode():
             obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
-            return self.quantile_net.q_values(obs_t).cpu().numpy()
+            q = self.quantile_net.q_values(obs_t, th.as_tensor(unique, device=self.device)).cpu().numpy()
+        return q[rows.reshape(-1), np.arange(len(obs))]
 
     def _rows_masks(self, raw_obs: np.ndarray, members: np.ndarray) -> np.ndarray:
         """Masks ``(B, A)`` where row ``i`` follows the constraint of member ``members[i]``."""
@@ -431,7 +434,7 @@ class HRLPC(OffPolicyAlgorithm):
         """
         k = self.member_index(member)
         obs, _ = self._check_obs(observation, "q_values")
-        return self._all_q_values(obs)[k]
+        return self._member_q_values(obs, np.full(len(obs), k))
 
     def predict(
         self,
@@ -461,7 +464,7 @@ class HRLPC(OffPolicyAlgorithm):
             masks = self.members[k].constraint.mask(obs)
         else:
             masks = np.asarray(action_masks, dtype=bool).reshape(len(obs), -1)
-        q = self._all_q_values(obs)[k]
+        q = self._member_q_values(obs, np.full(len(obs), k))
         actions = np.where(masks, q, -np.inf).argmax(axis=1)
         if not deterministic and self.exploration_rate > 0:
             explore = self._np_rng.random(len(obs)) < self.exploration_rate  # type: ignore[union-attr]
@@ -494,7 +497,7 @@ class HRLPC(OffPolicyAlgorithm):
             explore = rng.random(n_envs) < self.exploration_rate  # type: ignore[union-attr]
             actions = np.zeros(n_envs, dtype=np.int64)
             if not explore.all():
-                q = self._all_q_values(obs)[members, np.arange(n_envs)]
+                q = self._member_q_values(obs, members)  # only the exploring members' networks
                 actions = np.where(masks, q, -np.inf).argmax(axis=1)
             if explore.any():
                 actions[explore] = sample_allowed(masks[explore], rng)  # type: ignore[arg-type]

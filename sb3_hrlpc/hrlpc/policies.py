@@ -31,10 +31,18 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        if x.ndim == 2:  # shared input: (B, in) @ (K, in, out) broadcasts to (K, B, out)
-            return th.matmul(x, self.weight) + self.bias
-        return th.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
+        """``(B, in)`` or ``(M, B, in)`` -> ``(M, B, out)``.
+
+        :param x: the input, shared by the members (2-D) or one slice per member (3-D)
+        :param members: indices of the ``M`` members to compute (default: all ``K``); the others cost nothing
+        """
+        weight, bias = self.weight, self.bias
+        if members is not None:
+            weight, bias = weight.index_select(0, members), bias.index_select(0, members)
+        if x.ndim == 2:  # shared input: (B, in) @ (M, in, out) broadcasts to (M, B, out)
+            return th.matmul(x, weight) + bias
+        return th.baddbmm(bias, x, weight)
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
@@ -96,23 +104,29 @@ class QuantileEnsemble(BasePolicy):
         self.head = EnsembleLinear(self.n_members, last, self.n_actions * self.n_quantiles)
         self.value_head = EnsembleLinear(self.n_members, last, self.n_quantiles) if self.dueling else None
 
-    def forward(self, obs: PyTorchObs) -> th.Tensor:
-        """Quantiles of all members: ``(K, B, n_quantiles, n_actions)``."""
+    def forward(self, obs: PyTorchObs, members: th.Tensor | None = None) -> th.Tensor:
+        """Quantiles of all members, ``(K, B, n_quantiles, n_actions)``, or of the ``M`` given ones.
+
+        :param obs: a batch of ``B`` observations
+        :param members: indices of the members to compute (default: all); e.g. only the exploring member when
+            acting, so that acting costs one member's forward pass rather than ``K``
+        """
         x = self.extract_features(obs, self.features_extractor)
         for layer in self.hidden:
-            x = self.activation(layer(x))
+            x = self.activation(layer(x, members))
         if x.ndim == 2:  # no hidden layer: broadcast the shared features to every member
-            x = x.unsqueeze(0).expand(self.n_members, *x.shape)
+            n = self.n_members if members is None else len(members)
+            x = x.unsqueeze(0).expand(n, *x.shape)
         k, b = x.shape[0], x.shape[1]
-        quantiles = self.head(x).view(k, b, self.n_quantiles, self.n_actions)
+        quantiles = self.head(x, members).view(k, b, self.n_quantiles, self.n_actions)
         if self.value_head is not None:
-            value = self.value_head(x).view(k, b, self.n_quantiles, 1)
+            value = self.value_head(x, members).view(k, b, self.n_quantiles, 1)
             quantiles = value + quantiles - quantiles.mean(dim=-1, keepdim=True)
         return quantiles
 
-    def q_values(self, obs: PyTorchObs) -> th.Tensor:
-        """Mean over quantiles: ``(K, B, n_actions)``."""
-        return self(obs).mean(dim=2)
+    def q_values(self, obs: PyTorchObs, members: th.Tensor | None = None) -> th.Tensor:
+        """Mean over quantiles: ``(K, B, n_actions)`` (``(M, B, n_actions)`` for ``M`` given members)."""
+        return self(obs, members).mean(dim=2)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         # SB3's BasePolicy.predict: greedy, unmasked action of member 0 (HRLPC.predict handles members and
