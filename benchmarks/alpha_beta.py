@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--grid", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0])
     parser.add_argument("--seed", type=int, default=200_000)
     parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--tag", default="", help="suffix of the output files (alpha_beta_<tag>.md ...)")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     started = time.time()
@@ -56,7 +57,8 @@ def main(argv: list[str] | None = None) -> None:
     frame = pd.DataFrame(rows)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    frame.to_csv(out / "alpha_beta.csv", index=False)
+    stem = f"alpha_beta_{args.tag}" if args.tag else "alpha_beta"
+    frame.to_csv(out / f"{stem}.csv", index=False)
 
     import matplotlib
 
@@ -78,7 +80,7 @@ def main(argv: list[str] | None = None) -> None:
             for (i, j), value in np.ndenumerate(grid.to_numpy()):
                 ax.text(j, i, f"{value:.2f}", ha="center", va="center", color="w", fontsize=7)
     fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.6)
-    fig.savefig(out / "alpha_beta.png", dpi=110)
+    fig.savefig(out / f"{stem}.png", dpi=110)
     plt.close(fig)
 
     command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
@@ -114,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
             markdown_table(shared.pivot_table(index="beta", columns="alpha", values="override_rate"), floatfmt=".2f"),
             "",
         ]
-    (out / "alpha_beta.md").write_text("\n".join(lines))
+    (out / f"{stem}.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
 

@@ -176,7 +176,7 @@ class LunarLanderTarget(LunarLander):
         if self._in_parent_reset:  # LunarLander.reset takes one step of its own; let it through untouched
             return super().step(action)
         action = int(action)
-        if not self.action_space.contains(action):
+        if not 0 <= action < 4:
             raise ValueError(f"Invalid action {action!r}: LunarLanderTarget takes an int in [0, 4).")
         before = self._observation() if self.danger_penalty > 0 else None
         # The parent's reward and termination are re-derived below, relative to the target and with the outcome.

@@ -122,23 +122,28 @@ class EvaluationResults:
 
 
 def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode") -> pathlib.Path:
-    """Box plots over pilots of ``win_rate`` and ``crash_rate``, one box per value of ``group``; returns the path."""
+    """Box plots over pilots of ``win_rate`` and ``crash_rate``, one box per value of ``group``; returns the path.
+
+    Boxes are horizontal so that long group labels stay readable; each pilot is a dot.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     groups = list(dict.fromkeys(frame[group]))
-    fig, axes = plt.subplots(1, 2, figsize=(max(9, 2.2 * len(groups)), 3.8), sharey=True)
+    height = 1.6 + 0.45 * len(groups)
+    fig, axes = plt.subplots(1, 2, figsize=(12, height), sharey=True)
+    positions = np.arange(len(groups), 0, -1)  # first group on top
     for ax, metric, title in zip(axes, ("win_rate", "crash_rate"), ("Win rate", "Crash rate")):
         data = [frame.loc[frame[group] == g, metric].to_numpy() for g in groups]
-        ax.boxplot(data, tick_labels=groups)
-        for i, values in enumerate(data, start=1):
-            ax.scatter(np.full(len(values), i) + np.linspace(-0.08, 0.08, len(values)), values, s=12, alpha=0.6)
+        ax.boxplot(data, positions=positions, orientation="horizontal", widths=0.5)
+        for y, values in zip(positions, data):
+            ax.scatter(values, np.full(len(values), y) + np.linspace(-0.12, 0.12, len(values)), s=12, alpha=0.6)
         ax.set_title(f"{title} over {frame['pilot'].nunique()} pilots")
-        ax.set_ylim(-0.05, 1.05)
-        ax.grid(axis="y", alpha=0.3)
-        ax.tick_params(axis="x", labelrotation=15)
+        ax.set_xlim(-0.05, 1.05)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(positions, groups)
     fig.tight_layout()
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
