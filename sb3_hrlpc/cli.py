@@ -19,7 +19,9 @@ DEFAULT_OUT = "hrlpc_runs"
 def _console() -> Any:
     from rich.console import Console
 
-    return Console(soft_wrap=True)  # long paths stay on one line, so they can be copied
+    # Long paths stay on one line (soft_wrap), so they can be copied; when the output is not a terminal (a log, CI),
+    # a wide page keeps tables with long pilot names readable instead of rich's 80 columns.
+    return Console(soft_wrap=True, width=None if sys.stdout.isatty() else 160)
 
 
 def _frame_table(frame: Any, title: str) -> Any:
@@ -27,7 +29,8 @@ def _frame_table(frame: Any, title: str) -> Any:
 
     table = Table(title=title)
     for column in frame.columns:
-        table.add_column(str(column), justify="left" if frame[column].dtype == object else "right")
+        text = frame[column].dtype == object
+        table.add_column(str(column), justify="left" if text else "right", no_wrap=text)
     for row in frame.itertuples(index=False):
         table.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in row])
     return table
