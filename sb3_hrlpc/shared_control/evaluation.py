@@ -152,7 +152,7 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
     return path
 
 
-def _named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
+def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
     if isinstance(pilots, Mapping):
         return list(pilots.items())
     named = []
@@ -265,7 +265,7 @@ def evaluate_shared_control(
     unknown = [m for m in modes if m not in MODES]
     if unknown:
         raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")
-    named = _named_pilots(pilots)
+    named = named_pilots(pilots)
     if not named:
         raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots.")
     seeds = [seed + j for j in range(n_episodes)]

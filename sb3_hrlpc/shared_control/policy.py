@@ -19,7 +19,7 @@ from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 _FILE_FORMAT = "sb3_hrlpc.SharedControlPolicy/1"
 
 
-class _MemberView:
+class MemberView:
     """The part of a trained model that shared control needs: Q-values and the constraint of one member.
 
     Works with :class:`~sb3_hrlpc.HRLPC` (``q_values(obs, member=...)`` and ``members``) and with sb3-contrib's
@@ -101,7 +101,7 @@ class SharedControlPolicy:
         self._rule(np.zeros((1, 1)), np.zeros(1, dtype=np.int64), alpha, beta)
         self.alpha, self.beta = float(alpha), float(beta)
         self.model = model
-        self.view = _MemberView(model, member)
+        self.view = MemberView(model, member)
         self.n_actions = int(model.action_space.n)
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
         if intent is None:

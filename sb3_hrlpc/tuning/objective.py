@@ -12,8 +12,8 @@ import numpy as np
 import optuna
 
 from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES
-from sb3_hrlpc.shared_control.evaluation import _named_pilots, evaluate_shared_control
-from sb3_hrlpc.shared_control.policy import SharedControlPolicy, _MemberView
+from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
+from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy
 
 
 def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
@@ -93,7 +93,7 @@ class SharedControlObjective:
         if rule not in ARBITRATION_RULES:
             raise ValueError(f"Unknown arbitration rule {rule!r}; choose from {sorted(ARBITRATION_RULES)}.")
         self.model = model
-        self.pilots = _named_pilots(pilots)
+        self.pilots = named_pilots(pilots)
         if not self.pilots:
             raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
         self.n_episodes = int(n_episodes)
@@ -107,7 +107,7 @@ class SharedControlObjective:
         self.n_envs = int(n_envs)
         self.env_kwargs = dict(env_kwargs or {})
         # resolve the member once (``None``: the best member now), so that every trial uses the same one
-        self.member = _MemberView(model, member).member
+        self.member = MemberView(model, member).member
 
     @property
     def tunes_beta(self) -> bool:
