@@ -111,9 +111,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=3000, help="timed env steps of learning per configuration")
     parser.add_argument("--learning-starts", type=int, default=1000, help="untimed warm-up steps")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved repetitions (median reported)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for every run (results: speed.md if 1)")
     parser.add_argument("--members", type=int, nargs="+", default=[1, 4, 11], help="HRLPC member counts K")
     args = parser.parse_args(argv)
-    th.set_num_threads(1)
+    th.set_num_threads(args.threads)
+    stem = "speed" if args.threads == 1 else f"speed_threads{args.threads}"
     names = ["QRDQN"] + [f"HRLPC K={k}" for k in args.members]
     _, env_id = make_env()
     results: dict[str, list[float]] = {n: [] for n in names}
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
         )
     command = "python benchmarks/speed.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     RESULTS.mkdir(parents=True, exist_ok=True)
-    with open(RESULTS / "speed.csv", "w", newline="") as f:
+    with open(RESULTS / f"{stem}.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
@@ -146,7 +148,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Command: `{command.strip()}`",
         "",
-        f"Env `{env_id}`; one torch thread; {platform.processor() or platform.machine()}, torch {th.__version__}. "
+        f"Env `{env_id}`; {args.threads} torch thread(s); {platform.processor() or platform.machine()}, "
+        f"torch {th.__version__}. "
         f"Identical hyperparameters: 128x128, n_quantiles=25, batch 64, lr 1e-4, train_freq=(1, 'episode'), "
         f"gradient_steps=-1 (one gradient step per env step), target_update_interval=4, "
         f"learning_starts={args.learning_starts} (untimed). Timed: {args.steps} env steps of learning per run, "
@@ -160,7 +163,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{r['ratio_to_qrdqn']:.2f}x |"
         for r in rows
     ]
-    (RESULTS / "speed.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
