@@ -190,9 +190,7 @@ def test_arbitrate_matches_brute_force_reference_on_random_tables():
             q, human, float(alpha), float(beta), similarity=rho, allowed=allowed, return_info=True
         )
         for row in range(len(q)):
-            expected = reference_arbitrate(
-                q[row].tolist(), int(human[row]), alpha, beta, rho.tolist(), allowed[row]
-            )
+            expected = reference_arbitrate(q[row].tolist(), int(human[row]), alpha, beta, rho.tolist(), allowed[row])
             assert actions[row] == expected, (q[row], human[row], alpha, beta, rho, allowed[row])
             assert allowed[row, actions[row]]
         assert np.array_equal(info["kept"], actions == human)
@@ -405,7 +403,5 @@ def test_lunar_lander_similarity_replaces_side_engine_by_noop_before_opposite_en
     # the human fires the left engine; it is tolerated (Omega_0.2) but not near-optimal enough (Omega_0.6),
     # where noop and the right engine remain; the right engine has the higher Q, yet noop is taken
     q = np.array([7.0, 3.0, 0.0, 10.0])
-    action, info = arbitrate(
-        q, LEFT, alpha=0.6, beta=0.2, similarity=lunar_lander_similarity(), return_info=True
-    )
+    action, info = arbitrate(q, LEFT, alpha=0.6, beta=0.2, similarity=lunar_lander_similarity(), return_info=True)
     assert action == NOOP and info["replaced"]

@@ -113,9 +113,7 @@ PHASES = {
 def test_disallowed_actions_are_never_taken(source: str, phase: str) -> None:
     model = make_model(source, **PHASES[phase])
     if phase == "greedy":
-        favour_action(
-            model, 3
-        )  # disallowed in buckets 0 and 1: an unmasked greedy policy would take it there
+        favour_action(model, 3)  # disallowed in buckets 0 and 1: an unmasked greedy policy would take it there
     model.learn(2_000)
     env = toy_envs(model)[0]
     assert env.steps >= 2_000
@@ -144,9 +142,7 @@ def test_greedy_predict_is_the_best_allowed_action(source: str) -> None:
     # where action 3 is allowed it is the best one
     np.testing.assert_array_equal(actions[masks[:, 3]], 3)
     # a single observation gives a scalar action, honouring the mask too
-    single, _ = model.predict(
-        obs[0], deterministic=True, action_masks=None if action_masks is None else masks[0]
-    )
+    single, _ = model.predict(obs[0], deterministic=True, action_masks=None if action_masks is None else masks[0])
     assert np.shape(single) == () and masks[0, int(single)]
     # without masks the same network takes action 3 everywhere, disallowed or not
     unmasked, _ = QRDQN.predict(model, obs, deterministic=True)
@@ -207,17 +203,13 @@ def q_after_training_on_chain_data(model) -> np.ndarray:
         return model.policy.quantile_net(th.as_tensor(np.stack([S0, S1]))).mean(dim=1).numpy()
 
 
-CHAIN_KW = dict(
-    learning_rate=1e-2, gamma=0.9, buffer_size=10, seed=0, policy_kwargs=dict(n_quantiles=5, net_arch=[16])
-)
+CHAIN_KW = dict(learning_rate=1e-2, gamma=0.9, buffer_size=10, seed=0, policy_kwargs=dict(n_quantiles=5, net_arch=[16]))
 
 
 @pytest.mark.parametrize("source", ["env", "constraint"])
 def test_bootstrap_max_ignores_disallowed_next_actions(source: str) -> None:
     constraint = RuleConstraint(chain_rule, "chain", n_actions=2) if source == "constraint" else None
-    masked_q = q_after_training_on_chain_data(
-        MaskableQRDQN("MlpPolicy", ChainEnv(), constraint=constraint, **CHAIN_KW)
-    )
+    masked_q = q_after_training_on_chain_data(MaskableQRDQN("MlpPolicy", ChainEnv(), constraint=constraint, **CHAIN_KW))
     unmasked_q = q_after_training_on_chain_data(QRDQN("MlpPolicy", ChainEnv(), **CHAIN_KW))
     # both learnt the disallowed action's value from the data ...
     assert masked_q[1, 1] == pytest.approx(10.0, abs=1.0)
@@ -247,16 +239,12 @@ def test_all_true_masks_behave_exactly_as_qrdqn(source: str) -> None:
         env = ActionMasker(gym.make("CartPole-v1"), lambda env: np.ones(2, dtype=bool))
         model = MaskableQRDQN("MlpPolicy", env, **CARTPOLE_KW).learn(600)
     else:
-        model = MaskableQRDQN("MlpPolicy", "CartPole-v1", constraint=Unconstrained(2), **CARTPOLE_KW).learn(
-            600
-        )
+        model = MaskableQRDQN("MlpPolicy", "CartPole-v1", constraint=Unconstrained(2), **CARTPOLE_KW).learn(600)
     assert model._n_updates == reference._n_updates > 0
     # same actions (warm-up, exploration and greedy) ...
     np.testing.assert_array_equal(model.replay_buffer.actions[:600], reference.replay_buffer.actions[:600])
     # ... and the same updates
-    for mine, theirs in zip(
-        model.policy.state_dict().values(), reference.policy.state_dict().values(), strict=True
-    ):
+    for mine, theirs in zip(model.policy.state_dict().values(), reference.policy.state_dict().values(), strict=True):
         assert th.equal(mine, theirs)
 
 
@@ -289,9 +277,7 @@ def test_truncated_episodes_keep_the_final_state_mask_with_action_mask_in_info()
     assert buffer.timeouts[: buffer.pos].sum() > 50  # many truncations, each bootstrapped
     # every next-state mask, truncations included, is the mask of the stored next observation
     next_obs = buffer.next_observations[: buffer.pos].reshape(-1, 2)
-    np.testing.assert_array_equal(
-        buffer.next_action_masks[: buffer.pos].reshape(-1, N_ACTIONS), toy_rule(next_obs)
-    )
+    np.testing.assert_array_equal(buffer.next_action_masks[: buffer.pos].reshape(-1, N_ACTIONS), toy_rule(next_obs))
 
 
 def test_truncation_without_final_mask_warns_and_stores_all_true() -> None:
@@ -365,9 +351,7 @@ def test_rejects_a_non_discrete_action_space() -> None:
 
 def test_rejects_a_constraint_with_another_number_of_actions() -> None:
     with pytest.raises(ValueError, match="n_actions=3"):
-        MaskableQRDQN(
-            "MlpPolicy", ToyEnv(), constraint=RuleConstraint(lambda o: np.ones((len(o), 3), bool), "r", 3)
-        )
+        MaskableQRDQN("MlpPolicy", ToyEnv(), constraint=RuleConstraint(lambda o: np.ones((len(o), 3), bool), "r", 3))
 
 
 def test_rejects_an_env_without_masks_and_no_constraint() -> None:
@@ -399,9 +383,7 @@ def test_env_masks_need_a_maskable_replay_buffer_and_one_step_returns() -> None:
     with pytest.raises(ValueError, match="n_steps=3"):
         MaskableQRDQN("MlpPolicy", MaskedToyEnv(), n_steps=3)
     # with a constraint, n-step returns work (the mask is computed from the n-th next observation)
-    model = MaskableQRDQN(
-        "MlpPolicy", ToyEnv(), constraint=toy_constraint(), n_steps=3, learning_starts=50, **SMALL
-    )
+    model = MaskableQRDQN("MlpPolicy", ToyEnv(), constraint=toy_constraint(), n_steps=3, learning_starts=50, **SMALL)
     model.learn(200)
     assert model._n_updates > 0 and toy_envs(model)[0].violations == 0
 

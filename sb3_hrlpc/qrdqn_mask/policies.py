@@ -47,9 +47,7 @@ class MaskableQRDQNPolicy(QRDQNPolicy):
     greedy action is ``argmax_{a allowed} mean_i theta_i(s, a)``; without a mask it is QRDQNPolicy's.
     """
 
-    def _predict(
-        self, obs: PyTorchObs, deterministic: bool = True, action_masks: th.Tensor | None = None
-    ) -> th.Tensor:
+    def _predict(self, obs: PyTorchObs, deterministic: bool = True, action_masks: th.Tensor | None = None) -> th.Tensor:
         """Greedy actions, among the allowed ones when ``action_masks`` ``(B, A)`` bool is given."""
         if action_masks is None:
             return super()._predict(obs, deterministic=deterministic)

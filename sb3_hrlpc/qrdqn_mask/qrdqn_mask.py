@@ -152,9 +152,7 @@ class MaskableReplayBuffer(ReplayBuffer):
             self.actions[batch_inds, env_indices, :],
             self._normalize_obs(next_obs, env),
             # dones that come from time limits do not cut the bootstrap (handle_timeout_termination)
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(
-                -1, 1
-            ),
+            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
             self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
             self.next_action_masks[batch_inds, env_indices],
         )
@@ -256,9 +254,7 @@ class MaskableQRDQN(QRDQN):
         _init_setup_model: bool = True,
     ) -> None:
         if constraint is not None and not isinstance(constraint, PolicyConstraint):
-            raise TypeError(
-                f"constraint must be a PolicyConstraint or None, got {type(constraint).__name__}."
-            )
+            raise TypeError(f"constraint must be a PolicyConstraint or None, got {type(constraint).__name__}.")
         if env is not None:
             env = maybe_make_env(env, verbose)
             if not isinstance(env.action_space, spaces.Discrete):
@@ -374,9 +370,7 @@ class MaskableQRDQN(QRDQN):
         A row that allows every action uses the unmasked sampler, so the draws are QRDQN's.
         """
         space = self.action_space
-        return np.array(
-            [space.sample() if row.all() else space.sample(mask=row.astype(np.int8)) for row in masks]
-        )
+        return np.array([space.sample() if row.all() else space.sample(mask=row.astype(np.int8)) for row in masks])
 
     def _next_state_masks(self, replay_data: ReplayBufferSamples | MaskableReplayBufferSamples) -> th.Tensor:
         """The masks ``C(s')`` ``(B, A)`` of the sampled next states, for the bootstrap max.
@@ -509,9 +503,7 @@ class MaskableQRDQN(QRDQN):
                 # greedy next action among the allowed ones only: (B,) -> (B, n_quantiles, 1)
                 next_masks = self._next_state_masks(replay_data)
                 next_greedy_actions = masked_argmax(next_quantiles.mean(dim=1), next_masks)
-                next_greedy_actions = next_greedy_actions.view(-1, 1, 1).expand(
-                    batch_size, self.n_quantiles, 1
-                )
+                next_greedy_actions = next_greedy_actions.view(-1, 1, 1).expand(batch_size, self.n_quantiles, 1)
                 next_quantiles = next_quantiles.gather(dim=2, index=next_greedy_actions).squeeze(dim=2)
                 target_quantiles = replay_data.rewards + (1 - replay_data.dones) * discounts * next_quantiles
 
