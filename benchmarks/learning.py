@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 import torch as th
 from sb3_contrib import QRDQN
+from settings import N_QUANTILES, NET_ARCH, PEER_KWARGS  # benchmarks/settings.py
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -56,26 +57,6 @@ ENV_ID = "sb3_hrlpc/LunarLanderTarget-v0"
 ALGORITHMS = ("HRLPC", "QRDQN")
 OUTCOMES = ("landed", "landed_off_target", "crashed", "out_of_bounds", "timeout")
 COLORS = {"HRLPC": "tab:blue", "QRDQN": "tab:orange", "HRLPC [unconstrained member]": "tab:gray"}
-
-#: Hyperparameters shared by both algorithms (QRDQN's own defaults differ: its epsilon schedule, batch,
-#: train_freq and target interval are set explicitly here to HRLPC's).
-COMMON_KWARGS: dict[str, Any] = dict(
-    learning_rate=1e-4,
-    buffer_size=100_000,
-    learning_starts=1000,
-    batch_size=64,
-    tau=1.0,
-    gamma=0.99,
-    train_freq=(1, "episode"),
-    gradient_steps=-1,
-    target_update_interval=4,
-    exploration_fraction=0.1,
-    exploration_initial_eps=1.0,
-    exploration_final_eps=0.05,
-    device="cpu",
-)
-NET_ARCH = [128, 128]
-N_QUANTILES = 25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,7 +144,7 @@ def build_model(algorithm: str, seed: int, learning_starts: int) -> BaseAlgorith
     :param learning_starts: env steps of random actions before learning
     """
     env = make_vec_env(lambda: HumanFeedback(gym.make(ENV_ID)), n_envs=1, seed=seed)
-    kwargs = {**COMMON_KWARGS, "learning_starts": learning_starts, "seed": seed}
+    kwargs = {**PEER_KWARGS, "learning_starts": learning_starts, "seed": seed}
     if algorithm == "HRLPC":
         constraints = pilot_constraint_family(pilot_population())
         return HRLPC(

@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from sb3_contrib import QRDQN
+from settings import PEER_KWARGS  # benchmarks/settings.py
 
 import sb3_hrlpc  # noqa: F401  (registers the envs)
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
@@ -67,22 +68,7 @@ def constraints(k: int) -> list:
 
 
 def common_kwargs(args: argparse.Namespace) -> dict:
-    return dict(
-        learning_rate=1e-4,
-        buffer_size=100_000,
-        learning_starts=args.learning_starts,
-        batch_size=64,
-        tau=1.0,
-        gamma=0.99,
-        train_freq=(1, "episode"),
-        gradient_steps=-1,
-        target_update_interval=4,
-        exploration_fraction=0.1,
-        exploration_initial_eps=1.0,
-        exploration_final_eps=0.05,
-        seed=0,
-        device="cpu",
-    )
+    return {**PEER_KWARGS, "learning_starts": args.learning_starts, "seed": 0}
 
 
 def build(name: str, args: argparse.Namespace):
