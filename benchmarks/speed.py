@@ -1,4 +1,4 @@
-"""Env steps per second of HRLPC with K = 1, 4 and 11 members beside sb3_contrib.QRDQN, in one run, one thread.
+"""Env steps per second of HRLPC with K = 1, 4 and 11 members beside sb3_contrib.QRDQN, in one run.
 
 Identical hyperparameters for every algorithm: 128x128 networks, ``n_quantiles=25``, batch 64, learning rate 1e-4,
 ``train_freq=(1, "episode")`` with ``gradient_steps=-1`` (HRLPC's default: one gradient step per env step, done
@@ -6,11 +6,17 @@ after each episode), ``target_update_interval=4``, the same ``learning_starts`` 
 members are ``Unconstrained`` plus nested rule constraints (cheap masks), so the numbers measure the algorithm,
 not the cost of a constraint. Warm-up (``learning_starts`` random steps) and one short update (which triggers
 ``torch.compile`` of the loss in HRLPC) are excluded from the timed part; the timed part is ``--steps`` env steps of
-learning. The configurations run in interleaved rounds and the median over rounds is reported.
+learning.
+
+Every configuration (algorithm x torch thread count) runs once per round, the rounds interleaved, so that a slow
+moment of a shared machine hits all of them alike. A ratio to QRDQN is the median over rounds of the ratio within
+the round (paired), beside QRDQN at the same thread count. The summary also puts each algorithm at its own best
+thread count against QRDQN at its best: on a small network QRDQN gains nothing from a second thread, the batched
+ensemble does.
 
 Usage::
 
-    python benchmarks/speed.py --steps 3000 --rounds 3
+    python benchmarks/speed.py --steps 1500 --rounds 5 --threads 1 2
 
 writes ``benchmarks/results/speed.csv`` and ``benchmarks/results/speed.md``.
 """
@@ -19,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import platform
 import shlex
 import sys
@@ -94,38 +101,56 @@ def time_one(name: str, args: argparse.Namespace) -> float:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=3000, help="timed env steps of learning per configuration")
+    parser.add_argument("--steps", type=int, default=1500, help="timed env steps of learning per configuration")
     parser.add_argument("--learning-starts", type=int, default=1000, help="untimed warm-up steps")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved repetitions (median reported)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads for every run (results: speed.md if 1)")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved repetitions (medians reported)")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to measure")
     parser.add_argument("--members", type=int, nargs="+", default=[1, 4, 11], help="HRLPC member counts K")
+    parser.add_argument("--out", default="speed", help="file stem under benchmarks/results/")
     args = parser.parse_args(argv)
-    th.set_num_threads(args.threads)
-    stem = "speed" if args.threads == 1 else f"speed_threads{args.threads}"
     names = ["QRDQN"] + [f"HRLPC K={k}" for k in args.members]
+    configs = [(n, t) for t in args.threads for n in names]
     _, env_id = make_env()
-    results: dict[str, list[float]] = {n: [] for n in names}
+    runs: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
     for r in range(args.rounds):
-        for n in names:
-            sps = time_one(n, args)
-            results[n].append(sps)
-            print(f"round {r + 1}/{args.rounds}  {n:12s} {sps:8.1f} env steps/s", flush=True)
-    base = float(np.median(results["QRDQN"]))
+        for name, threads in configs:
+            th.set_num_threads(threads)
+            sps = time_one(name, args)
+            runs[(name, threads)].append(sps)
+            print(f"round {r + 1}/{args.rounds}  {name:12s} {threads} thread(s) {sps:8.1f} env steps/s", flush=True)
+
+    def paired_ratio(a: tuple[str, int], b: tuple[str, int]) -> float:
+        return float(np.median(np.array(runs[a]) / np.array(runs[b])))
+
     rows = []
-    for n in names:
-        med = float(np.median(results[n]))
+    for name, threads in configs:
+        values = runs[(name, threads)]
         rows.append(
             dict(
-                algorithm=n,
-                members=1 if n == "QRDQN" else int(n.split("K=")[1]),
-                steps_per_s_median=round(med, 1),
-                steps_per_s_runs=" ".join(f"{v:.1f}" for v in results[n]),
-                ratio_to_qrdqn=round(med / base, 3),
+                algorithm=name,
+                members=1 if name == "QRDQN" else int(name.split("K=")[1]),
+                threads=threads,
+                steps_per_s_median=round(float(np.median(values)), 1),
+                steps_per_s_runs=" ".join(f"{v:.1f}" for v in values),
+                ratio_to_qrdqn_same_threads=round(paired_ratio((name, threads), ("QRDQN", threads)), 3),
             )
+        )
+
+    def best(name: str) -> int:
+        return max(args.threads, key=lambda t: np.median(runs[(name, t)]))
+
+    q_best = best("QRDQN")
+    summary = []
+    for name in names[1:]:
+        t = best(name)
+        summary.append(
+            f"- {name}: best at {t} thread(s), {np.median(runs[(name, t)]):.1f} env steps/s; against QRDQN at its "
+            f"best ({q_best} thread(s), {np.median(runs[('QRDQN', q_best)]):.1f}): "
+            f"**{paired_ratio((name, t), ('QRDQN', q_best)):.2f}x**"
         )
     command = "python benchmarks/speed.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     RESULTS.mkdir(parents=True, exist_ok=True)
-    with open(RESULTS / f"{stem}.csv", "w", newline="") as f:
+    with open(RESULTS / f"{args.out}.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
@@ -134,22 +159,24 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Command: `{command.strip()}`",
         "",
-        f"Env `{env_id}`; {args.threads} torch thread(s); {platform.processor() or platform.machine()}, "
+        f"Env `{env_id}`; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"torch {th.__version__}. "
-        f"Identical hyperparameters: 128x128, n_quantiles=25, batch 64, lr 1e-4, train_freq=(1, 'episode'), "
-        f"gradient_steps=-1 (one gradient step per env step), target_update_interval=4, "
+        "Identical hyperparameters: 128x128, n_quantiles=25, batch 64, lr 1e-4, train_freq=(1, 'episode'), "
+        "gradient_steps=-1 (one gradient step per env step), target_update_interval=4, "
         f"learning_starts={args.learning_starts} (untimed). Timed: {args.steps} env steps of learning per run, "
-        f"median of {args.rounds} interleaved rounds. HRLPC members: Unconstrained + nested rule constraints.",
+        f"{args.rounds} interleaved rounds. HRLPC members: Unconstrained + nested rule constraints. "
+        "Ratio: median over rounds of the within-round ratio to QRDQN at the same thread count.",
         "",
-        "| algorithm | members | env steps/s (median) | runs | ratio to QRDQN |",
-        "|---|---|---|---|---|",
+        "| algorithm | members | torch threads | env steps/s (median) | runs | ratio to QRDQN (same threads) |",
+        "|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['algorithm']} | {r['members']} | {r['steps_per_s_median']} | {r['steps_per_s_runs']} | "
-        f"{r['ratio_to_qrdqn']:.2f}x |"
+        f"| {r['algorithm']} | {r['members']} | {r['threads']} | {r['steps_per_s_median']} | "
+        f"{r['steps_per_s_runs']} | {r['ratio_to_qrdqn_same_threads']:.2f}x |"
         for r in rows
     ]
-    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    lines += ["", "Each at its best thread count:", "", *summary]
+    (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

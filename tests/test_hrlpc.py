@@ -307,10 +307,35 @@ def test_loss_is_the_sum_of_per_member_quantile_losses():
     th.testing.assert_close(model._quantile_loss(cur, tgt) * 3, per_member)
 
 
-def test_compiled_loss_matches_the_eager_loss():
+def test_compiled_loss_matches_the_eager_loss_and_its_gradients():
     model = small_model(compile_loss=True)
-    cur, tgt = th.randn(16, 2, model.n_quantiles), th.randn(16, 2, model.n_quantiles)
-    th.testing.assert_close(model._quantile_loss(cur, tgt), quantile_huber_loss(cur, tgt), rtol=1e-5, atol=1e-5)
+    model.learn(300)
+    data = model.replay_buffer.sample(16)
+    learners = np.arange(model.n_members)
+    target = model._target_quantiles(data, learners)
+    grads = []
+    for compiled in (True, False):
+        model.compile_loss = compiled
+        model.quantile_net.zero_grad()
+        loss = model._online_loss(data.observations, data.actions, target, None)
+        loss.backward()
+        grads.append((loss.detach(), [p.grad.clone() for p in model.quantile_net.parameters()]))
+    assert model._compiled_online_loss is not None  # the compiled path ran (no silent eager fallback)
+    (loss_c, grad_c), (loss_e, grad_e) = grads
+    th.testing.assert_close(loss_c, loss_e, rtol=1e-5, atol=1e-5)
+    for gc, ge in zip(grad_c, grad_e):
+        th.testing.assert_close(gc, ge, rtol=1e-4, atol=1e-5)
+
+
+def test_one_draw_for_many_steps_gives_the_targets_of_step_by_step_draws():
+    model = small_model()
+    model.learn(300)
+    data = model.replay_buffer.sample(48)
+    learners = np.arange(model.n_members)
+    together = model._target_quantiles(data, learners)
+    for part in (slice(0, 16), slice(16, 48)):
+        batch = type(data)(*(None if x is None else x[part] for x in data))
+        th.testing.assert_close(together[:, part], model._target_quantiles(batch, learners))
 
 
 def test_eliminated_and_non_explorer_members_do_not_change():

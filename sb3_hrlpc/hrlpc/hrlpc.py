@@ -36,17 +36,6 @@ from sb3_hrlpc.hrlpc.scheduler import UCBScheduler
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
-_COMPILED_LOSS: Any = None
-
-
-def _compiled_quantile_huber_loss() -> Any:
-    """``torch.compile(quantile_huber_loss)``, created once per process (compiled lazily at the first call)."""
-    global _COMPILED_LOSS
-    if _COMPILED_LOSS is None:
-        _COMPILED_LOSS = th.compile(quantile_huber_loss)
-    return _COMPILED_LOSS
-
-
 logger = logging.getLogger(__name__)
 
 UPDATE_MEMBERS = ("active", "explorer")
@@ -122,10 +111,11 @@ class HRLPC(OffPolicyAlgorithm):
     :param dueling: dueling heads (Rainbow part)
     :param looser_check_observations: how many replay observations the looser-than relation is checked on,
         where the constraints do not declare it
-    :param compile_loss: run sb3-contrib's ``quantile_huber_loss`` through ``torch.compile`` (one fused kernel
-        instead of a dozen ``(B, K, N, N)`` intermediates: about 10x faster with 11 members on one CPU thread;
-        the first update pays a few seconds of compilation). Falls back to the eager function, with a warning,
-        where compilation is unavailable. The values are the same either way.
+    :param compile_loss: run the loss (online forward pass of the ensemble, gather of the taken actions and
+        sb3-contrib's ``quantile_huber_loss``) and its backward pass through ``torch.compile``: fused kernels
+        instead of a dozen ``(B, K, N, N)`` intermediates and per-layer bias/activation passes. The first
+        update pays a few seconds of compilation. Falls back to the eager function, with a warning, where
+        compilation is unavailable. The values are the same either way.
     :param stats_window_size: window of SB3's rollout statistics
     :param tensorboard_log: TensorBoard log folder (``None`` = off)
     :param policy_kwargs: keyword arguments of the policy (``net_arch`` defaults to ``[128, 128]``)
@@ -136,6 +126,8 @@ class HRLPC(OffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    STEPS_PER_DRAW: ClassVar[int] = 4
+    """Gradient steps whose batches :meth:`train` draws, masks and bootstraps together."""
     policy: HRLPCPolicy
     quantile_net: QuantileEnsemble
     quantile_net_target: QuantileEnsemble
@@ -253,6 +245,7 @@ class HRLPC(OffPolicyAlgorithm):
         self._explorers_since_update: set[int] = set()
         self._last_ucb = np.zeros(0)
         self._np_rng: np.random.Generator | None = None
+        self._compiled_online_loss: Any = None
 
         if _init_setup_model:
             self._check_inputs()
@@ -618,58 +611,79 @@ class HRLPC(OffPolicyAlgorithm):
         return np.flatnonzero(active)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """Gradient steps on the learning members, all on the same sampled batches."""
+        """Gradient steps on the learning members, all on the same sampled batches.
+
+        The target networks do not change within one call (they are refreshed between env steps, in
+        :meth:`_on_step`, as in SB3's DQN), so the bootstrap targets of up to ``STEPS_PER_DRAW`` gradient
+        steps are computed together: one replay draw of ``n * batch_size`` transitions (independent uniform
+        draws, the same distribution as ``n`` separate draws of ``batch_size``), one mask call per
+        constraint and one forward pass of the target ensemble. The values are those of computing each step
+        on its own. With ``double_q`` the online net, which changes every step, chooses the next action, so
+        the targets are computed step by step.
+        """
         assert self.replay_buffer is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         learners = self._learning_members()
-        n_learn = len(learners)
-        all_learn = n_learn == self.n_members
-        rows = th.as_tensor(learners, device=self.device)
+        rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
         frozen = np.flatnonzero(~np.isin(np.arange(self.n_members), learners))
         frozen_t = th.as_tensor(frozen, device=self.device)
-        n_q = self.n_quantiles
         losses = []
-        for _ in range(gradient_steps):
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            b = data.observations.shape[0]
-            target = self._target_quantiles(data, learners)
-            current = self.quantile_net(data.observations)
-            if not all_learn:
-                current = current[rows]
-            act_index = data.actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
-            current = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
-            # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
-            loss = self._quantile_loss(current.transpose(0, 1), target.transpose(0, 1))
-            loss = loss * n_learn
-            losses.append(loss.item())
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            if self.max_grad_norm is not None:
-                self._clip_grad_per_member(self.max_grad_norm)
-            saved = [p.data[frozen_t].clone() for p in self._ensemble_params] if len(frozen) else []
-            self.policy.optimizer.step()
-            for p, s in zip(self._ensemble_params, saved, strict=False):
-                p.data[frozen_t] = s  # non-learning members stay exactly as they were (no optimizer drift)
+        done = 0
+        while done < gradient_steps:
+            n = min(self.STEPS_PER_DRAW, gradient_steps - done)
+            draw = self.replay_buffer.sample(batch_size * n, env=self._vec_normalize_env)
+            masks = self._next_state_masks(draw.next_observations, learners)
+            targets = None if self.double_q else self._target_quantiles(draw, learners, masks)
+            for j in range(n):
+                part = slice(j * batch_size, (j + 1) * batch_size)
+                if targets is None:
+                    batch = ReplayBufferSamples(*(None if x is None else x[part] for x in draw))  # type: ignore[arg-type]
+                    target = self._target_quantiles(batch, learners, masks[:, part])
+                else:
+                    target = targets[:, part]
+                loss = self._online_loss(draw.observations[part], draw.actions[part], target, rows)
+                losses.append(loss.detach())
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                if self.max_grad_norm is not None:
+                    self._clip_grad_per_member(self.max_grad_norm)
+                saved = [p.data[frozen_t].clone() for p in self._ensemble_params] if len(frozen) else []
+                self.policy.optimizer.step()
+                for p, s in zip(self._ensemble_params, saved, strict=False):
+                    p.data[frozen_t] = s  # non-learning members stay exactly as they were (no optimizer drift)
+            done += n
         self._n_updates += gradient_steps
         self._explorers_since_update = set()
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
-            self.logger.record("train/loss", float(np.mean(losses)))
+            self.logger.record("train/loss", th.stack(losses).mean().item())
 
-    def _target_quantiles(self, data: ReplayBufferSamples, learners: np.ndarray) -> th.Tensor:
+    def _next_state_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
+        """``(L, B, A)`` bool: the actions ``C_k(s')`` allows, for each learning member ``k`` and sampled
+        next observation (constraints see raw observations: VecNormalize is undone)."""
+        next_raw = self._raw(next_observations.cpu().numpy())
+        masks = np.stack([self.members[k].constraint.mask(next_raw) for k in learners])
+        return th.as_tensor(masks, device=self.device)
+
+    def _target_quantiles(
+        self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
+    ) -> th.Tensor:
         """Bootstrap targets ``(L, B, N)`` of the learning members on one sampled batch.
 
         ``r + gamma^n (1 - done) Z_target^k(s', a*)`` with ``a*`` the argmax over the actions ``C_k(s')``
         allows of the mean quantile of the target net (of the online net when ``double_q``).
+
+        :param data: the sampled transitions
+        :param learners: indices of the ``L`` learning members
+        :param masks: ``(L, B, A)`` next-state masks (computed from the constraints when not given)
         """
         discounts = data.discounts if data.discounts is not None else self.gamma
         b = data.observations.shape[0]
         all_learn = len(learners) == self.n_members
         rows = th.as_tensor(learners, device=self.device)
-        next_raw = self._raw(data.next_observations.cpu().numpy())
-        masks = np.stack([self.members[k].constraint.mask(next_raw) for k in learners])
-        masks_t = th.as_tensor(masks, device=self.device)
+        if masks is None:
+            masks = self._next_state_masks(data.next_observations, learners)
         with th.no_grad():
             next_quantiles = self.quantile_net_target(data.next_observations)
             if not all_learn:
@@ -679,22 +693,46 @@ class HRLPC(OffPolicyAlgorithm):
                 chooser = chooser if all_learn else chooser[rows]
             else:
                 chooser = next_quantiles
-            next_actions = masked_argmax(chooser.mean(dim=2), masks_t)  # (L, B)
+            next_actions = masked_argmax(chooser.mean(dim=2), masks)  # (L, B)
             index = next_actions[:, :, None, None].expand(len(learners), b, self.n_quantiles, 1)
             next_quantiles = next_quantiles.gather(dim=3, index=index).squeeze(3)  # (L, B, N)
             if isinstance(discounts, th.Tensor):
                 discounts = discounts.view(1, b, 1)
             return data.rewards.view(1, b, 1) + (1 - data.dones.view(1, b, 1)) * discounts * next_quantiles
 
-    def _quantile_loss(self, current: th.Tensor, target: th.Tensor) -> th.Tensor:
-        """sb3-contrib's quantile Huber loss on ``(B, L, N)`` (mean over batch, members and target quantiles)."""
+    def _online_loss(
+        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
+    ) -> th.Tensor:
+        """The summed quantile Huber loss of the learning members on one batch (``torch.compile``-d once per
+        model when ``compile_loss``, with an eager fallback)."""
         if self.compile_loss:
+            if self._compiled_online_loss is None:
+                self._compiled_online_loss = th.compile(self._online_loss_eager)
             try:
-                return _compiled_quantile_huber_loss()(current, target, sum_over_quantiles=True)
+                return self._compiled_online_loss(observations, actions, target, rows)
             except Exception as e:
                 # no compiler or an unsupported platform: the eager function gives the same values
-                warnings.warn(f"torch.compile of the quantile Huber loss failed ({e!r}); using the eager loss.")
+                warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
                 self.compile_loss = False
+                self._compiled_online_loss = None
+        return self._online_loss_eager(observations, actions, target, rows)
+
+    def _online_loss_eager(
+        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
+    ) -> th.Tensor:
+        """Online quantiles ``Z^k(s, a)`` of the taken actions against the targets ``(L, B, N)``: the sum over
+        the learning members (``rows``; ``None`` = all) of each member's QR-DQN loss."""
+        current = self.quantile_net(observations)
+        if rows is not None:
+            current = current.index_select(0, rows)
+        n_learn, b, n_q = target.shape
+        act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
+        current = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
+        # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
+        return self._quantile_loss(current.transpose(0, 1), target.transpose(0, 1)) * n_learn
+
+    def _quantile_loss(self, current: th.Tensor, target: th.Tensor) -> th.Tensor:
+        """sb3-contrib's quantile Huber loss on ``(B, L, N)`` (mean over batch, members and target quantiles)."""
         return quantile_huber_loss(current, target, sum_over_quantiles=True)
 
     def _clip_grad_per_member(self, max_norm: float) -> None:
@@ -829,7 +867,13 @@ class HRLPC(OffPolicyAlgorithm):
 
     # -------------------------------------------------------------------------------------------- save / load
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "quantile_net", "quantile_net_target", "_ensemble_params"]
+        return [
+            *super()._excluded_save_params(),
+            "quantile_net",
+            "quantile_net_target",
+            "_ensemble_params",
+            "_compiled_online_loss",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
