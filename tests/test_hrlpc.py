@@ -81,7 +81,7 @@ class CheckAllowedActions(BaseCallback):
         model = self.model
         obs, actions = model._last_obs, self.locals["actions"]
         for i, (o, a) in enumerate(zip(obs, actions, strict=True)):
-            member = model.members[int(model._env_members[i])]
+            member = model.members[int(model._acting_members[i])]  # the member that took this step
             assert member.constraint.mask(o)[int(a)], f"{member.name} took disallowed action {a} in {o}"
             self.checked += 1
         if model.num_timesteps <= model.learning_starts:

@@ -4,7 +4,7 @@ from sb3_hrlpc.hrlpc.elimination import Elimination, EliminationRule
 from sb3_hrlpc.hrlpc.hrlpc import HRLPC
 from sb3_hrlpc.hrlpc.members import MemberRecord, members_table
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback
 
 __all__ = [
     "HRLPC",
@@ -16,5 +16,6 @@ __all__ = [
     "MlpPolicy",
     "QuantileEnsemble",
     "UCBScheduler",
+    "UCBSchedulerCallback",
     "members_table",
 ]

@@ -12,7 +12,7 @@ import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
@@ -32,7 +32,7 @@ from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc.elimination import EliminationRule
 from sb3_hrlpc.hrlpc.members import MemberRecord, members_table
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
@@ -51,10 +51,10 @@ class HRLPC(OffPolicyAlgorithm):
     **Rollouts.** Before each episode (per env) a UCB bandit
     (:class:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler`) picks the exploring member among the active ones; that
     member acts epsilon-greedily among *its* allowed actions (random allowed actions before
-    ``learning_starts``). Episode ends are detected in :meth:`_store_transition`, which sees exactly the
-    transition the replay buffer stores (an SB3 callback's ``on_step`` runs before that, so it could not
-    attribute the last transition): the episode's return goes to the exploring member's record and the env
-    gets its next pick.
+    ``learning_starts``). The bandit runs as an SB3 callback,
+    :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which ``learn`` puts in front of the user's
+    callbacks: at each episode end it credits the return to the exploring member and picks the env's next
+    one. Each stored transition stays with the member that took the action.
 
     **Updates.** By default after each episode (``train_freq=(1, "episode")``, ``gradient_steps=-1``: as many
     gradient steps as env steps collected), as the paper does; any SB3 ``train_freq``/``gradient_steps`` works
@@ -238,6 +238,7 @@ class HRLPC(OffPolicyAlgorithm):
         self.n_crashes = 0
         self.n_feedback_given = 0
         self._env_members = np.zeros(0, dtype=np.int64)
+        self._acting_members = np.zeros(0, dtype=np.int64)
         self._episode_returns = np.zeros(0, dtype=np.float64)
         self._feedback_seen = np.zeros(0, dtype=np.int64)
         self._episode_steps: list[list[tuple]] = []
@@ -481,6 +482,7 @@ class HRLPC(OffPolicyAlgorithm):
         obs = np.asarray(self._last_obs)
         raw = self._last_original_obs if self._vec_normalize_env is not None else obs
         members = self._env_members
+        self._acting_members = members.copy()  # who takes this step's actions (the pick may change at on_step)
         self._explorers_since_update.update(int(k) for k in np.unique(members))
         masks = self._rows_masks(np.asarray(raw, dtype=np.float32), members)
         rng = self._np_rng
@@ -514,8 +516,11 @@ class HRLPC(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Store the transition (SB3), keep it for the episode's TD error, and handle episode ends."""
-        raw_reward = self._vec_normalize_env.get_original_reward() if self._vec_normalize_env is not None else reward
+        """Store the transition (SB3) and keep it, with the member that took it, for the episode's TD error.
+
+        The episode's return, the bandit and the next pick are handled by
+        :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which runs just before this.
+        """
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # read back exactly what the buffer stored (raw observations, terminal observation, timeout handling)
         idx = (replay_buffer.pos - 1) % replay_buffer.buffer_size
@@ -526,24 +531,12 @@ class HRLPC(OffPolicyAlgorithm):
         rews = replay_buffer.rewards[idx]
         for i in range(self.n_envs):
             self._episode_steps[i].append((obs[i].copy(), next_obs[i].copy(), acts[i], rews[i], terminated[i]))
-            self._episode_returns[i] += float(raw_reward[i])
             if dones[i]:
-                self._finish_episode(i, infos[i])
+                self._close_episode(i, int(self._acting_members[i]))
 
-    def _finish_episode(self, env_idx: int, info: dict[str, Any]) -> None:
-        k = int(self._env_members[env_idx])
-        record = self.members[k]
-        episode_return = float(self._episode_returns[env_idx])
-        assert self.scheduler is not None
-        self.scheduler.record(k, episode_return)
-        record.returns.append(episode_return)
-        self.n_finished_episodes += 1
-        self.n_successes += int(bool(info.get("is_success", False)))
-        self.n_crashes += int(info.get("outcome") == "crashed")
-        if "feedback_given" in info:  # HumanFeedback's running count of episodes that got feedback
-            seen, last = int(info["feedback_given"]), int(self._feedback_seen[env_idx])
-            self.n_feedback_given += seen - last if seen >= last else seen  # a smaller count: a new wrapper
-            self._feedback_seen[env_idx] = seen
+    def _close_episode(self, env_idx: int, k: int) -> None:
+        """Queue env ``env_idx``'s finished episode, explored by member ``k``, for its TD error (computed after
+        the update that follows, in :meth:`_process_finished_episodes`)."""
         steps = self._episode_steps[env_idx]
         episode = {
             "obs": np.stack([s[0] for s in steps]),
@@ -553,13 +546,10 @@ class HRLPC(OffPolicyAlgorithm):
             "terminated": np.array([s[4] for s in steps], dtype=np.float32),
         }
         if self.num_timesteps > self.learning_starts:
-            self._pending_episodes.append((k, episode))  # TD error after the update that follows
+            self._pending_episodes.append((k, episode))
         else:
-            record.td_errors.append(float("nan"))  # no update yet: not a meaningful TD error
+            self.members[k].td_errors.append(float("nan"))  # no update yet: not a meaningful TD error
         self._episode_steps[env_idx] = []
-        self._episode_returns[env_idx] = 0.0
-        self._pick(env_idx)
-        self._record_member_logs()
 
     def _pick(self, env_idx: int) -> None:
         assert self.scheduler is not None
@@ -580,6 +570,7 @@ class HRLPC(OffPolicyAlgorithm):
             self._feedback_seen = np.zeros(self.n_envs, dtype=np.int64)
         for i in range(self.n_envs):
             self._pick(i)
+        self._acting_members = self._env_members.copy()
 
     # ------------------------------------------------------------------------------------------------- loggin
     def _record_member_logs(self) -> None:
@@ -827,6 +818,17 @@ class HRLPC(OffPolicyAlgorithm):
         if resets:
             self._restart_episodes()
         return out
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's callback set-up with :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` in front of the
+        user's callbacks."""
+        if callback is None:
+            callback = []
+        elif isinstance(callback, CallbackList):
+            callback = list(callback.callbacks)
+        elif not isinstance(callback, list):
+            callback = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
+        return super()._init_callback([UCBSchedulerCallback(), *callback], progress_bar)
 
     def collect_rollouts(
         self,

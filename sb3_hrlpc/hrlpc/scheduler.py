@@ -1,10 +1,16 @@
-"""The UCB bandit that picks, before each episode, which HRLPC member explores."""
+"""The UCB bandit that picks, before each episode, which HRLPC member explores, and the SB3 callback that
+runs it during rollouts."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+if TYPE_CHECKING:
+    from sb3_hrlpc.hrlpc.hrlpc import HRLPC
 
 
 class UCBScheduler:
@@ -150,3 +156,57 @@ class UCBScheduler:
             "observed_low": self.observed_low,
             "observed_high": self.observed_high,
         }
+
+
+class UCBSchedulerCallback(BaseCallback):
+    """The SB3 hook that runs HRLPC's bandit during rollouts: at each episode end it credits the return and
+    picks the member that explores the env's next episode.
+
+    :class:`~sb3_hrlpc.hrlpc.HRLPC` puts one in front of the user's callbacks in every ``learn`` call (as SB3
+    adds its progress bar), so a user callback's ``on_step`` already sees the new pick. SB3 calls ``on_step``
+    right after ``env.step`` and before it stores the transition; the replay data are attributed to the member
+    that *took* each action (HRLPC remembers it when it samples the action), so picking here cannot move an
+    episode's last transition to the next member.
+
+    At every step the (original, un-normalised) rewards are added to each env's running return. When an env's
+    episode ends (``done``), for the member ``k`` that explored it:
+
+    - :meth:`UCBScheduler.record` gets the return (``n_k`` finished, ``mu_k``, the running return range);
+    - the member's ``returns`` get it, and HRLPC's counters of episodes, successes (``info["is_success"]``),
+      crashes (``info["outcome"] == "crashed"``) and human feedback given (``info["feedback_given"]``, the
+      running count of :class:`~sb3_hrlpc.envs.HumanFeedback`);
+    - :meth:`UCBScheduler.pick` chooses among the active members, and the per-member TensorBoard scalars are
+      recorded.
+    """
+
+    model: HRLPC
+
+    def _on_step(self) -> bool:
+        model = self.model
+        if model._vec_normalize_env is not None:
+            rewards = model._vec_normalize_env.get_original_reward()
+        else:
+            rewards = self.locals["rewards"]
+        model._episode_returns += np.asarray(rewards, dtype=np.float64).reshape(-1)
+        infos = self.locals["infos"]
+        for i in np.flatnonzero(self.locals["dones"]):
+            self._finish_episode(int(i), infos[i])
+        return True
+
+    def _finish_episode(self, env_idx: int, info: dict[str, Any]) -> None:
+        model = self.model
+        assert model.scheduler is not None
+        k = int(model._env_members[env_idx])
+        episode_return = float(model._episode_returns[env_idx])
+        model.scheduler.record(k, episode_return)
+        model.members[k].returns.append(episode_return)
+        model.n_finished_episodes += 1
+        model.n_successes += int(bool(info.get("is_success", False)))
+        model.n_crashes += int(info.get("outcome") == "crashed")
+        if "feedback_given" in info:  # HumanFeedback's running count of episodes that got feedback
+            seen, last = int(info["feedback_given"]), int(model._feedback_seen[env_idx])
+            model.n_feedback_given += seen - last if seen >= last else seen  # a smaller count: a new wrapper
+            model._feedback_seen[env_idx] = seen
+        model._episode_returns[env_idx] = 0.0
+        model._pick(env_idx)
+        model._record_member_logs()

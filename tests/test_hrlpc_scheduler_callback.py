@@ -1,0 +1,102 @@
+"""UCBSchedulerCallback: the bandit runs as an SB3 callback in every learn call, and each episode (its last
+transition included) stays with the member that explored it."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_hrlpc.constraints.base import RuleConstraint
+from sb3_hrlpc.hrlpc import HRLPC, UCBSchedulerCallback
+
+FAST = dict(
+    compile_loss=False, seed=0, device="cpu", buffer_size=5000, batch_size=32, policy_kwargs=dict(net_arch=[16])
+)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def only(action: int):
+    def rule(obs: np.ndarray) -> np.ndarray:
+        masks = np.zeros((len(obs), 2), dtype=bool)
+        masks[:, action] = True
+        return masks
+
+    return rule
+
+
+def left_or_right():
+    """Two members that can never take the same action: any mis-attributed step shows."""
+    return [RuleConstraint(only(0), "always_left", 2), RuleConstraint(only(1), "always_right", 2)]
+
+
+class SeesThePick(BaseCallback):
+    """A user callback: records the scheduler callback in front of it and what it sees at episode ends."""
+
+    def __init__(self):
+        super().__init__()
+        self.first_callbacks = []
+        self.ends = []
+
+    def _on_step(self) -> bool:
+        self.first_callbacks.append(type(self.locals["callback"].callbacks[0]))
+        for i in np.flatnonzero(self.locals["dones"]):
+            model = self.model
+            self.ends.append((int(model._acting_members[i]), int(model._env_members[i]), model.n_finished_episodes))
+        return True
+
+
+@pytest.mark.parametrize("wrap", [lambda cb: cb, lambda cb: [cb], lambda cb: CallbackList([cb])])
+def test_scheduler_callback_runs_in_front_of_the_user_callbacks(wrap):
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=50, **FAST)
+    user = SeesThePick()
+    model.learn(300, callback=wrap(user))
+    assert set(user.first_callbacks) == {UCBSchedulerCallback}
+    assert len(user.ends) == model.n_finished_episodes > 4
+    # at an episode end the user callback already sees the episode counted and the next member picked
+    assert [finished for _, _, finished in user.ends] == list(range(1, len(user.ends) + 1))
+    # ... and the member picked at one episode end is the one that acts in the next episode
+    assert [picked for _, picked, _ in user.ends[:-1]] == [acted for acted, _, _ in user.ends[1:]]
+    # with two members UCB alternates at first: the next pick differs from the member that just explored
+    acted, picked, _ = user.ends[0]
+    assert (acted, picked) == (0, 1)
+
+
+def test_every_stored_episode_stays_with_the_member_that_explored_it():
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)  # warm-up only
+    queued = []
+    model._close_episode = lambda i, k, close=model._close_episode: (
+        queued.append((k, list(model._episode_steps[i]))),
+        close(i, k),
+    )
+    model.learn(400)
+    assert len(queued) == model.n_finished_episodes > 4
+    for k, steps in queued:
+        actions = {int(s[2]) for s in steps}
+        assert actions == {k}, f"an episode explored by member {k} holds actions {actions}"  # last step included
+    for m in model.members:
+        assert len(m.returns) == len(m.td_errors) == model.scheduler.n_finished[m.index]
+
+
+def test_episode_returns_are_credited_per_env_with_several_envs():
+    env = make_vec_env("CartPole-v1", n_envs=3, seed=0)
+    model = HRLPC("MlpPolicy", env, left_or_right(), learning_starts=10**6, train_freq=1, **FAST)
+    model.learn(600)
+    returns = sorted(r for m in model.members for r in m.returns)
+    monitor = sorted(float(info["r"]) for info in model.ep_info_buffer)  # SB3's Monitor, same episodes
+    assert len(returns) == model.n_finished_episodes == len(monitor)
+    np.testing.assert_allclose(returns, monitor)
+
+
+def test_functional_callbacks_still_work():
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=50, **FAST)
+    calls = []
+    model.learn(120, callback=lambda local_vars, global_vars: calls.append(1) or True)
+    assert len(calls) == model.num_timesteps >= 120  # one call per env step
