@@ -1,9 +1,12 @@
 """HRLPC: the constrained multi-member algorithm (rollouts, bootstrap, ensemble, save/load, logging, errors)."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+import torch._dynamo
 from gymnasium import spaces
 from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.buffers import NStepReplayBuffer
@@ -13,6 +16,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC, EliminationRule, EnsembleLinear
+from sb3_hrlpc.hrlpc.hrlpc import member_losses
 
 FAST = dict(compile_loss=False, seed=0, device="cpu")
 
@@ -301,10 +305,18 @@ def test_forward_of_selected_members_equals_their_rows_of_the_full_forward(dueli
 
 
 def test_loss_is_the_sum_of_per_member_quantile_losses():
-    model = small_model()
-    cur, tgt = th.randn(16, 3, model.n_quantiles), th.randn(16, 3, model.n_quantiles)
-    per_member = sum(quantile_huber_loss(cur[:, k], tgt[:, k]) for k in range(3))
-    th.testing.assert_close(model._quantile_loss(cur, tgt) * 3, per_member)
+    model = small_model(constraints=[*cartpole_constraints(), Unconstrained(2, name="u2")])
+    obs, actions = th.randn(16, 4), th.randint(0, 2, (16, 1))
+    target = th.randn(3, 16, model.n_quantiles)
+    z = model.quantile_net(obs)  # (K, B, N, A)
+    current = z.gather(3, actions.view(1, 16, 1, 1).expand(3, 16, model.n_quantiles, 1)).squeeze(3)
+    per_member = sum(quantile_huber_loss(current[k][:, None], target[k][:, None]) for k in range(3))
+    th.testing.assert_close(member_losses(model.quantile_net, obs, actions, target, None), per_member)
+    rows = th.tensor([2, 0])
+    two = quantile_huber_loss(current[2][:, None], target[0][:, None]) + quantile_huber_loss(
+        current[0][:, None], target[1][:, None]
+    )
+    th.testing.assert_close(member_losses(model.quantile_net, obs, actions, target[:2], rows), two)
 
 
 def test_compiled_loss_matches_the_eager_loss_and_its_gradients():
@@ -320,11 +332,22 @@ def test_compiled_loss_matches_the_eager_loss_and_its_gradients():
         loss = model._online_loss(data.observations, data.actions, target, None)
         loss.backward()
         grads.append((loss.detach(), [p.grad.clone() for p in model.quantile_net.parameters()]))
-    assert model._compiled_online_loss is not None  # the compiled path ran (no silent eager fallback)
     (loss_c, grad_c), (loss_e, grad_e) = grads
     th.testing.assert_close(loss_c, loss_e, rtol=1e-5, atol=1e-5)
     for gc, ge in zip(grad_c, grad_e):
         th.testing.assert_close(gc, ge, rtol=1e-4, atol=1e-5)
+
+
+def test_a_new_model_of_the_same_architecture_reuses_the_compiled_loss():
+    first = small_model(compile_loss=True)
+    first.learn(300)
+    second = small_model(compile_loss=True, seed=1)
+    second.learn(150)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the eager fallback warns
+        with torch._dynamo.config.patch(error_on_recompile=True):
+            second.train(gradient_steps=6, batch_size=32)  # a recompilation would raise
+    assert second.compile_loss  # still on the compiled path
 
 
 def test_one_draw_for_many_steps_gives_the_targets_of_step_by_step_draws():

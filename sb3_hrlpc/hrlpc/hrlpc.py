@@ -38,6 +38,41 @@ SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
 logger = logging.getLogger(__name__)
 
+
+def member_losses(
+    net: QuantileEnsemble, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
+) -> th.Tensor:
+    """The sum over the learning members of each member's QR-DQN loss on one batch.
+
+    :param net: the online ensemble
+    :param observations: ``(B, obs_dim)`` sampled observations (as the network sees them)
+    :param actions: ``(B, 1)`` the actions taken
+    :param target: ``(L, B, N)`` the learning members' bootstrap targets
+    :param rows: the ``L`` learning members' indices, ``None`` = all
+    :return: sb3-contrib's ``quantile_huber_loss`` of ``Z^k(s, a)`` against the targets, summed over members
+    """
+    current = net(observations)
+    if rows is not None:
+        current = current.index_select(0, rows)
+    n_learn, b, n_q = target.shape
+    act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
+    current = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
+    # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
+    return quantile_huber_loss(current.transpose(0, 1), target.transpose(0, 1), sum_over_quantiles=True) * n_learn
+
+
+_COMPILED_MEMBER_LOSSES: Any = None
+
+
+def _compiled_member_losses() -> Any:
+    """``torch.compile(member_losses)``, created once per process: the network is an argument, so new models of
+    the same architecture reuse the compiled graphs instead of compiling again."""
+    global _COMPILED_MEMBER_LOSSES
+    if _COMPILED_MEMBER_LOSSES is None:
+        _COMPILED_MEMBER_LOSSES = th.compile(member_losses)
+    return _COMPILED_MEMBER_LOSSES
+
+
 UPDATE_MEMBERS = ("active", "explorer")
 
 
@@ -246,7 +281,6 @@ class HRLPC(OffPolicyAlgorithm):
         self._explorers_since_update: set[int] = set()
         self._last_ucb = np.zeros(0)
         self._np_rng: np.random.Generator | None = None
-        self._compiled_online_loss: Any = None
 
         if _init_setup_model:
             self._check_inputs()
@@ -632,7 +666,7 @@ class HRLPC(OffPolicyAlgorithm):
                     batch = ReplayBufferSamples(*(None if x is None else x[part] for x in draw))  # type: ignore[arg-type]
                     target = self._target_quantiles(batch, learners, masks[:, part])
                 else:
-                    target = targets[:, part]
+                    target = targets[:, part].contiguous()  # one memory layout: no recompilation
                 loss = self._online_loss(draw.observations[part], draw.actions[part], target, rows)
                 losses.append(loss.detach())
                 self.policy.optimizer.zero_grad()
@@ -694,37 +728,16 @@ class HRLPC(OffPolicyAlgorithm):
     def _online_loss(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
     ) -> th.Tensor:
-        """The summed quantile Huber loss of the learning members on one batch (``torch.compile``-d once per
-        model when ``compile_loss``, with an eager fallback)."""
+        """The summed quantile Huber loss of the learning members on one batch (:func:`member_losses`, through
+        ``torch.compile`` when ``compile_loss``, with an eager fallback)."""
         if self.compile_loss:
-            if self._compiled_online_loss is None:
-                self._compiled_online_loss = th.compile(self._online_loss_eager)
             try:
-                return self._compiled_online_loss(observations, actions, target, rows)
+                return _compiled_member_losses()(self.quantile_net, observations, actions, target, rows)
             except Exception as e:
                 # no compiler or an unsupported platform: the eager function gives the same values
                 warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
                 self.compile_loss = False
-                self._compiled_online_loss = None
-        return self._online_loss_eager(observations, actions, target, rows)
-
-    def _online_loss_eager(
-        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
-    ) -> th.Tensor:
-        """Online quantiles ``Z^k(s, a)`` of the taken actions against the targets ``(L, B, N)``: the sum over
-        the learning members (``rows``; ``None`` = all) of each member's QR-DQN loss."""
-        current = self.quantile_net(observations)
-        if rows is not None:
-            current = current.index_select(0, rows)
-        n_learn, b, n_q = target.shape
-        act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
-        current = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
-        # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
-        return self._quantile_loss(current.transpose(0, 1), target.transpose(0, 1)) * n_learn
-
-    def _quantile_loss(self, current: th.Tensor, target: th.Tensor) -> th.Tensor:
-        """sb3-contrib's quantile Huber loss on ``(B, L, N)`` (mean over batch, members and target quantiles)."""
-        return quantile_huber_loss(current, target, sum_over_quantiles=True)
+        return member_losses(self.quantile_net, observations, actions, target, rows)
 
     def _clip_grad_per_member(self, max_norm: float) -> None:
         params = [p for p in self._ensemble_params if p.grad is not None]
@@ -874,7 +887,6 @@ class HRLPC(OffPolicyAlgorithm):
             "quantile_net",
             "quantile_net_target",
             "_ensemble_params",
-            "_compiled_online_loss",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
