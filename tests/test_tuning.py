@@ -244,3 +244,37 @@ def test_worker_processes_on_a_postgres_server_fill_one_study(model, postgres_ur
             if worker.is_alive():
                 worker.kill()
         optuna.delete_study(study_name=study_name, storage=make_storage(postgres_url))
+
+
+def _open_storage_at_once(url, barrier):
+    barrier.wait(timeout=60)
+    make_storage(url)
+
+
+def test_workers_opening_a_new_postgres_database_together_all_succeed(postgres_url):
+    # Optuna creates its tables on first open; workers starting together on an empty database must not race.
+    import sqlalchemy
+
+    fresh = f"hrlpc_race_{uuid.uuid4().hex[:8]}"
+    base = postgres_url.rsplit("/", 1)[0]
+    admin_url = base.replace("postgresql://", "postgresql+psycopg2://", 1) + "/postgres"
+    server = sqlalchemy.create_engine(admin_url, isolation_level="AUTOCOMMIT")
+    with server.connect() as connection:
+        connection.execute(sqlalchemy.text(f'CREATE DATABASE "{fresh}"'))
+    url = f"{base}/{fresh}"
+    context = multiprocessing.get_context("spawn")
+    barrier = context.Barrier(4)
+    workers = [context.Process(target=_open_storage_at_once, args=(url, barrier)) for _ in range(4)]
+    try:
+        for worker in workers:
+            worker.start()
+        for worker in workers:
+            worker.join(timeout=120)
+        assert [w.exitcode for w in workers] == [0, 0, 0, 0]
+    finally:
+        for worker in workers:
+            if worker.is_alive():
+                worker.kill()
+        with server.connect() as connection:
+            connection.execute(sqlalchemy.text(f'DROP DATABASE IF EXISTS "{fresh}" WITH (FORCE)'))
+        server.dispose()

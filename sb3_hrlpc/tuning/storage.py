@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import pathlib
 
+import sqlalchemy
 import sqlalchemy.exc
 from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage
 from sqlalchemy.engine import URL, make_url
@@ -97,6 +98,30 @@ def _with_driver(url: URL, shown: str) -> URL:
     )
 
 
+#: Key of the PostgreSQL advisory lock that workers hold while Optuna creates or checks its tables.
+_SCHEMA_LOCK_KEY = 0x48524C5043  # "HRLPC"
+
+
+def _postgres_storage(url: URL, engine_kwargs: dict) -> RDBStorage:
+    """Open an RDBStorage on PostgreSQL, one worker at a time.
+
+    Optuna creates its tables when a storage is first opened. Workers that start together on an empty database
+    would race in ``CREATE TABLE`` and all but one fail (``duplicate key ... pg_type_typname_nsp_index``), so each
+    holds a session-level advisory lock while it opens the storage.
+    """
+    text = url.render_as_string(hide_password=False)
+    engine = sqlalchemy.create_engine(text, **engine_kwargs)
+    try:
+        with engine.connect() as connection:
+            connection.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), {"key": _SCHEMA_LOCK_KEY})
+            try:
+                return RDBStorage(text, engine_kwargs=engine_kwargs)
+            finally:
+                connection.execute(sqlalchemy.text("SELECT pg_advisory_unlock(:key)"), {"key": _SCHEMA_LOCK_KEY})
+    finally:
+        engine.dispose()
+
+
 def _rdb_storage(url_text: str) -> RDBStorage:
     try:
         url = make_url(url_text)
@@ -117,6 +142,8 @@ def _rdb_storage(url_text: str) -> RDBStorage:
         # fail within seconds, not minutes, when the server cannot be reached
         engine_kwargs["connect_args"] = {"connect_timeout": 10}
     try:
+        if backend == "postgresql":
+            return _postgres_storage(url, engine_kwargs)
         return RDBStorage(url.render_as_string(hide_password=False), engine_kwargs=engine_kwargs)
     except ImportError:
         raise ValueError(
