@@ -1,7 +1,4 @@
 import multiprocessing
-import os
-import pathlib
-import subprocess
 import uuid
 
 import optuna
@@ -25,7 +22,6 @@ from sb3_hrlpc.tuning import (
     tune_copilot,
 )
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
 #: cheap evaluation: 2 episodes of at most 60 steps per pilot, a decoder that costs nothing
@@ -194,22 +190,6 @@ def test_bad_settings_are_clear_errors(model, pilots):
 
 
 # ---------------------------------------------------------------------------- a real PostgreSQL server
-@pytest.fixture(scope="module")
-def postgres_url():
-    """The test server's URL: ``HRLPC_TEST_POSTGRES_URL``, or a server this fixture starts with .ci/postgres.sh."""
-    url = os.environ.get("HRLPC_TEST_POSTGRES_URL")
-    if url:
-        yield url
-        return
-    script = REPO / ".ci" / "postgres.sh"
-    started = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=120)
-    assert started.returncode == 0, f".ci/postgres.sh failed:\n{started.stderr}"
-    (line,) = [x for x in started.stdout.splitlines() if x.startswith("HRLPC_TEST_POSTGRES_URL=")]
-    yield line.split("=", 1)[1]
-    if "starting PostgreSQL" in started.stderr:  # we started it: leave nothing running
-        subprocess.run(["bash", str(script), "stop"], capture_output=True, timeout=60)
-
-
 def _postgres_worker(model_path, storage, study_name, sampler_seed):
     import torch
 
