@@ -51,6 +51,7 @@ from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.constraints import pilot_constraint_family
 from sb3_hrlpc.envs import HumanFeedback
+from sb3_hrlpc.hrlpc import UCBSchedulerCallback
 from sb3_hrlpc.pilots import pilot_population
 
 ENV_ID = "sb3_hrlpc/LunarLanderTarget-v0"
@@ -82,38 +83,15 @@ class RunSpec:
 class EpisodeRecorder(BaseCallback):
     """Records every finished training episode; for HRLPC also the member that explored it.
 
-    SB3 calls ``on_step`` before the transition is stored, so when an episode ends HRLPC has not yet credited it to
-    its exploring member; the member whose episode count grew by the next call (or by the end of training) is
-    that episode's explorer (read from the public ``model.members`` records).
+    HRLPC's scheduler callback runs before this one and names the exploring member in the finished episode's
+    ``info["hrlpc_explorer"]``; QRDQN's episodes get an empty explorer.
     """
 
     def __init__(self) -> None:
         super().__init__()
         self.episodes: list[dict[str, Any]] = []
-        self._counts: np.ndarray | None = None
-        self._unattributed: list[int] = []
-
-    def _member_counts(self) -> np.ndarray | None:
-        members = getattr(self.model, "members", None)
-        return None if members is None else np.array([m.n_episodes for m in members])
-
-    def _attribute(self) -> None:
-        counts = self._member_counts()
-        if counts is None:
-            return
-        if self._counts is not None and self._unattributed:
-            grew = np.flatnonzero(counts > self._counts)
-            for k in grew:
-                for _ in range(int(counts[k] - self._counts[k])):
-                    if self._unattributed:
-                        self.episodes[self._unattributed.pop(0)]["explorer"] = self.model.members[k].name
-        self._counts = counts
-
-    def _on_training_start(self) -> None:
-        self._counts = self._member_counts()
 
     def _on_step(self) -> bool:
-        self._attribute()
         for done, info in zip(self.locals["dones"], self.locals["infos"]):
             if not done:
                 continue
@@ -126,14 +104,10 @@ class EpisodeRecorder(BaseCallback):
                     length=int(info["episode"]["l"]),
                     episode_return=episode_return,
                     task_return=episode_return - float(info.get("feedback", 0.0)),
-                    explorer="",
+                    explorer=info.get(UCBSchedulerCallback.INFO_KEY, ""),
                 )
             )
-            self._unattributed.append(len(self.episodes) - 1)
         return True
-
-    def _on_training_end(self) -> None:
-        self._attribute()
 
 
 def build_model(algorithm: str, seed: int, learning_starts: int) -> BaseAlgorithm:

@@ -100,3 +100,28 @@ def test_functional_callbacks_still_work():
     calls = []
     model.learn(120, callback=lambda local_vars, global_vars: calls.append(1) or True)
     assert len(calls) == model.num_timesteps >= 120  # one call per env step
+
+
+class NamesTheExplorer(BaseCallback):
+    """A user callback that reads who flew each finished episode from its info."""
+
+    def __init__(self):
+        super().__init__()
+        self.explorers = []
+
+    def _on_step(self) -> bool:
+        for i in np.flatnonzero(self.locals["dones"]):
+            info = self.locals["infos"][i]
+            self.explorers.append((info[UCBSchedulerCallback.INFO_KEY], float(info["episode"]["r"])))
+        return True
+
+
+def test_a_finished_episodes_info_names_the_member_that_explored_it_not_the_next_pick():
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
+    model = HRLPC("MlpPolicy", env, left_or_right(), learning_starts=10**6, train_freq=1, **FAST)
+    user = NamesTheExplorer()
+    model.learn(400, callback=user)
+    assert len(user.explorers) == model.n_finished_episodes > 4
+    for m in model.members:  # the returns the info credits to each name are exactly that member's returns
+        named = [r for name, r in user.explorers if name == m.name]
+        np.testing.assert_allclose(named, m.returns)

@@ -175,9 +175,14 @@ class UCBSchedulerCallback(BaseCallback):
     - the member's ``returns`` get it, and HRLPC's counters of episodes, successes (``info["is_success"]``),
       crashes (``info["outcome"] == "crashed"``) and human feedback given (``info["feedback_given"]``, the
       running count of :class:`~sb3_hrlpc.envs.HumanFeedback`);
+    - the episode's ``info`` gets ``info["hrlpc_explorer"]``, the name of that member, so that the user's
+      callbacks, which run after this one and already see the next pick, can tell who flew the episode;
     - :meth:`UCBScheduler.pick` chooses among the active members, and the per-member TensorBoard scalars are
       recorded.
     """
+
+    #: Key of the finished episode's ``info`` that names the member that explored it.
+    INFO_KEY = "hrlpc_explorer"
 
     model: HRLPC
 
@@ -208,5 +213,6 @@ class UCBSchedulerCallback(BaseCallback):
             model.n_feedback_given += seen - last if seen >= last else seen  # a smaller count: a new wrapper
             model._feedback_seen[env_idx] = seen
         model._episode_returns[env_idx] = 0.0
+        info[self.INFO_KEY] = model.members[k].name
         model._pick(env_idx)
         model._record_member_logs()
