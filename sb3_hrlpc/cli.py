@@ -80,11 +80,14 @@ def _load_copilot(path: str, alpha: float | None, beta: float | None, decoder: s
     from sb3_hrlpc import SharedControlPolicy
 
     overrides = {k: v for k, v in (("alpha", alpha), ("beta", beta)) if v is not None}
-    if path.endswith(".pkl"):
-        return SharedControlPolicy.load(path, **overrides)
     from sb3_hrlpc import HRLPC
 
-    model = HRLPC.load(path)
+    try:
+        if path.endswith(".pkl"):
+            return SharedControlPolicy.load(path, **overrides)
+        model = HRLPC.load(path)
+    except (ValueError, FileNotFoundError) as e:  # a missing, damaged or foreign file: say so without a traceback
+        raise SystemExit(f"--model {path!r}: {e}") from None
     return SharedControlPolicy(
         model,
         alpha=overrides.get("alpha", 0.6),

@@ -8,6 +8,7 @@ import pytest
 import torch as th
 import torch._dynamo
 from gymnasium import spaces
+from sb3_contrib import QRDQN
 from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -138,6 +139,13 @@ def test_non_constraint_and_duplicate_names_are_rejected():
 def test_bad_hyperparameters_are_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         HRLPC("MlpPolicy", "CartPole-v1", cartpole_constraints(), **FAST, **kwargs)
+
+
+def test_the_users_policy_kwargs_are_left_as_given_so_they_can_be_reused_for_a_peer():
+    policy_kwargs = dict(net_arch=[16])
+    small_model(policy_kwargs=policy_kwargs)
+    assert policy_kwargs == dict(net_arch=[16])
+    QRDQN("MlpPolicy", "CartPole-v1", policy_kwargs=policy_kwargs, device="cpu")  # the same dict for the peer
 
 
 def test_episode_train_freq_with_several_envs_is_rejected():

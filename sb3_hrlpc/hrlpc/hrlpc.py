@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import logging
+import pathlib
 import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
@@ -27,6 +29,7 @@ from stable_baselines3.common.type_aliases import (
 from stable_baselines3.common.utils import LinearSchedule, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_hrlpc.common.loading import check_model_file
 from sb3_hrlpc.common.masking import masked_argmax, masked_max, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc.elimination import EliminationRule
@@ -237,7 +240,7 @@ class HRLPC(OffPolicyAlgorithm):
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=False,
             n_steps=n_steps,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),  # HRLPC adds keys: copy
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
@@ -891,3 +894,18 @@ class HRLPC(OffPolicyAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfHRLPC], path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any
+    ) -> SelfHRLPC:
+        """Load a model saved with :meth:`save` (SB3's ``load``: same arguments, ``env``, ``device``,
+        ``custom_objects``, ...), with the members, the bandit and the elimination state.
+
+        The file is checked first: a missing, truncated or damaged file, or a model of another algorithm (say
+        ``sb3_contrib.QRDQN``), is a :class:`ValueError` that says what is wrong, and nothing is loaded.
+        """
+        check_model_file(
+            path, cls.__name__, ("constraints", "members", "scheduler"), hint="e.g. MaskableQRDQN.load or QRDQN.load"
+        )
+        return super().load(path, *args, **kwargs)

@@ -5,6 +5,8 @@ Masks are boolean, ``True`` = allowed (sb3-contrib's convention).
 
 from __future__ import annotations
 
+import io
+import pathlib
 import warnings
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
@@ -21,6 +23,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_hrlpc.common.loading import check_model_file
 from sb3_hrlpc.common.masking import masked_argmax
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MaskableQRDQNPolicy, MlpPolicy, as_mask_batch
@@ -523,6 +526,19 @@ class MaskableQRDQN(QRDQN):
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", np.mean(losses))
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfMaskableQRDQN], path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any
+    ) -> SelfMaskableQRDQN:
+        """Load a model saved with ``save`` (SB3's ``load``: same arguments, ``env``, ``device``,
+        ``custom_objects``, ...).
+
+        The file is checked first: a missing, truncated or damaged file, or a model of another algorithm (a plain
+        ``QRDQN``, an ``HRLPC``), is a :class:`ValueError` that says what is wrong, and nothing is loaded.
+        """
+        check_model_file(path, cls.__name__, ("_uses_constraint",), hint="e.g. QRDQN.load or HRLPC.load")
+        return super().load(path, *args, **kwargs)
 
     def learn(
         self: SelfMaskableQRDQN,

@@ -1,0 +1,109 @@
+"""Loading a saved model: a missing, truncated, damaged or foreign file is a ValueError that says what is wrong
+and what to do, for HRLPC and MaskableQRDQN; the good file beside it still loads."""
+
+import zipfile
+
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import QRDQN
+
+from sb3_hrlpc import HRLPC, MaskableQRDQN
+from sb3_hrlpc.cli import main
+from sb3_hrlpc.constraints.base import Unconstrained
+
+SMALL = dict(policy_kwargs=dict(net_arch=[8]), buffer_size=100, seed=0, device="cpu")
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    n = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(n)
+
+
+def make(cls):
+    if cls is HRLPC:
+        return HRLPC("MlpPolicy", "CartPole-v1", [Unconstrained(2)], compile_loss=False, **SMALL)
+    return MaskableQRDQN("MlpPolicy", "CartPole-v1", constraint=Unconstrained(2), **SMALL)
+
+
+def truncated(raw, tmp_path):
+    (tmp_path / "bad.zip").write_bytes(raw[: len(raw) // 2])
+
+
+def flipped_byte(raw, tmp_path):
+    with zipfile.ZipFile(tmp_path / "good.zip") as archive:  # flip a byte inside the stored 'data' part
+        info = archive.getinfo("data")
+    damaged = bytearray(raw)
+    damaged[info.header_offset + 30 + len(info.filename) + info.compress_size // 2] ^= 0xFF
+    (tmp_path / "bad.zip").write_bytes(bytes(damaged))
+
+
+def unreadable_networks(raw, tmp_path):
+    with zipfile.ZipFile(tmp_path / "good.zip") as good, zipfile.ZipFile(tmp_path / "bad.zip", "w") as bad:
+        for name in good.namelist():
+            data = good.read(name)
+            bad.writestr(name, data[:50] if name == "policy.pth" else data)  # a valid zip, a broken torch file
+
+
+def not_a_zip(raw, tmp_path):
+    (tmp_path / "bad.zip").write_bytes(b"this is not a model")
+
+
+def no_networks(raw, tmp_path):
+    with zipfile.ZipFile(tmp_path / "good.zip") as good, zipfile.ZipFile(tmp_path / "bad.zip", "w") as bad:
+        for name in good.namelist():
+            if name != "policy.pth":
+                bad.writestr(name, good.read(name))
+
+
+DAMAGE = {
+    truncated: "(not a readable model file|not a complete SB3 model file).*truncated",
+    flipped_byte: "damaged: its part 'data' fails the CRC check",
+    unreadable_networks: "damaged: torch cannot read its part 'policy.pth'",
+    not_a_zip: "not a readable model file",
+    no_networks: "not a complete SB3 model file: it lacks policy.pth \\(a truncated file",
+}
+
+
+@pytest.mark.parametrize("cls", [HRLPC, MaskableQRDQN])
+@pytest.mark.parametrize("damage", DAMAGE, ids=lambda f: f.__name__)
+def test_a_damaged_file_is_a_clear_error_and_the_good_file_still_loads(cls, damage, tmp_path):
+    model = make(cls)
+    model.save(tmp_path / "good.zip")
+    damage((tmp_path / "good.zip").read_bytes(), tmp_path)
+    with pytest.raises(ValueError, match=DAMAGE[damage]) as error:
+        cls.load(tmp_path / "bad.zip")
+    assert "Save the model again" in str(error.value)
+    obs = np.zeros((3, 4), dtype=np.float32)
+    loaded = cls.load(tmp_path / "good")  # SB3's convention: the .zip suffix may be left out
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize(
+    "cls, saved_by, names",
+    [
+        (HRLPC, QRDQN, "constraints, members, scheduler"),
+        (HRLPC, MaskableQRDQN, "constraints, members, scheduler"),
+        (MaskableQRDQN, QRDQN, "_uses_constraint"),
+        (MaskableQRDQN, HRLPC, "_uses_constraint"),
+    ],
+)
+def test_a_model_of_another_algorithm_is_refused_with_the_class_to_use(cls, saved_by, names, tmp_path):
+    other = QRDQN("MlpPolicy", "CartPole-v1", **SMALL) if saved_by is QRDQN else make(saved_by)
+    other.save(tmp_path / "other.zip")
+    with pytest.raises(ValueError, match=f"another algorithm, not {cls.__name__}: its saved settings lack {names}"):
+        cls.load(tmp_path / "other.zip")
+
+
+def test_a_missing_file_names_both_paths_tried(tmp_path):
+    with pytest.raises(FileNotFoundError, match="No model file at .*nothing'.*nothing.zip"):
+        HRLPC.load(tmp_path / "nothing")
+
+
+def test_the_command_line_reports_a_damaged_model_without_a_traceback(tmp_path):
+    (tmp_path / "model.zip").write_bytes(b"junk")
+    with pytest.raises(SystemExit, match="--model .*model.zip.*not a readable model file"):
+        main(["evaluate", "--model", str(tmp_path / "model.zip"), "--episodes", "1"])
