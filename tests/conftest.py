@@ -4,11 +4,22 @@ import subprocess
 import tempfile
 
 import pytest
+import torch as th
 
 # Headless pygame for every test (rendering, KeyboardPilot, hrlpc play).
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("XDG_RUNTIME_DIR", "/tmp")
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread per test: the networks here are small, and ``pytest -n 2`` already uses both cores."""
+    previous = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(previous)
+
 
 POSTGRES_SCRIPT = pathlib.Path(__file__).resolve().parents[1] / ".ci" / "postgres.sh"
 #: Written when a test process started the PostgreSQL server, so that the session's end stops it (and only then).

@@ -22,15 +22,6 @@ from sb3_hrlpc.hrlpc.hrlpc import member_losses
 FAST = dict(compile_loss=False, seed=0, device="cpu")
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Small networks run fastest on one thread (and the CI machine is shared)."""
-    n = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(n)
-
-
 class TwoStepEnv(gym.Env):
     """State A ([1, 0]) -> any action -> state B ([0, 1]); in B action 1 pays 10, action 0 pays 0, then the end."""
 

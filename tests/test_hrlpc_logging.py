@@ -1,13 +1,11 @@
 import gymnasium as gym
 import numpy as np
-import torch as th
 
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.constraints import RuleConstraint, Unconstrained
 
 
 def test_verbose_training_with_long_member_names_prints_without_key_collisions(capsys):
-    th.set_num_threads(1)
     # SB3's stdout logger truncates keys to 36 characters; per-member tags must not collide there
     long = "a_constraint_with_a_rather_long_descriptive_name"
     constraints = [Unconstrained(2)] + [

@@ -3,7 +3,6 @@ transition included) stays with the member that explored it."""
 
 import numpy as np
 import pytest
-import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -13,14 +12,6 @@ from sb3_hrlpc.hrlpc import HRLPC, UCBSchedulerCallback
 FAST = dict(
     compile_loss=False, seed=0, device="cpu", buffer_size=5000, batch_size=32, policy_kwargs=dict(net_arch=[16])
 )
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
 
 
 def only(action: int):

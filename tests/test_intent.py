@@ -42,15 +42,6 @@ class TowardTargetPilot:
         return np.select([obs[:, 3] < -0.3, turn > self.threshold, turn < -self.threshold], [2, 1, 3], default=0)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    # One-row LSTM steps are dominated by thread start-up on a shared machine.
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(previous)
-
-
 @pytest.fixture(scope="module")
 def rollouts() -> IntentDataset:
     pilots = [TowardTargetPilot("a"), TowardTargetPilot("b", threshold=0.15)]

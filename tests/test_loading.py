@@ -5,7 +5,6 @@ import zipfile
 
 import numpy as np
 import pytest
-import torch as th
 from sb3_contrib import QRDQN
 
 from sb3_hrlpc import HRLPC, MaskableQRDQN
@@ -13,14 +12,6 @@ from sb3_hrlpc.cli import main
 from sb3_hrlpc.constraints.base import Unconstrained
 
 SMALL = dict(policy_kwargs=dict(net_arch=[8]), buffer_size=100, seed=0, device="cpu")
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    n = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(n)
 
 
 def make(cls):
