@@ -3,7 +3,7 @@ transition included) stays with the member that explored it."""
 
 import numpy as np
 import pytest
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_hrlpc.constraints.base import RuleConstraint
@@ -116,3 +116,21 @@ def test_a_finished_episodes_info_names_the_member_that_explored_it_not_the_next
     for m in model.members:  # the returns the info credits to each name are exactly that member's returns
         named = [r for name, r in user.explorers if name == m.name]
         np.testing.assert_allclose(named, m.returns)
+
+
+def test_stopping_at_an_episode_end_keeps_every_episode_with_its_own_member_across_learn_calls():
+    # StopTrainingOnMaxEpisodes stops at an episode's last step, which SB3 then never stores
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)  # warm-up only
+    queued = []
+    model._close_episode = lambda i, k, close=model._close_episode: (
+        queued.append((k, list(model._episode_steps[i]))),
+        close(i, k),
+    )
+    model.learn(10**5, callback=StopTrainingOnMaxEpisodes(max_episodes=3))
+    assert model.n_finished_episodes == 3 and len(queued) == 3
+    model.learn(10**5, callback=StopTrainingOnMaxEpisodes(max_episodes=3), reset_num_timesteps=False)
+    assert model.n_finished_episodes == 6 and len(queued) == 6
+    for k, steps in queued:
+        assert {int(s[2]) for s in steps} == {k}  # no episode holds another member's steps
+    for m in model.members:  # every credited return has its TD error entry
+        assert len(m.returns) == len(m.td_errors) == model.scheduler.n_finished[m.index]

@@ -280,6 +280,8 @@ class HRLPC(OffPolicyAlgorithm):
         self._episode_returns = np.zeros(0, dtype=np.float64)
         self._feedback_seen = np.zeros(0, dtype=np.int64)
         self._episode_steps: list[list[tuple]] = []
+        # envs whose episode the scheduler callback has credited but whose last step SB3 has not stored yet
+        self._credited_not_stored = np.zeros(0, dtype=bool)
         self._pending_episodes: list[tuple[int, dict[str, np.ndarray]]] = []
         self._explorers_since_update: set[int] = set()
         self._last_ucb = np.zeros(0)
@@ -570,6 +572,23 @@ class HRLPC(OffPolicyAlgorithm):
             self._episode_steps[i].append((obs[i].copy(), next_obs[i].copy(), acts[i], rews[i], terminated[i]))
             if dones[i]:
                 self._close_episode(i, int(self._acting_members[i]))
+                self._credited_not_stored[i] = False
+
+    def _close_unstored_episodes(self) -> None:
+        """Close the episodes that ended at the step where a callback stopped training.
+
+        When a callback's ``on_step`` returns ``False`` (``StopTrainingOnMaxEpisodes`` does so at an episode's
+        end), SB3 leaves ``collect_rollouts`` before it stores that step. The scheduler callback has already
+        credited the episode, so it is queued here for its TD error without its last step; otherwise a later
+        ``learn(reset_num_timesteps=False)`` would merge its steps into the next member's episode.
+        """
+        for i in np.flatnonzero(self._credited_not_stored):
+            k = int(self._acting_members[i])
+            if self._episode_steps[i]:
+                self._close_episode(int(i), k)
+            else:  # a one-step episode: nothing stored
+                self.members[k].td_errors.append(float("nan"))
+            self._credited_not_stored[i] = False
 
     def _close_episode(self, env_idx: int, k: int) -> None:
         """Queue env ``env_idx``'s finished episode, explored by member ``k``, for its TD error (computed after
@@ -603,6 +622,7 @@ class HRLPC(OffPolicyAlgorithm):
         self._env_members = np.zeros(self.n_envs, dtype=np.int64)
         self._episode_returns = np.zeros(self.n_envs, dtype=np.float64)
         self._episode_steps = [[] for _ in range(self.n_envs)]
+        self._credited_not_stored = np.zeros(self.n_envs, dtype=bool)
         if len(self._feedback_seen) != self.n_envs:
             self._feedback_seen = np.zeros(self.n_envs, dtype=np.int64)
         for i in range(self.n_envs):
@@ -833,6 +853,8 @@ class HRLPC(OffPolicyAlgorithm):
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if resets:
             self._restart_episodes()
+        elif len(self._credited_not_stored) != self.n_envs:  # a model saved before this attribute existed
+            self._credited_not_stored = np.zeros(self.n_envs, dtype=bool)
         return out
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
@@ -880,6 +902,7 @@ class HRLPC(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+        self._close_unstored_episodes()
         self._process_finished_episodes()
         return self
 

@@ -214,5 +214,6 @@ class UCBSchedulerCallback(BaseCallback):
             model._feedback_seen[env_idx] = seen
         model._episode_returns[env_idx] = 0.0
         info[self.INFO_KEY] = model.members[k].name
+        model._credited_not_stored[env_idx] = True  # until HRLPC stores the episode's last step
         model._pick(env_idx)
         model._record_member_logs()
