@@ -6,8 +6,8 @@ The members are ``pilot_constraint_family(pilot_population())``: Unconstrained, 
 
     python examples/train_hrlpc.py --timesteps 200000 --out hrlpc_lander --tensorboard-log runs
 
-Load the model back with ``HRLPC.load("hrlpc_lander")``. ``--quick`` uses the first four pilots only (6 members)
-for a short smoke run.
+Load the model back with ``HRLPC.load("hrlpc_lander")``. ``--quick`` is a smoke run of a few minutes: the first
+four pilots only (9 members) and 20k env steps unless ``--timesteps`` says otherwise.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from sb3_hrlpc.pilots import pilot_population
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--timesteps", type=int, default=200_000, help="env steps of training")
+    parser.add_argument("--timesteps", type=int, default=None, help="env steps of training (200k; 20k with --quick)")
     parser.add_argument("--learning-starts", type=int, default=5_000, help="random allowed-action steps first")
     parser.add_argument("--success-bonus", type=float, default=100.0, help="R_feedback for a landing at the target")
     parser.add_argument("--failure-penalty", type=float, default=100.0, help="R_feedback magnitude otherwise")
@@ -34,12 +34,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--ucb-c", type=float, default=1.0, help="UCB exploration coefficient c")
     parser.add_argument("--stable-episodes", type=int, default=40, help="T_n")
     parser.add_argument("--stability-threshold", type=float, default=0.0125, help="T_l")
-    parser.add_argument("--quick", action="store_true", help="only the first four pilots (a short smoke run)")
+    parser.add_argument("--quick", action="store_true", help="a smoke run: the first four pilots, 20k steps")
     parser.add_argument("--seed", type=int, default=0, help="random seed")
     parser.add_argument("--tensorboard-log", default=None, help="TensorBoard folder")
     parser.add_argument("--out", default=None, help="where to save the model (.zip)")
     parser.add_argument("--verbose", type=int, default=1, help="0 silent, 1 eliminations and SB3 logs")
     args = parser.parse_args(argv)
+    if args.timesteps is None:
+        args.timesteps = 20_000 if args.quick else 200_000
     th.set_num_threads(1)
 
     env = HumanFeedback(
