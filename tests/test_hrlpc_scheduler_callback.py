@@ -60,13 +60,19 @@ def test_scheduler_callback_runs_in_front_of_the_user_callbacks(wrap):
     assert (acted, picked) == (0, 1)
 
 
-def test_every_stored_episode_stays_with_the_member_that_explored_it():
-    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)  # warm-up only
+def record_closed_episodes(model):
+    """A list that gets ``(member, steps)`` of every episode the model closes for its TD error."""
     queued = []
     model._close_episode = lambda i, k, close=model._close_episode: (
         queued.append((k, list(model._episode_steps[i]))),
         close(i, k),
     )
+    return queued
+
+
+def test_every_stored_episode_stays_with_the_member_that_explored_it():
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)  # warm-up only
+    queued = record_closed_episodes(model)
     model.learn(400)
     assert len(queued) == model.n_finished_episodes > 4
     for k, steps in queued:
@@ -121,11 +127,7 @@ def test_a_finished_episodes_info_names_the_member_that_explored_it_not_the_next
 def test_stopping_at_an_episode_end_keeps_every_episode_with_its_own_member_across_learn_calls():
     # StopTrainingOnMaxEpisodes stops at an episode's last step, which SB3 then never stores
     model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)  # warm-up only
-    queued = []
-    model._close_episode = lambda i, k, close=model._close_episode: (
-        queued.append((k, list(model._episode_steps[i]))),
-        close(i, k),
-    )
+    queued = record_closed_episodes(model)
     model.learn(10**5, callback=StopTrainingOnMaxEpisodes(max_episodes=3))
     assert model.n_finished_episodes == 3 and len(queued) == 3
     model.learn(10**5, callback=StopTrainingOnMaxEpisodes(max_episodes=3), reset_num_timesteps=False)

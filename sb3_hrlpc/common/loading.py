@@ -15,32 +15,12 @@ import zipfile
 from collections.abc import Sequence
 
 import torch as th
+from stable_baselines3.common.save_util import open_path
 
 #: Members of the zip archive that SB3's ``save`` writes and ``load`` needs.
 REQUIRED_ARCHIVE_MEMBERS = ("data", "policy.pth")
 
 _REPAIR = "Save the model again, or use another copy of the file."
-
-
-def resolve_model_path(path: str | pathlib.Path | io.BufferedIOBase) -> pathlib.Path | None:
-    """The file SB3's ``load`` would open: ``path`` itself, else ``path`` with ``.zip`` appended.
-
-    :param path: what the user passed to ``load``
-    :return: the file's path, or ``None`` for a file object (which SB3 reads as it is)
-    :raises FileNotFoundError: when neither file exists
-    """
-    if not isinstance(path, (str, pathlib.Path)):
-        return None
-    path = pathlib.Path(path).expanduser()
-    if path.is_file():
-        return path
-    with_suffix = path.with_name(path.name + ".zip")
-    if path.suffix != ".zip" and with_suffix.is_file():
-        return with_suffix
-    raise FileNotFoundError(
-        f"No model file at {str(path)!r}" + ("" if path.suffix == ".zip" else f" (nor {str(with_suffix)!r})") + ". "
-        "Check the path; models are saved with model.save(path), which writes path.zip."
-    )
 
 
 def check_model_file(
@@ -56,12 +36,18 @@ def check_model_file(
     :raises ValueError: when the file is not a zip archive, is truncated or damaged (a CRC check fails, torch
         cannot read a saved network), lacks a part of an SB3 model, or holds a model of another algorithm
     """
-    file = resolve_model_path(path)
-    if file is None:
-        return
-    shown = str(file)
+    if not isinstance(path, (str, pathlib.Path)):
+        return  # a file object: SB3 reads it as it is, and reading it here would move its position
     try:
-        with zipfile.ZipFile(file) as archive:
+        file = open_path(path, "r", verbose=0, suffix="zip")  # SB3's own resolution: path, else path.zip
+    except FileNotFoundError:
+        raise FileNotFoundError(
+            f"No model file at {str(path)!r} (nor {str(path)}.zip). "
+            "Check the path; models are saved with model.save(path), which writes path.zip."
+        ) from None
+    shown = str(getattr(file, "name", path))
+    try:
+        with file, zipfile.ZipFile(file) as archive:
             names = set(archive.namelist())
             missing = [m for m in REQUIRED_ARCHIVE_MEMBERS if m not in names]
             if missing:
