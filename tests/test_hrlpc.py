@@ -77,7 +77,7 @@ class CheckAllowedActions(BaseCallback):
         model = self.model
         obs, actions = model._last_obs, self.locals["actions"]
         for i, (o, a) in enumerate(zip(obs, actions, strict=True)):
-            member = model.members[int(model._acting_members[i])]  # the member that took this step
+            member = model.members[int(model.episodes.acting_members[i])]  # the member that took this step
             assert member.constraint.mask(o)[int(a)], f"{member.name} took disallowed action {a} in {o}"
             self.checked += 1
         if model.num_timesteps <= model.learning_starts:
@@ -91,7 +91,8 @@ class CheckAllowedActions(BaseCallback):
 
 # ------------------------------------------------------------------------------------------------- errors
 def test_non_discrete_action_space_is_rejected():
-    with pytest.raises(ValueError, match="Discrete action space"):
+    # SB3's check of supported_action_spaces
+    with pytest.raises(AssertionError, match="only supports .*Discrete"):
         HRLPC("MlpPolicy", "Pendulum-v1", [Unconstrained(1)], **FAST)
 
 

@@ -8,6 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_hrlpc.constraints.base import RuleConstraint
 from sb3_hrlpc.hrlpc import HRLPC, UCBSchedulerCallback
+from sb3_hrlpc.hrlpc.episodes import EpisodeTracker
 
 FAST = dict(
     compile_loss=False, seed=0, device="cpu", buffer_size=5000, batch_size=32, policy_kwargs=dict(net_arch=[16])
@@ -40,7 +41,8 @@ class SeesThePick(BaseCallback):
         self.first_callbacks.append(type(self.locals["callback"].callbacks[0]))
         for i in np.flatnonzero(self.locals["dones"]):
             model = self.model
-            self.ends.append((int(model._acting_members[i]), int(model._env_members[i]), model.n_finished_episodes))
+            episodes = model.episodes
+            self.ends.append((int(episodes.acting_members[i]), int(episodes.members[i]), model.n_finished_episodes))
         return True
 
 
@@ -60,14 +62,23 @@ def test_scheduler_callback_runs_in_front_of_the_user_callbacks(wrap):
     assert (acted, picked) == (0, 1)
 
 
+class RecordingTracker(EpisodeTracker):
+    """An episode tracker that also keeps ``(member, actions)`` of every episode it hands out."""
+
+    def __init__(self):
+        super().__init__()
+        self.handed_out = []
+
+    def pop_finished(self):
+        finished = super().pop_finished()
+        self.handed_out += [(ep.member, set() if ep.steps is None else set(ep.steps["actions"])) for ep in finished]
+        return finished
+
+
 def record_closed_episodes(model):
-    """A list that gets ``(member, steps)`` of every episode the model closes for its TD error."""
-    queued = []
-    model._close_episode = lambda i, k, close=model._close_episode: (
-        queued.append((k, list(model._episode_steps[i]))),
-        close(i, k),
-    )
-    return queued
+    """Give the model a tracker that records ``(member, actions)`` of every episode closed for its TD error."""
+    model.episodes = RecordingTracker()
+    return model.episodes.handed_out
 
 
 def test_every_stored_episode_stays_with_the_member_that_explored_it():
@@ -75,8 +86,7 @@ def test_every_stored_episode_stays_with_the_member_that_explored_it():
     queued = record_closed_episodes(model)
     model.learn(400)
     assert len(queued) == model.n_finished_episodes > 4
-    for k, steps in queued:
-        actions = {int(s[2]) for s in steps}
+    for k, actions in queued:
         assert actions == {k}, f"an episode explored by member {k} holds actions {actions}"  # last step included
     for m in model.members:
         assert len(m.returns) == len(m.td_errors) == model.scheduler.n_finished[m.index]
@@ -132,7 +142,7 @@ def test_stopping_at_an_episode_end_keeps_every_episode_with_its_own_member_acro
     assert model.n_finished_episodes == 3 and len(queued) == 3
     model.learn(10**5, callback=StopTrainingOnMaxEpisodes(max_episodes=3), reset_num_timesteps=False)
     assert model.n_finished_episodes == 6 and len(queued) == 6
-    for k, steps in queued:
-        assert {int(s[2]) for s in steps} == {k}  # no episode holds another member's steps
+    for k, actions in queued:
+        assert actions == {k}  # no episode holds another member's steps
     for m in model.members:  # every credited return has its TD error entry
         assert len(m.returns) == len(m.td_errors) == model.scheduler.n_finished[m.index]

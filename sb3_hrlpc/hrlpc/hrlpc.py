@@ -12,7 +12,6 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -26,57 +25,31 @@ from stable_baselines3.common.type_aliases import (
     TrainFreq,
     TrainFrequencyUnit,
 )
-from stable_baselines3.common.utils import LinearSchedule, polyak_update
+from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_hrlpc.common.loading import check_model_file
-from sb3_hrlpc.common.masking import masked_argmax, masked_max, sample_allowed
+from sb3_hrlpc.common.masking import masked_argmax_np, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
+from sb3_hrlpc.hrlpc import checks
 from sb3_hrlpc.hrlpc.elimination import EliminationRule
-from sb3_hrlpc.hrlpc.members import MemberRecord, members_table
+from sb3_hrlpc.hrlpc.episodes import EpisodeTracker
+from sb3_hrlpc.hrlpc.loss import (
+    clip_grad_per_member,
+    compiled_member_losses,
+    mean_abs_td_error,
+    member_losses,
+    target_quantiles,
+)
+from sb3_hrlpc.hrlpc.members import MemberRecord, best_member, find_member, members_table, record_member_logs
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback, check_return_range, check_ucb_c
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
 logger = logging.getLogger(__name__)
 
-
-def member_losses(
-    net: QuantileEnsemble, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
-) -> th.Tensor:
-    """The sum over the learning members of each member's QR-DQN loss on one batch.
-
-    :param net: the online ensemble
-    :param observations: ``(B, obs_dim)`` sampled observations (as the network sees them)
-    :param actions: ``(B, 1)`` the actions taken
-    :param target: ``(L, B, N)`` the learning members' bootstrap targets
-    :param rows: the ``L`` learning members' indices, ``None`` = all
-    :return: sb3-contrib's ``quantile_huber_loss`` of ``Z^k(s, a)`` against the targets, summed over members
-    """
-    current = net(observations)
-    if rows is not None:
-        current = current.index_select(0, rows)
-    n_learn, b, n_q = target.shape
-    act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
-    current = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
-    # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
-    return quantile_huber_loss(current.transpose(0, 1), target.transpose(0, 1), sum_over_quantiles=True) * n_learn
-
-
-_COMPILED_MEMBER_LOSSES: Any = None
-
-
-def _compiled_member_losses() -> Any:
-    """``torch.compile(member_losses)``, created once per process: the network is an argument, so new models of
-    the same architecture reuse the compiled graphs instead of compiling again."""
-    global _COMPILED_MEMBER_LOSSES
-    if _COMPILED_MEMBER_LOSSES is None:
-        _COMPILED_MEMBER_LOSSES = th.compile(member_losses)
-    return _COMPILED_MEMBER_LOSSES
-
-
-UPDATE_MEMBERS = ("active", "explorer")
+__all__ = ["HRLPC", "member_losses"]
 
 
 class HRLPC(OffPolicyAlgorithm):
@@ -210,20 +183,13 @@ class HRLPC(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if update_members not in UPDATE_MEMBERS:
-            raise ValueError(f"update_members must be one of {UPDATE_MEMBERS}, got {update_members!r}.")
-        if not ucb_c >= 0:
-            raise ValueError(f"ucb_c (the UCB coefficient c) must be >= 0, got {ucb_c!r}.")
-        if int(n_quantiles) != n_quantiles or n_quantiles < 1:
-            raise ValueError(f"n_quantiles must be a positive integer, got {n_quantiles!r}.")
-        if int(n_steps) != n_steps or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}.")
-        if int(target_update_interval) != target_update_interval or target_update_interval < 1:
-            raise ValueError(f"target_update_interval must be a positive integer, got {target_update_interval!r}.")
-        # validates T_n and T_l with clear messages
+        self.update_members = checks.check_update_members(update_members)
+        self.ucb_c = check_ucb_c(ucb_c)
+        self.return_range = check_return_range(return_range)
+        self.n_quantiles = checks.check_positive_int("n_quantiles", n_quantiles)
+        checks.check_positive_int("n_steps", n_steps)
+        self.target_update_interval = checks.check_positive_int("target_update_interval", target_update_interval)
         self.elimination_rule = EliminationRule(stable_episodes, stability_threshold)
-        # validates the return range
-        UCBScheduler(1, ucb_c, return_range)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -247,19 +213,15 @@ class HRLPC(OffPolicyAlgorithm):
             device=device,
             seed=seed,
             sde_support=False,
+            supported_action_spaces=(spaces.Discrete,),
             support_multi_env=True,
         )
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
-        self.target_update_interval = int(target_update_interval)
         self.max_grad_norm = max_grad_norm
-        self.n_quantiles = int(n_quantiles)
-        self.ucb_c = float(ucb_c)
-        self.return_range = None if return_range is None else (float(return_range[0]), float(return_range[1]))
         self.stable_episodes = int(stable_episodes)
         self.stability_threshold = float(stability_threshold)
-        self.update_members = update_members
         self.double_q = bool(double_q)
         self.dueling = bool(dueling)
         self.looser_check_observations = int(looser_check_observations)
@@ -267,37 +229,21 @@ class HRLPC(OffPolicyAlgorithm):
         self.exploration_rate = 0.0
         self._n_calls = 0
         self.constraints: list[PolicyConstraint] = [] if constraints is None else list(constraints)
-
         # training state (filled by _setup_model, restored by load)
         self.members: list[MemberRecord] = []
         self.scheduler: UCBScheduler | None = None
+        self.episodes = EpisodeTracker()
         self.n_finished_episodes = 0
         self.n_successes = 0
         self.n_crashes = 0
         self.n_feedback_given = 0
-        self._env_members = np.zeros(0, dtype=np.int64)
-        self._acting_members = np.zeros(0, dtype=np.int64)
-        self._episode_returns = np.zeros(0, dtype=np.float64)
-        self._feedback_seen = np.zeros(0, dtype=np.int64)
-        self._episode_steps: list[list[tuple]] = []
-        # envs whose episode the scheduler callback has credited but whose last step SB3 has not stored yet
-        self._credited_not_stored = np.zeros(0, dtype=bool)
-        self._pending_episodes: list[tuple[int, dict[str, np.ndarray]]] = []
         self._explorers_since_update: set[int] = set()
         self._last_ucb = np.zeros(0)
         self._np_rng: np.random.Generator | None = None
-
         if _init_setup_model:
-            self._check_inputs()
-            for key, value in (("n_members", len(self.constraints)), ("n_quantiles", self.n_quantiles)):
-                if key in self.policy_kwargs and self.policy_kwargs[key] != value:
-                    raise ValueError(
-                        f"policy_kwargs[{key!r}]={self.policy_kwargs[key]!r} conflicts with HRLPC's "
-                        f"{key}={value}; "
-                        f"drop it from policy_kwargs (HRLPC sets it)."
-                    )
-            if "dueling" in self.policy_kwargs and bool(self.policy_kwargs["dueling"]) != self.dueling:
-                raise ValueError("policy_kwargs['dueling'] conflicts with HRLPC's dueling argument; drop one.")
+            checks.check_observation_space(self.observation_space)
+            checks.check_constraints(self.constraints, self.action_space)  # type: ignore[arg-type]
+            checks.check_policy_kwargs(self.policy_kwargs, len(self.constraints), self.n_quantiles, self.dueling)
             self.policy_kwargs.update(n_members=len(self.constraints), n_quantiles=self.n_quantiles, dueling=dueling)
             if "optimizer_class" not in self.policy_kwargs:
                 # Adam with eps as sb3_contrib.QRDQN; the fused kernel where available (same maths, faster)
@@ -306,70 +252,42 @@ class HRLPC(OffPolicyAlgorithm):
                 if self.device.type in ("cpu", "cuda"):
                     self.policy_kwargs["optimizer_kwargs"]["fused"] = True
             self._setup_model()
-
-    # ------------------------------------------------------------------------------------------------ set up
-    def _check_inputs(self) -> None:
-        if not isinstance(self.action_space, spaces.Discrete):
-            raise ValueError(
-                f"HRLPC needs a Discrete action space (its members are quantile Q-networks), got {self.action_space}."
-            )
-        if not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) != 1:
-            raise ValueError(
-                "HRLPC needs a 1-D Box observation space (constraints take (B, obs_dim) arrays), "
-                f"got {self.observation_space}."
-            )
-        if len(self.constraints) == 0:
-            raise ValueError(
-                "HRLPC needs at least one constraint (one member per constraint), got none; pass e.g. "
-                "constraints=[Unconstrained(env.action_space.n)]."
-            )
-        n_actions = int(self.action_space.n)
-        names = set()
-        for i, c in enumerate(self.constraints):
-            if not isinstance(c, PolicyConstraint):
-                raise TypeError(f"constraints[{i}] is a {type(c).__name__}, expected a PolicyConstraint.")
-            if c.n_actions != n_actions:
+            if self.n_envs > 1 and self.train_freq.unit == TrainFrequencyUnit.EPISODE:  # type: ignore[union-attr]
                 raise ValueError(
-                    f"Constraint '{c.name}' has n_actions={c.n_actions} but the action space is "
-                    f"{self.action_space} "
-                    f"({n_actions} actions); build it with n_actions={n_actions}."
+                    f"train_freq={self.train_freq!r} counts episodes, which SB3 supports with one env only, but "
+                    f"the env has {self.n_envs} copies: use train_freq=(n, 'step') with several envs."
                 )
-            if c.name in names:
-                raise ValueError(f"Two constraints are named '{c.name}'; member names must be unique.")
-            names.add(c.name)
-        if self.n_envs > 1 and self._train_freq_unit() == TrainFrequencyUnit.EPISODE:
-            raise ValueError(
-                f"train_freq={self.train_freq!r} counts episodes, which SB3 supports with one env only, "
-                "but the env "
-                f"has {self.n_envs} copies: use train_freq=(n, 'step') with several envs."
-            )
-
-    def _train_freq_unit(self) -> TrainFrequencyUnit:
-        tf = self.train_freq
-        if isinstance(tf, TrainFreq):
-            return tf.unit
-        if isinstance(tf, tuple):
-            return TrainFrequencyUnit(tf[1])
-        return TrainFrequencyUnit.STEP
 
     def _setup_model(self) -> None:
         loaded_rng = self._np_rng
         super()._setup_model()
         if isinstance(self.replay_buffer, ReplayBuffer) and self.replay_buffer.optimize_memory_usage:
             raise ValueError("HRLPC does not support optimize_memory_usage=True.")
-        self.quantile_net = self.policy.quantile_net
-        self.quantile_net_target = self.policy.quantile_net_target
-        self._ensemble_params = [
-            p for m in self.quantile_net.modules() if isinstance(m, EnsembleLinear) for p in m.parameters()
-        ]
+        self._create_aliases()
+        self.batch_norm_stats = get_parameters_by_name(self.quantile_net, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(self.quantile_net_target, ["running_"])
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
+        if self.n_envs > self.target_update_interval:
+            warnings.warn(
+                "The number of environments used is greater than the target network update interval "
+                f"({self.n_envs} > {self.target_update_interval}), therefore the target network will be "
+                "updated after each call to env.step() which corresponds to "
+                f"{self.n_envs} steps."
+            )
         self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
         if not self.members:  # a fresh model (a loaded one brings its members)
             self.members = [MemberRecord(index=k, constraint=c) for k, c in enumerate(self.constraints)]
             self.scheduler = UCBScheduler(len(self.members), self.ucb_c, self.return_range)
             self._last_ucb = np.full(len(self.members), np.inf)
+
+    def _create_aliases(self) -> None:
+        self.quantile_net = self.policy.quantile_net
+        self.quantile_net_target = self.policy.quantile_net_target
+        self._ensemble_params = [
+            p for m in self.quantile_net.modules() if isinstance(m, EnsembleLinear) for p in m.parameters()
+        ]
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed SB3's generators and HRLPC's own (allowed-action sampling)."""
@@ -377,7 +295,7 @@ class HRLPC(OffPolicyAlgorithm):
         if seed is not None:
             self._np_rng = np.random.default_rng(seed)
 
-    # ------------------------------------------------------------------------------------------- members API
+    # members
     @property
     def n_members(self) -> int:
         """``K``, the number of members (active or not)."""
@@ -388,37 +306,43 @@ class HRLPC(OffPolicyAlgorithm):
         return np.array([m.active for m in self.members], dtype=bool)
 
     def member_index(self, member: int | str | None = None) -> int:
-        """Resolve a member given by index, name or ``None`` (the best active member, :meth:`best_member`)."""
-        if member is None:
-            return self.best_member().index
-        if isinstance(member, (int, np.integer)):
-            if not 0 <= int(member) < self.n_members:
-                raise IndexError(f"member index {member} out of range: HRLPC has {self.n_members} members.")
-            return int(member)
-        for m in self.members:
-            if m.name == member:
-                return m.index
-        raise KeyError(f"No member named {member!r}; members are {[m.name for m in self.members]}.")
+        """The member lookup: a member given by index, name or ``None`` (the best active member).
+
+        :raises IndexError: for an index out of range
+        :raises KeyError: for a name no member has
+        """
+        return self.best_member().index if member is None else find_member(self.members, member)
 
     def best_member(self) -> MemberRecord:
-        """The active member with the highest mean return.
-
-        Members without episodes rank last. Ties go to a member no other tied member is declared looser than,
-        then to the earlier member.
-        """
-        active = [m for m in self.members if m.active]
-        means = np.array([m.mean_return if m.n_episodes else -np.inf for m in active])
-        tied = [m for m, v in zip(active, means, strict=False) if v == means.max()]
-        for m in tied:
-            if not any(o is not m and o.constraint.declared_looser_than(m.constraint) for o in tied):
-                return m
-        return tied[0]
+        """The active member with the highest mean return (see :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
+        return best_member(self.members)
 
     def members_table(self) -> str:
         """A printable table of the members (status, episodes, mean return, latest TD error, elimination)."""
         return members_table(self.members)
 
-    # ---------------------------------------------------------------------------------------- observations
+    def start_episode(self, env_idx: int) -> int:
+        """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
+        episode."""
+        assert self.scheduler is not None
+        active = self.active_mask()
+        self._last_ucb = self.scheduler.ucb_values(active)
+        k = self.scheduler.pick(active)
+        self.episodes.start(env_idx, k)
+        return k
+
+    def record_member_logs(self) -> None:
+        """Record each member's scalars (mean return, UCB value, episodes, TD error, active) and the totals."""
+        totals = dict(
+            episodes=self.n_finished_episodes,
+            successes=self.n_successes,
+            crashes=self.n_crashes,
+            feedback_given=self.n_feedback_given,
+            active_members=int(self.active_mask().sum()),
+        )
+        record_member_logs(self.logger, self.members, self._last_ucb, totals)
+
+    # acting
     def _check_obs(self, observation: np.ndarray, where: str) -> tuple[np.ndarray, bool]:
         obs = np.asarray(observation, dtype=np.float32)
         shape = self.observation_space.shape
@@ -427,16 +351,13 @@ class HRLPC(OffPolicyAlgorithm):
         if obs.ndim == 2 and obs.shape[1:] == shape:
             return obs, False
         raise ValueError(
-            f"HRLPC.{where}: observation of shape {obs.shape} does not match the observation space "
-            f"shape {shape}; "
-            f"pass one observation {shape} or a batch (B, {shape[0]})."
+            f"HRLPC.{where}: observation of shape {obs.shape} does not match the observation space shape "
+            f"{shape}; pass one observation {shape} or a batch (B, {shape[0]})."
         )
 
     def _raw(self, obs: np.ndarray) -> np.ndarray:
         """Observations as the constraints see them (VecNormalize undone)."""
-        if self._vec_normalize_env is not None:
-            return self._vec_normalize_env.unnormalize_obs(obs)
-        return obs
+        return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
 
     def _member_q_values(self, obs: np.ndarray, members: np.ndarray) -> np.ndarray:
         """``(B, A)`` mean-quantile Q-values where row ``i`` is member ``members[i]``'s (online nets,
@@ -457,7 +378,17 @@ class HRLPC(OffPolicyAlgorithm):
             masks[rows] = self.members[int(k)].constraint.mask(raw_obs[rows])
         return masks
 
-    # --------------------------------------------------------------------------------------------- predict
+    def _epsilon_greedy(
+        self, obs: np.ndarray, members: np.ndarray, masks: np.ndarray, explore: np.ndarray
+    ) -> np.ndarray:
+        """Greedy allowed actions of ``members`` where not ``explore``, random allowed ones where ``explore``."""
+        actions = np.zeros(len(obs), dtype=np.int64)
+        if not explore.all():
+            actions = masked_argmax_np(self._member_q_values(obs, members), masks)
+        if explore.any():
+            actions[explore] = sample_allowed(masks[explore], self._np_rng)
+        return actions
+
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
         """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
 
@@ -497,21 +428,17 @@ class HRLPC(OffPolicyAlgorithm):
             masks = self.members[k].constraint.mask(obs)
         else:
             masks = np.asarray(action_masks, dtype=bool).reshape(len(obs), -1)
-        q = self._member_q_values(obs, np.full(len(obs), k))
-        actions = np.where(masks, q, -np.inf).argmax(axis=1)
+        explore = np.zeros(len(obs), dtype=bool)
         if not deterministic and self.exploration_rate > 0:
             explore = self._np_rng.random(len(obs)) < self.exploration_rate  # type: ignore[union-attr]
-            if explore.any():
-                actions[explore] = sample_allowed(masks[explore], self._np_rng)  # type: ignore[arg-type]
-        if single:
-            return np.asarray(actions[0]), state
-        return actions, state
+        actions = self._epsilon_greedy(obs, np.full(len(obs), k), masks, explore)
+        return (np.asarray(actions[0]) if single else actions), state
 
-    # ------------------------------------------------------------------------------------------------ rollout
+    # rollouts
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """SB3's ``set_env``; the feedback counters of the old env's wrappers are forgotten."""
         super().set_env(env, force_reset=force_reset)
-        self._feedback_seen = np.zeros(self.n_envs, dtype=np.int64)
+        self.episodes.forget_feedback_counts(self.n_envs)
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
@@ -520,29 +447,24 @@ class HRLPC(OffPolicyAlgorithm):
         assert self._last_obs is not None, "self._last_obs was not set"
         obs = np.asarray(self._last_obs)
         raw = self._last_original_obs if self._vec_normalize_env is not None else obs
-        members = self._env_members
-        self._acting_members = members.copy()  # who takes this step's actions (the pick may change at on_step)
+        members = self.episodes.act()  # who takes this step's actions (the pick may change at on_step)
         self._explorers_since_update.update(int(k) for k in np.unique(members))
         masks = self._rows_masks(np.asarray(raw, dtype=np.float32), members)
-        rng = self._np_rng
         if self.num_timesteps < learning_starts:
-            actions = sample_allowed(masks, rng)  # type: ignore[arg-type]
+            actions = sample_allowed(masks, self._np_rng)
         else:
-            explore = rng.random(n_envs) < self.exploration_rate  # type: ignore[union-attr]
-            actions = np.zeros(n_envs, dtype=np.int64)
-            if not explore.all():
-                q = self._member_q_values(obs, members)  # only the exploring members' networks
-                actions = np.where(masks, q, -np.inf).argmax(axis=1)
-            if explore.any():
-                actions[explore] = sample_allowed(masks[explore], rng)  # type: ignore[arg-type]
+            explore = self._np_rng.random(n_envs) < self.exploration_rate  # type: ignore[union-attr]
+            actions = self._epsilon_greedy(obs, members, masks, explore)
         return actions, actions
 
     def _on_step(self) -> None:
         """Target-network update every ``target_update_interval`` env steps and the epsilon schedule (as
-        DQN)."""
+        QR-DQN)."""
         self._n_calls += 1
+        # each call to step() corresponds to n_envs transitions
         if self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
             polyak_update(self.quantile_net.parameters(), self.quantile_net_target.parameters(), self.tau)
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)  # BatchNorm running stats
         self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
 
@@ -555,133 +477,41 @@ class HRLPC(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Store the transition (SB3) and keep it, with the member that took it, for the episode's TD error.
-
-        The episode's return, the bandit and the next pick are handled by
-        :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which runs just before this.
-        """
+        """Store the transition (SB3) and give it to :attr:`episodes`, for the episode's TD error."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # read back exactly what the buffer stored (raw observations, terminal observation, timeout handling)
         idx = (replay_buffer.pos - 1) % replay_buffer.buffer_size
-        obs = replay_buffer.observations[idx]
-        next_obs = replay_buffer.next_observations[idx]
-        terminated = replay_buffer.dones[idx] * (1.0 - replay_buffer.timeouts[idx])
-        acts = replay_buffer.actions[idx].reshape(self.n_envs)
-        rews = replay_buffer.rewards[idx]
-        for i in range(self.n_envs):
-            self._episode_steps[i].append((obs[i].copy(), next_obs[i].copy(), acts[i], rews[i], terminated[i]))
-            if dones[i]:
-                self._close_episode(i, int(self._acting_members[i]))
-                self._credited_not_stored[i] = False
+        self.episodes.store(
+            replay_buffer.observations[idx],
+            replay_buffer.next_observations[idx],
+            replay_buffer.actions[idx].reshape(self.n_envs),
+            replay_buffer.rewards[idx],
+            replay_buffer.dones[idx] * (1.0 - replay_buffer.timeouts[idx]),  # terminated
+            dones,
+            for_td_error=self.num_timesteps > self.learning_starts,
+        )
 
-    def _close_unstored_episodes(self) -> None:
-        """Close the episodes that ended at the step where a callback stopped training.
-
-        When a callback's ``on_step`` returns ``False`` (``StopTrainingOnMaxEpisodes`` does so at an episode's
-        end), SB3 leaves ``collect_rollouts`` before it stores that step. The scheduler callback has already
-        credited the episode, so it is queued here for its TD error without its last step; otherwise a later
-        ``learn(reset_num_timesteps=False)`` would merge its steps into the next member's episode.
-        """
-        for i in np.flatnonzero(self._credited_not_stored):
-            k = int(self._acting_members[i])
-            if self._episode_steps[i]:
-                self._close_episode(int(i), k)
-            else:  # a one-step episode: nothing stored
-                self.members[k].td_errors.append(float("nan"))
-            self._credited_not_stored[i] = False
-
-    def _close_episode(self, env_idx: int, k: int) -> None:
-        """Queue env ``env_idx``'s finished episode, explored by member ``k``, for its TD error (computed after
-        the update that follows, in :meth:`_process_finished_episodes`)."""
-        steps = self._episode_steps[env_idx]
-        episode = {
-            "obs": np.stack([s[0] for s in steps]),
-            "next_obs": np.stack([s[1] for s in steps]),
-            "actions": np.array([s[2] for s in steps], dtype=np.int64),
-            "rewards": np.array([s[3] for s in steps], dtype=np.float32),
-            "terminated": np.array([s[4] for s in steps], dtype=np.float32),
-        }
-        if self.num_timesteps > self.learning_starts:
-            self._pending_episodes.append((k, episode))
-        else:
-            self.members[k].td_errors.append(float("nan"))  # no update yet: not a meaningful TD error
-        self._episode_steps[env_idx] = []
-
-    def _pick(self, env_idx: int) -> None:
-        assert self.scheduler is not None
-        active = self.active_mask()
-        self._last_ucb = self.scheduler.ucb_values(active)
-        self._env_members[env_idx] = self.scheduler.pick(active)
-
-    def _restart_episodes(self) -> None:
-        """The env was reset: abandon running episodes and pick a member for each env."""
-        assert self.scheduler is not None
-        for k in self._env_members:
-            if self.scheduler.n_started[k] > self.scheduler.n_finished[k]:
-                self.scheduler.abandon(int(k))
-        self._env_members = np.zeros(self.n_envs, dtype=np.int64)
-        self._episode_returns = np.zeros(self.n_envs, dtype=np.float64)
-        self._episode_steps = [[] for _ in range(self.n_envs)]
-        self._credited_not_stored = np.zeros(self.n_envs, dtype=bool)
-        if len(self._feedback_seen) != self.n_envs:
-            self._feedback_seen = np.zeros(self.n_envs, dtype=np.int64)
-        for i in range(self.n_envs):
-            self._pick(i)
-        self._acting_members = self._env_members.copy()
-
-    # ------------------------------------------------------------------------------------------------- loggin
-    def _record_member_logs(self) -> None:
-        for m in self.members:
-            tag = f"members/{m.name}"
-            if m.n_episodes:
-                self.logger.record(f"{tag}/mean_return", m.mean_return, exclude="stdout")
-            ucb = self._last_ucb[m.index] if m.index < len(self._last_ucb) else np.nan
-            if np.isfinite(ucb):
-                self.logger.record(f"{tag}/ucb", float(ucb), exclude="stdout")
-            self.logger.record(f"{tag}/episodes", m.n_episodes, exclude="stdout")
-            if m.td_errors and np.isfinite(m.td_errors[-1]):
-                self.logger.record(f"{tag}/td_error", m.td_errors[-1], exclude="stdout")
-            self.logger.record(f"{tag}/active", int(m.active), exclude="stdout")
-        self.logger.record("hrlpc/episodes", self.n_finished_episodes)
-        self.logger.record("hrlpc/successes", self.n_successes)
-        self.logger.record("hrlpc/crashes", self.n_crashes)
-        self.logger.record("hrlpc/feedback_given", self.n_feedback_given)
-        self.logger.record("hrlpc/active_members", int(self.active_mask().sum()))
-
-    # ------------------------------------------------------------------------------------------------ trainin
-    def _learning_members(self) -> np.ndarray:
-        active = self.active_mask()
-        if self.update_members == "explorer":
-            explorers = np.zeros_like(active)
-            explorers[list(self._explorers_since_update)] = True
-            if (active & explorers).any():
-                active = active & explorers
-        return np.flatnonzero(active)
-
+    # training
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """Gradient steps on the learning members, all on the same sampled batches.
 
         The target networks do not change within one call (they are refreshed between env steps, in
-        :meth:`_on_step`, as in SB3's DQN), so the bootstrap targets of up to ``STEPS_PER_DRAW`` gradient
-        steps are computed together: one replay draw of ``n * batch_size`` transitions (independent uniform
-        draws, the same distribution as ``n`` separate draws of ``batch_size``), one mask call per
-        constraint and one forward pass of the target ensemble. The values are those of computing each step
-        on its own. With ``double_q`` the online net, which changes every step, chooses the next action, so
-        the targets are computed step by step.
+        :meth:`_on_step`), so the bootstrap targets of up to ``STEPS_PER_DRAW`` gradient steps are computed
+        together from one replay draw of ``n * batch_size`` transitions (independent uniform draws, the same
+        distribution as ``n`` separate draws). With ``double_q`` the online net, which changes every step,
+        chooses the next action, so the targets are computed step by step.
         """
         assert self.replay_buffer is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         learners = self._learning_members()
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
-        frozen = np.flatnonzero(~np.isin(np.arange(self.n_members), learners))
-        frozen_t = th.as_tensor(frozen, device=self.device)
-        losses = []
-        done = 0
+        frozen = th.as_tensor(np.setdiff1d(np.arange(self.n_members), learners), device=self.device)
+        losses, done = [], 0
         while done < gradient_steps:
             n = min(self.STEPS_PER_DRAW, gradient_steps - done)
             draw = self.replay_buffer.sample(batch_size * n, env=self._vec_normalize_env)
-            masks = self._next_state_masks(draw.next_observations, learners)
+            masks = self.bootstrap_masks(draw.next_observations, learners)
             targets = None if self.double_q else self._target_quantiles(draw, learners, masks)
             for j in range(n):
                 part = slice(j * batch_size, (j + 1) * batch_size)
@@ -690,16 +520,7 @@ class HRLPC(OffPolicyAlgorithm):
                     target = self._target_quantiles(batch, learners, masks[:, part])
                 else:
                     target = targets[:, part].contiguous()  # one memory layout: no recompilation
-                loss = self._online_loss(draw.observations[part], draw.actions[part], target, rows)
-                losses.append(loss.detach())
-                self.policy.optimizer.zero_grad()
-                loss.backward()
-                if self.max_grad_norm is not None:
-                    self._clip_grad_per_member(self.max_grad_norm)
-                saved = [p.data[frozen_t].clone() for p in self._ensemble_params] if len(frozen) else []
-                self.policy.optimizer.step()
-                for p, s in zip(self._ensemble_params, saved, strict=False):
-                    p.data[frozen_t] = s  # non-learning members stay exactly as they were (no optimizer drift)
+                losses.append(self._gradient_step(draw.observations[part], draw.actions[part], target, rows, frozen))
             done += n
         self._n_updates += gradient_steps
         self._explorers_since_update = set()
@@ -707,9 +528,19 @@ class HRLPC(OffPolicyAlgorithm):
         if losses:
             self.logger.record("train/loss", th.stack(losses).mean().item())
 
-    def _next_state_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
-        """``(L, B, A)`` bool: the actions ``C_k(s')`` allows, for each learning member ``k`` and sampled
-        next observation (constraints see raw observations: VecNormalize is undone)."""
+    def _learning_members(self) -> np.ndarray:
+        """The members that learn from this update (``update_members``)."""
+        active = self.active_mask()
+        if self.update_members == "explorer":
+            explorers = np.zeros_like(active)
+            explorers[list(self._explorers_since_update)] = True
+            if (active & explorers).any():
+                active = active & explorers
+        return np.flatnonzero(active)
+
+    def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
+        """``(L, B, A)`` bool: the actions each learning member ``k`` bootstraps over in each sampled next
+        observation ``s'``: ``C_k(s')`` (constraints see raw observations: VecNormalize is undone)."""
         next_raw = self._raw(next_observations.cpu().numpy())
         masks = np.stack([self.members[k].constraint.mask(next_raw) for k in learners])
         return th.as_tensor(masks, device=self.device)
@@ -717,36 +548,28 @@ class HRLPC(OffPolicyAlgorithm):
     def _target_quantiles(
         self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
     ) -> th.Tensor:
-        """Bootstrap targets ``(L, B, N)`` of the learning members on one sampled batch.
-
-        ``r + gamma^n (1 - done) Z_target^k(s', a*)`` with ``a*`` the argmax over the actions ``C_k(s')``
-        allows of the mean quantile of the target net (of the online net when ``double_q``).
-
-        :param data: the sampled transitions
-        :param learners: indices of the ``L`` learning members
-        :param masks: ``(L, B, A)`` next-state masks (computed from the constraints when not given)
-        """
-        discounts = data.discounts if data.discounts is not None else self.gamma
-        b = data.observations.shape[0]
-        all_learn = len(learners) == self.n_members
-        rows = th.as_tensor(learners, device=self.device)
+        """Bootstrap targets ``(L, B, N)`` of the learning members (:func:`~sb3_hrlpc.hrlpc.loss.target_quantiles`;
+        ``masks`` default to :meth:`bootstrap_masks`)."""
         if masks is None:
-            masks = self._next_state_masks(data.next_observations, learners)
-        with th.no_grad():
-            next_quantiles = self.quantile_net_target(data.next_observations)
-            if not all_learn:
-                next_quantiles = next_quantiles[rows]
-            if self.double_q:
-                chooser = self.quantile_net(data.next_observations)
-                chooser = chooser if all_learn else chooser[rows]
-            else:
-                chooser = next_quantiles
-            next_actions = masked_argmax(chooser.mean(dim=2), masks)  # (L, B)
-            index = next_actions[:, :, None, None].expand(len(learners), b, self.n_quantiles, 1)
-            next_quantiles = next_quantiles.gather(dim=3, index=index).squeeze(3)  # (L, B, N)
-            if isinstance(discounts, th.Tensor):
-                discounts = discounts.view(1, b, 1)
-            return data.rewards.view(1, b, 1) + (1 - data.dones.view(1, b, 1)) * discounts * next_quantiles
+            masks = self.bootstrap_masks(data.next_observations, learners)
+        rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
+        chooser = self.quantile_net if self.double_q else None
+        return target_quantiles(data, self.quantile_net_target, rows, masks, self.gamma, chooser)
+
+    def _gradient_step(
+        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None, frozen: th.Tensor
+    ) -> th.Tensor:
+        """One optimiser step on the summed loss; the ``frozen`` members' rows stay exactly as they were."""
+        loss = self._online_loss(observations, actions, target, rows)
+        self.policy.optimizer.zero_grad()
+        loss.backward()
+        if self.max_grad_norm is not None:
+            clip_grad_per_member(self._ensemble_params, self.max_grad_norm)
+        saved = [p.data[frozen].clone() for p in self._ensemble_params] if len(frozen) else []
+        self.policy.optimizer.step()
+        for p, s in zip(self._ensemble_params, saved, strict=False):
+            p.data[frozen] = s  # no optimizer drift for non-learning members
+        return loss.detach()
 
     def _online_loss(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
@@ -755,23 +578,14 @@ class HRLPC(OffPolicyAlgorithm):
         ``torch.compile`` when ``compile_loss``, with an eager fallback)."""
         if self.compile_loss:
             try:
-                return _compiled_member_losses()(self.quantile_net, observations, actions, target, rows)
+                return compiled_member_losses()(self.quantile_net, observations, actions, target, rows)
             except Exception as e:
                 # no compiler or an unsupported platform: the eager function gives the same values
                 warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
                 self.compile_loss = False
         return member_losses(self.quantile_net, observations, actions, target, rows)
 
-    def _clip_grad_per_member(self, max_norm: float) -> None:
-        params = [p for p in self._ensemble_params if p.grad is not None]
-        if not params:
-            return
-        sq = sum(p.grad.pow(2).flatten(1).sum(dim=1) for p in params)  # type: ignore[union-attr]
-        scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
-        for p in params:
-            p.grad.mul_(scale.view(-1, *([1] * (p.grad.ndim - 1))))  # type: ignore[union-attr]
-
-    # ----------------------------------------------------------------------------------- TD error, eliminatio
+    # TD errors and elimination
     def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
         """``delta_tau^k`` of one episode, normalised by the return scale.
 
@@ -779,32 +593,26 @@ class HRLPC(OffPolicyAlgorithm):
         :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
         :return: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)| / scale``
         """
+        assert self.scheduler is not None
         k = self.member_index(member)
-        obs, next_obs = episode["obs"], episode["next_obs"]
-        n = len(obs)
-        net_in = np.concatenate([obs, next_obs]).astype(np.float32)
+        n = len(episode["obs"])
+        net_in = np.concatenate([episode["obs"], episode["next_obs"]]).astype(np.float32)
         if self._vec_normalize_env is not None:
             net_in = self._vec_normalize_env.normalize_obs(net_in)
         with th.no_grad():
             q = self.quantile_net.q_values(th.as_tensor(net_in, device=self.device))[k]
-        q_sa = q[:n].gather(1, th.as_tensor(episode["actions"], device=self.device).long().view(-1, 1)).squeeze(1)
-        masks = th.as_tensor(self.members[k].constraint.mask(next_obs), device=self.device)
-        next_v = masked_max(q[n:], masks)
-        rewards = th.as_tensor(episode["rewards"], device=self.device)
-        not_done = 1.0 - th.as_tensor(episode["terminated"], device=self.device)
-        delta = (rewards + self.gamma * not_done * next_v - q_sa).abs().mean().item()
-        assert self.scheduler is not None
-        return float(delta / self.scheduler.scale)
+        next_masks = th.as_tensor(self.members[k].constraint.mask(episode["next_obs"]), device=self.device)
+        return float(mean_abs_td_error(q[:n], q[n:], episode, next_masks, self.gamma) / self.scheduler.scale)
 
     def _process_finished_episodes(self) -> None:
         """TD errors of the episodes finished before the latest update, then the elimination check."""
-        if not self._pending_episodes:
-            return
-        for k, episode in self._pending_episodes:
-            self.members[k].td_errors.append(self.episode_td_error(k, episode))
-        self._pending_episodes = []
-        self._check_elimination()
-        self._record_member_logs()
+        finished = self.episodes.pop_finished()
+        for ep in finished:
+            td = self.episode_td_error(ep.member, ep.steps) if ep.for_td_error else float("nan")  # type: ignore[arg-type]
+            self.members[ep.member].td_errors.append(td)
+        if any(ep.for_td_error for ep in finished):
+            self._check_elimination()
+            self.record_member_logs()
 
     def _replay_observations(self) -> np.ndarray | None:
         """A sample of raw replay observations for the looser-than check."""
@@ -817,12 +625,12 @@ class HRLPC(OffPolicyAlgorithm):
         return stored[rows].astype(np.float32)
 
     def _check_elimination(self) -> None:
-        active = self.active_mask()
+        """Eliminate the members :attr:`elimination_rule` finds stable and beaten by a looser active member."""
         if not any(m.active and self.elimination_rule.is_stable(m.td_errors) for m in self.members):
             return
         decisions = self.elimination_rule(
             [m.constraint for m in self.members],
-            active,
+            self.active_mask(),
             [m.mean_return for m in self.members],
             [m.td_errors for m in self.members],
             observations=self._replay_observations(),
@@ -840,7 +648,7 @@ class HRLPC(OffPolicyAlgorithm):
         if decisions:
             self.logger.record("hrlpc/eliminated", int((~self.active_mask()).sum()))
 
-    # ------------------------------------------------------------------------------------------------ learn
+    # learn
     def _setup_learn(
         self,
         total_timesteps: int,
@@ -849,12 +657,17 @@ class HRLPC(OffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        resets = reset_num_timesteps or self._last_obs is None or len(self._env_members) != self.n_envs
+        resets = reset_num_timesteps or self._last_obs is None or self.episodes.n_envs != self.n_envs
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if resets:
-            self._restart_episodes()
-        elif len(self._credited_not_stored) != self.n_envs:  # a model saved before this attribute existed
-            self._credited_not_stored = np.zeros(self.n_envs, dtype=bool)
+        if resets:  # the env was reset: abandon the running episodes, pick a member for each env
+            assert self.scheduler is not None
+            for k in self.episodes.members:
+                if self.scheduler.n_started[k] > self.scheduler.n_finished[k]:
+                    self.scheduler.abandon(int(k))
+            self.episodes.restart(self.n_envs)
+            for i in range(self.n_envs):
+                self.start_episode(i)
+            self.episodes.act()
         return out
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
@@ -902,17 +715,19 @@ class HRLPC(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
-        self._close_unstored_episodes()
+        self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
         self._process_finished_episodes()
         return self
 
-    # -------------------------------------------------------------------------------------------- save / load
+    # save and load
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
             "quantile_net",
             "quantile_net_target",
             "_ensemble_params",
+            "batch_norm_stats",
+            "batch_norm_stats_target",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from stable_baselines3.common.logger import Logger
 
 from sb3_hrlpc.constraints.base import PolicyConstraint
 
@@ -81,3 +84,62 @@ def members_table(members: list[MemberRecord]) -> str:
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=False)).rstrip() for r in rows]
     return "\n".join(lines)
+
+
+def find_member(members: Sequence[MemberRecord], member: int | str) -> int:
+    """The index of a member given by index or name.
+
+    :raises IndexError: for an index out of range
+    :raises KeyError: for a name no member has
+    :raises TypeError: for anything else
+    """
+    if isinstance(member, (int, np.integer)) and not isinstance(member, bool):
+        if not 0 <= int(member) < len(members):
+            raise IndexError(f"member index {member} out of range: HRLPC has {len(members)} members.")
+        return int(member)
+    if isinstance(member, str):
+        for m in members:
+            if m.name == member:
+                return m.index
+        raise KeyError(f"No member named {member!r}; members are {[m.name for m in members]}.")
+    raise TypeError(f"A member is given by its index (int) or name (str), got {type(member).__name__} {member!r}.")
+
+
+def best_member(members: Sequence[MemberRecord]) -> MemberRecord:
+    """The active member with the highest mean return.
+
+    Members without episodes rank last. Ties go to a member no other tied member is declared looser than, then
+    to the earlier member.
+    """
+    active = [m for m in members if m.active]
+    means = np.array([m.mean_return if m.n_episodes else -np.inf for m in active])
+    tied = [m for m, v in zip(active, means, strict=True) if v == means.max()]
+    for m in tied:
+        if not any(o is not m and o.constraint.declared_looser_than(m.constraint) for o in tied):
+            return m
+    return tied[0]
+
+
+def record_member_logs(
+    logger: Logger, members: Sequence[MemberRecord], ucb: np.ndarray, totals: dict[str, Any]
+) -> None:
+    """Record the per-member scalars (TensorBoard only) and the run's totals.
+
+    :param logger: the model's SB3 logger
+    :param members: the member records
+    :param ucb: ``(K,)`` each member's UCB value at the latest pick (non-finite ones are not recorded)
+    :param totals: ``hrlpc/<key>`` scalars (episodes, successes, ...)
+    """
+    for m in members:
+        tag = f"members/{m.name}"
+        if m.n_episodes:
+            logger.record(f"{tag}/mean_return", m.mean_return, exclude="stdout")
+        value = ucb[m.index] if m.index < len(ucb) else np.nan
+        if np.isfinite(value):
+            logger.record(f"{tag}/ucb", float(value), exclude="stdout")
+        logger.record(f"{tag}/episodes", m.n_episodes, exclude="stdout")
+        if m.td_errors and np.isfinite(m.td_errors[-1]):
+            logger.record(f"{tag}/td_error", m.td_errors[-1], exclude="stdout")
+        logger.record(f"{tag}/active", int(m.active), exclude="stdout")
+    for key, value in totals.items():
+        logger.record(f"hrlpc/{key}", value)

@@ -13,6 +13,23 @@ if TYPE_CHECKING:
     from sb3_hrlpc.hrlpc.hrlpc import HRLPC
 
 
+def check_ucb_c(c: float) -> float:
+    """Return the UCB coefficient ``c`` as a float; raise unless ``c >= 0``."""
+    if not c >= 0:
+        raise ValueError(f"The UCB coefficient c (ucb_c) must be >= 0, got {c!r}.")
+    return float(c)
+
+
+def check_return_range(return_range: tuple[float, float] | None) -> tuple[float, float] | None:
+    """Return ``(low, high)`` as floats (``None`` stays ``None``); raise unless ``high > low``."""
+    if return_range is None:
+        return None
+    low, high = (float(v) for v in return_range)
+    if not high > low:
+        raise ValueError(f"return_range must be a (low, high) pair with high > low, got {return_range!r}.")
+    return low, high
+
+
 class UCBScheduler:
     """Upper-confidence-bound choice of the exploring member.
 
@@ -50,13 +67,8 @@ class UCBScheduler:
     ) -> None:
         if n_members < 1:
             raise ValueError(f"UCBScheduler needs at least one member, got n_members={n_members}.")
-        if not c >= 0:
-            raise ValueError(f"The UCB coefficient c must be >= 0, got {c!r}.")
-        if return_range is not None:
-            low, high = (float(v) for v in return_range)
-            if not high > low:
-                raise ValueError(f"return_range must be a (low, high) pair with high > low, got {return_range!r}.")
-            return_range = (low, high)
+        check_ucb_c(c)
+        return_range = check_return_range(return_range)
         self.n_members = int(n_members)
         self.c = float(c)
         self.return_range = return_range
@@ -67,7 +79,7 @@ class UCBScheduler:
         self.observed_low = float("inf")
         self.observed_high = float("-inf")
 
-    # ----------------------------------------------------------------------------------------------- statisti
+    # statistics
     @property
     def total_started(self) -> int:
         """``t``: the number of episodes started so far, all members."""
@@ -108,7 +120,7 @@ class UCBScheduler:
         values = np.where(self.n_started > 0, self.normalised_means() + bonus, np.inf)
         return np.where(active, values, np.nan)
 
-    # --------------------------------------------------------------------------------------------------- even
+    # events
     def select(self, active: Sequence[bool] | None = None) -> int:
         """The member that should explore the next episode (does not count it as started; see :meth:`start`).
 
@@ -188,32 +200,25 @@ class UCBSchedulerCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         model = self.model
-        if model._vec_normalize_env is not None:
-            rewards = model._vec_normalize_env.get_original_reward()
-        else:
-            rewards = self.locals["rewards"]
-        model._episode_returns += np.asarray(rewards, dtype=np.float64).reshape(-1)
+        vec_normalize = model.get_vec_normalize_env()
+        rewards = self.locals["rewards"] if vec_normalize is None else vec_normalize.get_original_reward()
+        model.episodes.add_rewards(rewards)
         infos = self.locals["infos"]
         for i in np.flatnonzero(self.locals["dones"]):
-            self._finish_episode(int(i), infos[i])
+            self._credit_episode(int(i), infos[i])
         return True
 
-    def _finish_episode(self, env_idx: int, info: dict[str, Any]) -> None:
+    def _credit_episode(self, env_idx: int, info: dict[str, Any]) -> None:
         model = self.model
         assert model.scheduler is not None
-        k = int(model._env_members[env_idx])
-        episode_return = float(model._episode_returns[env_idx])
+        k, episode_return = model.episodes.finish(env_idx)
         model.scheduler.record(k, episode_return)
         model.members[k].returns.append(episode_return)
         model.n_finished_episodes += 1
         model.n_successes += int(bool(info.get("is_success", False)))
         model.n_crashes += int(info.get("outcome") == "crashed")
         if "feedback_given" in info:  # HumanFeedback's running count of episodes that got feedback
-            seen, last = int(info["feedback_given"]), int(model._feedback_seen[env_idx])
-            model.n_feedback_given += seen - last if seen >= last else seen  # a smaller count: a new wrapper
-            model._feedback_seen[env_idx] = seen
-        model._episode_returns[env_idx] = 0.0
+            model.n_feedback_given += model.episodes.new_feedback(env_idx, int(info["feedback_given"]))
         info[self.INFO_KEY] = model.members[k].name
-        model._credited_not_stored[env_idx] = True  # until HRLPC stores the episode's last step
-        model._pick(env_idx)
-        model._record_member_logs()
+        model.start_episode(env_idx)
+        model.record_member_logs()

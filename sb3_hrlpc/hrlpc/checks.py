@@ -1,0 +1,70 @@
+"""Checks of HRLPC's arguments, each raising an error that says what was wrong and what to do."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from gymnasium import spaces
+
+from sb3_hrlpc.constraints.base import PolicyConstraint
+
+#: The values of HRLPC's ``update_members``: all active members learn, or only those that explored.
+UPDATE_MEMBERS = ("active", "explorer")
+
+
+def check_positive_int(name: str, value: Any) -> int:
+    """Return ``value`` as an int; raise unless it is a positive integer."""
+    if int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+    return int(value)
+
+
+def check_update_members(update_members: str) -> str:
+    """Return ``update_members``; raise unless it is one of :data:`UPDATE_MEMBERS`."""
+    if update_members not in UPDATE_MEMBERS:
+        raise ValueError(f"update_members must be one of {UPDATE_MEMBERS}, got {update_members!r}.")
+    return update_members
+
+
+def check_observation_space(observation_space: spaces.Space) -> None:
+    """Raise unless the observations are a 1-D ``Box`` (constraints take ``(B, obs_dim)`` arrays)."""
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(
+            f"HRLPC needs a 1-D Box observation space (constraints take (B, obs_dim) arrays), got {observation_space}."
+        )
+
+
+def check_constraints(constraints: Sequence[PolicyConstraint], action_space: spaces.Discrete) -> None:
+    """Raise unless there is at least one constraint, each a :class:`PolicyConstraint` over the action space's
+    actions, with unique names (one member each)."""
+    if len(constraints) == 0:
+        raise ValueError(
+            "HRLPC needs at least one constraint (one member per constraint), got none; pass e.g. "
+            "constraints=[Unconstrained(env.action_space.n)]."
+        )
+    n_actions = int(action_space.n)
+    names = set()
+    for i, c in enumerate(constraints):
+        if not isinstance(c, PolicyConstraint):
+            raise TypeError(f"constraints[{i}] is a {type(c).__name__}, expected a PolicyConstraint.")
+        if c.n_actions != n_actions:
+            raise ValueError(
+                f"Constraint '{c.name}' has n_actions={c.n_actions} but the action space is {action_space} "
+                f"({n_actions} actions); build it with n_actions={n_actions}."
+            )
+        if c.name in names:
+            raise ValueError(f"Two constraints are named '{c.name}'; member names must be unique.")
+        names.add(c.name)
+
+
+def check_policy_kwargs(policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool) -> None:
+    """Raise when ``policy_kwargs`` sets what HRLPC sets itself to another value."""
+    for key, value in (("n_members", n_members), ("n_quantiles", n_quantiles)):
+        if key in policy_kwargs and policy_kwargs[key] != value:
+            raise ValueError(
+                f"policy_kwargs[{key!r}]={policy_kwargs[key]!r} conflicts with HRLPC's {key}={value}; "
+                "drop it from policy_kwargs (HRLPC sets it)."
+            )
+    if "dueling" in policy_kwargs and bool(policy_kwargs["dueling"]) != dueling:
+        raise ValueError("policy_kwargs['dueling'] conflicts with HRLPC's dueling argument; drop one.")
