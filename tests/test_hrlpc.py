@@ -402,14 +402,16 @@ def test_elimination_through_the_model_is_logged_and_stops_exploration():
     assert "eliminated" in model.members_table()
 
 
-def test_td_errors_are_recorded_per_explored_episode_and_scaled():
-    model = small_model(learning_starts=50)
+@pytest.mark.parametrize("td_error_scale", ["value", "return"])
+def test_td_errors_are_recorded_per_explored_episode_and_scaled(td_error_scale):
+    model = small_model(learning_starts=50, td_error_scale=td_error_scale)
     model.learn(1500)
     for m in model.members:
         assert len(m.td_errors) == m.n_episodes
         finite = np.asarray(m.td_errors)[np.isfinite(m.td_errors)]
         assert len(finite) > 0 and np.all(finite >= 0)
-    # td error is the documented one-step formula over the episode, divided by the return scale
+        assert len(m.raw_td_errors) == len(m.value_scales) == len(finite)
+    # td error is the documented one-step formula over the episode, divided by the chosen scale
     m = model.members[0]
     steps = 5
     episode = {
@@ -420,10 +422,10 @@ def test_td_errors_are_recorded_per_explored_episode_and_scaled():
         "terminated": np.array([0, 0, 0, 0, 1], dtype=np.float32),
     }
     q, qn = model.q_values(episode["obs"], member=0), model.q_values(episode["next_obs"], member=0)
-    manual = np.abs(1 + 0.99 * (1 - episode["terminated"]) * qn.max(1) - q[np.arange(steps), episode["actions"]])
-    np.testing.assert_allclose(
-        model.episode_td_error(m.index, episode), manual.mean() / model.scheduler.scale, rtol=1e-5
-    )
+    q_sa = q[np.arange(steps), episode["actions"]]
+    manual = np.abs(1 + 0.99 * (1 - episode["terminated"]) * qn.max(1) - q_sa)
+    scale = np.abs(q_sa).mean() if td_error_scale == "value" else model.scheduler.scale
+    np.testing.assert_allclose(model.episode_td_error(m.index, episode), manual.mean() / scale, rtol=1e-5)
 
 
 # ------------------------------------------------------------------------------------------------ save/load

@@ -11,6 +11,17 @@ from sb3_hrlpc.constraints.base import PolicyConstraint
 
 #: The values of HRLPC's ``update_members``: all active members learn, or only those that explored.
 UPDATE_MEMBERS = ("active", "explorer")
+#: The values of HRLPC's ``td_error_scale``: the TD error relative to the episode's values, or to the returns.
+TD_ERROR_SCALES = ("value", "return")
+#: The values of HRLPC's ``bootstrap``: over the member's constraint, or over its actions the others support.
+BOOTSTRAPS = ("constraint", "supported")
+
+
+def check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
+    """Return ``value``; raise unless it is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}.")
+    return value
 
 
 def check_positive_int(name: str, value: Any) -> int:

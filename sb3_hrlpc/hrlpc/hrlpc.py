@@ -43,7 +43,13 @@ from sb3_hrlpc.hrlpc.loss import (
 )
 from sb3_hrlpc.hrlpc.members import MemberRecord, best_member, find_member, members_table, record_member_logs
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback, check_return_range, check_ucb_c
+from sb3_hrlpc.hrlpc.scheduler import (
+    UCBScheduler,
+    UCBSchedulerCallback,
+    check_min_share,
+    check_return_range,
+    check_ucb_c,
+)
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
@@ -73,12 +79,15 @@ class HRLPC(OffPolicyAlgorithm):
     sampled batch; the loss is the *sum* over members of each member's QR-DQN quantile Huber loss, so a
     member's effective learning rate does not depend on ``K``. Bootstrap: ``r + gamma^n (1 - done)
     Z^k_target(s', a*)`` with ``a* = argmax`` over ``C_k(s')`` of the mean quantile (of the online net when
-    ``double_q``), the masks computed from the constraints on the sampled next observations.
+    ``double_q``), the masks computed from the constraints on the sampled next observations
+    (:meth:`bootstrap_masks`; with ``bootstrap="supported"`` a member bootstraps only over the actions some
+    *other* active member allows in ``s'``, which the shared buffer's data can support).
 
     **TD error and elimination.** After the update that follows an episode, the exploring member's TD error on
     that episode, ``delta_tau^k = mean |r + gamma (1 - done) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)|``
-    (online net, mean over quantiles, one-step), divided by the return scale ``high - low`` of the bandit's
-    normalisation, is stored in the member's ``td_errors``; then
+    (online net, mean over quantiles, one-step), divided by a scale (``td_error_scale``: the episode's mean
+    ``|Q^k(s, a)|`` by default, a relative TD error; or the bandit's return scale ``high - low``), is stored in
+    the member's ``td_errors``; then
     :class:`~sb3_hrlpc.hrlpc.elimination.EliminationRule` eliminates members that are stable and beaten by a
     strictly looser active member. Eliminated members neither explore nor learn (their rows stay in the
     stacked tensors, frozen).
@@ -113,8 +122,18 @@ class HRLPC(OffPolicyAlgorithm):
         episode returns observed so far
     :param stable_episodes: ``T_n``, episodes over which a member's TD error must stay below ``T_l`` (paper:
         40)
-    :param stability_threshold: ``T_l`` in (0, 1], the TD-error threshold in units of the return scale (paper:
-        0.0125)
+    :param stability_threshold: ``T_l`` in (0, 1], the threshold of the normalised TD error (paper: 0.0125)
+    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"value"`` (the episode's mean ``|Q^k(s, a)|``:
+        a relative TD error, so ``T_l = 0.0125`` reads "Q consistent to 1.25%") or ``"return"`` (the bandit's
+        return scale ``high - low``). ``docs/results.md`` has the measurement behind the default.
+    :param min_explore_share: the bandit's exploration floor in [0, 1]: each active member explores at least
+        this share of ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule;
+        :class:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler`)
+    :param bootstrap: the actions member ``k`` bootstraps over in ``s'``: ``"constraint"`` (``C_k(s')``, the
+        paper's) or ``"supported"`` (``C_k(s')`` restricted to the actions another active member allows in
+        ``s'``, where that leaves any: no bootstrap over actions the other members never take)
+    :param conservative_weight: weight ``w`` of a conservative-Q term in every member's loss (0 = off; see
+        :func:`~sb3_hrlpc.hrlpc.loss.member_losses`)
     :param update_members: which members learn from each update: ``"active"`` (all active members, on the
         shared batch) or ``"explorer"`` (only the members that explored since the previous update)
     :param double_q: double-Q targets (Rainbow part): next action chosen by the online net, valued by the
@@ -170,6 +189,10 @@ class HRLPC(OffPolicyAlgorithm):
         return_range: tuple[float, float] | None = None,
         stable_episodes: int = 40,
         stability_threshold: float = 0.0125,
+        td_error_scale: str = "value",
+        min_explore_share: float = 0.0,
+        bootstrap: str = "constraint",
+        conservative_weight: float = 0.0,
         update_members: str = "active",
         double_q: bool = False,
         dueling: bool = False,
@@ -190,6 +213,12 @@ class HRLPC(OffPolicyAlgorithm):
         checks.check_positive_int("n_steps", n_steps)
         self.target_update_interval = checks.check_positive_int("target_update_interval", target_update_interval)
         self.elimination_rule = EliminationRule(stable_episodes, stability_threshold)
+        self.td_error_scale = checks.check_choice("td_error_scale", td_error_scale, checks.TD_ERROR_SCALES)
+        self.min_explore_share = check_min_share(min_explore_share)
+        self.bootstrap = checks.check_choice("bootstrap", bootstrap, checks.BOOTSTRAPS)
+        if not float(conservative_weight) >= 0:
+            raise ValueError(f"conservative_weight must be >= 0 (0 = off), got {conservative_weight!r}.")
+        self.conservative_weight = float(conservative_weight)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -279,7 +308,9 @@ class HRLPC(OffPolicyAlgorithm):
         self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
         if not self.members:  # a fresh model (a loaded one brings its members)
             self.members = [MemberRecord(index=k, constraint=c) for k, c in enumerate(self.constraints)]
-            self.scheduler = UCBScheduler(len(self.members), self.ucb_c, self.return_range)
+            self.scheduler = UCBScheduler(
+                len(self.members), self.ucb_c, self.return_range, min_share=self.min_explore_share
+            )
             self._last_ucb = np.full(len(self.members), np.inf)
 
     def _create_aliases(self) -> None:
@@ -317,9 +348,23 @@ class HRLPC(OffPolicyAlgorithm):
         """The active member with the highest mean return (see :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
         return best_member(self.members)
 
-    def members_table(self) -> str:
-        """A printable table of the members (status, episodes, mean return, latest TD error, elimination)."""
-        return members_table(self.members)
+    def members_table(self, observations: np.ndarray | None = None) -> str:
+        """A printable table of the members: what each allows (the mean number of allowed actions on
+        ``observations``, by default a sample of the replay buffer), status, episodes, mean return, latest TD
+        error, elimination.
+
+        :param observations: ``(B, obs_dim)`` raw states to count the allowed actions on
+        """
+        return members_table(self.members, self.mean_allowed_actions(observations))
+
+    def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
+        """``(K,)`` each member's mean number of allowed actions on ``observations`` (default: a sample of the
+        replay buffer; ``None`` when there is neither)."""
+        if observations is None:
+            observations = self._replay_observations()
+        if observations is None:
+            return None
+        return np.array([m.constraint.mask(observations).sum(axis=1).mean() for m in self.members])
 
     def start_episode(self, env_idx: int) -> int:
         """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
@@ -540,10 +585,29 @@ class HRLPC(OffPolicyAlgorithm):
 
     def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
         """``(L, B, A)`` bool: the actions each learning member ``k`` bootstraps over in each sampled next
-        observation ``s'``: ``C_k(s')`` (constraints see raw observations: VecNormalize is undone)."""
+        observation ``s'`` (constraints see raw observations: VecNormalize is undone).
+
+        ``bootstrap="constraint"``: ``C_k(s')``. ``bootstrap="supported"``: ``C_k(s') & U_k(s')`` with ``U_k`` the
+        union of the *other* active members' constraints, in the rows where that leaves an action (else
+        ``C_k(s')``): a loose member then never bootstraps over an action that no other member would take in
+        ``s'``, whose value only extrapolation gives.
+        """
         next_raw = self._raw(next_observations.cpu().numpy())
-        masks = np.stack([self.members[k].constraint.mask(next_raw) for k in learners])
-        return th.as_tensor(masks, device=self.device)
+        if self.bootstrap == "constraint":
+            masks = np.stack([self.members[k].constraint.mask(next_raw) for k in learners])
+            return th.as_tensor(masks, device=self.device)
+        active = np.flatnonzero(self.active_mask())
+        every = {k: self.members[k].constraint.mask(next_raw) for k in np.union1d(active, learners)}
+        rows = []
+        for k in learners:
+            others = [every[j] for j in active if j != k]
+            own = every[k]
+            if not others:
+                rows.append(own)
+                continue
+            supported = own & np.logical_or.reduce(others)
+            rows.append(np.where(supported.any(axis=1, keepdims=True), supported, own))
+        return th.as_tensor(np.stack(rows), device=self.device)
 
     def _target_quantiles(
         self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
@@ -578,21 +642,30 @@ class HRLPC(OffPolicyAlgorithm):
         ``torch.compile`` when ``compile_loss``, with an eager fallback)."""
         if self.compile_loss:
             try:
-                return compiled_member_losses()(self.quantile_net, observations, actions, target, rows)
+                return compiled_member_losses()(
+                    self.quantile_net, observations, actions, target, rows, self.conservative_weight
+                )
             except Exception as e:
                 # no compiler or an unsupported platform: the eager function gives the same values
                 warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
                 self.compile_loss = False
-        return member_losses(self.quantile_net, observations, actions, target, rows)
+        return member_losses(self.quantile_net, observations, actions, target, rows, self.conservative_weight)
 
     # TD errors and elimination
     def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
-        """``delta_tau^k`` of one episode, normalised by the return scale.
+        """``delta_tau^k`` of one episode, normalised by ``td_error_scale``.
 
         :param member: the member ``k``
         :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
-        :return: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)| / scale``
+        :return: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)| / scale``, the
+            scale being the episode's mean ``|Q^k(s, a)|`` (``"value"``) or the return scale (``"return"``)
         """
+        raw, value_scale = self._raw_td_error(member, episode)
+        scale = value_scale if self.td_error_scale == "value" else self.scheduler.scale  # type: ignore[union-attr]
+        return float(raw / max(scale, 1e-8))
+
+    def _raw_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float]:
+        """``(mean |delta|, mean |Q(s, a)|)`` of one episode, unnormalised."""
         assert self.scheduler is not None
         k = self.member_index(member)
         n = len(episode["obs"])
@@ -602,14 +675,21 @@ class HRLPC(OffPolicyAlgorithm):
         with th.no_grad():
             q = self.quantile_net.q_values(th.as_tensor(net_in, device=self.device))[k]
         next_masks = th.as_tensor(self.members[k].constraint.mask(episode["next_obs"]), device=self.device)
-        return float(mean_abs_td_error(q[:n], q[n:], episode, next_masks, self.gamma) / self.scheduler.scale)
+        return mean_abs_td_error(q[:n], q[n:], episode, next_masks, self.gamma)
 
     def _process_finished_episodes(self) -> None:
         """TD errors of the episodes finished before the latest update, then the elimination check."""
         finished = self.episodes.pop_finished()
         for ep in finished:
-            td = self.episode_td_error(ep.member, ep.steps) if ep.for_td_error else float("nan")  # type: ignore[arg-type]
-            self.members[ep.member].td_errors.append(td)
+            record = self.members[ep.member]
+            if ep.for_td_error:
+                raw, value_scale = self._raw_td_error(ep.member, ep.steps)  # type: ignore[arg-type]
+                scale = value_scale if self.td_error_scale == "value" else self.scheduler.scale  # type: ignore[union-attr]
+                record.td_errors.append(raw / max(scale, 1e-8))
+                record.raw_td_errors.append(raw)
+                record.value_scales.append(value_scale)
+            else:
+                record.td_errors.append(float("nan"))
         if any(ep.for_td_error for ep in finished):
             self._check_elimination()
             self.record_member_logs()

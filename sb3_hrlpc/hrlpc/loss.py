@@ -56,25 +56,42 @@ def target_quantiles(
 
 
 def member_losses(
-    net: QuantileEnsemble, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
+    net: QuantileEnsemble,
+    observations: th.Tensor,
+    actions: th.Tensor,
+    target: th.Tensor,
+    rows: th.Tensor | None,
+    conservative_weight: float = 0.0,
 ) -> th.Tensor:
     """The sum over the learning members of each member's QR-DQN loss on one batch.
+
+    With ``conservative_weight > 0`` each member's loss also gets the discrete conservative-Q term (CQL(H),
+    Kumar et al. 2020) on its mean-quantile values, ``w * (logsumexp_a Q^k(s, a) - Q^k(s, a_data))``: it pushes
+    down the values of actions the shared buffer does not show in ``s`` and up those it does, so a loose member
+    that learns mostly from its tighter peers' flights does not overvalue actions nobody took there.
 
     :param net: the online ensemble
     :param observations: ``(B, obs_dim)`` sampled observations (as the network sees them)
     :param actions: ``(B, 1)`` the actions taken
     :param target: ``(L, B, N)`` the learning members' bootstrap targets
     :param rows: the ``L`` learning members' indices, ``None`` = all
-    :return: sb3-contrib's ``quantile_huber_loss`` of ``Z^k(s, a)`` against the targets, summed over members
+    :param conservative_weight: ``w`` of the conservative term (0 = plain QR-DQN)
+    :return: sb3-contrib's ``quantile_huber_loss`` of ``Z^k(s, a)`` against the targets (plus the conservative
+        term), summed over members
     """
     current = net(observations)
     if rows is not None:
         current = current.index_select(0, rows)
     n_learn, b, n_q = target.shape
     act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
-    current = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
+    taken = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
     # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
-    return quantile_huber_loss(current.transpose(0, 1), target.transpose(0, 1), sum_over_quantiles=True) * n_learn
+    loss = quantile_huber_loss(taken.transpose(0, 1), target.transpose(0, 1), sum_over_quantiles=True) * n_learn
+    if conservative_weight > 0:
+        q_all = current.mean(dim=2)  # (L, B, A)
+        gap = th.logsumexp(q_all, dim=2) - taken.mean(dim=2)  # (L, B)
+        loss = loss + conservative_weight * gap.mean(dim=1).sum()
+    return loss
 
 
 _COMPILED_MEMBER_LOSSES: Any = None
@@ -102,14 +119,16 @@ def clip_grad_per_member(params: list[th.nn.Parameter], max_norm: float) -> None
 
 def mean_abs_td_error(
     q: th.Tensor, next_q: th.Tensor, episode: dict[str, np.ndarray], next_masks: th.Tensor, gamma: float
-) -> float:
-    """``mean |r + gamma (1 - terminated) max_{a' allowed in s'} Q(s', a') - Q(s, a)|`` over one episode.
+) -> tuple[float, float]:
+    """``mean |r + gamma (1 - terminated) max_{a' allowed in s'} Q(s', a') - Q(s, a)|`` over one episode, and
+    the episode's value scale ``mean |Q(s, a)|`` (for the relative TD error).
 
     :param q: ``(T, A)`` the member's mean-quantile Q-values of the episode's observations
     :param next_q: ``(T, A)`` the same of its next observations
     :param episode: arrays ``actions``, ``rewards``, ``terminated`` ``(T,)``
     :param next_masks: ``(T, A)`` bool: the actions the member allows in each next observation
     :param gamma: the discount factor
+    :return: ``(mean |delta|, mean |Q(s, a)|)``
     """
     device = q.device
     actions = th.as_tensor(episode["actions"], device=device).long().view(-1, 1)
@@ -117,4 +136,5 @@ def mean_abs_td_error(
     next_v = masked_max(next_q, next_masks)
     rewards = th.as_tensor(episode["rewards"], device=device)
     not_done = 1.0 - th.as_tensor(episode["terminated"], device=device)
-    return (rewards + gamma * not_done * next_v - q_sa).abs().mean().item()
+    td = (rewards + gamma * not_done * next_v - q_sa).abs().mean().item()
+    return td, q_sa.abs().mean().item()

@@ -20,8 +20,10 @@ class MemberRecord:
     :param constraint: the member's policy constraint ``C_k(s)``
     :param active: ``False`` once the member is eliminated (it then neither explores nor learns)
     :param returns: the return of every episode this member explored, in order
-    :param td_errors: ``delta_tau^k`` of every episode this member explored (normalised by the return scale;
-        ``nan`` for episodes that ended before learning started)
+    :param td_errors: ``delta_tau^k`` of every episode this member explored (normalised as HRLPC's
+        ``td_error_scale`` says; ``nan`` for episodes that ended before learning started)
+    :param raw_td_errors: the same, unnormalised, for the episodes that have one
+    :param value_scales: each of those episodes' mean ``|Q^k(s, a)|``
     :param eliminated_reason: why the member was eliminated (``None`` while active)
     :param eliminated_at_episode: the total number of finished episodes (all members) when it was eliminated
     :param eliminated_at_timestep: ``num_timesteps`` when it was eliminated
@@ -32,6 +34,8 @@ class MemberRecord:
     active: bool = True
     returns: list[float] = field(default_factory=list)
     td_errors: list[float] = field(default_factory=list)
+    raw_td_errors: list[float] = field(default_factory=list)
+    value_scales: list[float] = field(default_factory=list)
     eliminated_reason: str | None = None
     eliminated_at_episode: int | None = None
     eliminated_at_timestep: int | None = None
@@ -58,13 +62,15 @@ class MemberRecord:
         return float(self.td_errors[-1]) if self.td_errors else float("nan")
 
 
-def members_table(members: list[MemberRecord]) -> str:
-    """A printable table of the members: name, status, episodes, mean return, latest TD error, reason.
+def members_table(members: list[MemberRecord], allowed: Sequence[float] | None = None) -> str:
+    """A printable table of the members: name, status, episodes, mean return, latest TD error, reason, and
+    (when given) the mean number of actions each member's constraint allows.
 
     :param members: the member records
+    :param allowed: each member's mean number of allowed actions on a sample of states (``None``: no column)
     :return: the table as a multi-line string
     """
-    header = ("#", "member", "status", "episodes", "mean_return", "last_td_error", "eliminated")
+    header = ("#", "member", "allowed", "status", "episodes", "mean_return", "last_td_error", "eliminated")
     rows = []
     for m in members:
         reason = "" if m.eliminated_reason is None else f"{m.eliminated_reason} (episode {m.eliminated_at_episode})"
@@ -72,6 +78,7 @@ def members_table(members: list[MemberRecord]) -> str:
             (
                 str(m.index),
                 m.name,
+                "-" if allowed is None else f"{allowed[m.index]:.2f}",
                 "active" if m.active else "eliminated",
                 str(m.n_episodes),
                 f"{m.mean_return:.2f}",

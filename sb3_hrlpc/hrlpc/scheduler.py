@@ -30,6 +30,16 @@ def check_return_range(return_range: tuple[float, float] | None) -> tuple[float,
     return low, high
 
 
+def check_min_share(min_share: float) -> float:
+    """Return the exploration floor as a float; raise unless it is in [0, 1]."""
+    if not 0.0 <= float(min_share) <= 1.0:
+        raise ValueError(
+            f"min_explore_share must be in [0, 1] (0: pure UCB; 1: every active member explores an equal share), "
+            f"got {min_share!r}."
+        )
+    return float(min_share)
+
+
 class UCBScheduler:
     """Upper-confidence-bound choice of the exploring member.
 
@@ -52,10 +62,19 @@ class UCBScheduler:
     the first time); a member picked but with no finished episode yet gets the optimistic ``mu_k = 1``. With
     one env a member is only picked after its previous episode finished, so this is exactly the rule above.
 
+    **Exploration floor** (``min_share > 0``, off in the paper). Before the UCB rule, an active member whose
+    share of the episodes started so far is below ``min_share / K_active`` explores (the most starved one; ties
+    to the earlier member). UCB alone gives a member whose first returns are poor only ``O(log t)`` episodes,
+    so a loose member that learns mostly off-policy from its tighter peers' data is never corrected by its own
+    flights; the floor guarantees every active member a share of the episodes (``min_share = 1`` is round
+    robin). Measured in ``docs/results.md``.
+
     :param n_members: the number of members ``K``
     :param c: the exploration coefficient ``c`` (>= 0)
     :param return_range: ``(low, high)`` for the normalisation, or ``None`` for the running min/max
     :param eps: floor of the return scale ``high - low``
+    :param min_share: the exploration floor in [0, 1]: each active member explores at least this share of
+        ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule)
     """
 
     def __init__(
@@ -64,6 +83,7 @@ class UCBScheduler:
         c: float = 1.0,
         return_range: tuple[float, float] | None = None,
         eps: float = 1e-8,
+        min_share: float = 0.0,
     ) -> None:
         if n_members < 1:
             raise ValueError(f"UCBScheduler needs at least one member, got n_members={n_members}.")
@@ -73,6 +93,7 @@ class UCBScheduler:
         self.c = float(c)
         self.return_range = return_range
         self.eps = float(eps)
+        self.min_share = check_min_share(min_share)
         self.n_started = np.zeros(self.n_members, dtype=np.int64)
         self.n_finished = np.zeros(self.n_members, dtype=np.int64)
         self.return_sums = np.zeros(self.n_members, dtype=np.float64)
@@ -132,6 +153,11 @@ class UCBScheduler:
         untried = np.flatnonzero(active & (self.n_started == 0))
         if len(untried) > 0:
             return int(untried[0])
+        if self.min_share > 0:
+            floor = self.min_share * self.total_started / active.sum()
+            starved = active & (self.n_started < floor)
+            if starved.any():
+                return int(np.argmin(np.where(starved, self.n_started, np.iinfo(np.int64).max)))
         values = np.where(active, self.ucb_values(active), -np.inf)
         return int(np.argmax(values))  # first maximum: ties go to the earlier member
 
