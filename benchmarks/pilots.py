@@ -1,4 +1,4 @@
-"""Measure the simulated pilots: the 10 of ``pilot_population()`` and the 12 of ``volunteer_population()``.
+"""Measure the simulated pilots: ``pilot_population()``, ``volunteer_population()``, ``flawed_pilot_population()``.
 
 Every pilot flies the same seeded episodes of ``sb3_hrlpc/LunarLanderTarget-v0`` alone (episode ``k`` uses
 seed ``seed + k`` for the env; the pilot's own generator gets a stream derived from it). For each pilot the
@@ -9,6 +9,7 @@ command line.
 Usage::
 
     python benchmarks/pilots.py --episodes 200 --workers 2
+    python benchmarks/pilots.py --episodes 200 --workers 2 --populations flawed --out benchmarks/results/pilots_flawed
 """
 
 from __future__ import annotations
@@ -29,9 +30,9 @@ import numpy as np
 import sb3_hrlpc  # noqa: F401  (registers the env)
 from sb3_hrlpc.envs import OUTCOMES
 from sb3_hrlpc.pilots import run_episode
-from sb3_hrlpc.pilots.populations import PILOT_SPECS, VOLUNTEER_SPECS
+from sb3_hrlpc.pilots.populations import FLAWED_PILOT_SPECS, PILOT_SPECS, VOLUNTEER_SPECS
 
-POPULATIONS = {"pilots": PILOT_SPECS, "volunteers": VOLUNTEER_SPECS}
+POPULATIONS = {"pilots": PILOT_SPECS, "volunteers": VOLUNTEER_SPECS, "flawed": FLAWED_PILOT_SPECS}
 COLUMNS = [
     "population",
     "pilot",
@@ -99,7 +100,7 @@ def to_markdown(rows: list[dict], command: str, seconds: float) -> str:
     ]
     titles = ["pilot", "kind", "success [95% CI]", "off target", "crashed", "out of bounds", "timeout"]
     header = "| " + " | ".join([*titles, "steps", "return"]) + " |"
-    for population in POPULATIONS:
+    for population in dict.fromkeys(r["population"] for r in rows):
         lines += [f"## {population}", "", header, "|---|---|---|---|---|---|---|---|---|"]
         for r in (r for r in rows if r["population"] == population):
             lines.append(
@@ -121,12 +122,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument(
         "--out", default="benchmarks/results/pilots", help="output path without extension (.csv and .md)"
     )
+    parser.add_argument(
+        "--populations",
+        nargs="+",
+        default=["pilots", "volunteers"],
+        choices=sorted(POPULATIONS),
+        help="which populations to fly (flawed: flawed_pilot_population(), written to pilots_flawed by convention)",
+    )
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
 
-    tasks = [(pop, i, args.episodes, args.seed) for pop, specs in POPULATIONS.items() for i in range(len(specs))]
+    tasks = [(pop, i, args.episodes, args.seed) for pop in args.populations for i in range(len(POPULATIONS[pop]))]
     start = time.perf_counter()
     if args.workers > 1:
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:

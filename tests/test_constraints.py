@@ -1,3 +1,5 @@
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -5,13 +7,28 @@ from sb3_contrib.common.maskable.utils import get_action_masks
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_hrlpc.constraints import (
+    DEFAULT_SAFETY_RULES,
     EmptyMaskError,
     PilotConstraint,
+    PilotSetConstraint,
+    PolicyConstraint,
     RuleConstraint,
+    SafetyConstraint,
     Unconstrained,
+    UnionConstraint,
+    acceptable_actions,
+    constraint_from_config,
+    declared_contains,
+    graded_constraint_family,
+    no_main_cut_falling_fast_near_ground,
+    no_side_engine_with_leg_down,
+    no_steering_into_large_tilt,
     pilot_constraint_family,
+    register_constraint,
+    register_rule,
 )
 from sb3_hrlpc.envs import ConstraintActionMask, LunarLanderTarget
+from sb3_hrlpc.pilots import HeuristicPilot, flawed_pilot_population, pilot_population
 
 
 class SignPilot:
@@ -141,3 +158,277 @@ def test_paper_family_from_the_real_pilot_population_masks_real_states():
     singles = masks[1:11]
     assert (singles.sum(axis=2) == 1).all()  # a single pilot allows exactly its intended action
     assert len({m.tobytes() for m in singles}) > 3  # the pilots' knowledge differs
+
+
+# ------------------------------------------------------------------------------ constraints with room to learn
+
+
+def visited_states(pilots, episodes=1, max_steps=400):
+    """States the pilots visit flying alone (real LunarLanderTarget dynamics)."""
+    env, states = LunarLanderTarget(), []
+    for pilot in pilots:
+        for episode in range(episodes):
+            obs, _ = env.reset(seed=episode)
+            pilot.reset(seed=episode)
+            for _ in range(max_steps):
+                states.append(obs)
+                obs, _, terminated, truncated, _ = env.step(int(pilot.act(obs)))
+                if terminated or truncated:
+                    break
+    return np.array(states, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def flawed():
+    return flawed_pilot_population()
+
+
+@pytest.fixture(scope="module")
+def flawed_states(flawed):
+    return visited_states(flawed)
+
+
+def test_acceptable_actions_keeps_the_top_k_and_every_action_within_the_tolerance_of_the_spread():
+    scores = np.array([[0.0, 1.0, 0.9, -1.0], [5.0, 5.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(acceptable_actions(scores, 1), [[0, 1, 0, 0], [1, 0, 0, 0]])  # first on ties
+    np.testing.assert_array_equal(acceptable_actions(scores, 2), [[0, 1, 1, 0], [1, 1, 0, 0]])
+    # spread 2.0 in row 0: 0.05 * 2 = 0.1 keeps 0.9; spread 5.0 in row 1: ties with the best are kept
+    np.testing.assert_array_equal(acceptable_actions(scores, 1, 0.05), [[0, 1, 1, 0], [1, 1, 0, 0]])
+    np.testing.assert_array_equal(acceptable_actions(scores, 1, 0.5), [[1, 1, 1, 0], [1, 1, 0, 0]])
+    assert acceptable_actions(scores, 1, 1.0).all()
+
+
+def test_mean_allowed_actions_counts_the_allowed_actions_per_state(flawed, flawed_states):
+    assert Unconstrained(4).mean_allowed_actions(flawed_states) == 4.0
+    assert PilotConstraint(flawed[:1]).mean_allowed_actions(flawed_states) == 1.0
+    half = RuleConstraint(lambda o: np.repeat(np.array([[True, True, o[0, 0] > 9, False]]), len(o), 0), "two")
+    assert half.mean_allowed_actions(flawed_states[:10]) == 2.0
+    assert PilotSetConstraint(flawed[:1], top_k=3).mean_allowed_actions(flawed_states) == 3.0
+
+
+def test_pilot_set_with_top1_and_no_tolerance_is_the_pilot_constraint(flawed, flawed_states):
+    for pilot in flawed:
+        np.testing.assert_array_equal(
+            PilotSetConstraint([pilot]).mask(flawed_states), PilotConstraint([pilot]).mask(flawed_states)
+        )
+
+
+def test_pilot_set_always_allows_the_intended_action_and_grows_with_k_and_tolerance(flawed, flawed_states):
+    pilot = flawed[1]
+    intended = pilot.intended_action(flawed_states)
+    rows = np.arange(len(flawed_states))
+    previous = None
+    for top_k, tolerance in [(1, 0.0), (1, 0.1), (1, 0.25), (2, 0.25), (3, 0.5), (4, 0.0)]:
+        masks = PilotSetConstraint([pilot], top_k=top_k, tolerance=tolerance).mask(flawed_states)
+        assert masks[rows, intended].all()
+        assert (masks.sum(axis=1) >= top_k).all()
+        if previous is not None:
+            assert (masks >= previous).all()
+        previous = masks
+    assert previous.all()
+    two = PilotSetConstraint([pilot], top_k=2).mask(flawed_states)
+    assert (two.sum(axis=1) == 2).all()
+    loose = PilotSetConstraint([pilot], tolerance=0.25).mask(flawed_states)
+    assert 1.0 < loose.sum(axis=1).mean() < 4.0  # graded: more than top-1, less than everything
+
+
+def test_pilot_set_declared_hierarchy_follows_pilots_k_and_tolerance_and_matches_the_masks(flawed, flawed_states):
+    a, b = flawed[0], flawed[1]
+    top1_a = PilotConstraint([a])
+    tight, wide = PilotSetConstraint([a], tolerance=0.1), PilotSetConstraint([a], tolerance=0.3)
+    top2 = PilotSetConstraint([a], top_k=2)
+    pair, pair_wide = PilotSetConstraint([a, b], tolerance=0.1), PilotSetConstraint([a, b], tolerance=0.3)
+    chains = [(tight, top1_a), (wide, tight), (pair, tight), (pair_wide, pair), (pair_wide, wide), (top2, top1_a)]
+    for looser, tighter in chains:
+        assert looser.is_looser_than(tighter), (looser.name, tighter.name)
+        assert not tighter.is_looser_than(looser)
+        assert (looser.mask(flawed_states) >= tighter.mask(flawed_states)).all()
+    assert not PilotSetConstraint([a], tolerance=0.1).is_looser_than(tight)  # the same level is not looser
+    assert not wide.is_looser_than(pair)  # fewer pilots, larger tolerance: incomparable
+    assert not top2.is_looser_than(tight)  # larger k, smaller tolerance: incomparable
+    assert Unconstrained(4).is_looser_than(pair_wide) and not pair_wide.is_looser_than(Unconstrained(4))
+    assert PilotConstraint([a, b]).is_looser_than(top1_a) and pair.is_looser_than(PilotConstraint([a, b]))
+
+
+def test_pilot_set_rejects_bad_parameters_and_pilots_without_preferences():
+    pilot = HeuristicPilot("h")
+    with pytest.raises(ValueError, match="top_k"):
+        PilotSetConstraint([pilot], top_k=0)
+    with pytest.raises(ValueError, match="tolerance"):
+        PilotSetConstraint([pilot], tolerance=1.5)
+    with pytest.raises(TypeError, match="action_preferences"):
+        PilotSetConstraint([SignPilot("sign")], tolerance=0.2)
+    assert PilotSetConstraint([pilot], top_k=2, tolerance=0.25).name == "h@top2~0.25"
+
+
+def state(y=1.0, vy=0.0, angle=0.0, legs=(0.0, 0.0)):
+    return np.array([0.0, y, 0.0, vy, angle, 0.0, legs[0], legs[1], 0.0], dtype=np.float32)
+
+
+def test_safety_rules_forbid_exactly_the_dangerous_actions():
+    calm, leg = state(), state(y=0.05, legs=(1.0, 0.0))
+    falling, tilted_left, tilted_right = state(y=0.2, vy=-0.6), state(angle=0.5), state(angle=-0.5)
+    batch = np.stack([calm, leg, falling, tilted_left, tilted_right])
+    np.testing.assert_array_equal(no_side_engine_with_leg_down(batch)[:2], [[1, 1, 1, 1], [1, 0, 1, 0]])
+    np.testing.assert_array_equal(no_main_cut_falling_fast_near_ground(batch)[[0, 2]], [[1, 1, 1, 1], [0, 0, 1, 0]])
+    assert no_main_cut_falling_fast_near_ground(state(y=0.8, vy=-0.6)[None]).all()  # falling fast but high up
+    np.testing.assert_array_equal(
+        no_steering_into_large_tilt(batch)[[0, 3, 4]], [[1, 1, 1, 1], [1, 0, 1, 1], [1, 1, 1, 0]]
+    )
+    safe = SafetyConstraint()
+    np.testing.assert_array_equal(
+        safe.mask(batch), [[1, 1, 1, 1], [1, 0, 1, 0], [0, 0, 1, 0], [1, 0, 1, 1], [1, 1, 1, 0]]
+    )
+    assert safe.rules == DEFAULT_SAFETY_RULES
+
+
+def contradicting_rule(observations):
+    """Forbids the main engine everywhere (registered to contradict no_main_cut_falling_fast_near_ground)."""
+    allowed = np.ones((len(observations), 4), dtype=bool)
+    allowed[:, 2] = False
+    return allowed
+
+
+register_rule("test_no_main_engine", contradicting_rule)
+
+
+def test_safety_rules_that_empty_a_mask_raise_or_fall_back_to_every_action_as_asked():
+    rules = ("no_main_cut_falling_fast_near_ground", "test_no_main_engine")
+    batch = np.stack([state(), state(y=0.2, vy=-0.6)])
+    with pytest.raises(EmptyMaskError, match="strict.*1 of 2 states"):
+        SafetyConstraint(rules, name="strict").mask(batch)
+    lenient = SafetyConstraint(rules, on_empty="allow_all").mask(batch)
+    np.testing.assert_array_equal(lenient, [[1, 1, 0, 1], [1, 1, 1, 1]])
+    with pytest.raises(ValueError, match="on_empty"):
+        SafetyConstraint(rules, on_empty="ignore")
+    with pytest.raises(KeyError, match="register_rule"):
+        SafetyConstraint(("no_such_rule",))
+
+
+def test_fewer_safety_rules_are_declared_looser():
+    all_rules, two = SafetyConstraint(), SafetyConstraint(DEFAULT_SAFETY_RULES[:2])
+    assert two.is_looser_than(all_rules) and not all_rules.is_looser_than(two)
+    assert Unconstrained(4).is_looser_than(two) and not two.is_looser_than(Unconstrained(4))
+
+
+def test_union_allows_what_any_part_allows_and_is_declared_looser_than_its_parts(flawed, flawed_states):
+    pilots, safe = PilotSetConstraint(flawed, tolerance=0.25), SafetyConstraint()
+    union = UnionConstraint([pilots, safe])
+    np.testing.assert_array_equal(union.mask(flawed_states), pilots.mask(flawed_states) | safe.mask(flawed_states))
+    single = PilotSetConstraint(flawed[:1], tolerance=0.25)
+    for part in (pilots, safe, single, PilotConstraint(flawed[:2])):
+        assert union.is_looser_than(part) and declared_contains(union, part)
+    assert not union.is_looser_than(UnionConstraint([safe, pilots]))  # the same parts in another order
+    assert Unconstrained(4).is_looser_than(union) and not union.is_looser_than(Unconstrained(4))
+    assert union.name == f"{pilots.name} | safe"
+    with pytest.raises(ValueError, match="two parts"):
+        UnionConstraint([safe])
+
+
+def test_graded_family_goes_from_unconstrained_to_single_pilots_with_declared_chains(flawed, flawed_states):
+    family = graded_constraint_family(flawed)
+    names = [c.name for c in family]
+    assert len(family) == 9 and len(set(names)) == 9
+    assert names[:4] == ["unconstrained", "safe", "all_pilots~0.25", "all_pilots"]
+    assert names[4:] == [f"{p.name}~0.25" for p in flawed]
+    by_name = dict(zip(names, family))
+    for single in family[4:]:
+        assert by_name["all_pilots~0.25"].is_looser_than(single)
+    assert by_name["all_pilots~0.25"].is_looser_than(by_name["all_pilots"])
+    assert all(family[0].is_looser_than(c) for c in family[1:])
+    # every declared relation holds on real states, and every member is graded (not a fixed policy)
+    masks = {c.name: c.mask(flawed_states) for c in family}
+    for a in family:
+        for b in family:
+            if a.declared_looser_than(b):
+                assert (masks[a.name] >= masks[b.name]).all(), (a.name, b.name)
+    allowed = [c.mean_allowed_actions(flawed_states) for c in family]
+    assert all(n > 1.0 for n in allowed)
+    assert allowed[0] == 4.0 and max(allowed[1:]) < 4.0
+    with_union = graded_constraint_family(flawed, include_union_with_safety=True)
+    assert len(with_union) == 10 and with_union[1].is_looser_than(by_name["safe"])
+    assert len(graded_constraint_family(flawed, include_singles=False, include_safety=False)) == 3
+
+
+def test_the_paper_family_still_has_its_15_members():
+    assert [c.name for c in pilot_constraint_family(pilot_population())][:2] == ["unconstrained", "pilot_01_expert"]
+    assert len(pilot_constraint_family(pilot_population())) == 15
+
+
+# ------------------------------------------------------------------------------------------ config registry
+def round_trip(constraint: PolicyConstraint) -> PolicyConstraint:
+    config = constraint.get_config()
+    assert config["type"] == type(constraint).__name__
+    return constraint_from_config(json.loads(json.dumps(config)))
+
+
+def test_every_built_in_constraint_survives_a_json_round_trip(flawed, flawed_states):
+    members = [
+        *graded_constraint_family(flawed, include_union_with_safety=True),
+        PilotSetConstraint(flawed[:2], top_k=2, tolerance=0.1, name="custom"),
+        *pilot_constraint_family(pilot_population()),
+        RuleConstraint("no_side_engine_with_leg_down"),
+        RuleConstraint(no_steering_into_large_tilt, name="tilt"),
+        SafetyConstraint(DEFAULT_SAFETY_RULES[:1], on_empty="allow_all", name="legs"),
+        Unconstrained(4, name="free"),
+    ]
+    for constraint in members:
+        rebuilt = round_trip(constraint)
+        assert type(rebuilt) is type(constraint) and rebuilt.name == constraint.name
+        assert rebuilt.get_config() == constraint.get_config()
+        np.testing.assert_array_equal(rebuilt.mask(flawed_states), constraint.mask(flawed_states))
+        assert rebuilt is not constraint
+
+
+def test_a_rule_with_an_unregistered_function_cannot_be_saved_and_says_to_register_it():
+    constraint = RuleConstraint(lambda o: np.ones((len(o), 4), dtype=bool), "anything")
+    with pytest.raises(ValueError, match=r"register_rule\('my_rule', fn\)"):
+        constraint.get_config()
+    with pytest.raises(ValueError, match="already registered"):
+        register_rule("no_side_engine_with_leg_down", lambda o: o)
+    register_rule("no_side_engine_with_leg_down", no_side_engine_with_leg_down)  # the same function again is fine
+
+
+def test_pilots_that_cannot_be_rebuilt_by_name_are_an_error():
+    with pytest.raises(ValueError, match="make_pilot"):
+        PilotConstraint([SignPilot("sign")]).get_config()
+    impostor = HeuristicPilot("pilot_01_expert", aim_offset=0.3)  # a known name with other knowledge
+    with pytest.raises(ValueError, match="different knowledge"):
+        PilotConstraint([impostor]).get_config()
+
+
+def test_unknown_types_and_bad_configs_are_clear_errors():
+    with pytest.raises(KeyError, match="register_constraint"):
+        constraint_from_config({"type": "NoSuchConstraint"})
+    with pytest.raises(ValueError, match="type"):
+        constraint_from_config({"name": "x"})
+
+
+@register_constraint
+class EveryOther(PolicyConstraint):
+    """A user's constraint: every other action, from ``offset``."""
+
+    def __init__(self, offset: int = 0, n_actions: int = 4, name: str = "every_other") -> None:
+        super().__init__(name, n_actions)
+        self.offset = offset
+
+    def _batch_mask(self, observations):
+        return np.tile(np.arange(self.n_actions) % 2 == self.offset, (len(observations), 1))
+
+    def get_config(self):
+        return {**self._base_config(), "offset": self.offset}
+
+
+class NoConfig(PolicyConstraint):
+    def _batch_mask(self, observations):
+        return np.ones((len(observations), self.n_actions), dtype=bool)
+
+
+def test_a_user_constraint_class_can_register_and_round_trip():
+    rebuilt = round_trip(EveryOther(offset=1))
+    assert isinstance(rebuilt, EveryOther) and rebuilt.offset == 1
+    np.testing.assert_array_equal(rebuilt.mask(np.zeros(9)), [False, True, False, True])
+    with pytest.raises(ValueError, match="already registered"):
+        register_constraint(type("EveryOther", (EveryOther,), {}))
+    with pytest.raises(NotImplementedError, match="register_constraint"):
+        NoConfig("no_config", 4).get_config()

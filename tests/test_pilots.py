@@ -22,15 +22,21 @@ from sb3_hrlpc.pilots import (
     LaggyPilot,
     NoisyPilot,
     Pilot,
+    PreferencePilot,
     SensorPilot,
+    flawed_pilot_population,
+    make_pilot,
     pilot_population,
     run_episode,
     volunteer_population,
 )
-from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, spawn_seeds
+from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, break_ties_toward, spawn_seeds
+from sb3_hrlpc.pilots.heuristic import heuristic_commands
 from sb3_hrlpc.pilots.mistakes import SWAP_SIDES
+from sb3_hrlpc.pilots.populations import ALL_SPECS
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "pilots.csv"
+FLAWED_RESULTS = RESULTS.with_name("pilots_flawed.csv")
 
 
 @pytest.fixture(scope="module")
@@ -474,3 +480,107 @@ def test_bayesian_decoder_likelihood_is_the_same_with_and_without_the_bank():
     fast = decoder.likelihood(obs, np.arange(7) % 4)
     decoder._bank = None
     np.testing.assert_array_equal(fast, decoder.likelihood(obs, np.arange(7) % 4))
+
+
+# ------------------------------------------------------------------------------------------ action preferences
+def every_population_pilot():
+    return [*pilot_population(), *flawed_pilot_population(), *volunteer_population()]
+
+
+def test_preferences_argmax_is_exactly_the_intended_action_for_every_knowledge_pilot():
+    obs = random_observations(2000, seed=21)
+    touching = obs.copy()
+    touching[:, 6] = 1.0  # a leg down: turn is 0, so left, right and (threshold 0) noop tie
+    zero_threshold = HeuristicPilot("zero", threshold=0.0)
+    pilots = [*every_population_pilot(), SensorPilot(), zero_threshold, NoisyPilot(SensorPilot(), 0.2)]
+    pilots = [p for p in pilots if isinstance(p, KnowledgePilot)]
+    assert len(pilots) > 20
+    for pilot in pilots:
+        assert isinstance(pilot, PreferencePilot), pilot.name
+        for batch in (obs, touching):
+            scores = pilot.action_preferences(batch)
+            assert scores.shape == (len(batch), 4) and scores.dtype == np.float64
+            np.testing.assert_array_equal(scores.argmax(axis=1), pilot.intended_action(batch), err_msg=pilot.name)
+        single = pilot.action_preferences(obs[0])
+        assert single.shape == (4,) and int(single.argmax()) == int(pilot.intended_action(obs[0]))
+
+
+def test_heuristic_preferences_score_each_action_by_the_command_that_selects_it():
+    pilot = HeuristicPilot("h", threshold=0.07)
+    obs = random_observations(500, seed=22)
+    turn, lift = heuristic_commands(obs.astype(np.float64), **pilot.gains)
+    scores = pilot.action_preferences(obs)
+    # apart from the one-ulp tie-breaks, noop scores the threshold, left +turn, main lift, right -turn
+    np.testing.assert_allclose(scores, np.column_stack([np.full(500, 0.07), turn, lift, -turn]), rtol=1e-12)
+    falling = np.array([0.0, 0.3, 0.0, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0])  # falling fast, low: main engine first
+    assert np.argsort(-pilot.action_preferences(falling))[0] == FIRE_MAIN
+
+
+def test_ties_are_broken_toward_the_intended_action_and_nothing_else_changes():
+    scores = np.array([[1.0, 2.0, 2.0, 0.0], [3.0, 1.0, 0.0, 0.0]])
+    fixed = break_ties_toward(scores.copy(), np.array([2, 0]))
+    assert fixed.argmax(axis=1).tolist() == [2, 0]
+    assert fixed[0, 2] > 2.0 and fixed[0, 2] == np.nextafter(2.0, np.inf)
+    np.testing.assert_array_equal(np.delete(fixed[0], 2), [1.0, 2.0, 0.0])
+    np.testing.assert_array_equal(fixed[1], scores[1])
+
+
+def test_wrappers_delegate_preferences_and_the_biased_pilot_applies_its_bias():
+    obs = random_observations(300, seed=23).astype(np.float64)
+    inner = HeuristicPilot("h", sink_gain=0.6)
+    for wrapper in (NoisyPilot(inner, 0.3), LaggyPilot(inner, 0.8), FatiguePilot(inner, 0.5)):
+        np.testing.assert_array_equal(wrapper.action_preferences(obs), inner.action_preferences(obs))
+    shifted = obs.copy()
+    shifted[:, 8] += 0.2
+    np.testing.assert_array_equal(BiasedPilot(inner, 0.2).action_preferences(obs), inner.action_preferences(shifted))
+    assert not hasattr(NoisyPilot(KeyboardPilot(open_window=False), 0.1), "action_preferences")
+
+
+# ---------------------------------------------------------------------------------- the flawed population
+def test_flawed_population_has_five_distinct_pilots_none_of_which_knows_the_expert_policy(env):
+    flawed = flawed_pilot_population()
+    assert len(flawed) == 5 and len({p.name for p in flawed}) == 5
+    assert all(isinstance(p, HeuristicPilot) and isinstance(p, PreferencePilot) for p in flawed)
+    # on the expert's own states, every flawed pilot disagrees with the expert often, and they differ pairwise
+    expert, states = HeuristicPilot(), []
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(300):
+            states.append(obs)
+            obs, _, terminated, truncated, _ = env.step(expert.act(obs))
+            if terminated or truncated:
+                break
+    states = np.array(states)
+    expert_actions = expert.intended_action(states)
+    knowledge = [p.intended_action(states) for p in flawed]
+    for pilot, actions in zip(flawed, knowledge):
+        assert np.mean(actions != expert_actions) > 0.05, pilot.name
+    for i in range(5):
+        for j in range(i + 1, 5):
+            assert np.mean(knowledge[i] != knowledge[j]) > 0.05, (flawed[i].name, flawed[j].name)
+    # together they propose more actions per state than any of them alone
+    union = np.zeros((len(states), 4), dtype=bool)
+    union[np.arange(len(states))[:, None], np.stack(knowledge, axis=1)] = True
+    assert union.sum(axis=1).mean() > 1.5
+
+
+def test_flawed_population_measurement_lists_it_in_order_with_no_good_pilot():
+    with FLAWED_RESULTS.open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["pilot"] for r in rows] == [p.name for p in flawed_pilot_population()]
+    assert all(int(r["n_episodes"]) >= 200 for r in rows)
+    success = [float(r["success_rate"]) for r in rows]
+    assert success[0] == max(success) <= 0.65 and min(success) <= 0.05
+
+
+def test_make_pilot_rebuilds_every_named_pilot_with_the_same_knowledge():
+    obs = random_observations(256, seed=24)
+    names = [spec.name for spec in ALL_SPECS]
+    assert len(names) == len(set(names)) == 27
+    for pilot in every_population_pilot():
+        rebuilt = make_pilot(pilot.name)
+        assert rebuilt is not pilot and type(rebuilt) is type(pilot) and rebuilt.name == pilot.name
+        if isinstance(pilot, KnowledgePilot):
+            np.testing.assert_array_equal(rebuilt.action_preferences(obs), pilot.action_preferences(obs))
+    with pytest.raises(KeyError, match="pilot_01_expert"):
+        make_pilot("pilot_99_unknown")

@@ -1,13 +1,57 @@
-"""Policy constraints C_k(s) built from human prior knowledge (True = allowed, as in sb3-contrib)."""
+"""Policy constraints C_k(s) built from human prior knowledge (True = allowed, as in sb3-contrib).
+
+From tight to loose: a pilot's top-1 action (:class:`PilotConstraint`), a pilot's set of acceptable actions
+(:class:`PilotSetConstraint`), unions of pilots, safety rules (:class:`SafetyConstraint`), unions of constraints
+(:class:`UnionConstraint`) and :class:`Unconstrained`. Every constraint describes itself as JSON with
+``get_config()`` and is rebuilt with :func:`constraint_from_config`.
+"""
 
 from sb3_hrlpc.constraints.base import EmptyMaskError, PolicyConstraint, RuleConstraint, Unconstrained
-from sb3_hrlpc.constraints.pilot import PilotConstraint, pilot_constraint_family
+from sb3_hrlpc.constraints.combine import UnionConstraint, declared_contains
+from sb3_hrlpc.constraints.family import graded_constraint_family
+from sb3_hrlpc.constraints.pilot import (
+    PilotConstraint,
+    PilotSetConstraint,
+    acceptable_actions,
+    pilot_constraint_family,
+)
+from sb3_hrlpc.constraints.registry import (
+    constraint_from_config,
+    get_rule,
+    register_constraint,
+    register_rule,
+    registered_constraint_types,
+    registered_rules,
+)
+from sb3_hrlpc.constraints.rules import (
+    DEFAULT_SAFETY_RULES,
+    SafetyConstraint,
+    no_main_cut_falling_fast_near_ground,
+    no_side_engine_with_leg_down,
+    no_steering_into_large_tilt,
+)
 
 __all__ = [
+    "DEFAULT_SAFETY_RULES",
     "EmptyMaskError",
     "PilotConstraint",
+    "PilotSetConstraint",
     "PolicyConstraint",
     "RuleConstraint",
+    "SafetyConstraint",
     "Unconstrained",
+    "UnionConstraint",
+    "acceptable_actions",
+    "constraint_from_config",
+    "declared_contains",
+    "get_rule",
+    "graded_constraint_family",
+    "no_main_cut_falling_fast_near_ground",
+    "no_side_engine_with_leg_down",
+    "no_steering_into_large_tilt",
     "pilot_constraint_family",
+    "register_constraint",
+    "register_rule",
+    "registered_constraint_types",
+    "registered_rules",
 ]

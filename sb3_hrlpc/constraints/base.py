@@ -6,9 +6,11 @@ Masks follow sb3-contrib's convention: a boolean array with ``True`` = allowed.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+
+from sb3_hrlpc.constraints.registry import Rule, get_rule, register_constraint, rule_name
 
 
 class EmptyMaskError(ValueError):
@@ -67,6 +69,35 @@ class PolicyConstraint(ABC):
             )
         return masks[0] if single else masks
 
+    def mean_allowed_actions(self, observations: np.ndarray) -> float:
+        """Mean number of actions the constraint allows on a sample of states (1.0: a fixed policy there).
+
+        :param observations: ``(B, obs_dim)`` states, for example states visited by the pilots
+        """
+        masks = self.mask(np.atleast_2d(np.asarray(observations, dtype=np.float32)))
+        return float(masks.sum(axis=1).mean())
+
+    def get_config(self) -> dict[str, Any]:
+        """A JSON-serialisable description from which :func:`~sb3_hrlpc.constraints.constraint_from_config`
+        rebuilds an equal constraint; it has a ``"type"`` key (the registered class name).
+
+        :raises NotImplementedError: for a class that does not implement it (decorate it with
+            ``@register_constraint`` and implement ``get_config``)
+        """
+        raise NotImplementedError(
+            f"{type(self).__name__} cannot describe itself as a config: implement get_config() and decorate the "
+            "class with @sb3_hrlpc.constraints.register_constraint."
+        )
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> PolicyConstraint:
+        """Rebuild a constraint from :meth:`get_config`'s output (the ``"type"`` key is dropped)."""
+        kwargs = {key: value for key, value in config.items() if key != "type"}
+        return cls(**kwargs)
+
+    def _base_config(self) -> dict[str, Any]:
+        return {"type": type(self).__name__, "name": self.name, "n_actions": self.n_actions}
+
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
         """The structural looser-than relation, where it is known without looking at states.
 
@@ -102,6 +133,7 @@ class PolicyConstraint(ABC):
         return f"{type(self).__name__}(name={self.name!r}, n_actions={self.n_actions})"
 
 
+@register_constraint
 class Unconstrained(PolicyConstraint):
     """Every action allowed in every state: the loosest constraint, never eliminated.
 
@@ -117,21 +149,48 @@ class Unconstrained(PolicyConstraint):
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
         return not isinstance(other, Unconstrained)
 
+    def get_config(self) -> dict[str, Any]:
+        return self._base_config()
 
+
+@register_constraint
 class RuleConstraint(PolicyConstraint):
     """A constraint written as a function of a batch of observations.
 
-    :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed
-    :param name: the constraint's name
+    A rule given as a function works everywhere but cannot be saved as a config; a rule registered by name
+    (:func:`~sb3_hrlpc.constraints.register_rule`) can: pass the name, or the registered function.
+
+    :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed; or the name of a
+        registered rule
+    :param name: the constraint's name; defaults to the rule's registered name
     :param n_actions: the size of the action space
     """
 
-    def __init__(self, rule: Callable[[np.ndarray], np.ndarray], name: str, n_actions: int = 4) -> None:
+    def __init__(self, rule: Rule | str, name: str | None = None, n_actions: int = 4) -> None:
+        if isinstance(rule, str):
+            rule = get_rule(rule)
+        if not callable(rule):
+            raise TypeError(f"RuleConstraint needs a function or a registered rule's name, got {rule!r}.")
+        if name is None:
+            name = rule_name(rule)
+            if name is None:
+                raise ValueError("RuleConstraint with an unregistered function needs a name=...")
         super().__init__(name, n_actions)
         self.rule = rule
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         return self.rule(observations)
+
+    def get_config(self) -> dict[str, Any]:
+        registered = rule_name(self.rule)
+        if registered is None:
+            raise ValueError(
+                f"Rule constraint '{self.name}' uses the function {self.rule!r}, which is not registered, so it "
+                "cannot be saved as a config: register the rule by name with "
+                "sb3_hrlpc.constraints.register_rule('my_rule', fn) (at import time of the code that defines fn) "
+                "and build the constraint as RuleConstraint('my_rule', ...)."
+            )
+        return {**self._base_config(), "rule": registered}
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
         if isinstance(other, Unconstrained):

@@ -1,41 +1,90 @@
-"""Constraints built from pilots' knowledge: the union of the pilots' intended actions."""
+"""Constraints built from pilots' knowledge: their top-1 intended actions, or their sets of acceptable actions."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
-from sb3_hrlpc.pilots.base import KnowledgePilot
+from sb3_hrlpc.constraints.registry import register_constraint
+from sb3_hrlpc.pilots.base import KnowledgePilot, PreferencePilot
 
 
+def probe_observations(n: int = 256, seed: int = 0) -> np.ndarray:
+    """Fixed, varied LunarLanderTarget observations ``(n, 9)`` used to compare two pilots' knowledge."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1.0, 1.0, size=(n, 9))
+    obs[:, 1] = rng.uniform(0.0, 1.5, size=n)  # height above the pad
+    obs[:, 6:8] = rng.random((n, 2)) < 0.2  # leg contacts
+    obs[:, 8] = rng.uniform(-0.8, 0.8, size=n)  # target x
+    return obs
+
+
+def check_rebuildable(pilot: KnowledgePilot, preferences: bool = False) -> None:
+    """Check that ``make_pilot(pilot.name)`` rebuilds a pilot with the same knowledge as ``pilot``.
+
+    The knowledge is compared on :func:`probe_observations`: the intended actions, and the action preferences
+    when ``preferences`` is True.
+
+    :raises ValueError: when no pilot of that name can be built, or the rebuilt one knows something else
+    """
+    from sb3_hrlpc.pilots.populations import make_pilot
+
+    try:
+        rebuilt = make_pilot(pilot.name)
+    except KeyError:
+        rebuilt = None
+    probe = probe_observations()
+    same = rebuilt is not None and np.array_equal(rebuilt.intended_action(probe), pilot.intended_action(probe))
+    if same and preferences:
+        same = np.allclose(rebuilt.action_preferences(probe), pilot.action_preferences(probe))
+    if not same:
+        raise ValueError(
+            f"The pilot {pilot.name!r} cannot be saved by name: sb3_hrlpc.pilots.make_pilot({pilot.name!r}) "
+            + ("knows no such pilot" if rebuilt is None else "builds a pilot with different knowledge")
+            + ". Only pilots of the named populations (pilot_population(), volunteer_population(), "
+            "flawed_pilot_population()) can be stored in a constraint's config."
+        )
+
+
+@register_constraint
 class PilotConstraint(PolicyConstraint):
     """``C(s) = { pi_i(s) : i in pilots }``: the union of the listed pilots' intended (top-1) actions.
 
     The looser-than relation is declared from the pilot sets: a strict superset of pilots is looser (it allows every
-    action the subset allows). Pilots are identified by their ``name``.
+    action the subset allows). Pilots are identified by their ``name``. A config stores the pilots' names, which
+    :func:`sb3_hrlpc.pilots.make_pilot` must rebuild.
 
     :param pilots: pilots with a ``name`` and a vectorised, deterministic ``intended_action(obs (B, obs_dim)) -> (B,)``
     :param n_actions: the size of the action space
     :param name: the constraint's name; defaults to the pilots' names joined by ``+``
     """
 
+    #: Number of top-ranked actions of each pilot that are allowed (1: its intended action).
+    top_k: int = 1
+    #: Share of a state's score spread within which an action counts as close to the best (0: none).
+    tolerance: float = 0.0
+
     def __init__(self, pilots: Sequence[KnowledgePilot], n_actions: int = 4, name: str | None = None) -> None:
         if len(pilots) == 0:
-            raise ValueError("PilotConstraint needs at least one pilot; use Unconstrained for no constraint.")
+            raise ValueError(f"{type(self).__name__} needs at least one pilot; use Unconstrained for no constraint.")
         for pilot in pilots:
             if not isinstance(pilot, KnowledgePilot):
                 raise TypeError(
-                    f"{pilot!r} has no name or no intended_action(obs); PilotConstraint needs pilots whose "
+                    f"{pilot!r} has no name or no intended_action(obs); {type(self).__name__} needs pilots whose "
                     "deterministic intended action can be queried (see sb3_hrlpc.pilots.pilot_population())."
                 )
         names = [pilot.name for pilot in pilots]
         if len(set(names)) != len(names):
             raise ValueError(f"Pilot names must be unique within a constraint, got {names}.")
-        super().__init__(name if name is not None else "+".join(names), n_actions)
+        super().__init__(name if name is not None else self._default_name(names), n_actions)
         self.pilots = list(pilots)
         self.pilot_names = frozenset(names)
+
+    def _default_name(self, names: list[str]) -> str:
+        return "+".join(names)
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         masks = np.zeros((len(observations), self.n_actions), dtype=bool)
@@ -45,12 +94,128 @@ class PilotConstraint(PolicyConstraint):
             masks[rows, actions] = True
         return masks
 
+    def contains(self, other: PilotConstraint) -> bool:
+        """Declared inclusion between pilot constraints: a superset of pilots, a larger ``top_k`` and a larger
+        ``tolerance`` each allow at least as much (``PilotConstraint`` is ``top_k=1, tolerance=0``)."""
+        return self.pilot_names >= other.pilot_names and self.top_k >= other.top_k and self.tolerance >= other.tolerance
+
+    def _level(self) -> tuple[frozenset[str], int, float]:
+        return self.pilot_names, self.top_k, self.tolerance
+
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
         if isinstance(other, Unconstrained):
             return False
         if isinstance(other, PilotConstraint):
-            return self.pilot_names > other.pilot_names
+            return self.contains(other) and self._level() != other._level()
         return None
+
+    def get_config(self) -> dict[str, Any]:
+        for pilot in self.pilots:
+            check_rebuildable(pilot)
+        return {**self._base_config(), "pilots": [pilot.name for pilot in self.pilots]}
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> PolicyConstraint:
+        from sb3_hrlpc.pilots.populations import make_pilot
+
+        kwargs = {key: value for key, value in config.items() if key != "type"}
+        kwargs["pilots"] = [make_pilot(name) for name in kwargs["pilots"]]
+        return cls(**kwargs)
+
+
+def acceptable_actions(scores: np.ndarray, top_k: int = 1, tolerance: float = 0.0) -> np.ndarray:
+    """Which actions a pilot accepts, from its scores ``(B, A)``: ``(B, A)`` bool.
+
+    An action is accepted when it is among the ``top_k`` best (ties ranked by action index, as ``np.argmax``) or
+    when its score is within ``tolerance`` of the best, measured as a share of the state's spread of scores:
+    ``score >= best - tolerance * (best - worst)``. ``top_k=1, tolerance=0`` accepts the argmax alone when it is
+    unique; ``tolerance=1`` accepts every action.
+
+    :param scores: the pilot's action preferences, higher is preferred
+    :param top_k: how many best-ranked actions are always accepted (>= 1)
+    :param tolerance: the share of the spread, in ``[0, 1]``
+    """
+    order = np.argsort(-scores, axis=1, kind="stable")
+    ranks = np.empty_like(order)
+    np.put_along_axis(ranks, order, np.arange(scores.shape[1])[None, :].repeat(len(scores), axis=0), axis=1)
+    accepted = ranks < top_k
+    if tolerance > 0.0:
+        best, worst = scores.max(axis=1, keepdims=True), scores.min(axis=1, keepdims=True)
+        accepted |= scores >= best - tolerance * (best - worst)
+    return accepted
+
+
+@register_constraint
+class PilotSetConstraint(PilotConstraint):
+    """The union of the listed pilots' sets of *acceptable* actions: room to learn inside the pilots' knowledge.
+
+    Each pilot accepts its ``top_k`` best-rated actions and every action it rates within ``tolerance`` of its
+    best (a share of that state's spread of scores; see :func:`acceptable_actions`), rated by its vectorised
+    ``action_preferences`` (:class:`~sb3_hrlpc.pilots.PreferencePilot`). The pilot's intended action is always
+    accepted, so the mask is never empty; ``top_k=1, tolerance=0`` is :class:`PilotConstraint`.
+
+    Declared hierarchy (:meth:`PilotConstraint.contains`): a superset of pilots, a larger ``top_k`` or a larger
+    ``tolerance`` is looser, so ``k=1 ⊂ k=2 ⊂ ...``, a smaller tolerance ⊂ a larger one, and the union of several
+    pilots is looser than any subset of them at the same ``top_k`` and ``tolerance``.
+
+    :param pilots: pilots with ``name``, ``intended_action`` and ``action_preferences``
+    :param top_k: number of best-ranked actions each pilot accepts (1 to ``n_actions``)
+    :param tolerance: share of the score spread within which an action counts as close to the best, in [0, 1]
+    :param n_actions: the size of the action space
+    :param name: the constraint's name; defaults to the pilots' names joined by ``+`` with ``@top<k>`` and
+        ``~<tolerance>`` where they are not 1 and 0
+    """
+
+    def __init__(
+        self,
+        pilots: Sequence[PreferencePilot],
+        top_k: int = 1,
+        tolerance: float = 0.0,
+        n_actions: int = 4,
+        name: str | None = None,
+    ) -> None:
+        if not 1 <= int(top_k) <= n_actions:
+            raise ValueError(f"top_k must be in [1, n_actions={n_actions}], got {top_k}.")
+        if not 0.0 <= float(tolerance) <= 1.0:
+            raise ValueError(f"tolerance is a share of the score spread, in [0, 1]; got {tolerance}.")
+        self.top_k = int(top_k)
+        self.tolerance = float(tolerance)
+        for pilot in pilots:
+            if not isinstance(pilot, PreferencePilot):
+                raise TypeError(
+                    f"{pilot!r} has no action_preferences(obs); PilotSetConstraint rates actions with it. Use "
+                    "PilotConstraint for a pilot that only has an intended action."
+                )
+        super().__init__(pilots, n_actions=n_actions, name=name)
+
+    def _default_name(self, names: list[str]) -> str:
+        name = "+".join(names)
+        if self.top_k > 1:
+            name += f"@top{self.top_k}"
+        if self.tolerance > 0:
+            name += f"~{self.tolerance:g}"
+        return name
+
+    def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
+        masks = np.zeros((len(observations), self.n_actions), dtype=bool)
+        for pilot in self.pilots:
+            scores = np.asarray(pilot.action_preferences(observations), dtype=np.float64)
+            if scores.shape != masks.shape:
+                raise ValueError(
+                    f"Pilot {pilot.name!r}'s action_preferences returned shape {scores.shape}, expected {masks.shape}."
+                )
+            masks |= acceptable_actions(scores, self.top_k, self.tolerance)
+        return masks
+
+    def get_config(self) -> dict[str, Any]:
+        for pilot in self.pilots:
+            check_rebuildable(pilot, preferences=True)
+        return {
+            **self._base_config(),
+            "pilots": [pilot.name for pilot in self.pilots],
+            "top_k": self.top_k,
+            "tolerance": self.tolerance,
+        }
 
 
 def pilot_constraint_family(

@@ -1,4 +1,4 @@
-"""Simulated and real pilots: the target-aware expert, mistake models, the two populations and the keyboard.
+"""Simulated and real pilots: the target-aware expert, mistake models, the populations and the keyboard.
 
 Importing this package does not import pygame: :class:`KeyboardPilot` imports it when one is created.
 """
@@ -11,12 +11,19 @@ from sb3_hrlpc.pilots.base import (
     KnowledgePilot,
     Pilot,
     PilotWrapper,
+    PreferencePilot,
     run_episode,
 )
 from sb3_hrlpc.pilots.heuristic import HeuristicPilot
 from sb3_hrlpc.pilots.keyboard import KeyboardPilot
 from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, NoisyPilot, SensorPilot
-from sb3_hrlpc.pilots.populations import describe, pilot_population, volunteer_population
+from sb3_hrlpc.pilots.populations import (
+    describe,
+    flawed_pilot_population,
+    make_pilot,
+    pilot_population,
+    volunteer_population,
+)
 
 __all__ = [
     "BiasedPilot",
@@ -30,8 +37,11 @@ __all__ = [
     "NoisyPilot",
     "Pilot",
     "PilotWrapper",
+    "PreferencePilot",
     "SensorPilot",
     "describe",
+    "flawed_pilot_population",
+    "make_pilot",
     "pilot_population",
     "run_episode",
     "volunteer_population",

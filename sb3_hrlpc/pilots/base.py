@@ -72,6 +72,41 @@ class KnowledgePilot(Protocol):
         ...
 
 
+@runtime_checkable
+class PreferencePilot(KnowledgePilot, Protocol):
+    """A knowledge pilot that also rates every action: ``action_preferences(obs) -> (B, n_actions)`` floats.
+
+    Higher is preferred, and ``argmax`` over the last axis (first index on ties, as ``np.argmax``) is exactly
+    ``intended_action(obs)``. The scores are on the pilot's own command scale, so only comparisons *within* a
+    state are meaningful (constraints that keep "every action rated close to the best" measure closeness
+    relative to the spread of that state's scores). Pure numpy, deterministic, vectorised like
+    ``intended_action``: ``(9,) -> (n_actions,)``, ``(B, 9) -> (B, n_actions)``.
+    """
+
+    def action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """Return the pilot's scores of every action for ``obs`` of shape ``(9,)`` or ``(B, 9)``."""
+        ...
+
+
+def break_ties_toward(scores: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Make ``actions`` the strict first argmax of ``scores`` where it ties with another action.
+
+    Where the intended action's score equals the best other score, it is raised by one floating-point step
+    (``np.nextafter``), so ``argmax(scores) == actions`` holds exactly; other scores are unchanged.
+
+    :param scores: ``(B, n_actions)`` float scores (modified in place and returned)
+    :param actions: ``(B,)`` the actions that must be the argmax
+    """
+    rows = np.arange(len(scores))
+    chosen = scores[rows, actions]
+    others = scores.copy()
+    others[rows, actions] = -np.inf
+    best_other = others.max(axis=1)
+    tied = chosen == best_other
+    scores[rows[tied], actions[tied]] = np.nextafter(best_other[tied], np.inf)
+    return scores
+
+
 def as_observation_batch(obs: np.ndarray) -> tuple[np.ndarray, bool]:
     """Return ``obs`` as a float ``(B, 9)`` array and whether it was a single observation.
 
@@ -118,6 +153,28 @@ class DeterministicPilot(ABC):
     def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
         """Return the integer actions ``(B,)`` for a float batch ``obs`` of shape ``(B, 9)``."""
 
+    def action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """Return the pilot's scores of the actions: ``(9,) -> (4,)``, ``(B, 9) -> (B, 4)`` float64.
+
+        Higher is preferred; ``argmax`` is exactly :meth:`intended_action` (ties are broken toward it with
+        :func:`break_ties_toward`). Subclasses with graded knowledge override :meth:`_action_preferences`.
+        """
+        batch, single = as_observation_batch(obs)
+        scores = np.array(self._action_preferences(batch), dtype=np.float64)
+        actions = self._intended_actions(batch).astype(np.int64, copy=False)
+        scores = break_ties_toward(scores, actions)
+        return scores[0] if single else scores
+
+    def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """Scores ``(B, 4)`` for a float batch ``(B, 9)``.
+
+        The default knows only its choice: 1 for the intended action, 0 for the others (so a tolerance-based
+        set of such a pilot is its top-1 action).
+        """
+        scores = np.zeros((len(obs), N_ACTIONS), dtype=np.float64)
+        scores[np.arange(len(obs)), self._intended_actions(obs)] = 1.0
+        return scores
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
 
@@ -161,6 +218,8 @@ class PilotWrapper:
             # the inner pilot has no intended action, also where protocols are checked with
             # ``inspect.getattr_static``.
             self.intended_action = self._intended_action
+        if hasattr(pilot, "action_preferences"):
+            self.action_preferences = self._action_preferences
 
     def reset(self, seed: int | None = None) -> None:
         """Reseed the wrapper's generator; reset the inner pilot with an independent seed from ``seed``."""
@@ -179,6 +238,10 @@ class PilotWrapper:
     def _intended_action(self, obs: np.ndarray) -> np.ndarray | np.integer:
         """The inner pilot's deterministic intended action(s) on the transformed observation(s)."""
         return self.pilot.intended_action(self._transform_obs(np.asarray(obs)))
+
+    def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """The inner pilot's action scores on the transformed observation(s) (see :class:`PreferencePilot`)."""
+        return self.pilot.action_preferences(self._transform_obs(np.asarray(obs)))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.pilot!r}, name={self.name!r})"

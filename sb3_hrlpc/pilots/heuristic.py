@@ -24,10 +24,12 @@ GAIN_NAMES = (
 )
 
 
-def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
-    """The :class:`HeuristicPilot` control law on a batch ``obs (N, 9)``.
+def heuristic_commands(obs: np.ndarray, **gains: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The :class:`HeuristicPilot`'s two commands on a batch ``obs (N, 9)``: ``(turn, lift)``.
 
-    Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
+    ``turn > 0`` asks to turn counter-clockwise (left engine), ``turn < 0`` clockwise (right engine), ``lift > 0``
+    for thrust. Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case both commands
+    are ``(M, N)``.
     """
     g = gains
     x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
@@ -41,13 +43,41 @@ def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
     lift = g["altitude_gain"] * (g["hover_gain"] * np.abs(error) - y) - g["sink_gain"] * vy
     turn = np.where(touching, 0.0, turn)
     lift = np.where(touching, -g["sink_gain"] * vy, lift)
+    return turn, lift
 
+
+def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
+    """The :class:`HeuristicPilot` control law on a batch ``obs (N, 9)``.
+
+    Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
+    """
+    turn, lift = heuristic_commands(obs, **gains)
     actions = np.full(np.broadcast_shapes(turn.shape, lift.shape), NOOP, dtype=np.int64)
-    threshold = np.broadcast_to(g["threshold"], actions.shape)
+    threshold = np.broadcast_to(gains["threshold"], actions.shape)
     actions[turn < -threshold] = FIRE_RIGHT
     actions[turn > threshold] = FIRE_LEFT
     actions[(lift > np.abs(turn)) & (lift > threshold)] = FIRE_MAIN
     return actions
+
+
+def heuristic_preferences(obs: np.ndarray, **gains: Any) -> np.ndarray:
+    """The :class:`HeuristicPilot`'s scores of the 4 actions on a batch ``obs (N, 9)``: ``(N, 4)``.
+
+    Each action scores the command that would make the pilot choose it: noop the reaction ``threshold`` (what a
+    command must beat), the left engine ``turn``, the main engine ``lift`` and the right engine ``-turn``. The
+    choice rule of :func:`heuristic_actions` is "the largest of these", so the argmax is the intended action (up
+    to exact ties, which :meth:`HeuristicPilot.action_preferences` breaks toward it), and an action whose score
+    is close to the best one is an action the pilot nearly chose. With ``(M, 1)`` gains the result is
+    ``(M, N, 4)``.
+    """
+    turn, lift = heuristic_commands(obs, **gains)
+    shape = np.broadcast_shapes(turn.shape, lift.shape)
+    scores = np.empty((*shape, 4), dtype=np.float64)
+    scores[..., NOOP] = np.broadcast_to(gains["threshold"], shape)
+    scores[..., FIRE_LEFT] = turn
+    scores[..., FIRE_MAIN] = lift
+    scores[..., FIRE_RIGHT] = -turn
+    return scores
 
 
 class HeuristicPilot(DeterministicPilot):
@@ -124,6 +154,9 @@ class HeuristicPilot(DeterministicPilot):
 
     def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
         return heuristic_actions(obs, **self.gains)
+
+    def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        return heuristic_preferences(obs, **self.gains)
 
     def __repr__(self) -> str:
         gains = ", ".join(f"{k}={v:g}" for k, v in self.gains.items())

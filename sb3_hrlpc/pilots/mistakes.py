@@ -214,3 +214,13 @@ class SensorPilot(DeterministicPilot):
     def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
         to_target = obs[:, TARGET_INDEX] - obs[:, 0]
         return np.select([to_target > self.deadband, to_target < -self.deadband], [FIRE_RIGHT, FIRE_LEFT], NOOP)
+
+    def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """Right engine ``d - deadband``, left ``-d - deadband`` (``d``: distance to the target), noop 0, and the
+        main engine, which it never uses, below all of them."""
+        to_target = obs[:, TARGET_INDEX] - obs[:, 0]
+        scores = np.zeros((len(obs), N_ACTIONS), dtype=np.float64)
+        scores[:, FIRE_RIGHT] = to_target - self.deadband
+        scores[:, FIRE_LEFT] = -to_target - self.deadband
+        scores[:, 2] = -np.abs(to_target) - self.deadband - 1.0
+        return scores

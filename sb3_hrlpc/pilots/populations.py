@@ -1,13 +1,17 @@
-"""The two populations of simulated humans: 10 pilots of graded skill and 12 test-time volunteers.
+"""The populations of simulated humans: 10 pilots of graded skill, 5 flawed pilots and 12 test-time volunteers.
 
 - :func:`pilot_population`: the 10 pilots whose deterministic knowledge (``intended_action``) builds the
   policy constraints (the paper's "10 policies with different performance levels"). Each has different gains
   or biases, so constraints built from different pilots differ.
+- :func:`flawed_pilot_population`: 5 pilots with *no expert among them*: each one's intended policy is itself
+  flawed (an over-corrected attitude loop, weak braking, a wide aim, a late reaction, a timid descent), so a
+  constraint built from them never hands the learner a policy that lands well.
 - :func:`volunteer_population`: the 12 simulated humans that fly with the copilot at test time (the paper's 12
   volunteers), mixtures of noisy, laggy, fatigue and biased mistakes on detuned experts.
 
-Both return fresh pilots on every call, in a fixed order (best to worst for the pilot population, as measured
-by ``benchmarks/pilots.py``; see ``docs/pilots.md`` for the table).
+All return fresh pilots on every call, in a fixed order (best to worst for the pilot populations, as measured
+by ``benchmarks/pilots.py``; see ``docs/pilots.md`` for the tables). :func:`make_pilot` builds any member by
+name (constraint configs store pilots by name).
 """
 
 from __future__ import annotations
@@ -131,6 +135,35 @@ VOLUNTEER_SPECS: tuple[PilotSpec, ...] = (
 )
 
 
+FLAWED_PILOT_SPECS: tuple[PilotSpec, ...] = (
+    PilotSpec(
+        "flawed_01_overcorrects",
+        "stiff attitude loop, little damping: rocks on the way down",
+        lambda n: HeuristicPilot(n, angle_gain=2.5, spin_gain=0.3),
+    ),
+    PilotSpec(
+        "flawed_02_weak_brake",
+        "brakes its fall too weakly (sink gain 0.4)",
+        lambda n: HeuristicPilot(n, sink_gain=0.4),
+    ),
+    PilotSpec(
+        "flawed_03_aims_wide",
+        "believes the pad is 0.28 right of where it is",
+        lambda n: HeuristicPilot(n, aim_offset=0.28),
+    ),
+    PilotSpec(
+        "flawed_04_late",
+        "reacts late (threshold 0.2)",
+        lambda n: HeuristicPilot(n, threshold=0.2),
+    ),
+    PilotSpec(
+        "flawed_05_timid",
+        "timid descent: brakes hard, hardly wants to go down",
+        lambda n: HeuristicPilot(n, altitude_gain=0.1, sink_gain=2.0),
+    ),
+)
+
+
 def pilot_population() -> list[Pilot]:
     """Return the 10 pilots of graded skill whose knowledge builds the constraints (best first).
 
@@ -141,17 +174,51 @@ def pilot_population() -> list[Pilot]:
     return [spec.build(spec.name) for spec in PILOT_SPECS]
 
 
+def flawed_pilot_population() -> list[Pilot]:
+    """Return the 5 pilots whose intended policies are all flawed: a constraint population with no expert.
+
+    Unlike the noisy and laggy members of :func:`pilot_population` (whose *intended* action is a good expert's),
+    each flaw here is in the knowledge itself, so ``intended_action`` lands badly too: the best of them lands on
+    target in about half of the episodes, the worst never (measured in ``docs/pilots.md``). Their flaws differ
+    (attitude, braking, aim, reaction, descent), so together they know more than any one of them. Every pilot
+    is a :class:`~sb3_hrlpc.pilots.HeuristicPilot` with ``action_preferences``.
+    """
+    return [spec.build(spec.name) for spec in FLAWED_PILOT_SPECS]
+
+
 def volunteer_population() -> list[Pilot]:
     """Return the 12 simulated test-time humans, of varied skill and mistakes (see ``docs/pilots.md``)."""
     return [spec.build(spec.name) for spec in VOLUNTEER_SPECS]
 
 
+#: Every named population's recipes, in the order :func:`make_pilot` searches them.
+ALL_SPECS: tuple[PilotSpec, ...] = PILOT_SPECS + FLAWED_PILOT_SPECS + VOLUNTEER_SPECS
+
+
+def _spec(name: str) -> PilotSpec:
+    for spec in ALL_SPECS:
+        if spec.name == name:
+            return spec
+    raise KeyError(
+        f"No pilot named {name!r} in pilot_population(), flawed_pilot_population() or volunteer_population(); "
+        f"known names: {', '.join(spec.name for spec in ALL_SPECS)}."
+    )
+
+
+def make_pilot(name: str) -> Pilot:
+    """Build a fresh pilot of any named population by its name (e.g. ``"pilot_04_aims_left"``).
+
+    Constraint configs store pilots by name and rebuild them with this function.
+
+    :raises KeyError: if no population member has that name (the message lists the known names)
+    """
+    spec = _spec(name)
+    return spec.build(spec.name)
+
+
 def describe(name: str) -> str:
-    """Return the short description of a pilot or volunteer of the populations, by name.
+    """Return the short description of a member of the populations, by name.
 
     :raises KeyError: if no population member has that name
     """
-    for spec in PILOT_SPECS + VOLUNTEER_SPECS:
-        if spec.name == name:
-            return spec.description
-    raise KeyError(f"No pilot named {name!r} in pilot_population() or volunteer_population().")
+    return _spec(name).description

@@ -1,0 +1,120 @@
+"""Registries that make constraints rebuildable from plain JSON: constraint types and named rules.
+
+A constraint's :meth:`~sb3_hrlpc.constraints.PolicyConstraint.get_config` returns a JSON-serialisable ``dict``
+with a ``"type"`` key (the class name it was registered under); :func:`constraint_from_config` looks the type up
+here and calls the class's ``from_config``. Rule constraints hold functions, which JSON cannot carry, so a rule is
+stored by the name it was registered under with :func:`register_rule`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from sb3_hrlpc.constraints.base import PolicyConstraint
+
+#: A rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed.
+Rule = Callable[[np.ndarray], np.ndarray]
+
+_CONSTRAINT_TYPES: dict[str, type] = {}
+_RULES: dict[str, Rule] = {}
+
+T = TypeVar("T", bound=type)
+
+
+def register_constraint(cls: T) -> T:
+    """Class decorator: make ``cls`` rebuildable by :func:`constraint_from_config` under ``cls.__name__``.
+
+    The class must implement ``get_config()`` (returning ``{"type": cls.__name__, ...}``) and may override the
+    classmethod ``from_config(config)`` (by default ``cls(**config_without_type)``).
+
+    :raises ValueError: when another class is already registered under the same name
+    """
+    name = cls.__name__
+    known = _CONSTRAINT_TYPES.get(name)
+    if known is not None and known is not cls:
+        raise ValueError(
+            f"A different constraint class is already registered as {name!r} ({known.__module__}.{known.__name__}); "
+            "give your class another name."
+        )
+    _CONSTRAINT_TYPES[name] = cls
+    return cls
+
+
+def registered_constraint_types() -> dict[str, type]:
+    """The registered constraint classes by type name (a copy)."""
+    return dict(_CONSTRAINT_TYPES)
+
+
+def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
+    """Rebuild a constraint from the ``dict`` its ``get_config()`` returned (for example after ``json.loads``).
+
+    :param config: a mapping with a ``"type"`` key naming a class registered with :func:`register_constraint`
+    :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
+    :raises KeyError: when the type is not registered
+    """
+    if not isinstance(config, dict) or "type" not in config:
+        raise ValueError(f"A constraint config is a dict with a 'type' key (from get_config()), got {config!r}.")
+    kind = config["type"]
+    cls = _CONSTRAINT_TYPES.get(kind)
+    if cls is None:
+        raise KeyError(
+            f"No constraint type {kind!r} is registered (known: {sorted(_CONSTRAINT_TYPES)}). Decorate the class "
+            "with @sb3_hrlpc.constraints.register_constraint and import its module before loading."
+        )
+    return cls.from_config(dict(config))
+
+
+def register_rule(name: str, rule: Rule | None = None) -> Any:
+    """Register a rule function under ``name`` so that rule constraints using it can be saved as JSON.
+
+    Use it as ``register_rule("my_rule", fn)`` or as a decorator ``@register_rule("my_rule")``; it returns the
+    function. Registering the same function again under the same name is allowed.
+
+    :param name: the rule's name, stored in the constraint's config
+    :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed
+    :raises ValueError: when ``name`` is already registered for another function
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"A rule's name must be a non-empty string, got {name!r}.")
+
+    def add(fn: Rule) -> Rule:
+        if not callable(fn):
+            raise TypeError(f"register_rule({name!r}, ...) needs a callable rule, got {fn!r}.")
+        known = _RULES.get(name)
+        if known is not None and known is not fn:
+            raise ValueError(f"A different function is already registered as rule {name!r}; choose another name.")
+        _RULES[name] = fn
+        return fn
+
+    return add if rule is None else add(rule)
+
+
+def get_rule(name: str) -> Rule:
+    """The rule function registered under ``name``.
+
+    :raises KeyError: when no rule has that name
+    """
+    try:
+        return _RULES[name]
+    except KeyError:
+        raise KeyError(
+            f"No rule named {name!r} is registered (known: {sorted(_RULES)}); register it with "
+            "sb3_hrlpc.constraints.register_rule(name, fn) before building or loading the constraint."
+        ) from None
+
+
+def rule_name(rule: Rule) -> str | None:
+    """The name ``rule`` is registered under, or ``None`` when it is not registered."""
+    for name, fn in _RULES.items():
+        if fn is rule:
+            return name
+    return None
+
+
+def registered_rules() -> dict[str, Rule]:
+    """The registered rules by name (a copy)."""
+    return dict(_RULES)
