@@ -28,7 +28,14 @@ from sb3_hrlpc.constraints import (
     register_rule,
 )
 from sb3_hrlpc.envs import ConstraintActionMask, LunarLanderTarget
-from sb3_hrlpc.pilots import HeuristicPilot, flawed_pilot_population, pilot_population
+from sb3_hrlpc.pilots import (
+    BiasedPilot,
+    HeuristicPilot,
+    NoisyPilot,
+    SensorPilot,
+    flawed_pilot_population,
+    pilot_population,
+)
 
 
 class SignPilot:
@@ -213,6 +220,22 @@ def test_pilot_set_with_top1_and_no_tolerance_is_the_pilot_constraint(flawed, fl
         )
 
 
+def test_pilot_set_masks_are_the_union_of_each_pilots_acceptable_actions(flawed, flawed_states):
+    wrapped = [NoisyPilot(flawed[0], 0.3, name="noisy"), BiasedPilot(flawed[1], 0.1, name="biased"), flawed[2]]
+    mixed = [*wrapped, SensorPilot()]  # not all heuristic: computed pilot by pilot instead of in one pass
+    rows = np.arange(len(flawed_states))[:, None]
+    for pilots in (wrapped, mixed):
+        for top_k, tolerance in [(1, 0.0), (1, 0.25), (2, 0.1), (3, 0.0)]:
+            expected = np.zeros((len(flawed_states), 4), dtype=bool)
+            for pilot in pilots:
+                expected |= acceptable_actions(pilot.action_preferences(flawed_states), top_k, tolerance)
+            constraint = PilotSetConstraint(pilots, top_k=top_k, tolerance=tolerance)
+            np.testing.assert_array_equal(constraint.mask(flawed_states), expected)
+        expected = np.zeros((len(flawed_states), 4), dtype=bool)
+        expected[rows, np.stack([p.intended_action(flawed_states) for p in pilots], axis=1)] = True
+        np.testing.assert_array_equal(PilotConstraint(pilots).mask(flawed_states), expected)
+
+
 def test_pilot_set_always_allows_the_intended_action_and_grows_with_k_and_tolerance(flawed, flawed_states):
     pilot = flawed[1]
     intended = pilot.intended_action(flawed_states)
@@ -320,7 +343,7 @@ def test_union_allows_what_any_part_allows_and_is_declared_looser_than_its_parts
         assert union.is_looser_than(part) and declared_contains(union, part)
     assert not union.is_looser_than(UnionConstraint([safe, pilots]))  # the same parts in another order
     assert Unconstrained(4).is_looser_than(union) and not union.is_looser_than(Unconstrained(4))
-    assert union.name == f"{pilots.name} | safe"
+    assert union.name == f"{pilots.name} or safe"
     with pytest.raises(ValueError, match="two parts"):
         UnionConstraint([safe])
 

@@ -52,7 +52,7 @@ class UnionConstraint(PolicyConstraint):
     than (:func:`declared_contains`); where the structure says nothing, the relation is checked on states.
 
     :param parts: the constraints to unite (two or more)
-    :param name: the constraint's name; defaults to the parts' names joined by `` | ``
+    :param name: the constraint's name; defaults to the parts' names joined by `` or ``
     """
 
     def __init__(self, parts: Sequence[PolicyConstraint], name: str | None = None) -> None:
@@ -61,7 +61,7 @@ class UnionConstraint(PolicyConstraint):
         sizes = {part.n_actions for part in parts}
         if len(sizes) != 1:
             raise ValueError(f"The parts of a union must share one action space, got sizes {sorted(sizes)}.")
-        super().__init__(name if name is not None else " | ".join(part.name for part in parts), sizes.pop())
+        super().__init__(name if name is not None else " or ".join(part.name for part in parts), sizes.pop())
         self.parts = list(parts)
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:

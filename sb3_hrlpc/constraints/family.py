@@ -29,7 +29,7 @@ def graded_constraint_family(
     tightest:
 
     1. ``unconstrained``: every action (never eliminated);
-    2. ``pilots | safe`` (only with ``include_union_with_safety``): a :class:`UnionConstraint` of the next two,
+    2. ``pilots_or_safe`` (only with ``include_union_with_safety``): a :class:`UnionConstraint` of the next two,
        anything safe and whatever the pilots accept even where a rule calls it dangerous. On the flawed pilots'
        states it allows hardly more than ``safe`` alone (``benchmarks/results/constraints.md``), so it is off
        by default: every member costs training time;
@@ -39,8 +39,8 @@ def graded_constraint_family(
     6. ``<pilot>~<tolerance>`` for each pilot: one pilot's acceptable actions.
 
     The declared relations form chains up to ``unconstrained``: ``<pilot>~t ⊂ all_pilots~t ⊂ unconstrained``,
-    ``all_pilots ⊂ all_pilots~t``, ``safe ⊂ unconstrained`` (and, with the union, ``all_pilots~t ⊂ pilots | safe``
-    and ``safe ⊂ pilots | safe``). With 5 pilots that is 9 members by default. Member 3 needs ``include_safety``,
+    ``all_pilots ⊂ all_pilots~t``, ``safe ⊂ unconstrained`` (and, with the union, ``all_pilots~t ⊂ pilots_or_safe``
+    and ``safe ⊂ pilots_or_safe``). With 5 pilots that is 9 members by default. Member 3 needs ``include_safety``,
     5 ``include_top1_union`` and 6 ``include_singles``; members 4-5 are left out for a single pilot (they would
     repeat member 6).
 
@@ -66,7 +66,7 @@ def graded_constraint_family(
     everyone = PilotSetConstraint(pilots, top_k=top_k, tolerance=tolerance, n_actions=n_actions, name=name)
     safe = SafetyConstraint(safety_rules, n_actions=n_actions)
     if include_union_with_safety:
-        family.append(UnionConstraint([everyone, safe], name="pilots | safe"))
+        family.append(UnionConstraint([everyone, safe], name="pilots_or_safe"))
     if include_safety:
         family.append(safe)
     if len(pilots) > 1:

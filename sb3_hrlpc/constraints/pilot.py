@@ -10,6 +10,7 @@ import numpy as np
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.registry import register_constraint
 from sb3_hrlpc.pilots.base import KnowledgePilot, PreferencePilot
+from sb3_hrlpc.pilots.heuristic import HeuristicBank
 
 
 def probe_observations(n: int = 256, seed: int = 0) -> np.ndarray:
@@ -82,6 +83,8 @@ class PilotConstraint(PolicyConstraint):
         super().__init__(name if name is not None else self._default_name(names), n_actions)
         self.pilots = list(pilots)
         self.pilot_names = frozenset(names)
+        # All (wrapped) HeuristicPilots: every pilot's commands in one vectorised pass (same values).
+        self._bank = HeuristicBank.from_models(self.pilots)
 
     def _default_name(self, names: list[str]) -> str:
         return "+".join(names)
@@ -89,6 +92,9 @@ class PilotConstraint(PolicyConstraint):
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         masks = np.zeros((len(observations), self.n_actions), dtype=bool)
         rows = np.arange(len(observations))
+        if self._bank is not None and self.n_actions == 4:
+            masks[rows[None, :], self._bank.intended_actions(observations)] = True
+            return masks
         for pilot in self.pilots:
             actions = np.asarray(pilot.intended_action(observations), dtype=np.int64).reshape(-1)
             masks[rows, actions] = True
@@ -135,10 +141,17 @@ def acceptable_actions(scores: np.ndarray, top_k: int = 1, tolerance: float = 0.
     :param top_k: how many best-ranked actions are always accepted (>= 1)
     :param tolerance: the share of the spread, in ``[0, 1]``
     """
-    order = np.argsort(-scores, axis=1, kind="stable")
-    ranks = np.empty_like(order)
-    np.put_along_axis(ranks, order, np.arange(scores.shape[1])[None, :].repeat(len(scores), axis=0), axis=1)
-    accepted = ranks < top_k
+    n_actions = scores.shape[1]
+    if top_k == 1:
+        accepted = np.zeros(scores.shape, dtype=bool)
+        accepted[np.arange(len(scores)), scores.argmax(axis=1)] = True
+    elif top_k >= n_actions:
+        accepted = np.ones(scores.shape, dtype=bool)
+    else:
+        order = np.argsort(-scores, axis=1, kind="stable")
+        ranks = np.empty_like(order)
+        np.put_along_axis(ranks, order, np.broadcast_to(np.arange(n_actions), scores.shape).copy(), axis=1)
+        accepted = ranks < top_k
     if tolerance > 0.0:
         best, worst = scores.max(axis=1, keepdims=True), scores.min(axis=1, keepdims=True)
         accepted |= scores >= best - tolerance * (best - worst)
@@ -198,6 +211,10 @@ class PilotSetConstraint(PilotConstraint):
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         masks = np.zeros((len(observations), self.n_actions), dtype=bool)
+        if self._bank is not None and self.n_actions == 4:
+            scores = self._bank.action_preferences(observations)  # (M, B, 4)
+            accepted = acceptable_actions(scores.reshape(-1, 4), self.top_k, self.tolerance)
+            return accepted.reshape(scores.shape).any(axis=0)
         for pilot in self.pilots:
             scores = np.asarray(pilot.action_preferences(observations), dtype=np.float64)
             if scores.shape != masks.shape:

@@ -7,7 +7,16 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, TARGET_INDEX, DeterministicPilot, PilotWrapper
+from sb3_hrlpc.pilots.base import (
+    FIRE_LEFT,
+    FIRE_MAIN,
+    FIRE_RIGHT,
+    NOOP,
+    TARGET_INDEX,
+    DeterministicPilot,
+    PilotWrapper,
+    break_ties_toward,
+)
 
 GAIN_NAMES = (
     "aim_offset",
@@ -52,8 +61,13 @@ def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
     Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
     """
     turn, lift = heuristic_commands(obs, **gains)
+    return _choose(turn, lift, gains["threshold"])
+
+
+def _choose(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
+    """The choice rule: main engine, else left or right engine, else noop (step 6 of :class:`HeuristicPilot`)."""
     actions = np.full(np.broadcast_shapes(turn.shape, lift.shape), NOOP, dtype=np.int64)
-    threshold = np.broadcast_to(gains["threshold"], actions.shape)
+    threshold = np.broadcast_to(threshold, actions.shape)
     actions[turn < -threshold] = FIRE_RIGHT
     actions[turn > threshold] = FIRE_LEFT
     actions[(lift > np.abs(turn)) & (lift > threshold)] = FIRE_MAIN
@@ -70,10 +84,13 @@ def heuristic_preferences(obs: np.ndarray, **gains: Any) -> np.ndarray:
     is close to the best one is an action the pilot nearly chose. With ``(M, 1)`` gains the result is
     ``(M, N, 4)``.
     """
-    turn, lift = heuristic_commands(obs, **gains)
+    return _scores(*heuristic_commands(obs, **gains), gains["threshold"])
+
+
+def _scores(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
     shape = np.broadcast_shapes(turn.shape, lift.shape)
     scores = np.empty((*shape, 4), dtype=np.float64)
-    scores[..., NOOP] = np.broadcast_to(gains["threshold"], shape)
+    scores[..., NOOP] = np.broadcast_to(threshold, shape)
     scores[..., FIRE_LEFT] = turn
     scores[..., FIRE_MAIN] = lift
     scores[..., FIRE_RIGHT] = -turn
@@ -205,3 +222,14 @@ class HeuristicBank:
     def intended_actions(self, obs: np.ndarray) -> np.ndarray:
         """The M models' intended actions on ``obs (N, 9)``: ``(M, N)`` int64."""
         return heuristic_actions(np.asarray(obs, dtype=np.float64), **self.gains)
+
+    def action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """The M models' action preferences on ``obs (N, 9)``: ``(M, N, 4)`` float64.
+
+        Equal to each model's ``action_preferences`` (ties broken toward its intended action), in one pass.
+        """
+        turn, lift = heuristic_commands(np.asarray(obs, dtype=np.float64), **self.gains)
+        scores = _scores(turn, lift, self.gains["threshold"])
+        actions = _choose(turn, lift, self.gains["threshold"])
+        flat = break_ties_toward(scores.reshape(-1, scores.shape[-1]), actions.reshape(-1))
+        return flat.reshape(scores.shape)
