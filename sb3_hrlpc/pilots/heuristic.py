@@ -7,7 +7,16 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, TARGET_INDEX, DeterministicPilot, PilotWrapper
+from sb3_hrlpc.pilots.base import (
+    FIRE_LEFT,
+    FIRE_MAIN,
+    FIRE_RIGHT,
+    NOOP,
+    TARGET_INDEX,
+    DeterministicPilot,
+    PilotWrapper,
+    break_ties_toward,
+)
 
 GAIN_NAMES = (
     "aim_offset",
@@ -24,10 +33,12 @@ GAIN_NAMES = (
 )
 
 
-def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
-    """The :class:`HeuristicPilot` control law on a batch ``obs (N, 9)``.
+def heuristic_commands(obs: np.ndarray, **gains: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The :class:`HeuristicPilot`'s two commands on a batch ``obs (N, 9)``: ``(turn, lift)``.
 
-    Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
+    ``turn > 0`` asks to turn counter-clockwise (left engine), ``turn < 0`` clockwise (right engine), ``lift > 0``
+    for thrust. Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case both commands
+    are ``(M, N)``.
     """
     g = gains
     x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
@@ -41,13 +52,49 @@ def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
     lift = g["altitude_gain"] * (g["hover_gain"] * np.abs(error) - y) - g["sink_gain"] * vy
     turn = np.where(touching, 0.0, turn)
     lift = np.where(touching, -g["sink_gain"] * vy, lift)
+    return turn, lift
 
+
+def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
+    """The :class:`HeuristicPilot` control law on a batch ``obs (N, 9)``.
+
+    Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
+    """
+    turn, lift = heuristic_commands(obs, **gains)
+    return _choose(turn, lift, gains["threshold"])
+
+
+def _choose(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
+    """The choice rule: main engine, else left or right engine, else noop (step 6 of :class:`HeuristicPilot`)."""
     actions = np.full(np.broadcast_shapes(turn.shape, lift.shape), NOOP, dtype=np.int64)
-    threshold = np.broadcast_to(g["threshold"], actions.shape)
+    threshold = np.broadcast_to(threshold, actions.shape)
     actions[turn < -threshold] = FIRE_RIGHT
     actions[turn > threshold] = FIRE_LEFT
     actions[(lift > np.abs(turn)) & (lift > threshold)] = FIRE_MAIN
     return actions
+
+
+def heuristic_preferences(obs: np.ndarray, **gains: Any) -> np.ndarray:
+    """The :class:`HeuristicPilot`'s scores of the 4 actions on a batch ``obs (N, 9)``: ``(N, 4)``.
+
+    Each action scores the command that would make the pilot choose it: noop the reaction ``threshold`` (what a
+    command must beat), the left engine ``turn``, the main engine ``lift`` and the right engine ``-turn``. The
+    choice rule of :func:`heuristic_actions` is "the largest of these", so the argmax is the intended action (up
+    to exact ties, which :meth:`HeuristicPilot.action_preferences` breaks toward it), and an action whose score
+    is close to the best one is an action the pilot nearly chose. With ``(M, 1)`` gains the result is
+    ``(M, N, 4)``.
+    """
+    return _scores(*heuristic_commands(obs, **gains), gains["threshold"])
+
+
+def _scores(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
+    shape = np.broadcast_shapes(turn.shape, lift.shape)
+    scores = np.empty((*shape, 4), dtype=np.float64)
+    scores[..., NOOP] = np.broadcast_to(threshold, shape)
+    scores[..., FIRE_LEFT] = turn
+    scores[..., FIRE_MAIN] = lift
+    scores[..., FIRE_RIGHT] = -turn
+    return scores
 
 
 class HeuristicPilot(DeterministicPilot):
@@ -125,6 +172,9 @@ class HeuristicPilot(DeterministicPilot):
     def _intended_actions(self, obs: np.ndarray) -> np.ndarray:
         return heuristic_actions(obs, **self.gains)
 
+    def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        return heuristic_preferences(obs, **self.gains)
+
     def __repr__(self) -> str:
         gains = ", ".join(f"{k}={v:g}" for k, v in self.gains.items())
         return f"HeuristicPilot(name={self.name!r}, {gains})"
@@ -172,3 +222,14 @@ class HeuristicBank:
     def intended_actions(self, obs: np.ndarray) -> np.ndarray:
         """The M models' intended actions on ``obs (N, 9)``: ``(M, N)`` int64."""
         return heuristic_actions(np.asarray(obs, dtype=np.float64), **self.gains)
+
+    def action_preferences(self, obs: np.ndarray) -> np.ndarray:
+        """The M models' action preferences on ``obs (N, 9)``: ``(M, N, 4)`` float64.
+
+        Equal to each model's ``action_preferences`` (ties broken toward its intended action), in one pass.
+        """
+        turn, lift = heuristic_commands(np.asarray(obs, dtype=np.float64), **self.gains)
+        scores = _scores(turn, lift, self.gains["threshold"])
+        actions = _choose(turn, lift, self.gains["threshold"])
+        flat = break_ties_toward(scores.reshape(-1, scores.shape[-1]), actions.reshape(-1))
+        return flat.reshape(scores.shape)
