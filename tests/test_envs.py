@@ -246,3 +246,70 @@ def test_the_heuristic_expert_lands_on_the_moved_pad():
                 break
         assert info["outcome"] == "landed" and info["is_success"]
         assert env.unwrapped.helipad_x1 <= env.unwrapped.lander.position.x <= env.unwrapped.helipad_x2
+
+
+def _pilot_actions_over_episodes(env, n_episodes, seed):
+    """Fly ``n_episodes`` with the pilot's own actions; reset with ``seed`` once, then without a seed."""
+    actions = []
+    obs, info = env.reset(seed=seed)
+    for _ in range(n_episodes):
+        episode = [info["pilot_action"]]
+        while True:
+            obs, _, terminated, truncated, info = env.step(info["pilot_action"])
+            episode.append(info["pilot_action"])
+            if terminated or truncated:
+                break
+        actions.append(episode)
+        obs, info = env.reset()
+    return actions
+
+
+def test_shared_autonomy_seeded_once_repeats_every_episode_with_a_noisy_pilot():
+    from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
+
+    def make():
+        return SharedAutonomyEnv(LunarLanderTarget(), NoisyPilot(HeuristicPilot("expert"), epsilon=0.5))
+
+    first = _pilot_actions_over_episodes(make(), n_episodes=3, seed=21)
+    second = _pilot_actions_over_episodes(make(), n_episodes=3, seed=21)
+    assert first == second  # episodes 2 and 3 (reset without a seed) included
+    other = _pilot_actions_over_episodes(make(), n_episodes=3, seed=22)
+    assert other[1] != first[1]
+
+
+def test_a_seeded_reset_seeds_the_pilot_from_the_episode_seed():
+    from sb3_hrlpc.envs.wrappers import PILOT_SEED_OFFSET
+
+    class SeedRecorder(_ConstantPilot):
+        def reset(self, seed=None):
+            self.seed = seed
+
+    pilot = SeedRecorder(0)
+    env = SharedAutonomyEnv(LunarLanderTarget(), pilot)
+    env.reset(seed=5)
+    assert pilot.seed == 5 + PILOT_SEED_OFFSET
+    env.reset()
+    assert isinstance(pilot.seed, int)  # drawn from the env's generator, never None (fresh entropy)
+
+
+def test_gymnasium_recreates_the_wrappers_from_the_spec():
+    pilot = _ConstantPilot(2)
+    env = SharedAutonomyEnv(HumanFeedback(gym.make(ENV_ID), success_bonus=50.0, stop_after_successes=3), pilot)
+    names = [wrapper.name for wrapper in env.spec.additional_wrappers]
+    assert names[-2:] == ["HumanFeedback", "SharedAutonomyEnv"]
+    remade = gym.make(env.spec)
+    assert isinstance(remade, SharedAutonomyEnv)
+    assert isinstance(remade.pilot, _ConstantPilot) and remade.pilot.action == 2  # Gymnasium copies the pilot
+    feedback = remade.env
+    assert isinstance(feedback, HumanFeedback)
+    assert (feedback.success_bonus, feedback.failure_penalty, feedback.stop_after_successes) == (50.0, 100.0, 3)
+    obs, info = remade.reset(seed=3)
+    expected, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs, expected)
+    remade.close()
+
+
+@pytest.mark.filterwarnings("error:.*Not able to test alternative render modes.*:UserWarning")
+def test_wrappers_pass_the_gymnasium_checker_including_its_render_mode_check():
+    gym_check_env(HumanFeedback(gym.make(ENV_ID)), skip_render_check=False)
+    gym_check_env(SharedAutonomyEnv(gym.make(ENV_ID), _ConstantPilot(2)), skip_render_check=False)

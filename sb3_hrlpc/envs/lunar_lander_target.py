@@ -13,6 +13,19 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.box2d.lunar_lander import FPS, LEG_DOWN, SCALE, VIEWPORT_H, VIEWPORT_W, LunarLander
 
+from sb3_hrlpc.common.layout import (
+    DEFAULT_TARGET_RANGE,
+    FIRE_LEFT,
+    FIRE_MAIN,
+    FIRE_RIGHT,
+    MAX_EPISODE_STEPS,
+    N_ACTIONS,
+    OUTCOMES,
+    PAD_HALF_WIDTH_OBS,
+    TARGET_INDEX,
+    TARGET_LIMIT,
+)
+
 try:
     from Box2D.b2 import edgeShape
 except ImportError as e:  # pragma: no cover - gymnasium[box2d] brings it
@@ -21,12 +34,13 @@ except ImportError as e:  # pragma: no cover - gymnasium[box2d] brings it
 # World units (Box2D metres) of the viewport.
 WORLD_W = VIEWPORT_W / SCALE  # 20.0
 WORLD_H = VIEWPORT_H / SCALE  # 13.33
-#: Half-width of the landing pad in world units: the standard pad spans two terrain chunks (4 units).
-PAD_HALF_WIDTH = WORLD_W / 10
+#: Half-width of the landing pad in world units (``PAD_HALF_WIDTH_OBS`` of :mod:`sb3_hrlpc.common.layout` in
+#: observation units): the standard pad spans two terrain chunks (4 units).
+PAD_HALF_WIDTH = PAD_HALF_WIDTH_OBS * (WORLD_W / 2)
 #: Height of the pad (and of the lander's reference y = 0), as in LunarLander.
 PAD_Y = WORLD_H / 4
 
-OUTCOMES = ("landed", "landed_off_target", "crashed", "out_of_bounds", "timeout")
+__all__ = ["OUTCOMES", "PAD_HALF_WIDTH", "PAD_Y", "LunarLanderTarget", "obs_to_world_x", "world_to_obs_x"]
 
 
 def world_to_obs_x(x: float) -> float:
@@ -73,7 +87,8 @@ class LunarLanderTarget(LunarLander):
     already tilted beyond ``0.4`` rad.
 
     :param render_mode: ``None``, ``"human"`` or ``"rgb_array"``
-    :param target_range: ``(low, high)`` range of the pad's centre, in observation units, within [-0.75, 0.75]
+    :param target_range: ``(low, high)`` range of the pad's centre, in observation units, within
+        ``[-TARGET_LIMIT, TARGET_LIMIT]`` = [-0.75, 0.75]
     :param landed_steps: consecutive steps with both legs down that count as a landing
     :param danger_penalty: penalty for a dangerous action (>= 0)
     :param off_target_reward: terminal reward for landing off the pad
@@ -86,21 +101,20 @@ class LunarLanderTarget(LunarLander):
     def __init__(
         self,
         render_mode: str | None = None,
-        target_range: tuple[float, float] = (-0.5, 0.5),
+        target_range: tuple[float, float] = DEFAULT_TARGET_RANGE,
         landed_steps: int = 20,
         danger_penalty: float = 0.3,
         off_target_reward: float = 0.0,
-        max_episode_steps: int = 1000,
+        max_episode_steps: int = MAX_EPISODE_STEPS,
         **kwargs: Any,
     ) -> None:
         if kwargs.pop("continuous", False):
             raise ValueError("LunarLanderTarget has discrete actions only; do not pass continuous=True.")
         low, high = float(target_range[0]), float(target_range[1])
-        limit = 1.0 - 2 * PAD_HALF_WIDTH / WORLD_W - 0.05
-        if not (-limit <= low <= high <= limit):
+        if not (-TARGET_LIMIT <= low <= high <= TARGET_LIMIT):
             raise ValueError(
-                f"target_range must satisfy -{limit:.2f} <= low <= high <= {limit:.2f} (observation units) so the "
-                f"pad fits on screen, got {target_range}."
+                f"target_range must satisfy -{TARGET_LIMIT:.2f} <= low <= high <= {TARGET_LIMIT:.2f} (observation "
+                f"units) so the pad fits on screen, got {target_range}."
             )
         if landed_steps < 1 or max_episode_steps < 1:
             raise ValueError("landed_steps and max_episode_steps must be >= 1.")
@@ -158,8 +172,11 @@ class LunarLanderTarget(LunarLander):
             self._in_parent_reset = False
         if options is not None and options.get("target_x") is not None:
             self.target_x = float(options["target_x"])
-            if not -0.75 <= self.target_x <= 0.75:
-                raise ValueError(f"options['target_x'] must lie in [-0.75, 0.75], got {self.target_x}.")
+            if not -TARGET_LIMIT <= self.target_x <= TARGET_LIMIT:
+                raise ValueError(
+                    f"options['target_x'] must lie in [-{TARGET_LIMIT}, {TARGET_LIMIT}] so the pad fits on screen, "
+                    f"got {self.target_x}."
+                )
         else:
             self.target_x = float(self.np_random.uniform(*self.target_range))
         self._build_terrain(obs_to_world_x(self.target_x))
@@ -176,8 +193,8 @@ class LunarLanderTarget(LunarLander):
         if self._in_parent_reset:  # LunarLander.reset takes one step of its own; let it through untouched
             return super().step(action)
         action = int(action)
-        if not 0 <= action < 4:
-            raise ValueError(f"Invalid action {action!r}: LunarLanderTarget takes an int in [0, 4).")
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f"Invalid action {action!r}: LunarLanderTarget takes an int in [0, {N_ACTIONS}).")
         before = self._observation() if self.danger_penalty > 0 else None
         # The parent's reward and termination are re-derived below, relative to the target and with the outcome.
         state, *_ = super().step(action)
@@ -187,7 +204,7 @@ class LunarLanderTarget(LunarLander):
         potential = self._potential(obs)
         reward = potential - self._shaping
         self._shaping = potential
-        reward -= 0.3 if action == 2 else (0.03 if action in (1, 3) else 0.0)
+        reward -= 0.3 if action == FIRE_MAIN else (0.03 if action in (FIRE_LEFT, FIRE_RIGHT) else 0.0)
         if before is not None and self.is_dangerous(before, action):
             reward -= self.danger_penalty
 
@@ -243,7 +260,7 @@ class LunarLanderTarget(LunarLander):
     @staticmethod
     def _potential(obs: np.ndarray) -> float:
         return float(
-            -100 * np.hypot(obs[0] - obs[8], obs[1])
+            -100 * np.hypot(obs[0] - obs[TARGET_INDEX], obs[1])
             - 100 * np.hypot(obs[2], obs[3])
             - 100 * abs(obs[4])
             + 10 * obs[6]
@@ -254,7 +271,7 @@ class LunarLanderTarget(LunarLander):
     def is_dangerous(obs: np.ndarray, action: int) -> bool:
         """Whether ``action`` in state ``obs`` is dangerous (see the class docstring)."""
         falling_fast_low = obs[1] < 0.5 and obs[3] < -0.5 and obs[6] < 0.5 and obs[7] < 0.5
-        if falling_fast_low and action != 2:
+        if falling_fast_low and action != FIRE_MAIN:
             return True
-        # action 1 turns the lander counter-clockwise (angle grows), action 3 clockwise
-        return (obs[4] > 0.4 and action == 1) or (obs[4] < -0.4 and action == 3)
+        # the left engine turns the lander counter-clockwise (angle grows), the right engine clockwise
+        return (obs[4] > 0.4 and action == FIRE_LEFT) or (obs[4] < -0.4 and action == FIRE_RIGHT)

@@ -7,16 +7,21 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs
+
+from sb3_hrlpc.common.layout import OBS_DIM, STATE_DIM
 
 if TYPE_CHECKING:
     from sb3_hrlpc.constraints.base import PolicyConstraint
     from sb3_hrlpc.pilots import Pilot
 
-#: Number of state values the agent sees in shared control (the target, index 8, is hidden).
-STATE_DIM = 8
+#: Offset added to an episode's seed to seed the pilot, so that the pilot's and the env's streams differ.
+PILOT_SEED_OFFSET = 7919
+
+__all__ = ["PILOT_SEED_OFFSET", "STATE_DIM", "ConstraintActionMask", "HumanFeedback", "SharedAutonomyEnv"]
 
 
-class HumanFeedback(gym.Wrapper):
+class HumanFeedback(gym.Wrapper, RecordConstructorArgs):
     """Adds the human's verdict ``R_feedback`` at the end of each episode: ``R = R_task + R_feedback``.
 
     At the last step of an episode (terminated or truncated) the reward gets ``+success_bonus`` when
@@ -31,6 +36,9 @@ class HumanFeedback(gym.Wrapper):
     :param success_bonus: reward added for a success (>= 0)
     :param failure_penalty: magnitude of the penalty for a failure (>= 0)
     :param stop_after_successes: stop giving feedback after this many successes; ``None`` never stops
+
+    It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``), so ``env.spec`` lists it and
+    ``gym.make(env.spec)`` rebuilds the wrapped env.
     """
 
     def __init__(
@@ -40,7 +48,13 @@ class HumanFeedback(gym.Wrapper):
         failure_penalty: float = 100.0,
         stop_after_successes: int | None = None,
     ) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(
+            self,
+            success_bonus=success_bonus,
+            failure_penalty=failure_penalty,
+            stop_after_successes=stop_after_successes,
+        )
+        gym.Wrapper.__init__(self, env)
         if success_bonus < 0 or failure_penalty < 0:
             raise ValueError(
                 f"success_bonus and failure_penalty are magnitudes and must be >= 0, got {success_bonus} and "
@@ -83,7 +97,7 @@ class HumanFeedback(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-class SharedAutonomyEnv(gym.Wrapper):
+class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
     """The test-time world: a pilot who knows the target flies with an agent who does not.
 
     The wrapped env gives the full 9-float observation; the pilot (a human or a simulated one) sees it and proposes an
@@ -94,17 +108,27 @@ class SharedAutonomyEnv(gym.Wrapper):
     an episode, the env's ``outcome`` and ``is_success``. :attr:`full_observation` is the last full observation, for
     evaluation and for training intent decoders; the agent must not use it.
 
+    **Seeding.** The pilot's own randomness (a noisy or laggy pilot) is seeded at every ``reset``:
+    ``reset(seed=s)`` seeds it with ``s + PILOT_SEED_OFFSET``; ``reset()`` (no seed, as vectorised envs do after the
+    first episode) seeds it with a number drawn from the env's own generator ``np_random``. So an env seeded once
+    repeats all its episodes, the pilot's included.
+
+    It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``, the pilot object included), so
+    ``env.spec`` lists it and ``gym.make(env.spec)`` rebuilds it (around a copy of the pilot, as Gymnasium copies
+    the recorded arguments).
+
     :param env: a LunarLanderTarget (or a wrapper of it) with 9-float observations
     :param pilot: any object with ``reset(seed)`` and ``act(obs) -> int``
     """
 
     def __init__(self, env: gym.Env, pilot: Pilot) -> None:
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self, pilot=pilot)
+        gym.Wrapper.__init__(self, env)
         if not isinstance(env.action_space, spaces.Discrete):
             raise TypeError(f"SharedAutonomyEnv needs a Discrete action space, got {env.action_space}.")
-        if env.observation_space.shape != (STATE_DIM + 1,):
+        if env.observation_space.shape != (OBS_DIM,):
             raise ValueError(
-                f"SharedAutonomyEnv expects the full observation of shape ({STATE_DIM + 1},) "
+                f"SharedAutonomyEnv expects the full observation of shape ({OBS_DIM},) "
                 f"(8 state values and the target's x), got {env.observation_space.shape}."
             )
         self.pilot = pilot
@@ -126,8 +150,11 @@ class SharedAutonomyEnv(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         full_obs, info = self.env.reset(seed=seed, options=options)
-        # The pilot's own randomness is seeded from the episode's seed so that a seeded episode is repeatable.
-        self.pilot.reset(seed=None if seed is None else seed + 7919)
+        if seed is None:  # drawn after the env's reset, from the env's generator: repeatable once the env is seeded
+            pilot_seed = int(self.np_random.integers(2**31 - 1))
+        else:
+            pilot_seed = seed + PILOT_SEED_OFFSET
+        self.pilot.reset(seed=pilot_seed)
         obs = self._agent_observation(full_obs)
         return obs, {**info, "pilot_action": self.pilot_action}
 

@@ -18,20 +18,16 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-#: Size of the observation a pilot sees (8 LunarLander values and the target's x).
-OBS_DIM = 9
-#: Index of the target's x in the observation.
-TARGET_INDEX = 8
-#: Number of discrete actions: 0 noop, 1 left engine, 2 main engine, 3 right engine.
-N_ACTIONS = 4
-#: Action that fires the left orientation engine: the lander turns counter-clockwise (angle grows) and is
-#: pushed to the left (vx falls); measured in ``tests/test_pilots.py``.
-FIRE_LEFT = 1
-#: Action that fires the main engine.
-FIRE_MAIN = 2
-#: Action that fires the right orientation engine: the lander turns clockwise and is pushed to the right.
-FIRE_RIGHT = 3
-NOOP = 0
+# The observation's layout and the action ids; the pilots' modules import them from here.
+from sb3_hrlpc.common.layout import (  # noqa: F401  (re-exported)
+    FIRE_LEFT,
+    FIRE_MAIN,
+    FIRE_RIGHT,
+    N_ACTIONS,
+    NOOP,
+    OBS_DIM,
+    TARGET_INDEX,
+)
 
 
 @runtime_checkable

@@ -3,6 +3,7 @@
 from sb3_hrlpc.shared_control.arbitration import (
     ARBITRATION_RULES,
     arbitrate,
+    check_thresholds,
     get_arbitration_rule,
     reddy_arbitrate,
 )
@@ -40,6 +41,7 @@ __all__ = [
     "target_errors",
     "train_lstm_decoder",
     "arbitrate",
+    "check_thresholds",
     "get_arbitration_rule",
     "lunar_lander_similarity",
     "reddy_arbitrate",

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_hrlpc.common.masking import masked_argmax_np
+
 #: Relative tolerance of the ``Omega_x`` test: an action is in ``Omega_x`` when
 #: ``Q(a) - Q(a') >= x * gap - RELATIVE_TOLERANCE * gap`` with ``gap = Q(a*) - Q(a')``. It absorbs rounding in
 #: ``x * gap`` (e.g. ``0.3 * 10 > 3`` in floating point), so thresholds that are met exactly count as met.
@@ -45,6 +47,27 @@ def _check_fraction(value: Any, name: str, meaning: str) -> float:
             f"Pass 0 for the most tolerant setting and 1 for the strictest."
         )
     return value
+
+
+def check_thresholds(alpha: Any, beta: Any, rule: str | ArbitrationRule = "hrlpc") -> tuple[float, float]:
+    """Validate the arbitration thresholds of ``rule`` and return them as floats.
+
+    :param alpha: alpha in [0, 1] (for ``"reddy"``, Reddy's alpha, also in [0, 1])
+    :param beta: beta in [0, 1]; the ``"reddy"`` rule ignores it, so there it only has to be a number
+    :param rule: the rule's name in :data:`ARBITRATION_RULES`, or a callable with their signature (checked as
+        ``"hrlpc"``)
+    :return: ``(alpha, beta)``
+    :raises ValueError: when a threshold is not a real number in [0, 1]
+    """
+    if rule == "reddy":
+        alpha = _check_fraction(alpha, "alpha", "Reddy's tolerance for suboptimal human actions")
+        if isinstance(beta, bool) or not isinstance(beta, numbers.Real):
+            raise ValueError(f"beta must be a real number (the reddy rule ignores it), got {beta!r}.")
+        return alpha, float(beta)
+    return (
+        _check_fraction(alpha, "alpha", "the tolerance for suboptimal actions"),
+        _check_fraction(beta, "beta", "the tolerance for dangerous human actions"),
+    )
 
 
 def _prepare(
@@ -141,7 +164,7 @@ class _Omegas:
         self.q = np.where(allowed, q, 0.0)  # disallowed entries may hold anything; never read below
         self.allowed = allowed
         rows = np.arange(len(q))
-        self.best = np.where(allowed, self.q, -np.inf).argmax(axis=1)  # a*, lowest index among ties
+        self.best = masked_argmax_np(self.q, allowed)  # a*, lowest index among ties
         worst_q = np.where(allowed, self.q, np.inf).min(axis=1)  # Q(s, a')
         self.gap = self.q[rows, self.best] - worst_q
         if not np.all(np.isfinite(self.gap)):
@@ -210,8 +233,7 @@ def arbitrate(
     :raises ValueError: on alpha or beta outside [0, 1] or NaN, mismatching shapes, out-of-range human
         actions, a row of ``allowed`` with no True, or NaN / infinite Q-values of allowed actions.
     """
-    alpha = _check_fraction(alpha, "alpha", "the tolerance for suboptimal actions")
-    beta = _check_fraction(beta, "beta", "the tolerance for dangerous human actions")
+    alpha, beta = check_thresholds(alpha, beta)
     q, human, mask, single = _prepare(q_values, human_actions, allowed)
     rho = _prepare_similarity(similarity, q.shape[1])
 

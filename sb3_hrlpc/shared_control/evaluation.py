@@ -153,13 +153,26 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
 
 
 def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
+    """The pilots as ``(name, pilot)`` pairs, in order: the one way pilots are named for evaluation and rollouts.
+
+    :param pilots: a mapping name -> pilot, or pilots that each have a ``name``
+    :return: the ``(name, pilot)`` pairs (names as ``str``)
+    :raises ValueError: when there is no pilot, or a pilot of a sequence has no ``name``
+    :raises TypeError: when a pilot lacks ``reset(seed)`` or ``act(obs)``
+    """
     if isinstance(pilots, Mapping):
-        return list(pilots.items())
-    named = []
-    for pilot in pilots:
-        if not hasattr(pilot, "name"):
-            raise ValueError(f"Pilot {pilot!r} has no `name`; pass a mapping name -> pilot instead.")
-        named.append((pilot.name, pilot))
+        named = [(str(name), pilot) for name, pilot in pilots.items()]
+    else:
+        named = []
+        for pilot in pilots:
+            if not hasattr(pilot, "name"):
+                raise ValueError(f"Pilot {pilot!r} has no `name`; pass a mapping name -> pilot instead.")
+            named.append((str(pilot.name), pilot))
+    if not named:
+        raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
+    for name, pilot in named:
+        if not (callable(getattr(pilot, "act", None)) and callable(getattr(pilot, "reset", None))):
+            raise TypeError(f"Pilot {name!r} must have reset(seed) and act(obs) -> int, got {pilot!r}.")
     return named
 
 
@@ -266,8 +279,6 @@ def evaluate_shared_control(
     if unknown:
         raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")
     named = named_pilots(pilots)
-    if not named:
-        raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots.")
     seeds = [seed + j for j in range(n_episodes)]
     env_kwargs = dict(env_kwargs or {})
     progress = tqdm(total=len(named) * len(modes) * n_episodes, desc="evaluating", disable=not progress_bar)

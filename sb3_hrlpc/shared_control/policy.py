@@ -11,9 +11,10 @@ import cloudpickle
 import numpy as np
 import torch as th
 
+from sb3_hrlpc.common.layout import STATE_DIM
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
-from sb3_hrlpc.envs.wrappers import STATE_DIM
-from sb3_hrlpc.shared_control.arbitration import get_arbitration_rule
+from sb3_hrlpc.shared_control.arbitration import check_thresholds, get_arbitration_rule
+from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 
 _FILE_FORMAT = "sb3_hrlpc.SharedControlPolicy/1"
@@ -22,14 +23,20 @@ _FILE_FORMAT = "sb3_hrlpc.SharedControlPolicy/1"
 class MemberView:
     """The part of a trained model that shared control needs: Q-values and the constraint of one member.
 
-    Works with :class:`~sb3_hrlpc.HRLPC` (``q_values(obs, member=...)`` and ``members``) and with sb3-contrib's
-    QR-DQN family (``MaskableQRDQN``, ``QRDQN``): their Q-values are the mean over quantiles of the quantile net.
+    Works with :class:`~sb3_hrlpc.HRLPC` (``q_values(obs, member=...)``, ``members`` and ``member_index``) and with
+    sb3-contrib's QR-DQN family (``MaskableQRDQN``, ``QRDQN``): their Q-values are the mean over quantiles of the
+    quantile net.
+
+    :param model: the trained model
+    :param member: the HRLPC member (index or name; ``None``: the best active member), resolved by the model's own
+        ``member_index`` (so an unknown member raises its ``KeyError`` / ``IndexError``); must be ``None`` for other
+        models
     """
 
     def __init__(self, model: Any, member: int | str | None) -> None:
         self.model = model
         if hasattr(model, "members") and hasattr(model, "q_values"):
-            record = model.best_member() if member is None else self._find(model, member)
+            record = model.members[model.member_index(member)]
             self.member: int | str | None = record.name
             self.constraint: PolicyConstraint = record.constraint
         else:
@@ -40,18 +47,6 @@ class MemberView:
             self.member = None
             n_actions = int(model.action_space.n)
             self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
-
-    @staticmethod
-    def _find(model: Any, member: int | str) -> Any:
-        if isinstance(member, (int, np.integer)):
-            if not 0 <= int(member) < len(model.members):
-                raise ValueError(f"member index {member} out of range: the model has {len(model.members)} members.")
-            return model.members[int(member)]
-        for record in model.members:
-            if record.name == member:
-                return record
-        names = [record.name for record in model.members]
-        raise ValueError(f"No member named {member!r}; the model's members are {names}.")
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:
         if hasattr(self.model, "members"):
@@ -97,18 +92,12 @@ class SharedControlPolicy:
     ) -> None:
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
-        # validate alpha/beta now rather than at the first step
-        self._rule(np.zeros((1, 1)), np.zeros(1, dtype=np.int64), alpha, beta)
-        self.alpha, self.beta = float(alpha), float(beta)
+        self.alpha, self.beta = check_thresholds(alpha, beta, rule)
         self.model = model
         self.view = MemberView(model, member)
         self.n_actions = int(model.action_space.n)
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
-        if intent is None:
-            from sb3_hrlpc.shared_control.intent import default_intent_decoder
-
-            intent = default_intent_decoder()
-        self.intent = intent
+        self.intent = default_intent_decoder() if intent is None else intent
         self.last_info: dict[str, np.ndarray] = {}
 
     @property

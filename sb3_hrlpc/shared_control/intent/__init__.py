@@ -1,0 +1,49 @@
+"""Intent decoders: estimate the hidden landing target from the history of shared-autonomy observations.
+
+- :mod:`~sb3_hrlpc.shared_control.intent.base`: the decoder API (:class:`IntentDecoder`: batched recurrent
+  ``step``, ``decode_episodes``, the class registry, saving) and :class:`PriorMeanDecoder`, always the centre of
+  the target range (a floor for benchmarks);
+- :mod:`~sb3_hrlpc.shared_control.intent.lstm`: :class:`LSTMIntentDecoder`, the paper's LSTM over the ``s*``
+  history, and :func:`train_lstm_decoder`, which trains it on rollouts of a pilot population
+  (``examples/train_intent_decoder.py``);
+- :mod:`~sb3_hrlpc.shared_control.intent.bayesian`: :class:`BayesianIntentDecoder`, recursive Bayesian inference
+  over a grid of candidate targets with a model of how pilots act, and :func:`default_intent_decoder`, the one
+  definition of the decoder that shared control uses by default;
+- :mod:`~sb3_hrlpc.shared_control.intent.data`: :class:`IntentDataset`, :func:`collect_pilot_rollouts` and the
+  error metrics :func:`target_errors`, :func:`mean_target_error`.
+"""
+
+from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.shared_control.intent.base import (
+    FORMAT_VERSION,
+    DecoderState,
+    IntentDecoder,
+    PriorMeanDecoder,
+)
+from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder, default_intent_decoder
+from sb3_hrlpc.shared_control.intent.data import (
+    IntentDataset,
+    collect_pilot_rollouts,
+    mean_target_error,
+    target_errors,
+)
+from sb3_hrlpc.shared_control.intent.lstm import LSTMIntentDecoder, TrainingHistory, train_lstm_decoder
+
+__all__ = [
+    "DEFAULT_TARGET_RANGE",
+    "FORMAT_VERSION",
+    "N_ACTIONS",
+    "STATE_DIM",
+    "BayesianIntentDecoder",
+    "DecoderState",
+    "IntentDataset",
+    "IntentDecoder",
+    "LSTMIntentDecoder",
+    "PriorMeanDecoder",
+    "TrainingHistory",
+    "collect_pilot_rollouts",
+    "default_intent_decoder",
+    "mean_target_error",
+    "target_errors",
+    "train_lstm_decoder",
+]

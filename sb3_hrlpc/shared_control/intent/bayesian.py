@@ -1,0 +1,169 @@
+"""Recursive Bayesian inference of the target with a model of how pilots act, and the default decoder."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, OBS_DIM, STATE_DIM, TARGET_INDEX
+from sb3_hrlpc.pilots import HeuristicPilot, pilot_population
+from sb3_hrlpc.pilots.heuristic import HeuristicBank
+from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+
+
+class BayesianIntentDecoder(IntentDecoder):
+    """Recursive Bayesian inference of the target over a grid of candidates, with a model of how pilots act.
+
+    The candidates ``g_1..g_G`` cover the target range evenly. A pilot model is any object with a vectorised
+    ``intended_action(obs (N, 9)) -> (N,)`` (for example :class:`~sb3_hrlpc.pilots.HeuristicPilot`, or a
+    mistake wrapper of one): the action ``pi_m(s, g)`` that a pilot of kind ``m`` who aims at ``g`` means to take
+    in state ``s``. The likelihood of the human's action is::
+
+        P(a_h | s, g, m) = (1 - eps) * [a_h == pi_m(s, g)] + eps / A
+
+    with ``eps`` the probability that the human acts at random (robustness to noisy humans: one wrong action
+    multiplies a candidate's odds by ``eps / A / (1 - eps + eps / A)`` instead of ruling it out). Laggy humans
+    repeat their previous action; with ``repeat_probability`` ``rho > 0`` the likelihood of every step after the
+    first becomes ``rho * [a_h == a_prev] + (1 - rho) * P(a_h | s, g, m)``, so repeated actions count for less.
+
+    With several models the posterior is joint over (model, target), so the decoder also finds which kind of
+    pilot the human flies like (a biased model explains a biased human). It is updated in log space::
+
+        log p_t(m, g) = lambda * log p_{t-1}(m, g) + log P(a_h,t | s_t, g, m) - log Z_t
+
+    with the forgetting factor ``lambda`` in (0, 1] (1: exact Bayes; below 1 old evidence fades, so the
+    posterior can follow a human who changes their mind and recover from early mistakes, at the price of never
+    becoming fully certain). The estimate is the posterior mean of ``g``. One step makes one ``intended_action``
+    call per model on a ``(B * G, 9)`` batch. The state is ``(log posterior (B, M, G), previous action (B,))``.
+
+    :param pilot_model: a model with vectorised ``intended_action``, or a sequence of M of them;
+        default: ``HeuristicPilot()`` (the target-aware expert of :mod:`sb3_hrlpc.pilots`)
+    :param n_candidates: number G of candidate targets
+    :param epsilon: probability ``eps`` in [0, 1] that the human's action is random (with 0, a row whose
+        action no candidate explains restarts from the uniform prior)
+    :param forgetting: forgetting factor ``lambda`` in (0, 1]
+    :param repeat_probability: probability ``rho`` in [0, 1) that the human repeats their previous action
+    :param n_actions: number of discrete actions A
+    :param target_range: ``(low, high)`` range of the target's x (observation units); the grid spans it
+    """
+
+    def __init__(
+        self,
+        pilot_model: Any | Sequence[Any] | None = None,
+        n_candidates: int = 41,
+        epsilon: float = 0.3,
+        forgetting: float = 1.0,
+        repeat_probability: float = 0.0,
+        n_actions: int = N_ACTIONS,
+        target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
+    ) -> None:
+        super().__init__(n_actions, target_range)
+        if pilot_model is None:
+            pilot_model = HeuristicPilot()
+        models = list(pilot_model) if isinstance(pilot_model, (list, tuple)) else [pilot_model]
+        if not models:
+            raise ValueError("pilot_model must be a model or a non-empty sequence of models.")
+        for model in models:
+            if not callable(getattr(model, "intended_action", None)):
+                raise TypeError(
+                    "A pilot model needs a vectorised intended_action(obs (N, 9)) -> (N,) (such as "
+                    f"HeuristicPilot, or a mistake wrapper around one), got {model!r}."
+                )
+        if int(n_candidates) < 2:
+            raise ValueError(f"n_candidates must be >= 2, got {n_candidates}.")
+        if not 0.0 <= float(epsilon) <= 1.0:
+            raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
+        if not 0.0 < float(forgetting) <= 1.0:
+            raise ValueError(f"forgetting (lambda) must be in (0, 1], got {forgetting}.")
+        if not 0.0 <= float(repeat_probability) < 1.0:
+            raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
+        self.pilot_models = models
+        self._bank = HeuristicBank.from_models(models)
+        self.n_candidates = int(n_candidates)
+        self.epsilon = float(epsilon)
+        self.forgetting = float(forgetting)
+        self.repeat_probability = float(repeat_probability)
+        self.candidates = np.linspace(*self.target_range, self.n_candidates)
+        shape = (len(models), self.n_candidates)
+        self._log_prior = np.full(shape, -np.log(shape[0] * shape[1]))
+
+    def _initial_rows(self, n: int) -> DecoderState:
+        return np.tile(self._log_prior, (n, 1, 1)), np.full(n, -1, dtype=np.int64)
+
+    def likelihood(self, obs: np.ndarray, previous_actions: np.ndarray | None = None) -> np.ndarray:
+        """``P(a_h | s, g, m)`` (with the repeat term when ``previous_actions`` is given): ``(B, M, G)``.
+
+        :param obs: ``(B, 8 + A)`` observations
+        :param previous_actions: ``(B,)`` the human's previous actions (-1: none, the episode's first step)
+        """
+        obs = self._check_obs(obs)
+        states, human = obs[:, :STATE_DIM], self._pilot_actions(obs)
+        n, g = obs.shape[0], self.n_candidates
+        full = np.empty((n, g, OBS_DIM), dtype=np.float64)
+        full[:, :, :STATE_DIM] = states[:, None, :]
+        full[:, :, TARGET_INDEX] = self.candidates[None, :]
+        full = full.reshape(n * g, OBS_DIM)
+        if self._bank is not None:  # all models are (wrapped) heuristic pilots: one vectorised pass for all of them
+            actions = self._bank.intended_actions(full).reshape(len(self.pilot_models), n, g).transpose(1, 0, 2)
+        else:
+            actions = np.stack([np.asarray(m.intended_action(full)).reshape(n, g) for m in self.pilot_models], axis=1)
+        agree = actions == human[:, None, None]
+        likelihood = (1.0 - self.epsilon) * agree + self.epsilon / self.n_actions
+        if self.repeat_probability > 0 and previous_actions is not None:
+            previous = np.asarray(previous_actions)[:, None, None]
+            rho = self.repeat_probability
+            mixed = rho * (previous == human[:, None, None]) + (1.0 - rho) * likelihood
+            likelihood = np.where(previous >= 0, mixed, likelihood)
+        return likelihood
+
+    def posterior(self, state: DecoderState) -> np.ndarray:
+        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state`` (summed over models)."""
+        return np.exp(state[0]).sum(axis=1)
+
+    def model_posterior(self, state: DecoderState) -> np.ndarray:
+        """The posterior ``(B, M)`` over :attr:`pilot_models` held in ``state``."""
+        return np.exp(state[0]).sum(axis=2)
+
+    def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
+        n = obs.shape[0]
+        with np.errstate(divide="ignore"):
+            log_post = (self.forgetting * state[0] + np.log(self.likelihood(obs, state[1]))).reshape(n, -1)
+        top = log_post.max(axis=1, keepdims=True)
+        vanished = ~np.isfinite(top[:, 0])  # only possible with epsilon = 0: no candidate explains the action
+        if vanished.any():
+            log_post[vanished] = self._log_prior.reshape(-1)
+            top[vanished] = self._log_prior.max()
+        log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
+        log_post = log_post.reshape(state[0].shape)
+        estimate = np.exp(log_post).sum(axis=1) @ self.candidates
+        return estimate, (log_post, self._pilot_actions(obs))
+
+    def _config(self) -> dict[str, Any]:
+        return {
+            **super()._config(),
+            "pilot_model": self.pilot_models,
+            "n_candidates": self.n_candidates,
+            "epsilon": self.epsilon,
+            "forgetting": self.forgetting,
+            "repeat_probability": self.repeat_probability,
+        }
+
+    def __repr__(self) -> str:
+        names = [getattr(m, "name", type(m).__name__) for m in self.pilot_models]
+        return (
+            f"BayesianIntentDecoder(pilot_model={names}, n_candidates={self.n_candidates}, "
+            f"epsilon={self.epsilon}, forgetting={self.forgetting}, repeat_probability={self.repeat_probability}, "
+            f"target_range={self.target_range})"
+        )
+
+
+def default_intent_decoder() -> BayesianIntentDecoder:
+    """The decoder that measured best in ``benchmarks/intent.py``: a joint posterior over the 10 pilots of
+    :func:`sb3_hrlpc.pilots.pilot_population` and 41 candidate targets (``epsilon=0.3``, ``repeat_probability=0.5``).
+    """
+    return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5)
+
+
+__all__ = ["BayesianIntentDecoder", "default_intent_decoder"]

@@ -1,0 +1,116 @@
+"""Rollout data for intent decoders: pilots flying alone, recorded as padded ``s*`` episodes, and error metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
+from sb3_hrlpc.shared_control.evaluation import named_pilots
+from sb3_hrlpc.shared_control.intent.base import IntentDecoder
+
+
+@dataclass
+class IntentDataset:
+    """Padded shared-autonomy episodes with their targets, for training and measuring decoders.
+
+    :param observations: ``(N, T, 8 + A)`` float32 ``s*`` observations, zero past each episode's length
+    :param targets: ``(N,)`` the target's x of each episode (observation units)
+    :param lengths: ``(N,)`` number of valid steps of each episode (at most T)
+    :param pilot_names: ``(N,)`` the pilot that flew each episode
+    :param seeds: ``(N,)`` the seed each episode was reset with
+    """
+
+    observations: np.ndarray
+    targets: np.ndarray
+    lengths: np.ndarray
+    pilot_names: np.ndarray
+    seeds: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """``(N, T)`` True where a step is part of its episode."""
+        return np.arange(self.observations.shape[1])[None, :] < self.lengths[:, None]
+
+    def subset(self, index: np.ndarray) -> IntentDataset:
+        """The episodes at ``index`` (an integer or boolean array)."""
+        return IntentDataset(
+            self.observations[index], self.targets[index], self.lengths[index], self.pilot_names[index],
+            self.seeds[index],
+        )  # fmt: skip
+
+
+def collect_pilot_rollouts(
+    pilots: Sequence[Any] | Mapping[str, Any],
+    n_episodes: int,
+    seed: int = 0,
+    max_steps: int = 300,
+    env_kwargs: dict[str, Any] | None = None,
+    progress_bar: bool = False,
+    description: str = "pilot rollouts",
+) -> IntentDataset:
+    """Let each pilot fly alone in :class:`~sb3_hrlpc.envs.SharedAutonomyEnv`; record ``s*`` and the target.
+
+    The applied action is the pilot's own action. Episode ``i`` is flown by pilot ``i mod len(pilots)`` and
+    reset with seed ``seed + i`` (which also seeds the pilot); it is cut after ``max_steps`` steps.
+
+    :param pilots: the pilots (a list of pilots with a ``name``, or a mapping name -> pilot)
+    :param n_episodes: number of episodes N, spread evenly over the pilots
+    :param seed: seed of the first episode
+    :param max_steps: episodes are truncated (and padded) to this length T
+    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``target_range``)
+    :param progress_bar: show a tqdm progress bar
+    :param description: the progress bar's label
+    :return: the padded episodes
+    """
+    items = named_pilots(pilots)
+    if int(n_episodes) < 1 or int(max_steps) < 1:
+        raise ValueError(f"n_episodes and max_steps must be >= 1, got {n_episodes} and {max_steps}.")
+    n_episodes, max_steps = int(n_episodes), int(max_steps)
+    envs = [SharedAutonomyEnv(LunarLanderTarget(**(env_kwargs or {})), pilot) for _, pilot in items]
+    obs_dim = envs[0].observation_space.shape[0]
+    observations = np.zeros((n_episodes, max_steps, obs_dim), dtype=np.float32)
+    targets = np.zeros(n_episodes)
+    lengths = np.zeros(n_episodes, dtype=np.int64)
+    names = np.empty(n_episodes, dtype=object)
+    seeds = seed + np.arange(n_episodes)
+    try:
+        for i in tqdm(range(n_episodes), desc=description, disable=not progress_bar, unit="ep"):
+            env = envs[i % len(items)]
+            names[i] = items[i % len(items)][0]
+            obs, info = env.reset(seed=int(seeds[i]))
+            targets[i] = info["target_x"]
+            for t in range(max_steps):
+                observations[i, t] = obs
+                lengths[i] = t + 1
+                obs, _, terminated, truncated, _ = env.step(env.pilot_action)
+                if terminated or truncated:
+                    break
+    finally:
+        for env in envs:
+            env.close()
+    return IntentDataset(observations, targets, lengths, names.astype(str), seeds)
+
+
+def target_errors(decoder: IntentDecoder, dataset: IntentDataset) -> np.ndarray:
+    """Absolute target error ``|estimate - target|`` of ``decoder`` at every step, NaN past episode ends.
+
+    :return: ``(N, T)`` errors
+    """
+    estimates = decoder.decode_episodes(dataset.observations, dataset.lengths)
+    return np.abs(estimates - dataset.targets[:, None])
+
+
+def mean_target_error(decoder: IntentDecoder, dataset: IntentDataset) -> float:
+    """Mean absolute target error of ``decoder`` over every valid step of ``dataset``."""
+    return float(np.nanmean(target_errors(decoder, dataset)))
+
+
+__all__ = ["IntentDataset", "collect_pilot_rollouts", "mean_target_error", "target_errors"]
