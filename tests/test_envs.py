@@ -313,3 +313,35 @@ def test_gymnasium_recreates_the_wrappers_from_the_spec():
 def test_wrappers_pass_the_gymnasium_checker_including_its_render_mode_check():
     gym_check_env(HumanFeedback(gym.make(ENV_ID)), skip_render_check=False)
     gym_check_env(SharedAutonomyEnv(gym.make(ENV_ID), _ConstantPilot(2)), skip_render_check=False)
+
+
+def test_the_layout_constants_describe_the_env():
+    from sb3_hrlpc.common import layout
+    from sb3_hrlpc.envs import OUTCOMES, PAD_HALF_WIDTH
+    from sb3_hrlpc.envs.lunar_lander_target import WORLD_W
+
+    env = LunarLanderTarget()
+    obs, _ = env.reset(seed=0, options={"target_x": 0.3})
+    assert env.observation_space.shape == (layout.OBS_DIM,) and env.action_space.n == layout.N_ACTIONS
+    assert obs[layout.TARGET_INDEX] == pytest.approx(0.3) and layout.STATE_DIM == layout.TARGET_INDEX
+    assert layout.PAD_HALF_WIDTH_OBS == pytest.approx(PAD_HALF_WIDTH / (WORLD_W / 2))
+    assert layout.TARGET_LIMIT == pytest.approx(1.0 - layout.PAD_HALF_WIDTH_OBS - layout.SCREEN_MARGIN)
+    assert OUTCOMES is layout.OUTCOMES and env.target_range == layout.DEFAULT_TARGET_RANGE
+    # the time limit is one number: the env's default and the registered spec's
+    assert env.max_episode_steps == layout.MAX_EPISODE_STEPS == gym.spec(ENV_ID).max_episode_steps
+    env.reset(seed=0, options={"target_x": layout.TARGET_LIMIT})
+    with pytest.raises(ValueError, match="must lie in"):
+        env.reset(seed=0, options={"target_x": layout.TARGET_LIMIT + 0.01})
+
+
+def test_old_import_paths_of_the_constants_still_work():
+    from sb3_hrlpc.common import layout
+    from sb3_hrlpc.envs.wrappers import STATE_DIM
+    from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, N_ACTIONS, NOOP, OBS_DIM, TARGET_INDEX
+    from sb3_hrlpc.shared_control.intent import DEFAULT_TARGET_RANGE
+    from sb3_hrlpc.shared_control.intent import N_ACTIONS as INTENT_N_ACTIONS
+    from sb3_hrlpc.shared_control.intent import STATE_DIM as INTENT_STATE_DIM
+
+    assert (NOOP, FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT) == (layout.NOOP, layout.FIRE_LEFT, layout.FIRE_MAIN, 3)
+    assert STATE_DIM == INTENT_STATE_DIM == layout.STATE_DIM == 8 and TARGET_INDEX == 8 and OBS_DIM == 9
+    assert N_ACTIONS == INTENT_N_ACTIONS == 4 and DEFAULT_TARGET_RANGE == (-0.5, 0.5)

@@ -307,3 +307,52 @@ def test_target_errors_are_nan_past_each_episode_end(rollouts):
     errors = target_errors(PriorMeanDecoder(), rollouts)
     assert np.all(np.isnan(errors[~rollouts.mask])) and not np.any(np.isnan(errors[rollouts.mask]))
     np.testing.assert_allclose(errors[:, 0], np.abs(rollouts.targets))
+
+
+def test_the_package_keeps_every_public_name_of_the_old_module():
+    import sb3_hrlpc.shared_control.intent as intent
+
+    old_names = {
+        "BayesianIntentDecoder", "DecoderState", "IntentDataset", "IntentDecoder", "LSTMIntentDecoder",
+        "PriorMeanDecoder", "TrainingHistory", "collect_pilot_rollouts", "default_intent_decoder",
+        "mean_target_error", "target_errors", "train_lstm_decoder", "FORMAT_VERSION", "STATE_DIM", "N_ACTIONS",
+        "DEFAULT_TARGET_RANGE",
+    }  # fmt: skip
+    assert old_names <= set(intent.__all__)
+    assert all(hasattr(intent, name) for name in old_names)
+
+
+def test_the_intent_modules_import_at_module_level_only():
+    import ast
+    import pathlib
+
+    import sb3_hrlpc.shared_control.intent as intent
+
+    for path in pathlib.Path(intent.__file__).parent.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                inner = [n for n in ast.walk(node) if isinstance(n, (ast.Import, ast.ImportFrom))]
+                assert not inner, f"{path.name}:{node.name} imports inside a function"
+
+
+@pytest.mark.parametrize("decoder_cls", [PriorMeanDecoder, LSTMIntentDecoder, BayesianIntentDecoder])
+def test_loading_finds_every_decoder_class_by_its_registered_name(decoder_cls):
+    decoder = decoder_cls()
+    data = decoder.to_dict()
+    assert data["class"] == decoder_cls.__name__ and IntentDecoder._registry[decoder_cls.__name__] is decoder_cls
+    assert type(IntentDecoder.from_dict(data)) is decoder_cls
+    with pytest.raises(ValueError, match="Unknown intent decoder class"):
+        IntentDecoder.from_dict({**data, "class": "NoSuchDecoder"})
+
+
+def test_the_shared_control_policy_uses_the_one_default_decoder():
+    from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
+    from sb3_hrlpc.constraints import Unconstrained
+    from sb3_hrlpc.envs import LunarLanderTarget
+    from sb3_hrlpc.shared_control.intent import default_intent_decoder
+
+    model = MaskableQRDQN(
+        "MlpPolicy", LunarLanderTarget(), constraint=Unconstrained(4), policy_kwargs={"net_arch": [8], "n_quantiles": 3}
+    )
+    assert repr(SharedControlPolicy(model, 0.5, 0.5).intent) == repr(default_intent_decoder())

@@ -147,3 +147,70 @@ def test_summaries_and_intervals():
     with pytest.raises(ValueError, match="n_episodes"):
         evaluate_shared_control(None, [TowardTargetPilot()], n_episodes=0)
     assert EvaluationResults([]).rows == []
+
+
+class _Member:
+    def __init__(self, index, name):
+        self.index, self.name, self.constraint = index, name, NO_MAIN
+
+
+class _ModelWithMembers:
+    """The HRLPC interface MemberView reads; records the members it was asked to resolve."""
+
+    action_space = LunarLanderTarget().action_space
+
+    def __init__(self):
+        self.members = [_Member(0, "first"), _Member(1, "second")]
+        self.asked = []
+
+    def member_index(self, member=None):
+        self.asked.append(member)
+        if member is None:
+            return 1
+        if member == "nobody":
+            raise KeyError(f"No member named {member!r}")
+        return member if isinstance(member, int) else [m.name for m in self.members].index(member)
+
+    def q_values(self, obs, member=None):
+        return np.zeros((len(obs), 4))
+
+
+def test_the_assisting_member_is_resolved_by_the_models_member_index():
+    model = _ModelWithMembers()
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member="first").member == "first"
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0).member == "first"
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder()).member == "second"  # the model's best
+    assert model.asked == ["first", 0, None]
+    with pytest.raises(KeyError, match="No member named"):
+        SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member="nobody")
+
+
+def test_thresholds_are_validated_without_running_the_rule(model):
+    calls = []
+
+    def rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False):
+        calls.append(alpha)
+        return human_actions, {}
+
+    with pytest.raises(ValueError, match="alpha"):
+        SharedControlPolicy(model, alpha=2.0, beta=0.5, intent=ConstantDecoder(), rule=rule)
+    SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder(), rule=rule)
+    assert calls == []  # construction validates with plain checks, not a dummy arbitration
+    reddy = SharedControlPolicy(model, alpha=0.5, beta=7.0, intent=ConstantDecoder(), rule="reddy")
+    assert (reddy.alpha, reddy.beta) == (0.5, 7.0)  # Reddy's rule ignores beta
+    with pytest.raises(ValueError, match="Reddy"):
+        SharedControlPolicy(model, alpha=1.5, beta=0.5, intent=ConstantDecoder(), rule="reddy")
+
+
+def test_pilots_are_named_one_way_for_evaluation_and_rollouts():
+    from sb3_hrlpc.shared_control.evaluation import named_pilots
+
+    pilot = TowardTargetPilot("a")
+    assert named_pilots([pilot]) == [("a", pilot)]
+    assert named_pilots({7: pilot}) == [("7", pilot)]
+    with pytest.raises(ValueError, match="No pilots given"):
+        named_pilots([])
+    with pytest.raises(ValueError, match="has no `name`"):
+        named_pilots([object()])
+    with pytest.raises(TypeError, match="must have reset"):
+        named_pilots({"x": object()})
