@@ -9,6 +9,8 @@
 - :mod:`~sb3_hrlpc.shared_control.intent.bayesian`: :class:`BayesianIntentDecoder`, recursive Bayesian inference
   over a grid of candidate targets with a model of how pilots act, and :func:`default_intent_decoder`, the one
   definition of the decoder that shared control uses by default;
+- :mod:`~sb3_hrlpc.shared_control.intent.qvalue`: :class:`QValueIntentDecoder`, inference with a
+  Boltzmann-rational human over the agent's own target-conditioned Q-values (no model of the pilot);
 - :mod:`~sb3_hrlpc.shared_control.intent.data`: :class:`IntentDataset`, :func:`collect_pilot_rollouts` and the
   error metrics :func:`target_errors`, :func:`mean_target_error`.
 """
@@ -28,6 +30,7 @@ from sb3_hrlpc.shared_control.intent.data import (
     target_errors,
 )
 from sb3_hrlpc.shared_control.intent.lstm import LSTMIntentDecoder, TrainingHistory, train_lstm_decoder
+from sb3_hrlpc.shared_control.intent.qvalue import QFunction, QValueIntentDecoder
 
 __all__ = [
     "DEFAULT_TARGET_RANGE",
@@ -40,6 +43,8 @@ __all__ = [
     "IntentDecoder",
     "LSTMIntentDecoder",
     "PriorMeanDecoder",
+    "QFunction",
+    "QValueIntentDecoder",
     "TrainingHistory",
     "collect_pilot_rollouts",
     "default_intent_decoder",
