@@ -1,19 +1,33 @@
-"""Intent decoders' target error over time, per volunteer.
+"""Intent decoders' target error over time, on the project's volunteers and on pilots held out from every design.
 
-Every volunteer of ``volunteer_population()`` flies alone in ``SharedAutonomyEnv`` for N seeded episodes; each
-decoder reads the recorded ``s*`` histories and its absolute target error ``|estimate - target|`` (observation
+Two groups of pilots fly alone in ``SharedAutonomyEnv`` for N seeded episodes each:
+
+- ``volunteers``: the 12 of ``volunteer_population()``, the project's own simulated humans (built, like the
+  ``pilot_population()`` the decoders learn or assume, on ``HeuristicPilot``);
+- ``held_out``: pilots of another design that no decoder was built or trained on: ``outside_expert``,
+  Gymnasium's own LunarLander heuristic (``gymnasium.envs.box2d.lunar_lander.heuristic``) steered to the target by
+  shifting x, and the literature's surrogates built on it: laggy (repeat the previous action w.p. 0.85, as Yoneda
+  et al. 2023, and 0.8, as Reddy et al. 2018) and noisy (a uniformly random action w.p. 0.3 and 0.15).
+
+Each decoder reads the recorded ``s*`` histories; its absolute target error ``|estimate - target|`` (observation
 units; the target range is [-0.5, 0.5], the pad's half-width 0.2) is averaged, at each step, over the episodes
-still running. Decoders:
+still running, then over the pilots of a group. Decoders:
 
 - ``prior_mean``: always 0, the centre of the range (the floor);
 - ``lstm``: the paper's LSTM, trained here on ``pilot_population()`` rollouts (saved to ``lstm_decoder.pt``);
 - ``bayes_expert``: Bayesian inference with the default expert ``HeuristicPilot()`` as pilot model, eps 0.3;
-- ``bayes_population``: joint Bayesian inference over (pilot of ``pilot_population()``, target), eps 0.3,
-  repeat probability 0.5.
+- ``bayes_population``: ``default_intent_decoder()``, the joint Bayesian inference over (pilot of
+  ``pilot_population()``, target), eps 0.3, repeat probability 0.5;
+- ``qvalue`` (with ``--model``): ``QValueIntentDecoder`` on the Q-values of a trained HRLPC member (a
+  Boltzmann-rational human; no pilot model).
 
 Writes ``benchmarks/results/intent.csv``, ``intent.md`` and ``intent.png`` (and ``lstm_decoder.pt``)::
 
-    python benchmarks/intent.py
+    python benchmarks/intent.py --model benchmarks/results/models/hrlpc_shared_control.zip --member unconstrained
+
+A quick check that it runs (about 3 minutes on one core; the numbers mean little)::
+
+    python benchmarks/intent.py --train-episodes 40 --epochs 2 --episodes 2 --out /tmp/intent_check
 """
 
 from __future__ import annotations
@@ -23,27 +37,64 @@ import csv
 import shlex
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 import torch as th
+from gymnasium.envs.box2d.lunar_lander import heuristic
 
-from sb3_hrlpc.pilots import HeuristicPilot, pilot_population, volunteer_population
+from sb3_hrlpc import HRLPC
+from sb3_hrlpc.common.layout import PAD_HALF_WIDTH_OBS, STATE_DIM, TARGET_INDEX
+from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, pilot_population, volunteer_population
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
     IntentDecoder,
     PriorMeanDecoder,
+    QValueIntentDecoder,
     collect_pilot_rollouts,
+    default_intent_decoder,
     target_errors,
     train_lstm_decoder,
 )
 
 REPORT_STEPS = (0, 10, 25, 50, 100, 200)
 RESULTS = Path(__file__).resolve().parent / "results"
+_DISCRETE_LANDER = types.SimpleNamespace(unwrapped=types.SimpleNamespace(continuous=False))
 
 
-def per_volunteer_curves(errors: np.ndarray, names: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Mean error and number of running episodes at every step, for each volunteer."""
+class OutsideExpert:
+    """Gymnasium's LunarLander heuristic flying to the target: an expert of another design than ``HeuristicPilot``.
+
+    Gymnasium's heuristic lands at x = 0; it is given the state with x measured from the target instead.
+    Deterministic (``reset`` ignores its seed).
+    """
+
+    def __init__(self, name: str = "outside_expert") -> None:
+        self.name = name
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> int:
+        state = np.array(obs[:STATE_DIM], dtype=np.float64)
+        state[0] -= obs[TARGET_INDEX]
+        return int(heuristic(_DISCRETE_LANDER, state))
+
+
+def held_out_pilots() -> list:
+    """The outside expert and its laggy and noisy surrogates (the literature's settings)."""
+    return [
+        OutsideExpert("outside_expert"),
+        LaggyPilot(OutsideExpert(), 0.85, name="outside_laggy_0.85"),
+        LaggyPilot(OutsideExpert(), 0.8, name="outside_laggy_0.80"),
+        NoisyPilot(OutsideExpert(), 0.3, name="outside_noisy_0.30"),
+        NoisyPilot(OutsideExpert(), 0.15, name="outside_noisy_0.15"),
+    ]
+
+
+def per_pilot_curves(errors: np.ndarray, names: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Mean error and number of running episodes at every step, for each pilot."""
     curves = {}
     for name in dict.fromkeys(names):
         rows = errors[names == name]
@@ -55,13 +106,16 @@ def per_volunteer_curves(errors: np.ndarray, names: np.ndarray) -> dict[str, tup
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="Intent decoders' target error over time, per volunteer.")
+    parser = argparse.ArgumentParser(description="Intent decoders' target error over time, per pilot group.")
     parser.add_argument("--train-episodes", type=int, default=600, help="pilot_population() rollouts for the LSTM")
     parser.add_argument("--epochs", type=int, default=40, help="LSTM training epochs")
     parser.add_argument("--hidden-size", type=int, default=64, help="LSTM hidden units")
-    parser.add_argument("--episodes", type=int, default=40, help="episodes per volunteer")
+    parser.add_argument("--episodes", type=int, default=40, help="episodes per pilot")
     parser.add_argument("--train-seed", type=int, default=0, help="LSTM rollouts use seeds train_seed + i")
-    parser.add_argument("--test-seed", type=int, default=100_000, help="volunteer episodes use test_seed + i")
+    parser.add_argument("--test-seed", type=int, default=100_000, help="test episodes use test_seed + i")
+    parser.add_argument("--model", type=Path, default=None, help="a trained HRLPC .zip for the qvalue decoder")
+    parser.add_argument("--member", default=None, help="the HRLPC member whose Q-values qvalue reads (default: best)")
+    parser.add_argument("--temperature", type=float, default=0.1, help="qvalue's Boltzmann temperature T")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
@@ -81,46 +135,67 @@ def main(argv: list[str] | None = None) -> None:
     train_seconds = time.perf_counter() - start
     lstm.save(args.out / "lstm_decoder.pt")
 
-    volunteers = volunteer_population()
-    n_test = args.episodes * len(volunteers)
-    data = collect_pilot_rollouts(
-        volunteers, n_test, seed=args.test_seed, max_steps=horizon, progress_bar=True, description="volunteers"
-    )
+    groups = {"volunteers": volunteer_population(), "held_out": held_out_pilots()}
+    data = {
+        group: collect_pilot_rollouts(
+            pilots, args.episodes * len(pilots), seed=args.test_seed, max_steps=horizon, progress_bar=True,
+            description=group,
+        )
+        for group, pilots in groups.items()
+    }  # fmt: skip
     decoders: dict[str, IntentDecoder] = {
         "prior_mean": PriorMeanDecoder(),
         "lstm": lstm,
         "bayes_expert": BayesianIntentDecoder(HeuristicPilot(), epsilon=0.3),
-        "bayes_population": BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5),
+        "bayes_population": default_intent_decoder(),
     }
-    curves, decode_seconds = {}, {}
+    qvalue_note = "`qvalue`: not run (give `--model`)."
+    if args.model is not None:
+        model = HRLPC.load(args.model, device="cpu")
+        qvalue = QValueIntentDecoder.from_model(model, member=args.member, temperature=args.temperature)
+        decoders["qvalue"] = qvalue
+        member = model.members[model.member_index(args.member)].name
+        qvalue_note = (
+            f"`qvalue`: `QValueIntentDecoder` (41 targets, T {args.temperature}, eps {qvalue.epsilon}) on member "
+            f"`{member}` of `{args.model}`."
+        )
+    # curves[decoder][group][pilot] = (mean error per step, running episodes per step)
+    curves: dict[str, dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]] = {}
+    decode_seconds: dict[str, float] = {}
     for name, decoder in decoders.items():
         tic = time.perf_counter()
-        curves[name] = per_volunteer_curves(target_errors(decoder, data), data.pilot_names)
+        curves[name] = {
+            group: per_pilot_curves(target_errors(decoder, dataset), dataset.pilot_names)
+            for group, dataset in data.items()
+        }
         decode_seconds[name] = time.perf_counter() - tic
-    volunteer_names = list(curves["prior_mean"])
 
     with open(args.out / "intent.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["decoder", "volunteer", "step", "mean_abs_error", "n_episodes"])
-        for name, by_volunteer in curves.items():
-            for volunteer, (mean, alive) in by_volunteer.items():
-                for step in REPORT_STEPS:
-                    writer.writerow([name, volunteer, step, f"{mean[step]:.5f}", int(alive[step])])
+        writer.writerow(["decoder", "group", "pilot", "step", "mean_abs_error", "n_episodes"])
+        for name, by_group in curves.items():
+            for group, by_pilot in by_group.items():
+                for pilot, (mean, alive) in by_pilot.items():
+                    for step in REPORT_STEPS:
+                        writer.writerow([name, group, pilot, step, f"{mean[step]:.5f}", int(alive[step])])
 
-    def average(name: str) -> np.ndarray:  # mean over volunteers (of those with a running episode)
-        return np.nanmean(np.stack([mean for mean, _ in curves[name].values()]), axis=0)
+    def average(name: str, group: str) -> np.ndarray:  # mean over a group's pilots (of those with a running episode)
+        return np.nanmean(np.stack([mean for mean, _ in curves[name][group].values()]), axis=0)
 
     total_seconds = time.perf_counter() - start
     lines = [
-        "# Intent decoders: target error over time",
+        "# Intent decoders: target error over time, on the project's volunteers and on held-out pilots",
         "",
         f"Command: `{command}` ({total_seconds:.0f} s on one CPU thread, of which {train_seconds:.0f} s LSTM "
         "rollouts and training).",
         "",
-        f"Volunteers: the {len(volunteers)} of `volunteer_population()`, {args.episodes} episodes each, flying alone "
-        f"in `SharedAutonomyEnv`; episode i (volunteer i mod {len(volunteers)}) is reset with seed "
-        f"{args.test_seed} + i. Error: |estimate - target| in observation units (target range [-0.5, 0.5], pad "
-        "half-width 0.2), averaged over the episodes still running at that step, then over volunteers.",
+        f"Pilots, {args.episodes} episodes each, flying alone in `SharedAutonomyEnv` (episode i of a group, flown by "
+        f"its pilot i mod n, is reset with seed {args.test_seed} + i): `volunteers`, the "
+        f"{len(groups['volunteers'])} of `volunteer_population()`; `held_out`, Gymnasium's LunarLander heuristic "
+        "steered to the target (`outside_expert`, a design no decoder was built or trained on) and its laggy "
+        "(0.85, 0.8) and noisy (0.3, 0.15) surrogates. Error: |estimate - target| in observation units (target "
+        f"range [-0.5, 0.5], pad half-width {PAD_HALF_WIDTH_OBS}), averaged over the episodes still running at that "
+        "step, then over the group's pilots.",
         "",
         f"LSTM: hidden {args.hidden_size}, trained on {args.train_episodes} `pilot_population()` rollouts (seeds "
         f"{args.train_seed} + i, truncated to 300 steps), {args.epochs} epochs, {history.n_held_out} held out: "
@@ -128,35 +203,48 @@ def main(argv: list[str] | None = None) -> None:
         "Saved as `lstm_decoder.pt`.",
         "",
         "Decoders: `prior_mean` (always 0), `lstm` (the paper's), `bayes_expert` (grid of 41 targets, "
-        "`HeuristicPilot()` model, eps 0.3), `bayes_population` (joint posterior over the 10 pilots of "
-        "`pilot_population()` x 41 targets, eps 0.3, repeat probability 0.5).",
-        "",
-        "## Mean absolute target error, averaged over volunteers",
-        "",
-        "| decoder | " + " | ".join(f"step {s}" for s in REPORT_STEPS) + " | decode time (s) |",
-        "|---|" + "---:|" * (len(REPORT_STEPS) + 1),
+        "`HeuristicPilot()` model, eps 0.3), `bayes_population` (`default_intent_decoder()`: joint posterior over "
+        "the 10 pilots of `pilot_population()` x 41 targets, eps 0.3, repeat probability 0.5). " + qvalue_note,
     ]
-    for name in decoders:
-        mean = average(name)
-        cells = " | ".join(f"{mean[s]:.3f}" for s in REPORT_STEPS)
-        lines.append(f"| {name} | {cells} | {decode_seconds[name]:.1f} |")
-    alive = np.sum([a for _, a in curves["prior_mean"].values()], axis=0)
+    for group in groups:
+        lines += [
+            "",
+            f"## Mean absolute target error, averaged over the `{group}` pilots",
+            "",
+            "| decoder | " + " | ".join(f"step {s}" for s in REPORT_STEPS) + " | decode time (s), both groups |",
+            "|---|" + "---:|" * (len(REPORT_STEPS) + 1),
+        ]
+        for name in decoders:
+            mean = average(name, group)
+            cells = " | ".join(f"{mean[s]:.3f}" for s in REPORT_STEPS)
+            lines.append(f"| {name} | {cells} | {decode_seconds[name]:.1f} |")
+        alive = np.sum([a for _, a in curves["prior_mean"][group].values()], axis=0)
+        lines += [
+            "",
+            "Running episodes: " + ", ".join(f"step {s}: {alive[s]}" for s in REPORT_STEPS) + ". The curves jump "
+            "where episodes end (the set of running episodes changes).",
+        ]
     lines += [
         "",
-        "Running episodes: " + ", ".join(f"step {s}: {alive[s]}" for s in REPORT_STEPS) + ". The curves jump "
-        "where episodes end (the set of running episodes changes).",
+        "## Step 100: volunteers beside held-out pilots",
+        "",
+        "| decoder | volunteers | held_out |",
+        "|---|---:|---:|",
     ]
+    for name in decoders:
+        lines.append(f"| {name} | {average(name, 'volunteers')[100]:.3f} | {average(name, 'held_out')[100]:.3f} |")
     for step in (25, 100):
         lines += [
             "",
-            f"## Per volunteer, step {step} (mean error; running episodes)",
+            f"## Per pilot, step {step} (mean error; running episodes)",
             "",
-            "| volunteer | " + " | ".join(decoders) + " | n |",
-            "|---|" + "---:|" * (len(decoders) + 1),
+            "| group | pilot | " + " | ".join(decoders) + " | n |",
+            "|---|---|" + "---:|" * (len(decoders) + 1),
         ]
-        for volunteer in volunteer_names:
-            cells = " | ".join(f"{curves[name][volunteer][0][step]:.3f}" for name in decoders)
-            lines.append(f"| {volunteer} | {cells} | {curves['prior_mean'][volunteer][1][step]} |")
+        for group in groups:
+            for pilot in curves["prior_mean"][group]:
+                cells = " | ".join(f"{curves[name][group][pilot][0][step]:.3f}" for name in decoders)
+                lines.append(f"| {group} | {pilot} | {cells} | {curves['prior_mean'][group][pilot][1][step]} |")
     lines += ["", "Plot: `intent.png`; all numbers: `intent.csv`.", ""]
     (args.out / "intent.md").write_text("\n".join(lines))
 
@@ -165,14 +253,15 @@ def main(argv: list[str] | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name in decoders:
-        ax.plot(np.arange(horizon), average(name), label=name)
-    ax.axhline(0.2, color="grey", linestyle=":", linewidth=1, label="pad half-width")
-    ax.set_xlabel("step in episode")
-    ax.set_ylabel("|target estimate - target| (obs units)")
-    ax.set_title(f"Intent decoders over {len(volunteers)} volunteers x {args.episodes} episodes")
-    ax.legend()
+    fig, axes = plt.subplots(1, len(groups), figsize=(12, 4.5), sharey=True)
+    for ax, group in zip(axes, groups):
+        for name in decoders:
+            ax.plot(np.arange(horizon), average(name, group), label=name)
+        ax.axhline(PAD_HALF_WIDTH_OBS, color="grey", linestyle=":", linewidth=1, label="pad half-width")
+        ax.set_xlabel("step in episode")
+        ax.set_title(f"{group}: {len(groups[group])} pilots x {args.episodes} episodes")
+    axes[0].set_ylabel("|target estimate - target| (obs units)")
+    axes[0].legend()
     fig.tight_layout()
     fig.savefig(args.out / "intent.png", dpi=120)
     print("\n".join(lines))
