@@ -7,6 +7,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from sb3_hrlpc.common import layout
 from sb3_hrlpc.shared_control import (
     ARBITRATION_RULES,
     arbitrate,
@@ -15,7 +16,7 @@ from sb3_hrlpc.shared_control import (
     reddy_arbitrate,
 )
 
-NOOP, LEFT, MAIN, RIGHT = 0, 1, 2, 3
+NOOP, LEFT, MAIN, RIGHT = layout.NOOP, layout.FIRE_LEFT, layout.FIRE_MAIN, layout.FIRE_RIGHT
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -405,3 +406,13 @@ def test_lunar_lander_similarity_replaces_side_engine_by_noop_before_opposite_en
     q = np.array([7.0, 3.0, 0.0, 10.0])
     action, info = arbitrate(q, LEFT, alpha=0.6, beta=0.2, similarity=lunar_lander_similarity(), return_info=True)
     assert action == NOOP and info["replaced"]
+
+
+def test_lunar_lander_similarity_is_the_documented_table():
+    documented = [  # rows a, columns a_h: noop, left, main, right
+        [1.0, 0.5, 0.5, 0.5],
+        [0.5, 1.0, 0.25, 0.0],
+        [0.5, 0.25, 1.0, 0.25],
+        [0.5, 0.0, 0.25, 1.0],
+    ]
+    np.testing.assert_array_equal(lunar_lander_similarity(), documented)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_hrlpc.common.layout import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, N_ACTIONS, NOOP
+
 #: Similarity of the no-op to every engine action.
 NOOP_SIMILARITY = 0.5
 #: Similarity of the main engine to either side engine.
@@ -37,12 +39,10 @@ def lunar_lander_similarity() -> np.ndarray:
 
     :return: a new ``(4, 4)`` float64 array, ``rho[a, a_h]``.
     """
-    noop, main, side = NOOP_SIMILARITY, MAIN_SIDE_SIMILARITY, 0.0
-    return np.array(
-        [
-            [1.0, noop, noop, noop],
-            [noop, 1.0, main, side],
-            [noop, main, 1.0, main],
-            [noop, side, main, 1.0],
-        ]
-    )
+    rho = np.eye(N_ACTIONS)
+    for engine in (FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT):
+        rho[NOOP, engine] = rho[engine, NOOP] = NOOP_SIMILARITY
+    for side in (FIRE_LEFT, FIRE_RIGHT):
+        rho[FIRE_MAIN, side] = rho[side, FIRE_MAIN] = MAIN_SIDE_SIMILARITY
+    rho[FIRE_LEFT, FIRE_RIGHT] = rho[FIRE_RIGHT, FIRE_LEFT] = 0.0  # opposite engines
+    return rho
