@@ -214,3 +214,14 @@ def test_pilots_are_named_one_way_for_evaluation_and_rollouts():
         named_pilots([object()])
     with pytest.raises(TypeError, match="must have reset"):
         named_pilots({"x": object()})
+
+
+def test_a_qvalue_decoder_on_the_models_own_q_values_runs_the_policy(model):
+    from sb3_hrlpc.shared_control.intent import QValueIntentDecoder
+    from sb3_hrlpc.shared_control.policy import MemberView
+
+    decoder = QValueIntentDecoder(MemberView(model, None).q_values, n_candidates=11)
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=decoder)
+    returns, lengths = evaluate_policy(policy, shared_env(2), n_eval_episodes=2, return_episode_rewards=True)
+    assert len(returns) == 2 and all(length > 0 for length in lengths)
+    assert np.all(np.abs(policy.last_info["target_estimate"]) <= 0.5)
