@@ -345,3 +345,17 @@ def test_old_import_paths_of_the_constants_still_work():
     assert (NOOP, FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT) == (layout.NOOP, layout.FIRE_LEFT, layout.FIRE_MAIN, 3)
     assert STATE_DIM == INTENT_STATE_DIM == layout.STATE_DIM == 8 and TARGET_INDEX == 8 and OBS_DIM == 9
     assert N_ACTIONS == INTENT_N_ACTIONS == 4 and DEFAULT_TARGET_RANGE == (-0.5, 0.5)
+
+
+def test_seeding_the_pilot_leaves_the_envs_own_random_stream_alone():
+    plain, shared = LunarLanderTarget(), SharedAutonomyEnv(LunarLanderTarget(), _ConstantPilot(0))
+    plain.reset(seed=8)
+    shared.reset(seed=8)
+    for _ in range(2):  # episodes after a reset without a seed: same terrain, target and engine dispersion
+        expected, _ = plain.reset()
+        obs, info = shared.reset()
+        np.testing.assert_array_equal(shared.full_observation, expected)
+        for action in (2, 1, 2, 3, 2):
+            expected, *_ = plain.step(action)
+            shared.step(action)
+            np.testing.assert_array_equal(shared.full_observation, expected)

@@ -110,7 +110,8 @@ class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
 
     **Seeding.** The pilot's own randomness (a noisy or laggy pilot) is seeded at every ``reset``:
     ``reset(seed=s)`` seeds it with ``s + PILOT_SEED_OFFSET``; ``reset()`` (no seed, as vectorised envs do after the
-    first episode) seeds it with a number drawn from the env's own generator ``np_random``. So an env seeded once
+    first episode) seeds it from a child spawned from the env's own generator ``np_random`` (``Generator.spawn``, which
+    draws nothing from the env's stream, so the env's episodes stay those of the unwrapped env). So an env seeded once
     repeats all its episodes, the pilot's included.
 
     It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``, the pilot object included), so
@@ -150,8 +151,8 @@ class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         full_obs, info = self.env.reset(seed=seed, options=options)
-        if seed is None:  # drawn after the env's reset, from the env's generator: repeatable once the env is seeded
-            pilot_seed = int(self.np_random.integers(2**31 - 1))
+        if seed is None:  # a child of the env's generator: repeatable once the env is seeded, its stream untouched
+            pilot_seed = int(self.np_random.spawn(1)[0].integers(2**31 - 1))
         else:
             pilot_seed = seed + PILOT_SEED_OFFSET
         self.pilot.reset(seed=pilot_seed)
