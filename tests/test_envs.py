@@ -359,3 +359,17 @@ def test_seeding_the_pilot_leaves_the_envs_own_random_stream_alone():
             expected, *_ = plain.step(action)
             shared.step(action)
             np.testing.assert_array_equal(shared.full_observation, expected)
+
+
+def test_a_pilot_that_cannot_be_copied_can_still_fly_in_the_shared_autonomy_env():
+    import threading
+
+    class LivePilot(_ConstantPilot):  # holds live state, as the keyboard pilot holds pygame
+        lock = None
+
+    pilot = LivePilot(1)
+    pilot.lock = threading.Lock()
+    env = SharedAutonomyEnv(gym.make(ENV_ID), pilot)  # construction copies nothing
+    assert env.spec.additional_wrappers[-1].kwargs["pilot"] is pilot
+    obs, info = env.reset(seed=0)
+    assert info["pilot_action"] == 1

@@ -114,16 +114,17 @@ class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
     draws nothing from the env's stream, so the env's episodes stay those of the unwrapped env). So an env seeded once
     repeats all its episodes, the pilot's included.
 
-    It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``, the pilot object included), so
-    ``env.spec`` lists it and ``gym.make(env.spec)`` rebuilds it (around a copy of the pilot, as Gymnasium copies
-    the recorded arguments).
+    It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``; the pilot object itself, not a
+    copy), so ``env.spec`` lists it and ``gym.make(env.spec)`` rebuilds it around a copy of the pilot (Gymnasium
+    deep-copies the spec; a pilot that cannot be copied, such as the keyboard, cannot be rebuilt that way).
 
     :param env: a LunarLanderTarget (or a wrapper of it) with 9-float observations
     :param pilot: any object with ``reset(seed)`` and ``act(obs) -> int``
     """
 
     def __init__(self, env: gym.Env, pilot: Pilot) -> None:
-        RecordConstructorArgs.__init__(self, pilot=pilot)
+        # the pilot is recorded as is, not deep-copied: a pilot may hold a keyboard, a window or other live state
+        RecordConstructorArgs.__init__(self, pilot=pilot, _disable_deepcopy=True)
         gym.Wrapper.__init__(self, env)
         if not isinstance(env.action_space, spaces.Discrete):
             raise TypeError(f"SharedAutonomyEnv needs a Discrete action space, got {env.action_space}.")
