@@ -162,6 +162,9 @@ class BayesianIntentDecoder(IntentDecoder):
 def default_intent_decoder() -> BayesianIntentDecoder:
     """The decoder that measured best in ``benchmarks/intent.py``: a joint posterior over the 10 pilots of
     :func:`sb3_hrlpc.pilots.pilot_population` and 41 candidate targets (``epsilon=0.3``, ``repeat_probability=0.5``).
+
+    The one definition of the default decoder: :class:`~sb3_hrlpc.SharedControlPolicy` with ``intent=None`` builds
+    it here, and so must anything that tunes or evaluates "the default decoder".
     """
     return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5)
 
