@@ -18,12 +18,12 @@ still running, then over the pilots of a group. Decoders:
 - ``bayes_expert``: Bayesian inference with the default expert ``HeuristicPilot()`` as pilot model, eps 0.3;
 - ``bayes_population``: ``default_intent_decoder()``, the joint Bayesian inference over (pilot of
   ``pilot_population()``, target), eps 0.3, repeat probability 0.5;
-- ``qvalue`` (with ``--model``): ``QValueIntentDecoder`` on the Q-values of a trained HRLPC member (a
-  Boltzmann-rational human; no pilot model).
+- ``qvalue_T<T>`` (with ``--model``): ``QValueIntentDecoder`` on the Q-values of a trained HRLPC member (a
+  Boltzmann-rational human; no pilot model), one per ``--temperature``.
 
 Writes ``benchmarks/results/intent.csv``, ``intent.md`` and ``intent.png`` (and ``lstm_decoder.pt``)::
 
-    python benchmarks/intent.py --model benchmarks/results/models/hrlpc_shared_control.zip --member unconstrained
+    python benchmarks/intent.py --model MODEL.zip --member unconstrained --temperature 0.05 0.1 0.3
 
 A quick check that it runs (about 3 minutes on one core; the numbers mean little)::
 
@@ -115,7 +115,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--test-seed", type=int, default=100_000, help="test episodes use test_seed + i")
     parser.add_argument("--model", type=Path, default=None, help="a trained HRLPC .zip for the qvalue decoder")
     parser.add_argument("--member", default=None, help="the HRLPC member whose Q-values qvalue reads (default: best)")
-    parser.add_argument("--temperature", type=float, default=0.1, help="qvalue's Boltzmann temperature T")
+    parser.add_argument(
+        "--temperature", type=float, nargs="+", default=[0.1], help="qvalue's temperature(s) T, one decoder each"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
@@ -152,12 +154,13 @@ def main(argv: list[str] | None = None) -> None:
     qvalue_note = "`qvalue`: not run (give `--model`)."
     if args.model is not None:
         model = HRLPC.load(args.model, device="cpu")
-        qvalue = QValueIntentDecoder.from_model(model, member=args.member, temperature=args.temperature)
-        decoders["qvalue"] = qvalue
+        for temperature in args.temperature:
+            qvalue = QValueIntentDecoder.from_model(model, member=args.member, temperature=temperature)
+            decoders[f"qvalue_T{temperature:g}"] = qvalue
         member = model.members[model.member_index(args.member)].name
         qvalue_note = (
-            f"`qvalue`: `QValueIntentDecoder` (41 targets, T {args.temperature}, eps {qvalue.epsilon}) on member "
-            f"`{member}` of `{args.model}`."
+            f"`qvalue_T<T>`: `QValueIntentDecoder` (41 targets, temperature T, eps {qvalue.epsilon}) on the Q-values "
+            f"of member `{member}` of `{args.model}`."
         )
     # curves[decoder][group][pilot] = (mean error per step, running episodes per step)
     curves: dict[str, dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]] = {}
