@@ -300,7 +300,7 @@ def test_forward_of_selected_members_equals_their_rows_of_the_full_forward(dueli
         th.testing.assert_close(net(obs, th.tensor(members)), full[members])
     # acting computes only the exploring member, with the same Q-values as the full ensemble
     picks = np.array([2, 0, 2, 1, 1, 0])
-    q = model._member_q_values(obs.numpy(), picks)
+    q = model.policy.member_q_values(obs.numpy(), picks)
     th.testing.assert_close(th.as_tensor(q), full.mean(dim=2)[picks, np.arange(6)])
 
 

@@ -343,7 +343,8 @@ def test_env_masks_at_evaluation_go_through_maskable_evaluate_policy() -> None:
 
 # ------------------------------------------------------------------------------------------------ errors
 def test_rejects_a_non_discrete_action_space() -> None:
-    with pytest.raises(ValueError, match="Discrete action space"):
+    # QRDQN's check of supported_action_spaces
+    with pytest.raises(AssertionError, match="only supports .*Discrete"):
         MaskableQRDQN("MlpPolicy", "Pendulum-v1", constraint=Unconstrained(1))
 
 

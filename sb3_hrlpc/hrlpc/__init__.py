@@ -1,4 +1,38 @@
-"""HRLPC: several constrained QR-DQN members on one replay buffer, a UCB scheduler and member elimination."""
+"""HRLPC: several constrained QR-DQN members on one replay buffer, a UCB scheduler and member elimination.
+
+One *member* per policy constraint ``C_k``: a QR-DQN quantile network with its own target network that only ever
+takes, and bootstraps over, the actions its constraint allows. All members share one replay buffer and are computed
+as one batched ensemble (:class:`~sb3_hrlpc.hrlpc.policies.QuantileEnsemble`).
+
+**Rollouts.** Before each episode (per env) a UCB bandit
+(:class:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler`) picks the exploring member among the active ones; that
+member acts epsilon-greedily among *its* allowed actions (random allowed actions before
+``learning_starts``). The bandit runs as an SB3 callback,
+:class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which ``learn`` puts in front of the user's
+callbacks: at each episode end it credits the return to the exploring member and picks the env's next
+one. Each stored transition stays with the member that took the action.
+
+**Updates.** By default after each episode (``train_freq=(1, "episode")``, ``gradient_steps=-1``: as many
+gradient steps as env steps collected), as the paper does; any SB3 ``train_freq``/``gradient_steps`` works
+(several envs need a ``"step"`` unit, as everywhere in SB3). Every learning member trains on the same
+sampled batch; the loss is the *sum* over members of each member's QR-DQN quantile Huber loss, so a
+member's effective learning rate does not depend on ``K``. Bootstrap: ``r + gamma^n (1 - done)
+Z^k_target(s', a*)`` with ``a* = argmax`` over ``C_k(s')`` of the mean quantile (of the online net when
+``double_q``), over the actions :meth:`HRLPC.bootstrap_masks` gives for the sampled next observations
+(``C_k(s')``).
+
+**TD error and elimination.** After the update that follows an episode, the exploring member's TD error on
+that episode, ``delta_tau^k = mean |r + gamma (1 - done) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)|``
+(online net, mean over quantiles, one-step), divided by the return scale ``high - low`` of the bandit's
+normalisation, is stored in the member's ``td_errors``; then
+:class:`~sb3_hrlpc.hrlpc.elimination.EliminationRule` eliminates members that are stable and beaten by a
+strictly looser active member. Eliminated members neither explore nor learn (their rows stay in the
+stacked tensors, frozen).
+
+Where the parts live: ``hrlpc.py`` the algorithm (SB3 hooks), ``episodes.py`` the episode bookkeeping, ``loss.py`` the
+bootstrap targets, loss and TD error, ``scheduler.py`` the bandit and its callback, ``elimination.py`` the
+elimination rule, ``members.py`` the member records, ``checks.py`` the argument checks.
+"""
 
 from sb3_hrlpc.hrlpc.elimination import Elimination, EliminationRule
 from sb3_hrlpc.hrlpc.hrlpc import HRLPC

@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+import torch as th
 from gymnasium import spaces
 
 from sb3_hrlpc.constraints.base import PolicyConstraint
@@ -68,3 +70,37 @@ def check_policy_kwargs(policy_kwargs: dict[str, Any], n_members: int, n_quantil
             )
     if "dueling" in policy_kwargs and bool(policy_kwargs["dueling"]) != dueling:
         raise ValueError("policy_kwargs['dueling'] conflicts with HRLPC's dueling argument; drop one.")
+
+
+def check_observation(observation: np.ndarray, observation_space: spaces.Box, where: str) -> tuple[np.ndarray, bool]:
+    """Return ``observation`` as a float32 batch ``(B, obs_dim)`` and whether it was one observation.
+
+    :param where: the method that got it, for the message (``"predict"``)
+    :raises ValueError: when its shape is neither the space's nor a batch of it
+    """
+    obs = np.asarray(observation, dtype=np.float32)
+    shape = observation_space.shape
+    if obs.shape == shape:
+        return obs[None], True
+    if obs.ndim == 2 and obs.shape[1:] == shape:
+        return obs, False
+    raise ValueError(
+        f"HRLPC.{where}: observation of shape {obs.shape} does not match the observation space shape {shape}; "
+        f"pass one observation {shape} or a batch (B, {shape[0]})."
+    )
+
+
+def hrlpc_policy_kwargs(
+    policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool, batch_size: int, device: th.device
+) -> dict[str, Any]:
+    """``policy_kwargs`` (checked by :func:`check_policy_kwargs`) with what HRLPC sets: ``n_members``,
+    ``n_quantiles``, ``dueling`` and, unless an optimizer is given, Adam with sb3_contrib.QRDQN's ``eps`` (the
+    fused kernel where available: the same maths, faster)."""
+    check_policy_kwargs(policy_kwargs, n_members, n_quantiles, dueling)
+    kwargs = {**policy_kwargs, "n_members": n_members, "n_quantiles": n_quantiles, "dueling": dueling}
+    if "optimizer_class" not in kwargs:
+        kwargs["optimizer_class"] = th.optim.Adam
+        kwargs["optimizer_kwargs"] = dict(eps=0.01 / batch_size)
+        if device.type in ("cpu", "cuda"):
+            kwargs["optimizer_kwargs"]["fused"] = True
+    return kwargs

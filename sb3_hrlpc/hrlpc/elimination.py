@@ -1,13 +1,16 @@
-"""HRLPC's elimination rule, as a pure function of the members' statistics (no networks, no env)."""
+"""HRLPC's elimination rule, a pure function of the members' statistics (no networks, no env), and its application
+to the member records."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_hrlpc.constraints.base import PolicyConstraint
+from sb3_hrlpc.hrlpc.members import MemberRecord
 
 
 @dataclass(frozen=True)
@@ -104,3 +107,47 @@ class EliminationRule:
                     decisions.append(Elimination(index=k, by=j, reason=reason))
                     break
         return decisions
+
+
+def sample_observations(replay_buffer: ReplayBuffer | None, n: int, rng: np.random.Generator) -> np.ndarray | None:
+    """Up to ``n`` distinct raw replay observations (``None`` for an empty buffer), for the looser-than check."""
+    if replay_buffer is None or replay_buffer.size() == 0:
+        return None
+    stored = replay_buffer.observations[: replay_buffer.size()]
+    stored = stored.reshape(-1, stored.shape[-1])
+    rows = rng.choice(len(stored), size=min(n, len(stored)), replace=False)
+    return stored[rows].astype(np.float32)
+
+
+def eliminate_members(
+    members: Sequence[MemberRecord],
+    rule: EliminationRule,
+    observations: Callable[[], np.ndarray | None],
+    at_episode: int,
+    at_timestep: int,
+) -> list[MemberRecord]:
+    """Apply ``rule`` to the members: deactivate the eliminated ones, with their reason, and return them.
+
+    :param members: the member records (changed in place)
+    :param rule: the elimination rule (``T_n``, ``T_l``)
+    :param observations: gives the states the looser-than relation is checked on (called only when some active
+        member is stable, since drawing them costs random draws)
+    :param at_episode: the number of finished episodes, kept on the eliminated records
+    :param at_timestep: ``num_timesteps``, kept on the eliminated records
+    """
+    if not any(m.active and rule.is_stable(m.td_errors) for m in members):
+        return []
+    decisions = rule(
+        [m.constraint for m in members],
+        [m.active for m in members],
+        [m.mean_return for m in members],
+        [m.td_errors for m in members],
+        observations=observations(),
+    )
+    for d in decisions:
+        record = members[d.index]
+        record.active = False
+        record.eliminated_reason = d.reason
+        record.eliminated_at_episode = at_episode
+        record.eliminated_at_timestep = at_timestep
+    return [members[d.index] for d in decisions]

@@ -32,7 +32,7 @@ from sb3_hrlpc.common.loading import check_model_file
 from sb3_hrlpc.common.masking import masked_argmax_np, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks
-from sb3_hrlpc.hrlpc.elimination import EliminationRule
+from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members, sample_observations
 from sb3_hrlpc.hrlpc.episodes import EpisodeTracker
 from sb3_hrlpc.hrlpc.loss import (
     clip_grad_per_member,
@@ -41,7 +41,14 @@ from sb3_hrlpc.hrlpc.loss import (
     member_losses,
     target_quantiles,
 )
-from sb3_hrlpc.hrlpc.members import MemberRecord, best_member, find_member, members_table, record_member_logs
+from sb3_hrlpc.hrlpc.members import (
+    MemberRecord,
+    best_member,
+    find_member,
+    member_masks,
+    members_table,
+    record_member_logs,
+)
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback, check_return_range, check_ucb_c
 
@@ -59,32 +66,9 @@ class HRLPC(OffPolicyAlgorithm):
     only ever takes, and bootstraps over, the actions its constraint allows. All members share one replay
     buffer and are computed as one batched ensemble (:class:`~sb3_hrlpc.hrlpc.policies.QuantileEnsemble`).
 
-    **Rollouts.** Before each episode (per env) a UCB bandit
-    (:class:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler`) picks the exploring member among the active ones; that
-    member acts epsilon-greedily among *its* allowed actions (random allowed actions before
-    ``learning_starts``). The bandit runs as an SB3 callback,
-    :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which ``learn`` puts in front of the user's
-    callbacks: at each episode end it credits the return to the exploring member and picks the env's next
-    one. Each stored transition stays with the member that took the action.
-
-    **Updates.** By default after each episode (``train_freq=(1, "episode")``, ``gradient_steps=-1``: as many
-    gradient steps as env steps collected), as the paper does; any SB3 ``train_freq``/``gradient_steps`` works
-    (several envs need a ``"step"`` unit, as everywhere in SB3). Every learning member trains on the same
-    sampled batch; the loss is the *sum* over members of each member's QR-DQN quantile Huber loss, so a
-    member's effective learning rate does not depend on ``K``. Bootstrap: ``r + gamma^n (1 - done)
-    Z^k_target(s', a*)`` with ``a* = argmax`` over ``C_k(s')`` of the mean quantile (of the online net when
-    ``double_q``), the masks computed from the constraints on the sampled next observations.
-
-    **TD error and elimination.** After the update that follows an episode, the exploring member's TD error on
-    that episode, ``delta_tau^k = mean |r + gamma (1 - done) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)|``
-    (online net, mean over quantiles, one-step), divided by the return scale ``high - low`` of the bandit's
-    normalisation, is stored in the member's ``td_errors``; then
-    :class:`~sb3_hrlpc.hrlpc.elimination.EliminationRule` eliminates members that are stable and beaten by a
-    strictly looser active member. Eliminated members neither explore nor learn (their rows stay in the
-    stacked tensors, frozen).
-
-    ``target_update_interval`` keeps its SB3 meaning (environment steps); with updates after each episode the
-    target networks are therefore refreshed between post-episode updates and fixed within one.
+    The algorithm step by step (rollouts, updates, TD errors and elimination) is described in
+    :mod:`sb3_hrlpc.hrlpc`. ``target_update_interval`` keeps its SB3 meaning (environment steps); with updates
+    after each episode the target networks are refreshed between post-episode updates and fixed within one.
 
     :param policy: ``"MlpPolicy"`` or a :class:`~sb3_hrlpc.hrlpc.policies.HRLPCPolicy` subclass
     :param env: the environment (a Gymnasium env, an env id or a VecEnv); 1-D ``Box`` observations and
@@ -243,14 +227,9 @@ class HRLPC(OffPolicyAlgorithm):
         if _init_setup_model:
             checks.check_observation_space(self.observation_space)
             checks.check_constraints(self.constraints, self.action_space)  # type: ignore[arg-type]
-            checks.check_policy_kwargs(self.policy_kwargs, len(self.constraints), self.n_quantiles, self.dueling)
-            self.policy_kwargs.update(n_members=len(self.constraints), n_quantiles=self.n_quantiles, dueling=dueling)
-            if "optimizer_class" not in self.policy_kwargs:
-                # Adam with eps as sb3_contrib.QRDQN; the fused kernel where available (same maths, faster)
-                self.policy_kwargs["optimizer_class"] = th.optim.Adam
-                self.policy_kwargs["optimizer_kwargs"] = dict(eps=0.01 / batch_size)
-                if self.device.type in ("cpu", "cuda"):
-                    self.policy_kwargs["optimizer_kwargs"]["fused"] = True
+            self.policy_kwargs = checks.hrlpc_policy_kwargs(
+                self.policy_kwargs, len(self.constraints), self.n_quantiles, self.dueling, batch_size, self.device
+            )
             self._setup_model()
             if self.n_envs > 1 and self.train_freq.unit == TrainFrequencyUnit.EPISODE:  # type: ignore[union-attr]
                 raise ValueError(
@@ -343,40 +322,9 @@ class HRLPC(OffPolicyAlgorithm):
         record_member_logs(self.logger, self.members, self._last_ucb, totals)
 
     # acting
-    def _check_obs(self, observation: np.ndarray, where: str) -> tuple[np.ndarray, bool]:
-        obs = np.asarray(observation, dtype=np.float32)
-        shape = self.observation_space.shape
-        if obs.shape == shape:
-            return obs[None], True
-        if obs.ndim == 2 and obs.shape[1:] == shape:
-            return obs, False
-        raise ValueError(
-            f"HRLPC.{where}: observation of shape {obs.shape} does not match the observation space shape "
-            f"{shape}; pass one observation {shape} or a batch (B, {shape[0]})."
-        )
-
     def _raw(self, obs: np.ndarray) -> np.ndarray:
         """Observations as the constraints see them (VecNormalize undone)."""
         return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
-
-    def _member_q_values(self, obs: np.ndarray, members: np.ndarray) -> np.ndarray:
-        """``(B, A)`` mean-quantile Q-values where row ``i`` is member ``members[i]``'s (online nets,
-        network-input observations). Only the members named are computed (one, when acting with one env)."""
-        unique, rows = np.unique(members, return_inverse=True)
-        with th.inference_mode():
-            obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
-            q = self.quantile_net.q_values(obs_t, th.as_tensor(unique, device=self.device)).cpu().numpy()
-        return q[rows.reshape(-1), np.arange(len(obs))]
-
-    def _rows_masks(self, raw_obs: np.ndarray, members: np.ndarray) -> np.ndarray:
-        """Masks ``(B, A)`` where row ``i`` follows the constraint of member ``members[i]``."""
-        if len(members) and np.all(members == members[0]):
-            return self.members[int(members[0])].constraint.mask(raw_obs)
-        masks = np.zeros((len(raw_obs), int(self.action_space.n)), dtype=bool)  # type: ignore[attr-defined]
-        for k in np.unique(members):
-            rows = members == k
-            masks[rows] = self.members[int(k)].constraint.mask(raw_obs[rows])
-        return masks
 
     def _epsilon_greedy(
         self, obs: np.ndarray, members: np.ndarray, masks: np.ndarray, explore: np.ndarray
@@ -384,7 +332,7 @@ class HRLPC(OffPolicyAlgorithm):
         """Greedy allowed actions of ``members`` where not ``explore``, random allowed ones where ``explore``."""
         actions = np.zeros(len(obs), dtype=np.int64)
         if not explore.all():
-            actions = masked_argmax_np(self._member_q_values(obs, members), masks)
+            actions = masked_argmax_np(self.policy.member_q_values(obs, members), masks)
         if explore.any():
             actions[explore] = sample_allowed(masks[explore], self._np_rng)
         return actions
@@ -397,8 +345,8 @@ class HRLPC(OffPolicyAlgorithm):
         :return: ``(B, n_actions)`` (``B = 1`` for one observation)
         """
         k = self.member_index(member)
-        obs, _ = self._check_obs(observation, "q_values")
-        return self._member_q_values(obs, np.full(len(obs), k))
+        obs, _ = checks.check_observation(observation, self.observation_space, "q_values")  # type: ignore[arg-type]
+        return self.policy.member_q_values(obs, np.full(len(obs), k))
 
     def predict(
         self,
@@ -423,7 +371,7 @@ class HRLPC(OffPolicyAlgorithm):
         :return: the actions (shape ``()`` for one observation, ``(B,)`` for a batch) and ``state``
         """
         k = self.member_index(member)
-        obs, single = self._check_obs(observation, "predict")
+        obs, single = checks.check_observation(observation, self.observation_space, "predict")  # type: ignore[arg-type]
         if action_masks is None:
             masks = self.members[k].constraint.mask(obs)
         else:
@@ -449,7 +397,7 @@ class HRLPC(OffPolicyAlgorithm):
         raw = self._last_original_obs if self._vec_normalize_env is not None else obs
         members = self.episodes.act()  # who takes this step's actions (the pick may change at on_step)
         self._explorers_since_update.update(int(k) for k in np.unique(members))
-        masks = self._rows_masks(np.asarray(raw, dtype=np.float32), members)
+        masks = member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
         if self.num_timesteps < learning_starts:
             actions = sample_allowed(masks, self._np_rng)
         else:
@@ -614,38 +562,22 @@ class HRLPC(OffPolicyAlgorithm):
             self._check_elimination()
             self.record_member_logs()
 
-    def _replay_observations(self) -> np.ndarray | None:
-        """A sample of raw replay observations for the looser-than check."""
-        if self.replay_buffer is None or self.replay_buffer.size() == 0:
-            return None
-        stored = self.replay_buffer.observations[: self.replay_buffer.size()]
-        stored = stored.reshape(-1, stored.shape[-1])
-        n = min(self.looser_check_observations, len(stored))
-        rows = self._np_rng.choice(len(stored), size=n, replace=False)  # type: ignore[union-attr]
-        return stored[rows].astype(np.float32)
-
     def _check_elimination(self) -> None:
         """Eliminate the members :attr:`elimination_rule` finds stable and beaten by a looser active member."""
-        if not any(m.active and self.elimination_rule.is_stable(m.td_errors) for m in self.members):
-            return
-        decisions = self.elimination_rule(
-            [m.constraint for m in self.members],
-            self.active_mask(),
-            [m.mean_return for m in self.members],
-            [m.td_errors for m in self.members],
-            observations=self._replay_observations(),
+        eliminated = eliminate_members(
+            self.members,
+            self.elimination_rule,
+            lambda: sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng),  # type: ignore[arg-type]
+            self.n_finished_episodes,
+            self.num_timesteps,
         )
-        for d in decisions:
-            record = self.members[d.index]
-            record.active = False
-            record.eliminated_reason = d.reason
-            record.eliminated_at_episode = self.n_finished_episodes
-            record.eliminated_at_timestep = self.num_timesteps
-            message = f"HRLPC: eliminated member '{record.name}' at episode {self.n_finished_episodes}: {d.reason}"
+        for record in eliminated:
+            message = f"HRLPC: eliminated member '{record.name}' at episode {record.eliminated_at_episode}: "
+            message += str(record.eliminated_reason)
             logger.info(message)
             if self.verbose >= 1:
                 print(message)
-        if decisions:
+        if eliminated:
             self.logger.record("hrlpc/eliminated", int((~self.active_mask()).sum()))
 
     # learn

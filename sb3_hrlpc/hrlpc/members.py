@@ -143,3 +143,20 @@ def record_member_logs(
         logger.record(f"{tag}/active", int(m.active), exclude="stdout")
     for key, value in totals.items():
         logger.record(f"hrlpc/{key}", value)
+
+
+def member_masks(members: Sequence[MemberRecord], raw_obs: np.ndarray, rows: np.ndarray, n_actions: int) -> np.ndarray:
+    """Masks ``(B, A)`` where row ``i`` follows the constraint of member ``rows[i]``.
+
+    :param members: the member records
+    :param raw_obs: ``(B, obs_dim)`` observations as the constraints see them
+    :param rows: ``(B,)`` the member of each row
+    :param n_actions: ``A``
+    """
+    if len(rows) and np.all(rows == rows[0]):
+        return members[int(rows[0])].constraint.mask(raw_obs)
+    masks = np.zeros((len(raw_obs), n_actions), dtype=bool)
+    for k in np.unique(rows):
+        chosen = rows == k
+        masks[chosen] = members[int(k)].constraint.mask(raw_obs[chosen])
+    return masks

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
@@ -238,6 +239,20 @@ class HRLPCPolicy(BasePolicy):
     def set_training_mode(self, mode: bool) -> None:
         self.quantile_net.set_training_mode(mode)
         self.training = mode
+
+    def member_q_values(self, obs: np.ndarray, members: np.ndarray) -> np.ndarray:
+        """``(B, A)`` mean-quantile Q-values where row ``i`` is member ``members[i]``'s, in eval mode (as SB3's
+        ``predict``). Only the members named are computed (one, when acting with one env).
+
+        :param obs: ``(B, obs_dim)`` observations as the network sees them
+        :param members: ``(B,)`` the member of each row
+        """
+        self.set_training_mode(False)
+        unique, rows = np.unique(members, return_inverse=True)
+        with th.inference_mode():
+            obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
+            q = self.quantile_net.q_values(obs_t, th.as_tensor(unique, device=self.device)).cpu().numpy()
+        return q[rows.reshape(-1), np.arange(len(obs))]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -9,35 +9,9 @@ from sb3_contrib.qrdqn.policies import CnnPolicy as QRDQNCnnPolicy
 from sb3_contrib.qrdqn.policies import QRDQNPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs
 
-from sb3_hrlpc.common.masking import masked_argmax
+from sb3_hrlpc.common.masking import as_mask_batch, masked_argmax
 
-
-def as_mask_batch(action_masks: np.ndarray | th.Tensor, n_batch: int, n_actions: int) -> np.ndarray:
-    """Check a boolean action mask (``True`` = allowed) and return it as a ``(n_batch, n_actions)`` array.
-
-    :param action_masks: ``(n_actions,)`` for one observation, ``(n_batch, n_actions)`` for a batch (a flat
-        ``(n_batch * n_actions,)`` array is accepted too, as in sb3-contrib's MaskablePPO)
-    :param n_batch: the number of observations the mask is for
-    :param n_actions: the size ``A`` of the discrete action space
-    :raises ValueError: when the shape does not match, or a row allows no action
-    """
-    if isinstance(action_masks, th.Tensor):
-        action_masks = action_masks.detach().cpu().numpy()
-    masks = np.asarray(action_masks)
-    if masks.size != n_batch * n_actions:
-        raise ValueError(
-            f"Action mask of shape {masks.shape} does not match {n_batch} observation(s) and the action "
-            f"space Discrete({n_actions}): expected shape {(n_batch, n_actions)} "
-            f"(or {(n_actions,)} for one observation)."
-        )
-    masks = masks.astype(bool).reshape(n_batch, n_actions)
-    empty = ~masks.any(axis=1)
-    if empty.any():
-        raise ValueError(
-            f"Action mask row {int(np.flatnonzero(empty)[0])} allows no action ({int(empty.sum())} of "
-            f"{n_batch} rows): every state must allow at least one action."
-        )
-    return masks
+__all__ = ["CnnPolicy", "MaskableCnnPolicy", "MaskableQRDQNPolicy", "MlpPolicy", "as_mask_batch"]
 
 
 class MaskableQRDQNPolicy(QRDQNPolicy):

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import pathlib
-import warnings
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import gymnasium as gym
@@ -15,23 +14,26 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib import QRDQN
-from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported
 from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_hrlpc.common.loading import check_model_file
-from sb3_hrlpc.common.masking import masked_argmax
+from sb3_hrlpc.common.masking import as_mask_batch, masked_argmax, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
-from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MaskableQRDQNPolicy, MlpPolicy, as_mask_batch
+from sb3_hrlpc.qrdqn_mask.mask_sources import (
+    ACTION_MASK_INFO_KEY,
+    ConstraintMasks,
+    EnvActionMasks,
+    MaskSource,
+    check_env_mask_settings,
+)
+from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MaskableQRDQNPolicy, MlpPolicy
 
 SelfMaskableQRDQN = TypeVar("SelfMaskableQRDQN", bound="MaskableQRDQN")
-
-#: ``info`` key holding the action mask of the observation a step returned (see :class:`ActionMaskInInfo`).
-ACTION_MASK_INFO_KEY = "action_mask"
 
 
 class ActionMaskInInfo(gym.Wrapper):
@@ -172,7 +174,7 @@ class MaskableQRDQN(QRDQN):
     else is QRDQN's: with every action allowed, MaskableQRDQN takes the same actions and makes the same
     updates as QRDQN with the same seed.
 
-    Where the masks come from:
+    Where the masks come from (one :class:`~sb3_hrlpc.qrdqn_mask.mask_sources.MaskSource`, ``mask_source``):
 
     * ``constraint=None``: the env's ``action_masks()`` (sb3-contrib's convention, e.g. ``ActionMasker`` or
       :class:`~sb3_hrlpc.envs.wrappers.ConstraintActionMask`). The next state's mask is stored in a
@@ -189,6 +191,9 @@ class MaskableQRDQN(QRDQN):
       are computed from observations when acting and from the sampled ``next_observations`` at train time, and
       ``predict`` applies the constraint by itself, so SB3's ``evaluate_policy`` honours it. The constraint is
       saved with the model (SB3 pickles it with cloudpickle, lambdas included).
+
+    ``Dict`` observations are refused at construction (there is no ``MultiInputPolicy``); a constraint needs
+    1-D ``Box`` or ``Discrete`` observations, checked at construction too.
 
     :param policy: the policy model to use (``"MlpPolicy"``, ``"CnnPolicy"`` or a
         :class:`MaskableQRDQNPolicy` subclass)
@@ -260,15 +265,16 @@ class MaskableQRDQN(QRDQN):
             raise TypeError(f"constraint must be a PolicyConstraint or None, got {type(constraint).__name__}.")
         if env is not None:
             env = maybe_make_env(env, verbose)
-            if not isinstance(env.action_space, spaces.Discrete):
+            if isinstance(env.observation_space, spaces.Dict):
                 raise ValueError(
-                    f"MaskableQRDQN needs a Discrete action space, got {env.action_space}: action masks "
-                    "choose among finitely many actions."
+                    "MaskableQRDQN does not support Dict observation spaces (it has no MultiInputPolicy): flatten "
+                    "them with gymnasium.wrappers.FlattenObservation, or use sb3_contrib.QRDQN without masks."
                 )
+            if constraint is not None:
+                ConstraintMasks.check_observation_space(env.observation_space)
         # set before QRDQN.__init__, which may call _setup_model()
         self.constraint = constraint
         self._uses_constraint = constraint is not None
-        self._warned_missing_terminal_mask = False
         super().__init__(
             policy,
             env,
@@ -297,8 +303,8 @@ class MaskableQRDQN(QRDQN):
             device=device,
             _init_setup_model=_init_setup_model,
         )
-        if _init_setup_model and self.env is not None:
-            self._check_mask_source()
+        if _init_setup_model:
+            self.mask_source.check_env(self.env)
 
     @property
     def n_actions(self) -> int:
@@ -317,21 +323,14 @@ class MaskableQRDQN(QRDQN):
                 f"Constraint '{self.constraint.name}' has n_actions={self.constraint.n_actions} but the "
                 f"action space is {self.action_space}: build the constraint with n_actions={self.n_actions}."
             )
-        if self.constraint is None:
-            if isinstance(self.observation_space, spaces.Dict):
-                raise ValueError("MaskableQRDQN with env masks does not support Dict observation spaces.")
-            if self.n_steps > 1:
-                raise ValueError(
-                    f"n_steps={self.n_steps} needs the mask of the state n steps ahead, which env masks do "
-                    "not give: use n_steps=1, or pass constraint= (masks then come from observations)."
-                )
+        self.mask_source: MaskSource
+        if self.constraint is not None:
+            self.mask_source = ConstraintMasks(self.constraint, self.n_actions)
+        else:
+            self.mask_source = EnvActionMasks(self.n_actions)
+            check_env_mask_settings(self.n_steps, self.replay_buffer_class, MaskableReplayBuffer)
             if self.replay_buffer_class is None:
                 self.replay_buffer_class = MaskableReplayBuffer
-            elif not issubclass(self.replay_buffer_class, MaskableReplayBuffer):
-                raise TypeError(
-                    "With env masks the replay buffer must store next-state masks: replay_buffer_class must "
-                    f"be a MaskableReplayBuffer, got {self.replay_buffer_class.__name__}."
-                )
         super()._setup_model()
         if not isinstance(self.policy, MaskableQRDQNPolicy):
             raise TypeError(
@@ -339,70 +338,21 @@ class MaskableQRDQN(QRDQN):
                 f"{type(self.policy).__name__}."
             )
 
-    def _check_mask_source(self) -> None:
-        """Raise when neither a constraint nor the env's ``action_masks()`` can give masks."""
-        if self.constraint is None and not is_masking_supported(self.env):
-            raise ValueError(
-                "MaskableQRDQN needs action masks: the env has no action_masks() method and no constraint "
-                "was given. Wrap the env with sb3_contrib.common.wrappers.ActionMasker (or "
-                "sb3_hrlpc.envs.wrappers.ConstraintActionMask), or pass constraint=PolicyConstraint(...)."
-            )
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "mask_source"]  # rebuilt from the constraint by _setup_model
 
-    # ----------------------------------------------------------------------------------------------- masks
     def _n_batch(self, observation: np.ndarray | dict[str, np.ndarray]) -> int:
         if not self.policy.is_vectorized_observation(observation):
             return 1
-        if isinstance(observation, dict):
-            return len(observation[next(iter(observation.keys()))])
         return len(observation)
 
-    def _constraint_masks(self, observations: np.ndarray, n_batch: int) -> np.ndarray:
-        assert self.constraint is not None
-        return as_mask_batch(self.constraint.mask(observations), n_batch, self.n_actions)
-
-    def _rollout_action_masks(self) -> np.ndarray:
-        """Masks ``(n_envs, A)`` of the current observations ``self._last_obs``."""
-        if self.constraint is not None:
-            assert self._last_obs is not None, "self._last_obs was not set"
-            return self._constraint_masks(self._last_obs, self.n_envs)  # type: ignore[arg-type]
-        return as_mask_batch(get_action_masks(self.env), self.n_envs, self.n_actions)
-
-    def _random_allowed_actions(self, masks: np.ndarray) -> np.ndarray:
-        """One action per row of ``masks``, uniform among the allowed ones, from the action space's generator.
-
-        A row that allows every action uses the unmasked sampler, so the draws are QRDQN's.
-        """
-        space = self.action_space
-        return np.array([space.sample() if row.all() else space.sample(mask=row.astype(np.int8)) for row in masks])
-
-    def _next_state_masks(self, replay_data: ReplayBufferSamples | MaskableReplayBufferSamples) -> th.Tensor:
-        """The masks ``C(s')`` ``(B, A)`` of the sampled next states, for the bootstrap max.
-
-        With a constraint they are computed from ``next_observations`` for non-terminal transitions (terminal
-        ones get all-true masks: their bootstrap is multiplied by zero); else they come from the buffer.
-        """
-        if self.constraint is None:
-            masks = getattr(replay_data, "next_action_masks", None)
-            if masks is None:
-                raise RuntimeError(
-                    "The replay buffer gives no next_action_masks: with env masks use a MaskableReplayBuffer."
-                )
-            return masks
-        live = replay_data.dones.cpu().numpy().reshape(-1) == 0
-        masks = np.ones((len(live), self.n_actions), dtype=bool)
-        if live.any():
-            next_obs = replay_data.next_observations.cpu().numpy()  # type: ignore[union-attr]
-            masks[live] = self._constraint_masks(next_obs[live], int(live.sum()))
-        return th.as_tensor(masks, device=self.device)
-
-    # --------------------------------------------------------------------------------------------- acting
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """The rollout action: uniform among allowed ones before ``learning_starts``, else :meth:`predict`."""
-        masks = self._rollout_action_masks()
+        masks = self.mask_source.rollout_masks(self.env, self._last_obs)  # type: ignore[arg-type]
         if self.num_timesteps < learning_starts:
-            action = self._random_allowed_actions(masks)
+            action = sample_allowed(masks, space=self.action_space)  # type: ignore[arg-type]
         else:
             action, _ = self.predict(self._last_obs, deterministic=False, action_masks=masks)  # type: ignore[arg-type]
         return action, action
@@ -417,35 +367,8 @@ class MaskableQRDQN(QRDQN):
         infos: list[dict[str, Any]],
     ) -> None:
         if isinstance(replay_buffer, MaskableReplayBuffer):
-            replay_buffer.stage_next_action_masks(self._next_env_masks(dones, infos))
+            replay_buffer.stage_next_action_masks(self.mask_source.next_masks_to_store(self.env, dones, infos))  # type: ignore[arg-type]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    def _next_env_masks(self, dones: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
-        """Masks ``(n_envs, A)`` of the next observations just returned by ``env.step``.
-
-        For a finished env the VecEnv has already reset it, so its mask is taken from ``info["action_mask"]``
-        (the terminal observation's) or, when absent, set all-true.
-        """
-        if self.constraint is not None:
-            # computed from next_observations at train time
-            return np.ones((self.n_envs, self.n_actions), dtype=bool)
-        masks = as_mask_batch(get_action_masks(self.env), self.n_envs, self.n_actions).copy()
-        for i, done in enumerate(dones):
-            if not done:
-                continue
-            terminal_mask = infos[i].get(ACTION_MASK_INFO_KEY)
-            if terminal_mask is not None:
-                masks[i] = as_mask_batch(terminal_mask, 1, self.n_actions)[0]
-                continue
-            masks[i] = True
-            if infos[i].get("TimeLimit.truncated", False) and not self._warned_missing_terminal_mask:
-                self._warned_missing_terminal_mask = True
-                warnings.warn(
-                    "An episode was truncated by a time limit and the env gave no action mask for its final "
-                    "observation, so its bootstrap maximises over all actions. Wrap the env with "
-                    "sb3_hrlpc.qrdqn_mask.ActionMaskInInfo (outermost) to keep the final state's mask."
-                )
-        return masks
 
     def predict(  # type: ignore[override]
         self,
@@ -472,21 +395,18 @@ class MaskableQRDQN(QRDQN):
         n_batch = self._n_batch(observation)
         if action_masks is not None:
             masks = as_mask_batch(action_masks, n_batch, self.n_actions)
-        elif self.constraint is not None:
-            masks = self._constraint_masks(observation, n_batch)  # type: ignore[arg-type]
         else:
-            masks = None
+            masks = self.mask_source.predict_masks(observation, n_batch)  # type: ignore[arg-type]
         # SB3's global numpy generator, as in QRDQN.predict, so that the draws are QRDQN's
         if not deterministic and np.random.rand() < self.exploration_rate:  # noqa: NPY002
             if masks is None:
                 masks = np.ones((n_batch, self.n_actions), dtype=bool)
-            actions = self._random_allowed_actions(masks)
+            actions = sample_allowed(masks, space=self.action_space)  # type: ignore[arg-type]
             if not self.policy.is_vectorized_observation(observation):
                 actions = actions[0]
             return np.asarray(actions), state
         return self.policy.predict(observation, state, episode_start, deterministic, action_masks=masks)
 
-    # -------------------------------------------------------------------------------------------- learning
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """QRDQN's update, with the bootstrap action ``argmax_{a' in C(s')}`` of the target's mean quantiles.
 
@@ -504,7 +424,7 @@ class MaskableQRDQN(QRDQN):
             with th.no_grad():
                 next_quantiles = self.quantile_net_target(replay_data.next_observations)
                 # greedy next action among the allowed ones only: (B,) -> (B, n_quantiles, 1)
-                next_masks = self._next_state_masks(replay_data)
+                next_masks = self.mask_source.bootstrap_masks(replay_data, self.device)
                 next_greedy_actions = masked_argmax(next_quantiles.mean(dim=1), next_masks)
                 next_greedy_actions = next_greedy_actions.view(-1, 1, 1).expand(batch_size, self.n_quantiles, 1)
                 next_quantiles = next_quantiles.gather(dim=2, index=next_greedy_actions).squeeze(dim=2)
@@ -549,8 +469,8 @@ class MaskableQRDQN(QRDQN):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfMaskableQRDQN:
-        """QRDQN's ``learn``; raises first when no masks can be had (see :meth:`_check_mask_source`)."""
-        self._check_mask_source()
+        """QRDQN's ``learn``; raises first when no masks can be had from the env."""
+        self.mask_source.check_env(self.env)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
