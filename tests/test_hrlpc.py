@@ -14,6 +14,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC, EliminationRule, EnsembleLinear
@@ -550,3 +551,35 @@ def test_hrlpc_improves_its_return_on_cartpole():
     mean_reward, _ = evaluate_policy(model, gym.make("CartPole-v1"), n_eval_episodes=5, deterministic=True)
     assert mean_reward > max(150.0, 4 * first)
     assert sum(m.n_episodes for m in model.members) == model.n_finished_episodes
+
+
+# ---------------------------------------------------------------------------- defects a peer's suite found
+def test_predict_runs_the_networks_in_eval_mode_after_learning():
+    model = small_model()
+    model.learn(200)
+    model.predict(np.zeros(4, dtype=np.float32), deterministic=True)
+    assert not model.policy.training
+    assert not any(m.training for m in model.policy.quantile_net.modules())
+
+
+class BatchNormExtractor(BaseFeaturesExtractor):
+    """Features through BatchNorm, whose running statistics are buffers, not parameters."""
+
+    def __init__(self, observation_space: spaces.Box) -> None:
+        super().__init__(observation_space, features_dim=observation_space.shape[0])
+        self.norm = th.nn.BatchNorm1d(observation_space.shape[0])
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.norm(observations)
+
+
+def test_target_networks_get_the_batch_norm_running_statistics():
+    policy_kwargs = dict(net_arch=[16], features_extractor_class=BatchNormExtractor)
+    model = small_model(policy_kwargs=policy_kwargs, target_update_interval=1)
+    model.learn(300)
+    online = model.quantile_net.features_extractor.norm
+    target = model.quantile_net_target.features_extractor.norm
+    assert not th.allclose(online.running_mean, th.zeros_like(online.running_mean))  # training moved them
+    # the target net runs in eval mode (its own statistics never move): they are copies of the online ones
+    assert not th.allclose(target.running_mean, th.zeros_like(target.running_mean))
+    assert not th.allclose(target.running_var, th.ones_like(target.running_var))

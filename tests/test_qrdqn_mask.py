@@ -392,3 +392,73 @@ def test_replay_buffer_add_needs_the_next_masks() -> None:
     obs = np.zeros((1, 2), np.float32)
     with pytest.raises(ValueError, match="next_action_masks"):
         buffer.add(obs, obs, np.array([0]), np.array([0.0]), np.array([0.0]), [{}])
+
+
+# ----------------------------------------------------------------------------- defects a peer's suite found
+class DiscreteStateEnv(gym.Env):
+    """Discrete observations (a state index in 0..4); actions: 4, of which the constraint allows some."""
+
+    observation_space = spaces.Discrete(5)
+    action_space = spaces.Discrete(N_ACTIONS)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = 0
+        return self.state, {}
+
+    def step(self, action):
+        self.state = (self.state + 1) % 5
+        return self.state, float(action == self.state % N_ACTIONS), self.state == 0, False, {}
+
+
+def state_rule(obs: np.ndarray) -> np.ndarray:
+    """Discrete state ``s`` (one column) allows action ``s mod 4`` only."""
+    masks = np.zeros((len(obs), N_ACTIONS), dtype=bool)
+    masks[np.arange(len(obs)), obs[:, 0].astype(int) % N_ACTIONS] = True
+    return masks
+
+
+def test_a_constraint_on_discrete_observations_masks_a_batch_of_observations() -> None:
+    constraint = RuleConstraint(state_rule, "state", N_ACTIONS)
+    model = MaskableQRDQN("MlpPolicy", DiscreteStateEnv(), constraint=constraint, learning_starts=20, **SMALL)
+    model.learn(60)
+    states = np.arange(10) % 5
+    actions, _ = model.predict(states, deterministic=True)
+    np.testing.assert_array_equal(actions, states % N_ACTIONS)  # the only allowed action of each state
+
+
+class ImageEnv(ToyEnv):
+    observation_space = spaces.Box(0, 255, (36, 36, 3), np.uint8)
+
+
+def test_a_constraint_on_image_observations_is_refused_at_construction() -> None:
+    with pytest.raises(ValueError, match="1-D Box or Discrete observation space"):
+        MaskableQRDQN("CnnPolicy", ImageEnv(), constraint=toy_constraint(), **SMALL)
+
+
+class DictEnv(ToyEnv):
+    observation_space = spaces.Dict({"x": spaces.Box(0.0, 1.0, (2,), np.float32)})
+
+
+@pytest.mark.parametrize("source", ["env", "constraint"])
+def test_dict_observations_are_refused_at_construction_with_a_clear_message(source) -> None:
+    constraint = toy_constraint() if source == "constraint" else None
+    with pytest.raises(ValueError, match="does not support Dict observation spaces.*FlattenObservation"):
+        MaskableQRDQN("MlpPolicy", DictEnv(), constraint=constraint, **SMALL)
+
+
+def test_the_masked_replay_buffer_extends_like_sb3s_replay_buffer() -> None:
+    space = spaces.Box(0.0, 1.0, (2,), np.float32)
+    buffer = MaskableReplayBuffer(100, space, spaces.Discrete(N_ACTIONS), device="cpu", n_envs=2)
+    n = 5
+    obs = np.random.default_rng(0).random((n, 2, 2)).astype(np.float32)
+    args = (obs, obs[::-1], np.zeros((n, 2, 1)), np.ones((n, 2)), np.zeros((n, 2)), [[{}, {}]] * n)
+    masks = np.zeros((n, 2, N_ACTIONS), dtype=bool)
+    masks[..., 1] = True
+    buffer.extend(*args, next_action_masks=masks)
+    assert buffer.size() == n
+    np.testing.assert_array_equal(buffer.next_action_masks[:n], masks)
+    with pytest.warns(UserWarning, match="no next_action_masks"):
+        buffer.extend(*args)  # SB3's own signature: every action allowed in the next states
+    assert buffer.size() == 2 * n
+    assert buffer.next_action_masks[n : 2 * n].all()

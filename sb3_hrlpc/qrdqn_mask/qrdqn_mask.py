@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+import warnings
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import gymnasium as gym
@@ -71,7 +72,8 @@ class MaskableReplayBuffer(ReplayBuffer):
     ``next_action_masks[pos, env]`` (bool, ``True`` = allowed) is the mask of ``next_observations[pos, env]``:
     the bootstrap ``max_{a' allowed in s'}`` needs it. :meth:`add` takes it as ``next_action_masks=`` or, when
     called by SB3's ``_store_transition`` (which passes no extra argument), from
-    :meth:`stage_next_action_masks` called just before. The other parameters are ReplayBuffer's.
+    :meth:`stage_next_action_masks` called just before; :meth:`extend` takes them as ``next_action_masks=``.
+    The other parameters are ReplayBuffer's.
 
     :param buffer_size: the maximum number of transitions kept
     :param observation_space: the observation space (not ``Dict``)
@@ -140,6 +142,22 @@ class MaskableReplayBuffer(ReplayBuffer):
         self.next_action_masks[self.pos] = as_mask_batch(next_action_masks, self.n_envs, self.n_actions)
         self._staged_next_action_masks = None
         super().add(obs, next_obs, action, reward, done, infos)
+
+    def extend(self, *args: Any, next_action_masks: np.ndarray | None = None) -> None:
+        """ReplayBuffer's ``extend`` (``add`` along a leading batch axis of each argument) with the masks.
+
+        :param next_action_masks: ``(n_adds, n_envs, A)`` masks of the next observations; ``None`` stores
+            all-true masks (with a warning: the bootstrap of these transitions then maximises over every action)
+        """
+        n_adds = len(args[0])
+        if next_action_masks is None:
+            warnings.warn(
+                "MaskableReplayBuffer.extend() got no next_action_masks: the transitions are stored with every "
+                "action allowed in their next state. Pass next_action_masks=(n, n_envs, A) to keep the masks."
+            )
+            next_action_masks = np.ones((n_adds, self.n_envs, self.n_actions), dtype=bool)
+        for data, masks in zip(zip(*args, strict=True), next_action_masks, strict=True):
+            self.add(*data, next_action_masks=masks)
 
     def _get_samples(  # type: ignore[override]
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
