@@ -583,3 +583,16 @@ def test_target_networks_get_the_batch_norm_running_statistics():
     # the target net runs in eval mode (its own statistics never move): they are copies of the online ones
     assert not th.allclose(target.running_mean, th.zeros_like(target.running_mean))
     assert not th.allclose(target.running_var, th.ones_like(target.running_var))
+
+
+def test_an_episodes_td_error_does_not_move_the_batch_norm_statistics():
+    policy_kwargs = dict(net_arch=[16], features_extractor_class=BatchNormExtractor)
+    model = small_model(policy_kwargs=policy_kwargs)
+    model.learn(300)
+    model.train(gradient_steps=1, batch_size=32)  # leaves the networks in training mode
+    norm = model.quantile_net.features_extractor.norm
+    before = norm.running_mean.clone()
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32) + 3.0
+    episode = dict(obs=obs, next_obs=obs, actions=np.ones(5, np.int64), rewards=np.ones(5, np.float32))
+    model.episode_td_error(0, {**episode, "terminated": np.zeros(5, np.float32)})
+    th.testing.assert_close(norm.running_mean, before)

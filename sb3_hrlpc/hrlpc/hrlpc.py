@@ -29,7 +29,7 @@ from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_nam
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_hrlpc.common.loading import check_model_file
-from sb3_hrlpc.common.masking import masked_argmax_np, sample_allowed
+from sb3_hrlpc.common.masking import as_mask_batch, masked_argmax_np, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks
 from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members, sample_observations
@@ -375,7 +375,7 @@ class HRLPC(OffPolicyAlgorithm):
         if action_masks is None:
             masks = self.members[k].constraint.mask(obs)
         else:
-            masks = np.asarray(action_masks, dtype=bool).reshape(len(obs), -1)
+            masks = as_mask_batch(action_masks, len(obs), self.action_space.n)  # type: ignore[attr-defined]
         explore = np.zeros(len(obs), dtype=bool)
         if not deterministic and self.exploration_rate > 0:
             explore = self._np_rng.random(len(obs)) < self.exploration_rate  # type: ignore[union-attr]
@@ -547,6 +547,7 @@ class HRLPC(OffPolicyAlgorithm):
         net_in = np.concatenate([episode["obs"], episode["next_obs"]]).astype(np.float32)
         if self._vec_normalize_env is not None:
             net_in = self._vec_normalize_env.normalize_obs(net_in)
+        self.policy.set_training_mode(False)  # after an update: BatchNorm must not learn from this forward pass
         with th.no_grad():
             q = self.quantile_net.q_values(th.as_tensor(net_in, device=self.device))[k]
         next_masks = th.as_tensor(self.members[k].constraint.mask(episode["next_obs"]), device=self.device)
