@@ -9,7 +9,9 @@ from sb3_contrib import QRDQN
 
 from sb3_hrlpc import HRLPC, MaskableQRDQN
 from sb3_hrlpc.cli import main
+from sb3_hrlpc.common.loading import class_path, import_class
 from sb3_hrlpc.constraints.base import Unconstrained
+from sb3_hrlpc.qrdqn_mask import MaskableReplayBuffer
 
 SMALL = dict(policy_kwargs=dict(net_arch=[8]), buffer_size=100, seed=0, device="cpu")
 
@@ -98,3 +100,24 @@ def test_the_command_line_reports_a_damaged_model_without_a_traceback(tmp_path):
     (tmp_path / "model.zip").write_bytes(b"junk")
     with pytest.raises(SystemExit, match="--model .*model.zip.*not a readable model file"):
         main(["evaluate", "--model", str(tmp_path / "model.zip"), "--episodes", "1"])
+
+
+def test_a_class_path_finds_the_class_again():
+    for cls in (HRLPC, MaskableQRDQN, MaskableReplayBuffer):
+        assert import_class(class_path(cls)) is cls
+    assert import_class(class_path(HRLPC), base=HRLPC) is HRLPC
+
+
+@pytest.mark.parametrize(
+    ("path", "message"),
+    [
+        ("HRLPC", "looks like 'package.module:ClassName'"),
+        ("sb3_hrlpc.nowhere:HRLPC", "Cannot find the class"),
+        ("sb3_hrlpc:NoSuchClass", "Cannot find the class"),
+        ("sb3_hrlpc.hrlpc.hrlpc:logger", "not a class"),
+        ("sb3_hrlpc:MaskableQRDQN", "not a HRLPC class"),
+    ],
+)
+def test_a_bad_class_path_is_a_clear_error(path, message):
+    with pytest.raises(ValueError, match=message):
+        import_class(path, base=HRLPC if "Maskable" in path else None)

@@ -3,16 +3,19 @@
 SB3's ``load`` reports a damaged file with the error of whichever library tripped over it (``zipfile``, torch's
 ``PytorchStreamReader``) and a file of another algorithm with an error from deep inside the model's constructor.
 :func:`check_model_file` looks at the archive first and raises one :class:`ValueError` that says what is wrong with
-the file and what to do.
+the file and what to do. :func:`class_path` and :func:`import_class` record and find again the class of a saved
+object (one way to name classes in saved files).
 """
 
 from __future__ import annotations
 
+import importlib
 import io
 import json
 import pathlib
 import zipfile
 from collections.abc import Sequence
+from typing import Any
 
 import torch as th
 from stable_baselines3.common.save_util import open_path
@@ -83,3 +86,34 @@ def check_model_file(
             f"{shown!r} holds a model of another algorithm, not {algorithm}: its saved settings lack "
             f"{', '.join(absent)}. Load it with the class that saved it{' (' + hint + ')' if hint else ''}."
         )
+
+
+def class_path(cls: type) -> str:
+    """``"module:qualname"`` of a class, the name a saved file records to find the class again with
+    :func:`import_class`."""
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def import_class(path: str, base: type | None = None) -> type:
+    """The class that :func:`class_path` named.
+
+    :param path: ``"module:qualname"`` (``qualname`` may be dotted, for a nested class)
+    :param base: when given, the class must be ``base`` or a subclass of it
+    :raises ValueError: when ``path`` is malformed, its module or class cannot be found, or it is not a ``base``
+    """
+    module_name, sep, qualname = path.partition(":")
+    if not sep or not module_name or not qualname:
+        raise ValueError(f"A saved class name looks like 'package.module:ClassName', got {path!r}.")
+    try:
+        found: Any = importlib.import_module(module_name)
+        for part in qualname.split("."):
+            found = getattr(found, part)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(
+            f"Cannot find the class {path!r} the file was saved with ({e}); install the package that defines it, "
+            "or load with the version of sb3_hrlpc that saved the file."
+        ) from None
+    if not isinstance(found, type) or (base is not None and not issubclass(found, base)):
+        expected = "a class" if base is None else f"a {base.__name__} class"
+        raise ValueError(f"{path!r} names {found!r}, not {expected}.")
+    return found
