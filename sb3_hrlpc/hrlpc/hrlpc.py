@@ -13,7 +13,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
@@ -31,16 +31,10 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_hrlpc.common.loading import check_model_file
 from sb3_hrlpc.common.masking import as_mask_batch, masked_argmax_np, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
-from sb3_hrlpc.hrlpc import checks
+from sb3_hrlpc.hrlpc import checks, loss
 from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members, sample_observations
 from sb3_hrlpc.hrlpc.episodes import EpisodeTracker
-from sb3_hrlpc.hrlpc.loss import (
-    clip_grad_per_member,
-    compiled_member_losses,
-    mean_abs_td_error,
-    member_losses,
-    target_quantiles,
-)
+from sb3_hrlpc.hrlpc.loss import member_losses
 from sb3_hrlpc.hrlpc.members import (
     MemberRecord,
     best_member,
@@ -50,7 +44,7 @@ from sb3_hrlpc.hrlpc.members import (
     record_member_logs,
 )
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback, check_return_range, check_ucb_c
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, check_return_range, check_ucb_c, with_scheduler_callback
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
@@ -502,22 +496,22 @@ class HRLPC(OffPolicyAlgorithm):
             masks = self.bootstrap_masks(data.next_observations, learners)
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
         chooser = self.quantile_net if self.double_q else None
-        return target_quantiles(data, self.quantile_net_target, rows, masks, self.gamma, chooser)
+        return loss.target_quantiles(data, self.quantile_net_target, rows, masks, self.gamma, chooser)
 
     def _gradient_step(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None, frozen: th.Tensor
     ) -> th.Tensor:
         """One optimiser step on the summed loss; the ``frozen`` members' rows stay exactly as they were."""
-        loss = self._online_loss(observations, actions, target, rows)
+        summed = self._online_loss(observations, actions, target, rows)
         self.policy.optimizer.zero_grad()
-        loss.backward()
+        summed.backward()
         if self.max_grad_norm is not None:
-            clip_grad_per_member(self._ensemble_params, self.max_grad_norm)
+            loss.clip_grad_per_member(self._ensemble_params, self.max_grad_norm)
         saved = [p.data[frozen].clone() for p in self._ensemble_params] if len(frozen) else []
         self.policy.optimizer.step()
         for p, s in zip(self._ensemble_params, saved, strict=False):
             p.data[frozen] = s  # no optimizer drift for non-learning members
-        return loss.detach()
+        return summed.detach()
 
     def _online_loss(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
@@ -526,7 +520,7 @@ class HRLPC(OffPolicyAlgorithm):
         ``torch.compile`` when ``compile_loss``, with an eager fallback)."""
         if self.compile_loss:
             try:
-                return compiled_member_losses()(self.quantile_net, observations, actions, target, rows)
+                return loss.compiled_member_losses()(self.quantile_net, observations, actions, target, rows)
             except Exception as e:
                 # no compiler or an unsupported platform: the eager function gives the same values
                 warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
@@ -551,7 +545,7 @@ class HRLPC(OffPolicyAlgorithm):
         with th.no_grad():
             q = self.quantile_net.q_values(th.as_tensor(net_in, device=self.device))[k]
         next_masks = th.as_tensor(self.members[k].constraint.mask(episode["next_obs"]), device=self.device)
-        return float(mean_abs_td_error(q[:n], q[n:], episode, next_masks, self.gamma) / self.scheduler.scale)
+        return float(loss.mean_abs_td_error(q[:n], q[n:], episode, next_masks, self.gamma) / self.scheduler.scale)
 
     def _process_finished_episodes(self) -> None:
         """TD errors of the episodes finished before the latest update, then the elimination check."""
@@ -606,13 +600,7 @@ class HRLPC(OffPolicyAlgorithm):
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         """SB3's callback set-up with :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` in front of the
         user's callbacks."""
-        if callback is None:
-            callback = []
-        elif isinstance(callback, CallbackList):
-            callback = list(callback.callbacks)
-        elif not isinstance(callback, list):
-            callback = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
-        return super()._init_callback([UCBSchedulerCallback(), *callback], progress_bar)
+        return super()._init_callback(with_scheduler_callback(callback), progress_bar)
 
     def collect_rollouts(
         self,

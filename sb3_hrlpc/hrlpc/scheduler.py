@@ -7,7 +7,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
 
 if TYPE_CHECKING:
     from sb3_hrlpc.hrlpc.hrlpc import HRLPC
@@ -222,3 +223,17 @@ class UCBSchedulerCallback(BaseCallback):
         info[self.INFO_KEY] = model.members[k].name
         model.start_episode(env_idx)
         model.record_member_logs()
+
+
+def with_scheduler_callback(callback: MaybeCallback) -> list[BaseCallback]:
+    """A new :class:`UCBSchedulerCallback` in front of the user's callbacks (one callback, a list, a
+    ``CallbackList`` or a function, as SB3's ``learn`` takes them)."""
+    if callback is None:
+        callbacks: list[BaseCallback] = []
+    elif isinstance(callback, CallbackList):
+        callbacks = list(callback.callbacks)
+    elif isinstance(callback, list):
+        callbacks = list(callback)
+    else:
+        callbacks = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
+    return [UCBSchedulerCallback(), *callbacks]
