@@ -178,11 +178,15 @@ class UCBSchedulerCallback(BaseCallback):
     :class:`~sb3_hrlpc.hrlpc.HRLPC` puts one in front of the user's callbacks in every ``learn`` call (as SB3
     adds its progress bar), so a user callback's ``on_step`` already sees the new pick. SB3 calls ``on_step``
     right after ``env.step`` and before it stores the transition; the replay data are attributed to the member
-    that *took* each action (HRLPC remembers it when it samples the action), so picking here cannot move an
-    episode's last transition to the next member.
+    that *took* each action (``model.episodes.act()`` when HRLPC samples the action), so picking here cannot move
+    an episode's last transition to the next member.
+
+    It touches the model only through its public interface: :attr:`HRLPC.episodes
+    <sb3_hrlpc.hrlpc.episodes.EpisodeTracker>` (``add_rewards``, ``finish``, ``new_feedback``), ``scheduler``,
+    ``members``, the episode counters, :meth:`HRLPC.start_episode` and :meth:`HRLPC.record_member_logs`.
 
     At every step the (original, un-normalised) rewards are added to each env's running return. When an env's
-    episode ends (``done``), for the member ``k`` that explored it:
+    episode ends (``done``), for the member ``k`` that explored it (``model.episodes.finish``):
 
     - :meth:`UCBScheduler.record` gets the return (``n_k`` finished, ``mu_k``, the running return range);
     - the member's ``returns`` get it, and HRLPC's counters of episodes, successes (``info["is_success"]``),
@@ -190,8 +194,8 @@ class UCBSchedulerCallback(BaseCallback):
       running count of :class:`~sb3_hrlpc.envs.HumanFeedback`);
     - the episode's ``info`` gets ``info["hrlpc_explorer"]``, the name of that member, so that the user's
       callbacks, which run after this one and already see the next pick, can tell who flew the episode;
-    - :meth:`UCBScheduler.pick` chooses among the active members, and the per-member TensorBoard scalars are
-      recorded.
+    - :meth:`HRLPC.start_episode` picks (:meth:`UCBScheduler.pick`, among the active members) the member of the
+      env's next episode, and the per-member TensorBoard scalars are recorded.
     """
 
     #: Key of the finished episode's ``info`` that names the member that explored it.
