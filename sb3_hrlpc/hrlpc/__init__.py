@@ -35,6 +35,7 @@ elimination rule, ``members.py`` the member records, ``checks.py`` the argument 
 """
 
 from sb3_hrlpc.hrlpc.elimination import Elimination, EliminationRule
+from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, FinishedEpisode
 from sb3_hrlpc.hrlpc.hrlpc import HRLPC
 from sb3_hrlpc.hrlpc.members import MemberRecord, members_table
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
@@ -45,6 +46,8 @@ __all__ = [
     "Elimination",
     "EliminationRule",
     "EnsembleLinear",
+    "EpisodeTracker",
+    "FinishedEpisode",
     "HRLPCPolicy",
     "MemberRecord",
     "MlpPolicy",
