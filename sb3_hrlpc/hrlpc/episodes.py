@@ -32,7 +32,15 @@ class EpisodeTracker:
     stored the step (the episode is then closed and queued), and :meth:`pop_finished` hands the queued
     episodes out for their TD error. :meth:`close_cut_off` closes the episodes credited but never stored,
     because a callback stopped training at their last step.
+
+    Read-only views: ``members`` ``(n_envs,)``, the member exploring each env's current (or next) episode;
+    ``acting_members``, the member that took each env's latest action (it differs from ``members`` between an
+    episode's end and its last step's storing); ``returns``, each env's running (original, un-normalised) return.
     """
+
+    members: np.ndarray
+    acting_members: np.ndarray
+    returns: np.ndarray
 
     def __init__(self) -> None:
         self._feedback_seen = np.zeros(0, dtype=np.int64)
@@ -42,11 +50,8 @@ class EpisodeTracker:
     def restart(self, n_envs: int) -> None:
         """Forget every running episode and track ``n_envs`` envs (each needs :meth:`start` next)."""
         self.members = np.zeros(n_envs, dtype=np.int64)
-        """The member exploring each env's current (or next) episode."""
         self.acting_members = np.zeros(n_envs, dtype=np.int64)
-        """The member that took each env's latest action (it can differ from ``members`` after a pick)."""
         self.returns = np.zeros(n_envs, dtype=np.float64)
-        """Each env's running (original, un-normalised) episode return."""
         self._steps: list[list[tuple]] = [[] for _ in range(n_envs)]
         self._credited_not_stored = np.zeros(n_envs, dtype=bool)
         if len(self._feedback_seen) != n_envs:
