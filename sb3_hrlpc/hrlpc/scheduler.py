@@ -7,10 +7,28 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
 
 if TYPE_CHECKING:
     from sb3_hrlpc.hrlpc.hrlpc import HRLPC
+
+
+def check_ucb_c(c: float) -> float:
+    """Return the UCB coefficient ``c`` as a float; raise unless ``c >= 0``."""
+    if not c >= 0:
+        raise ValueError(f"The UCB coefficient c (ucb_c) must be >= 0, got {c!r}.")
+    return float(c)
+
+
+def check_return_range(return_range: tuple[float, float] | None) -> tuple[float, float] | None:
+    """Return ``(low, high)`` as floats (``None`` stays ``None``); raise unless ``high > low``."""
+    if return_range is None:
+        return None
+    low, high = (float(v) for v in return_range)
+    if not high > low:
+        raise ValueError(f"return_range must be a (low, high) pair with high > low, got {return_range!r}.")
+    return low, high
 
 
 class UCBScheduler:
@@ -50,13 +68,8 @@ class UCBScheduler:
     ) -> None:
         if n_members < 1:
             raise ValueError(f"UCBScheduler needs at least one member, got n_members={n_members}.")
-        if not c >= 0:
-            raise ValueError(f"The UCB coefficient c must be >= 0, got {c!r}.")
-        if return_range is not None:
-            low, high = (float(v) for v in return_range)
-            if not high > low:
-                raise ValueError(f"return_range must be a (low, high) pair with high > low, got {return_range!r}.")
-            return_range = (low, high)
+        check_ucb_c(c)
+        return_range = check_return_range(return_range)
         self.n_members = int(n_members)
         self.c = float(c)
         self.return_range = return_range
@@ -67,7 +80,7 @@ class UCBScheduler:
         self.observed_low = float("inf")
         self.observed_high = float("-inf")
 
-    # ----------------------------------------------------------------------------------------------- statisti
+    # statistics
     @property
     def total_started(self) -> int:
         """``t``: the number of episodes started so far, all members."""
@@ -108,7 +121,7 @@ class UCBScheduler:
         values = np.where(self.n_started > 0, self.normalised_means() + bonus, np.inf)
         return np.where(active, values, np.nan)
 
-    # --------------------------------------------------------------------------------------------------- even
+    # events
     def select(self, active: Sequence[bool] | None = None) -> int:
         """The member that should explore the next episode (does not count it as started; see :meth:`start`).
 
@@ -165,11 +178,15 @@ class UCBSchedulerCallback(BaseCallback):
     :class:`~sb3_hrlpc.hrlpc.HRLPC` puts one in front of the user's callbacks in every ``learn`` call (as SB3
     adds its progress bar), so a user callback's ``on_step`` already sees the new pick. SB3 calls ``on_step``
     right after ``env.step`` and before it stores the transition; the replay data are attributed to the member
-    that *took* each action (HRLPC remembers it when it samples the action), so picking here cannot move an
-    episode's last transition to the next member.
+    that *took* each action (``model.episodes.act()`` when HRLPC samples the action), so picking here cannot move
+    an episode's last transition to the next member.
+
+    It touches the model only through its public interface: :attr:`HRLPC.episodes
+    <sb3_hrlpc.hrlpc.episodes.EpisodeTracker>` (``add_rewards``, ``finish``, ``new_feedback``), ``scheduler``,
+    ``members``, the episode counters, :meth:`HRLPC.start_episode` and :meth:`HRLPC.record_member_logs`.
 
     At every step the (original, un-normalised) rewards are added to each env's running return. When an env's
-    episode ends (``done``), for the member ``k`` that explored it:
+    episode ends (``done``), for the member ``k`` that explored it (``model.episodes.finish``):
 
     - :meth:`UCBScheduler.record` gets the return (``n_k`` finished, ``mu_k``, the running return range);
     - the member's ``returns`` get it, and HRLPC's counters of episodes, successes (``info["is_success"]``),
@@ -177,8 +194,8 @@ class UCBSchedulerCallback(BaseCallback):
       running count of :class:`~sb3_hrlpc.envs.HumanFeedback`);
     - the episode's ``info`` gets ``info["hrlpc_explorer"]``, the name of that member, so that the user's
       callbacks, which run after this one and already see the next pick, can tell who flew the episode;
-    - :meth:`UCBScheduler.pick` chooses among the active members, and the per-member TensorBoard scalars are
-      recorded.
+    - :meth:`HRLPC.start_episode` picks (:meth:`UCBScheduler.pick`, among the active members) the member of the
+      env's next episode, and the per-member TensorBoard scalars are recorded.
     """
 
     #: Key of the finished episode's ``info`` that names the member that explored it.
@@ -188,32 +205,39 @@ class UCBSchedulerCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         model = self.model
-        if model._vec_normalize_env is not None:
-            rewards = model._vec_normalize_env.get_original_reward()
-        else:
-            rewards = self.locals["rewards"]
-        model._episode_returns += np.asarray(rewards, dtype=np.float64).reshape(-1)
+        vec_normalize = model.get_vec_normalize_env()
+        rewards = self.locals["rewards"] if vec_normalize is None else vec_normalize.get_original_reward()
+        model.episodes.add_rewards(rewards)
         infos = self.locals["infos"]
         for i in np.flatnonzero(self.locals["dones"]):
-            self._finish_episode(int(i), infos[i])
+            self._credit_episode(int(i), infos[i])
         return True
 
-    def _finish_episode(self, env_idx: int, info: dict[str, Any]) -> None:
+    def _credit_episode(self, env_idx: int, info: dict[str, Any]) -> None:
         model = self.model
         assert model.scheduler is not None
-        k = int(model._env_members[env_idx])
-        episode_return = float(model._episode_returns[env_idx])
+        k, episode_return = model.episodes.finish(env_idx)
         model.scheduler.record(k, episode_return)
         model.members[k].returns.append(episode_return)
         model.n_finished_episodes += 1
         model.n_successes += int(bool(info.get("is_success", False)))
         model.n_crashes += int(info.get("outcome") == "crashed")
         if "feedback_given" in info:  # HumanFeedback's running count of episodes that got feedback
-            seen, last = int(info["feedback_given"]), int(model._feedback_seen[env_idx])
-            model.n_feedback_given += seen - last if seen >= last else seen  # a smaller count: a new wrapper
-            model._feedback_seen[env_idx] = seen
-        model._episode_returns[env_idx] = 0.0
+            model.n_feedback_given += model.episodes.new_feedback(env_idx, int(info["feedback_given"]))
         info[self.INFO_KEY] = model.members[k].name
-        model._credited_not_stored[env_idx] = True  # until HRLPC stores the episode's last step
-        model._pick(env_idx)
-        model._record_member_logs()
+        model.start_episode(env_idx)
+        model.record_member_logs()
+
+
+def with_scheduler_callback(callback: MaybeCallback) -> list[BaseCallback]:
+    """A new :class:`UCBSchedulerCallback` in front of the user's callbacks (one callback, a list, a
+    ``CallbackList`` or a function, as SB3's ``learn`` takes them)."""
+    if callback is None:
+        callbacks: list[BaseCallback] = []
+    elif isinstance(callback, CallbackList):
+        callbacks = list(callback.callbacks)
+    elif isinstance(callback, list):
+        callbacks = list(callback)
+    else:
+        callbacks = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
+    return [UCBSchedulerCallback(), *callbacks]
