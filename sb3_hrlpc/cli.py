@@ -273,11 +273,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     frame = results.to_frame()
     console.print(
         _frame_table(
-            frame[["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "mean_steps", "override_rate"]],
+            frame[["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "mean_steps", "fidelity"]],
             f"Volunteers alone, the agent alone and shared control ({args.episodes} episodes each)",
         )
     )
-    summary = frame.groupby("mode", sort=False)[["win_rate", "crash_rate"]].mean()
+    summary = frame.groupby("mode", sort=False)[["win_rate", "crash_rate", "fidelity"]].mean()
     console.print(_frame_table(summary.reset_index(), "Mean over volunteers"))
     csv_path = results.to_csv(out / "shared_control.csv")
     plot_path = results.plot(out / "shared_control.png")

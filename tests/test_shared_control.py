@@ -147,3 +147,48 @@ def test_summaries_and_intervals():
     with pytest.raises(ValueError, match="n_episodes"):
         evaluate_shared_control(None, [TowardTargetPilot()], n_episodes=0)
     assert EvaluationResults([]).rows == []
+
+
+def _agent_agreement_by_replay(model, seed):
+    """Fly one agent-alone episode by hand and count the steps where the agent did what the pilot proposed."""
+    env = SharedAutonomyEnv(LunarLanderTarget(), TowardTargetPilot())
+    env.reset(seed=seed)
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    agreed = steps = 0
+    while True:
+        full = env.full_observation[None]
+        action = int(np.argmax(np.where(NO_MAIN.mask(full), policy.view.q_values(full), -np.inf)))
+        agreed += int(action == env.pilot_action)
+        steps += 1
+        *_, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            return agreed, steps
+
+
+def test_fidelity_is_the_share_of_steps_that_execute_the_humans_own_action(model, tmp_path):
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    results = evaluate_shared_control(policy, [TowardTargetPilot()], n_episodes=2, seed=7, n_envs=2)
+    rows = {r["mode"]: r for r in results.rows}
+    assert rows["pilot"]["fidelity"] == 1.0  # the pilot alone: its own action every step
+    # shared control: the arbitration kept the human's action on every step it did not override
+    assert rows["shared"]["fidelity"] == pytest.approx(1.0 - rows["shared"]["override_rate"])
+    # the agent alone: its agreement with what the pilot proposed, counted by replaying the episodes by hand
+    replayed = [_agent_agreement_by_replay(model, seed) for seed in (7, 8)]
+    expected = sum(a for a, _ in replayed) / sum(s for _, s in replayed)
+    assert rows["agent"]["fidelity"] == pytest.approx(expected)
+    assert rows["agent"]["override_rate"] == 0  # no copilot arbitrates when the agent flies alone
+    for episode in results.episodes:
+        assert 0 <= episode.pilot_action_steps <= episode.steps
+        assert episode.fidelity == pytest.approx(episode.pilot_action_steps / episode.steps)
+
+
+def test_fidelity_reaches_the_table_csv_summary_and_plot(model, tmp_path):
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    results = evaluate_shared_control(policy, [TowardTargetPilot()], n_episodes=1, seed=2, n_envs=1)
+    assert "fidelity" in str(results).splitlines()[0]
+    assert "fidelity" in results.to_csv(tmp_path / "rows.csv").read_text().splitlines()[0].split(",")
+    summary = results.summary_frame()
+    assert list(summary["mode"]) == ["pilot", "agent", "shared"]
+    assert summary.loc[summary["mode"] == "pilot", "fidelity_mean"].item() == 1.0
+    assert results.plot(tmp_path / "rates.png").stat().st_size > 1000
+    assert results.episodes_frame()["pilot_action_steps"].sum() > 0

@@ -16,6 +16,7 @@ from sb3_hrlpc.tuning import (
     SharedControlObjective,
     best_shared_control,
     create_study,
+    describe_decoder,
     make_storage,
     shared_control_score,
     tune_alpha_beta,
@@ -187,6 +188,36 @@ def test_bad_settings_are_clear_errors(model, pilots):
     with pytest.raises(ValueError, match="Unknown sampler"):
         create_study("x", storage="memory", sampler="grid-search")
     assert shared_control_score(0.5, 0.25, crash_weight=2.0) == pytest.approx(0.0)
+
+
+def test_tuning_with_the_default_decoder_ships_the_decoder_it_tuned(model, pilots):
+    # one definition of the default decoder: the objective's is the one SharedControlPolicy builds by default
+    objective = SharedControlObjective(model, pilots)
+    assert describe_decoder(objective.intent_factory()) == describe_decoder(SharedControlPolicy(model, 0.5, 0.5).intent)
+    fast = {**FAST, "n_episodes": 1, "intent_factory": None}
+    study = tune_alpha_beta(model, pilots, 1, storage="memory", pruner="none", **fast)
+    policy = best_shared_control(study, model)
+    assert describe_decoder(policy.intent) == study.user_attrs["objective"]["intent"]
+    assert study.user_attrs["objective"]["intent"]["config"]["repeat_probability"] == 0.5
+
+
+def test_a_study_tuned_with_another_decoder_does_not_silently_ship_the_default(model, pilots):
+    study = tune_alpha_beta(model, pilots, 1, storage="memory", pruner="none", **FAST)  # PriorMeanDecoder
+    with pytest.raises(ValueError, match="PriorMeanDecoder.*pass that decoder as intent"):
+        best_shared_control(study, model)
+    with pytest.warns(UserWarning, match="not the one the study"):
+        best_shared_control(study, model, intent=ConstantIntent())
+    assert isinstance(best_shared_control(study, model, intent=PriorMeanDecoder()).intent, PriorMeanDecoder)
+
+
+class ConstantIntent:
+    """A decoder that is not an IntentDecoder (no to_dict): described by its class name."""
+
+    def initial_state(self, n_envs):
+        return None
+
+    def step(self, obs, state, episode_start):
+        return [0.0] * len(obs), state
 
 
 # ---------------------------------------------------------------------------- a real PostgreSQL server

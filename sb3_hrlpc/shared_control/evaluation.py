@@ -18,6 +18,10 @@ from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
 
 #: The three ways of flying an episode.
 MODES = ("pilot", "agent", "shared")
+#: The per-pilot rates that :meth:`EvaluationResults.summary` averages per mode.
+SUMMARY_METRICS = ("win_rate", "crash_rate", "timeout_rate", "mean_steps", "fidelity")
+#: The rates :func:`plot_rates` draws (column, title).
+PLOTTED_RATES = (("win_rate", "Win rate"), ("crash_rate", "Crash rate"), ("fidelity", "Fidelity"))
 
 
 @dataclass
@@ -30,8 +34,16 @@ class EpisodeRecord:
     outcome: str
     steps: int
     episode_return: float
-    #: steps on which the final action differed from the human's proposal (0 when the pilot flies alone)
+    #: steps on which the copilot's arbitration replaced the human's proposal (shared control only; 0 otherwise)
     overridden_steps: int
+    #: steps on which the executed action was the pilot's own action (every step when the pilot flies alone; when
+    #: the agent flies alone, the steps on which it happened to do what the pilot proposed)
+    pilot_action_steps: int = 0
+
+    @property
+    def fidelity(self) -> float:
+        """Share of this episode's steps on which the human's own action was executed."""
+        return self.pilot_action_steps / self.steps if self.steps else float("nan")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -49,8 +61,21 @@ class EvaluationResults:
 
     ``rows`` is a list of dicts with ``pilot``, ``mode``, ``win_rate`` (with a 95% Wilson interval ``win_low`` /
     ``win_high``), ``crash_rate``, ``timeout_rate``, ``off_target_rate``, ``out_of_bounds_rate``, ``mean_steps``,
-    ``mean_return``, ``override_rate`` and ``n_episodes``. ``str(results)`` is a table; :meth:`to_csv` and
-    :meth:`plot` write files.
+    ``mean_return``, ``override_rate``, ``fidelity`` and ``n_episodes``. ``str(results)`` is a table; :meth:`to_csv`
+    and :meth:`plot` write files.
+
+    ``fidelity`` is the share of steps (over all the row's episodes) on which the executed action is the human's own
+    action, the pilot's proposal for that step. The pilot proposes at every step in every mode (the pilot of a
+    :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` acts on each observation, its proposal is ``env.pilot_action`` and the
+    one-hot at the end of the observation), so fidelity is defined in all three modes:
+
+    - ``"pilot"``: 1.0, the pilot's action is always executed;
+    - ``"shared"``: the share of steps on which the arbitration kept the human's action, ``1 - override_rate``;
+    - ``"agent"``: the share of steps on which the agent, flying alone, chose what the pilot proposed (its
+      agreement with the human; it is not shown the proposal).
+
+    ``override_rate`` counts the copilot's overrides, so it is 0 outside shared control: with the agent alone,
+    ``1 - fidelity`` is its disagreement with the pilot, not an override.
     """
 
     def __init__(self, episodes: Sequence[EpisodeRecord]) -> None:
@@ -83,6 +108,9 @@ class EvaluationResults:
                     "mean_steps": float(steps.mean()),
                     "mean_return": float(np.mean([e.episode_return for e in group])),
                     "override_rate": float(sum(e.overridden_steps for e in group) / max(1, steps.sum())),
+                    "fidelity": float(sum(e.pilot_action_steps for e in group) / steps.sum())
+                    if steps.sum()
+                    else float("nan"),
                     "n_episodes": n,
                 }
             )
@@ -104,25 +132,33 @@ class EvaluationResults:
         return path
 
     def summary(self) -> pd.DataFrame:
-        """Per mode: the mean and median over pilots of the win and crash rates."""
+        """Per mode: the mean and median over pilots of the win, crash and timeout rates, steps and fidelity.
+
+        The columns are a two-level index (metric, ``"mean"`` / ``"median"``); :meth:`summary_frame` flattens it.
+        """
         frame = self.to_frame()
-        return frame.groupby("mode", sort=False)[["win_rate", "crash_rate", "timeout_rate", "mean_steps"]].agg(
-            ["mean", "median"]
-        )
+        return frame.groupby("mode", sort=False)[list(SUMMARY_METRICS)].agg(["mean", "median"])
+
+    def summary_frame(self) -> pd.DataFrame:
+        """:meth:`summary` as a flat frame: one row per mode, columns ``mode`` and ``<metric>_<mean|median>``."""
+        summary = self.summary()
+        summary.columns = [f"{metric}_{stat}" for metric, stat in summary.columns]
+        return summary.reset_index()
 
     def __str__(self) -> str:
         frame = self.to_frame()
         columns = ["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "off_target_rate", "mean_steps"]
-        columns += ["mean_return", "override_rate", "n_episodes"]
+        columns += ["mean_return", "override_rate", "fidelity", "n_episodes"]
         return frame[columns].to_string(index=False, float_format=lambda x: f"{x:.3f}")
 
     def plot(self, path: str | pathlib.Path) -> pathlib.Path:
-        """Box plots over pilots of the win and crash rates per mode (as the paper's Figure 4); returns the path."""
+        """Box plots over pilots of the win rate, crash rate and fidelity per mode (as the paper's Figure 4)."""
         return plot_rates(self.to_frame(), path)
 
 
 def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode") -> pathlib.Path:
-    """Box plots over pilots of ``win_rate`` and ``crash_rate``, one box per value of ``group``; returns the path.
+    """Box plots over pilots of ``win_rate``, ``crash_rate`` and (when the frame has it) ``fidelity``, one box per
+    value of ``group``; returns the path.
 
     Boxes are horizontal so that long group labels stay readable; each pilot is a dot.
     """
@@ -133,17 +169,18 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
 
     groups = list(dict.fromkeys(frame[group]))
     height = 1.6 + 0.45 * len(groups)
-    fig, axes = plt.subplots(1, 2, figsize=(12, height), sharey=True)
+    rates = [(metric, title) for metric, title in PLOTTED_RATES if metric in frame.columns]
+    fig, axes = plt.subplots(1, len(rates), figsize=(6 * len(rates), height), sharey=True)
     positions = np.arange(len(groups), 0, -1)  # first group on top
-    for ax, metric, title in zip(axes, ("win_rate", "crash_rate"), ("Win rate", "Crash rate")):
-        data = [frame.loc[frame[group] == g, metric].to_numpy() for g in groups]
+    for ax, (metric, title) in zip(np.atleast_1d(axes), rates):
+        data = [frame.loc[frame[group] == g, metric].dropna().to_numpy() for g in groups]
         ax.boxplot(data, positions=positions, orientation="horizontal", widths=0.5)
         for y, values in zip(positions, data):
             ax.scatter(values, np.full(len(values), y) + np.linspace(-0.12, 0.12, len(values)), s=12, alpha=0.6)
         ax.set_title(f"{title} over {frame['pilot'].nunique()} pilots")
         ax.set_xlim(-0.05, 1.05)
         ax.grid(axis="x", alpha=0.3)
-    axes[0].set_yticks(positions, groups)
+    np.atleast_1d(axes)[0].set_yticks(positions, groups)
     fig.tight_layout()
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -184,13 +221,14 @@ def _run_episodes(
     active = np.zeros(n_envs, dtype=bool)
     episode_start = np.ones(n_envs, dtype=bool)
     returns, steps, overridden = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
+    kept = np.zeros(n_envs, dtype=int)  # steps on which the executed action was the pilot's own
 
     def start_next(i: int) -> None:
         name, pilot, seed = slot_job[i] = queue.pop(0)
         envs[i].pilot = copy.deepcopy(pilot)  # pilots keep state (laggy, fatigue): every episode gets its own copy
         observations[i] = envs[i].reset(seed=seed)[0]
         active[i], episode_start[i] = True, True
-        returns[i], steps[i], overridden[i] = 0.0, 0, 0
+        returns[i], steps[i], overridden[i], kept[i] = 0.0, 0, 0, 0
 
     for i in range(n_envs):
         start_next(i)
@@ -211,13 +249,15 @@ def _run_episodes(
             returns[i] += reward
             steps[i] += 1
             overridden[i] += int(actions[i] != human[i])
+            kept[i] += int(actions[i] == human[i])
             observations[i] = obs
             if terminated or truncated:
                 name, _, seed = slot_job[i]
                 shared_overrides = int(overridden[i]) if mode == "shared" else 0
-                records.append(
-                    EpisodeRecord(name, mode, seed, info["outcome"], int(steps[i]), float(returns[i]), shared_overrides)
+                record = EpisodeRecord(
+                    name, mode, seed, info["outcome"], int(steps[i]), float(returns[i]), shared_overrides, int(kept[i])
                 )
+                records.append(record)
                 if progress is not None:
                     progress.update(1)
                 if queue:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import socket
@@ -13,6 +14,7 @@ import optuna
 
 from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
+from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy
 
 
@@ -57,8 +59,9 @@ class SharedControlObjective:
     :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
     :param n_episodes: shared-control episodes per pilot and trial
     :param seed: seed of the first episode (the same for every trial)
-    :param intent_factory: returns a fresh intent decoder for each trial; ``None`` makes the
-        :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder` that ``SharedControlPolicy`` uses by default
+    :param intent_factory: returns a fresh intent decoder for each trial; ``None``:
+        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, the decoder ``SharedControlPolicy`` uses by
+        default (one definition for both, so a tuned study ships the decoder it tuned)
     :param member: which HRLPC member assists (index or name); ``None``: the best active member
     :param crash_weight: the cost of a crash in wins in the score (>= 0); 1 makes a crash count as much as a
         win, 0 scores the win rate alone
@@ -98,7 +101,7 @@ class SharedControlObjective:
             raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
         self.n_episodes = int(n_episodes)
         self.seed = int(seed)
-        self.intent_factory = intent_factory or _default_decoder
+        self.intent_factory = intent_factory or default_intent_decoder
         self.crash_weight = float(crash_weight)
         self.alpha_range = _check_range(alpha_range, "alpha_range")
         self.beta_range = _check_range(beta_range, "beta_range")
@@ -144,6 +147,7 @@ class SharedControlObjective:
             "alpha_range": list(self.alpha_range),
             "beta_range": list(self.beta_range) if self.tunes_beta else None,
             "env_kwargs": self.env_kwargs,
+            "intent": describe_decoder(self.intent_factory()),
         }
         return json.loads(json.dumps(config, default=repr))
 
@@ -182,7 +186,22 @@ class SharedControlObjective:
         return score
 
 
-def _default_decoder() -> Any:
-    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+def describe_decoder(decoder: Any) -> dict[str, Any]:
+    """A JSON description of an intent decoder that is equal for equal decoders: its class, its configuration
+    (pilot models by name) and a digest of its weights (an LSTM decoder's trained parameters).
 
-    return BayesianIntentDecoder()
+    The study records it, so :func:`~sb3_hrlpc.tuning.best_shared_control` can check that the decoder it ships is
+    the one that was tuned.
+
+    :param decoder: an :class:`~sb3_hrlpc.shared_control.intent.IntentDecoder` or any object with ``step``
+    """
+    if not hasattr(decoder, "to_dict"):
+        return {"class": type(decoder).__name__}
+    data = decoder.to_dict()
+    config = json.loads(json.dumps(data["config"], default=lambda o: getattr(o, "name", type(o).__name__)))
+    digest = hashlib.sha256()
+    for name, tensor in sorted(data.get("weights", {}).items()):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(tensor.detach().cpu().numpy() if hasattr(tensor, "detach") else tensor))
+    weights = digest.hexdigest()[:16] if data.get("weights") else None
+    return {"class": data["class"], "config": config, "weights": weights}

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import pathlib
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
@@ -15,8 +16,9 @@ from optuna.samplers import BaseSampler, RandomSampler, TPESampler
 from optuna.storages import BaseStorage
 from optuna.trial import TrialState
 
+from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
-from sb3_hrlpc.tuning.objective import SharedControlObjective
+from sb3_hrlpc.tuning.objective import SharedControlObjective, describe_decoder
 from sb3_hrlpc.tuning.storage import make_storage
 
 #: Default name of the study that tunes alpha and beta.
@@ -173,7 +175,8 @@ def tune_alpha_beta(
     :param seed: seed of the first evaluation episode (the same for every trial: paired comparisons)
     :param n_jobs: trials run in parallel threads of this process (Optuna's ``n_jobs``)
     :param progress_bar: show Optuna's progress bar
-    :param intent_factory: returns a fresh intent decoder for each trial; ``None``: ``BayesianIntentDecoder``
+    :param intent_factory: returns a fresh intent decoder for each trial; ``None``:
+        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder` (as ``SharedControlPolicy``)
     :param member: which HRLPC member assists; ``None``: the best active member
     :param crash_weight: cost of a crash in wins: score = mean win rate - crash_weight * mean crash rate
     :param rule: ``"hrlpc"`` (alpha and beta) or ``"reddy"`` (alpha alone)
@@ -241,9 +244,14 @@ def best_shared_control(
 ) -> SharedControlPolicy:
     """The shared-control policy with the study's best alpha and beta.
 
+    The policy gets the intent decoder that the study tuned: ``intent=None`` builds
+    :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, the objective's default, and the study's record
+    of its decoder (:func:`~sb3_hrlpc.tuning.objective.describe_decoder`) is checked against it.
+
     :param study: a study run by :func:`tune_alpha_beta`
     :param model: the agent that was tuned
-    :param intent: the intent decoder; ``None``: ``SharedControlPolicy``'s default
+    :param intent: the intent decoder; ``None``: the default decoder, which must be the one the study tuned (a study
+        tuned with another ``intent_factory`` needs that decoder here)
     :param member: the assisting HRLPC member; ``None``: the one the study tuned
     :param similarity: the action similarity ``rho``; ``None``: the LunarLander default
     :param rule: the arbitration rule; ``None``: the one the study tuned
@@ -257,6 +265,20 @@ def best_shared_control(
         )
     config = study.user_attrs.get(CONFIG_ATTR, {})
     params = study.best_params
+    tuned = config.get("intent")
+    if intent is None:
+        intent = default_intent_decoder()
+        if tuned is not None and describe_decoder(intent) != tuned:
+            raise ValueError(
+                f"The study {study.study_name!r} tuned the intent decoder {tuned.get('class')}, set up unlike the "
+                "default decoder; pass that decoder as intent=... so the copilot ships the decoder it was tuned with."
+            )
+    elif tuned is not None and describe_decoder(intent) != tuned:
+        warnings.warn(
+            f"The intent decoder given ({type(intent).__name__}) is not the one the study {study.study_name!r} tuned "
+            f"({tuned.get('class')}): its best alpha and beta may not suit it.",
+            stacklevel=2,
+        )
     return SharedControlPolicy(
         model,
         alpha=params["alpha"],
