@@ -1,39 +1,127 @@
 """The ``hrlpc`` command line: ``demo``, ``train``, ``train-decoder``, ``evaluate``, ``tune``, ``play``.
 
-Run ``hrlpc <command> --help`` for each command's options.
+Run ``hrlpc <command> --help`` for each command's options. Layout: one ``cmd_<name>`` function per command, the
+argument types and :func:`build_parser` (every option of every command, declared in one place), and :func:`main`,
+which turns a mistake in the arguments, a file that cannot be used or Ctrl-C into one line on stderr and an exit
+code (2: bad arguments or files, 1: a run that failed, 130: interrupted) instead of a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
+import re
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
+#: Folder under which the commands write by default.
 DEFAULT_OUT = "hrlpc_runs"
+#: File name of the model that ``hrlpc train`` writes in ``--out``.
+MODEL_FILE = "hrlpc_model.zip"
+#: Exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
+EXIT_INTERRUPTED = 130
+
+KEYS_HELP = """\
+keys (in the game window):
+  UP       main engine (action 2)
+  LEFT     left orientation engine: pushes the lander left (action 1)
+  RIGHT    right orientation engine: pushes the lander right (action 3)
+  (none)   engines off (action 0)
+  ESC      quit (closing the window does the same)
+When several arrow keys are held, the one pressed last wins. With a copilot, the status line shows your key, the
+action applied and who is in control."""
+
+
+class CommandError(Exception):
+    """A mistake in what was asked (a bad option, a file that cannot be used): shown as one line, no traceback.
+
+    :param message: what was wrong and what to do
+    :param code: the exit code (2 for bad arguments or files, :data:`EXIT_INTERRUPTED` for Ctrl-C)
+    """
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 # ---------------------------------------------------------------------------- helpers
 def _console() -> Any:
     from rich.console import Console
 
-    # Long paths stay on one line (soft_wrap), so they can be copied; when the output is not a terminal (a log, CI),
-    # a wide page keeps tables with long pilot names readable instead of rich's 80 columns.
-    return Console(soft_wrap=True, width=None if sys.stdout.isatty() else 160)
+    # Long paths stay on one line (soft_wrap), so they can be copied. In a terminal (or with COLUMNS set) rich uses
+    # its width; when the output is not a terminal (a log, CI) a wide page keeps the tables readable.
+    width = None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 160
+    return Console(soft_wrap=True, width=width)
 
 
-def _frame_table(frame: Any, title: str) -> Any:
+def _frame_table(frame: Any, title: str, headers: dict[str, str] | None = None, formats: dict | None = None) -> Any:
+    """A rich table of ``frame`` that never cuts a text cell (pilot names): text columns keep their full width.
+
+    :param frame: the DataFrame
+    :param title: the table's title
+    :param headers: column -> header (columns not named keep their name); ``None``: every column as it is
+    :param formats: column -> format spec of its numbers (default ``.3f`` for floats)
+    """
+    from rich import box
     from rich.table import Table
 
-    table = Table(title=title)
-    for column in frame.columns:
-        text = frame[column].dtype == object
-        table.add_column(str(column), justify="left" if text else "right", no_wrap=text)
-    for row in frame.itertuples(index=False):
-        table.add_row(*[f"{v:.3f}" if isinstance(v, float) else str(v) for v in row])
+    headers = headers or {str(c): str(c) for c in frame.columns}
+    formats = formats or {}
+    columns = [c for c in frame.columns if str(c) in headers]
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
+    for column in columns:
+        if frame[column].dtype == object:
+            longest = max([len(str(v)) for v in frame[column]] + [len(headers[str(column)])])
+            table.add_column(headers[str(column)], justify="left", no_wrap=True, min_width=longest)
+        else:
+            table.add_column(headers[str(column)], justify="right")
+    for row in frame[columns].itertuples(index=False):
+        cells = []
+        for column, value in zip(columns, row):
+            spec = formats.get(str(column), ".3f" if isinstance(value, float) else "")
+            cells.append(format(value, spec) if spec else str(value))
+        table.add_row(*cells)
     return table
+
+
+#: Columns of the evaluation table (column -> header); the CSV holds every column.
+EVALUATION_COLUMNS = {
+    "pilot": "pilot",
+    "mode": "mode",
+    "win_rate": "win",
+    "crash_rate": "crash",
+    "timeout_rate": "timeout",
+    "off_target_rate": "off target",
+    "mean_steps": "steps",
+    "mean_return": "return",
+    "fidelity": "fidelity",
+    "n_episodes": "episodes",
+}
+SUMMARY_COLUMNS = {
+    "mode": "mode",
+    "win_rate_mean": "win (mean)",
+    "win_rate_median": "win (median)",
+    "crash_rate_mean": "crash (mean)",
+    "crash_rate_median": "crash (median)",
+    "timeout_rate_mean": "timeout (mean)",
+    "mean_steps_mean": "steps (mean)",
+    "fidelity_mean": "fidelity (mean)",
+}
+_NUMBER_FORMATS = {"mean_steps": ".0f", "mean_return": ".1f", "mean_steps_mean": ".0f"}
+
+
+def _print_results(console: Any, results: Any, title: str) -> None:
+    """The evaluation table (one row per pilot and mode) and the per-mode summary, both fitted to the console."""
+    console.print(_frame_table(results.to_frame(), title, EVALUATION_COLUMNS, _NUMBER_FORMATS))
+    console.print(_frame_table(results.summary_frame(), "Over pilots, per mode", SUMMARY_COLUMNS, _NUMBER_FORMATS))
+    console.print(
+        "fidelity: share of steps on which the pilot's own action was executed (agent alone: its agreement with "
+        "the pilot)"
+    )
 
 
 def _make_training_env(seed: int, feedback: bool = True, n_envs: int = 1) -> Any:
@@ -58,12 +146,16 @@ def _constraints(kind: str) -> list:
         return pilot_constraint_family(pilot_population())
     if kind == "singles":
         return pilot_constraint_family(pilot_population(), unions=[])
-    if kind == "unconstrained":
-        return [Unconstrained(4)]
-    raise SystemExit(f"Unknown --constraints {kind!r}: choose family, singles or unconstrained.")
+    return [Unconstrained(4)]
+
+
+def _first_line(error: BaseException) -> str:
+    lines = str(error).strip().splitlines()
+    return lines[0] if lines else type(error).__name__
 
 
 def _load_decoder(spec: str) -> Any:
+    """``bayes``, ``prior`` or the path of a decoder saved by ``hrlpc train-decoder`` (``IntentDecoder.save``)."""
     from sb3_hrlpc.shared_control.intent import IntentDecoder, PriorMeanDecoder, default_intent_decoder
 
     if spec == "bayes":
@@ -71,38 +163,107 @@ def _load_decoder(spec: str) -> Any:
     if spec == "prior":
         return PriorMeanDecoder()
     path = pathlib.Path(spec)
+    choices = "give 'bayes', 'prior' or a decoder file written by `hrlpc train-decoder` (.pt)"
+    if path.is_dir():
+        raise CommandError(f"--decoder {spec!r} is a folder; {choices}.")
     if not path.exists():
-        raise SystemExit(f"--decoder {spec!r}: expected 'bayes', 'prior' or the path of a saved decoder (.pt).")
-    return IntentDecoder.load(path)
+        raise CommandError(f"--decoder {spec!r}: no such file; {choices}.")
+    try:
+        return IntentDecoder.load(path)
+    except Exception as e:  # torch's unpickler, a dict that is no decoder, ...: all mean "not a decoder file"
+        raise CommandError(f"--decoder {spec!r} is not a saved intent decoder ({_first_line(e)}); {choices}.") from None
 
 
-def _load_copilot(path: str, alpha: float | None, beta: float | None, decoder: str, member: str | None) -> Any:
+def _member(text: str | None) -> int | str | None:
+    """A member name, or its index when ``text`` is a number."""
+    return int(text) if text is not None and text.isdigit() else text
+
+
+def _model_path(text: str) -> pathlib.Path:
+    path = pathlib.Path(text)
+    if path.is_dir():
+        inside = path / MODEL_FILE
+        hint = f" (did you mean {str(inside)!r}?)" if inside.exists() else ""
+        raise CommandError(
+            f"--model {text!r} is a folder{hint}; give an HRLPC model (.zip) or a copilot saved by "
+            "SharedControlPolicy.save (.pkl)."
+        )
+    if not path.exists() and not pathlib.Path(f"{text}.zip").exists():
+        raise CommandError(f"--model {text!r}: no such file; give an HRLPC model (.zip) or a copilot (.pkl).")
+    return path
+
+
+def _load_saved_copilot(path: pathlib.Path) -> Any:
     from sb3_hrlpc import SharedControlPolicy
 
-    overrides = {k: v for k, v in (("alpha", alpha), ("beta", beta)) if v is not None}
-    from sb3_hrlpc import HRLPC
-
     try:
-        if path.endswith(".pkl"):
-            return SharedControlPolicy.load(path, **overrides)
-        model = HRLPC.load(path)
-    except (ValueError, FileNotFoundError) as e:  # a missing, damaged or foreign file: say so without a traceback
-        raise SystemExit(f"--model {path!r}: {e}") from None
-    return SharedControlPolicy(
-        model,
-        alpha=overrides.get("alpha", 0.6),
-        beta=overrides.get("beta", 0.3),
-        intent=_load_decoder(decoder),
-        member=member,
-    )
+        return SharedControlPolicy.load(path)
+    except Exception as e:  # a truncated or foreign file fails in whichever library reads it first
+        reason = _first_line(e)
+        if re.search(r"<_io\.\w+ object at 0x[0-9a-f]+>", reason):  # the agent stored inside the file is damaged
+            raise CommandError(
+                f"--model {str(path)!r} is damaged: the HRLPC model stored inside this copilot file cannot be read. "
+                "Save the copilot again (SharedControlPolicy.save), or use another copy."
+            ) from None
+        raise CommandError(f"--model {str(path)!r}: {reason}") from None
+
+
+def _load_copilot(args: argparse.Namespace) -> Any:
+    """The copilot named by ``--model``, with ``--alpha``, ``--beta``, ``--decoder`` and ``--member`` applied.
+
+    A copilot file (``.pkl``) keeps its saved values for the options not given; an HRLPC model (``.zip``) gets
+    alpha 0.6, beta 0.3, the Bayesian decoder and its best member unless told otherwise.
+    """
+    from sb3_hrlpc import HRLPC, SharedControlPolicy
+
+    path = _model_path(args.model)
+    alpha, beta = getattr(args, "alpha", None), getattr(args, "beta", None)
+    member = _member(args.member)
+    intent = _load_decoder(args.decoder) if args.decoder is not None else None
+    if path.suffix == ".pkl":
+        saved = _load_saved_copilot(path)
+        model, similarity, rule = saved.model, saved.similarity, saved.rule
+        alpha = saved.alpha if alpha is None else alpha
+        beta = saved.beta if beta is None else beta
+        member = saved.member if member is None else member
+        intent = saved.intent if intent is None else intent
+    else:
+        try:
+            model = HRLPC.load(path)
+        except (ValueError, OSError) as e:  # a missing, damaged or foreign file: check_model_file says which
+            raise CommandError(f"--model {args.model!r}: {_first_line(e)}") from None
+        similarity, rule = None, "hrlpc"
+        alpha = 0.6 if alpha is None else alpha
+        beta = 0.3 if beta is None else beta
+    try:
+        return SharedControlPolicy(
+            model, alpha=alpha, beta=beta, intent=intent, similarity=similarity, member=member, rule=rule
+        )
+    except ValueError as e:  # an unknown member name or index
+        raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
+
+
+def _interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
+    """Save a partly trained model under a name that says so, beside (never over) the finished model."""
+    path = out / f"hrlpc_model.interrupted_at_{model.num_timesteps}_steps.zip"
+    model.save(path)
+    return path
 
 
 # ---------------------------------------------------------------------------- commands
 def cmd_train(args: argparse.Namespace) -> int:
+    """Train HRLPC; the model is written to ``--out``/hrlpc_model.zip only when training finishes."""
     from sb3_hrlpc import HRLPC
 
     console = _console()
     out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"--out {args.out!r} is a file; give a folder (the model is written inside it).")
+    final = out / MODEL_FILE
+    if final.exists() and not args.overwrite:
+        raise CommandError(
+            f"{str(final)!r} already exists; pass --overwrite to replace it, or give another --out folder."
+        )
     out.mkdir(parents=True, exist_ok=True)
     env = _make_training_env(args.seed, feedback=not args.no_feedback, n_envs=args.n_envs)
     model = HRLPC(
@@ -115,87 +276,154 @@ def cmd_train(args: argparse.Namespace) -> int:
         verbose=args.verbose,
     )
     console.print(f"Training HRLPC with {len(model.members)} members for {args.timesteps} steps ...")
+    untouched = f" ({str(final)!r} is untouched)" if final.exists() else ""
     try:
         model.learn(args.timesteps, progress_bar=args.progress_bar, tb_log_name="hrlpc")
-    finally:
-        path = out / "hrlpc_model.zip"
-        model.save(path)
-        console.print(f"Model saved to {path}")
+    except KeyboardInterrupt:
+        checkpoint = _interrupted_checkpoint(model, out)
+        raise CommandError(
+            f"interrupted after {model.num_timesteps} of {args.timesteps} steps; the partly trained model is kept as "
+            f"{str(checkpoint)!r}{untouched}.",
+            code=EXIT_INTERRUPTED,
+        ) from None
+    except Exception:
+        checkpoint = _interrupted_checkpoint(model, out)
+        print(
+            f"hrlpc train: training failed; the partly trained model is kept as {str(checkpoint)!r}.", file=sys.stderr
+        )
+        raise
+    partial = out / "hrlpc_model.partial.zip"  # written whole, then renamed: a crash while saving loses nothing
+    model.save(partial)
+    os.replace(partial, final)
+    console.print(f"Model saved to {final}")
     print(model.members_table())
     return 0
 
 
 def cmd_train_decoder(args: argparse.Namespace) -> int:
+    """Train the LSTM intent decoder; written to ``--out`` only when training finishes."""
     from sb3_hrlpc.pilots import pilot_population
     from sb3_hrlpc.shared_control.intent import train_lstm_decoder
 
+    out = pathlib.Path(args.out)
+    if out.is_dir():
+        raise CommandError(f"--out {args.out!r} is a folder; give the decoder's file path (.pt).")
+    if out.exists() and not args.overwrite:
+        raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
     decoder, history = train_lstm_decoder(
         pilot_population(), n_episodes=args.episodes, seed=args.seed, epochs=args.epochs, progress_bar=True
     )
-    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    decoder.save(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    decoder.save(partial)
+    os.replace(partial, out)
     _console().print(
-        f"LSTM intent decoder saved to {args.out}: held-out target error {history.initial_held_out_error:.3f} "
+        f"LSTM intent decoder saved to {out}: held-out target error {history.initial_held_out_error:.3f} "
         f"untrained -> {history.final_held_out_error:.3f} after {args.epochs} epochs"
     )
     return 0
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Volunteers alone, the agent alone and shared control: tables, CSV and box plots."""
     from sb3_hrlpc.pilots import volunteer_population
     from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control
 
     console = _console()
-    copilot = _load_copilot(args.model, args.alpha, args.beta, args.decoder, args.member)
+    copilot = _load_copilot(args)
     results = evaluate_shared_control(copilot, volunteer_population(), args.episodes, seed=args.seed, progress_bar=True)
     out = pathlib.Path(args.out)
-    console.print(_frame_table(results.to_frame().drop(columns=["win_low", "win_high"]), f"{copilot}"))
-    console.print(results.summary())
+    _print_results(console, results, f"{copilot}, {args.episodes} episodes per pilot and mode")
     csv_path, plot_path = results.to_csv(out / "shared_control.csv"), results.plot(out / "shared_control.png")
     console.print(f"CSV: {csv_path}   plot: {plot_path}")
     return 0
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    """Tune alpha and beta with Optuna (one score, or the win-rate / fidelity trade-off with ``--trade-off``)."""
     import optuna
 
     from sb3_hrlpc.pilots import volunteer_population
-    from sb3_hrlpc.tuning import tune_copilot
+    from sb3_hrlpc.tuning import (
+        FlatStudyWarning,
+        all_trials_score_the_same,
+        pareto_front,
+        pick_trade_off,
+        plot_pareto_front,
+        trial_counts,
+        tune_copilot,
+    )
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # the progress bar shows the best trial so far
     console = _console()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    copilot = _load_copilot(args.model, None, None, args.decoder, args.member)
+    if args.max_crash_rate is not None and not args.trade_off:
+        raise CommandError("--max-crash-rate applies to the trade-off study: add --trade-off, or leave it out.")
+    copilot = _load_copilot(args)
+    options: dict[str, Any] = {
+        "storage": args.storage,
+        "folder": out,
+        "n_episodes": args.episodes,
+        "seed": args.seed,
+        "sampler_seed": args.sampler_seed,
+        "n_jobs": args.n_jobs,
+        "total_trials": args.total_trials,
+        "rule": args.rule or copilot.rule,
+        "heartbeat_interval": args.heartbeat_interval,
+        "grace_period": args.grace_period,
+        "progress_bar": True,
+    }
+    if args.study_name is not None:
+        options["study_name"] = args.study_name
+    if args.trade_off:
+        options.update(max_crash_rate=args.max_crash_rate, win_tolerance=args.win_tolerance)
+    else:
+        options.update(crash_weight=args.crash_weight, pruner=args.pruner)
     try:
-        study, tuned = tune_copilot(
-            copilot,
-            volunteer_population(),
-            args.trials,
-            study_name=args.study_name,
-            storage=args.storage,
-            folder=out,
-            n_episodes=args.episodes,
-            seed=args.seed,
-            sampler_seed=args.sampler_seed,
-            n_jobs=args.n_jobs,
-            total_trials=args.total_trials,
-            crash_weight=args.crash_weight,
-            rule=args.rule or copilot.rule,
-            pruner=args.pruner,
-            progress_bar=True,
-        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FlatStudyWarning)  # said below, in words that fit the command
+            study, tuned = tune_copilot(
+                copilot, volunteer_population(), args.trials, trade_off=args.trade_off, **options
+            )
     except ValueError as e:  # a storage that cannot be opened, a worker whose set-up differs from the study's, ...
-        raise SystemExit(f"hrlpc tune: {e}") from None
-    frame = study.trials_dataframe(attrs=("number", "value", "params", "user_attrs", "state"))
+        raise CommandError(str(e), code=1) from None
+    frame = study.trials_dataframe(attrs=("number", "values" if args.trade_off else "value", "params", "user_attrs"))
+    frame["state"] = [t.state.name for t in study.get_trials(deepcopy=False)]
     trials_csv = out / "trials.csv"
     frame.to_csv(trials_csv, index=False)
-    best = study.best_trial
+    counts = trial_counts(study)
     console.print(
-        f"Best of {len(frame)} trials in study {study.study_name!r} (trial {best.number}): "
-        f"alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, score = {best.value:.3f} "
-        f"(win rate {best.user_attrs['win_rate']:.3f}, crash rate {best.user_attrs['crash_rate']:.3f})"
+        f"Study {study.study_name!r}: " + ", ".join(f"{n} {state}" for state, n in counts.items() if n) + " trials"
     )
+    if all_trials_score_the_same(study):
+        console.print(
+            f"Every one of the {counts['complete']} completed trials scored the same: alpha and beta make no "
+            "difference to this copilot with these pilots and episodes, so no setting is better than another and "
+            f"none is saved as tuned (the copilot keeps alpha = {copilot.alpha:.3f}, beta = {copilot.beta:.3f}). "
+            "Try more --episodes, or check that the copilot's member ever disagrees with the pilots."
+        )
+        console.print(f"trials: {trials_csv}")
+        return 0
+    if args.trade_off:
+        front = pareto_front(study)
+        front.to_csv(out / "pareto_front.csv", index=False)
+        plot = plot_pareto_front(study, out / "pareto_front.png", win_tolerance=args.win_tolerance)
+        picked = pick_trade_off(study, win_tolerance=args.win_tolerance)
+        console.print(_frame_table(front, f"Pareto front ({len(front)} trials)"))
+        console.print(
+            f"Picked trial {picked.number} (the highest fidelity within {args.win_tolerance} of the best win rate): "
+            f"alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, win rate {picked.user_attrs['win_rate']:.3f}, "
+            f"fidelity {picked.user_attrs['fidelity']:.3f}, crash rate {picked.user_attrs['crash_rate']:.3f}"
+        )
+        console.print(f"Pareto front: {out / 'pareto_front.csv'}   plot: {plot}")
+    else:
+        best = study.best_trial
+        console.print(
+            f"Best trial {best.number}: alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, score = {best.value:.3f} "
+            f"(win rate {best.user_attrs['win_rate']:.3f}, crash rate {best.user_attrs['crash_rate']:.3f}, "
+            f"fidelity {best.user_attrs.get('fidelity', float('nan')):.3f})"
+        )
     path = out / "copilot_tuned.pkl"
     tuned.save(path)
     console.print(f"tuned copilot: {path}   trials: {trials_csv}   (check it: hrlpc evaluate --model {path})")
@@ -203,9 +431,12 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
+    """Fly the lander with the arrow keys, with the copilot or alone."""
     from sb3_hrlpc.shared_control.play import play
 
-    copilot = None if args.solo else _load_copilot(args.model, args.alpha, args.beta, args.decoder, None)
+    if not args.solo and not args.model:
+        raise CommandError("give --model (a copilot .pkl or an HRLPC .zip), or --solo to fly alone.")
+    copilot = None if args.solo else _load_copilot(args)
     rows = play(copilot, n_episodes=args.episodes, seed=args.seed, log_path=args.log, max_steps=args.max_steps)
     for row in rows:
         print(f"episode {row['episode']}: {row['outcome']} in {row['steps']} steps, return {row['return']}")
@@ -259,7 +490,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     )
     console.print(f"{len(constraints)} members: {', '.join(c.name for c in constraints)}")
     model.learn(args.timesteps, progress_bar=True, tb_log_name="demo")
-    model_path = out / "hrlpc_model.zip"
+    model_path = out / MODEL_FILE
     model.save(model_path)
     print(model.members_table())
 
@@ -270,14 +501,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     results = evaluate_shared_control(
         copilot, volunteer_population(), args.episodes, seed=args.seed + 10_000, progress_bar=True
     )
-    frame = results.to_frame()
-    console.print(
-        _frame_table(
-            frame[["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "mean_steps", "fidelity"]],
-            f"Volunteers alone, the agent alone and shared control ({args.episodes} episodes each)",
-        )
+    _print_results(
+        console, results, f"Volunteers alone, the agent alone and shared control ({args.episodes} episodes each)"
     )
-    summary = frame.groupby("mode", sort=False)[["win_rate", "crash_rate", "fidelity"]].mean()
+    summary = results.to_frame().groupby("mode", sort=False)[["win_rate", "crash_rate", "fidelity"]].mean()
     console.print(_frame_table(summary.reset_index(), "Mean over volunteers"))
     csv_path = results.to_csv(out / "shared_control.csv")
     plot_path = results.plot(out / "shared_control.png")
@@ -293,100 +520,276 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------- argument types
+def positive_int(text: str) -> int:
+    """An integer >= 1 (argparse type)."""
+    value = _int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """An integer >= 0 (argparse type)."""
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text}")
+    return value
+
+
+def fraction(text: str) -> float:
+    """A number in [0, 1], such as the thresholds alpha and beta (argparse type)."""
+    value = _float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (a fraction), got {text}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """A finite number >= 0 (argparse type)."""
+    value = _float(text)
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (argparse type)."""
+    value = non_negative_float(text)
+    if value == 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+
+
 # ---------------------------------------------------------------------------- parser
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the layout of descriptions and epilogs, and adds ``(default: ...)`` to every option that has one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default in (None, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        if isinstance(action, argparse._StoreTrueAction):  # a flag: off unless given
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line: ``hrlpc train: error: ... (see hrlpc train --help)``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="hrlpc", description="Human-in-the-loop RL with policy constraints (HRLPC) for shared autonomy."
+    """Every command and option of ``hrlpc``, in one place."""
+    threads = _Parser(add_help=False)  # --threads is accepted before and after the command
+    threads.add_argument("--threads", type=positive_int, default=argparse.SUPPRESS, help="torch threads (default: 1)")
+    parser = _Parser(
+        prog="hrlpc",
+        description="Human-in-the-loop RL with policy constraints (HRLPC) for shared autonomy.",
+        formatter_class=_HelpFormatter,
     )
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads (default: 1)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="command")
 
-    demo = sub.add_parser("demo", help="the whole method end to end, with a table of results")
-    demo.add_argument("--timesteps", type=int, default=20_000, help="HRLPC training steps (default 20000)")
-    demo.add_argument("--episodes", type=int, default=10, help="evaluation episodes per volunteer and mode")
-    demo.add_argument("--pilot-episodes", type=int, default=20, help="episodes per pilot in the pilot table")
-    demo.add_argument("--alpha", type=float, default=0.6, help="alpha: tolerance for suboptimal human actions")
-    demo.add_argument("--beta", type=float, default=0.3, help="beta: tolerance for dangerous human actions")
-    demo.add_argument("--seed", type=int, default=0)
+    def command(name: str, help_text: str, func: Any, epilog: str | None = None) -> argparse.ArgumentParser:
+        p = sub.add_parser(
+            name,
+            help=help_text,
+            description=help_text,
+            epilog=epilog,
+            parents=[threads],
+            formatter_class=_HelpFormatter,
+        )
+        p.set_defaults(func=func)
+        return p
+
+    def copilot_options(p: argparse.ArgumentParser, required: bool, thresholds: bool = True) -> None:
+        p.add_argument(
+            "--model",
+            required=required,
+            help="an HRLPC model (.zip, from hrlpc train) or a copilot (.pkl, from SharedControlPolicy.save)",
+        )
+        if thresholds:
+            p.add_argument(
+                "--alpha",
+                type=fraction,
+                help="alpha in [0, 1], the tolerance for suboptimal human "
+                "actions (default: the copilot's saved value, 0.6 for a .zip)",
+            )
+            p.add_argument(
+                "--beta",
+                type=fraction,
+                help="beta in [0, 1], the tolerance for dangerous human actions "
+                "(default: the copilot's saved value, 0.3 for a .zip)",
+            )
+        p.add_argument(
+            "--decoder",
+            help="intent decoder: bayes, prior or a file from hrlpc train-decoder (default: the copilot's saved "
+            "decoder, bayes for a .zip)",
+        )
+        p.add_argument(
+            "--member",
+            help="the HRLPC member that assists, by name or index (default: the copilot's saved member, the best "
+            "member for a .zip)",
+        )
+
+    demo = command("demo", "the whole method end to end, with a table of results", cmd_demo)
+    demo.add_argument("--timesteps", type=positive_int, default=20_000, help="HRLPC training steps")
+    demo.add_argument("--episodes", type=positive_int, default=10, help="evaluation episodes per volunteer and mode")
+    demo.add_argument("--pilot-episodes", type=positive_int, default=20, help="episodes per pilot in the pilot table")
+    demo.add_argument("--alpha", type=fraction, default=0.6, help="alpha: tolerance for suboptimal human actions")
+    demo.add_argument("--beta", type=fraction, default=0.3, help="beta: tolerance for dangerous human actions")
+    demo.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
     demo.add_argument("--out", default=f"{DEFAULT_OUT}/demo", help="folder for logs, models, CSV and plots")
-    demo.set_defaults(func=cmd_demo)
 
-    train = sub.add_parser("train", help="train HRLPC on LunarLanderTarget with the pilots' constraints")
-    train.add_argument("--timesteps", type=int, default=200_000)
-    train.add_argument("--constraints", default="family", help="family (default), singles or unconstrained")
-    train.add_argument("--n-envs", type=int, default=1)
-    train.add_argument("--learning-starts", type=int, default=1000)
+    train = command(
+        "train",
+        "train HRLPC on LunarLanderTarget with the pilots' constraints",
+        cmd_train,
+        epilog=f"The model is written to OUT/{MODEL_FILE} when training ends (through a temporary file, so a crash "
+        "never leaves half a model). An existing model is never replaced unless --overwrite is given. A run stopped "
+        "by Ctrl-C or an error keeps its partly trained model as OUT/hrlpc_model.interrupted_at_<N>_steps.zip.",
+    )
+    train.add_argument("--timesteps", type=positive_int, default=200_000, help="training steps")
+    train.add_argument(
+        "--constraints",
+        choices=["family", "singles", "unconstrained"],
+        default="family",
+        help="members' constraints: the pilots' family with unions, one per pilot, or one unconstrained member",
+    )
+    train.add_argument("--n-envs", type=positive_int, default=1, help="environments stepped together")
+    train.add_argument(
+        "--learning-starts", type=non_negative_int, default=1000, help="steps of warm-up before gradient updates"
+    )
     train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--verbose", type=int, default=1)
-    train.add_argument("--progress-bar", action="store_true")
-    train.add_argument("--out", default=f"{DEFAULT_OUT}/train")
-    train.set_defaults(func=cmd_train)
+    train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")
+    train.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
+    train.add_argument("--progress-bar", action="store_true", help="show a progress bar")
+    train.add_argument("--out", default=f"{DEFAULT_OUT}/train", help="folder for the model and TensorBoard logs")
+    train.add_argument("--overwrite", action="store_true", help=f"replace an existing OUT/{MODEL_FILE}")
 
-    decoder = sub.add_parser("train-decoder", help="train the LSTM intent decoder on pilot rollouts")
-    decoder.add_argument("--episodes", type=int, default=300)
-    decoder.add_argument("--epochs", type=int, default=20)
-    decoder.add_argument("--seed", type=int, default=0)
-    decoder.add_argument("--out", default=f"{DEFAULT_OUT}/lstm_decoder.pt")
-    decoder.set_defaults(func=cmd_train_decoder)
+    decoder = command("train-decoder", "train the LSTM intent decoder on pilot rollouts", cmd_train_decoder)
+    decoder.add_argument("--episodes", type=positive_int, default=300, help="pilot episodes to train on")
+    decoder.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
+    decoder.add_argument("--seed", type=int, default=0, help="seed of the episodes and the network")
+    decoder.add_argument("--out", default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to")
+    decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
-    tune = sub.add_parser("tune", help="tune the arbitration thresholds alpha and beta with Optuna")
-    tune.add_argument("--model", required=True, help="an HRLPC .zip or a SharedControlPolicy .pkl (copilot)")
-    tune.add_argument("--trials", type=int, default=50, help="trials this process runs (default 50)")
-    tune.add_argument("--episodes", type=int, default=10, help="episodes per volunteer and trial (default 10)")
+    evaluate = command("evaluate", "evaluate shared control with the 12 simulated volunteers", cmd_evaluate)
+    copilot_options(evaluate, required=True)
+    evaluate.add_argument("--episodes", type=positive_int, default=20, help="episodes per volunteer and mode")
+    evaluate.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    evaluate.add_argument("--out", default=f"{DEFAULT_OUT}/evaluate", help="folder for the CSV and the plot")
+
+    tune = command(
+        "tune",
+        "tune the arbitration thresholds alpha and beta with Optuna",
+        cmd_tune,
+        epilog="Watch a study live: optuna-dashboard sqlite:///OUT/hrlpc_tuning.db (see docs/tuning.md).",
+    )
+    copilot_options(tune, required=True, thresholds=False)
+    tune.add_argument("--trials", type=positive_int, default=50, help="trials this process runs")
+    tune.add_argument("--episodes", type=positive_int, default=10, help="episodes per volunteer and trial")
     tune.add_argument(
         "--storage",
-        default=None,
-        help="Optuna storage: a .log journal file, sqlite:///file.db or postgresql://user@host:port/db "
+        help="Optuna storage: a .log journal file, sqlite:///file.db or postgresql+psycopg2://user@host:port/db "
         "(default: hrlpc_tuning.db in --out)",
     )
     tune.add_argument(
-        "--study-name", default="hrlpc_alpha_beta", help="workers with the same study name and storage share trials"
+        "--study-name",
+        help="workers with the same study name and storage share trials (default: hrlpc_alpha_beta, "
+        "hrlpc_trade_off with --trade-off)",
     )
     tune.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (the same for all workers)")
-    tune.add_argument("--sampler-seed", type=int, default=None, help="sampler seed (default --seed); one per worker")
-    tune.add_argument("--n-jobs", type=int, default=1, help="trials run in parallel threads of this process")
-    tune.add_argument("--total-trials", type=int, default=None, help="stop when the study has this many trials")
-    tune.add_argument("--crash-weight", type=float, default=1.0, help="score = win rate - W * crash rate (W=1)")
-    tune.add_argument("--rule", choices=["hrlpc", "reddy"], default=None, help="default: the copilot's, else hrlpc")
-    tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median")
-    tune.add_argument("--decoder", default="bayes", help="bayes, prior or a saved decoder path (HRLPC .zip only)")
-    tune.add_argument("--member", default=None, help="which HRLPC member assists (default: the best; .zip only)")
+    tune.add_argument("--sampler-seed", type=int, help="sampler seed, one per worker (default: --seed)")
+    tune.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
+    tune.add_argument(
+        "--total-trials", type=positive_int, help="stop when the study has this many finished trials (default: none)"
+    )
+    tune.add_argument(
+        "--crash-weight", type=non_negative_float, default=1.0, help="W in score = win rate - W * crash rate"
+    )
+    tune.add_argument("--rule", choices=["hrlpc", "reddy"], help="arbitration rule (default: the copilot's)")
+    tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
+    tune.add_argument(
+        "--trade-off",
+        action="store_true",
+        help="tune win rate and fidelity together (two objectives), plot the Pareto front and pick the highest "
+        "fidelity within --win-tolerance of the best win rate",
+    )
+    tune.add_argument(
+        "--max-crash-rate",
+        type=fraction,
+        help="with --trade-off: a trial crashing more often is infeasible (default: none, the crash rate is a "
+        "third objective, minimised)",
+    )
+    tune.add_argument(
+        "--win-tolerance", type=fraction, default=0.05, help="with --trade-off: win rate given up for fidelity"
+    )
+    tune.add_argument(
+        "--heartbeat-interval",
+        type=positive_int,
+        default=60,
+        help="seconds between a running trial's heartbeats in a database storage; a trial whose worker died is "
+        "marked failed and retried",
+    )
+    tune.add_argument(
+        "--grace-period",
+        type=positive_int,
+        help="seconds without a heartbeat before a trial counts as dead (default: twice --heartbeat-interval)",
+    )
     tune.add_argument("--out", default=f"{DEFAULT_OUT}/tune", help="folder for the study database, trials.csv, copilot")
-    tune.set_defaults(func=cmd_tune)
 
-    commands = (("evaluate", "evaluate shared control with the 12 volunteers"), ("play", "fly it yourself"))
-    for name, help_text in commands:
-        p = sub.add_parser(name, help=help_text)
-        p.add_argument("--model", required=name == "evaluate", help="an HRLPC .zip or a SharedControlPolicy .pkl")
-        p.add_argument("--alpha", type=float, default=None, help="alpha (default: saved value, else 0.6)")
-        p.add_argument("--beta", type=float, default=None, help="beta (default: saved value, else 0.3)")
-        p.add_argument("--decoder", default="bayes", help="bayes, prior or a saved decoder path (HRLPC .zip only)")
-        p.add_argument("--seed", type=int, default=0)
-        if name == "evaluate":
-            p.add_argument("--member", default=None, help="which HRLPC member assists (default: the best)")
-            p.add_argument("--episodes", type=int, default=20)
-            p.add_argument("--out", default=f"{DEFAULT_OUT}/evaluate")
-            p.set_defaults(func=cmd_evaluate)
-        else:
-            p.add_argument("--solo", action="store_true", help="fly alone, without the copilot")
-            p.add_argument("--episodes", type=int, default=3)
-            p.add_argument("--max-steps", type=int, default=None)
-            p.add_argument("--log", default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to")
-            p.set_defaults(func=cmd_play)
+    play = command(
+        "play", "fly the lander yourself with the arrow keys, with the copilot or alone", cmd_play, epilog=KEYS_HELP
+    )
+    copilot_options(play, required=False)
+    play.add_argument("--solo", action="store_true", help="fly alone, without the copilot")
+    play.add_argument("--episodes", type=non_negative_int, default=3, help="episodes to fly")
+    play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    play.add_argument("--max-steps", type=positive_int, help="end an episode after this many steps (default: none)")
+    play.add_argument("--log", default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    import torch
+    """Run ``hrlpc`` with ``argv`` (default: ``sys.argv[1:]``) and return the exit code.
 
-    # One thread: small networks and batched envs run faster without intra-op threading on few cores.
-    torch.set_num_threads(args.threads)
-    if getattr(args, "command", None) == "play" and not args.solo and not args.model:
-        print("hrlpc play: give --model (a copilot .pkl or an HRLPC .zip), or --solo to fly alone.", file=sys.stderr)
-        return 2
-    return int(args.func(args) or 0)
+    Bad arguments and files are one line on stderr (exit 2), a tuning storage that cannot be used exit 1, Ctrl-C
+    exit 130; ``--help`` prints the help (exit 0).
+    """
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help, or a bad argument that argparse has already reported
+        return int(e.code or 0) if not isinstance(e.code, str) else 2
+    try:
+        import torch
+
+        # One thread: small networks and batched envs run faster without intra-op threading on few cores.
+        torch.set_num_threads(args.threads)
+        return int(args.func(args) or 0)
+    except CommandError as e:
+        print(f"hrlpc {args.command}: {e}", file=sys.stderr)
+        return e.code
+    except KeyboardInterrupt:
+        print(f"hrlpc {args.command}: interrupted (Ctrl-C); nothing was saved by this step.", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

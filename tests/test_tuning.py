@@ -128,6 +128,23 @@ def test_a_pruner_stops_the_trial_after_the_first_pilot(model, pilots):
     assert list(trial.intermediate_values) == [0] and trial.user_attrs["pilots_done"] == 1
 
 
+class ScriptedResults:
+    """What evaluate_shared_control returns, with rates computed from the policy's thresholds."""
+
+    def __init__(self, pilots, **rates):
+        self.rows = [{"pilot": name, **rates} for name in pilots]
+
+
+def scripted_evaluation(win=lambda p: 0.5, fidelity=lambda p: 0.5, crash=lambda p: 0.0):
+    """A stand-in for evaluate_shared_control whose rates are functions of the policy (its alpha and beta)."""
+
+    def evaluate(policy, pilots, *args, **kwargs):
+        names = list(pilots) if isinstance(pilots, dict) else [p.name for p in pilots]
+        return ScriptedResults(names, win_rate=win(policy), fidelity=fidelity(policy), crash_rate=crash(policy))
+
+    return evaluate
+
+
 def test_median_pruner_prunes_a_trial_whose_running_score_is_below_the_median(model, pilots, monkeypatch):
     class Results:
         def __init__(self, win_rate):
@@ -169,7 +186,9 @@ def test_reddy_rule_tunes_alpha_alone(model, pilots):
     assert policy.rule == "reddy" and policy.alpha == study.best_params["alpha"]
 
 
-def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, pilots):
+def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, pilots, monkeypatch):
+    # scripted scores that depend on alpha (the untrained model scores every trial alike, which is the flat case)
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
     fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
     study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)

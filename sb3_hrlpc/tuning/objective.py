@@ -52,8 +52,9 @@ class SharedControlObjective:
     After each pilot the score over the pilots so far is reported (``trial.report(score, step)``, step = pilots
     done - 1) and the trial stops early when the pruner says so. Every trial flies the same episodes (episode ``j``
     of every pilot has seed ``seed + j``, pilots in the same order), so trials are paired comparisons and the
-    pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``,
-    ``pilot_win_rates``, ``pilot_crash_rates``, ``pilots_done`` and ``worker`` (host:pid) as user attributes.
+    pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``, ``fidelity`` (the
+    share of steps that execute the human's own action), ``pilot_win_rates``, ``pilot_crash_rates``,
+    ``pilot_fidelities``, ``pilots_done`` and ``worker`` (host:pid) as user attributes.
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
     :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
@@ -157,6 +158,7 @@ class SharedControlObjective:
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         wins: dict[str, float] = {}
         crashes: dict[str, float] = {}
+        fidelities: dict[str, float] = {}
         score = float("nan")
         for step, (name, pilot) in enumerate(self.pilots):
             results = evaluate_shared_control(
@@ -170,13 +172,16 @@ class SharedControlObjective:
             )
             (row,) = results.rows
             wins[name], crashes[name] = float(row["win_rate"]), float(row["crash_rate"])
+            fidelities[name] = float(row.get("fidelity", float("nan")))
             win_rate, crash_rate = float(np.mean(list(wins.values()))), float(np.mean(list(crashes.values())))
             score = shared_control_score(win_rate, crash_rate, self.crash_weight)
             for key, value in (
                 ("win_rate", win_rate),
                 ("crash_rate", crash_rate),
+                ("fidelity", float(np.mean(list(fidelities.values())))),
                 ("pilot_win_rates", wins),
                 ("pilot_crash_rates", crashes),
+                ("pilot_fidelities", fidelities),
                 ("pilots_done", step + 1),
             ):
                 trial.set_user_attr(key, value)
@@ -184,6 +189,93 @@ class SharedControlObjective:
             if trial.should_prune():
                 raise optuna.TrialPruned(f"pruned after {step + 1}/{len(self.pilots)} pilots with score {score:.3f}")
         return score
+
+
+#: The user attribute of a trade-off trial that holds its constraint values (``<= 0``: feasible).
+CONSTRAINT_ATTR = "constraint"
+
+
+class TradeOffObjective(SharedControlObjective):
+    """Multi-objective Optuna objective: shared control's win rate and fidelity, with crashes as a constraint or a
+    third objective.
+
+    A trial samples alpha and beta as :class:`SharedControlObjective` does and flies ``n_episodes`` shared-control
+    episodes with every pilot (the same paired seeds in every trial). It returns the means over pilots of
+
+    - ``win_rate`` (maximised): episodes that landed on the target;
+    - ``fidelity`` (maximised): the share of steps on which the human's own action was executed;
+    - ``crash_rate`` (minimised), the third objective when ``max_crash_rate`` is ``None``. With a
+      ``max_crash_rate``, the crash rate is a constraint instead: a trial whose crash rate exceeds it is infeasible
+      (its user attribute ``constraint`` is ``[crash_rate - max_crash_rate]``, positive when violated, which
+      Optuna's samplers read through :func:`crash_constraint`).
+
+    Multi-objective trials cannot be pruned, so every trial flies all pilots. User attributes as
+    :class:`SharedControlObjective`'s.
+
+    :param model: the trained agent
+    :param pilots: the simulated humans
+    :param max_crash_rate: the highest acceptable crash rate (mean over pilots) in [0, 1]; ``None``: minimise the
+        crash rate as a third objective
+    :param kwargs: the other arguments of :class:`SharedControlObjective` (``crash_weight`` is unused)
+    """
+
+    #: The means over pilots that a trial records, and the user attribute of each one's per-pilot values.
+    METRICS = {"win_rate": "pilot_win_rates", "fidelity": "pilot_fidelities", "crash_rate": "pilot_crash_rates"}
+
+    def __init__(
+        self, model: Any, pilots: Mapping[str, Any] | Iterable[Any], max_crash_rate: float | None = None, **kwargs: Any
+    ) -> None:
+        super().__init__(model, pilots, **kwargs)
+        if max_crash_rate is not None and not 0.0 <= float(max_crash_rate) <= 1.0:
+            raise ValueError(f"max_crash_rate must be None or a rate in [0, 1], got {max_crash_rate}.")
+        self.max_crash_rate = None if max_crash_rate is None else float(max_crash_rate)
+
+    @property
+    def objective_names(self) -> tuple[str, ...]:
+        """The returned values, in order: ``("win_rate", "fidelity")`` and ``"crash_rate"`` without a crash limit."""
+        return ("win_rate", "fidelity") if self.max_crash_rate is not None else ("win_rate", "fidelity", "crash_rate")
+
+    @property
+    def directions(self) -> list[str]:
+        """Optuna's directions of :attr:`objective_names`."""
+        return ["minimize" if name == "crash_rate" else "maximize" for name in self.objective_names]
+
+    def config(self) -> dict[str, Any]:
+        config = super().config()
+        config.pop("crash_weight")
+        return {**config, "objectives": list(self.objective_names), "max_crash_rate": self.max_crash_rate}
+
+    def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:  # type: ignore[override]
+        """Evaluate one trial with every pilot and return its objective values."""
+        policy = self.make_policy(self.sample(trial))
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        results = evaluate_shared_control(
+            policy,
+            dict(self.pilots),
+            self.n_episodes,
+            seed=self.seed,
+            modes=("shared",),
+            n_envs=self.n_envs,
+            env_kwargs=self.env_kwargs,
+        )
+        rows = {row["pilot"]: row for row in results.rows}
+        per_pilot = {key: {name: float(rows[name][key]) for name, _ in self.pilots} for key in self.METRICS}
+        means = {key: float(np.mean(list(values.values()))) for key, values in per_pilot.items()}
+        for key, per_pilot_key in self.METRICS.items():
+            trial.set_user_attr(key, means[key])
+            trial.set_user_attr(per_pilot_key, per_pilot[key])
+        trial.set_user_attr("pilots_done", len(self.pilots))
+        if self.max_crash_rate is not None:
+            trial.set_user_attr(CONSTRAINT_ATTR, [means["crash_rate"] - self.max_crash_rate])
+        return tuple(means[name] for name in self.objective_names)
+
+
+def crash_constraint(trial: optuna.trial.FrozenTrial) -> Sequence[float]:
+    """Optuna ``constraints_func`` of a trade-off study: the trial's ``constraint`` attribute (``<= 0``: feasible).
+
+    A trial that failed before recording it counts as infeasible.
+    """
+    return trial.user_attrs.get(CONSTRAINT_ATTR, [1.0])
 
 
 def describe_decoder(decoder: Any) -> dict[str, Any]:

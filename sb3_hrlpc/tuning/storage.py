@@ -7,11 +7,12 @@ turns every way that can fail into one :class:`ValueError` that says what was wr
 from __future__ import annotations
 
 import importlib.util
+import inspect
 import pathlib
 
 import sqlalchemy
 import sqlalchemy.exc
-from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage
+from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage, RetryFailedTrialCallback
 from sqlalchemy.engine import URL, make_url
 
 try:  # optuna >= 4
@@ -34,8 +35,12 @@ _SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3")
 _CHOICES = (
     "Give None (a SQLite file hrlpc_tuning.db), a path ending in .db (SQLite) or .log (an Optuna journal file), "
     "'memory' (in memory, not shared), or a database URL such as sqlite:///tuning.db or "
-    "postgresql://user@host:5432/dbname."
+    "postgresql+psycopg2://user@host:5432/dbname."
 )
+#: Seconds between the heartbeats of a running trial in a database storage (Optuna's ``heartbeat_interval``).
+DEFAULT_HEARTBEAT_INTERVAL = 60
+#: How many times a trial whose worker died is retried (a new trial with the same parameters).
+DEFAULT_MAX_RETRY = 3
 
 
 def default_storage_url(folder: str | pathlib.Path | None = None) -> str:
@@ -102,7 +107,31 @@ def _with_driver(url: URL, shown: str) -> URL:
 _SCHEMA_LOCK_KEY = 0x48524C5043  # "HRLPC"
 
 
-def _postgres_storage(url: URL, engine_kwargs: dict) -> RDBStorage:
+def _heartbeat_kwargs(heartbeat_interval: int | None, grace_period: int | None) -> dict:
+    """RDBStorage's heartbeat arguments: a trial whose worker stops beating for ``grace_period`` seconds becomes FAIL
+    (when any worker next starts a trial) and :class:`optuna.storages.RetryFailedTrialCallback` queues it again."""
+    if heartbeat_interval is None:
+        return {}
+    if int(heartbeat_interval) < 1:
+        raise ValueError(f"heartbeat_interval must be a whole number of seconds >= 1, got {heartbeat_interval}.")
+    if grace_period is not None and int(grace_period) <= int(heartbeat_interval):
+        raise ValueError(
+            f"grace_period ({grace_period} s) must be longer than heartbeat_interval ({heartbeat_interval} s), or a "
+            "live worker's trial could be taken for a dead one."
+        )
+    # optuna >= 4.9 names the callback heartbeat_stale_trial_callback; older versions failed_trial_callback
+    parameters = inspect.signature(RDBStorage.__init__).parameters
+    name = (
+        "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in parameters else "failed_trial_callback"
+    )
+    return {
+        "heartbeat_interval": int(heartbeat_interval),
+        "grace_period": None if grace_period is None else int(grace_period),
+        name: RetryFailedTrialCallback(max_retry=DEFAULT_MAX_RETRY),
+    }
+
+
+def _postgres_storage(url: URL, engine_kwargs: dict, heartbeat: dict) -> RDBStorage:
     """Open an RDBStorage on PostgreSQL, one worker at a time.
 
     Optuna creates its tables when a storage is first opened. Workers that start together on an empty database
@@ -115,14 +144,14 @@ def _postgres_storage(url: URL, engine_kwargs: dict) -> RDBStorage:
         with engine.connect() as connection:
             connection.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), {"key": _SCHEMA_LOCK_KEY})
             try:
-                return RDBStorage(text, engine_kwargs=engine_kwargs)
+                return RDBStorage(text, engine_kwargs=engine_kwargs, **heartbeat)
             finally:
                 connection.execute(sqlalchemy.text("SELECT pg_advisory_unlock(:key)"), {"key": _SCHEMA_LOCK_KEY})
     finally:
         engine.dispose()
 
 
-def _rdb_storage(url_text: str) -> RDBStorage:
+def _rdb_storage(url_text: str, heartbeat: dict) -> RDBStorage:
     try:
         url = make_url(url_text)
     except sqlalchemy.exc.ArgumentError:
@@ -143,8 +172,8 @@ def _rdb_storage(url_text: str) -> RDBStorage:
         engine_kwargs["connect_args"] = {"connect_timeout": 10}
     try:
         if backend == "postgresql":
-            return _postgres_storage(url, engine_kwargs)
-        return RDBStorage(url.render_as_string(hide_password=False), engine_kwargs=engine_kwargs)
+            return _postgres_storage(url, engine_kwargs, heartbeat)
+        return RDBStorage(url.render_as_string(hide_password=False), engine_kwargs=engine_kwargs, **heartbeat)
     except ImportError:
         raise ValueError(
             f"The database driver for {shown!r} ({url.drivername}) cannot be imported. Install it "
@@ -156,15 +185,19 @@ def _rdb_storage(url_text: str) -> RDBStorage:
         hint = (
             "Check that the file's folder is writable."
             if backend == "sqlite"
-            else "Check that the database server is running and reachable at that host and port, that the user may "
-            "log in and that the database exists (createdb). For a throwaway local PostgreSQL server run "
-            "`bash .ci/postgres.sh`; or use a SQLite file or a journal file (.log) instead."
+            else "Check that the database server is running and reachable at that host and port (start it with your "
+            "system's service manager, e.g. `systemctl start postgresql`, or `pg_ctl -D DATADIR start`), that the "
+            "user may log in and that the database exists (createdb NAME); or use a SQLite file or a journal file "
+            "(.log) instead."
         )
         raise ValueError(f"Cannot open the Optuna storage {shown!r}: {reason}. {hint}") from None
 
 
 def make_storage(
-    storage: str | pathlib.Path | BaseStorage | None = None, folder: str | pathlib.Path | None = None
+    storage: str | pathlib.Path | BaseStorage | None = None,
+    folder: str | pathlib.Path | None = None,
+    heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
+    grace_period: int | None = None,
 ) -> BaseStorage:
     """Open the storage of an Optuna study.
 
@@ -173,20 +206,35 @@ def make_storage(
       processes on one machine or a shared file system, no database needed (as RL Baselines3 Zoo does);
     - a path ending in ``.db``, ``.sqlite`` or ``.sqlite3``: that SQLite file;
     - ``"memory"``: :class:`optuna.storages.InMemoryStorage` (one process, lost at exit);
-    - a database URL ``sqlite:///...``, ``postgresql://...``, ``mysql://...`` (optionally with a driver,
-      ``postgresql+psycopg2://``): :class:`optuna.storages.RDBStorage`; a URL without a driver gets an installed one;
+    - a database URL ``sqlite:///...``, ``postgresql+psycopg2://...``, ``mysql://...``:
+      :class:`optuna.storages.RDBStorage`; a URL without a driver (``postgresql://``) gets an installed one.
+      Write the driver (``postgresql+psycopg2://``, with ``pip install sb3_hrlpc[postgres]``) in a URL that plain
+      Optuna or ``optuna-dashboard`` also opens: SQLAlchemy's own choice for ``postgresql://`` may be a driver that
+      is not installed;
     - an Optuna storage object: returned as it is.
+
+    Database storages (SQLite and servers) get Optuna's heartbeat: a running trial writes a heartbeat every
+    ``heartbeat_interval`` seconds; when a worker dies (killed, its machine lost) its trial stops beating, the next
+    worker to start a trial marks it FAIL after ``grace_period`` seconds, and
+    :class:`optuna.storages.RetryFailedTrialCallback` queues a new trial with the same parameters (at most
+    :data:`DEFAULT_MAX_RETRY` times), so no trial stays RUNNING for ever. Journal and in-memory storages have no
+    heartbeat.
 
     :param storage: what to open (see above)
     :param folder: folder of the default SQLite file when ``storage`` is ``None``
+    :param heartbeat_interval: seconds between heartbeats of a running trial (database storages); ``None``: no
+        heartbeat (a dead worker's trial stays RUNNING)
+    :param grace_period: seconds without a heartbeat after which a trial is failed; ``None``: Optuna's default,
+        twice ``heartbeat_interval``
     :return: the Optuna storage
     :raises ValueError: for an unknown scheme, a missing driver, a folder that does not exist or a server that
         cannot be reached; the message says what was wrong and what to do
     """
     if isinstance(storage, BaseStorage):
         return storage
+    heartbeat = _heartbeat_kwargs(heartbeat_interval, grace_period)
     if storage is None:
-        return _rdb_storage(default_storage_url(folder))
+        return _rdb_storage(default_storage_url(folder), heartbeat)
     if not isinstance(storage, (str, pathlib.Path)):
         raise ValueError(f"storage must be None, a path, a URL or an Optuna storage, got {type(storage).__name__}.")
     text = str(storage).strip()
@@ -195,13 +243,19 @@ def make_storage(
     if text == "memory":
         return InMemoryStorage()
     if "://" in text:
-        return _rdb_storage(text)
+        return _rdb_storage(text, heartbeat)
     path = pathlib.Path(text).expanduser()
     if path.suffix == ".log":
         return _journal_storage(path)
     if path.suffix in _SQLITE_SUFFIXES:
-        return _rdb_storage(f"sqlite:///{path}")
+        return _rdb_storage(f"sqlite:///{path}", heartbeat)
     raise ValueError(f"Cannot tell what kind of Optuna storage {text!r} is. {_CHOICES}")
 
 
-__all__ = ["DEFAULT_STORAGE_FILE", "default_storage_url", "make_storage"]
+__all__ = [
+    "DEFAULT_HEARTBEAT_INTERVAL",
+    "DEFAULT_MAX_RETRY",
+    "DEFAULT_STORAGE_FILE",
+    "default_storage_url",
+    "make_storage",
+]
