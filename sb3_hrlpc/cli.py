@@ -66,6 +66,7 @@ def _frame_table(frame: Any, title: str, headers: dict[str, str] | None = None, 
     :param headers: column -> header (columns not named keep their name); ``None``: every column as it is
     :param formats: column -> format spec of its numbers (default ``.3f`` for floats)
     """
+    from pandas.api.types import is_numeric_dtype
     from rich import box
     from rich.table import Table
 
@@ -74,7 +75,7 @@ def _frame_table(frame: Any, title: str, headers: dict[str, str] | None = None, 
     columns = [c for c in frame.columns if str(c) in headers]
     table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
     for column in columns:
-        if frame[column].dtype == object:
+        if not is_numeric_dtype(frame[column]):
             longest = max([len(str(v)) for v in frame[column]] + [len(headers[str(column)])])
             table.add_column(headers[str(column)], justify="left", no_wrap=True, min_width=longest)
         else:
@@ -788,7 +789,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"hrlpc {args.command}: {e}", file=sys.stderr)
         return e.code
     except KeyboardInterrupt:
-        print(f"hrlpc {args.command}: interrupted (Ctrl-C); nothing was saved by this step.", file=sys.stderr)
+        print(f"hrlpc {args.command}: interrupted (Ctrl-C).", file=sys.stderr)
         return EXIT_INTERRUPTED
 
 

@@ -1,6 +1,18 @@
+import argparse
+import os
+import re
+import subprocess
+import sys
+
+import cloudpickle
 import pytest
 
+import sb3_hrlpc.shared_control.evaluation as evaluation_module
+import sb3_hrlpc.tuning.objective as objective_module
+from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.cli import build_parser, main
+from sb3_hrlpc.pilots import volunteer_population
+from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 
 
 @pytest.mark.parametrize("command", ["demo", "train", "train-decoder", "evaluate", "tune", "play"])
@@ -64,3 +76,243 @@ def test_train_then_evaluate_from_the_command_line(tmp_path, capsys):
     )
     assert (tmp_path / "eval" / "shared_control.csv").exists()
     assert "pilot_01_expert" in capsys.readouterr().out  # the member table of 11 members
+
+
+# ---------------------------------------------------------------------------- the CLI loses nothing, no tracebacks
+TINY_TRAIN = ["--timesteps", "100", "--learning-starts", "50", "--constraints", "unconstrained", "--verbose", "0"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny HRLPC model trained through the CLI, and a copilot file made from it."""
+    out = tmp_path_factory.mktemp("trained")
+    assert main(["train", *TINY_TRAIN, "--out", str(out)]) == 0
+    model_path = out / "hrlpc_model.zip"
+    copilot_path = out / "copilot.pkl"
+    SharedControlPolicy(HRLPC.load(model_path), alpha=0.6, beta=0.3, intent=PriorMeanDecoder()).save(copilot_path)
+    return model_path, copilot_path
+
+
+def one_line_error(capsys, code, argv):
+    """Run the CLI and return its only stderr line, after checking the exit code and that no traceback shows."""
+    assert main(argv) == code
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["evaluate", "--model", "{zip}", "--alpha", "1.5"], "--alpha: must be between 0 and 1"),
+        (["evaluate", "--model", "{pkl}", "--beta", "-0.1"], "--beta: must be between 0 and 1"),
+        (["evaluate", "--model", "{zip}", "--episodes", "0"], "--episodes: must be a whole number >= 1"),
+        (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
+        (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
+        (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
+        (["evaluate", "--model", "{dir}/nothing.zip"], "no such file"),
+        (["evaluate", "--model", "{zip}", "--decoder", "{zip}"], "is not a saved intent decoder"),
+        (["evaluate", "--model", "{zip}", "--decoder", "{dir}"], "--decoder .* is a folder"),
+        (["train", "--n-envs", "0"], "--n-envs: must be a whole number >= 1, got 0"),
+        (["train", "--learning-starts", "-1"], "--learning-starts: must be a whole number >= 0, got -1"),
+        (["train", "--timesteps", "0"], "--timesteps: must be a whole number >= 1"),
+        (["train", "--out", "{dir}"], "already exists; pass --overwrite"),
+        (["tune", "--model", "{zip}", "--total-trials", "0"], "--total-trials: must be a whole number >= 1"),
+        (["tune", "--model", "{zip}", "--max-crash-rate", "0.1"], "add --trade-off"),
+        (["demo", "--timesteps", "0"], "--timesteps: must be a whole number >= 1"),
+        (["play"], "give --model .* or --solo"),
+        (["train", "--timesteps", "lots"], "--timesteps: must be a whole number, got 'lots'"),
+    ],
+)
+def test_a_mistake_is_one_line_and_an_exit_code_not_a_traceback(trained, capsys, argv, message):
+    model_path, copilot_path = trained
+    paths = {"zip": str(model_path), "pkl": str(copilot_path), "dir": str(model_path.parent)}
+    line = one_line_error(capsys, 2, [a.format(**paths) for a in argv])
+    assert line.startswith(f"hrlpc {argv[0]}")
+    assert re.search(message, line), line
+
+
+def test_a_damaged_copilot_file_says_so_without_a_bytesio_repr(trained, tmp_path, capsys):
+    _, copilot_path = trained
+    with open(copilot_path, "rb") as file:
+        payload = cloudpickle.load(file)
+    payload["model"] = payload["model"][: len(payload["model"]) // 2]  # the agent inside is cut in half
+    damaged = tmp_path / "damaged.pkl"
+    with open(damaged, "wb") as file:
+        cloudpickle.dump(payload, file)
+    line = one_line_error(capsys, 2, ["evaluate", "--model", str(damaged)])
+    assert "BytesIO" not in line and "is damaged" in line and "damaged.pkl" in line
+    truncated = tmp_path / "truncated.pkl"
+    truncated.write_bytes(copilot_path.read_bytes()[:100])
+    assert "truncated.pkl" in one_line_error(capsys, 2, ["evaluate", "--model", str(truncated)])
+
+
+def test_member_and_decoder_apply_to_a_copilot_file_too(trained, monkeypatch):
+    _, copilot_path = trained
+    seen = {}
+
+    def record(policy, *args, **kwargs):
+        seen["policy"] = policy
+        raise KeyboardInterrupt  # stop before flying: only the policy handed over matters here
+
+    monkeypatch.setattr(evaluation_module, "evaluate_shared_control", record)
+    argv = ["evaluate", "--model", str(copilot_path), "--member", "0", "--decoder", "bayes", "--alpha", "0.25"]
+    assert main(argv) == 130
+    policy = seen["policy"]
+    assert (policy.alpha, policy.beta) == (0.25, 0.3)  # beta: the saved value
+    assert policy.member == "unconstrained"  # index 0, given as a number
+    assert type(policy.intent).__name__ == "BayesianIntentDecoder"  # not the saved PriorMeanDecoder
+
+
+def test_ctrl_c_is_exit_130_and_one_line(trained, monkeypatch, capsys):
+    model_path, _ = trained
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation_module, "evaluate_shared_control", interrupted)
+    line = one_line_error(capsys, 130, ["evaluate", "--model", str(model_path)])
+    assert line == "hrlpc evaluate: interrupted (Ctrl-C)."
+
+
+def test_train_refuses_to_replace_a_model_and_keeps_an_interrupted_run_apart(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *TINY_TRAIN, "--out", str(out)]) == 0
+    model = out / "hrlpc_model.zip"
+    first = model.read_bytes()
+    assert sorted(p.name for p in out.iterdir()) == ["hrlpc_model.zip", "tensorboard"]  # no temporary file left
+    # without --overwrite the model is never replaced, and nothing is trained
+    assert "already exists" in one_line_error(capsys, 2, ["train", *TINY_TRAIN, "--out", str(out)])
+    assert model.read_bytes() == first
+
+    learn = HRLPC.learn
+
+    def learn_then_ctrl_c(self, total_timesteps, **kwargs):
+        learn(self, 60, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(HRLPC, "learn", learn_then_ctrl_c)
+    line = one_line_error(capsys, 130, ["train", *TINY_TRAIN, "--out", str(out), "--overwrite"])
+    (checkpoint,) = out.glob("hrlpc_model.interrupted_at_*_steps.zip")
+    steps = HRLPC.load(checkpoint).num_timesteps
+    assert checkpoint.name == f"hrlpc_model.interrupted_at_{steps}_steps.zip" and 60 <= steps < 100
+    assert f"interrupted after {steps} of 100 steps" in line and str(checkpoint) in line and "untouched" in line
+    assert model.read_bytes() == first  # Ctrl-C even with --overwrite leaves the finished model as it was
+
+    def learn_then_fail(self, total_timesteps, **kwargs):
+        learn(self, 60, **kwargs)
+        raise RuntimeError("a bug in a callback")
+
+    monkeypatch.setattr(HRLPC, "learn", learn_then_fail)
+    with pytest.raises(RuntimeError, match="a bug in a callback"):  # a real bug keeps its traceback ...
+        main(["train", *TINY_TRAIN, "--out", str(tmp_path / "failed")])
+    assert "partly trained model is kept" in capsys.readouterr().err  # ... and its partly trained model
+    assert len(list((tmp_path / "failed").glob("hrlpc_model.interrupted_at_*_steps.zip"))) == 1
+    assert not (tmp_path / "failed" / "hrlpc_model.zip").exists()
+
+    monkeypatch.setattr(HRLPC, "learn", learn)
+    assert main(["train", *TINY_TRAIN, "--seed", "1", "--out", str(out), "--overwrite"]) == 0
+    assert model.read_bytes() != first  # --overwrite replaces it once training has finished
+
+
+@pytest.mark.parametrize("command", ["train", "train-decoder", "evaluate", "tune"])
+def test_every_option_has_help_and_its_default(command):
+    subparsers = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    parser = subparsers.choices[command]
+    text = parser.format_help()
+    for action in parser._actions:
+        if isinstance(action, argparse._HelpAction):
+            continue
+        assert action.help, f"{command} {action.option_strings} has no help"
+        flag = isinstance(action, argparse._StoreTrueAction)
+        if not (flag or action.required):
+            shown = parser._get_formatter()._expand_help(action)
+            assert "default" in shown, f"{command} {action.option_strings}: no default in {shown!r}"
+    if command == "train":
+        assert "(default: 200000)" in " ".join(text.split())
+
+
+def test_play_help_says_which_keys_fly_the_lander(capsys):
+    assert main(["play", "--help"]) == 0
+    out = capsys.readouterr().out
+    for key in ("UP", "LEFT", "RIGHT", "ESC"):
+        assert key in out
+    assert "main engine" in out
+
+
+def test_threads_works_before_and_after_the_command():
+    parser = build_parser()
+    assert parser.parse_args(["train"]).threads == 1
+    assert parser.parse_args(["--threads", "3", "train"]).threads == 3
+    assert parser.parse_args(["train", "--threads", "4"]).threads == 4
+    assert parser.parse_args(["evaluate", "--model", "m.zip", "--threads", "2"]).threads == 2
+
+
+def test_evaluate_fits_a_120_column_terminal_without_cutting_names(trained, tmp_path, capsys, monkeypatch):
+    model_path, _ = trained
+    monkeypatch.setenv("COLUMNS", "120")
+    argv = ["evaluate", "--model", str(model_path), "--episodes", "1", "--decoder", "prior", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    for pilot in volunteer_population():
+        assert pilot.name in out  # every name whole, never volunte...
+    assert "…" not in out and "..." not in out  # no cut cell, no truncated pandas frame
+    table_lines = [line for line in out.splitlines() if "volunteer_" in line or "fidelity" in line]
+    assert len(table_lines) > 12 * 3 and max(len(line) for line in table_lines) <= 120
+    assert "fidelity" in out and "fidelity (mean)" in out
+    assert (tmp_path / "shared_control.csv").read_text().splitlines()[0].count("fidelity") == 1
+
+
+def test_tune_says_so_when_every_trial_scores_the_same(trained, tmp_path, capsys, monkeypatch):
+    model_path, _ = trained
+
+    class Flat:
+        def __init__(self, pilots):
+            self.rows = [{"pilot": n, "win_rate": 0.0, "crash_rate": 1.0, "fidelity": 0.5} for n in pilots]
+
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", lambda policy, pilots, *a, **k: Flat(pilots))
+    argv = ["tune", "--model", str(model_path), "--trials", "3", "--storage", "memory", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "scored the same" in out and "none is saved as tuned" in out and "Best trial" not in out
+    assert not (tmp_path / "copilot_tuned.pkl").exists()
+    assert (tmp_path / "trials.csv").exists()
+
+
+def test_tune_trade_off_plots_the_pareto_front_and_ships_the_picked_trial(trained, tmp_path, capsys, monkeypatch):
+    model_path, _ = trained
+
+    class Scripted:  # win rate grows with alpha, fidelity falls with it: a real trade-off
+        def __init__(self, policy, pilots):
+            rates = {"win_rate": policy.alpha, "fidelity": 1.0 - policy.alpha**2, "crash_rate": 0.0}
+            self.rows = [{"pilot": n, **rates} for n in pilots]
+
+    monkeypatch.setattr(
+        objective_module, "evaluate_shared_control", lambda policy, pilots, *a, **k: Scripted(policy, pilots)
+    )
+    argv = ["tune", "--model", str(model_path), "--trials", "6", "--trade-off", "--max-crash-rate", "0.2"]
+    assert main([*argv, "--storage", "memory", "--out", str(tmp_path), "--decoder", "prior"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "highest fidelity within 0.05 of the best win rate" in out
+    assert (tmp_path / "pareto_front.png").stat().st_size > 1000
+    front = (tmp_path / "pareto_front.csv").read_text().splitlines()
+    assert front[0].startswith("number,alpha,beta,win_rate,fidelity,crash_rate") and len(front) == 7  # all on it
+    tuned = SharedControlPolicy.load(tmp_path / "copilot_tuned.pkl")
+    assert f"alpha = {tuned.alpha:.3f}" in out
+
+
+def test_python_dash_m_gives_one_line_errors_with_threads_after_the_command(trained):
+    model_path, _ = trained
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    argv = [sys.executable, "-m", "sb3_hrlpc", "evaluate", "--threads", "1", "--model", str(model_path.parent)]
+    done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()] and "is a folder" in done.stderr
+    argv = [sys.executable, "-m", "sb3_hrlpc", "--threads", "1", "train", "--n-envs", "0"]
+    done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip() == (
+        "hrlpc train: error: argument --n-envs: must be a whole number >= 1, got 0 (see hrlpc train --help)"
+    )
