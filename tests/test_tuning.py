@@ -1,9 +1,11 @@
 import multiprocessing
+import pathlib
+import time
 import uuid
 
 import optuna
 import pytest
-from optuna.storages import JournalStorage
+from optuna.storages import InMemoryStorage, JournalStorage, RDBStorage, RetryFailedTrialCallback
 from optuna.trial import TrialState
 
 import sb3_hrlpc.tuning.objective as objective_module
@@ -13,14 +15,21 @@ from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 from sb3_hrlpc.tuning import (
+    FlatStudyWarning,
     SharedControlObjective,
+    all_trials_score_the_same,
     best_shared_control,
     create_study,
     describe_decoder,
     make_storage,
+    pareto_front,
+    pick_trade_off,
+    plot_pareto_front,
     shared_control_score,
+    trial_counts,
     tune_alpha_beta,
     tune_copilot,
+    tune_trade_off,
 )
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -239,6 +248,79 @@ class ConstantIntent:
         return [0.0] * len(obs), state
 
 
+# ---------------------------------------------------------------------------- flat studies, the trade-off study
+def test_a_study_where_every_trial_scores_the_same_is_flagged_and_tunes_nothing(model, pilots, monkeypatch):
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation())  # the same rates always
+    with pytest.warns(FlatStudyWarning, match="scored the same"):
+        study = tune_alpha_beta(model, pilots, 3, storage="memory", pruner="none", **FAST)
+    assert all_trials_score_the_same(study)
+    copilot = SharedControlPolicy(model, alpha=0.42, beta=0.17, intent=PriorMeanDecoder())
+    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
+    with pytest.warns(FlatStudyWarning):
+        _, tuned = tune_copilot(copilot, pilots, 3, storage="memory", pruner="none", **fast)
+    assert (tuned.alpha, tuned.beta) == (0.42, 0.17)  # not a random draw presented as tuned
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
+    assert not all_trials_score_the_same(tune_alpha_beta(model, pilots, 3, storage="memory", **FAST))
+
+
+def test_trade_off_study_picks_the_most_faithful_trial_near_the_best_win_rate(model, pilots, monkeypatch):
+    # win rate = alpha, fidelity = 1 - alpha, crash rate = beta: a pure trade-off, crashes limited to 0.3
+    rates = scripted_evaluation(win=lambda p: p.alpha, fidelity=lambda p: 1 - p.alpha, crash=lambda p: p.beta)
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", rates)
+    storage = InMemoryStorage()
+    study = create_study("trade", storage=storage, directions=["maximize", "maximize"])
+    for alpha, beta in ((0.95, 0.9), (0.9, 0.1), (0.88, 0.2), (0.8, 0.0), (0.3, 0.0)):
+        study.enqueue_trial({"alpha": alpha, "beta": beta})
+    study = tune_trade_off(model, pilots, 5, max_crash_rate=0.3, study_name="trade", storage=storage, **FAST)
+    assert [d.name for d in study.directions] == ["MAXIMIZE", "MAXIMIZE"]
+    assert study.trials[0].user_attrs["constraint"] == [pytest.approx(0.9 - 0.3)]  # infeasible: crashes too often
+    front = pareto_front(study)
+    assert list(front["number"]) == [1, 2, 3, 4]  # the infeasible trial 0 is left out, the others trade off
+    # the best feasible win rate is 0.9; within 0.05 of it, 0.88 keeps the human's action more often
+    assert pick_trade_off(study).params == {"alpha": 0.88, "beta": 0.2}
+    assert pick_trade_off(study, win_tolerance=0.0).params == {"alpha": 0.9, "beta": 0.1}
+    assert pick_trade_off(study, win_tolerance=0.1).params == {"alpha": 0.8, "beta": 0.0}
+    copilot = best_shared_control(study, model, intent=PriorMeanDecoder())
+    assert (copilot.alpha, copilot.beta) == (0.88, 0.2)
+    assert trial_counts(study)["complete"] == 5
+
+
+def test_without_a_crash_limit_the_crash_rate_is_a_third_objective(model, pilots, monkeypatch, tmp_path):
+    rates = scripted_evaluation(win=lambda p: p.alpha, fidelity=lambda p: 1 - p.alpha, crash=lambda p: p.beta)
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", rates)
+    storage = InMemoryStorage()
+    study = create_study("three", storage=storage, directions=["maximize", "maximize", "minimize"])
+    for alpha, beta in ((0.9, 0.5), (0.9, 0.1), (0.5, 0.0)):
+        study.enqueue_trial({"alpha": alpha, "beta": beta})
+    study = tune_trade_off(model, pilots, 3, study_name="three", storage=storage, **FAST)
+    assert [d.name for d in study.directions] == ["MAXIMIZE", "MAXIMIZE", "MINIMIZE"]
+    assert study.trials[1].values == [0.9, pytest.approx(0.1), 0.1]
+    assert list(pareto_front(study)["number"]) == [1, 2]  # trial 0 crashes more than trial 1 for the same rest
+    assert plot_pareto_front(study, tmp_path / "front.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="one objective"):
+        pick_trade_off(tune_alpha_beta(model, pilots, 1, storage="memory", **FAST))
+    with pytest.raises(ValueError, match="cannot share a name"):
+        create_study("three", storage=storage)  # a score study under a trade-off study's name
+
+
+def test_database_storages_get_a_heartbeat_that_retries_dead_workers_trials(model, pilots, tmp_path):
+    storage = make_storage(tmp_path / "beat.db")
+    assert isinstance(storage, RDBStorage) and storage.heartbeat_interval == 60
+    assert isinstance(storage.get_heartbeat_stale_trial_callback(), RetryFailedTrialCallback)
+    assert make_storage(tmp_path / "beat.db", heartbeat_interval=2, grace_period=5).grace_period == 5
+    assert make_storage(tmp_path / "off.db", heartbeat_interval=None).heartbeat_interval is None
+    with pytest.raises(ValueError, match="grace_period .* must be longer than heartbeat_interval"):
+        make_storage(tmp_path / "beat.db", heartbeat_interval=10, grace_period=5)
+    with pytest.raises(ValueError, match="total_trials"):
+        tune_alpha_beta(model, pilots, 1, storage="memory", total_trials=0, **FAST)
+
+
+def test_a_server_that_is_down_is_explained_without_a_source_checkout_script():
+    with pytest.raises(ValueError, match="Connection refused") as error:
+        create_study("down", storage="postgresql+psycopg2://postgres@127.0.0.1:1/hrlpc")
+    assert ".ci/postgres.sh" not in str(error.value) and "start it" in str(error.value)
+
+
 # ---------------------------------------------------------------------------- a real PostgreSQL server
 def _postgres_worker(model_path, storage, study_name, sampler_seed):
     import torch
@@ -274,6 +356,60 @@ def test_worker_processes_on_a_postgres_server_fill_one_study(model, postgres_ur
             if worker.is_alive():
                 worker.kill()
         optuna.delete_study(study_name=study_name, storage=make_storage(postgres_url))
+
+
+def _worker_killed_mid_trial(model_path, storage, study_name, started_flag):
+    """A worker whose trial never ends (its evaluation hangs) until the test kills the process."""
+    import torch
+
+    torch.set_num_threads(1)
+
+    def hang(*args, **kwargs):
+        pathlib.Path(started_flag).touch()
+        while True:
+            time.sleep(0.1)
+
+    objective_module.evaluate_shared_control = hang
+    model = MaskableQRDQN.load(model_path)
+    tune_alpha_beta(model, make_pilots(), 1, study_name=study_name, storage=storage, **HEARTBEAT, **FAST)
+
+
+#: a fast heartbeat, so that a killed worker's trial is stale after 2 seconds
+HEARTBEAT = {"heartbeat_interval": 1, "grace_period": 2}
+
+
+def test_a_killed_workers_trial_becomes_fail_and_is_retried_on_postgres(model, postgres_url, tmp_path):
+    model_path = tmp_path / "model.zip"
+    model.save(model_path)
+    storage = postgres_url.replace("postgresql://", "postgresql+psycopg2://", 1)  # the form the docs print
+    study_name = f"killed-{uuid.uuid4().hex[:8]}"
+    started = tmp_path / "started"
+    context = multiprocessing.get_context("spawn")
+    worker = context.Process(target=_worker_killed_mid_trial, args=(str(model_path), storage, study_name, str(started)))
+    worker.start()
+    try:
+        for _ in range(1800):  # wait (up to 3 minutes) until the worker is inside its trial
+            if started.exists() or not worker.is_alive():
+                break
+            time.sleep(0.1)
+        assert started.exists(), f"the worker never started its trial (exit code {worker.exitcode})"
+        worker.kill()
+        worker.join(timeout=60)
+        (killed,) = create_study(study_name, storage=storage, **HEARTBEAT).trials
+        assert killed.state == TrialState.RUNNING  # what a dead worker leaves behind without a heartbeat
+        time.sleep(HEARTBEAT["grace_period"] + 1)  # let its heartbeat go stale
+        study = tune_alpha_beta(model, make_pilots(), 1, study_name=study_name, storage=storage, **HEARTBEAT, **FAST)
+        failed, retried = study.trials
+        assert failed.state == TrialState.FAIL and retried.state == TrialState.COMPLETE
+        assert retried.params == killed.params
+        assert RetryFailedTrialCallback.retried_trial_number(retried) == killed.number
+        assert trial_counts(study) == {"complete": 1, "pruned": 0, "fail": 1, "running": 0, "waiting": 0}
+        # the URL with its driver also opens in plain Optuna (as optuna-dashboard would)
+        assert len(optuna.load_study(study_name=study_name, storage=storage).trials) == 2
+    finally:
+        if worker.is_alive():
+            worker.kill()
+        optuna.delete_study(study_name=study_name, storage=make_storage(storage))
 
 
 def _open_storage_at_once(url, barrier):
