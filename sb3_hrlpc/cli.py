@@ -663,8 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         "train HRLPC on LunarLanderTarget with the pilots' constraints",
         cmd_train,
-        epilog=f"The model is written to OUT/{MODEL_FILE} when training ends (through a temporary file, so a crash "
-        "never leaves half a model). An existing model is never replaced unless --overwrite is given. A run stopped "
+        epilog=f"The model is written to OUT/{MODEL_FILE} when training ends, through a temporary file, so a crash\n"
+        "never leaves half a model. An existing model is never replaced unless --overwrite is given. A run stopped\n"
         "by Ctrl-C or an error keeps its partly trained model as OUT/hrlpc_model.interrupted_at_<N>_steps.zip.",
     )
     train.add_argument("--timesteps", type=positive_int, default=200_000, help="training steps")

@@ -5,7 +5,7 @@ import uuid
 
 import optuna
 import pytest
-from optuna.storages import InMemoryStorage, JournalStorage, RDBStorage, RetryFailedTrialCallback
+from optuna.storages import InMemoryStorage, JournalStorage, RDBStorage
 from optuna.trial import TrialState
 
 import sb3_hrlpc.tuning.objective as objective_module
@@ -31,6 +31,7 @@ from sb3_hrlpc.tuning import (
     tune_copilot,
     tune_trade_off,
 )
+from sb3_hrlpc.tuning.storage import RetryStaleTrialCallback
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -274,6 +275,8 @@ def test_trade_off_study_picks_the_most_faithful_trial_near_the_best_win_rate(mo
     study = tune_trade_off(model, pilots, 5, max_crash_rate=0.3, study_name="trade", storage=storage, **FAST)
     assert [d.name for d in study.directions] == ["MAXIMIZE", "MAXIMIZE"]
     assert study.trials[0].user_attrs["constraint"] == [pytest.approx(0.9 - 0.3)]  # infeasible: crashes too often
+    if hasattr(study.trials[0], "constraints"):  # optuna >= 5: the sampler reads the trial's own constraint
+        assert list(study.trials[0].constraints.values()) == [pytest.approx(0.6)]
     front = pareto_front(study)
     assert list(front["number"]) == [1, 2, 3, 4]  # the infeasible trial 0 is left out, the others trade off
     # the best feasible win rate is 0.9; within 0.05 of it, 0.88 keeps the human's action more often
@@ -306,7 +309,7 @@ def test_without_a_crash_limit_the_crash_rate_is_a_third_objective(model, pilots
 def test_database_storages_get_a_heartbeat_that_retries_dead_workers_trials(model, pilots, tmp_path):
     storage = make_storage(tmp_path / "beat.db")
     assert isinstance(storage, RDBStorage) and storage.heartbeat_interval == 60
-    assert isinstance(storage.get_heartbeat_stale_trial_callback(), RetryFailedTrialCallback)
+    assert isinstance(storage.get_heartbeat_stale_trial_callback(), RetryStaleTrialCallback)
     assert make_storage(tmp_path / "beat.db", heartbeat_interval=2, grace_period=5).grace_period == 5
     assert make_storage(tmp_path / "off.db", heartbeat_interval=None).heartbeat_interval is None
     with pytest.raises(ValueError, match="grace_period .* must be longer than heartbeat_interval"):
@@ -378,6 +381,7 @@ def _worker_killed_mid_trial(model_path, storage, study_name, started_flag):
 HEARTBEAT = {"heartbeat_interval": 1, "grace_period": 2}
 
 
+@pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
 def test_a_killed_workers_trial_becomes_fail_and_is_retried_on_postgres(model, postgres_url, tmp_path):
     model_path = tmp_path / "model.zip"
     model.save(model_path)
@@ -402,7 +406,7 @@ def test_a_killed_workers_trial_becomes_fail_and_is_retried_on_postgres(model, p
         failed, retried = study.trials
         assert failed.state == TrialState.FAIL and retried.state == TrialState.COMPLETE
         assert retried.params == killed.params
-        assert RetryFailedTrialCallback.retried_trial_number(retried) == killed.number
+        assert RetryStaleTrialCallback.retried_trial_number(retried) == killed.number
         assert trial_counts(study) == {"complete": 1, "pruned": 0, "fail": 1, "running": 0, "waiting": 0}
         # the URL with its driver also opens in plain Optuna (as optuna-dashboard would)
         assert len(optuna.load_study(study_name=study_name, storage=storage).trials) == 2

@@ -193,6 +193,9 @@ class SharedControlObjective:
 
 #: The user attribute of a trade-off trial that holds its constraint values (``<= 0``: feasible).
 CONSTRAINT_ATTR = "constraint"
+#: Whether trials record their own constraints (``Trial.set_constraint``, optuna >= 5, which deprecates the
+#: samplers' ``constraints_func``).
+TRIALS_TAKE_CONSTRAINTS = hasattr(optuna.trial.Trial, "set_constraint")
 
 
 class TradeOffObjective(SharedControlObjective):
@@ -266,12 +269,16 @@ class TradeOffObjective(SharedControlObjective):
             trial.set_user_attr(per_pilot_key, per_pilot[key])
         trial.set_user_attr("pilots_done", len(self.pilots))
         if self.max_crash_rate is not None:
-            trial.set_user_attr(CONSTRAINT_ATTR, [means["crash_rate"] - self.max_crash_rate])
+            excess = means["crash_rate"] - self.max_crash_rate
+            trial.set_user_attr(CONSTRAINT_ATTR, [excess])
+            if TRIALS_TAKE_CONSTRAINTS:  # optuna >= 5: samplers read it from the trial; earlier: crash_constraint
+                trial.set_constraint("crash_rate", excess)
         return tuple(means[name] for name in self.objective_names)
 
 
 def crash_constraint(trial: optuna.trial.FrozenTrial) -> Sequence[float]:
-    """Optuna ``constraints_func`` of a trade-off study: the trial's ``constraint`` attribute (``<= 0``: feasible).
+    """Optuna ``constraints_func`` of a trade-off study (before optuna 5, whose trials take their constraint through
+    ``Trial.set_constraint``): the trial's ``constraint`` attribute (``<= 0``: feasible).
 
     A trial that failed before recording it counts as infeasible.
     """

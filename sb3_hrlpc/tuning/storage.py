@@ -9,11 +9,19 @@ from __future__ import annotations
 import importlib.util
 import inspect
 import pathlib
+import warnings
 
+import optuna
 import sqlalchemy
 import sqlalchemy.exc
-from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage, RetryFailedTrialCallback
+from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage
 from sqlalchemy.engine import URL, make_url
+
+#: Optuna's callback that queues a stale trial again: ``RetryHeartbeatStaleTrialCallback`` (optuna >= 4.9), else
+#: ``RetryFailedTrialCallback``. ``RetryStaleTrialCallback.retried_trial_number(trial)`` names the trial repeated.
+RetryStaleTrialCallback = getattr(
+    optuna.storages, "RetryHeartbeatStaleTrialCallback", getattr(optuna.storages, "RetryFailedTrialCallback", None)
+)
 
 try:  # optuna >= 4
     from optuna.storages.journal import JournalFileBackend
@@ -109,7 +117,7 @@ _SCHEMA_LOCK_KEY = 0x48524C5043  # "HRLPC"
 
 def _heartbeat_kwargs(heartbeat_interval: int | None, grace_period: int | None) -> dict:
     """RDBStorage's heartbeat arguments: a trial whose worker stops beating for ``grace_period`` seconds becomes FAIL
-    (when any worker next starts a trial) and :class:`optuna.storages.RetryFailedTrialCallback` queues it again."""
+    (when any worker next starts a trial) and :data:`RetryStaleTrialCallback` queues it again."""
     if heartbeat_interval is None:
         return {}
     if int(heartbeat_interval) < 1:
@@ -124,11 +132,20 @@ def _heartbeat_kwargs(heartbeat_interval: int | None, grace_period: int | None) 
     name = (
         "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in parameters else "failed_trial_callback"
     )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)  # stable since optuna 2.8
+        callback = RetryStaleTrialCallback(max_retry=DEFAULT_MAX_RETRY)
     return {
         "heartbeat_interval": int(heartbeat_interval),
         "grace_period": None if grace_period is None else int(grace_period),
-        name: RetryFailedTrialCallback(max_retry=DEFAULT_MAX_RETRY),
+        name: callback,
     }
+
+
+def _open_rdb(url: str, engine_kwargs: dict, heartbeat: dict) -> RDBStorage:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)  # "heartbeat_interval is experimental"
+        return RDBStorage(url, engine_kwargs=engine_kwargs, **heartbeat)
 
 
 def _postgres_storage(url: URL, engine_kwargs: dict, heartbeat: dict) -> RDBStorage:
@@ -144,7 +161,7 @@ def _postgres_storage(url: URL, engine_kwargs: dict, heartbeat: dict) -> RDBStor
         with engine.connect() as connection:
             connection.execute(sqlalchemy.text("SELECT pg_advisory_lock(:key)"), {"key": _SCHEMA_LOCK_KEY})
             try:
-                return RDBStorage(text, engine_kwargs=engine_kwargs, **heartbeat)
+                return _open_rdb(text, engine_kwargs, heartbeat)
             finally:
                 connection.execute(sqlalchemy.text("SELECT pg_advisory_unlock(:key)"), {"key": _SCHEMA_LOCK_KEY})
     finally:
@@ -173,7 +190,7 @@ def _rdb_storage(url_text: str, heartbeat: dict) -> RDBStorage:
     try:
         if backend == "postgresql":
             return _postgres_storage(url, engine_kwargs, heartbeat)
-        return RDBStorage(url.render_as_string(hide_password=False), engine_kwargs=engine_kwargs, **heartbeat)
+        return _open_rdb(url.render_as_string(hide_password=False), engine_kwargs, heartbeat)
     except ImportError:
         raise ValueError(
             f"The database driver for {shown!r} ({url.drivername}) cannot be imported. Install it "
@@ -216,7 +233,8 @@ def make_storage(
     Database storages (SQLite and servers) get Optuna's heartbeat: a running trial writes a heartbeat every
     ``heartbeat_interval`` seconds; when a worker dies (killed, its machine lost) its trial stops beating, the next
     worker to start a trial marks it FAIL after ``grace_period`` seconds, and
-    :class:`optuna.storages.RetryFailedTrialCallback` queues a new trial with the same parameters (at most
+    :data:`RetryStaleTrialCallback` (Optuna's ``RetryHeartbeatStaleTrialCallback``, formerly
+    ``RetryFailedTrialCallback``) queues a new trial with the same parameters (at most
     :data:`DEFAULT_MAX_RETRY` times), so no trial stays RUNNING for ever. Journal and in-memory storages have no
     heartbeat.
 

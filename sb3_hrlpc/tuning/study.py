@@ -19,7 +19,13 @@ from optuna.trial import FrozenTrial, TrialState
 
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
-from sb3_hrlpc.tuning.objective import SharedControlObjective, TradeOffObjective, crash_constraint, describe_decoder
+from sb3_hrlpc.tuning.objective import (
+    TRIALS_TAKE_CONSTRAINTS,
+    SharedControlObjective,
+    TradeOffObjective,
+    crash_constraint,
+    describe_decoder,
+)
 from sb3_hrlpc.tuning.storage import DEFAULT_HEARTBEAT_INTERVAL, make_storage
 
 #: Default name of the study that tunes alpha and beta.
@@ -191,6 +197,7 @@ def _optimize(
     if total_trials is not None and int(total_trials) < 1:
         raise ValueError(f"total_trials must be None or >= 1, got {total_trials}.")
     trade_off = isinstance(objective, TradeOffObjective)
+    limited = trade_off and objective.max_crash_rate is not None
     study = create_study(
         study_name,
         storage=storage,
@@ -199,7 +206,7 @@ def _optimize(
         seed=seed if sampler_seed is None else sampler_seed,
         folder=folder,
         directions=objective.directions if trade_off else ("maximize",),
-        constraints_func=crash_constraint if trade_off and objective.max_crash_rate is not None else None,
+        constraints_func=crash_constraint if limited and not TRIALS_TAKE_CONSTRAINTS else None,
         heartbeat_interval=heartbeat_interval,
         grace_period=grace_period,
     )
