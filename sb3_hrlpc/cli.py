@@ -395,7 +395,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     frame.to_csv(trials_csv, index=False)
     counts = trial_counts(study)
     console.print(
-        f"Study {study.study_name!r}: " + ", ".join(f"{n} {state}" for state, n in counts.items() if n) + " trials"
+        f"Study {study.study_name!r}, trials: "
+        + ", ".join(f"{n} {'failed' if state == 'fail' else state}" for state, n in counts.items() if n)
     )
     if all_trials_score_the_same(study):
         console.print(

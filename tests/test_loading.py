@@ -1,6 +1,7 @@
 """Loading a saved model: a missing, truncated, damaged or foreign file is a ValueError that says what is wrong
 and what to do, for HRLPC and MaskableQRDQN; the good file beside it still loads."""
 
+import re
 import zipfile
 
 import numpy as np
@@ -94,7 +95,8 @@ def test_a_missing_file_names_both_paths_tried(tmp_path):
         HRLPC.load(tmp_path / "nothing")
 
 
-def test_the_command_line_reports_a_damaged_model_without_a_traceback(tmp_path):
+def test_the_command_line_reports_a_damaged_model_without_a_traceback(tmp_path, capsys):
     (tmp_path / "model.zip").write_bytes(b"junk")
-    with pytest.raises(SystemExit, match="--model .*model.zip.*not a readable model file"):
-        main(["evaluate", "--model", str(tmp_path / "model.zip"), "--episodes", "1"])
+    assert main(["evaluate", "--model", str(tmp_path / "model.zip"), "--episodes", "1"]) == 2  # main returns the code
+    err = capsys.readouterr().err
+    assert re.search("--model .*model.zip.*not a readable model file", err) and "Traceback" not in err
