@@ -246,3 +246,130 @@ def test_the_heuristic_expert_lands_on_the_moved_pad():
                 break
         assert info["outcome"] == "landed" and info["is_success"]
         assert env.unwrapped.helipad_x1 <= env.unwrapped.lander.position.x <= env.unwrapped.helipad_x2
+
+
+def _pilot_actions_over_episodes(env, n_episodes, seed):
+    """Fly ``n_episodes`` with the pilot's own actions; reset with ``seed`` once, then without a seed."""
+    actions = []
+    obs, info = env.reset(seed=seed)
+    for _ in range(n_episodes):
+        episode = [info["pilot_action"]]
+        while True:
+            obs, _, terminated, truncated, info = env.step(info["pilot_action"])
+            episode.append(info["pilot_action"])
+            if terminated or truncated:
+                break
+        actions.append(episode)
+        obs, info = env.reset()
+    return actions
+
+
+def test_shared_autonomy_seeded_once_repeats_every_episode_with_a_noisy_pilot():
+    from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
+
+    def make():
+        return SharedAutonomyEnv(LunarLanderTarget(), NoisyPilot(HeuristicPilot("expert"), epsilon=0.5))
+
+    first = _pilot_actions_over_episodes(make(), n_episodes=3, seed=21)
+    second = _pilot_actions_over_episodes(make(), n_episodes=3, seed=21)
+    assert first == second  # episodes 2 and 3 (reset without a seed) included
+    other = _pilot_actions_over_episodes(make(), n_episodes=3, seed=22)
+    assert other[1] != first[1]
+
+
+def test_a_seeded_reset_seeds_the_pilot_from_the_episode_seed():
+    from sb3_hrlpc.envs.wrappers import PILOT_SEED_OFFSET
+
+    class SeedRecorder(_ConstantPilot):
+        def reset(self, seed=None):
+            self.seed = seed
+
+    pilot = SeedRecorder(0)
+    env = SharedAutonomyEnv(LunarLanderTarget(), pilot)
+    env.reset(seed=5)
+    assert pilot.seed == 5 + PILOT_SEED_OFFSET
+    env.reset()
+    assert isinstance(pilot.seed, int)  # drawn from the env's generator, never None (fresh entropy)
+
+
+def test_gymnasium_recreates_the_wrappers_from_the_spec():
+    pilot = _ConstantPilot(2)
+    env = SharedAutonomyEnv(HumanFeedback(gym.make(ENV_ID), success_bonus=50.0, stop_after_successes=3), pilot)
+    names = [wrapper.name for wrapper in env.spec.additional_wrappers]
+    assert names[-2:] == ["HumanFeedback", "SharedAutonomyEnv"]
+    remade = gym.make(env.spec)
+    assert isinstance(remade, SharedAutonomyEnv)
+    assert isinstance(remade.pilot, _ConstantPilot) and remade.pilot.action == 2  # Gymnasium copies the pilot
+    feedback = remade.env
+    assert isinstance(feedback, HumanFeedback)
+    assert (feedback.success_bonus, feedback.failure_penalty, feedback.stop_after_successes) == (50.0, 100.0, 3)
+    obs, info = remade.reset(seed=3)
+    expected, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs, expected)
+    remade.close()
+
+
+@pytest.mark.filterwarnings("error:.*Not able to test alternative render modes.*:UserWarning")
+def test_wrappers_pass_the_gymnasium_checker_including_its_render_mode_check():
+    gym_check_env(HumanFeedback(gym.make(ENV_ID)), skip_render_check=False)
+    gym_check_env(SharedAutonomyEnv(gym.make(ENV_ID), _ConstantPilot(2)), skip_render_check=False)
+
+
+def test_the_layout_constants_describe_the_env():
+    from sb3_hrlpc.common import layout
+    from sb3_hrlpc.envs import OUTCOMES, PAD_HALF_WIDTH
+    from sb3_hrlpc.envs.lunar_lander_target import WORLD_W
+
+    env = LunarLanderTarget()
+    obs, _ = env.reset(seed=0, options={"target_x": 0.3})
+    assert env.observation_space.shape == (layout.OBS_DIM,) and env.action_space.n == layout.N_ACTIONS
+    assert obs[layout.TARGET_INDEX] == pytest.approx(0.3) and layout.STATE_DIM == layout.TARGET_INDEX
+    assert layout.PAD_HALF_WIDTH_OBS == pytest.approx(PAD_HALF_WIDTH / (WORLD_W / 2))
+    assert layout.TARGET_LIMIT == pytest.approx(1.0 - layout.PAD_HALF_WIDTH_OBS - layout.SCREEN_MARGIN)
+    assert OUTCOMES is layout.OUTCOMES and env.target_range == layout.DEFAULT_TARGET_RANGE
+    # the time limit is one number: the env's default and the registered spec's
+    assert env.max_episode_steps == layout.MAX_EPISODE_STEPS == gym.spec(ENV_ID).max_episode_steps
+    env.reset(seed=0, options={"target_x": layout.TARGET_LIMIT})
+    with pytest.raises(ValueError, match="must lie in"):
+        env.reset(seed=0, options={"target_x": layout.TARGET_LIMIT + 0.01})
+
+
+def test_old_import_paths_of_the_constants_still_work():
+    from sb3_hrlpc.common import layout
+    from sb3_hrlpc.envs.wrappers import STATE_DIM
+    from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, N_ACTIONS, NOOP, OBS_DIM, TARGET_INDEX
+    from sb3_hrlpc.shared_control.intent import DEFAULT_TARGET_RANGE
+    from sb3_hrlpc.shared_control.intent import N_ACTIONS as INTENT_N_ACTIONS
+    from sb3_hrlpc.shared_control.intent import STATE_DIM as INTENT_STATE_DIM
+
+    assert (NOOP, FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT) == (layout.NOOP, layout.FIRE_LEFT, layout.FIRE_MAIN, 3)
+    assert STATE_DIM == INTENT_STATE_DIM == layout.STATE_DIM == 8 and TARGET_INDEX == 8 and OBS_DIM == 9
+    assert N_ACTIONS == INTENT_N_ACTIONS == 4 and DEFAULT_TARGET_RANGE == (-0.5, 0.5)
+
+
+def test_seeding_the_pilot_leaves_the_envs_own_random_stream_alone():
+    plain, shared = LunarLanderTarget(), SharedAutonomyEnv(LunarLanderTarget(), _ConstantPilot(0))
+    plain.reset(seed=8)
+    shared.reset(seed=8)
+    for _ in range(2):  # episodes after a reset without a seed: same terrain, target and engine dispersion
+        expected, _ = plain.reset()
+        obs, info = shared.reset()
+        np.testing.assert_array_equal(shared.full_observation, expected)
+        for action in (2, 1, 2, 3, 2):
+            expected, *_ = plain.step(action)
+            shared.step(action)
+            np.testing.assert_array_equal(shared.full_observation, expected)
+
+
+def test_a_pilot_that_cannot_be_copied_can_still_fly_in_the_shared_autonomy_env():
+    import threading
+
+    class LivePilot(_ConstantPilot):  # holds live state, as the keyboard pilot holds pygame
+        lock = None
+
+    pilot = LivePilot(1)
+    pilot.lock = threading.Lock()
+    env = SharedAutonomyEnv(gym.make(ENV_ID), pilot)  # construction copies nothing
+    assert env.spec.additional_wrappers[-1].kwargs["pilot"] is pilot
+    obs, info = env.reset(seed=0)
+    assert info["pilot_action"] == 1

@@ -14,6 +14,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC, EliminationRule, EnsembleLinear
@@ -300,7 +301,7 @@ def test_forward_of_selected_members_equals_their_rows_of_the_full_forward(dueli
         th.testing.assert_close(net(obs, th.tensor(members)), full[members])
     # acting computes only the exploring member, with the same Q-values as the full ensemble
     picks = np.array([2, 0, 2, 1, 1, 0])
-    q = model._member_q_values(obs.numpy(), picks)
+    q = model.policy.member_q_values(obs.numpy(), picks)
     th.testing.assert_close(th.as_tensor(q), full.mean(dim=2)[picks, np.arange(6)])
 
 
@@ -552,3 +553,48 @@ def test_hrlpc_improves_its_return_on_cartpole():
     mean_reward, _ = evaluate_policy(model, gym.make("CartPole-v1"), n_eval_episodes=5, deterministic=True)
     assert mean_reward > max(150.0, 4 * first)
     assert sum(m.n_episodes for m in model.members) == model.n_finished_episodes
+
+
+# ---------------------------------------------------------------------------- defects a peer's suite found
+def test_predict_runs_the_networks_in_eval_mode_after_learning():
+    model = small_model()
+    model.learn(200)
+    model.predict(np.zeros(4, dtype=np.float32), deterministic=True)
+    assert not model.policy.training
+    assert not any(m.training for m in model.policy.quantile_net.modules())
+
+
+class BatchNormExtractor(BaseFeaturesExtractor):
+    """Features through BatchNorm, whose running statistics are buffers, not parameters."""
+
+    def __init__(self, observation_space: spaces.Box) -> None:
+        super().__init__(observation_space, features_dim=observation_space.shape[0])
+        self.norm = th.nn.BatchNorm1d(observation_space.shape[0])
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.norm(observations)
+
+
+def test_target_networks_get_the_batch_norm_running_statistics():
+    policy_kwargs = dict(net_arch=[16], features_extractor_class=BatchNormExtractor)
+    model = small_model(policy_kwargs=policy_kwargs, target_update_interval=1)
+    model.learn(300)
+    online = model.quantile_net.features_extractor.norm
+    target = model.quantile_net_target.features_extractor.norm
+    assert not th.allclose(online.running_mean, th.zeros_like(online.running_mean))  # training moved them
+    # the target net runs in eval mode (its own statistics never move): they are copies of the online ones
+    assert not th.allclose(target.running_mean, th.zeros_like(target.running_mean))
+    assert not th.allclose(target.running_var, th.ones_like(target.running_var))
+
+
+def test_an_episodes_td_error_does_not_move_the_batch_norm_statistics():
+    policy_kwargs = dict(net_arch=[16], features_extractor_class=BatchNormExtractor)
+    model = small_model(policy_kwargs=policy_kwargs)
+    model.learn(300)
+    model.train(gradient_steps=1, batch_size=32)  # leaves the networks in training mode
+    norm = model.quantile_net.features_extractor.norm
+    before = norm.running_mean.clone()
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32) + 3.0
+    episode = dict(obs=obs, next_obs=obs, actions=np.ones(5, np.int64), rewards=np.ones(5, np.float32))
+    model.episode_td_error(0, {**episode, "terminated": np.zeros(5, np.float32)})
+    th.testing.assert_close(norm.running_mean, before)

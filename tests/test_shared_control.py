@@ -147,3 +147,126 @@ def test_summaries_and_intervals():
     with pytest.raises(ValueError, match="n_episodes"):
         evaluate_shared_control(None, [TowardTargetPilot()], n_episodes=0)
     assert EvaluationResults([]).rows == []
+
+
+class _Member:
+    def __init__(self, index, name):
+        self.index, self.name, self.constraint = index, name, NO_MAIN
+
+
+class _ModelWithMembers:
+    """The HRLPC interface MemberView reads; records the members it was asked to resolve."""
+
+    action_space = LunarLanderTarget().action_space
+
+    def __init__(self):
+        self.members = [_Member(0, "first"), _Member(1, "second")]
+        self.asked = []
+
+    def member_index(self, member=None):
+        self.asked.append(member)
+        if member is None:
+            return 1
+        if member == "nobody":
+            raise KeyError(f"No member named {member!r}")
+        return member if isinstance(member, int) else [m.name for m in self.members].index(member)
+
+    def q_values(self, obs, member=None):
+        return np.zeros((len(obs), 4))
+
+
+def test_the_assisting_member_is_resolved_by_the_models_member_index():
+    model = _ModelWithMembers()
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member="first").member == "first"
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0).member == "first"
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder()).member == "second"  # the model's best
+    assert model.asked == ["first", 0, None]
+    with pytest.raises(KeyError, match="No member named"):
+        SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member="nobody")
+
+
+def test_thresholds_are_validated_without_running_the_rule(model):
+    calls = []
+
+    def rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False):
+        calls.append(alpha)
+        return human_actions, {}
+
+    with pytest.raises(ValueError, match="alpha"):
+        SharedControlPolicy(model, alpha=2.0, beta=0.5, intent=ConstantDecoder(), rule=rule)
+    SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder(), rule=rule)
+    assert calls == []  # construction validates with plain checks, not a dummy arbitration
+    reddy = SharedControlPolicy(model, alpha=0.5, beta=7.0, intent=ConstantDecoder(), rule="reddy")
+    assert (reddy.alpha, reddy.beta) == (0.5, 7.0)  # Reddy's rule ignores beta
+    with pytest.raises(ValueError, match="Reddy"):
+        SharedControlPolicy(model, alpha=1.5, beta=0.5, intent=ConstantDecoder(), rule="reddy")
+
+
+def test_pilots_are_named_one_way_for_evaluation_and_rollouts():
+    from sb3_hrlpc.shared_control.evaluation import named_pilots
+
+    pilot = TowardTargetPilot("a")
+    assert named_pilots([pilot]) == [("a", pilot)]
+    assert named_pilots({7: pilot}) == [("7", pilot)]
+    with pytest.raises(ValueError, match="No pilots given"):
+        named_pilots([])
+    with pytest.raises(ValueError, match="has no `name`"):
+        named_pilots([object()])
+    with pytest.raises(TypeError, match="must have reset"):
+        named_pilots({"x": object()})
+
+
+def test_a_qvalue_decoder_on_the_models_own_q_values_runs_the_policy(model):
+    from sb3_hrlpc.shared_control.intent import QValueIntentDecoder
+    from sb3_hrlpc.shared_control.policy import MemberView
+
+    decoder = QValueIntentDecoder(MemberView(model, None).q_values, n_candidates=11)
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=decoder)
+    returns, lengths = evaluate_policy(policy, shared_env(2), n_eval_episodes=2, return_episode_rewards=True)
+    assert len(returns) == 2 and all(length > 0 for length in lengths)
+    assert np.all(np.abs(policy.last_info["target_estimate"]) <= 0.5)
+
+
+def _agent_agreement_by_replay(model, seed):
+    """Fly one agent-alone episode by hand and count the steps where the agent did what the pilot proposed."""
+    env = SharedAutonomyEnv(LunarLanderTarget(), TowardTargetPilot())
+    env.reset(seed=seed)
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    agreed = steps = 0
+    while True:
+        full = env.full_observation[None]
+        action = int(np.argmax(np.where(NO_MAIN.mask(full), policy.view.q_values(full), -np.inf)))
+        agreed += int(action == env.pilot_action)
+        steps += 1
+        *_, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            return agreed, steps
+
+
+def test_fidelity_is_the_share_of_steps_that_execute_the_humans_own_action(model, tmp_path):
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    results = evaluate_shared_control(policy, [TowardTargetPilot()], n_episodes=2, seed=7, n_envs=2)
+    rows = {r["mode"]: r for r in results.rows}
+    assert rows["pilot"]["fidelity"] == 1.0  # the pilot alone: its own action every step
+    # shared control: the arbitration kept the human's action on every step it did not override
+    assert rows["shared"]["fidelity"] == pytest.approx(1.0 - rows["shared"]["override_rate"])
+    # the agent alone: its agreement with what the pilot proposed, counted by replaying the episodes by hand
+    replayed = [_agent_agreement_by_replay(model, seed) for seed in (7, 8)]
+    expected = sum(a for a, _ in replayed) / sum(s for _, s in replayed)
+    assert rows["agent"]["fidelity"] == pytest.approx(expected)
+    assert rows["agent"]["override_rate"] == 0  # no copilot arbitrates when the agent flies alone
+    for episode in results.episodes:
+        assert 0 <= episode.pilot_action_steps <= episode.steps
+        assert episode.fidelity == pytest.approx(episode.pilot_action_steps / episode.steps)
+
+
+def test_fidelity_reaches_the_table_csv_summary_and_plot(model, tmp_path):
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    results = evaluate_shared_control(policy, [TowardTargetPilot()], n_episodes=1, seed=2, n_envs=1)
+    assert "fidelity" in str(results).splitlines()[0]
+    assert "fidelity" in results.to_csv(tmp_path / "rows.csv").read_text().splitlines()[0].split(",")
+    summary = results.summary_frame()
+    assert list(summary["mode"]) == ["pilot", "agent", "shared"]
+    assert summary.loc[summary["mode"] == "pilot", "fidelity_mean"].item() == 1.0
+    assert results.plot(tmp_path / "rates.png").stat().st_size > 1000
+    assert results.episodes_frame()["pilot_action_steps"].sum() > 0

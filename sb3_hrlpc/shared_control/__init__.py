@@ -3,6 +3,7 @@
 from sb3_hrlpc.shared_control.arbitration import (
     ARBITRATION_RULES,
     arbitrate,
+    check_thresholds,
     get_arbitration_rule,
     reddy_arbitrate,
 )
@@ -13,6 +14,7 @@ from sb3_hrlpc.shared_control.intent import (
     IntentDecoder,
     LSTMIntentDecoder,
     PriorMeanDecoder,
+    QValueIntentDecoder,
     TrainingHistory,
     collect_pilot_rollouts,
     default_intent_decoder,
@@ -31,6 +33,7 @@ __all__ = [
     "IntentDecoder",
     "LSTMIntentDecoder",
     "PriorMeanDecoder",
+    "QValueIntentDecoder",
     "SharedControlPolicy",
     "TrainingHistory",
     "collect_pilot_rollouts",
@@ -40,6 +43,7 @@ __all__ = [
     "target_errors",
     "train_lstm_decoder",
     "arbitrate",
+    "check_thresholds",
     "get_arbitration_rule",
     "lunar_lander_similarity",
     "reddy_arbitrate",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import socket
@@ -13,6 +14,7 @@ import optuna
 
 from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
+from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy
 
 
@@ -50,15 +52,17 @@ class SharedControlObjective:
     After each pilot the score over the pilots so far is reported (``trial.report(score, step)``, step = pilots
     done - 1) and the trial stops early when the pruner says so. Every trial flies the same episodes (episode ``j``
     of every pilot has seed ``seed + j``, pilots in the same order), so trials are paired comparisons and the
-    pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``,
-    ``pilot_win_rates``, ``pilot_crash_rates``, ``pilots_done`` and ``worker`` (host:pid) as user attributes.
+    pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``, ``fidelity`` (the
+    share of steps that execute the human's own action), ``pilot_win_rates``, ``pilot_crash_rates``,
+    ``pilot_fidelities``, ``pilots_done`` and ``worker`` (host:pid) as user attributes.
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
     :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
     :param n_episodes: shared-control episodes per pilot and trial
     :param seed: seed of the first episode (the same for every trial)
-    :param intent_factory: returns a fresh intent decoder for each trial; ``None`` makes the
-        :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder` that ``SharedControlPolicy`` uses by default
+    :param intent_factory: returns a fresh intent decoder for each trial; ``None``:
+        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, the decoder ``SharedControlPolicy`` uses by
+        default (one definition for both, so a tuned study ships the decoder it tuned)
     :param member: which HRLPC member assists (index or name); ``None``: the best active member
     :param crash_weight: the cost of a crash in wins in the score (>= 0); 1 makes a crash count as much as a
         win, 0 scores the win rate alone
@@ -98,7 +102,7 @@ class SharedControlObjective:
             raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
         self.n_episodes = int(n_episodes)
         self.seed = int(seed)
-        self.intent_factory = intent_factory or _default_decoder
+        self.intent_factory = intent_factory or default_intent_decoder
         self.crash_weight = float(crash_weight)
         self.alpha_range = _check_range(alpha_range, "alpha_range")
         self.beta_range = _check_range(beta_range, "beta_range")
@@ -144,6 +148,7 @@ class SharedControlObjective:
             "alpha_range": list(self.alpha_range),
             "beta_range": list(self.beta_range) if self.tunes_beta else None,
             "env_kwargs": self.env_kwargs,
+            "intent": describe_decoder(self.intent_factory()),
         }
         return json.loads(json.dumps(config, default=repr))
 
@@ -153,6 +158,7 @@ class SharedControlObjective:
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         wins: dict[str, float] = {}
         crashes: dict[str, float] = {}
+        fidelities: dict[str, float] = {}
         score = float("nan")
         for step, (name, pilot) in enumerate(self.pilots):
             results = evaluate_shared_control(
@@ -166,13 +172,16 @@ class SharedControlObjective:
             )
             (row,) = results.rows
             wins[name], crashes[name] = float(row["win_rate"]), float(row["crash_rate"])
+            fidelities[name] = float(row.get("fidelity", float("nan")))
             win_rate, crash_rate = float(np.mean(list(wins.values()))), float(np.mean(list(crashes.values())))
             score = shared_control_score(win_rate, crash_rate, self.crash_weight)
             for key, value in (
                 ("win_rate", win_rate),
                 ("crash_rate", crash_rate),
+                ("fidelity", float(np.mean(list(fidelities.values())))),
                 ("pilot_win_rates", wins),
                 ("pilot_crash_rates", crashes),
+                ("pilot_fidelities", fidelities),
                 ("pilots_done", step + 1),
             ):
                 trial.set_user_attr(key, value)
@@ -182,7 +191,116 @@ class SharedControlObjective:
         return score
 
 
-def _default_decoder() -> Any:
-    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+#: The user attribute of a trade-off trial that holds its constraint values (``<= 0``: feasible).
+CONSTRAINT_ATTR = "constraint"
+#: Whether trials record their own constraints (``Trial.set_constraint``, optuna >= 5, which deprecates the
+#: samplers' ``constraints_func``).
+TRIALS_TAKE_CONSTRAINTS = hasattr(optuna.trial.Trial, "set_constraint")
 
-    return BayesianIntentDecoder()
+
+class TradeOffObjective(SharedControlObjective):
+    """Multi-objective Optuna objective: shared control's win rate and fidelity, with crashes as a constraint or a
+    third objective.
+
+    A trial samples alpha and beta as :class:`SharedControlObjective` does and flies ``n_episodes`` shared-control
+    episodes with every pilot (the same paired seeds in every trial). It returns the means over pilots of
+
+    - ``win_rate`` (maximised): episodes that landed on the target;
+    - ``fidelity`` (maximised): the share of steps on which the human's own action was executed;
+    - ``crash_rate`` (minimised), the third objective when ``max_crash_rate`` is ``None``. With a
+      ``max_crash_rate``, the crash rate is a constraint instead: a trial whose crash rate exceeds it is infeasible
+      (its user attribute ``constraint`` is ``[crash_rate - max_crash_rate]``, positive when violated, which
+      Optuna's samplers read through :func:`crash_constraint`).
+
+    Multi-objective trials cannot be pruned, so every trial flies all pilots. User attributes as
+    :class:`SharedControlObjective`'s.
+
+    :param model: the trained agent
+    :param pilots: the simulated humans
+    :param max_crash_rate: the highest acceptable crash rate (mean over pilots) in [0, 1]; ``None``: minimise the
+        crash rate as a third objective
+    :param kwargs: the other arguments of :class:`SharedControlObjective` (``crash_weight`` is unused)
+    """
+
+    #: The means over pilots that a trial records, and the user attribute of each one's per-pilot values.
+    METRICS = {"win_rate": "pilot_win_rates", "fidelity": "pilot_fidelities", "crash_rate": "pilot_crash_rates"}
+
+    def __init__(
+        self, model: Any, pilots: Mapping[str, Any] | Iterable[Any], max_crash_rate: float | None = None, **kwargs: Any
+    ) -> None:
+        super().__init__(model, pilots, **kwargs)
+        if max_crash_rate is not None and not 0.0 <= float(max_crash_rate) <= 1.0:
+            raise ValueError(f"max_crash_rate must be None or a rate in [0, 1], got {max_crash_rate}.")
+        self.max_crash_rate = None if max_crash_rate is None else float(max_crash_rate)
+
+    @property
+    def objective_names(self) -> tuple[str, ...]:
+        """The returned values, in order: ``("win_rate", "fidelity")`` and ``"crash_rate"`` without a crash limit."""
+        return ("win_rate", "fidelity") if self.max_crash_rate is not None else ("win_rate", "fidelity", "crash_rate")
+
+    @property
+    def directions(self) -> list[str]:
+        """Optuna's directions of :attr:`objective_names`."""
+        return ["minimize" if name == "crash_rate" else "maximize" for name in self.objective_names]
+
+    def config(self) -> dict[str, Any]:
+        config = super().config()
+        config.pop("crash_weight")
+        return {**config, "objectives": list(self.objective_names), "max_crash_rate": self.max_crash_rate}
+
+    def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:  # type: ignore[override]
+        """Evaluate one trial with every pilot and return its objective values."""
+        policy = self.make_policy(self.sample(trial))
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        results = evaluate_shared_control(
+            policy,
+            dict(self.pilots),
+            self.n_episodes,
+            seed=self.seed,
+            modes=("shared",),
+            n_envs=self.n_envs,
+            env_kwargs=self.env_kwargs,
+        )
+        rows = {row["pilot"]: row for row in results.rows}
+        per_pilot = {key: {name: float(rows[name][key]) for name, _ in self.pilots} for key in self.METRICS}
+        means = {key: float(np.mean(list(values.values()))) for key, values in per_pilot.items()}
+        for key, per_pilot_key in self.METRICS.items():
+            trial.set_user_attr(key, means[key])
+            trial.set_user_attr(per_pilot_key, per_pilot[key])
+        trial.set_user_attr("pilots_done", len(self.pilots))
+        if self.max_crash_rate is not None:
+            excess = means["crash_rate"] - self.max_crash_rate
+            trial.set_user_attr(CONSTRAINT_ATTR, [excess])
+            if TRIALS_TAKE_CONSTRAINTS:  # optuna >= 5: samplers read it from the trial; earlier: crash_constraint
+                trial.set_constraint("crash_rate", excess)
+        return tuple(means[name] for name in self.objective_names)
+
+
+def crash_constraint(trial: optuna.trial.FrozenTrial) -> Sequence[float]:
+    """Optuna ``constraints_func`` of a trade-off study (before optuna 5, whose trials take their constraint through
+    ``Trial.set_constraint``): the trial's ``constraint`` attribute (``<= 0``: feasible).
+
+    A trial that failed before recording it counts as infeasible.
+    """
+    return trial.user_attrs.get(CONSTRAINT_ATTR, [1.0])
+
+
+def describe_decoder(decoder: Any) -> dict[str, Any]:
+    """A JSON description of an intent decoder that is equal for equal decoders: its class, its configuration
+    (pilot models by name) and a digest of its weights (an LSTM decoder's trained parameters).
+
+    The study records it, so :func:`~sb3_hrlpc.tuning.best_shared_control` can check that the decoder it ships is
+    the one that was tuned.
+
+    :param decoder: an :class:`~sb3_hrlpc.shared_control.intent.IntentDecoder` or any object with ``step``
+    """
+    if not hasattr(decoder, "to_dict"):
+        return {"class": type(decoder).__name__}
+    data = decoder.to_dict()
+    config = json.loads(json.dumps(data["config"], default=lambda o: getattr(o, "name", type(o).__name__)))
+    digest = hashlib.sha256()
+    for name, tensor in sorted(data.get("weights", {}).items()):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(tensor.detach().cpu().numpy() if hasattr(tensor, "detach") else tensor))
+    weights = digest.hexdigest()[:16] if data.get("weights") else None
+    return {"class": data["class"], "config": config, "weights": weights}
