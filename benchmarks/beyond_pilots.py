@@ -176,9 +176,8 @@ def pilot_rates(n_episodes: int, seed: int) -> pd.DataFrame:
 
         episodes = evaluate_greedy(Intended(), n_episodes, seed)  # type: ignore[arg-type]
         outcomes = np.array([e["outcome"] for e in episodes])
-        rows.append(
-            dict(pilot=pilot.name, success=float(np.mean(outcomes == "landed")), crash=float(np.mean(outcomes == "crashed")))
-        )
+        success, crash = float(np.mean(outcomes == "landed")), float(np.mean(outcomes == "crashed"))
+        rows.append(dict(pilot=pilot.name, success=success, crash=crash))
     return pd.DataFrame(rows)
 
 
@@ -195,8 +194,12 @@ def summary_table(final: pd.DataFrame, best_pilot: pd.Series, n_resamples: int =
         row["train s (median)"] = f"{group['train_s'].median():.0f}"
         rows.append(row)
     rows.append(
-        {"algorithm": f"best pilot ({best_pilot['pilot']}, intended policy)", "seeds": "-",
-         "success": f"{best_pilot['success']:.2f}", "crash": f"{best_pilot['crash']:.2f}"}
+        {
+            "algorithm": f"best pilot ({best_pilot['pilot']}, intended policy)",
+            "seeds": "-",
+            "success": f"{best_pilot['success']:.2f}",
+            "crash": f"{best_pilot['crash']:.2f}",
+        }
     )
     return pd.DataFrame(rows).fillna("-")
 
@@ -286,7 +289,8 @@ def main(argv: list[str] | None = None) -> None:
         f"Env `HumanFeedback(gym.make('{ENV_ID}'))` for training; {args.timesteps} env steps per run; seeds "
         f"{args.seeds}. Shared hyperparameters (`benchmarks/settings.py`): {NET_ARCH}, n_quantiles={N_QUANTILES}, "
         f"lr {args.learning_rate:g}, batch 64, gamma 0.99, updates after each episode (one gradient step per env "
-        "step), target update every 4 steps, buffer 300k. HRLPC: `graded_constraint_family(flawed_pilot_population())`, "
+        "step), target update every 4 steps, buffer 300k. HRLPC: "
+        "`graded_constraint_family(flawed_pilot_population())`, "
         f"T_n = 40, T_l = 0.0125, UCB c = 1, levers {dict(levers)}.",
         f"Evaluation: greedy policy on the plain env, {args.episodes} episodes with seeds 700000 + j, every "
         f"{eval_every} env steps. Success = outcome `landed` (at rest or both legs down inside the pad).",
@@ -331,9 +335,14 @@ def main(argv: list[str] | None = None) -> None:
                 markdown_table(gone[["seed", "member", "eliminated_at_timestep", "eliminated_reason"]], index=False)
             )
         lines.append("")
-    lines += ["## Curves (greedy success per checkpoint)", "", markdown_table(
-        curves.pivot_table(index=["algorithm", "seed"], columns="timestep_bin", values="success").reset_index(),
-        index=False)]
+    lines += [
+        "## Curves (greedy success per checkpoint)",
+        "",
+        markdown_table(
+            curves.pivot_table(index=["algorithm", "seed"], columns="timestep_bin", values="success").reset_index(),
+            index=False,
+        ),
+    ]
     (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
