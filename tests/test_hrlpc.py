@@ -403,7 +403,7 @@ def test_elimination_through_the_model_is_logged_and_stops_exploration():
     assert "eliminated" in model.members_table()
 
 
-@pytest.mark.parametrize("td_error_scale", ["value", "return"])
+@pytest.mark.parametrize("td_error_scale", ["reward", "value", "return"])
 def test_td_errors_are_recorded_per_explored_episode_and_scaled(td_error_scale):
     model = small_model(learning_starts=50, td_error_scale=td_error_scale)
     model.learn(1500)
@@ -425,7 +425,12 @@ def test_td_errors_are_recorded_per_explored_episode_and_scaled(td_error_scale):
     q, qn = model.q_values(episode["obs"], member=0), model.q_values(episode["next_obs"], member=0)
     q_sa = q[np.arange(steps), episode["actions"]]
     manual = np.abs(1 + 0.99 * (1 - episode["terminated"]) * qn.max(1) - q_sa)
-    scale = np.abs(q_sa).mean() if td_error_scale == "value" else model.scheduler.scale
+    rewards = model.replay_buffer.rewards[: model.replay_buffer.size()]
+    scale = {
+        "reward": (rewards.max() - rewards.min()) or 1.0,
+        "value": np.abs(q_sa).mean(),
+        "return": model.scheduler.scale,
+    }[td_error_scale]
     np.testing.assert_allclose(model.episode_td_error(m.index, episode), manual.mean() / scale, rtol=1e-5)
 
 

@@ -24,9 +24,9 @@ shared buffer's data can support).
 
 **TD error and elimination.** After the update that follows an episode, the exploring member's TD error on
 that episode, ``delta_tau^k = mean |r + gamma (1 - done) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)|``
-(online net, mean over quantiles, one-step), divided by a scale (``td_error_scale``: by default the episode's mean
-``|Q^k(s, a)|``, a relative TD error; or the bandit's return scale ``high - low``), is stored in the member's
-``td_errors``; then
+(online net, mean over quantiles, one-step), divided by a scale (``td_error_scale``: by default the range of the
+one-step rewards in the buffer; or the episode's mean ``|Q^k(s, a)|``; or the bandit's return scale ``high - low``),
+is stored in the member's ``td_errors``; then
 :class:`~sb3_hrlpc.hrlpc.elimination.EliminationRule` eliminates members that are stable and beaten by a
 strictly looser active member. Eliminated members neither explore nor learn (their rows stay in the
 stacked tensors, frozen).

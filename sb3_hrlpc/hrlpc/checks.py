@@ -13,8 +13,9 @@ from sb3_hrlpc.constraints.base import PolicyConstraint
 
 #: The values of HRLPC's ``update_members``: all active members learn, or only those that explored.
 UPDATE_MEMBERS = ("active", "explorer")
-#: The values of HRLPC's ``td_error_scale``: the TD error relative to the episode's values, or to the returns.
-TD_ERROR_SCALES = ("value", "return")
+#: The values of HRLPC's ``td_error_scale``: the TD error relative to the reward range, the episode's values or the
+#: return range.
+TD_ERROR_SCALES = ("reward", "value", "return")
 #: The values of HRLPC's ``bootstrap``: over the member's constraint, or over its actions the others support.
 BOOTSTRAPS = ("constraint", "supported")
 

@@ -98,9 +98,11 @@ class HRLPC(OffPolicyAlgorithm):
     :param stable_episodes: ``T_n``, episodes over which a member's TD error must stay below ``T_l`` (paper:
         40)
     :param stability_threshold: ``T_l`` in (0, 1], the threshold of the normalised TD error (paper: 0.0125)
-    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"value"`` (the episode's mean ``|Q^k(s, a)|``:
-        a relative TD error, so ``T_l = 0.0125`` reads "Q consistent to 1.25%") or ``"return"`` (the bandit's
-        return scale ``high - low``). ``docs/results.md`` has the measurement behind the default.
+    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"`` (the range ``max r - min r`` of the
+        one-step rewards in the buffer, so ``T_l = 0.0125`` reads "a mean one-step TD error below 1.25% of the
+        reward range"), ``"value"`` (the episode's mean ``|Q^k(s, a)|``, a relative TD error) or ``"return"`` (the
+        bandit's return scale ``high - low``). ``docs/results.md`` has the measurement behind the default: with
+        ``"return"`` every member, learning or not, stays below ``T_l``; with ``"value"`` every member stays above.
     :param min_explore_share: the bandit's exploration floor in [0, 1]: each active member explores at least
         this share of ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule;
         :class:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler`)
@@ -164,7 +166,7 @@ class HRLPC(OffPolicyAlgorithm):
         return_range: tuple[float, float] | None = None,
         stable_episodes: int = 40,
         stability_threshold: float = 0.0125,
-        td_error_scale: str = "value",
+        td_error_scale: str = "reward",
         min_explore_share: float = 0.0,
         bootstrap: str = "constraint",
         conservative_weight: float = 0.0,
@@ -603,8 +605,21 @@ class HRLPC(OffPolicyAlgorithm):
 
     def _normalised_td_error(self, raw: float, value_scale: float) -> float:
         """``raw / scale`` with the scale ``td_error_scale`` names (floored at 1e-8)."""
-        scale = value_scale if self.td_error_scale == "value" else self.scheduler.scale  # type: ignore[union-attr]
+        if self.td_error_scale == "reward":
+            scale = self.reward_scale()
+        elif self.td_error_scale == "value":
+            scale = value_scale
+        else:
+            scale = self.scheduler.scale  # type: ignore[union-attr]
         return float(raw / max(scale, 1e-8))
+
+    def reward_scale(self) -> float:
+        """``max r - min r`` over the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
+        ``td_error_scale="reward"``."""
+        if self.replay_buffer is None or self.replay_buffer.size() == 0:
+            return 1.0
+        rewards = self.replay_buffer.rewards[: self.replay_buffer.size()]
+        return float(rewards.max() - rewards.min()) or 1.0
 
     def _raw_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float]:
         """``(mean |delta|, mean |Q(s, a)|)`` of one episode, unnormalised."""

@@ -19,6 +19,11 @@ from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 
 _FILE_FORMAT = "sb3_hrlpc.SharedControlPolicy/1"
 
+#: Which actions the arbitration's ``Omega`` sets (and ``a*``, ``a'``) run over: ``"constraint"``, the assisting
+#: member's ``C_k(s)``; ``"supported"``, the union of the HRLPC model's active members' constraints (the actions some
+#: member would take, whose values the shared buffer supports); ``"all"``, every action (the paper's eq. 5-6).
+ARBITRATION_ACTIONS = ("constraint", "supported", "all")
+
 
 class MemberView:
     """The part of a trained model that shared control needs: Q-values and the constraint of one member.
@@ -47,6 +52,16 @@ class MemberView:
             self.member = None
             n_actions = int(model.action_space.n)
             self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
+
+    def allowed(self, observations: np.ndarray, over: str = "constraint") -> np.ndarray:
+        """``(B, A)`` bool: the actions the arbitration weighs in each observation (see
+        :data:`ARBITRATION_ACTIONS`)."""
+        if over == "all":
+            return np.ones((len(observations), int(self.model.action_space.n)), dtype=bool)
+        if over == "supported" and hasattr(self.model, "members"):
+            active = [m.constraint for m in self.model.members if m.active]
+            return np.logical_or.reduce([c.mask(observations) for c in active])
+        return self.constraint.mask(observations)
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:
         if hasattr(self.model, "members"):
@@ -78,6 +93,10 @@ class SharedControlPolicy:
     :param member: which HRLPC member assists (index or name); ``None`` is the best active member at construction
     :param rule: ``"hrlpc"`` (the paper's two-threshold arbitration) or ``"reddy"`` (Reddy et al. 2018, where
         ``alpha`` has Reddy's meaning and ``beta`` is ignored)
+    :param arbitration_actions: the actions the ``Omega`` sets run over (:data:`ARBITRATION_ACTIONS`):
+        ``"constraint"`` (the member's own ``C_k(s)``), ``"supported"`` (the union of the active members'
+        constraints) or ``"all"``; a member whose constraint allows one action has nothing to arbitrate over its
+        own constraint. ``docs/results.md`` has the measurement behind the choice.
     """
 
     def __init__(
@@ -89,7 +108,11 @@ class SharedControlPolicy:
         similarity: np.ndarray | None = None,
         member: int | str | None = None,
         rule: str = "hrlpc",
+        arbitration_actions: str = "constraint",
     ) -> None:
+        if arbitration_actions not in ARBITRATION_ACTIONS:
+            raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {arbitration_actions!r}.")
+        self.arbitration_actions = arbitration_actions
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
         self.alpha, self.beta = check_thresholds(alpha, beta, rule)
@@ -148,7 +171,7 @@ class SharedControlPolicy:
         human = batch[:, STATE_DIM:].argmax(axis=1)
         agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
         q_values = self.view.q_values(agent_obs)
-        allowed = self.constraint.mask(agent_obs)
+        allowed = self.view.allowed(agent_obs, self.arbitration_actions)
         actions, info = self._rule(
             q_values,
             human,
