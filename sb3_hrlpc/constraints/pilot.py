@@ -92,8 +92,9 @@ class PilotConstraint(PolicyConstraint):
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         masks = np.zeros((len(observations), self.n_actions), dtype=bool)
         rows = np.arange(len(observations))
-        if self._bank is not None and self.n_actions == 4:
-            masks[rows[None, :], self._bank.intended_actions(observations)] = True
+        bank = getattr(self, "_bank", None)  # absent in constraints pickled before it existed
+        if bank is not None and self.n_actions == 4:
+            masks[rows[None, :], bank.intended_actions(observations)] = True
             return masks
         for pilot in self.pilots:
             actions = np.asarray(pilot.intended_action(observations), dtype=np.int64).reshape(-1)
