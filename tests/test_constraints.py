@@ -1,4 +1,5 @@
 import json
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -455,3 +456,23 @@ def test_a_user_constraint_class_can_register_and_round_trip():
         register_constraint(type("EveryOther", (EveryOther,), {}))
     with pytest.raises(NotImplementedError, match="register_constraint"):
         NoConfig("no_config", 4).get_config()
+
+
+def test_new_constraints_survive_pickling_as_hrlpc_save_needs(flawed, flawed_states):
+    for constraint in graded_constraint_family(flawed, include_union_with_safety=True, top_k=2):
+        copy = pickle.loads(pickle.dumps(constraint))
+        assert copy.name == constraint.name
+        np.testing.assert_array_equal(copy.mask(flawed_states), constraint.mask(flawed_states))
+    rule = pickle.loads(pickle.dumps(RuleConstraint("no_steering_into_large_tilt")))
+    assert rule.get_config()["rule"] == "no_steering_into_large_tilt"
+
+
+def test_graded_family_of_one_pilot_and_with_top_k():
+    pilot = flawed_pilot_population()[1]
+    names = [c.name for c in graded_constraint_family([pilot])]
+    assert names == ["unconstrained", "safe", f"{pilot.name}~0.25"]
+    family = graded_constraint_family(flawed_pilot_population(), top_k=2, tolerance=0.0)
+    assert [c.name for c in family][:3] == ["unconstrained", "safe", "all_pilots@top2"]
+    assert family[3].name == "all_pilots" and family[4].name.endswith("@top2")
+    with pytest.raises(ValueError, match="at least one pilot"):
+        graded_constraint_family([])
