@@ -16,8 +16,7 @@ import numpy as np
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.registry import get_rule, register_constraint, register_rule
-
-NOOP, FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT = 0, 1, 2, 3
+from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_RIGHT, NOOP
 
 #: Below this height (observation units) the lander is "near the ground".
 NEAR_GROUND = 0.3
