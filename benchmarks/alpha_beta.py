@@ -1,10 +1,13 @@
-"""The effect of alpha and beta on shared control, for three kinds of volunteer.
+"""The effect of alpha and beta on shared control, for three kinds of volunteer: the trade-off they make.
 
 Sweeps a grid of ``alpha`` (tolerance for suboptimal human actions) and ``beta`` (tolerance for dangerous ones) with
 a trained HRLPC model and the default intent decoder, for a good, a noisy and a poor volunteer, on the same seeded
-episodes for every cell. Writes ``alpha_beta.{md,csv,png}`` under ``--out``.
+episodes for every cell, with the ``Omega`` sets over ``--over`` (see ``SharedControlPolicy``). Every cell reports
+win rate, crash rate and fidelity (the share of steps on which the volunteer's own action is executed). Writes
+``alpha_beta.{md,csv,png}`` (heat maps) and ``alpha_beta_pareto.png`` (win rate against fidelity, each
+volunteer's Pareto front marked) under ``--out``.
 
-    python benchmarks/alpha_beta.py --model benchmarks/results/models/hrlpc_shared_control.zip --episodes 20
+    python benchmarks/alpha_beta.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
 """
 
 from __future__ import annotations
@@ -31,6 +34,12 @@ VOLUNTEERS = {
 }
 
 
+def pareto_front(points: np.ndarray) -> np.ndarray:
+    """The points ``(fidelity, win)`` that no other point beats in both, sorted by fidelity."""
+    keep = [p for p in points if not any((q[0] >= p[0]) and (q[1] >= p[1]) and (q != p).any() for q in points)]
+    return np.array(sorted({tuple(p) for p in keep}))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", required=True, help="a trained HRLPC .zip")
@@ -40,6 +49,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=200_000)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--tag", default="", help="suffix of the output files (alpha_beta_<tag>.md ...)")
+    parser.add_argument("--over", default="all", choices=["constraint", "supported", "all"], help="Omega's actions")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     started = time.time()
@@ -51,7 +61,9 @@ def main(argv: list[str] | None = None) -> None:
         alone = evaluate_shared_control(None, [volunteer], args.episodes, seed=args.seed, modes=("pilot",)).rows[0]
         rows.append({"kind": kind, "alpha": np.nan, "beta": np.nan, **alone})
         for alpha, beta in itertools.product(args.grid, args.grid):
-            policy = SharedControlPolicy(model, alpha, beta, intent=default_intent_decoder(), member=args.member)
+            policy = SharedControlPolicy(
+                model, alpha, beta, intent=default_intent_decoder(), member=args.member, arbitration_actions=args.over
+            )
             result = evaluate_shared_control(policy, [volunteer], args.episodes, seed=args.seed, modes=("shared",))
             rows.append({"kind": kind, "alpha": alpha, "beta": beta, **result.rows[0]})
     frame = pd.DataFrame(rows)
@@ -68,7 +80,7 @@ def main(argv: list[str] | None = None) -> None:
     fig, axes = plt.subplots(2, len(volunteers), figsize=(4 * len(volunteers), 7), squeeze=False)
     for col, kind in enumerate(volunteers):
         shared = frame[(frame["kind"] == kind) & frame["alpha"].notna()]
-        for row, metric in enumerate(("win_rate", "crash_rate")):
+        for row, metric in enumerate(("win_rate", "fidelity")):
             grid = shared.pivot_table(index="beta", columns="alpha", values=metric)
             ax = axes[row][col]
             image = ax.imshow(grid.to_numpy(), origin="lower", vmin=0, vmax=1, cmap="viridis")
@@ -83,6 +95,22 @@ def main(argv: list[str] | None = None) -> None:
     fig.savefig(out / f"{stem}.png", dpi=110)
     plt.close(fig)
 
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for kind, color in zip(volunteers, ("tab:green", "tab:orange", "tab:red"), strict=False):
+        shared = frame[(frame["kind"] == kind) & frame["alpha"].notna()]
+        ax.scatter(shared["fidelity"], shared["win_rate"], s=14, alpha=0.5, color=color)
+        front = pareto_front(shared[["fidelity", "win_rate"]].to_numpy())
+        ax.plot(front[:, 0], front[:, 1], "-o", ms=4, color=color, label=f"{kind} (Pareto front)")
+        alone = frame[(frame["kind"] == kind) & frame["alpha"].isna()].iloc[0]
+        ax.scatter([1.0], [alone["win_rate"]], marker="*", s=120, color=color, edgecolor="k", zorder=5)
+    ax.set_xlabel("fidelity (share of steps executing the volunteer's action)")
+    ax.set_ylabel("win rate")
+    ax.set_title(f"alpha x beta grid, Omega over {args.over}; star = volunteer alone", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / f"{stem}_pareto.png", dpi=110)
+    plt.close(fig)
+
     command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     member = args.member or model.best_member().name
     lines = [
@@ -91,7 +119,8 @@ def main(argv: list[str] | None = None) -> None:
         f"Command: `{command}`",
         "",
         f"Model `{args.model}` ({model.num_timesteps} training steps), member `{member}`, default intent decoder; "
-        f"{args.episodes} episodes per cell, seeds {args.seed} + j (the same episodes in every cell). "
+        f"{args.episodes} episodes per cell, seeds {args.seed} + j (the same episodes in every cell); Omega over "
+        f"`{args.over}`. "
         f"Wall time {time.time() - started:.0f} s.",
         "",
     ]
@@ -102,7 +131,9 @@ def main(argv: list[str] | None = None) -> None:
         lines += [
             f"## {kind}: `{volunteer.name}`",
             "",
-            f"Alone: win {alone['win_rate']:.2f}, crash {alone['crash_rate']:.2f}. Shared control, win rate "
+            f"Alone: win {alone['win_rate']:.2f}, crash {alone['crash_rate']:.2f}. Over the grid the override share "
+            f"runs from {shared['override_rate'].min():.2f} to {shared['override_rate'].max():.2f} and the win rate "
+            f"from {shared['win_rate'].min():.2f} to {shared['win_rate'].max():.2f}. Shared control, win rate "
             "(rows beta, columns alpha):",
             "",
             markdown_table(shared.pivot_table(index="beta", columns="alpha", values="win_rate"), floatfmt=".2f"),

@@ -1,15 +1,23 @@
-"""Shared control with the 12 simulated volunteers: human alone, agent alone and the pair, with a trained HRLPC.
+"""Shared control with the 12 simulated volunteers and the literature's surrogate pilots, with a trained HRLPC.
 
-Trains HRLPC (or loads ``--model``) on ``sb3_hrlpc/LunarLanderTarget-v0`` with the pilots' constraint family and the
-human feedback reward, then evaluates, on the same seeded episodes for every volunteer:
+Loads an HRLPC model (``benchmarks/train_copilot.py`` makes it) and evaluates, on the same seeded episodes for every
+pilot:
 
-- the volunteer alone, the agent alone (target known) and HRLPC shared control (default intent decoder, the
-  paper's arbitration with ``--alpha``/``--beta``), for the best member and for the unconstrained member;
-- the Reddy et al. (2018) arbitration on the same member and decoder, as the baseline shared controller.
+- the pilot alone and the agent alone (target known);
+- HRLPC's two-threshold arbitration (``--alpha``/``--beta``, default intent decoder) with the ``Omega`` sets over
+  the assisting member's constraint, over the active members' union ("supported") and over all four actions;
+- the Reddy et al. (2018) arbitration on the same member and decoder, the baseline shared controller.
+
+The pilots are the 12 volunteers of ``volunteer_population()`` and the surrogate pilots of the literature built on
+the expert: laggy (repeats its previous action) with probability 0.85 (Yoneda et al. 2023) and 0.8 (Reddy et al.
+2018), noisy (a uniformly random action) with probability 0.3 (Yoneda) and 0.15 (Reddy). Success is the env's
+``landed`` outcome: at rest or both legs down inside the pad (Yoneda's definition is close; Reddy counted a timeout
+over the pad, which is not counted here). Fidelity is the share of steps on which the pilot's own action is
+executed; every table shows it beside win and crash rates, and the issue's targets are checked per pilot.
 
 Writes ``shared_control.{md,csv,png}`` under ``--out`` with the command that made them.
 
-    python benchmarks/shared_control.py --timesteps 60000 --episodes 20
+    python benchmarks/shared_control.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
 """
 
 from __future__ import annotations
@@ -19,125 +27,166 @@ import pathlib
 import sys
 import time
 
-import gymnasium as gym
 import pandas as pd
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_hrlpc  # noqa: F401
 from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
-from sb3_hrlpc.constraints import pilot_constraint_family
-from sb3_hrlpc.envs import HumanFeedback
-from sb3_hrlpc.pilots import pilot_population, volunteer_population
+from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, volunteer_population
 from sb3_hrlpc.shared_control import default_intent_decoder, evaluate_shared_control
 from sb3_hrlpc.shared_control.evaluation import plot_rates
 
 
-def train(timesteps: int, seed: int, path: pathlib.Path) -> HRLPC:
-    env = make_vec_env(lambda: HumanFeedback(gym.make("sb3_hrlpc/LunarLanderTarget-v0")), n_envs=1, seed=seed)
-    model = HRLPC(
-        "MlpPolicy",
-        env,
-        constraints=pilot_constraint_family(pilot_population()),
-        tensorboard_log=str(path.parent / "tensorboard"),
-        seed=seed,
-        verbose=1,
-    )
-    model.learn(timesteps, progress_bar=False, tb_log_name="shared_control_benchmark")
-    model.save(path)
-    return model
+def surrogate_pilots() -> list:
+    """The literature's surrogate pilots, built on the default expert."""
+    return [
+        LaggyPilot(HeuristicPilot("x"), 0.85, name="surrogate_laggy_0.85 (Yoneda)"),
+        LaggyPilot(HeuristicPilot("x"), 0.8, name="surrogate_laggy_0.8 (Reddy)"),
+        NoisyPilot(HeuristicPilot("x"), 0.3, name="surrogate_noisy_0.3 (Yoneda)"),
+        NoisyPilot(HeuristicPilot("x"), 0.15, name="surrogate_noisy_0.15 (Reddy)"),
+    ]
+
+
+def target_checks(rows: pd.DataFrame, setting: str) -> pd.DataFrame:
+    """The issue's shared-control targets, per pilot, for one setting."""
+    alone = rows[rows["setting"] == "pilot alone"].set_index("pilot")
+    shared = rows[rows["setting"] == setting].set_index("pilot")
+    checks = []
+    for pilot, row in shared.iterrows():
+        solo = alone.loc[pilot]
+        if solo["win_rate"] >= 0.9:
+            kind = "skilled (>= 0.9 alone)"
+            ok = row["win_rate"] >= solo["win_rate"] - 0.05 and row["override_rate"] <= 0.15
+            rule = "win >= alone - 0.05 and override <= 0.15"
+        elif solo["win_rate"] <= 0.3:
+            kind = "weak (<= 0.3 alone)"
+            ok = row["win_rate"] >= 0.85 and row["crash_rate"] <= 0.05
+            rule = "win >= 0.85 and crash <= 0.05"
+        else:
+            continue
+        checks.append(
+            dict(
+                pilot=pilot,
+                kind=kind,
+                alone=solo["win_rate"],
+                shared=row["win_rate"],
+                crash=row["crash_rate"],
+                fidelity=row["fidelity"],
+                target=rule,
+                met=bool(ok),
+            )
+        )
+    return pd.DataFrame(checks)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--timesteps", type=int, default=60_000)
-    parser.add_argument("--model", default=None, help="a trained HRLPC .zip (skip training)")
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per volunteer and mode")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="benchmarks/results/models/copilot_hrlpc.zip", help="a trained HRLPC")
+    parser.add_argument("--member", default=None, help="the assisting member (default: the best active one)")
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per pilot and setting (default: 20)")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.3)
     parser.add_argument("--reddy-alpha", type=float, default=0.6, help="alpha of Reddy's rule (its own meaning)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--over", nargs="+", default=["constraint", "supported", "all"], help="Omega's action sets")
+    parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--name", default="shared_control", help="file stem of the results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     out = pathlib.Path(args.out)
-    models = out / "models"
-    models.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     started = time.time()
-    if args.model:
-        model = HRLPC.load(args.model)
-    else:
-        model = train(args.timesteps, args.seed, models / "hrlpc_shared_control.zip")
-    train_s = time.time() - started
-    print(model.members_table())
+    model = HRLPC.load(args.model)
+    member = args.member or model.best_member().name
+    pilots = volunteer_population() + surrogate_pilots()
 
-    volunteers = volunteer_population()
-    eval_seed = args.seed + 100_000
-    best = model.best_member().name
+    def run(policy: SharedControlPolicy, modes: tuple[str, ...], setting: str | None) -> pd.DataFrame:
+        frame = evaluate_shared_control(policy, pilots, args.episodes, seed=args.seed, modes=modes).to_frame()
+        frame["setting"] = setting if setting else frame["mode"].map({"pilot": "pilot alone", "agent": "agent alone"})
+        return frame
+
     frames = []
-    for member in dict.fromkeys([best, "unconstrained"]):
-        policy = SharedControlPolicy(model, args.alpha, args.beta, intent=default_intent_decoder(), member=member)
-        modes = ("pilot", "agent", "shared") if member == best else ("agent", "shared")
-        result = evaluate_shared_control(policy, volunteers, args.episodes, seed=eval_seed, modes=modes)
-        frame = result.to_frame()
-        frame["member"] = member
-        frame["rule"] = frame["mode"].map({"shared": f"hrlpc a={args.alpha} b={args.beta}"}).fillna("-")
-        frames.append(frame)
-        reddy = SharedControlPolicy(
-            model, args.reddy_alpha, 0.0, intent=default_intent_decoder(), member=member, rule="reddy"
+    for i, over in enumerate(args.over):
+        policy = SharedControlPolicy(
+            model, args.alpha, args.beta, intent=default_intent_decoder(), member=member, arbitration_actions=over
         )
-        frame = evaluate_shared_control(reddy, volunteers, args.episodes, seed=eval_seed, modes=("shared",)).to_frame()
-        frame["member"] = member
-        frame["rule"] = f"reddy a={args.reddy_alpha}"
+        modes = ("pilot", "agent", "shared") if i == 0 else ("shared",)
+        frame = run(policy, modes, None)
+        frame.loc[frame["mode"] == "shared", "setting"] = f"hrlpc a={args.alpha} b={args.beta} over {over}"
         frames.append(frame)
+    reddy = SharedControlPolicy(
+        model,
+        args.reddy_alpha,
+        0.0,
+        intent=default_intent_decoder(),
+        member=member,
+        rule="reddy",
+        arbitration_actions="all",
+    )
+    frames.append(run(reddy, ("shared",), f"reddy a={args.reddy_alpha} over all"))
     rows = pd.concat(frames, ignore_index=True)
-    rows.loc[rows["mode"] == "pilot", "member"] = "-"
-    rows.to_csv(out / "shared_control.csv", index=False)
+    rows["member"] = member
+    rows.to_csv(out / f"{args.name}.csv", index=False)
+    plot_rates(rows, out / f"{args.name}.png", group="setting")
 
-    def label(r: pd.Series) -> str:
-        if r["mode"] == "pilot":
-            return "volunteer alone"
-        if r["mode"] == "agent":
-            return f"agent alone [{r['member']}]"
-        return f"shared [{r['member']}] {r['rule']}"
-
-    rows["setting"] = rows.apply(label, axis=1)
-    plot_rates(rows, out / "shared_control.png", group="setting")
     summary = rows.groupby("setting", sort=False).agg(
         win_mean=("win_rate", "mean"),
-        win_median=("win_rate", "median"),
         crash_mean=("crash_rate", "mean"),
         timeout_mean=("timeout_rate", "mean"),
-        override=("override_rate", "mean"),
+        fidelity_mean=("fidelity", "mean"),
+        override_mean=("override_rate", "mean"),
     )
-    per_volunteer = rows.pivot_table(index="pilot", columns="setting", values="win_rate", sort=False)
+    per_pilot = rows.pivot_table(index="pilot", columns="setting", values="win_rate", sort=False)
+    fidelity = rows.pivot_table(index="pilot", columns="setting", values="fidelity", sort=False)
     command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    allowed = model.mean_allowed_actions()
     lines = [
-        "# Shared control with the 12 simulated volunteers",
+        "# Shared control with the 12 volunteers and the literature's surrogate pilots",
         "",
         f"Command: `{command}`",
         "",
-        f"HRLPC: {len(model.members)} members (`pilot_constraint_family(pilot_population())`), trained "
-        f"{model.num_timesteps} env steps with `HumanFeedback` (defaults: 128x128, 25 quantiles, batch 64, lr 1e-4, "
-        f"updates after each episode), seed {args.seed}; training took {train_s:.0f} s. Best member: `{best}`.",
-        f"Evaluation: {args.episodes} episodes per volunteer and mode, episode j with seed {eval_seed} + j for every "
-        "volunteer and mode (paired). Intent decoder: `default_intent_decoder()` (Bayesian over the pilot population). "
-        "Rates are fractions of episodes; `override` is the fraction of steps on which the applied action differed "
-        "from the volunteer's.",
+        f"Model `{args.model}`: {len(model.members)} members, {model.num_timesteps} training steps; assisting member "
+        f"`{member}` (allows {allowed[model.member_index(member)]:.2f} actions on average on replay states)."
+        if allowed is not None
+        else f"Model `{args.model}`, assisting member `{member}`.",
+        f"Evaluation: {args.episodes} episodes per pilot and setting, episode j with seed {args.seed} + j for every "
+        "pilot and setting (paired). Intent decoder: `default_intent_decoder()`. Success = `landed` (at rest or both "
+        "legs down inside the pad). Fidelity = share of steps on which the pilot's own action is executed "
+        "(1 - override for shared control; for the agent alone, how often it happens to do what the pilot proposes).",
+        "Surrogates: laggy 0.85 and noisy 0.3 as Yoneda et al. 2023; laggy 0.8 and noisy 0.15 as Reddy et al. 2018, "
+        "each on the default expert.",
         "",
-        "## Mean over volunteers",
+        "## Mean over pilots",
         "",
         markdown_table(summary),
         "",
-        "## Win rate per volunteer",
+    ]
+    for setting in rows["setting"].unique():
+        if setting in ("pilot alone", "agent alone"):
+            continue
+        checks = target_checks(rows, setting)
+        if checks.empty:
+            continue
+        lines += [
+            f"## Targets, {setting}: {int(checks['met'].sum())} of {len(checks)} pilots met",
+            "",
+            markdown_table(checks, index=False, floatfmt=".2f"),
+            "",
+        ]
+    lines += [
+        "## Win rate per pilot",
         "",
-        markdown_table(per_volunteer, floatfmt=".2f"),
+        markdown_table(per_pilot, floatfmt=".2f"),
         "",
-        f"Full rows (crash, timeout, off-target, steps, return, Wilson intervals): `shared_control.csv`. "
+        "## Fidelity per pilot",
+        "",
+        markdown_table(fidelity, floatfmt=".2f"),
+        "",
+        f"Full rows (crash, timeout, off-target, steps, return, Wilson intervals): `{args.name}.csv`. "
         f"Wall time {time.time() - started:.0f} s.",
     ]
-    (out / "shared_control.md").write_text("\n".join(lines) + "\n")
+    (out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
