@@ -3,11 +3,48 @@
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
 
 import numpy as np
 
 from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP
+
+#: The keys, one line each, as ``hrlpc play --help`` and the play window show them.
+KEY_HELP = (
+    ("UP", "main engine"),
+    ("LEFT", "left engine: pushes the lander left"),
+    ("RIGHT", "right engine: pushes the lander right"),
+    ("no key", "noop (engines off)"),
+    ("ESC", "quit (or close the window)"),
+)
+#: The keys on one short line (the play window's status bar).
+KEY_HELP_LINE = "keys: UP main engine | LEFT push left | RIGHT push right | ESC quit"
+
+
+class NoDisplayError(RuntimeError):
+    """There is no display to open a pygame window on, and no headless SDL video driver was chosen."""
+
+
+def check_display() -> None:
+    """Refuse to open a window that nobody could see.
+
+    On Linux and the BSDs a window needs an X11 (``DISPLAY``) or Wayland (``WAYLAND_DISPLAY``) display; without
+    either, SDL would fall back to an offscreen driver and the game would run invisibly. Setting
+    ``SDL_VIDEODRIVER`` (for example ``dummy`` for headless tests) is taken as a deliberate choice. macOS and
+    Windows always have a display.
+
+    :raises NoDisplayError: when no display is available and ``SDL_VIDEODRIVER`` is not set
+    """
+    if not sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")):
+        return
+    if os.environ.get("SDL_VIDEODRIVER") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    raise NoDisplayError(
+        "No display to open the game window on: neither DISPLAY nor WAYLAND_DISPLAY is set (an SSH session "
+        "without X forwarding, a container or a server?). Run it from a desktop session, connect with `ssh -X`, "
+        "or set SDL_VIDEODRIVER=dummy to run without a window on purpose (for tests: nothing is shown)."
+    )
 
 
 class KeyboardPilot:
@@ -53,15 +90,33 @@ class KeyboardPilot:
         self._held: list[int] = []  # arrow keys held down, oldest first
 
     def reset(self, seed: int | None = None) -> None:
-        """Start an episode: bring pygame's display up and forget the keys held (``seed`` is unused)."""
+        """Start an episode: bring pygame's display up and forget the keys held (``seed`` is unused).
+
+        :raises NoDisplayError: when a window must be opened and there is no display (see :func:`check_display`)
+        """
         pygame = self._pygame
         if not pygame.display.get_init():
+            check_display()
             pygame.display.init()
         if self.open_window and pygame.display.get_surface() is None:
+            check_display()
             pygame.display.set_mode((400, 120))
             pygame.display.set_caption("sb3_hrlpc: arrow keys fly, ESC quits")
+            self._draw_key_help()
         self._held = []
         self.quit_requested = False
+
+    def _draw_key_help(self) -> None:
+        """Write the keys into the small window this pilot opened (so it is never a blank window)."""
+        pygame = self._pygame
+        surface = pygame.display.get_surface()
+        surface.fill((20, 20, 30))
+        if not pygame.font.get_init():
+            pygame.font.init()
+        font = pygame.font.Font(None, 22)
+        for row, (key, effect) in enumerate(KEY_HELP):
+            surface.blit(font.render(f"{key:<7} {effect}", True, (230, 230, 230)), (10, 8 + 21 * row))
+        pygame.display.flip()
 
     def poll(self) -> None:
         """Read pending pygame events: track the arrow keys held and notice quit requests."""

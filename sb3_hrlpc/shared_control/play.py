@@ -1,20 +1,33 @@
-"""A real person in the loop: fly the lander with the arrow keys while the copilot arbitrates (``hrlpc play``)."""
+"""A real person in the loop: fly the lander with the arrow keys while the copilot arbitrates (``hrlpc play``).
+
+The window opens with the first frame already drawn and the keys written in its status bar: the copilot is
+warmed up (one ``predict`` on a throw-away observation, which pays for torch's lazy first-call set-up, seconds on
+a GPU) *before* the window is created, and only pygame's display and font modules are started (``pygame.init()``
+would also start the audio mixer, which can wait seconds for a sound server). Without a display it stops with a
+:class:`~sb3_hrlpc.pilots.keyboard.NoDisplayError` instead of running invisibly.
+
+With ``record_path`` every flight (observations, the person's actions, the applied actions, target, outcome, seed,
+pilot and time) is appended to a flight file in the format of :mod:`sb3_hrlpc.demonstrations`.
+"""
 
 from __future__ import annotations
 
 import csv
 import datetime as _dt
+import os
 import pathlib
 from typing import Any
 
 import numpy as np
 
+from sb3_hrlpc.demonstrations import Flight, FlightRecorder, append_flights
 from sb3_hrlpc.envs.lunar_lander_target import VIEWPORT_H, VIEWPORT_W, LunarLanderTarget
 from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
+from sb3_hrlpc.pilots.keyboard import KEY_HELP_LINE
 
 ACTION_NAMES = ("noop", "left engine", "main engine", "right engine")
 LOG_FIELDS = ("time", "episode", "seed", "mode", "outcome", "steps", "return", "overridden_steps", "target_x")
-STATUS_H = 70
+STATUS_H = 92
 
 
 class PlaySession:
@@ -22,14 +35,17 @@ class PlaySession:
 
     The window shows the lander with the flags at the target, and a status bar: the person's action, the applied
     action and who is in control on this step (``human`` when the person's action is kept, ``copilot`` when it is
-    replaced or overridden), the score so far and, at the end, the outcome. Every finished episode is appended to the
-    CSV log ``log_path``.
+    replaced or overridden), the score so far, the keys and, at the end, the outcome. Every finished episode is
+    appended to the CSV log ``log_path``, and its flight to ``record_path`` when one is given.
 
     :param policy: a :class:`~sb3_hrlpc.SharedControlPolicy`, or ``None`` to fly solo
     :param pilot: who flies; ``None`` opens a :class:`~sb3_hrlpc.pilots.KeyboardPilot` (arrow keys)
     :param log_path: CSV file the episodes are appended to
     :param fps: frames per second of the window (the physics runs at 50 steps per second)
     :param env_kwargs: keyword arguments for :class:`~sb3_hrlpc.envs.LunarLanderTarget`
+    :param record_path: flight file (JSON lines, :mod:`sb3_hrlpc.demonstrations`) each flight is appended to;
+        ``None`` records nothing
+    :raises NoDisplayError: when there is no display and ``SDL_VIDEODRIVER`` is not set
     """
 
     def __init__(
@@ -39,15 +55,15 @@ class PlaySession:
         log_path: str | pathlib.Path = "hrlpc_play_log.csv",
         fps: int = 50,
         env_kwargs: dict[str, Any] | None = None,
+        record_path: str | pathlib.Path | None = None,
     ) -> None:
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
         import pygame
 
+        from sb3_hrlpc.pilots.keyboard import check_display
+
+        check_display()
         self.pygame = pygame
-        pygame.init()
-        self.screen = pygame.display.set_mode((VIEWPORT_W, VIEWPORT_H + STATUS_H))
-        pygame.display.set_caption("HRLPC shared control" if policy is not None else "HRLPC solo flight")
-        self.font = pygame.font.Font(None, 24)
-        self.clock = pygame.time.Clock()
         if pilot is None:
             from sb3_hrlpc.pilots import KeyboardPilot
 
@@ -56,9 +72,30 @@ class PlaySession:
         self.policy = policy
         self.fps = fps
         self.env = SharedAutonomyEnv(LunarLanderTarget(render_mode="rgb_array", **(env_kwargs or {})), pilot)
+        if policy is not None:
+            self._warm_up(policy)
+        # only the modules the window needs: pygame.init() would also start audio (seconds without a sound server)
+        pygame.display.init()
+        pygame.font.init()
+        self.screen = pygame.display.set_mode((VIEWPORT_W, VIEWPORT_H + STATUS_H))
+        pygame.display.set_caption("HRLPC shared control" if policy is not None else "HRLPC solo flight")
+        self.font = pygame.font.Font(None, 24)
+        self.clock = pygame.time.Clock()
+        self.screen.fill((20, 20, 30))
+        self.screen.blit(self.font.render("starting ...   " + KEY_HELP_LINE, True, (230, 230, 230)), (10, 10))
+        pygame.display.flip()
         self.log_path = pathlib.Path(log_path)
+        self.record_path = None if record_path is None else pathlib.Path(record_path)
+        #: the flights of this session, in order (also appended to ``record_path`` when given)
+        self.flights: list[Flight] = []
         #: per step of the last episode: the human's action, the applied action and who was in control
         self.trace: list[dict[str, Any]] = []
+
+    def _warm_up(self, policy: Any) -> None:
+        """One throw-away ``predict``, so that torch's first-call set-up happens before the window opens."""
+        observation = np.zeros((1, self.env.observation_space.shape[0]), dtype=np.float32)
+        observation[0, -self.env.n_actions] = 1.0  # a valid one-hot of the human's action (noop)
+        policy.predict(observation, state=None, episode_start=np.ones(1, dtype=bool))
 
     @property
     def quit_requested(self) -> bool:
@@ -82,6 +119,8 @@ class PlaySession:
         mode = "solo" if self.policy is None else "shared"
         outcome = "quit"
         self.trace = []
+        recorder = FlightRecorder(getattr(self.pilot, "name", "keyboard"), seed=seed, mode=mode)
+        self._draw(self._status(info.get("target_x", 0.0), 0, 0.0, mode, None))  # the first frame, before any step
         while not self.quit_requested:
             human = self.env.pilot_action
             if self.policy is None:
@@ -93,24 +132,14 @@ class PlaySession:
             in_control = "human" if action == human else "copilot"
             overridden += int(action != human)
             self.trace.append({"human": human, "applied": action, "in_control": in_control})
+            recorder.step(self.env.full_observation, human, action)
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += reward
             steps += 1
-            colour = (120, 220, 120) if in_control == "human" else (240, 170, 60)
-            lines = [
-                (
-                    f"target x = {info['target_x']:+.2f}   step {steps}   score {total:7.1f}   ({mode})",
-                    (230, 230, 230),
-                ),
-                (
-                    f"you: {ACTION_NAMES[human]:<13} applied: {ACTION_NAMES[action]:<13} in control: {in_control}",
-                    colour,
-                ),
-            ]
             if terminated or truncated:
                 outcome = info["outcome"]
-                lines.append((f"outcome: {outcome}", (255, 255, 255)))
-            self._draw(lines)
+            step = (human, action, in_control, outcome if terminated or truncated else None)
+            self._draw(self._status(info["target_x"], steps, total, mode, step))
             self.clock.tick(self.fps)
             if terminated or truncated or (max_steps is not None and steps >= max_steps):
                 break
@@ -128,7 +157,32 @@ class PlaySession:
             "target_x": round(float(info["target_x"]), 4),
         }
         self._append_log(row)
+        if steps > 0:
+            flight = recorder.finish(outcome, total, float(info["target_x"]))
+            self.flights.append(flight)
+            if self.record_path is not None:
+                append_flights(self.record_path, [flight])
         return row
+
+    @staticmethod
+    def _status(
+        target_x: float, steps: int, total: float, mode: str, step: tuple[int, int, str, str | None] | None
+    ) -> list[tuple[str, tuple[int, int, int]]]:
+        """The status bar's lines: target and score; the person's and the applied action; the outcome; the keys."""
+        lines = [(f"target x = {target_x:+.2f}   step {steps}   score {total:7.1f}   ({mode})", (230, 230, 230))]
+        if step is None:
+            lines.append(("ready: press an arrow key to fire an engine", (120, 220, 120)))
+        else:
+            human, action, in_control, outcome = step
+            colour = (120, 220, 120) if in_control == "human" else (240, 170, 60)
+            text = f"you: {ACTION_NAMES[human]:<13} applied: {ACTION_NAMES[action]:<13} in control: {in_control}"
+            lines.append((text, colour))
+            if outcome is not None:
+                lines.append((f"outcome: {outcome}", (255, 255, 255)))
+        while len(lines) < 3:
+            lines.append(("", (0, 0, 0)))
+        lines.append((KEY_HELP_LINE, (160, 170, 200)))
+        return lines
 
     def _append_log(self, row: dict[str, Any]) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -152,9 +206,22 @@ def play(
     pilot: Any | None = None,
     fps: int = 50,
     max_steps: int | None = None,
+    record_path: str | pathlib.Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Open a window and fly ``n_episodes`` episodes (see :class:`PlaySession`); returns the log rows."""
-    session = PlaySession(policy, pilot=pilot, log_path=log_path, fps=fps)
+    """Open a window and fly ``n_episodes`` episodes (see :class:`PlaySession`); returns the log rows.
+
+    :param policy: the copilot, or ``None`` to fly solo
+    :param n_episodes: how many episodes (the session ends earlier when the person quits)
+    :param seed: episode ``i`` resets the env with ``seed + i`` (``None``: random episodes)
+    :param log_path: CSV file the episodes are appended to
+    :param pilot: who flies; ``None`` is the keyboard
+    :param fps: frames per second
+    :param max_steps: cut each episode after this many steps
+    :param record_path: flight file each flight is appended to (:mod:`sb3_hrlpc.demonstrations`)
+    """
+    if int(n_episodes) != n_episodes or n_episodes < 1:
+        raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}.")
+    session = PlaySession(policy, pilot=pilot, log_path=log_path, fps=fps, record_path=record_path)
     rows = []
     try:
         for episode in range(n_episodes):

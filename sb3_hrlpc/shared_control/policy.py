@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import importlib
-import io
+import importlib.resources
 import pathlib
 from typing import Any
 
-import cloudpickle
 import numpy as np
 import torch as th
 
@@ -16,7 +14,16 @@ from sb3_hrlpc.envs.wrappers import STATE_DIM
 from sb3_hrlpc.shared_control.arbitration import get_arbitration_rule
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 
-_FILE_FORMAT = "sb3_hrlpc.SharedControlPolicy/1"
+#: Where the shipped copilot lies inside the package.
+PRETRAINED_COPILOT = "data/copilot.zip"
+
+
+def pretrained_copilot_path() -> pathlib.Path | None:
+    """The path of the copilot shipped in the package, or ``None`` when this installation has none."""
+    resource = importlib.resources.files("sb3_hrlpc").joinpath(PRETRAINED_COPILOT)
+    if not resource.is_file():
+        return None
+    return pathlib.Path(str(resource))
 
 
 class MemberView:
@@ -174,53 +181,102 @@ class SharedControlPolicy:
         return (actions[0] if single else actions), state
 
     # ------------------------------------------------------------------ persistence
-    def save(self, path: str | pathlib.Path) -> None:
-        """Save the policy, its model and its intent decoder as one file."""
-        buffer = io.BytesIO()
-        self.model.save(buffer)
-        model_class = type(self.model)
-        payload = {
-            "format": _FILE_FORMAT,
-            "model_class": f"{model_class.__module__}:{model_class.__qualname__}",
-            "model": buffer.getvalue(),
-            "intent": cloudpickle.dumps(self.intent),
+    def save(self, path: str | pathlib.Path) -> pathlib.Path:
+        """Save the copilot in the safe format of :mod:`sb3_hrlpc.shared_control.copilot_file` (a zip of JSON and
+        safetensors; nothing pickled).
+
+        Only what the copilot needs to act is kept: the assisting member's quantile network and constraint, the
+        intent decoder, ``alpha``, ``beta``, the rule and the similarity (a few hundred kB for the paper's
+        ``[128, 128]`` network). The file is written to a temporary name and renamed once complete.
+
+        :param path: the file to write (conventionally ``*.zip``)
+        :return: the path written
+        :raises CopilotFileError: when a part cannot be saved without pickle (a constraint that is not registered,
+            a decoder whose pilot models are not named pilots of the populations, a non-MLP network)
+        """
+        from sb3_hrlpc.shared_control import copilot_file
+        from sb3_hrlpc.version import __version__
+
+        network = copilot_file.member_network(self.model, self.view.member)
+        tensors = copilot_file.network_tensors(network)
+        config = {
+            "sb3_hrlpc_version": __version__,
             "alpha": self.alpha,
             "beta": self.beta,
             "rule": self.rule,
-            "member": self.member,
-            "similarity": self.similarity,
+            "member": self.constraint.name,
+            "constraint": copilot_file.constraint_to_json(self.constraint),
+            "decoder": copilot_file.decoder_to_json(self.intent, tensors),
+            "similarity": np.asarray(self.similarity, dtype=float).tolist(),
+            "observation_space": copilot_file.space_to_json(self.model.observation_space),
+            "action_space": {"n": self.n_actions},
+            "network": network.architecture(),
         }
-        with open(path, "wb") as file:
-            cloudpickle.dump(payload, file)
+        return copilot_file.write_copilot(path, config, tensors)
 
     @classmethod
     def load(cls, path: str | pathlib.Path, device: str = "auto", **overrides: Any) -> SharedControlPolicy:
-        """Load a policy saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ...) override saved values."""
+        """Load a copilot saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ``intent``, ``rule``,
+        ``similarity``) override the saved values.
+
+        Nothing in the file is unpickled and no module it names is imported: the network, the constraint (from the
+        constraint registry) and the decoder (from the decoders' registry) are rebuilt from names and numbers. A
+        pickle (such as a copilot written by sb3_hrlpc before this format) is refused.
+
+        :param path: the copilot file
+        :param device: unused (the copilot's network is small and runs on the CPU); kept for SB3's signature
+        :raises FileNotFoundError: when the file does not exist
+        :raises CopilotFileError: (a ``ValueError``) when it is not a copilot file, is damaged or is a pickle
+        """
+        from gymnasium import spaces
+
+        from sb3_hrlpc.shared_control import copilot_file
+
+        config, tensors = copilot_file.read_copilot(path)
         try:
-            with open(path, "rb") as file:
-                payload = cloudpickle.load(file)
-        except FileNotFoundError:
-            raise
-        except Exception as e:
-            raise ValueError(
-                f"{path} is not a readable SharedControlPolicy file ({type(e).__name__}: {e}). It may be truncated or "
-                "corrupt: save it again with SharedControlPolicy.save()."
+            network = copilot_file.network_from_json(config["network"], tensors)
+            constraint = copilot_file.constraint_from_json(config["constraint"])
+            model = copilot_file.AssistingMember(
+                network,
+                constraint,
+                copilot_file.space_from_json(config["observation_space"]),
+                spaces.Discrete(int(config["action_space"]["n"])),
+            )
+            kwargs: dict[str, Any] = {
+                "alpha": float(config["alpha"]),
+                "beta": float(config["beta"]),
+                "similarity": np.asarray(config["similarity"], dtype=float),
+                "rule": str(config["rule"]),
+            }
+            if "intent" not in overrides:
+                kwargs["intent"] = copilot_file.decoder_from_json(config["decoder"], tensors)
+        except copilot_file.CopilotFileError as e:
+            raise copilot_file.CopilotFileError(f"{path}: {e}") from e
+        except (KeyError, TypeError, ValueError) as e:
+            raise copilot_file.CopilotFileError(
+                f"{path} is a damaged copilot file: its configuration is incomplete or wrong ({type(e).__name__}: "
+                f"{e}); save it again with SharedControlPolicy.save()."
             ) from e
-        if not isinstance(payload, dict) or payload.get("format") != _FILE_FORMAT:
-            raise ValueError(f"{path} is not a SharedControlPolicy file (expected format {_FILE_FORMAT}).")
-        module_name, class_name = payload["model_class"].split(":")
-        model_class = getattr(importlib.import_module(module_name), class_name)
-        model = model_class.load(io.BytesIO(payload["model"]), device=device)
-        kwargs = {
-            "alpha": payload["alpha"],
-            "beta": payload["beta"],
-            "intent": cloudpickle.loads(payload["intent"]),
-            "similarity": payload["similarity"],
-            "member": payload["member"],
-            "rule": payload["rule"],
-        }
         kwargs.update(overrides)
         return cls(model, **kwargs)
+
+    @classmethod
+    def pretrained(cls, **overrides: Any) -> SharedControlPolicy:
+        """The copilot shipped with sb3_hrlpc (``sb3_hrlpc/data/copilot.zip``), ready to fly with: no training.
+
+        How it was trained and how it scores: ``sb3_hrlpc/data/README.md``.
+
+        :param overrides: ``alpha``, ``beta``, ``intent``, ``rule`` or ``similarity`` to use instead of the saved ones
+        :raises FileNotFoundError: when this installation holds no shipped copilot
+        """
+        path = pretrained_copilot_path()
+        if path is None:
+            raise FileNotFoundError(
+                "This installation of sb3_hrlpc ships no pretrained copilot (sb3_hrlpc/data/copilot.zip is missing). "
+                "Train one (hrlpc train, then SharedControlPolicy(model, alpha, beta).save(path)) and load it with "
+                "SharedControlPolicy.load(path), or reinstall sb3_hrlpc from a release that includes it."
+            )
+        return cls.load(path, **overrides)
 
     def __repr__(self) -> str:
         return (

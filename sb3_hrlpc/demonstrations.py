@@ -1,0 +1,339 @@
+"""Recorded flights: what a pilot (a person at the keyboard or a simulated one) did, episode by episode.
+
+A flight is one episode of :class:`~sb3_hrlpc.envs.LunarLanderTarget` flown by a pilot, alone or with a copilot:
+the 9-float observations the pilot saw (with the target's x), the actions the pilot chose, the actions applied
+(the copilot's, when it took over), the target, the outcome and where the flight came from. Flights are the raw
+material of :class:`~sb3_hrlpc.constraints.demonstration.DemonstrationConstraint`: people's own flying turned into
+the knowledge HRLPC trains on.
+
+File format (``sb3_hrlpc.flights/1``)
+-------------------------------------
+A flight file is UTF-8 `JSON Lines <https://jsonlines.org>`_: one JSON object per line, one line per flight, so
+recording appends lines and never rewrites what is there. Nothing in it is pickled; any JSON reader opens it.
+Each line has these keys:
+
+================  =================================================================================
+key               value
+================  =================================================================================
+``format``        ``"sb3_hrlpc.flights/1"``
+``pilot``         the pilot's name (``"keyboard"`` for a person at the keyboard)
+``timestamp``     when the flight ended, ISO 8601 with the UTC offset
+``seed``          the env's reset seed (``null`` when none was given)
+``mode``          ``"solo"`` (the pilot's actions were applied) or ``"shared"`` (a copilot arbitrated)
+``target_x``      the landing target's x (observation units)
+``outcome``       ``landed``, ``landed_off_target``, ``crashed``, ``out_of_bounds``, ``timeout``,
+                  ``quit`` (the person closed the window or pressed ESC) or ``stopped`` (cut at a step limit)
+``return``        the sum of the env's rewards
+``steps``         T, the number of steps
+``observations``  T lists of 9 floats: the observation the pilot saw before each action
+                  (``x, y, vx, vy, angle, angular velocity, left leg, right leg, target x``)
+``actions``       T integers in ``{0, 1, 2, 3}``: the pilot's actions (0 noop, 1 left, 2 main, 3 right engine)
+``applied``       T integers: the actions the env executed (equal to ``actions`` in solo flights)
+================  =================================================================================
+
+Use :func:`record_flights` to let any pilot fly and record it, :func:`append_flights` / :func:`read_flights` to
+write and read files, and :class:`FlightRecorder` to record step by step (``hrlpc play --record`` uses it).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import pathlib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sb3_hrlpc.pilots.base import N_ACTIONS, OBS_DIM, spawn_seeds
+
+FLIGHT_FORMAT = "sb3_hrlpc.flights/1"
+_KEYS = (
+    "format",
+    "pilot",
+    "timestamp",
+    "seed",
+    "mode",
+    "target_x",
+    "outcome",
+    "return",
+    "steps",
+    "observations",
+    "actions",
+    "applied",
+)
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One recorded episode.
+
+    :param observations: ``(T, 9)`` float32, the observation the pilot saw before each action
+    :param actions: ``(T,)`` int64, the pilot's actions
+    :param applied: ``(T,)`` int64, the actions executed (the copilot's where it took over)
+    :param target_x: the landing target's x
+    :param outcome: how the episode ended (see the module docstring)
+    :param episode_return: the sum of the env's rewards
+    :param pilot: the pilot's name
+    :param seed: the env's reset seed, or ``None``
+    :param mode: ``"solo"`` or ``"shared"``
+    :param timestamp: when the flight ended (ISO 8601)
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    applied: np.ndarray
+    target_x: float
+    outcome: str
+    episode_return: float
+    pilot: str
+    seed: int | None = None
+    mode: str = "solo"
+    timestamp: str = ""
+
+    def __post_init__(self) -> None:
+        obs = np.asarray(self.observations, dtype=np.float32).reshape(-1, OBS_DIM)
+        actions = np.asarray(self.actions, dtype=np.int64).reshape(-1)
+        applied = np.asarray(self.applied, dtype=np.int64).reshape(-1)
+        if not (len(obs) == len(actions) == len(applied)):
+            raise ValueError(
+                f"A flight needs one observation, one pilot action and one applied action per step, got "
+                f"{len(obs)} observations, {len(actions)} actions and {len(applied)} applied actions."
+            )
+        for label, values in (("actions", actions), ("applied", applied)):
+            if len(values) and (values.min() < 0 or values.max() >= N_ACTIONS):
+                raise ValueError(f"Flight {label} must lie in [0, {N_ACTIONS}), got values {np.unique(values)}.")
+        if self.mode not in ("solo", "shared"):
+            raise ValueError(f"Flight mode must be 'solo' or 'shared', got {self.mode!r}.")
+        object.__setattr__(self, "observations", obs)
+        object.__setattr__(self, "actions", actions)
+        object.__setattr__(self, "applied", applied)
+
+    @property
+    def steps(self) -> int:
+        """T, the number of steps."""
+        return len(self.actions)
+
+    def to_json(self) -> dict[str, Any]:
+        """The flight as one JSON object of the file format (plain Python numbers and lists)."""
+        return {
+            "format": FLIGHT_FORMAT,
+            "pilot": self.pilot,
+            "timestamp": self.timestamp,
+            "seed": None if self.seed is None else int(self.seed),
+            "mode": self.mode,
+            "target_x": float(self.target_x),
+            "outcome": self.outcome,
+            "return": float(self.episode_return),
+            "steps": self.steps,
+            "observations": self.observations.tolist(),
+            "actions": self.actions.tolist(),
+            "applied": self.applied.tolist(),
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Flight:
+        """Rebuild a flight from one JSON object of the file format.
+
+        :raises ValueError: when keys are missing, the format is unknown or the arrays disagree
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"A flight is a JSON object, got {type(data).__name__}.")
+        if data.get("format") != FLIGHT_FORMAT:
+            raise ValueError(f"Not a flight of format {FLIGHT_FORMAT!r} (its format is {data.get('format')!r}).")
+        missing = [key for key in _KEYS if key not in data]
+        if missing:
+            raise ValueError(f"The flight lacks the keys {missing}.")
+        if int(data["steps"]) != len(data["actions"]):
+            raise ValueError(f"The flight says it has {data['steps']} steps but holds {len(data['actions'])} actions.")
+        return cls(
+            observations=np.asarray(data["observations"], dtype=np.float32).reshape(-1, OBS_DIM),
+            actions=np.asarray(data["actions"], dtype=np.int64),
+            applied=np.asarray(data["applied"], dtype=np.int64),
+            target_x=float(data["target_x"]),
+            outcome=str(data["outcome"]),
+            episode_return=float(data["return"]),
+            pilot=str(data["pilot"]),
+            seed=None if data["seed"] is None else int(data["seed"]),
+            mode=str(data["mode"]),
+            timestamp=str(data["timestamp"]),
+        )
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).astimezone().isoformat(timespec="seconds")
+
+
+class FlightRecorder:
+    """Records one flight step by step: :meth:`step` for every action, :meth:`finish` at the end.
+
+    :param pilot: the pilot's name
+    :param seed: the env's reset seed
+    :param mode: ``"solo"`` or ``"shared"``
+    """
+
+    def __init__(self, pilot: str, seed: int | None = None, mode: str = "solo") -> None:
+        self.pilot, self.seed, self.mode = str(pilot), seed, mode
+        self._observations: list[np.ndarray] = []
+        self._actions: list[int] = []
+        self._applied: list[int] = []
+
+    @property
+    def steps(self) -> int:
+        """How many steps are recorded so far."""
+        return len(self._actions)
+
+    def step(self, observation: np.ndarray, action: int, applied: int | None = None) -> None:
+        """Record one step.
+
+        :param observation: the 9-float observation the pilot saw
+        :param action: the pilot's action
+        :param applied: the action executed (default: the pilot's)
+        """
+        self._observations.append(np.asarray(observation, dtype=np.float32).reshape(OBS_DIM))
+        self._actions.append(int(action))
+        self._applied.append(int(action if applied is None else applied))
+
+    def finish(self, outcome: str, episode_return: float, target_x: float) -> Flight:
+        """The recorded flight.
+
+        :param outcome: how the episode ended
+        :param episode_return: the sum of the env's rewards
+        :param target_x: the landing target's x
+        """
+        observations = np.stack(self._observations) if self._observations else np.zeros((0, OBS_DIM), np.float32)
+        return Flight(
+            observations=observations,
+            actions=np.asarray(self._actions, dtype=np.int64),
+            applied=np.asarray(self._applied, dtype=np.int64),
+            target_x=float(target_x),
+            outcome=outcome,
+            episode_return=float(episode_return),
+            pilot=self.pilot,
+            seed=self.seed,
+            mode=self.mode,
+            timestamp=_now(),
+        )
+
+
+def append_flights(path: str | os.PathLike, flights: Iterable[Flight]) -> pathlib.Path:
+    """Append flights to a flight file (created with its folder if missing), one JSON line each.
+
+    :param path: the file (conventionally ``*.jsonl``)
+    :param flights: the flights to add
+    :return: the file's path
+    """
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory; give the path of a flight file (for example flights.jsonl).")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", encoding="utf-8") as file:
+        for flight in flights:
+            file.write(json.dumps(flight.to_json(), separators=(",", ":")) + "\n")
+    return path
+
+
+def read_flights(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list[Flight]:
+    """Read every flight of one or several flight files, in order.
+
+    :param paths: one file or a sequence of files
+    :raises FileNotFoundError: when a file does not exist
+    :raises ValueError: when a line is not a flight of this format (the message names the file and line)
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    flights: list[Flight] = []
+    for path in map(pathlib.Path, paths):
+        if not path.is_file():
+            raise FileNotFoundError(f"No flight file {path} (record one with `hrlpc play --record {path}`).")
+        with open(path, encoding="utf-8") as file:
+            for number, line in enumerate(file, start=1):
+                if not line.strip():
+                    continue
+                try:
+                    flights.append(Flight.from_json(json.loads(line)))
+                except (ValueError, TypeError, KeyError) as e:
+                    raise ValueError(f"{path}, line {number}: not a recorded flight ({e}).") from e
+    return flights
+
+
+def flight_arrays(flights: Sequence[Flight]) -> tuple[np.ndarray, np.ndarray]:
+    """All steps of ``flights`` stacked: observations ``(N, 9)`` float32 and the pilots' actions ``(N,)``."""
+    if not flights:
+        return np.zeros((0, OBS_DIM), dtype=np.float32), np.zeros(0, dtype=np.int64)
+    return (
+        np.concatenate([f.observations for f in flights]).astype(np.float32, copy=False),
+        np.concatenate([f.actions for f in flights]),
+    )
+
+
+def record_flights(
+    pilot: Any,
+    n_flights: int,
+    path: str | os.PathLike | None = None,
+    seed: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+) -> list[Flight]:
+    """Let ``pilot`` fly ``n_flights`` solo episodes of :class:`~sb3_hrlpc.envs.LunarLanderTarget` and record them.
+
+    Works with any pilot (``reset(seed)`` and ``act(obs)``): the simulated ones of :mod:`sb3_hrlpc.pilots`, or a
+    :class:`~sb3_hrlpc.pilots.KeyboardPilot`. Flight ``i`` resets the env with ``seed + i`` and the pilot with an
+    independent stream derived from it.
+
+    :param pilot: who flies
+    :param n_flights: how many episodes (0 records nothing)
+    :param path: when given, the flights are appended to this flight file
+    :param seed: the first env seed (``None``: random episodes)
+    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`
+    :param max_steps: cut a flight after this many steps (its outcome is then ``"stopped"``)
+    :return: the flights
+    """
+    from sb3_hrlpc.envs.lunar_lander_target import LunarLanderTarget
+
+    if int(n_flights) != n_flights or n_flights < 0:
+        raise ValueError(f"n_flights must be a non-negative integer, got {n_flights!r}.")
+    name = str(getattr(pilot, "name", type(pilot).__name__))
+    env = LunarLanderTarget(**(env_kwargs or {}))
+    flights = []
+    try:
+        for i in range(int(n_flights)):
+            env_seed = None if seed is None else seed + i
+            obs, info = env.reset(seed=env_seed)
+            pilot.reset(seed=None if env_seed is None else spawn_seeds(env_seed, 1)[0])
+            recorder = FlightRecorder(name, seed=env_seed)
+            total, outcome = 0.0, "stopped"
+            while True:
+                action = int(pilot.act(obs))
+                if getattr(pilot, "quit_requested", False):
+                    outcome = "quit"
+                    break
+                recorder.step(obs, action)
+                obs, reward, terminated, truncated, info = env.step(action)
+                total += float(reward)
+                if terminated or truncated:
+                    outcome = info.get("outcome", "timeout" if truncated else "unknown")
+                    break
+                if max_steps is not None and recorder.steps >= max_steps:
+                    break
+            flights.append(recorder.finish(outcome, total, float(info.get("target_x", obs[-1]))))
+            if outcome == "quit":
+                break
+    finally:
+        env.close()
+    if path is not None and flights:
+        append_flights(path, flights)
+    return flights
+
+
+__all__ = [
+    "FLIGHT_FORMAT",
+    "Flight",
+    "FlightRecorder",
+    "append_flights",
+    "flight_arrays",
+    "read_flights",
+    "record_flights",
+]

@@ -1,0 +1,498 @@
+"""A copilot in a file that is safe to download: JSON configuration and safetensors weights, nothing pickled.
+
+:meth:`SharedControlPolicy.save <sb3_hrlpc.SharedControlPolicy.save>` keeps only what the copilot needs to act:
+the assisting member's quantile network (not the HRLPC ensemble, its target network or its replay buffer), its
+policy constraint, the intent decoder, ``alpha``, ``beta``, the arbitration rule and the similarity ``rho``.
+Loading rebuilds every part from registered names and parameters; no code is imported from names inside the file
+and nothing is unpickled, so a crafted file cannot run anything.
+
+File format (``sb3_hrlpc.copilot``, version 1)
+-----------------------------------------------
+A zip archive with two members:
+
+``copilot.json`` (UTF-8 JSON)
+    ``format`` (``"sb3_hrlpc.copilot"``), ``format_version`` (1), ``sb3_hrlpc_version``, ``alpha``, ``beta``,
+    ``rule`` (``"hrlpc"`` or ``"reddy"``), ``member`` (the assisting member's name), ``constraint`` (the member's
+    constraint as its registry config, ``{"type": ..., ...}``), ``decoder`` (``class``, ``format_version`` and
+    ``config`` of the intent decoder; pilot models are given by name, tensors by their key in the weights),
+    ``similarity`` (A x A list of floats), ``observation_space`` (``low``, ``high``, ``shape``, ``dtype``),
+    ``action_space`` (``n``) and ``network`` (``sizes``: input, hidden..., ``activation``, ``n_quantiles``,
+    ``n_actions``, ``dueling``).
+``weights.safetensors``
+    The tensors: ``q.hidden.<i>.weight`` ``(in, out)``, ``q.hidden.<i>.bias`` ``(out,)``, ``q.head.weight``,
+    ``q.head.bias`` (and ``q.value_head.*`` for a dueling net), then the decoder's tensors under ``decoder.``.
+
+The member's network computes ``h = act(h @ W_i + b_i)`` for each hidden layer, then
+``quantiles = (h @ W_head + b_head).view(B, n_quantiles, n_actions)`` (dueling: ``V + A - mean_a A``); its
+Q-values are the mean over quantiles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import zipfile
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_hrlpc.constraints.base import PolicyConstraint
+
+FORMAT = "sb3_hrlpc.copilot"
+FORMAT_VERSION = 1
+CONFIG_NAME = "copilot.json"
+WEIGHTS_NAME = "weights.safetensors"
+#: Refuse archive members larger than this (a copilot is a few MB).
+MAX_MEMBER_BYTES = 256 * 1024 * 1024
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "elu": nn.ELU,
+    "leaky_relu": nn.LeakyReLU,
+    "silu": nn.SiLU,
+    "gelu": nn.GELU,
+    "sigmoid": nn.Sigmoid,
+}
+
+
+class CopilotFileError(ValueError):
+    """A file that is not a readable copilot: missing parts, corrupt, foreign or unsafe (pickled)."""
+
+
+# ====================================================================== the member's network
+class QuantileMLP(nn.Module):
+    """One member's QR-DQN quantile network, standalone: ``obs (B, obs_dim) -> quantiles (B, N, A)``.
+
+    :param sizes: ``[obs_dim, hidden_1, ..., hidden_L]``
+    :param n_actions: A
+    :param n_quantiles: N
+    :param activation: a key of :data:`ACTIVATIONS`
+    :param dueling: a dueling head (``V + A - mean_a A`` per quantile)
+    """
+
+    def __init__(
+        self, sizes: list[int], n_actions: int, n_quantiles: int, activation: str = "relu", dueling: bool = False
+    ) -> None:
+        super().__init__()
+        if activation not in ACTIVATIONS:
+            raise CopilotFileError(f"Unknown activation {activation!r}; known: {sorted(ACTIVATIONS)}.")
+        self.sizes, self.n_actions, self.n_quantiles = [int(s) for s in sizes], int(n_actions), int(n_quantiles)
+        self.activation_name, self.dueling = activation, bool(dueling)
+        self.activation = ACTIVATIONS[activation]()
+        self.hidden = nn.ModuleList(_Affine(i, o) for i, o in zip(self.sizes[:-1], self.sizes[1:], strict=True))
+        self.head = _Affine(self.sizes[-1], self.n_actions * self.n_quantiles)
+        self.value_head = _Affine(self.sizes[-1], self.n_quantiles) if self.dueling else None
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        x = obs.reshape(len(obs), -1)
+        for layer in self.hidden:
+            x = self.activation(layer(x))
+        quantiles = self.head(x).view(len(x), self.n_quantiles, self.n_actions)
+        if self.value_head is not None:
+            value = self.value_head(x).view(len(x), self.n_quantiles, 1)
+            quantiles = value + quantiles - quantiles.mean(dim=-1, keepdim=True)
+        return quantiles
+
+    def architecture(self) -> dict[str, Any]:
+        """The JSON description of the network (``network`` in ``copilot.json``)."""
+        return {
+            "sizes": self.sizes,
+            "activation": self.activation_name,
+            "n_quantiles": self.n_quantiles,
+            "n_actions": self.n_actions,
+            "dueling": self.dueling,
+        }
+
+
+class _Affine(nn.Module):
+    """``x @ weight + bias`` with ``weight (in, out)``, as HRLPC's stacked layers store a member's slice."""
+
+    def __init__(self, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(th.zeros(in_features, out_features))
+        self.bias = nn.Parameter(th.zeros(out_features))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return x @ self.weight + self.bias
+
+
+def _activation_name(activation_fn: Any) -> str:
+    for name, cls in ACTIVATIONS.items():
+        if activation_fn is cls or isinstance(activation_fn, cls):
+            return name
+    raise CopilotFileError(
+        f"Activation {activation_fn!r} cannot be saved in a copilot file; use one of {sorted(ACTIVATIONS)}."
+    )
+
+
+def _check_flatten(policy_net: Any) -> None:
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if not isinstance(policy_net.features_extractor, FlattenExtractor):
+        raise CopilotFileError(
+            "Only MlpPolicy copilots (FlattenExtractor) can be saved, got "
+            f"{type(policy_net.features_extractor).__name__}."
+        )
+
+
+def member_network(model: Any, member: int | str | None) -> QuantileMLP:
+    """Copy the assisting member's quantile network out of a trained model.
+
+    :param model: an :class:`~sb3_hrlpc.HRLPC`, a loaded :class:`AssistingMember`, or an sb3-contrib QR-DQN
+        (``MaskableQRDQN``/``QRDQN``) with an ``MlpPolicy``
+    :param member: the HRLPC member (index or name); ``None`` for the other models
+    """
+    if isinstance(model, AssistingMember):
+        return model.network
+    if hasattr(model, "members") and hasattr(model, "quantile_net"):  # HRLPC: slice k of the stacked layers
+        ensemble = model.quantile_net
+        _check_flatten(ensemble)
+        k = model.member_index(member)
+        net = QuantileMLP(
+            [ensemble.features_dim, *ensemble.net_arch],
+            ensemble.n_actions,
+            ensemble.n_quantiles,
+            _activation_name(ensemble.activation_fn),
+            ensemble.dueling,
+        )
+        layers = [*zip(net.hidden, ensemble.hidden, strict=True), (net.head, ensemble.head)]
+        if ensemble.value_head is not None:
+            layers.append((net.value_head, ensemble.value_head))
+        with th.no_grad():
+            for mine, theirs in layers:
+                mine.weight.copy_(theirs.weight[k])
+                mine.bias.copy_(theirs.bias[k, 0])
+        return net
+    policy = getattr(model, "policy", None)
+    quantile_net = getattr(policy, "quantile_net", None)
+    if quantile_net is None or not isinstance(getattr(quantile_net, "quantile_net", None), nn.Sequential):
+        raise CopilotFileError(
+            f"Cannot save a copilot of a {type(model).__name__}: expected HRLPC or an sb3-contrib QR-DQN model."
+        )
+    _check_flatten(quantile_net)
+    linears = [m for m in quantile_net.quantile_net if isinstance(m, nn.Linear)]
+    sizes = [linears[0].in_features, *(layer.out_features for layer in linears[:-1])]
+    net = QuantileMLP(
+        sizes,
+        int(model.action_space.n),
+        quantile_net.n_quantiles,
+        _activation_name(quantile_net.activation_fn),
+    )
+    with th.no_grad():
+        for mine, theirs in zip([*net.hidden, net.head], linears, strict=True):
+            mine.weight.copy_(theirs.weight.T)
+            mine.bias.copy_(theirs.bias)
+    return net
+
+
+# ====================================================================== the loaded model
+class AssistingMember:
+    """What a loaded copilot acts with: one member's quantile network and its constraint.
+
+    It has the part of :class:`~sb3_hrlpc.HRLPC`'s interface that shared control uses (``members``,
+    ``q_values(obs, member)``, ``member_index``, ``best_member``, the spaces), with a single member.
+
+    :param network: the member's quantile network
+    :param constraint: the member's policy constraint ``C_k``
+    :param observation_space: the 9-float observation space the network was trained on
+    :param action_space: ``Discrete(A)``
+    """
+
+    def __init__(
+        self,
+        network: QuantileMLP,
+        constraint: PolicyConstraint,
+        observation_space: spaces.Box,
+        action_space: spaces.Discrete,
+    ) -> None:
+        from sb3_hrlpc.hrlpc.members import MemberRecord
+
+        self.network = network.eval()
+        self.observation_space, self.action_space = observation_space, action_space
+        self.members = [MemberRecord(index=0, constraint=constraint)]
+        self.n_members = 1
+
+    def member_index(self, member: int | str | None = None) -> int:
+        """0 for ``None``, ``0`` or the member's name; anything else is an error."""
+        if member is None or (isinstance(member, (int, np.integer)) and int(member) == 0):
+            return 0
+        if member == self.members[0].name:
+            return 0
+        raise KeyError(f"No member {member!r}: this copilot holds the single member {self.members[0].name!r}.")
+
+    def best_member(self) -> Any:
+        """The single member."""
+        return self.members[0]
+
+    def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
+        """Mean-over-quantiles Q-values ``(B, A)`` of the member."""
+        self.member_index(member)
+        obs = np.asarray(observation, dtype=np.float32)
+        obs = obs[None] if obs.ndim == 1 else obs
+        with th.no_grad():
+            return self.network(th.as_tensor(obs)).mean(dim=1).numpy()
+
+    def __repr__(self) -> str:
+        return f"AssistingMember(member={self.members[0].name!r}, network={self.network.architecture()})"
+
+
+# ====================================================================== decoder and constraint configs
+def _pilot_by_name(name: str) -> Any:
+    """A fresh pilot of the populations (or the default expert) named ``name``, or ``None``."""
+    try:
+        from sb3_hrlpc.pilots.populations import make_pilot
+    except ImportError:
+        make_pilot = None
+    if make_pilot is not None:
+        try:
+            return make_pilot(name)
+        except (KeyError, ValueError):
+            return None
+    from sb3_hrlpc.pilots.populations import PILOT_SPECS, VOLUNTEER_SPECS
+
+    for spec in PILOT_SPECS + VOLUNTEER_SPECS:
+        if spec.name == name:
+            return spec.build(name)
+    return None
+
+
+def _same_knowledge(a: Any, b: Any) -> bool:
+    probe = np.random.default_rng(0).uniform(-1.0, 1.0, size=(256, 9))
+    probe[:, 6:8] = probe[:, 6:8] > 0.5
+    return bool(np.array_equal(np.asarray(a.intended_action(probe)), np.asarray(b.intended_action(probe))))
+
+
+def _encode(value: Any, tensors: dict[str, th.Tensor], where: str) -> Any:
+    """A decoder config value as JSON; tensors go to ``tensors``, pilot models become their names."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    if isinstance(value, (list, tuple)):
+        return [_encode(v, tensors, f"{where}.{i}") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        return {str(k): _encode(v, tensors, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, th.Tensor):
+        tensors[where] = value.detach().cpu().contiguous()
+        return {"__tensor__": where}
+    if isinstance(value, np.ndarray):
+        tensors[where] = th.as_tensor(value).contiguous()
+        return {"__ndarray__": where}
+    if callable(getattr(value, "intended_action", None)) and isinstance(getattr(value, "name", None), str):
+        rebuilt = _pilot_by_name(value.name)
+        if rebuilt is None or not _same_knowledge(value, rebuilt):
+            raise CopilotFileError(
+                f"The decoder's pilot model {value.name!r} cannot be saved by name: no pilot of "
+                "sb3_hrlpc.pilots.populations has that name and the same intended actions. Use pilots of "
+                "pilot_population()/volunteer_population() as the decoder's models."
+            )
+        return {"__pilot__": value.name}
+    raise CopilotFileError(f"The decoder's {where} = {value!r} cannot be saved without pickle.")
+
+
+def _decode(value: Any, tensors: dict[str, th.Tensor]) -> Any:
+    if isinstance(value, list):
+        return [_decode(v, tensors) for v in value]
+    if isinstance(value, dict):
+        if set(value) == {"__tensor__"}:
+            return tensors[_tensor_key(value["__tensor__"], tensors)]
+        if set(value) == {"__ndarray__"}:
+            return tensors[_tensor_key(value["__ndarray__"], tensors)].numpy()
+        if set(value) == {"__pilot__"}:
+            pilot = _pilot_by_name(str(value["__pilot__"]))
+            if pilot is None:
+                raise CopilotFileError(f"The decoder names an unknown pilot model {value['__pilot__']!r}.")
+            return pilot
+        return {k: _decode(v, tensors) for k, v in value.items()}
+    return value
+
+
+def _tensor_key(key: Any, tensors: dict[str, th.Tensor]) -> str:
+    if key not in tensors:
+        raise CopilotFileError(f"The configuration refers to a tensor {key!r} that the weights do not hold.")
+    return key
+
+
+def decoder_to_json(decoder: Any, tensors: dict[str, th.Tensor]) -> dict[str, Any]:
+    """The intent decoder's ``to_dict()`` as JSON; its tensors are added to ``tensors`` under ``decoder.``."""
+    data = decoder.to_dict()
+    return {
+        "class": data["class"],
+        "format_version": data.get("format_version", 1),
+        "config": _encode(data["config"], tensors, "decoder.config"),
+        "weights": _encode(dict(data.get("weights", {})), tensors, "decoder.weights"),
+    }
+
+
+def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor]) -> Any:
+    """Rebuild the intent decoder saved by :func:`decoder_to_json` (its class from the decoders' registry)."""
+    from sb3_hrlpc.shared_control.intent import IntentDecoder
+
+    return IntentDecoder.from_dict(
+        {
+            "class": data["class"],
+            "format_version": data["format_version"],
+            "config": _decode(data["config"], tensors),
+            "weights": _decode(data["weights"], tensors),
+        }
+    )
+
+
+def constraint_to_json(constraint: PolicyConstraint) -> dict[str, Any]:
+    """The constraint's registry config (``get_config()``), checked to be plain JSON."""
+    get_config = getattr(constraint, "get_config", None)
+    if get_config is None:
+        raise CopilotFileError(
+            f"The member's constraint {constraint!r} has no get_config(); only registered constraints can be saved."
+        )
+    config = get_config()
+    try:
+        json.dumps(config)
+    except TypeError as e:
+        raise CopilotFileError(f"The constraint {constraint.name!r} gave a config that is not JSON ({e}).") from e
+    return config
+
+
+def constraint_from_json(config: dict[str, Any]) -> PolicyConstraint:
+    """Rebuild a constraint from its registry config."""
+    from sb3_hrlpc.constraints import constraint_from_config
+
+    return constraint_from_config(config)
+
+
+# ====================================================================== the archive
+def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict[str, th.Tensor]) -> pathlib.Path:
+    """Write ``copilot.json`` and ``weights.safetensors`` into a zip at ``path`` (atomically: a temporary file is
+    renamed once complete)."""
+    from safetensors.torch import save
+
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(path.name + ".partial")
+    with zipfile.ZipFile(temporary, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr(CONFIG_NAME, json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, **config}))
+        archive.writestr(WEIGHTS_NAME, save({k: v.detach().cpu().contiguous() for k, v in tensors.items()}))
+    os.replace(temporary, path)
+    return path
+
+
+def _describe_foreign(path: pathlib.Path, head: bytes) -> str:
+    if head[:1] == b"\x80":  # the PROTO opcode that starts every pickle of protocol 2 or later
+        return (
+            f"{path} is a Python pickle, not a copilot file. Unpickling can run any code, so sb3_hrlpc refuses to "
+            "load it (copilots saved by sb3_hrlpc before the safe format were pickles: save them again with "
+            "SharedControlPolicy.save from a trusted session)."
+        )
+    return f"{path} is not a copilot file (not a zip archive); save one with SharedControlPolicy.save()."
+
+
+def read_copilot(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, th.Tensor]]:
+    """Read a copilot archive: its JSON configuration and its tensors. Nothing is unpickled or imported.
+
+    :raises FileNotFoundError: when ``path`` does not exist
+    :raises CopilotFileError: when it is a directory, a pickle, not a zip, or lacks or corrupts a part
+    """
+    from safetensors.torch import load
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"No copilot file {path}.")
+    if path.is_dir():
+        raise CopilotFileError(f"{path} is a directory; give the path of a copilot file (.zip).")
+    with open(path, "rb") as file:
+        head = file.read(64)
+    if not zipfile.is_zipfile(path):
+        raise CopilotFileError(_describe_foreign(path, head))
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = set(archive.namelist())
+            missing = {CONFIG_NAME, WEIGHTS_NAME} - names
+            if missing:
+                hint = " (it looks like an SB3 model: load it with HRLPC.load)" if "data" in names else ""
+                raise CopilotFileError(f"{path} is not a copilot file: it lacks {sorted(missing)}{hint}.")
+            for name in (CONFIG_NAME, WEIGHTS_NAME):
+                if archive.getinfo(name).file_size > MAX_MEMBER_BYTES:
+                    raise CopilotFileError(f"{path}: {name} is larger than {MAX_MEMBER_BYTES} bytes; refused.")
+            config = json.loads(archive.read(CONFIG_NAME).decode("utf-8"))
+            tensors = load(archive.read(WEIGHTS_NAME))
+    except CopilotFileError:
+        raise
+    except Exception as e:  # a damaged zip, bad JSON, bad safetensors header
+        raise CopilotFileError(
+            f"{path} is a damaged copilot file ({type(e).__name__}: {e}); download or save it again."
+        ) from e
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        raise CopilotFileError(f"{path} is not a copilot file (its {CONFIG_NAME} has no format {FORMAT!r}).")
+    if int(config.get("format_version", 0)) > FORMAT_VERSION:
+        raise CopilotFileError(
+            f"{path} has copilot format version {config['format_version']}, newer than this sb3_hrlpc reads "
+            f"({FORMAT_VERSION}); upgrade sb3_hrlpc."
+        )
+    return config, tensors
+
+
+def is_copilot_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a zip holding ``copilot.json`` (a copilot, not an SB3 model)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return CONFIG_NAME in archive.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def space_to_json(space: spaces.Box) -> dict[str, Any]:
+    """A Box space as plain numbers."""
+    return {
+        "low": space.low.tolist(),
+        "high": space.high.tolist(),
+        "shape": list(space.shape),
+        "dtype": str(space.dtype),
+    }
+
+
+def space_from_json(data: dict[str, Any]) -> spaces.Box:
+    """The inverse of :func:`space_to_json`."""
+    dtype = np.dtype(data.get("dtype", "float32"))
+    if dtype.kind != "f":
+        raise CopilotFileError(f"Unsupported observation dtype {dtype} in a copilot file.")
+    return spaces.Box(np.asarray(data["low"], dtype), np.asarray(data["high"], dtype), tuple(data["shape"]), dtype)
+
+
+def network_from_json(architecture: dict[str, Any], tensors: dict[str, th.Tensor]) -> QuantileMLP:
+    """Rebuild the member's network and load its ``q.`` tensors (shapes are checked)."""
+    try:
+        net = QuantileMLP(
+            list(architecture["sizes"]),
+            int(architecture["n_actions"]),
+            int(architecture["n_quantiles"]),
+            str(architecture.get("activation", "relu")),
+            bool(architecture.get("dueling", False)),
+        )
+        state = {k[len("q.") :]: v for k, v in tensors.items() if k.startswith("q.")}
+        net.load_state_dict(state)
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise CopilotFileError(f"The copilot's network does not match its weights ({e}).") from e
+    return net
+
+
+def network_tensors(net: QuantileMLP) -> dict[str, th.Tensor]:
+    """The network's tensors, keyed ``q.<name>``."""
+    return {f"q.{k}": v for k, v in net.state_dict().items()}
+
+
+__all__ = [
+    "AssistingMember",
+    "CopilotFileError",
+    "QuantileMLP",
+    "is_copilot_file",
+    "member_network",
+    "read_copilot",
+    "write_copilot",
+]
