@@ -1,4 +1,5 @@
 import csv
+import sys
 
 import numpy as np
 import pygame
@@ -7,10 +8,13 @@ import pytest
 from sb3_hrlpc import MaskableQRDQN
 from sb3_hrlpc.cli import main
 from sb3_hrlpc.constraints import RuleConstraint
+from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
+from sb3_hrlpc.demonstrations import read_flights
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.pilots import KeyboardPilot
+from sb3_hrlpc.pilots.keyboard import KEY_HELP_LINE, NoDisplayError, check_display
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
-from sb3_hrlpc.shared_control.play import PlaySession
+from sb3_hrlpc.shared_control.play import PlaySession, play
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
 NO_MAIN = RuleConstraint(lambda o: np.tile([True, True, False, True], (len(o), 1)), "no_main_engine")
@@ -80,3 +84,81 @@ def test_hrlpc_play_command_runs_headless(tmp_path, copilot):
     rows = list(csv.DictReader(open(log)))
     assert [r["mode"] for r in rows] == ["shared", "solo"]
     assert main(["play", "--episodes", "1"]) == 2  # neither --model nor --solo
+
+
+def test_recorded_keyboard_flights_hold_the_keys_pressed_and_teach_a_constraint(tmp_path):
+    flights_path = tmp_path / "me.jsonl"
+    session = PlaySession(
+        None, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv", fps=1000, record_path=flights_path
+    )
+    try:
+        press(pygame.K_UP)
+        session.play_episode(seed=3, max_steps=30)
+        release(pygame.K_UP)
+        press(pygame.K_RIGHT)
+        session.play_episode(episode=1, seed=4, max_steps=30)
+    finally:
+        session.close()
+    flights = read_flights(flights_path)
+    assert [f.pilot for f in flights] == ["keyboard", "keyboard"] and [f.seed for f in flights] == [3, 4]
+    assert flights[0].actions.tolist() == [2] * 30 and flights[1].actions.tolist() == [3] * 30
+    assert flights[0].observations.shape == (30, 9) and flights[0].outcome == "stopped"
+    np.testing.assert_allclose(flights[0].observations[:, 8], flights[0].target_x, atol=1e-6)
+    learned = DemonstrationConstraint.from_flights(flights, top_k=1, gradient_steps=200)
+    assert learned.mask(flights[0].observations[:5])[:, 2].all()  # it learned that this person fires the main engine
+
+
+def test_copilot_flights_record_the_persons_action_beside_the_applied_one(tmp_path, copilot):
+    path = tmp_path / "shared.jsonl"
+    play(
+        copilot,
+        n_episodes=1,
+        seed=0,
+        log_path=tmp_path / "log.csv",
+        pilot=KeyboardPilot(),
+        fps=1000,
+        max_steps=10,
+        record_path=path,
+    )
+    # no key was held: the person's action is noop, and the copilot may apply anything but the main engine
+    (flight,) = read_flights(path)
+    assert flight.mode == "shared" and flight.actions.tolist() == [0] * 10 and 2 not in flight.applied
+
+
+def test_window_shows_a_frame_before_the_first_step_and_the_copilot_is_warmed_up_before_it_opens(
+    tmp_path, copilot, monkeypatch
+):
+    flips, surface_at_first_predict = [], []
+    original_flip, original_predict = pygame.display.flip, copilot.predict
+    monkeypatch.setattr(pygame.display, "flip", lambda: (flips.append(1), original_flip()))
+
+    def predict(*args, **kwargs):
+        if not surface_at_first_predict:
+            surface_at_first_predict.append(pygame.display.get_init() and pygame.display.get_surface())
+        return original_predict(*args, **kwargs)
+
+    monkeypatch.setattr(copilot, "predict", predict)
+    pygame.display.quit()
+    session = PlaySession(copilot, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv", fps=1000)
+    try:
+        assert not surface_at_first_predict[0]  # the first (slow) predict ran before any window existed
+        assert len(flips) == 1  # the window is drawn as soon as it opens
+        session.play_episode(seed=0, max_steps=2)
+        assert len(flips) == 1 + 1 + 2  # the reset frame, then one per step
+    finally:
+        session.close()
+
+
+def test_the_status_bar_shows_the_keys():
+    lines = [text for text, _ in PlaySession._status(0.1, 0, 0.0, "solo", None)]
+    assert KEY_HELP_LINE in lines and "UP" in KEY_HELP_LINE and "ESC" in KEY_HELP_LINE
+
+
+def test_no_display_is_a_clear_error_instead_of_an_invisible_game(tmp_path, monkeypatch):
+    for name in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(NoDisplayError, match="DISPLAY nor WAYLAND_DISPLAY"):
+        PlaySession(None, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # a deliberate headless driver is accepted
+    check_display()
