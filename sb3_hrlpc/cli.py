@@ -76,18 +76,21 @@ def _load_decoder(spec: str) -> Any:
     return IntentDecoder.load(path)
 
 
-def _load_copilot(path: str, alpha: float | None, beta: float | None, decoder: str, member: str | None) -> Any:
+def _load_copilot(path: str | None, alpha: float | None, beta: float | None, decoder: str, member: str | None) -> Any:
     from sb3_hrlpc import SharedControlPolicy
+    from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
 
     overrides = {k: v for k, v in (("alpha", alpha), ("beta", beta)) if v is not None}
     from sb3_hrlpc import HRLPC
 
     try:
-        if path.endswith(".pkl"):
+        if path is None:  # no --model: the copilot shipped with the package
+            return SharedControlPolicy.pretrained(**overrides)
+        if is_copilot_file(path) or path.endswith(".pkl"):
             return SharedControlPolicy.load(path, **overrides)
         model = HRLPC.load(path)
     except (ValueError, FileNotFoundError) as e:  # a missing, damaged or foreign file: say so without a traceback
-        raise SystemExit(f"--model {path!r}: {e}") from None
+        raise SystemExit(f"--model {path!r}: {e}" if path else f"no --model given: {e}") from None
     return SharedControlPolicy(
         model,
         alpha=overrides.get("alpha", 0.6),
@@ -105,10 +108,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = _make_training_env(args.seed, feedback=not args.no_feedback, n_envs=args.n_envs)
+    constraints = _constraints(args.constraints)
+    if args.constraints_from:  # the person's own flights: their top-1 and top-2 actions, beside the others
+        from sb3_hrlpc.constraints.demonstration import demonstration_constraints
+
+        try:
+            constraints += demonstration_constraints(args.constraints_from, seed=args.seed)
+        except (FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"--constraints-from: {e}") from None
     model = HRLPC(
         "MlpPolicy",
         env,
-        constraints=_constraints(args.constraints),
+        constraints=constraints,
         learning_starts=args.learning_starts,
         tensorboard_log=str(out / "tensorboard"),
         seed=args.seed,
@@ -205,11 +216,24 @@ def cmd_tune(args: argparse.Namespace) -> int:
 def cmd_play(args: argparse.Namespace) -> int:
     from sb3_hrlpc.shared_control.play import play
 
+    if args.episodes == 0:
+        written = f"; nothing written to {args.record}" if args.record else ""
+        print(f"hrlpc play: --episodes 0, so no flight is flown{written}.")
+        return 0
     copilot = None if args.solo else _load_copilot(args.model, args.alpha, args.beta, args.decoder, None)
-    rows = play(copilot, n_episodes=args.episodes, seed=args.seed, log_path=args.log, max_steps=args.max_steps)
+    rows = play(
+        copilot,
+        n_episodes=args.episodes,
+        seed=args.seed,
+        log_path=args.log,
+        max_steps=args.max_steps,
+        record_path=args.record,
+    )
     for row in rows:
         print(f"episode {row['episode']}: {row['outcome']} in {row['steps']} steps, return {row['return']}")
     print(f"Episodes appended to {args.log}")
+    if args.record:
+        print(f"Flights appended to {args.record} (learn from them: hrlpc train --constraints-from {args.record})")
     return 0
 
 
@@ -314,6 +338,13 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train HRLPC on LunarLanderTarget with the pilots' constraints")
     train.add_argument("--timesteps", type=int, default=200_000)
     train.add_argument("--constraints", default="family", help="family (default), singles or unconstrained")
+    train.add_argument(
+        "--constraints-from",
+        nargs="+",
+        default=None,
+        metavar="FLIGHTS",
+        help="flight files (hrlpc play --record): add the constraints learned from them (top-1 and top-2 actions)",
+    )
     train.add_argument("--n-envs", type=int, default=1)
     train.add_argument("--learning-starts", type=int, default=1000)
     train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
@@ -356,9 +387,13 @@ def build_parser() -> argparse.ArgumentParser:
     tune.set_defaults(func=cmd_tune)
 
     commands = (("evaluate", "evaluate shared control with the 12 volunteers"), ("play", "fly it yourself"))
+    from sb3_hrlpc.pilots.keyboard import KEY_HELP
+
+    keys = "keys:\n" + "\n".join(f"  {key:<8} {effect}" for key, effect in KEY_HELP)
     for name, help_text in commands:
-        p = sub.add_parser(name, help=help_text)
-        p.add_argument("--model", required=name == "evaluate", help="an HRLPC .zip or a SharedControlPolicy .pkl")
+        extra = {"epilog": keys, "formatter_class": argparse.RawDescriptionHelpFormatter} if name == "play" else {}
+        p = sub.add_parser(name, help=help_text, **extra)
+        p.add_argument("--model", default=None, help="a copilot file or an HRLPC .zip (default: the shipped copilot)")
         p.add_argument("--alpha", type=float, default=None, help="alpha (default: saved value, else 0.6)")
         p.add_argument("--beta", type=float, default=None, help="beta (default: saved value, else 0.3)")
         p.add_argument("--decoder", default="bayes", help="bayes, prior or a saved decoder path (HRLPC .zip only)")
@@ -373,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--episodes", type=int, default=3)
             p.add_argument("--max-steps", type=int, default=None)
             p.add_argument("--log", default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to")
+            p.add_argument("--record", default=None, metavar="FILE", help="append each flight to FILE (JSON lines)")
             p.set_defaults(func=cmd_play)
     return parser
 
@@ -383,9 +419,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # One thread: small networks and batched envs run faster without intra-op threading on few cores.
     torch.set_num_threads(args.threads)
-    if getattr(args, "command", None) == "play" and not args.solo and not args.model:
-        print("hrlpc play: give --model (a copilot .pkl or an HRLPC .zip), or --solo to fly alone.", file=sys.stderr)
-        return 2
     return int(args.func(args) or 0)
 
 

@@ -5,6 +5,7 @@ import numpy as np
 import pygame
 import pytest
 
+import sb3_hrlpc.shared_control.policy as policy_module
 from sb3_hrlpc import MaskableQRDQN
 from sb3_hrlpc.cli import main
 from sb3_hrlpc.constraints import RuleConstraint
@@ -75,15 +76,34 @@ def test_escape_ends_the_session(tmp_path):
     assert row["outcome"] == "quit" and row["steps"] <= 1
 
 
-def test_hrlpc_play_command_runs_headless(tmp_path, copilot):
-    path = tmp_path / "copilot.pkl"
-    copilot.save(path)
-    log = tmp_path / "log.csv"
-    assert main(["play", "--model", str(path), "--episodes", "1", "--max-steps", "10", "--log", str(log)]) == 0
-    assert main(["play", "--solo", "--episodes", "1", "--max-steps", "10", "--log", str(log)]) == 0
+def test_hrlpc_play_command_runs_headless_and_records_flights(tmp_path, copilot, monkeypatch, capsys):
+    path = copilot.save(tmp_path / "copilot.zip")
+    log, flights = tmp_path / "log.csv", tmp_path / "flights.jsonl"
+    common = ["--episodes", "1", "--max-steps", "10", "--log", str(log)]
+    assert main(["play", "--model", str(path), *common, "--record", str(flights)]) == 0
+    assert main(["play", "--solo", *common, "--record", str(flights)]) == 0
     rows = list(csv.DictReader(open(log)))
     assert [r["mode"] for r in rows] == ["shared", "solo"]
-    assert main(["play", "--episodes", "1"]) == 2  # neither --model nor --solo
+    assert [f.mode for f in read_flights(flights)] == ["shared", "solo"]
+    assert "Flights appended to" in capsys.readouterr().out
+    # --episodes 0 flies nothing, writes nothing and says so
+    empty = tmp_path / "empty.jsonl"
+    assert main(["play", "--solo", "--episodes", "0", "--record", str(empty)]) == 0
+    assert not empty.exists() and "nothing written" in capsys.readouterr().out
+    # without --model the shipped copilot flies; where none is shipped, that is said in one line
+    monkeypatch.setattr(SharedControlPolicy, "pretrained", classmethod(lambda cls, **kw: copilot))
+    assert main(["play", *common]) == 0
+    monkeypatch.undo()
+    monkeypatch.setattr(policy_module, "pretrained_copilot_path", lambda: None)
+    with pytest.raises(SystemExit, match="no --model given: .*ships no pretrained copilot"):
+        main(["play", *common])
+
+
+def test_play_help_lists_the_keys(capsys):
+    with pytest.raises(SystemExit):
+        main(["play", "--help"])
+    text = capsys.readouterr().out
+    assert "--record FILE" in text and all(key in text for key in ("UP", "LEFT", "RIGHT", "ESC"))
 
 
 def test_recorded_keyboard_flights_hold_the_keys_pressed_and_teach_a_constraint(tmp_path):

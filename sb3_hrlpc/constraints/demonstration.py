@@ -341,3 +341,22 @@ def _fingerprint(classifier: nn.Module) -> str:
         digest.update(key.encode())
         digest.update(value.detach().cpu().numpy().tobytes())
     return digest.hexdigest()[:16]
+
+
+def demonstration_constraints(
+    flights: Any, top_ks: Sequence[int] = (1, 2), source: str | None = None, seed: int = 0
+) -> list[DemonstrationConstraint]:
+    """A small hierarchy learned from one set of flights: one classifier, one constraint per ``top_k``.
+
+    With the default ``(1, 2)`` the family gets the person's most likely action (``top1``) and a looser member that
+    also allows their second choice (``top2``); HRLPC's elimination then decides how much of the person to trust.
+
+    :param flights: flights, or one or more flight files
+    :param top_ks: the allowances, each in ``[1, A]``, distinct
+    :param source: where the flights came from (default: the pilots' names)
+    :param seed: seeds the fit
+    """
+    if not top_ks or len(set(top_ks)) != len(top_ks):
+        raise ValueError(f"top_ks must be distinct integers in [1, {N_ACTIONS}], got {list(top_ks)}.")
+    first = DemonstrationConstraint.from_flights(flights, top_k=top_ks[0], source=source, seed=seed)
+    return [first, *(first.with_allowance(top_k=k) for k in top_ks[1:])]

@@ -1,0 +1,175 @@
+"""The copilot file: JSON configuration and safetensors weights in a zip; nothing unpickled, nothing imported."""
+
+import json
+import pickle
+import zipfile
+
+import numpy as np
+import pytest
+import torch as th
+
+import sb3_hrlpc.shared_control.policy as policy_module
+from sb3_hrlpc import HRLPC, MaskableQRDQN, SharedControlPolicy
+from sb3_hrlpc.constraints import PilotConstraint, Unconstrained
+from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
+from sb3_hrlpc.demonstrations import record_flights
+from sb3_hrlpc.envs import LunarLanderTarget
+from sb3_hrlpc.pilots import HeuristicPilot, pilot_population
+from sb3_hrlpc.shared_control.copilot_file import CopilotFileError, is_copilot_file, read_copilot
+from sb3_hrlpc.shared_control.intent import LSTMIntentDecoder, PriorMeanDecoder, default_intent_decoder
+
+
+def shared_observations(n: int = 64, seed: int = 0) -> np.ndarray:
+    """``s*`` observations: 8 state values and a one-hot of the human's action."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1, 1, size=(n, 12)).astype(np.float32)
+    obs[:, 6:8] = rng.uniform(size=(n, 2)) > 0.7
+    obs[:, 8:] = np.eye(4, dtype=np.float32)[rng.integers(0, 4, n)]
+    return obs
+
+
+def episode_observations(n_steps: int = 40) -> np.ndarray:
+    """One episode's ``s*`` (the decoders keep a history, so the actions are compared along an episode)."""
+    (flight,) = record_flights(HeuristicPilot(), 1, seed=5, max_steps=n_steps)
+    one_hot = np.eye(4, dtype=np.float32)[flight.actions]
+    return np.concatenate([flight.observations[:, :8], one_hot], axis=1)
+
+
+@pytest.fixture(scope="module")
+def hrlpc_model():
+    pilots = pilot_population()[:2]
+    constraints = [Unconstrained(4), PilotConstraint(pilots[:1]), PilotConstraint(pilots)]
+    return HRLPC("MlpPolicy", LunarLanderTarget(), constraints=constraints, policy_kwargs={"net_arch": [32, 32]})
+
+
+def assert_same_actions_along_an_episode(original, loaded):
+    obs = episode_observations()
+    state_a = state_b = None
+    for t in range(len(obs)):
+        start = np.array([t == 0])
+        a, state_a = original.predict(obs[t : t + 1], state=state_a, episode_start=start)
+        b, state_b = loaded.predict(obs[t : t + 1], state=state_b, episode_start=start)
+        assert a.tolist() == b.tolist(), f"step {t}"
+
+
+def test_loaded_copilot_acts_like_the_original_with_the_bayesian_decoder(tmp_path, hrlpc_model):
+    copilot = SharedControlPolicy(hrlpc_model, alpha=0.6, beta=0.3, intent=default_intent_decoder(), member=2)
+    path = copilot.save(tmp_path / "copilot.zip")
+    loaded = SharedControlPolicy.load(path)
+    assert (loaded.alpha, loaded.beta, loaded.rule, loaded.member) == (0.6, 0.3, "hrlpc", copilot.member)
+    obs9 = shared_observations()[:, :9]
+    np.testing.assert_allclose(loaded.model.q_values(obs9), hrlpc_model.q_values(obs9, member=2), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(loaded.constraint.mask(obs9), copilot.constraint.mask(obs9))
+    assert [m.name for m in loaded.intent.pilot_models] == [m.name for m in copilot.intent.pilot_models]
+    assert_same_actions_along_an_episode(copilot, loaded)
+    np.testing.assert_array_equal(copilot.predict(shared_observations())[0], loaded.predict(shared_observations())[0])
+
+
+def test_the_file_holds_one_member_and_no_pickle(tmp_path, hrlpc_model):
+    path = SharedControlPolicy(hrlpc_model, 0.5, 0.5, intent=PriorMeanDecoder(), member=1).save(tmp_path / "c.zip")
+    with zipfile.ZipFile(path) as archive:
+        assert sorted(archive.namelist()) == ["copilot.json", "weights.safetensors"]
+        config = json.loads(archive.read("copilot.json"))
+    assert config["format"] == "sb3_hrlpc.copilot" and config["format_version"] == 1
+    assert config["member"] == hrlpc_model.members[1].name and config["constraint"]["type"]
+    assert config["network"]["sizes"] == [9, 32, 32] and config["action_space"] == {"n": 4}
+    _, tensors = read_copilot(path)
+    assert tensors["q.hidden.0.weight"].shape == (9, 32)  # one member's slice, not the ensemble of 3
+    whole_model = tmp_path / "model.zip"
+    hrlpc_model.save(whole_model)
+    assert path.stat().st_size < whole_model.stat().st_size / 2
+    assert is_copilot_file(path) and not is_copilot_file(whole_model)
+
+
+def test_qrdqn_copilot_with_a_learned_decoder_and_a_demonstration_constraint_round_trips(tmp_path):
+    flights = record_flights(HeuristicPilot("expert"), 2, seed=0, max_steps=80)
+    demo = DemonstrationConstraint.from_flights(flights, top_k=2, gradient_steps=100)
+    model = MaskableQRDQN("MlpPolicy", LunarLanderTarget(), constraint=demo, policy_kwargs={"net_arch": [16]})
+    decoder = LSTMIntentDecoder(hidden_size=8)
+    copilot = SharedControlPolicy(model, alpha=0.4, beta=0.2, intent=decoder, rule="reddy")
+    loaded = SharedControlPolicy.load(copilot.save(tmp_path / "qrdqn.zip"))
+    assert isinstance(loaded.constraint, DemonstrationConstraint) and loaded.rule == "reddy"
+    assert loaded.constraint.classifier_id == demo.classifier_id
+    for key, value in decoder.network.state_dict().items():
+        th.testing.assert_close(loaded.intent.network.state_dict()[key], value)
+    assert_same_actions_along_an_episode(copilot, loaded)
+
+
+def test_overrides_replace_saved_values(tmp_path, hrlpc_model):
+    path = SharedControlPolicy(hrlpc_model, 0.6, 0.3, intent=PriorMeanDecoder()).save(tmp_path / "c.zip")
+    loaded = SharedControlPolicy.load(path, alpha=0.9, intent=PriorMeanDecoder(target_range=(-0.2, 0.2)))
+    assert loaded.alpha == 0.9 and loaded.beta == 0.3 and loaded.intent.target_range == (-0.2, 0.2)
+    with pytest.raises(ValueError, match="alpha"):
+        SharedControlPolicy.load(path, alpha=2.0)
+
+
+class MarkerPayload:
+    """Unpickling this object creates the marker file: proof that code ran."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_pickle_payload_is_refused_and_runs_nothing(tmp_path):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "copilot.pkl"
+    evil.write_bytes(pickle.dumps({"format": "sb3_hrlpc.SharedControlPolicy/1", "x": MarkerPayload(marker)}))
+    with pytest.raises(CopilotFileError, match="pickle.*refuses"):
+        SharedControlPolicy.load(evil)
+    assert not marker.exists()
+    # a zip with the right names whose weights are a pickle: safetensors refuses it, nothing is unpickled
+    evil_zip = tmp_path / "evil.zip"
+    with zipfile.ZipFile(evil_zip, "w") as archive:
+        archive.writestr("copilot.json", json.dumps({"format": "sb3_hrlpc.copilot", "format_version": 1}))
+        archive.writestr("weights.safetensors", pickle.dumps(MarkerPayload(marker)))
+    with pytest.raises(CopilotFileError, match="damaged copilot file"):
+        SharedControlPolicy.load(evil_zip)
+    assert not marker.exists()
+
+
+def test_corrupt_missing_and_foreign_files_give_clear_errors(tmp_path, hrlpc_model):
+    path = SharedControlPolicy(hrlpc_model, 0.5, 0.5, intent=PriorMeanDecoder()).save(tmp_path / "c.zip")
+    with pytest.raises(FileNotFoundError, match="No copilot file"):
+        SharedControlPolicy.load(tmp_path / "missing.zip")
+    with pytest.raises(CopilotFileError, match="is a directory"):
+        SharedControlPolicy.load(tmp_path)
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(path.read_bytes()[:300])
+    with pytest.raises(CopilotFileError, match="not a copilot file|damaged"):
+        SharedControlPolicy.load(truncated)
+    model_zip = tmp_path / "model.zip"
+    hrlpc_model.save(model_zip)
+    with pytest.raises(CopilotFileError, match="HRLPC.load"):
+        SharedControlPolicy.load(model_zip)
+    with zipfile.ZipFile(path) as archive:
+        config, weights = json.loads(archive.read("copilot.json")), archive.read("weights.safetensors")
+    for change, message in (
+        ({"format_version": 99}, "newer"),
+        ({"network": {**config["network"], "sizes": [9, 7]}}, "does not match its weights"),
+        ({"decoder": {**config["decoder"], "class": "os.system"}}, "Unknown intent decoder"),
+        ({"alpha": None}, "damaged copilot file"),
+    ):
+        broken = tmp_path / "broken.zip"
+        with zipfile.ZipFile(broken, "w") as archive:
+            archive.writestr("copilot.json", json.dumps({**config, **change}))
+            archive.writestr("weights.safetensors", weights)
+        with pytest.raises(ValueError, match=message):
+            SharedControlPolicy.load(broken)
+
+
+def test_pretrained_loads_the_shipped_file_and_says_so_when_it_is_absent(tmp_path, hrlpc_model, monkeypatch):
+    monkeypatch.setattr(policy_module, "pretrained_copilot_path", lambda: None)
+    with pytest.raises(FileNotFoundError, match="ships no pretrained copilot"):
+        SharedControlPolicy.pretrained()
+    shipped = SharedControlPolicy(hrlpc_model, 0.6, 0.3, intent=PriorMeanDecoder()).save(tmp_path / "copilot.zip")
+    monkeypatch.setattr(policy_module, "pretrained_copilot_path", lambda: shipped)
+    copilot = SharedControlPolicy.pretrained(beta=0.1)
+    assert (copilot.alpha, copilot.beta) == (0.6, 0.1)
+
+
+def test_the_shipped_copilot_is_found_inside_the_package_when_present():
+    path = policy_module.pretrained_copilot_path()
+    assert path is None or (path.name == "copilot.zip" and is_copilot_file(path))
