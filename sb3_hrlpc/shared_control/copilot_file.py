@@ -390,7 +390,10 @@ def _describe_foreign(path: pathlib.Path, head: bytes) -> str:
             "load it (copilots saved by sb3_hrlpc before the safe format were pickles: save them again with "
             "SharedControlPolicy.save from a trusted session)."
         )
-    return f"{path} is not a copilot file (not a zip archive); save one with SharedControlPolicy.save()."
+    return (
+        f"{path} is not a copilot file: not a zip archive (truncated, corrupt or another kind of file). Save one "
+        "with SharedControlPolicy.save()."
+    )
 
 
 def read_copilot(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, th.Tensor]]:
