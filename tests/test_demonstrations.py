@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch as th
 
+from sb3_hrlpc.cli import main
 from sb3_hrlpc.constraints import Unconstrained
 from sb3_hrlpc.constraints.base import EmptyMaskError
-from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
+from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
 from sb3_hrlpc.demonstrations import (
     FLIGHT_FORMAT,
     Flight,
@@ -177,3 +178,22 @@ def test_learns_from_flight_files_and_rejects_bad_settings(tmp_path, expert_flig
     with pytest.raises(ValueError, match="expects observations"):
         learned.action_preferences(np.zeros((2, 12)))
     assert issubclass(EmptyMaskError, ValueError)
+
+
+def test_hrlpc_train_with_constraints_from_flights_adds_the_persons_members(tmp_path, expert_flights, capsys):
+    flights = append_flights(tmp_path / "me.jsonl", expert_flights[:2])
+    out = tmp_path / "run"
+    argv = ["train", "--timesteps", "200", "--learning-starts", "100", "--constraints", "unconstrained"]
+    assert main([*argv, "--constraints-from", str(flights), "--verbose", "0", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "demo(expert,top1)" in table and "demo(expert,top2)" in table
+    with pytest.raises(SystemExit, match="--constraints-from: No flight file"):
+        main([*argv, "--constraints-from", str(tmp_path / "missing.jsonl"), "--out", str(out)])
+
+
+def test_demonstration_constraints_share_one_classifier_in_a_hierarchy(expert_flights):
+    top1, top2, top4 = demonstration_constraints(expert_flights[:2], top_ks=(1, 2, 4))
+    assert top1.classifier_id == top2.classifier_id == top4.classifier_id
+    assert top4.is_looser_than(top2) and top2.is_looser_than(top1)
+    with pytest.raises(ValueError, match="distinct"):
+        demonstration_constraints(expert_flights[:1], top_ks=(2, 2))
