@@ -14,9 +14,14 @@ from sb3_hrlpc.constraints import PilotConstraint, Unconstrained
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
 from sb3_hrlpc.demonstrations import record_flights
 from sb3_hrlpc.envs import LunarLanderTarget
-from sb3_hrlpc.pilots import HeuristicPilot, pilot_population
+from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot, pilot_population
 from sb3_hrlpc.shared_control.copilot_file import CopilotFileError, is_copilot_file, read_copilot
-from sb3_hrlpc.shared_control.intent import LSTMIntentDecoder, PriorMeanDecoder, default_intent_decoder
+from sb3_hrlpc.shared_control.intent import (
+    BayesianIntentDecoder,
+    LSTMIntentDecoder,
+    PriorMeanDecoder,
+    default_intent_decoder,
+)
 
 
 def shared_observations(n: int = 64, seed: int = 0) -> np.ndarray:
@@ -173,3 +178,17 @@ def test_pretrained_loads_the_shipped_file_and_says_so_when_it_is_absent(tmp_pat
 def test_the_shipped_copilot_is_found_inside_the_package_when_present():
     path = policy_module.pretrained_copilot_path()
     assert path is None or (path.name == "copilot.zip" and is_copilot_file(path))
+
+
+def test_decoder_pilot_models_are_saved_by_name_or_parameters_and_unknown_ones_refused(tmp_path, hrlpc_model):
+    custom = HeuristicPilot("my_expert", sink_gain=0.5)
+    decoder = BayesianIntentDecoder([pilot_population()[3], custom], n_candidates=11)
+    copilot = SharedControlPolicy(hrlpc_model, 0.5, 0.5, intent=decoder)
+    loaded = SharedControlPolicy.load(copilot.save(tmp_path / "c.zip"))
+    assert [m.name for m in loaded.intent.pilot_models] == ["pilot_04_aims_left", "my_expert"]
+    assert loaded.intent.pilot_models[1].gains == custom.gains and loaded.intent.n_candidates == 11
+    assert_same_actions_along_an_episode(copilot, loaded)
+    unknown = BayesianIntentDecoder([NoisyPilot(HeuristicPilot("mine"), 0.1)])
+    with pytest.raises(CopilotFileError, match="cannot be saved by name"):
+        SharedControlPolicy(hrlpc_model, 0.5, 0.5, intent=unknown).save(tmp_path / "unknown.zip")
+    assert not (tmp_path / "unknown.zip").exists()

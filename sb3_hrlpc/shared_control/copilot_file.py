@@ -287,13 +287,17 @@ def _encode(value: Any, tensors: dict[str, th.Tensor], where: str) -> Any:
         return {"__ndarray__": where}
     if callable(getattr(value, "intended_action", None)) and isinstance(getattr(value, "name", None), str):
         rebuilt = _pilot_by_name(value.name)
-        if rebuilt is None or not _same_knowledge(value, rebuilt):
-            raise CopilotFileError(
-                f"The decoder's pilot model {value.name!r} cannot be saved by name: no pilot of "
-                "sb3_hrlpc.pilots.populations has that name and the same intended actions. Use pilots of "
-                "pilot_population()/volunteer_population() as the decoder's models."
-            )
-        return {"__pilot__": value.name}
+        if rebuilt is not None and _same_knowledge(value, rebuilt):
+            return {"__pilot__": value.name}
+        from sb3_hrlpc.pilots.heuristic import HeuristicPilot
+
+        if type(value) is HeuristicPilot:  # a plain expert with its own gains: saved by its parameters
+            return {"__heuristic_pilot__": {"name": value.name, **value.gains}}
+        raise CopilotFileError(
+            f"The decoder's pilot model {value.name!r} cannot be saved by name: no pilot of "
+            "sb3_hrlpc.pilots.populations has that name and the same intended actions. Use pilots of "
+            "pilot_population()/volunteer_population() or plain HeuristicPilots as the decoder's models."
+        )
     raise CopilotFileError(f"The decoder's {where} = {value!r} cannot be saved without pickle.")
 
 
@@ -305,6 +309,13 @@ def _decode(value: Any, tensors: dict[str, th.Tensor]) -> Any:
             return tensors[_tensor_key(value["__tensor__"], tensors)]
         if set(value) == {"__ndarray__"}:
             return tensors[_tensor_key(value["__ndarray__"], tensors)].numpy()
+        if set(value) == {"__heuristic_pilot__"}:
+            from sb3_hrlpc.pilots.heuristic import HeuristicPilot
+
+            try:
+                return HeuristicPilot(**value["__heuristic_pilot__"])
+            except (TypeError, ValueError) as e:
+                raise CopilotFileError(f"The decoder's expert pilot model has bad parameters ({e}).") from e
         if set(value) == {"__pilot__"}:
             pilot = _pilot_by_name(str(value["__pilot__"]))
             if pilot is None:
