@@ -221,14 +221,19 @@ def cmd_play(args: argparse.Namespace) -> int:
         print(f"hrlpc play: --episodes 0, so no flight is flown{written}.")
         return 0
     copilot = None if args.solo else _load_copilot(args.model, args.alpha, args.beta, args.decoder, None)
-    rows = play(
-        copilot,
-        n_episodes=args.episodes,
-        seed=args.seed,
-        log_path=args.log,
-        max_steps=args.max_steps,
-        record_path=args.record,
-    )
+    from sb3_hrlpc.pilots.keyboard import NoDisplayError
+
+    try:
+        rows = play(
+            copilot,
+            n_episodes=args.episodes,
+            seed=args.seed,
+            log_path=args.log,
+            max_steps=args.max_steps,
+            record_path=args.record,
+        )
+    except NoDisplayError as e:
+        raise SystemExit(f"hrlpc play: {e}") from None
     for row in rows:
         print(f"episode {row['episode']}: {row['outcome']} in {row['steps']} steps, return {row['return']}")
     print(f"Episodes appended to {args.log}")

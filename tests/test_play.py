@@ -182,3 +182,11 @@ def test_no_display_is_a_clear_error_instead_of_an_invisible_game(tmp_path, monk
         PlaySession(None, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv")
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # a deliberate headless driver is accepted
     check_display()
+
+
+def test_hrlpc_play_without_a_display_says_so_in_one_line(monkeypatch):
+    for name in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(SystemExit, match="hrlpc play: No display to open the game window on"):
+        main(["play", "--solo", "--episodes", "1"])
