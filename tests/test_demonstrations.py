@@ -151,7 +151,7 @@ def test_hierarchy_orders_the_same_flights_by_allowance_and_unconstrained_is_loo
 def test_constraint_saves_as_json_and_loads_with_the_same_masks(tmp_path, constraint, held_out_states):
     path = constraint.with_allowance(threshold=0.2).save(tmp_path / "demo.json")
     config = json.loads(path.read_text())
-    assert config["type"] == "demonstration" and config["threshold"] == 0.2
+    assert config["type"] == "DemonstrationConstraint" and config["threshold"] == 0.2
     loaded = DemonstrationConstraint.load(path)
     assert loaded.name == "demo(expert,p>=0.2)" and loaded.classifier_id == constraint.classifier_id
     np.testing.assert_array_equal(

@@ -8,7 +8,7 @@ import pytest
 import sb3_hrlpc.shared_control.policy as policy_module
 from sb3_hrlpc import MaskableQRDQN
 from sb3_hrlpc.cli import main
-from sb3_hrlpc.constraints import RuleConstraint
+from sb3_hrlpc.constraints import RuleConstraint, register_rule
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
 from sb3_hrlpc.demonstrations import read_flights
 from sb3_hrlpc.envs import LunarLanderTarget
@@ -18,7 +18,13 @@ from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 from sb3_hrlpc.shared_control.play import PlaySession, play
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
-NO_MAIN = RuleConstraint(lambda o: np.tile([True, True, False, True], (len(o), 1)), "no_main_engine")
+
+def no_main_engine(observations):
+    return np.tile([True, True, False, True], (len(observations), 1))
+
+
+register_rule("test_play_no_main_engine", no_main_engine)  # registered: a copilot with it can be saved
+NO_MAIN = RuleConstraint(no_main_engine, "no_main_engine")
 
 
 def press(key):

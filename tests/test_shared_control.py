@@ -4,9 +4,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_hrlpc import MaskableQRDQN
-from sb3_hrlpc.constraints import RuleConstraint
+from sb3_hrlpc.constraints import RuleConstraint, register_rule
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
 from sb3_hrlpc.shared_control.evaluation import EvaluationResults, evaluate_shared_control, wilson_interval
+from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
 
@@ -37,7 +38,12 @@ class TowardTargetPilot:
         return 3 if obs[0] < obs[8] else 1  # action 3 pushes right, 1 pushes left
 
 
-NO_MAIN = RuleConstraint(lambda o: np.tile([True, True, False, True], (len(o), 1)), "no_main_engine")
+def no_main_engine(observations):
+    return np.tile([True, True, False, True], (len(observations), 1))
+
+
+register_rule("test_no_main_engine", no_main_engine)
+NO_MAIN = RuleConstraint(no_main_engine, "no_main_engine")
 
 
 @pytest.fixture(scope="module")
@@ -90,8 +96,8 @@ def test_wrong_observation_shape_and_bad_thresholds_are_clear_errors(model):
 
 
 def test_saves_and_loads_as_one_file_with_the_same_actions(model, tmp_path):
-    policy = SharedControlPolicy(model, alpha=0.7, beta=0.2, intent=ConstantDecoder(-0.1), rule="hrlpc")
-    path = tmp_path / "copilot.pkl"
+    policy = SharedControlPolicy(model, alpha=0.7, beta=0.2, intent=PriorMeanDecoder(), rule="hrlpc")
+    path = tmp_path / "copilot.zip"
     policy.save(path)
     loaded = SharedControlPolicy.load(path)
     assert (loaded.alpha, loaded.beta, loaded.rule) == (0.7, 0.2, "hrlpc")
@@ -99,10 +105,14 @@ def test_saves_and_loads_as_one_file_with_the_same_actions(model, tmp_path):
     obs = np.random.default_rng(0).uniform(-1, 1, size=(32, 12)).astype(np.float32)
     obs[:, 8:] = np.eye(4, dtype=np.float32)[np.arange(32) % 4]
     np.testing.assert_array_equal(policy.predict(obs)[0], loaded.predict(obs)[0])
-    corrupt = tmp_path / "corrupt.pkl"
+    corrupt = tmp_path / "corrupt.zip"
     corrupt.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ValueError, match="corrupt"):
         SharedControlPolicy.load(corrupt)
+    # a decoder that is not an IntentDecoder cannot be saved without pickle: said before anything is written
+    with pytest.raises(ValueError, match="not an sb3_hrlpc IntentDecoder"):
+        SharedControlPolicy(model, alpha=0.7, beta=0.2, intent=ConstantDecoder()).save(tmp_path / "duck.zip")
+    assert not (tmp_path / "duck.zip").exists()
 
 
 def test_evaluation_gives_the_same_numbers_for_the_same_seed(model, tmp_path):

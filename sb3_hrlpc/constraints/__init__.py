@@ -8,6 +8,7 @@ From tight to loose: a pilot's top-1 action (:class:`PilotConstraint`), a pilot'
 
 from sb3_hrlpc.constraints.base import EmptyMaskError, PolicyConstraint, RuleConstraint, Unconstrained
 from sb3_hrlpc.constraints.combine import UnionConstraint, declared_contains
+from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
 from sb3_hrlpc.constraints.family import graded_constraint_family
 from sb3_hrlpc.constraints.pilot import (
     PilotConstraint,
@@ -33,6 +34,7 @@ from sb3_hrlpc.constraints.rules import (
 
 __all__ = [
     "DEFAULT_SAFETY_RULES",
+    "DemonstrationConstraint",
     "EmptyMaskError",
     "PilotConstraint",
     "PilotSetConstraint",
@@ -44,6 +46,7 @@ __all__ = [
     "acceptable_actions",
     "constraint_from_config",
     "declared_contains",
+    "demonstration_constraints",
     "get_rule",
     "graded_constraint_family",
     "no_main_cut_falling_fast_near_ground",

@@ -11,7 +11,8 @@ their allowance: a larger ``top_k``, or a lower ``threshold``, is looser (it all
 ``Unconstrained`` is looser than any of them. Other pairs are compared on states.
 
 Saved without pickle: :meth:`DemonstrationConstraint.get_config` is plain JSON, with the classifier's weights as
-a base64 string of a `safetensors <https://huggingface.co/docs/safetensors>`_ buffer.
+a base64 string of a `safetensors <https://huggingface.co/docs/safetensors>`_ buffer; the class is registered,
+so :func:`~sb3_hrlpc.constraints.constraint_from_config` rebuilds it (inside a copilot file too).
 """
 
 from __future__ import annotations
@@ -29,9 +30,10 @@ import torch as th
 from torch import nn
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
+from sb3_hrlpc.constraints.registry import register_constraint
 from sb3_hrlpc.pilots.base import N_ACTIONS, OBS_DIM
 
-CONFIG_TYPE = "demonstration"
+CONFIG_TYPE = "DemonstrationConstraint"
 _WEIGHTS_ENCODING = "safetensors+base64"
 
 
@@ -137,6 +139,7 @@ def fit_action_classifier(
     return model
 
 
+@register_constraint
 class DemonstrationConstraint(PolicyConstraint):
     """``C(s)``: the actions the demonstrating pilot would plausibly take in ``s``, learned from their flights.
 

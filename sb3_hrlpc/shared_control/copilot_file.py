@@ -243,22 +243,13 @@ class AssistingMember:
 
 # ====================================================================== decoder and constraint configs
 def _pilot_by_name(name: str) -> Any:
-    """A fresh pilot of the populations (or the default expert) named ``name``, or ``None``."""
-    try:
-        from sb3_hrlpc.pilots.populations import make_pilot
-    except ImportError:
-        make_pilot = None
-    if make_pilot is not None:
-        try:
-            return make_pilot(name)
-        except (KeyError, ValueError):
-            return None
-    from sb3_hrlpc.pilots.populations import PILOT_SPECS, VOLUNTEER_SPECS
+    """A fresh pilot of the named populations called ``name``, or ``None``."""
+    from sb3_hrlpc.pilots.populations import make_pilot
 
-    for spec in PILOT_SPECS + VOLUNTEER_SPECS:
-        if spec.name == name:
-            return spec.build(name)
-    return None
+    try:
+        return make_pilot(name)
+    except KeyError:
+        return None
 
 
 def _same_knowledge(a: Any, b: Any) -> bool:
@@ -333,6 +324,14 @@ def _tensor_key(key: Any, tensors: dict[str, th.Tensor]) -> str:
 
 def decoder_to_json(decoder: Any, tensors: dict[str, th.Tensor]) -> dict[str, Any]:
     """The intent decoder's ``to_dict()`` as JSON; its tensors are added to ``tensors`` under ``decoder.``."""
+    from sb3_hrlpc.shared_control.intent import IntentDecoder
+
+    if not isinstance(decoder, IntentDecoder):
+        raise CopilotFileError(
+            f"The intent decoder {decoder!r} is not an sb3_hrlpc IntentDecoder, so it cannot be saved without "
+            "pickle. Subclass sb3_hrlpc.shared_control.intent.IntentDecoder, or save the copilot with a built-in "
+            "decoder and pass intent=... to SharedControlPolicy.load."
+        )
     data = decoder.to_dict()
     return {
         "class": data["class"],
@@ -358,24 +357,22 @@ def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor]) -> An
 
 def constraint_to_json(constraint: PolicyConstraint) -> dict[str, Any]:
     """The constraint's registry config (``get_config()``), checked to be plain JSON."""
-    get_config = getattr(constraint, "get_config", None)
-    if get_config is None:
-        raise CopilotFileError(
-            f"The member's constraint {constraint!r} has no get_config(); only registered constraints can be saved."
-        )
-    config = get_config()
     try:
+        config = constraint.get_config()
         json.dumps(config)
-    except TypeError as e:
-        raise CopilotFileError(f"The constraint {constraint.name!r} gave a config that is not JSON ({e}).") from e
+    except (NotImplementedError, ValueError, TypeError) as e:
+        raise CopilotFileError(f"The member's constraint '{constraint.name}' cannot be saved: {e}") from e
     return config
 
 
 def constraint_from_json(config: dict[str, Any]) -> PolicyConstraint:
-    """Rebuild a constraint from its registry config."""
+    """Rebuild a constraint from its registry config (only registered types; rules by registered name)."""
     from sb3_hrlpc.constraints import constraint_from_config
 
-    return constraint_from_config(config)
+    try:
+        return constraint_from_config(config)
+    except KeyError as e:
+        raise CopilotFileError(f"The copilot's constraint cannot be rebuilt: {e.args[0] if e.args else e}") from e
 
 
 # ====================================================================== the archive
