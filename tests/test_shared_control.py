@@ -42,7 +42,7 @@ def no_main_engine(observations):
     return np.tile([True, True, False, True], (len(observations), 1))
 
 
-register_rule("test_no_main_engine", no_main_engine)
+register_rule("shared_control_test_no_main_engine", no_main_engine)
 NO_MAIN = RuleConstraint(no_main_engine, "no_main_engine")
 
 

@@ -73,7 +73,9 @@ class KeyboardPilot:
 
     :param name: the pilot's name
     :param open_window: open a small pygame window at ``reset`` when none is open, so that key presses have a
-        window to go to (an env with ``render_mode="human"`` opens its own, which serves as well)
+        window to go to (an env with ``render_mode="human"`` opens its own, which serves as well); it shows the
+        keys (:data:`KEY_HELP`). Without a display this raises :class:`NoDisplayError` (see
+        :func:`check_display`)
     """
 
     def __init__(self, name: str = "keyboard", open_window: bool = True) -> None:
