@@ -68,6 +68,8 @@ def test_loaded_copilot_acts_like_the_original_with_the_bayesian_decoder(tmp_pat
     assert [m.name for m in loaded.intent.pilot_models] == [m.name for m in copilot.intent.pilot_models]
     assert_same_actions_along_an_episode(copilot, loaded)
     np.testing.assert_array_equal(copilot.predict(shared_observations())[0], loaded.predict(shared_observations())[0])
+    again = SharedControlPolicy.load(loaded.save(tmp_path / "again.zip"))  # a loaded copilot saves again
+    assert_same_actions_along_an_episode(copilot, again)
 
 
 def test_the_file_holds_one_member_and_no_pickle(tmp_path, hrlpc_model):
