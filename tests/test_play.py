@@ -1,19 +1,30 @@
 import csv
+import sys
 
 import numpy as np
 import pygame
 import pytest
 
+import sb3_hrlpc.shared_control.policy as policy_module
 from sb3_hrlpc import MaskableQRDQN
 from sb3_hrlpc.cli import main
-from sb3_hrlpc.constraints import RuleConstraint
+from sb3_hrlpc.constraints import RuleConstraint, register_rule
+from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
+from sb3_hrlpc.demonstrations import read_flights
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.pilots import KeyboardPilot
+from sb3_hrlpc.pilots.keyboard import KEY_HELP_LINE, NoDisplayError, check_display
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
-from sb3_hrlpc.shared_control.play import PlaySession
+from sb3_hrlpc.shared_control.play import PlaySession, play
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
-NO_MAIN = RuleConstraint(lambda o: np.tile([True, True, False, True], (len(o), 1)), "no_main_engine")
+
+def no_main_engine(observations):
+    return np.tile([True, True, False, True], (len(observations), 1))
+
+
+register_rule("test_play_no_main_engine", no_main_engine)  # registered: a copilot with it can be saved
+NO_MAIN = RuleConstraint(no_main_engine, "no_main_engine")
 
 
 def press(key):
@@ -71,12 +82,117 @@ def test_escape_ends_the_session(tmp_path):
     assert row["outcome"] == "quit" and row["steps"] <= 1
 
 
-def test_hrlpc_play_command_runs_headless(tmp_path, copilot):
-    path = tmp_path / "copilot.pkl"
-    copilot.save(path)
-    log = tmp_path / "log.csv"
-    assert main(["play", "--model", str(path), "--episodes", "1", "--max-steps", "10", "--log", str(log)]) == 0
-    assert main(["play", "--solo", "--episodes", "1", "--max-steps", "10", "--log", str(log)]) == 0
+def test_hrlpc_play_command_runs_headless_and_records_flights(tmp_path, copilot, monkeypatch, capsys):
+    path = copilot.save(tmp_path / "copilot.zip")
+    log, flights = tmp_path / "log.csv", tmp_path / "flights.jsonl"
+    common = ["--episodes", "1", "--max-steps", "10", "--log", str(log)]
+    assert main(["play", "--model", str(path), *common, "--record", str(flights)]) == 0
+    assert main(["play", "--solo", *common, "--record", str(flights)]) == 0
     rows = list(csv.DictReader(open(log)))
     assert [r["mode"] for r in rows] == ["shared", "solo"]
-    assert main(["play", "--episodes", "1"]) == 2  # neither --model nor --solo
+    assert [f.mode for f in read_flights(flights)] == ["shared", "solo"]
+    assert "Flights appended to" in capsys.readouterr().out
+    # --episodes 0 flies nothing, writes nothing and says so
+    empty = tmp_path / "empty.jsonl"
+    assert main(["play", "--solo", "--episodes", "0", "--record", str(empty)]) == 0
+    assert not empty.exists() and "nothing written" in capsys.readouterr().out
+    # without --model the shipped copilot flies; where none is shipped, that is said in one line
+    monkeypatch.setattr(SharedControlPolicy, "pretrained", classmethod(lambda cls, **kw: copilot))
+    assert main(["play", *common]) == 0
+    monkeypatch.undo()
+    monkeypatch.setattr(policy_module, "pretrained_copilot_path", lambda: None)
+    with pytest.raises(SystemExit, match="no --model given: .*ships no pretrained copilot"):
+        main(["play", *common])
+
+
+def test_play_help_lists_the_keys(capsys):
+    with pytest.raises(SystemExit):
+        main(["play", "--help"])
+    text = capsys.readouterr().out
+    assert "--record FILE" in text and all(key in text for key in ("UP", "LEFT", "RIGHT", "ESC"))
+
+
+def test_recorded_keyboard_flights_hold_the_keys_pressed_and_teach_a_constraint(tmp_path):
+    flights_path = tmp_path / "me.jsonl"
+    session = PlaySession(
+        None, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv", fps=1000, record_path=flights_path
+    )
+    try:
+        press(pygame.K_UP)
+        session.play_episode(seed=3, max_steps=30)
+        release(pygame.K_UP)
+        press(pygame.K_RIGHT)
+        session.play_episode(episode=1, seed=4, max_steps=30)
+    finally:
+        session.close()
+    flights = read_flights(flights_path)
+    assert [f.pilot for f in flights] == ["keyboard", "keyboard"] and [f.seed for f in flights] == [3, 4]
+    assert flights[0].actions.tolist() == [2] * 30 and flights[1].actions.tolist() == [3] * 30
+    assert flights[0].observations.shape == (30, 9) and flights[0].outcome == "stopped"
+    np.testing.assert_allclose(flights[0].observations[:, 8], flights[0].target_x, atol=1e-6)
+    learned = DemonstrationConstraint.from_flights(flights, top_k=1, gradient_steps=200)
+    assert learned.mask(flights[0].observations[:5])[:, 2].all()  # it learned that this person fires the main engine
+
+
+def test_copilot_flights_record_the_persons_action_beside_the_applied_one(tmp_path, copilot):
+    path = tmp_path / "shared.jsonl"
+    play(
+        copilot,
+        n_episodes=1,
+        seed=0,
+        log_path=tmp_path / "log.csv",
+        pilot=KeyboardPilot(),
+        fps=1000,
+        max_steps=10,
+        record_path=path,
+    )
+    # no key was held: the person's action is noop, and the copilot may apply anything but the main engine
+    (flight,) = read_flights(path)
+    assert flight.mode == "shared" and flight.actions.tolist() == [0] * 10 and 2 not in flight.applied
+
+
+def test_window_shows_a_frame_before_the_first_step_and_the_copilot_is_warmed_up_before_it_opens(
+    tmp_path, copilot, monkeypatch
+):
+    flips, surface_at_first_predict = [], []
+    original_flip, original_predict = pygame.display.flip, copilot.predict
+    monkeypatch.setattr(pygame.display, "flip", lambda: (flips.append(1), original_flip()))
+
+    def predict(*args, **kwargs):
+        if not surface_at_first_predict:
+            surface_at_first_predict.append(pygame.display.get_init() and pygame.display.get_surface())
+        return original_predict(*args, **kwargs)
+
+    monkeypatch.setattr(copilot, "predict", predict)
+    pygame.display.quit()
+    session = PlaySession(copilot, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv", fps=1000)
+    try:
+        assert not surface_at_first_predict[0]  # the first (slow) predict ran before any window existed
+        assert len(flips) == 1  # the window is drawn as soon as it opens
+        session.play_episode(seed=0, max_steps=2)
+        assert len(flips) == 1 + 1 + 2  # the reset frame, then one per step
+    finally:
+        session.close()
+
+
+def test_the_status_bar_shows_the_keys():
+    lines = [text for text, _ in PlaySession._status(0.1, 0, 0.0, "solo", None)]
+    assert KEY_HELP_LINE in lines and "UP" in KEY_HELP_LINE and "ESC" in KEY_HELP_LINE
+
+
+def test_no_display_is_a_clear_error_instead_of_an_invisible_game(tmp_path, monkeypatch):
+    for name in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(NoDisplayError, match="DISPLAY nor WAYLAND_DISPLAY"):
+        PlaySession(None, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # a deliberate headless driver is accepted
+    check_display()
+
+
+def test_hrlpc_play_without_a_display_says_so_in_one_line(monkeypatch):
+    for name in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(SystemExit, match="hrlpc play: No display to open the game window on"):
+        main(["play", "--solo", "--episodes", "1"])
