@@ -151,7 +151,8 @@ def _constraints(kind: str) -> list:
 
 
 def _first_line(error: BaseException) -> str:
-    lines = str(error).strip().splitlines()
+    text = error.args[0] if isinstance(error, KeyError) and error.args else error  # KeyError's str() adds quotes
+    lines = str(text).strip().splitlines()
     return lines[0] if lines else type(error).__name__
 
 
@@ -249,7 +250,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         return SharedControlPolicy(
             model, alpha=alpha, beta=beta, intent=intent, similarity=similarity, member=member, rule=rule
         )
-    except ValueError as e:  # an unknown member name or index
+    except (ValueError, KeyError, IndexError, TypeError) as e:  # an unknown member name or index
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
 
 
@@ -717,7 +718,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="FLIGHTS",
         help="flight files (hrlpc play --record): add members whose constraints are learned from them (the "
-        "person's top-1 and top-2 actions), beside the others",
+        "person's top-1 and top-2 actions), beside the others (default: none)",
     )
     train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
     train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")

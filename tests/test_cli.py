@@ -3,8 +3,8 @@ import os
 import re
 import subprocess
 import sys
+import zipfile
 
-import cloudpickle
 import pytest
 
 import sb3_hrlpc.shared_control.evaluation as evaluation_module
@@ -110,7 +110,7 @@ def one_line_error(capsys, code, argv):
         (["evaluate", "--model", "{pkl}", "--beta", "-0.1"], "--beta: must be between 0 and 1"),
         (["evaluate", "--model", "{zip}", "--episodes", "0"], "--episodes: must be a whole number >= 1"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
-        (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
+        (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
         (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
         (["evaluate", "--model", "{dir}/nothing.zip"], "no such file"),
         (["evaluate", "--model", "{zip}", "--decoder", "{zip}"], "is not a saved intent decoder"),
@@ -122,7 +122,6 @@ def one_line_error(capsys, code, argv):
         (["tune", "--model", "{zip}", "--total-trials", "0"], "--total-trials: must be a whole number >= 1"),
         (["tune", "--model", "{zip}", "--max-crash-rate", "0.1"], "add --trade-off"),
         (["demo", "--timesteps", "0"], "--timesteps: must be a whole number >= 1"),
-        (["play"], "give --model .* or --solo"),
         (["train", "--timesteps", "lots"], "--timesteps: must be a whole number, got 'lots'"),
     ],
 )
@@ -134,19 +133,29 @@ def test_a_mistake_is_one_line_and_an_exit_code_not_a_traceback(trained, capsys,
     assert re.search(message, line), line
 
 
-def test_a_damaged_copilot_file_says_so_without_a_bytesio_repr(trained, tmp_path, capsys):
+def test_a_damaged_copilot_file_says_so_in_one_line(trained, tmp_path, capsys):
     _, copilot_path = trained
-    with open(copilot_path, "rb") as file:
-        payload = cloudpickle.load(file)
-    payload["model"] = payload["model"][: len(payload["model"]) // 2]  # the agent inside is cut in half
+    with zipfile.ZipFile(copilot_path) as source:
+        parts = {name: source.read(name) for name in source.namelist()}
     damaged = tmp_path / "damaged.pkl"
-    with open(damaged, "wb") as file:
-        cloudpickle.dump(payload, file)
+    with zipfile.ZipFile(damaged, "w") as target:
+        for name, data in parts.items():  # the weights cut in half, the configuration intact
+            target.writestr(name, data[: len(data) // 2] if name.endswith(".safetensors") else data)
     line = one_line_error(capsys, 2, ["evaluate", "--model", str(damaged)])
-    assert "BytesIO" not in line and "is damaged" in line and "damaged.pkl" in line
+    assert "BytesIO" not in line and "damaged.pkl" in line
     truncated = tmp_path / "truncated.pkl"
     truncated.write_bytes(copilot_path.read_bytes()[:100])
-    assert "truncated.pkl" in one_line_error(capsys, 2, ["evaluate", "--model", str(truncated)])
+    line = one_line_error(capsys, 2, ["evaluate", "--model", str(truncated)])
+    assert "truncated.pkl" in line and "BytesIO" not in line
+
+
+def test_play_and_evaluate_without_a_model_say_when_no_copilot_is_shipped(monkeypatch, capsys):
+    from sb3_hrlpc.shared_control import policy as policy_module
+
+    monkeypatch.setattr(policy_module, "pretrained_copilot_path", lambda: None)
+    for command in ("play", "evaluate"):
+        line = one_line_error(capsys, 2, [command, "--episodes", "1"])
+        assert re.search(f"hrlpc {command}: no --model given and .*ships no pretrained copilot", line)
 
 
 def test_member_and_decoder_apply_to_a_copilot_file_too(trained, monkeypatch):

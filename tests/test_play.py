@@ -1,4 +1,5 @@
 import csv
+import re
 import sys
 
 import numpy as np
@@ -101,13 +102,12 @@ def test_hrlpc_play_command_runs_headless_and_records_flights(tmp_path, copilot,
     assert main(["play", *common]) == 0
     monkeypatch.undo()
     monkeypatch.setattr(policy_module, "pretrained_copilot_path", lambda: None)
-    with pytest.raises(SystemExit, match="no --model given: .*ships no pretrained copilot"):
-        main(["play", *common])
+    assert main(["play", *common]) == 2
+    assert re.search("no --model given and .*ships no pretrained copilot", capsys.readouterr().err)
 
 
 def test_play_help_lists_the_keys(capsys):
-    with pytest.raises(SystemExit):
-        main(["play", "--help"])
+    assert main(["play", "--help"]) == 0
     text = capsys.readouterr().out
     assert "--record FILE" in text and all(key in text for key in ("UP", "LEFT", "RIGHT", "ESC"))
 
@@ -190,9 +190,10 @@ def test_no_display_is_a_clear_error_instead_of_an_invisible_game(tmp_path, monk
     check_display()
 
 
-def test_hrlpc_play_without_a_display_says_so_in_one_line(monkeypatch):
+def test_hrlpc_play_without_a_display_says_so_in_one_line(monkeypatch, capsys):
     for name in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setattr(sys, "platform", "linux")
-    with pytest.raises(SystemExit, match="hrlpc play: No display to open the game window on"):
-        main(["play", "--solo", "--episodes", "1"])
+    assert main(["play", "--solo", "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hrlpc play: No display to open the game window on")
