@@ -151,7 +151,8 @@ def _constraints(kind: str) -> list:
 
 
 def _first_line(error: BaseException) -> str:
-    lines = str(error).strip().splitlines()
+    text = error.args[0] if isinstance(error, KeyError) and error.args else error  # KeyError's str() adds quotes
+    lines = str(text).strip().splitlines()
     return lines[0] if lines else type(error).__name__
 
 
@@ -186,17 +187,23 @@ def _model_path(text: str) -> pathlib.Path:
         inside = path / MODEL_FILE
         hint = f" (did you mean {str(inside)!r}?)" if inside.exists() else ""
         raise CommandError(
-            f"--model {text!r} is a folder{hint}; give an HRLPC model (.zip) or a copilot saved by "
-            "SharedControlPolicy.save (.pkl)."
+            f"--model {text!r} is a folder{hint}; give an HRLPC model (.zip, from hrlpc train) or a copilot file "
+            "(SharedControlPolicy.save)."
         )
     if not path.exists() and not pathlib.Path(f"{text}.zip").exists():
-        raise CommandError(f"--model {text!r}: no such file; give an HRLPC model (.zip) or a copilot (.pkl).")
+        raise CommandError(f"--model {text!r}: no such file; give an HRLPC model (.zip) or a copilot file.")
     return path
 
 
-def _load_saved_copilot(path: pathlib.Path) -> Any:
+def _load_saved_copilot(path: pathlib.Path | None) -> Any:
+    """A copilot file (``None``: the copilot shipped with the package), as one-line errors."""
     from sb3_hrlpc import SharedControlPolicy
 
+    if path is None:
+        try:
+            return SharedControlPolicy.pretrained()
+        except (FileNotFoundError, ValueError) as e:
+            raise CommandError(f"no --model given and {_first_line(e)}") from None
     try:
         return SharedControlPolicy.load(path)
     except Exception as e:  # a truncated or foreign file fails in whichever library reads it first
@@ -210,18 +217,21 @@ def _load_saved_copilot(path: pathlib.Path) -> Any:
 
 
 def _load_copilot(args: argparse.Namespace) -> Any:
-    """The copilot named by ``--model``, with ``--alpha``, ``--beta``, ``--decoder`` and ``--member`` applied.
+    """The copilot named by ``--model`` (none: the shipped copilot), with ``--alpha``, ``--beta``, ``--decoder`` and
+    ``--member`` applied.
 
-    A copilot file (``.pkl``) keeps its saved values for the options not given; an HRLPC model (``.zip``) gets
-    alpha 0.6, beta 0.3, the Bayesian decoder and its best member unless told otherwise.
+    A copilot file (:meth:`SharedControlPolicy.save`) keeps its saved values for the options not given; an HRLPC
+    model (``.zip`` from ``hrlpc train``) gets alpha 0.6, beta 0.3, the Bayesian decoder and its best member unless
+    told otherwise.
     """
     from sb3_hrlpc import HRLPC, SharedControlPolicy
+    from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
 
-    path = _model_path(args.model)
+    path = None if args.model is None else _model_path(args.model)
     alpha, beta = getattr(args, "alpha", None), getattr(args, "beta", None)
     member = _member(args.member)
     intent = _load_decoder(args.decoder) if args.decoder is not None else None
-    if path.suffix == ".pkl":
+    if path is None or path.suffix == ".pkl" or (path.exists() and is_copilot_file(path)):
         saved = _load_saved_copilot(path)
         model, similarity, rule = saved.model, saved.similarity, saved.rule
         alpha = saved.alpha if alpha is None else alpha
@@ -240,7 +250,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         return SharedControlPolicy(
             model, alpha=alpha, beta=beta, intent=intent, similarity=similarity, member=member, rule=rule
         )
-    except ValueError as e:  # an unknown member name or index
+    except (ValueError, KeyError, IndexError, TypeError) as e:  # an unknown member name or index
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
 
 
@@ -267,10 +277,18 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
     out.mkdir(parents=True, exist_ok=True)
     env = _make_training_env(args.seed, feedback=not args.no_feedback, n_envs=args.n_envs)
+    constraints = _constraints(args.constraints)
+    if args.constraints_from:  # the person's own flights: their top-1 and top-2 actions, beside the others
+        from sb3_hrlpc.constraints.demonstration import demonstration_constraints
+
+        try:
+            constraints += demonstration_constraints(args.constraints_from, seed=args.seed)
+        except (FileNotFoundError, ValueError) as e:
+            raise CommandError(f"--constraints-from: {_first_line(e)}") from None
     model = HRLPC(
         "MlpPolicy",
         env,
-        constraints=_constraints(args.constraints),
+        constraints=constraints,
         learning_starts=args.learning_starts,
         tensorboard_log=str(out / "tensorboard"),
         seed=args.seed,
@@ -434,15 +452,30 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Fly the lander with the arrow keys, with the copilot or alone."""
+    from sb3_hrlpc.pilots.keyboard import NoDisplayError
     from sb3_hrlpc.shared_control.play import play
 
-    if not args.solo and not args.model:
-        raise CommandError("give --model (a copilot .pkl or an HRLPC .zip), or --solo to fly alone.")
+    if args.episodes == 0:
+        written = f"; nothing written to {args.record}" if args.record else ""
+        print(f"hrlpc play: --episodes 0, so no flight is flown{written}.")
+        return 0
     copilot = None if args.solo else _load_copilot(args)
-    rows = play(copilot, n_episodes=args.episodes, seed=args.seed, log_path=args.log, max_steps=args.max_steps)
+    try:
+        rows = play(
+            copilot,
+            n_episodes=args.episodes,
+            seed=args.seed,
+            log_path=args.log,
+            max_steps=args.max_steps,
+            record_path=args.record,
+        )
+    except NoDisplayError as e:
+        raise CommandError(str(e)) from None
     for row in rows:
         print(f"episode {row['episode']}: {row['outcome']} in {row['steps']} steps, return {row['return']}")
     print(f"Episodes appended to {args.log}")
+    if args.record:
+        print(f"Flights appended to {args.record} (learn from them: hrlpc train --constraints-from {args.record})")
     return 0
 
 
@@ -625,7 +658,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--model",
             required=required,
-            help="an HRLPC model (.zip, from hrlpc train) or a copilot (.pkl, from SharedControlPolicy.save)",
+            help="an HRLPC model (.zip, from hrlpc train) or a copilot file (SharedControlPolicy.save)"
+            + ("" if required else "; default: the copilot shipped with the package"),
         )
         if thresholds:
             p.add_argument(
@@ -679,6 +713,13 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--learning-starts", type=non_negative_int, default=1000, help="steps of warm-up before gradient updates"
     )
+    train.add_argument(
+        "--constraints-from",
+        nargs="+",
+        metavar="FLIGHTS",
+        help="flight files (hrlpc play --record): add members whose constraints are learned from them (the "
+        "person's top-1 and top-2 actions), beside the others (default: none)",
+    )
     train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
     train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")
     train.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
@@ -694,7 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
     evaluate = command("evaluate", "evaluate shared control with the 12 simulated volunteers", cmd_evaluate)
-    copilot_options(evaluate, required=True)
+    copilot_options(evaluate, required=False)
     evaluate.add_argument("--episodes", type=positive_int, default=20, help="episodes per volunteer and mode")
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     evaluate.add_argument("--out", default=f"{DEFAULT_OUT}/evaluate", help="folder for the CSV and the plot")
@@ -767,6 +808,12 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     play.add_argument("--max-steps", type=positive_int, help="end an episode after this many steps (default: none)")
     play.add_argument("--log", default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to")
+    play.add_argument(
+        "--record",
+        metavar="FILE",
+        help="append each flight (observations, your actions, target, outcome) to FILE, JSON lines "
+        "(sb3_hrlpc.demonstrations); train on them with hrlpc train --constraints-from FILE",
+    )
     return parser
 
 
