@@ -194,3 +194,15 @@ def test_decoder_pilot_models_are_saved_by_name_or_parameters_and_unknown_ones_r
     with pytest.raises(CopilotFileError, match="cannot be saved by name"):
         SharedControlPolicy(hrlpc_model, 0.5, 0.5, intent=unknown).save(tmp_path / "unknown.zip")
     assert not (tmp_path / "unknown.zip").exists()
+
+
+@pytest.mark.parametrize("over", ["constraint", "supported", "all"])
+def test_the_actions_arbitrated_over_survive_the_file(tmp_path, hrlpc_model, over):
+    copilot = SharedControlPolicy(
+        hrlpc_model, 0.6, 0.3, intent=default_intent_decoder(), member=1, arbitration_actions=over
+    )
+    loaded = SharedControlPolicy.load(copilot.save(tmp_path / f"copilot_{over}.zip"))
+    obs9 = shared_observations()[:, :9]
+    assert loaded.arbitration_actions == over
+    np.testing.assert_array_equal(loaded.arbitration_constraint.mask(obs9), copilot.arbitration_constraint.mask(obs9))
+    assert_same_actions_along_an_episode(copilot, loaded)

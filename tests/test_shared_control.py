@@ -280,3 +280,30 @@ def test_fidelity_reaches_the_table_csv_summary_and_plot(model, tmp_path):
     assert summary.loc[summary["mode"] == "pilot", "fidelity_mean"].item() == 1.0
     assert results.plot(tmp_path / "rates.png").stat().st_size > 1000
     assert results.episodes_frame()["pilot_action_steps"].sum() > 0
+
+
+def test_the_omega_sets_run_over_the_chosen_actions():
+    from sb3_hrlpc.constraints import PilotConstraint
+    from sb3_hrlpc.hrlpc import HRLPC
+    from sb3_hrlpc.pilots import pilot_population
+
+    pilots = pilot_population()[:2]
+    constraints = [PilotConstraint(pilots[:1]), PilotConstraint(pilots[1:]), PilotConstraint(pilots)]
+    model = HRLPC("MlpPolicy", LunarLanderTarget(), constraints=constraints, policy_kwargs={"net_arch": [16]})
+    obs = np.stack([LunarLanderTarget().reset(seed=s)[0] for s in range(20)])
+    own = SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0)
+    supported = SharedControlPolicy(
+        model, 0.5, 0.5, intent=ConstantDecoder(), member=0, arbitration_actions="supported"
+    )
+    every = SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0, arbitration_actions="all")
+    np.testing.assert_array_equal(own.arbitration_constraint.mask(obs), constraints[0].mask(obs))
+    union = constraints[0].mask(obs) | constraints[1].mask(obs) | constraints[2].mask(obs)
+    np.testing.assert_array_equal(supported.arbitration_constraint.mask(obs), union)
+    assert every.arbitration_constraint.mask(obs).all()
+    model.members[1].active = False  # an eliminated member no longer widens the union
+    narrower = SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0, arbitration_actions="supported")
+    np.testing.assert_array_equal(
+        narrower.arbitration_constraint.mask(obs), constraints[0].mask(obs) | constraints[2].mask(obs)
+    )
+    with pytest.raises(ValueError, match="arbitration_actions"):
+        SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), arbitration_actions="some")

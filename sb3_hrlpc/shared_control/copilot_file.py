@@ -13,8 +13,10 @@ A zip archive with two members:
 ``copilot.json`` (UTF-8 JSON)
     ``format`` (``"sb3_hrlpc.copilot"``), ``format_version`` (1), ``sb3_hrlpc_version``, ``alpha``, ``beta``,
     ``rule`` (``"hrlpc"`` or ``"reddy"``), ``member`` (the assisting member's name), ``constraint`` (the member's
-    constraint as its registry config, ``{"type": ..., ...}``), ``decoder`` (``class``, ``format_version`` and
-    ``config`` of the intent decoder; pilot models are given by name, tensors by their key in the weights),
+    constraint as its registry config, ``{"type": ..., ...}``), ``arbitration_actions`` and
+    ``arbitration_constraint`` (what the ``Omega`` sets run over, as a registry config), ``decoder`` (``class``,
+    ``format_version`` and ``config`` of the intent decoder; pilot models are given by name, tensors by their key in
+    the weights),
     ``similarity`` (A x A list of floats), ``observation_space`` (``low``, ``high``, ``shape``, ``dtype``),
     ``action_space`` (``n``) and ``network`` (``sizes``: input, hidden..., ``activation``, ``n_quantiles``,
     ``n_actions``, ``dueling``).

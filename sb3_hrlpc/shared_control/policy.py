@@ -11,6 +11,7 @@ import torch as th
 
 from sb3_hrlpc.common.layout import STATE_DIM
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
+from sb3_hrlpc.constraints.combine import UnionConstraint
 from sb3_hrlpc.shared_control.arbitration import check_thresholds, get_arbitration_rule
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
@@ -26,10 +27,30 @@ def pretrained_copilot_path() -> pathlib.Path | None:
         return None
     return pathlib.Path(str(resource))
 
+
 #: Which actions the arbitration's ``Omega`` sets (and ``a*``, ``a'``) run over: ``"constraint"``, the assisting
 #: member's ``C_k(s)``; ``"supported"``, the union of the HRLPC model's active members' constraints (the actions some
 #: member would take, whose values the shared buffer supports); ``"all"``, every action (the paper's eq. 5-6).
 ARBITRATION_ACTIONS = ("constraint", "supported", "all")
+
+
+def arbitration_constraint(model: Any, member_constraint: PolicyConstraint, over: str) -> PolicyConstraint:
+    """The constraint whose allowed actions the arbitration weighs (see :data:`ARBITRATION_ACTIONS`).
+
+    :param model: the trained model (an HRLPC model's active members make the ``"supported"`` union)
+    :param member_constraint: the assisting member's constraint ``C_k``
+    :param over: ``"constraint"``, ``"supported"`` or ``"all"``
+    """
+    if over not in ARBITRATION_ACTIONS:
+        raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {over!r}.")
+    if over == "all":
+        return Unconstrained(member_constraint.n_actions)
+    if over == "supported" and hasattr(model, "members"):
+        active = [m.constraint for m in model.members if m.active]
+        if any(isinstance(c, Unconstrained) for c in active):
+            return Unconstrained(member_constraint.n_actions)
+        return active[0] if len(active) == 1 else UnionConstraint(active, name="active members")
+    return member_constraint
 
 
 class MemberView:
@@ -59,16 +80,6 @@ class MemberView:
             self.member = None
             n_actions = int(model.action_space.n)
             self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
-
-    def allowed(self, observations: np.ndarray, over: str = "constraint") -> np.ndarray:
-        """``(B, A)`` bool: the actions the arbitration weighs in each observation (see
-        :data:`ARBITRATION_ACTIONS`)."""
-        if over == "all":
-            return np.ones((len(observations), int(self.model.action_space.n)), dtype=bool)
-        if over == "supported" and hasattr(self.model, "members"):
-            active = [m.constraint for m in self.model.members if m.active]
-            return np.logical_or.reduce([c.mask(observations) for c in active])
-        return self.constraint.mask(observations)
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:
         if hasattr(self.model, "members"):
@@ -117,14 +128,14 @@ class SharedControlPolicy:
         rule: str = "hrlpc",
         arbitration_actions: str = "constraint",
     ) -> None:
-        if arbitration_actions not in ARBITRATION_ACTIONS:
-            raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {arbitration_actions!r}.")
         self.arbitration_actions = arbitration_actions
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
         self.alpha, self.beta = check_thresholds(alpha, beta, rule)
         self.model = model
         self.view = MemberView(model, member)
+        #: the constraint whose actions the Omega sets run over (``arbitration_actions``)
+        self.arbitration_constraint = arbitration_constraint(model, self.view.constraint, arbitration_actions)
         self.n_actions = int(model.action_space.n)
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
         self.intent = default_intent_decoder() if intent is None else intent
@@ -178,7 +189,7 @@ class SharedControlPolicy:
         human = batch[:, STATE_DIM:].argmax(axis=1)
         agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
         q_values = self.view.q_values(agent_obs)
-        allowed = self.view.allowed(agent_obs, self.arbitration_actions)
+        allowed = self.arbitration_constraint.mask(agent_obs)
         actions, info = self._rule(
             q_values,
             human,
@@ -218,6 +229,8 @@ class SharedControlPolicy:
             "rule": self.rule,
             "member": self.constraint.name,
             "constraint": copilot_file.constraint_to_json(self.constraint),
+            "arbitration_actions": self.arbitration_actions,
+            "arbitration_constraint": copilot_file.constraint_to_json(self.arbitration_constraint),
             "decoder": copilot_file.decoder_to_json(self.intent, tensors),
             "similarity": np.asarray(self.similarity, dtype=float).tolist(),
             "observation_space": copilot_file.space_to_json(self.model.observation_space),
@@ -270,7 +283,11 @@ class SharedControlPolicy:
                 f"{e}); save it again with SharedControlPolicy.save()."
             ) from e
         kwargs.update(overrides)
-        return cls(model, **kwargs)
+        policy = cls(model, **kwargs)
+        if "arbitration_constraint" in config:  # "supported" needs the union of members the file does not hold
+            policy.arbitration_actions = str(config["arbitration_actions"])
+            policy.arbitration_constraint = copilot_file.constraint_from_json(config["arbitration_constraint"])
+        return policy
 
     @classmethod
     def pretrained(cls, **overrides: Any) -> SharedControlPolicy:
