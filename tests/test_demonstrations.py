@@ -187,8 +187,10 @@ def test_hrlpc_train_with_constraints_from_flights_adds_the_persons_members(tmp_
     assert main([*argv, "--constraints-from", str(flights), "--verbose", "0", "--out", str(out)]) == 0
     table = capsys.readouterr().out
     assert "demo(expert,top1)" in table and "demo(expert,top2)" in table
-    with pytest.raises(SystemExit, match="--constraints-from: No flight file"):
-        main([*argv, "--constraints-from", str(tmp_path / "missing.jsonl"), "--out", str(out)])
+    missing = [*argv, "--constraints-from", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path / "other")]
+    assert main(missing) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--constraints-from: No flight file" in err[0]
 
 
 def test_demonstration_constraints_share_one_classifier_in_a_hierarchy(expert_flights):
