@@ -22,6 +22,9 @@ from typing import Any
 DEFAULT_OUT = "hrlpc_runs"
 #: File name of the model that ``hrlpc train`` writes in ``--out``.
 MODEL_FILE = "hrlpc_model.zip"
+#: HRLPC's options for loose members that ``hrlpc train`` and ``hrlpc demo`` use (``--paper-rule`` turns them off;
+#: the measurements behind them: docs/results.md).
+LOOSE_MEMBER_OPTIONS = dict(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
 #: Exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
 EXIT_INTERRUPTED = 130
 
@@ -140,9 +143,11 @@ def _make_training_env(seed: int, feedback: bool = True, n_envs: int = 1) -> Any
 
 
 def _constraints(kind: str) -> list:
-    from sb3_hrlpc.constraints import Unconstrained, pilot_constraint_family
+    from sb3_hrlpc.constraints import Unconstrained, graded_constraint_family, pilot_constraint_family
     from sb3_hrlpc.pilots import pilot_population
 
+    if kind == "graded":
+        return graded_constraint_family(pilot_population()[:5])
     if kind == "family":
         return pilot_constraint_family(pilot_population())
     if kind == "singles":
@@ -293,6 +298,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         tensorboard_log=str(out / "tensorboard"),
         seed=args.seed,
         verbose=args.verbose,
+        **(LOOSE_MEMBER_OPTIONS if args.loose_member_options else {}),
     )
     console.print(f"Training HRLPC with {len(model.members)} members for {args.timesteps} steps ...")
     untouched = f" ({str(final)!r} is untouched)" if final.exists() else ""
@@ -444,7 +450,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             f"(win rate {best.user_attrs['win_rate']:.3f}, crash rate {best.user_attrs['crash_rate']:.3f}, "
             f"fidelity {best.user_attrs.get('fidelity', float('nan')):.3f})"
         )
-    path = out / "copilot_tuned.pkl"
+    path = out / "copilot_tuned.zip"
     tuned.save(path)
     console.print(f"tuned copilot: {path}   trials: {trials_csv}   (check it: hrlpc evaluate --model {path})")
     return 0
@@ -485,7 +491,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from sb3_hrlpc import HRLPC, SharedControlPolicy
-    from sb3_hrlpc.constraints import pilot_constraint_family
+    from sb3_hrlpc.constraints import graded_constraint_family
     from sb3_hrlpc.envs import LunarLanderTarget
     from sb3_hrlpc.pilots import pilot_population, run_episode, volunteer_population
     from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control
@@ -515,23 +521,28 @@ def cmd_demo(args: argparse.Namespace) -> int:
     console.print(_frame_table(pilots_frame, f"Pilots alone, {args.pilot_episodes} episodes each"))
 
     console.rule("2. HRLPC training: one masked QR-DQN member per constraint, UCB exploration, elimination")
-    constraints = pilot_constraint_family(pilot_population())
+    constraints = graded_constraint_family(pilot_population()[:5])
     model = HRLPC(
         "MlpPolicy",
         _make_training_env(args.seed),
         constraints=constraints,
         tensorboard_log=str(out / "tensorboard"),
         seed=args.seed,
+        **LOOSE_MEMBER_OPTIONS,
     )
-    console.print(f"{len(constraints)} members: {', '.join(c.name for c in constraints)}")
+    console.print(
+        f"{len(constraints)} members, from loose to tight (graded_constraint_family of the first five pilots); "
+        f"options for loose members: {LOOSE_MEMBER_OPTIONS}"
+    )
     model.learn(args.timesteps, progress_bar=True, tb_log_name="demo")
     model_path = out / MODEL_FILE
     model.save(model_path)
+    console.print("What each member allows ('allowed': mean number of allowed actions on replay states):")
     print(model.members_table())
 
     console.rule("3. Shared control with the 12 simulated volunteers")
     copilot = SharedControlPolicy(model, alpha=args.alpha, beta=args.beta, intent=default_intent_decoder())
-    copilot_path = out / "copilot.pkl"
+    copilot_path = out / "copilot.zip"
     copilot.save(copilot_path)
     results = evaluate_shared_control(
         copilot, volunteer_population(), args.episodes, seed=args.seed + 10_000, progress_bar=True
@@ -544,6 +555,33 @@ def cmd_demo(args: argparse.Namespace) -> int:
     csv_path = results.to_csv(out / "shared_control.csv")
     plot_path = results.plot(out / "shared_control.png")
 
+    console.rule("4. The trade-off the thresholds make: win rate against fidelity")
+    trade_off = []
+    for alpha, beta in sorted({(0.0, 0.0), (args.alpha, args.beta), (0.9, 0.8), (1.0, 1.0)}):
+        policy = SharedControlPolicy(model, alpha=alpha, beta=beta, intent=default_intent_decoder())
+        shared = evaluate_shared_control(
+            policy, volunteer_population(), args.episodes, seed=args.seed + 10_000, modes=("shared",)
+        ).to_frame()
+        trade_off.append(
+            {
+                "alpha": alpha,
+                "beta": beta,
+                "win_rate": shared["win_rate"].mean(),
+                "crash_rate": shared["crash_rate"].mean(),
+                "fidelity": shared["fidelity"].mean(),
+            }
+        )
+    trade_off_frame = pd.DataFrame(trade_off)
+    trade_off_path = out / "trade_off.csv"
+    trade_off_frame.to_csv(trade_off_path, index=False)
+    console.print(
+        _frame_table(
+            trade_off_frame,
+            "Mean over volunteers: higher alpha and beta follow the human more often (fidelity) and override fewer "
+            "mistakes",
+        )
+    )
+
     console.rule("Where things went")
     console.print(f"pilot table:       {out / 'pilots.csv'}")
     console.print(f"HRLPC model:       {model_path}")
@@ -551,6 +589,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     console.print(f"TensorBoard logs:  {out / 'tensorboard'}   (tensorboard --logdir {out / 'tensorboard'})")
     console.print(f"results CSV:       {csv_path}")
     console.print(f"box plots:         {plot_path}")
+    console.print(f"trade-off table:   {trade_off_path}")
     console.print(f"done in {time.time() - started:.0f} s")
     return 0
 
@@ -705,9 +744,18 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--timesteps", type=positive_int, default=200_000, help="training steps")
     train.add_argument(
         "--constraints",
-        choices=["family", "singles", "unconstrained"],
-        default="family",
-        help="members' constraints: the pilots' family with unions, one per pilot, or one unconstrained member",
+        choices=["graded", "family", "singles", "unconstrained"],
+        default="graded",
+        help="members' constraints: graded (each of the first five pilots' acceptable actions, their unions, the "
+        "safety rules and unconstrained), family (the paper's: each pilot's top-1 action and unions), singles (one "
+        "per pilot) or one unconstrained member",
+    )
+    train.add_argument(
+        "--paper-rule",
+        dest="loose_member_options",
+        action="store_false",
+        help="train with the paper's rule alone: no exploration floor, bootstrap over each member's constraint, no "
+        f"conservative term (default: {', '.join(f'{k}={v}' for k, v in LOOSE_MEMBER_OPTIONS.items())})",
     )
     train.add_argument("--n-envs", type=positive_int, default=1, help="environments stepped together")
     train.add_argument(

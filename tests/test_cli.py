@@ -29,7 +29,7 @@ def test_demo_runs_end_to_end_and_says_where_its_outputs_went(tmp_path, capsys):
     code = main(["demo", "--timesteps", "1200", "--episodes", "1", "--pilot-episodes", "1", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    for name in ("pilots.csv", "hrlpc_model.zip", "copilot.pkl", "shared_control.csv", "shared_control.png"):
+    for name in ("pilots.csv", "hrlpc_model.zip", "copilot.zip", "trade_off.csv", "shared_control.csv", "shared_control.png"):
         assert (out / name).exists(), name
         assert name in printed
     assert any((out / "tensorboard").rglob("events.out.tfevents.*"))
@@ -286,7 +286,7 @@ def test_tune_says_so_when_every_trial_scores_the_same(trained, tmp_path, capsys
     assert main(argv) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "scored the same" in out and "none is saved as tuned" in out and "Best trial" not in out
-    assert not (tmp_path / "copilot_tuned.pkl").exists()
+    assert not (tmp_path / "copilot_tuned.zip").exists()
     assert (tmp_path / "trials.csv").exists()
 
 
@@ -308,7 +308,7 @@ def test_tune_trade_off_plots_the_pareto_front_and_ships_the_picked_trial(traine
     assert (tmp_path / "pareto_front.png").stat().st_size > 1000
     front = (tmp_path / "pareto_front.csv").read_text().splitlines()
     assert front[0].startswith("number,alpha,beta,win_rate,fidelity,crash_rate") and len(front) == 7  # all on it
-    tuned = SharedControlPolicy.load(tmp_path / "copilot_tuned.pkl")
+    tuned = SharedControlPolicy.load(tmp_path / "copilot_tuned.zip")
     assert f"alpha = {tuned.alpha:.3f}" in out
 
 
