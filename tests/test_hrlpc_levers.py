@@ -125,3 +125,87 @@ def test_members_table_says_what_each_member_allows():
     np.testing.assert_allclose(allowed, [2.0, 1.0])
     table = model.members_table()
     assert "allowed" in table.splitlines()[0] and "2.00" in table and "1.00" in table
+
+
+def test_elimination_fires_with_the_papers_thresholds_in_a_real_run():
+    """T_n = 40 and T_l = 0.0125 (the defaults), TD errors relative to the reward range: on a two-step task the
+    member whose rule forbids the paying action becomes stable and is eliminated by the looser, better member."""
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    class TwoStep(gym.Env):
+        observation_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
+        action_space = spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            self.state = 0
+            return np.array([1.0, 0.0], dtype=np.float32), {}
+
+        def step(self, action):
+            if self.state == 0:
+                self.state = 1
+                return np.array([0.0, 1.0], dtype=np.float32), 0.0, False, False, {}
+            return np.array([0.0, 1.0], dtype=np.float32), 10.0 * int(action), True, False, {}
+
+    def never_pay(obs):
+        masks = np.ones((len(obs), 2), dtype=bool)
+        masks[:, 1] = obs[:, 1] < 0.5
+        return masks
+
+    model = HRLPC(
+        "MlpPolicy",
+        TwoStep(),
+        [Unconstrained(2), RuleConstraint(never_pay, "never_pay", 2)],
+        learning_rate=1e-3,
+        min_explore_share=1.0,
+        **dict(FAST, learning_starts=20, buffer_size=5000, batch_size=32),
+        policy_kwargs=dict(net_arch=[32]),
+    )
+    assert (model.stable_episodes, model.stability_threshold, model.td_error_scale) == (40, 0.0125, "reward")
+    model.learn(600)
+    loose, tight = model.members
+    assert not tight.active and loose.active
+    assert "unconstrained" in tight.eliminated_reason
+    stable = np.asarray(tight.td_errors[-40:])
+    assert np.all(stable < 0.0125) and len(tight.td_errors) >= 40
+    learning = np.asarray(loose.td_errors)[np.isfinite(loose.td_errors)]
+    assert learning[:5].max() > 0.0125  # the member still learning the payoff was above T_l: T_l separates the two
+
+
+@pytest.mark.slow
+def test_the_loosest_member_learns_with_the_loose_member_options():
+    import gymnasium as gym
+
+    def lean_rule(obs):
+        masks = np.ones((len(obs), 2), dtype=bool)
+        masks[:, 0] = obs[:, 2] < 0.0  # push left only while the pole leans left
+        return masks
+
+    model = HRLPC(
+        "MlpPolicy",
+        "CartPole-v1",
+        [Unconstrained(2), RuleConstraint(lean_rule, "lean_rule", 2)],
+        learning_rate=1e-3,
+        learning_starts=500,
+        exploration_fraction=0.2,
+        min_explore_share=0.5,
+        bootstrap="supported",
+        conservative_weight=1.0,
+        policy_kwargs=dict(net_arch=[64, 64]),
+        seed=0,
+        device="cpu",
+    )
+    model.learn(12_000)
+    loose = model.members[0]
+    assert loose.n_episodes >= 0.5 * model.n_finished_episodes / 2 - 1  # the floor gave it its share
+    env, returns = gym.make("CartPole-v1"), []
+    for episode in range(5):
+        obs, _ = env.reset(seed=episode)
+        done, total = False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True, member="unconstrained")
+            obs, reward, terminated, truncated, _ = env.step(int(action))
+            total, done = total + reward, terminated or truncated
+        returns.append(total)
+    assert np.mean(returns) > 150.0, returns
