@@ -29,7 +29,8 @@ def test_demo_runs_end_to_end_and_says_where_its_outputs_went(tmp_path, capsys):
     code = main(["demo", "--timesteps", "1200", "--episodes", "1", "--pilot-episodes", "1", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    for name in ("pilots.csv", "hrlpc_model.zip", "copilot.zip", "trade_off.csv", "shared_control.csv", "shared_control.png"):
+    outputs = ("pilots.csv", "hrlpc_model.zip", "copilot.zip", "trade_off.csv", "shared_control.csv")
+    for name in (*outputs, "shared_control.png"):
         assert (out / name).exists(), name
         assert name in printed
     assert any((out / "tensorboard").rglob("events.out.tfevents.*"))
