@@ -63,7 +63,9 @@ def shared_env(n_envs=1):
 
 
 def test_predict_rebuilds_the_agent_observation_and_respects_the_constraint(model):
-    policy = SharedControlPolicy(model, alpha=0.0, beta=0.0, intent=ConstantDecoder(0.25))
+    policy = SharedControlPolicy(
+        model, alpha=0.0, beta=0.0, intent=ConstantDecoder(0.25), arbitration_actions="constraint"
+    )
     env = SharedAutonomyEnv(LunarLanderTarget(), TowardTargetPilot())
     obs, _ = env.reset(seed=0)
     action, state = policy.predict(obs)
@@ -291,7 +293,8 @@ def test_the_omega_sets_run_over_the_chosen_actions():
     constraints = [PilotConstraint(pilots[:1]), PilotConstraint(pilots[1:]), PilotConstraint(pilots)]
     model = HRLPC("MlpPolicy", LunarLanderTarget(), constraints=constraints, policy_kwargs={"net_arch": [16]})
     obs = np.stack([LunarLanderTarget().reset(seed=s)[0] for s in range(20)])
-    own = SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0)
+    own = SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), member=0, arbitration_actions="constraint")
+    assert SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder()).arbitration_actions == "all"  # measured
     supported = SharedControlPolicy(
         model, 0.5, 0.5, intent=ConstantDecoder(), member=0, arbitration_actions="supported"
     )

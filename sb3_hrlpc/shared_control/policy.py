@@ -111,10 +111,11 @@ class SharedControlPolicy:
     :param member: which HRLPC member assists (index or name); ``None`` is the best active member at construction
     :param rule: ``"hrlpc"`` (the paper's two-threshold arbitration) or ``"reddy"`` (Reddy et al. 2018, where
         ``alpha`` has Reddy's meaning and ``beta`` is ignored)
-    :param arbitration_actions: the actions the ``Omega`` sets run over (:data:`ARBITRATION_ACTIONS`):
-        ``"constraint"`` (the member's own ``C_k(s)``), ``"supported"`` (the union of the active members'
-        constraints) or ``"all"``; a member whose constraint allows one action has nothing to arbitrate over its
-        own constraint. ``docs/results.md`` has the measurement behind the choice.
+    :param arbitration_actions: the actions the ``Omega`` sets run over (:data:`ARBITRATION_ACTIONS`): ``"all"``
+        (the default, the paper's eq. 5-6), ``"constraint"`` (the member's own ``C_k(s)``) or ``"supported"`` (the
+        union of the active members' constraints). Measured (``docs/results.md``): over a member's constraint,
+        which allows 1-2 actions, alpha and beta change almost nothing and the copilot overrides most steps even of
+        a skilled pilot; over all actions the thresholds move the override share from 0 to about 0.8.
     """
 
     def __init__(
@@ -126,7 +127,7 @@ class SharedControlPolicy:
         similarity: np.ndarray | None = None,
         member: int | str | None = None,
         rule: str = "hrlpc",
-        arbitration_actions: str = "constraint",
+        arbitration_actions: str = "all",
     ) -> None:
         self.arbitration_actions = arbitration_actions
         self._rule = get_arbitration_rule(rule)

@@ -1,0 +1,83 @@
+"""Build the copilot shipped with the package from a trained HRLPC model, and measure it.
+
+Takes the model ``benchmarks/train_copilot.py`` trains, makes ``SharedControlPolicy(model, alpha, beta, member,
+arbitration_actions="all")`` with the default intent decoder, saves it in the pickle-free copilot format to
+``sb3_hrlpc/data/copilot.zip`` (what ``SharedControlPolicy.pretrained()`` loads), loads it back from that file and
+evaluates the loaded copilot with the 12 volunteers and the literature's surrogates: each pilot alone, the agent
+alone and shared control, with win, crash and fidelity. Writes ``shipped_copilot.md``/``.csv`` under ``--out``.
+
+    python benchmarks/shipped_copilot.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 15
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import shlex
+import sys
+import time
+
+import torch as th
+from shared_control import surrogate_pilots  # benchmarks/shared_control.py
+
+from sb3_hrlpc import HRLPC, SharedControlPolicy
+from sb3_hrlpc.common.reporting import markdown_table
+from sb3_hrlpc.pilots import volunteer_population
+from sb3_hrlpc.shared_control import default_intent_decoder, evaluate_shared_control
+
+PACKAGE_FILE = pathlib.Path(__file__).resolve().parents[1] / "sb3_hrlpc" / "data" / "copilot.zip"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="benchmarks/results/models/copilot_hrlpc.zip")
+    parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
+    parser.add_argument("--alpha", type=float, default=0.6)
+    parser.add_argument("--beta", type=float, default=0.6)
+    parser.add_argument("--episodes", type=int, default=15, help="episodes per pilot and mode (default: 15)")
+    parser.add_argument("--seed", type=int, default=300_000)
+    parser.add_argument("--file", type=pathlib.Path, default=PACKAGE_FILE, help="where the copilot is written")
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    command = "python benchmarks/shipped_copilot.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    started = time.time()
+    model = HRLPC.load(args.model, device="cpu")
+    copilot = SharedControlPolicy(
+        model, args.alpha, args.beta, intent=default_intent_decoder(), member=args.member, arbitration_actions="all"
+    )
+    path = copilot.save(args.file)
+    loaded = SharedControlPolicy.load(path)
+    frame = evaluate_shared_control(
+        loaded, volunteer_population() + surrogate_pilots(), args.episodes, seed=args.seed
+    ).to_frame()
+    args.out.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(args.out / "shipped_copilot.csv", index=False)
+    summary = frame.groupby("mode", sort=False)[["win_rate", "crash_rate", "timeout_rate", "fidelity"]].mean()
+    per_pilot = frame.pivot_table(index="pilot", columns="mode", values=["win_rate", "fidelity"], sort=False)
+    per_pilot.columns = [f"{metric} {mode}" for metric, mode in per_pilot.columns]
+    lines = [
+        "# The shipped copilot (`sb3_hrlpc/data/copilot.zip`)",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Model `{args.model}` ({model.num_timesteps} training steps, `benchmarks/results/train_copilot.md`), member "
+        f"`{args.member}`, alpha {args.alpha}, beta {args.beta}, Omega over all actions, `default_intent_decoder()`. "
+        f"File: {path.stat().st_size / 1024:.0f} kB, evaluated as loaded back from it. {args.episodes} episodes per "
+        f"pilot and mode (seeds {args.seed} + j). Success = `landed`; fidelity = share of steps executing the "
+        f"pilot's own action. Wall time {time.time() - started:.0f} s.",
+        "",
+        "## Mean over the 16 pilots",
+        "",
+        markdown_table(summary),
+        "",
+        "## Per pilot",
+        "",
+        markdown_table(per_pilot, floatfmt=".2f"),
+    ]
+    (args.out / "shipped_copilot.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
