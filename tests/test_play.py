@@ -41,7 +41,8 @@ def copilot():
     model = MaskableQRDQN(
         "MlpPolicy", LunarLanderTarget(), constraint=NO_MAIN, policy_kwargs={"net_arch": [8], "n_quantiles": 3}
     )
-    return SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    # arbitration over the member's constraint, so that the constraint's veto is what the tests see
+    return SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), arbitration_actions="constraint")
 
 
 def test_solo_flight_follows_synthetic_arrow_keys_and_logs_the_episode(tmp_path):
