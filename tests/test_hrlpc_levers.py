@@ -209,3 +209,9 @@ def test_the_loosest_member_learns_with_the_loose_member_options():
             total, done = total + reward, terminated or truncated
         returns.append(total)
     assert np.mean(returns) > 150.0, returns
+
+
+@pytest.mark.parametrize("steps", [0, -5, 2.5])
+def test_learn_refuses_a_step_count_that_is_not_positive(steps):
+    with pytest.raises(ValueError, match="total_timesteps must be a positive integer"):
+        two_members().learn(steps)
