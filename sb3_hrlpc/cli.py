@@ -577,10 +577,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
     console.print(
         _frame_table(
             trade_off_frame,
-            "Mean over volunteers: higher alpha and beta follow the human more often (fidelity) and override fewer "
-            "mistakes",
+            "Mean over volunteers: higher alpha and beta follow the human less often (lower fidelity) and override "
+            "more of their mistakes",
         )
     )
+    try:  # the copilot shipped with the package: the same method, trained far longer than this demo's model
+        shipped = SharedControlPolicy.pretrained()
+    except FileNotFoundError:
+        shipped = None
+    if shipped is not None:
+        frame = evaluate_shared_control(
+            shipped, volunteer_population(), args.episodes, seed=args.seed + 10_000, modes=("shared",)
+        ).to_frame()
+        row = frame[["win_rate", "crash_rate", "fidelity"]].mean().to_frame().T
+        console.print(
+            _frame_table(
+                row,
+                f"The shipped copilot (SharedControlPolicy.pretrained(): 80k training steps, alpha {shipped.alpha}, "
+                f"beta {shipped.beta}), same volunteers and episodes",
+            )
+        )
 
     console.rule("Where things went")
     console.print(f"pilot table:       {out / 'pilots.csv'}")
