@@ -4,6 +4,7 @@ actions, the conservative-Q term, the TD error's scale, and what each member all
 import numpy as np
 import pytest
 import torch as th
+from test_hrlpc import TwoStepEnv, no_action_1_in_b  # the two-step task pays 10 for action 1 at the end
 
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC, UCBScheduler
@@ -130,33 +131,10 @@ def test_members_table_says_what_each_member_allows():
 def test_elimination_fires_with_the_papers_thresholds_in_a_real_run():
     """T_n = 40 and T_l = 0.0125 (the defaults), TD errors relative to the reward range: on a two-step task the
     member whose rule forbids the paying action becomes stable and is eliminated by the looser, better member."""
-    import gymnasium as gym
-    from gymnasium import spaces
-
-    class TwoStep(gym.Env):
-        observation_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
-        action_space = spaces.Discrete(2)
-
-        def reset(self, *, seed=None, options=None):
-            super().reset(seed=seed)
-            self.state = 0
-            return np.array([1.0, 0.0], dtype=np.float32), {}
-
-        def step(self, action):
-            if self.state == 0:
-                self.state = 1
-                return np.array([0.0, 1.0], dtype=np.float32), 0.0, False, False, {}
-            return np.array([0.0, 1.0], dtype=np.float32), 10.0 * int(action), True, False, {}
-
-    def never_pay(obs):
-        masks = np.ones((len(obs), 2), dtype=bool)
-        masks[:, 1] = obs[:, 1] < 0.5
-        return masks
-
     model = HRLPC(
         "MlpPolicy",
-        TwoStep(),
-        [Unconstrained(2), RuleConstraint(never_pay, "never_pay", 2)],
+        TwoStepEnv(),
+        [Unconstrained(2), RuleConstraint(no_action_1_in_b, "never_pay", 2)],
         learning_rate=1e-3,
         min_explore_share=1.0,
         **dict(FAST, learning_starts=20, buffer_size=5000, batch_size=32),
