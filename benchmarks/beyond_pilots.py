@@ -13,7 +13,10 @@ every member flies them too. Eliminations are recorded with their env step. Stat
 95% percentile bootstrap interval and the interquartile mean.
 
 Writes ``beyond_pilots.md``, ``beyond_pilots.csv`` (one row per algorithm, seed and checkpoint),
-``beyond_pilots.members.csv`` (HRLPC's members per seed) and ``beyond_pilots.png`` under ``--out``.
+``beyond_pilots.members.csv`` (HRLPC's members per seed), ``beyond_pilots.histories.csv`` (each member's
+per-episode return and TD error ``delta_tau^k``, to study the elimination rule offline) and
+``beyond_pilots.png`` under ``--out``; while a run goes on, ``<name>.seed<N>.partial.json`` holds its checkpoints
+so far.
 
     python benchmarks/beyond_pilots.py --timesteps 150000 --seeds 0 1 2 --workers 2
     python benchmarks/beyond_pilots.py --quick   # smoke run, a few minutes
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import multiprocessing
 import pathlib
 import platform
@@ -75,14 +79,24 @@ class RunSpec:
     eval_seed: int
     hrlpc_kwargs: tuple[tuple[str, Any], ...] = ()
     learning_rate: float = PEER_KWARGS["learning_rate"]
+    partial: str | None = None
+
+
+def member_histories(model: HRLPC, seed: int) -> list[dict[str, Any]]:
+    """Each member's per-episode return and TD error ``delta_tau^k``, one row per explored episode."""
+    return [
+        dict(seed=seed, member=m.name, episode=i, episode_return=r, td_error=td)
+        for m in model.members
+        for i, (r, td) in enumerate(zip(m.returns, m.td_errors))
+    ]
 
 
 class GreedyCheckpoints(BaseCallback):
     """Every ``every`` env steps, the greedy policy flies the evaluation episodes (on its own envs)."""
 
-    def __init__(self, every: int, n_episodes: int, seed: int) -> None:
+    def __init__(self, every: int, n_episodes: int, seed: int, partial: str | None = None) -> None:
         super().__init__()
-        self.every, self.n_episodes, self.seed = every, n_episodes, seed
+        self.every, self.n_episodes, self.seed, self.partial = every, n_episodes, seed, partial
         self.rows: list[dict[str, Any]] = []
         self._next = every
 
@@ -98,8 +112,19 @@ class GreedyCheckpoints(BaseCallback):
         )
         if isinstance(self.model, HRLPC):
             best = self.model.best_member()
-            row.update(best_member=best.name, active_members=int(self.model.active_mask().sum()))
+            active = self.model.active_mask()
+            allowed = self.model.mean_allowed_actions()
+            row.update(
+                best_member=best.name,
+                active_members=int(active.sum()),
+                best_allowed=float(allowed[best.index]) if allowed is not None else float("nan"),
+                active_allowed=float(np.mean(allowed[active])) if allowed is not None else float("nan"),
+            )
         self.rows.append(row)
+        if self.partial is not None and isinstance(self.model, HRLPC):
+            # so that a run stopped before its end still leaves its curve and the members' histories
+            payload = dict(rows=self.rows, histories=member_histories(self.model, self.seed))
+            pathlib.Path(self.partial).write_text(json.dumps(payload))
 
     def _on_step(self) -> bool:
         if self.model.num_timesteps >= self._next:
@@ -130,16 +155,17 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     """Train one model with greedy checkpoints; for HRLPC also every member's greedy rate and the members."""
     th.set_num_threads(1)
     model = build_model(spec)
-    checkpoints = GreedyCheckpoints(spec.eval_every, spec.eval_episodes, spec.eval_seed)
+    checkpoints = GreedyCheckpoints(spec.eval_every, spec.eval_episodes, spec.eval_seed, spec.partial)
     started = time.perf_counter()
     model.learn(spec.timesteps, callback=checkpoints)
     train_s = time.perf_counter() - started
     if not checkpoints.rows or checkpoints.rows[-1]["timestep"] < model.num_timesteps:
         checkpoints.evaluate()
     rows = [dict(algorithm=spec.algorithm, seed=spec.seed, train_s=round(train_s, 1), **r) for r in checkpoints.rows]
-    members = []
+    members, histories = [], []
     if isinstance(model, HRLPC):
         allowed = model.mean_allowed_actions()
+        histories = member_histories(model, spec.seed)
         for m in model.members:
             episodes = evaluate_greedy(model, spec.eval_episodes, spec.eval_seed, member=m.index)
             members.append(
@@ -162,7 +188,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         + ", ".join(f"{r['timestep']}: {r['success']:.2f}" for r in checkpoints.rows),
         flush=True,
     )
-    return dict(rows=rows, members=members)
+    return dict(rows=rows, members=members, histories=histories)
 
 
 def pilot_rates(n_episodes: int, seed: int) -> pd.DataFrame:
@@ -259,10 +285,21 @@ def main(argv: list[str] | None = None) -> None:
         ("conservative_weight", args.conservative_weight),
     )
     specs = [
-        RunSpec(a, s, args.timesteps, eval_every, args.episodes, 700_000, levers, args.learning_rate)
+        RunSpec(
+            a,
+            s,
+            args.timesteps,
+            eval_every,
+            args.episodes,
+            700_000,
+            levers,
+            args.learning_rate,
+            partial=str(args.out / f"{args.name}.seed{s}.partial.json"),
+        )
         for s in args.seeds
         for a in args.algorithms
     ]
+    args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     pilots = pilot_rates(args.episodes, 700_000)
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
@@ -277,6 +314,8 @@ def main(argv: list[str] | None = None) -> None:
     members = pd.DataFrame([m for result in results for m in result["members"]])
     if not members.empty:
         members.to_csv(args.out / f"{args.name}.members.csv", index=False)
+        histories = pd.DataFrame([h for result in results for h in result["histories"]])
+        histories.to_csv(args.out / f"{args.name}.histories.csv", index=False)
     final = curves.sort_values("timestep").groupby(["algorithm", "seed"], sort=False).tail(1)
     best = pilots.sort_values("success", ascending=False).iloc[0]
     plot(curves, float(best["success"]), args.out / f"{args.name}.png")
