@@ -242,6 +242,47 @@ def test_arbitration_is_invariant_to_shifting_and_scaling_q():
 
 
 # ----------------------------------------------------------------------------------------------------
+# the Q-range floor min_q_range
+# ----------------------------------------------------------------------------------------------------
+def test_q_range_floor_keeps_a_cheap_human_action_the_paper_rule_overrides():
+    q = np.array([1.0, 0.5, 0.0, 0.8])  # a range of 1: the human's MAIN costs all of it
+    assert arbitrate(q, MAIN, alpha=0.6, beta=0.6) == NOOP
+    # with a floor of 5 the range counts as 5: MAIN costs 1 <= (1 - 0.6) * 5 = 2, so it is kept
+    actions, info = arbitrate(q, MAIN, alpha=0.6, beta=0.6, min_q_range=5.0, return_info=True)
+    assert actions == MAIN and info["kept"]
+
+
+def test_q_range_floor_still_overrides_a_costly_human_action():
+    q = np.array([4.0, 3.0, 0.0, 3.5])  # range 4 < floor 5, but MAIN costs 4 > (1 - 0.6) * 5
+    assert arbitrate(q, MAIN, alpha=0.6, beta=0.6, min_q_range=5.0) == NOOP
+    assert reddy_arbitrate(q, MAIN, alpha=0.4, min_q_range=5.0) == NOOP
+    assert reddy_arbitrate(q, LEFT, alpha=0.4, min_q_range=5.0) == LEFT  # costs 1 <= 0.4 * 5
+
+
+def test_q_range_floor_changes_nothing_where_the_range_is_at_least_the_floor():
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q, human, allowed, rho = random_case(rng, batch_size=16)
+        alpha, beta = float(FRACTIONS[rng.integers(13)]), float(FRACTIONS[rng.integers(13)])
+        q = q * 10.0  # ranges of allowed actions are >= 10 unless all allowed Q are equal
+        gaps = np.array([np.ptp(q[i][allowed[i]]) for i in range(len(q))])
+        rows = gaps >= 10.0
+        base = arbitrate(q, human, alpha, beta, similarity=rho, allowed=allowed)
+        floored = arbitrate(q, human, alpha, beta, similarity=rho, allowed=allowed, min_q_range=10.0)
+        np.testing.assert_array_equal(base[rows], floored[rows])
+        np.testing.assert_array_equal(
+            reddy_arbitrate(q, human, alpha, allowed=allowed)[rows],
+            reddy_arbitrate(q, human, alpha, allowed=allowed, min_q_range=10.0)[rows],
+        )
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), True, "5"])
+def test_q_range_floor_rejects_invalid_values(bad):
+    with pytest.raises(ValueError, match="min_q_range"):
+        arbitrate(np.zeros(4), 0, 0.5, 0.5, min_q_range=bad)
+
+
+# ----------------------------------------------------------------------------------------------------
 # Reddy's rule and its relation to arbitrate
 # ----------------------------------------------------------------------------------------------------
 def test_reddy_hand_worked_cases():

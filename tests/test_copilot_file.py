@@ -110,6 +110,15 @@ def test_overrides_replace_saved_values(tmp_path, hrlpc_model):
         SharedControlPolicy.load(path, alpha=2.0)
 
 
+def test_q_range_floor_is_saved_and_can_be_overridden(tmp_path, hrlpc_model):
+    copilot = SharedControlPolicy(hrlpc_model, 0.6, 0.6, intent=PriorMeanDecoder(), min_q_range=5.0)
+    path = copilot.save(tmp_path / "c.zip")
+    assert SharedControlPolicy.load(path).min_q_range == 5.0
+    assert SharedControlPolicy.load(path, min_q_range=0.0).min_q_range == 0.0
+    with pytest.raises(ValueError, match="min_q_range"):
+        SharedControlPolicy(hrlpc_model, 0.6, 0.6, intent=PriorMeanDecoder(), min_q_range=-1.0)
+
+
 class MarkerPayload:
     """Unpickling this object creates the marker file: proof that code ran."""
 

@@ -200,7 +200,7 @@ def test_the_assisting_member_is_resolved_by_the_models_member_index():
 def test_thresholds_are_validated_without_running_the_rule(model):
     calls = []
 
-    def rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False):
+    def rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False, min_q_range=0.0):
         calls.append(alpha)
         return human_actions, {}
 

@@ -9,7 +9,15 @@ The HRLPC rule (the paper's equations 5 and 6), for one state ``s`` with human a
             a*                                       otherwise
 
 ``Omega_x`` shrinks as ``x`` grows: ``Omega_0`` is every allowed action, ``Omega_1`` the allowed actions of
-maximal Q. ``beta`` decides whether the human's action is safe enough to be honoured at all; ``alpha`` decides
+maximal Q.
+
+**The Q-range floor** ``min_q_range`` (``m``, in return units; 0, the default, is the paper's rule exactly). The
+thresholds are fractions of the range ``Q(a*) - Q(a')``. Where every action leads to about the same return (most
+of a calm descent), that range is small and the test magnifies differences the critic cannot resolve, so a
+skilled pilot is overridden on steps that do not matter. With a floor, the range the fractions apply to is
+``max(Q(a*) - Q(a'), m)``: an action is in ``Omega_x`` when ``Q(a*) - Q(a) <= (1 - x) max(Q(a*) - Q(a'), m)``.
+Where the range is at least ``m`` nothing changes; below it, a human action that costs at most ``(1 - beta) m``
+of expected return is always honoured. Measured in ``docs/results.md`` (shared control). ``beta`` decides whether the human's action is safe enough to be honoured at all; ``alpha`` decides
 how far from optimal the action actually taken may be, and ``rho`` picks, among those, the one closest to what
 the human asked for.
 
@@ -157,18 +165,32 @@ def _prepare_similarity(similarity: Any, n_actions: int) -> np.ndarray:
     return rho
 
 
+def check_min_q_range(value: Any) -> float:
+    """Validate the Q-range floor ``min_q_range`` (a finite number >= 0, in return units) and return it."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < 0:
+        raise ValueError(
+            f"min_q_range must be a finite number >= 0 (in return units; 0 is the paper's rule), got {value!r}."
+        )
+    return float(value)
+
+
 class _Omegas:
     """The ingredients shared by both rules for a batch: ``a*`` and the ``Omega_x`` test."""
 
-    def __init__(self, q: np.ndarray, allowed: np.ndarray) -> None:
+    def __init__(self, q: np.ndarray, allowed: np.ndarray, min_q_range: float = 0.0) -> None:
         self.q = np.where(allowed, q, 0.0)  # disallowed entries may hold anything; never read below
         self.allowed = allowed
         rows = np.arange(len(q))
         self.best = masked_argmax_np(self.q, allowed)  # a*, lowest index among ties
+        best_q = self.q[rows, self.best]
         worst_q = np.where(allowed, self.q, np.inf).min(axis=1)  # Q(s, a')
-        self.gap = self.q[rows, self.best] - worst_q
+        self.gap = best_q - worst_q
         if not np.all(np.isfinite(self.gap)):
             raise ValueError("The range of q_values overflows float64; rescale the Q-values.")
+        # the floor: below a range of m, measure from a virtual worst action m below a* (exactly Q(a') otherwise)
+        floored = self.gap < min_q_range
+        worst_q = np.where(floored, best_q - min_q_range, worst_q)
+        self.gap = np.where(floored, min_q_range, self.gap)
         self.advantage = self.q - worst_q[:, None]  # Q(s, a) - Q(s, a')
 
     def omega(self, x: float) -> np.ndarray:
@@ -200,6 +222,7 @@ def arbitrate(
     similarity: Any = None,
     allowed: Any = None,
     return_info: bool = False,
+    min_q_range: float = 0.0,
 ) -> Any:
     """Combine the human's actions with the agent's Q-values by the HRLPC rule (the paper's eqs. 5 and 6).
 
@@ -223,6 +246,8 @@ def arbitrate(
         to the human's ``a_h``. ``None`` means the identity (the human action itself, else the best-Q action).
     :param allowed: ``(B, A)`` boolean mask of the actions the member's constraint allows (True = allowed), or
         ``None`` for all allowed. Every row needs at least one True.
+    :param min_q_range: ``m`` >= 0, the Q-range floor in return units (module docstring): the thresholds are
+        fractions of ``max(Q(a*) - Q(a'), m)``. 0 (the default) is the paper's rule.
     :param return_info: also return a dict of diagnostics (one entry per row): ``kept`` (the final action
         is ``a_h``), ``replaced`` (``a_h`` in ``Omega_beta`` but a different, more similar near-optimal
         action was taken), ``overridden`` (``a_h`` not in ``Omega_beta``, or disallowed: ``a*`` was taken),
@@ -234,10 +259,11 @@ def arbitrate(
         actions, a row of ``allowed`` with no True, or NaN / infinite Q-values of allowed actions.
     """
     alpha, beta = check_thresholds(alpha, beta)
+    min_q_range = check_min_q_range(min_q_range)
     q, human, mask, single = _prepare(q_values, human_actions, allowed)
     rho = _prepare_similarity(similarity, q.shape[1])
 
-    omegas = _Omegas(q, mask)
+    omegas = _Omegas(q, mask, min_q_range)
     omega_alpha = omegas.omega(alpha)
     omega_beta = omegas.omega(beta)
     rows = np.arange(len(q))
@@ -268,6 +294,7 @@ def reddy_arbitrate(
     alpha: float,
     allowed: Any = None,
     return_info: bool = False,
+    min_q_range: float = 0.0,
 ) -> Any:
     """The baseline arbitration of Reddy, Dragan and Levine (2018), "Shared Autonomy via Deep RL".
 
@@ -281,6 +308,7 @@ def reddy_arbitrate(
     :param alpha: Reddy's alpha in [0, 1], the tolerance for suboptimal human actions: 0 keeps only optimal
         human actions, 1 keeps every allowed one (the opposite direction to HRLPC's alpha and beta).
     :param allowed: ``(B, A)`` boolean mask of allowed actions (True = allowed) or ``None`` for all allowed.
+    :param min_q_range: the Q-range floor ``m`` of :func:`arbitrate` (0, the default, is Reddy's rule).
     :param return_info: also return the diagnostics dict of :func:`arbitrate` (``replaced`` is always False,
         ``omega_alpha`` and ``omega_beta`` both hold ``Omega_{1 - alpha}``).
     :return: the final actions, int64 of shape ``(B,)`` (an ``int`` for one state), and the info dict when
@@ -288,8 +316,9 @@ def reddy_arbitrate(
     :raises ValueError: as :func:`arbitrate`.
     """
     alpha = _check_fraction(alpha, "alpha", "Reddy's tolerance for suboptimal human actions")
+    min_q_range = check_min_q_range(min_q_range)
     q, human, mask, single = _prepare(q_values, human_actions, allowed)
-    omegas = _Omegas(q, mask)
+    omegas = _Omegas(q, mask, min_q_range)
     omega = omegas.omega(1.0 - alpha)
     listened = omega[np.arange(len(q)), human]
     actions = np.where(listened, human, omegas.best).astype(np.int64)
@@ -312,14 +341,18 @@ def _reddy_rule(
     similarity: Any = None,
     allowed: Any = None,
     return_info: bool = False,
+    min_q_range: float = 0.0,
 ) -> Any:
     """:func:`reddy_arbitrate` under the common signature of :data:`ARBITRATION_RULES` (beta and similarity
     are not part of Reddy's rule and are ignored)."""
-    return reddy_arbitrate(q_values, human_actions, alpha, allowed=allowed, return_info=return_info)
+    return reddy_arbitrate(
+        q_values, human_actions, alpha, allowed=allowed, return_info=return_info, min_q_range=min_q_range
+    )
 
 
 #: Arbitration rules by name, all callable as
-#: ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False)``.
+#: ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False,
+#: min_q_range=0.0)``.
 #: ``"hrlpc"`` is :func:`arbitrate`; ``"reddy"`` is :func:`reddy_arbitrate` (it ignores beta and similarity,
 #: and its alpha is Reddy's: keep the human action when it is in ``Omega_{1 - alpha}``).
 ARBITRATION_RULES: dict[str, ArbitrationRule] = {"hrlpc": arbitrate, "reddy": _reddy_rule}

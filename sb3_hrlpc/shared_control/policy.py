@@ -12,7 +12,7 @@ import torch as th
 from sb3_hrlpc.common.layout import STATE_DIM
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.combine import UnionConstraint
-from sb3_hrlpc.shared_control.arbitration import check_thresholds, get_arbitration_rule
+from sb3_hrlpc.shared_control.arbitration import check_min_q_range, check_thresholds, get_arbitration_rule
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 
@@ -116,6 +116,10 @@ class SharedControlPolicy:
         union of the active members' constraints). Measured (``docs/results.md``): over a member's constraint,
         which allows 1-2 actions, alpha and beta change almost nothing and the copilot overrides most steps even of
         a skilled pilot; over all actions the thresholds move the override share from 0 to about 0.8.
+    :param min_q_range: ``m`` >= 0, the Q-range floor of the arbitration, in return units (see
+        :mod:`sb3_hrlpc.shared_control.arbitration`): the thresholds are fractions of ``max(Q(a*) - Q(a'), m)``, so
+        a human action that costs at most ``(1 - beta) m`` of expected return is honoured. 0 (the default) is the
+        paper's rule; the shipped copilot uses the measured value of ``docs/results.md``.
     """
 
     def __init__(
@@ -128,8 +132,10 @@ class SharedControlPolicy:
         member: int | str | None = None,
         rule: str = "hrlpc",
         arbitration_actions: str = "all",
+        min_q_range: float = 0.0,
     ) -> None:
         self.arbitration_actions = arbitration_actions
+        self.min_q_range = check_min_q_range(min_q_range)
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
         self.alpha, self.beta = check_thresholds(alpha, beta, rule)
@@ -199,6 +205,7 @@ class SharedControlPolicy:
             similarity=self.similarity,
             allowed=allowed,
             return_info=True,
+            min_q_range=self.min_q_range,
         )
         self.last_info = {**info, "target_estimate": np.asarray(target), "human_actions": human}
         actions = np.asarray(actions, dtype=np.int64)
@@ -228,6 +235,7 @@ class SharedControlPolicy:
             "alpha": self.alpha,
             "beta": self.beta,
             "rule": self.rule,
+            "min_q_range": self.min_q_range,
             "member": self.constraint.name,
             "constraint": copilot_file.constraint_to_json(self.constraint),
             "arbitration_actions": self.arbitration_actions,
@@ -243,7 +251,7 @@ class SharedControlPolicy:
     @classmethod
     def load(cls, path: str | pathlib.Path, device: str = "auto", **overrides: Any) -> SharedControlPolicy:
         """Load a copilot saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ``intent``, ``rule``,
-        ``similarity``) override the saved values.
+        ``similarity``, ``min_q_range``) override the saved values.
 
         Nothing in the file is unpickled and no module it names is imported: the network, the constraint (from the
         constraint registry) and the decoder (from the decoders' registry) are rebuilt from names and numbers. A
@@ -273,6 +281,7 @@ class SharedControlPolicy:
                 "beta": float(config["beta"]),
                 "similarity": np.asarray(config["similarity"], dtype=float),
                 "rule": str(config["rule"]),
+                "min_q_range": float(config.get("min_q_range", 0.0)),  # files before the floor: the paper's rule
             }
             if "intent" not in overrides:
                 kwargs["intent"] = copilot_file.decoder_from_json(config["decoder"], tensors)
@@ -296,7 +305,8 @@ class SharedControlPolicy:
 
         How it was trained and how it scores: ``sb3_hrlpc/data/README.md``.
 
-        :param overrides: ``alpha``, ``beta``, ``intent``, ``rule`` or ``similarity`` to use instead of the saved ones
+        :param overrides: ``alpha``, ``beta``, ``intent``, ``rule``, ``similarity`` or ``min_q_range`` to use instead
+            of the saved ones
         :raises FileNotFoundError: when this installation holds no shipped copilot
         """
         path = pretrained_copilot_path()
@@ -311,5 +321,6 @@ class SharedControlPolicy:
     def __repr__(self) -> str:
         return (
             f"SharedControlPolicy(member={self.member!r}, alpha={self.alpha}, beta={self.beta}, rule={self.rule!r}, "
+            f"min_q_range={self.min_q_range:g}, "
             f"intent={type(self.intent).__name__})"
         )
