@@ -18,6 +18,7 @@ executed; every table shows it beside win and crash rates, and the issue's targe
 Writes ``shared_control.{md,csv,png}`` under ``--out`` with the command that made them.
 
     python benchmarks/shared_control.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
+    python benchmarks/shared_control.py --alpha 0.6 --beta 0.6 --min-q-range 0 5   # the shipped copilot
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, volunteer_population
 from sb3_hrlpc.shared_control import default_intent_decoder, evaluate_shared_control
+from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
 from sb3_hrlpc.shared_control.evaluation import plot_rates
 
 
@@ -82,13 +84,26 @@ def target_checks(rows: pd.DataFrame, setting: str) -> pd.DataFrame:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", default="benchmarks/results/models/copilot_hrlpc.zip", help="a trained HRLPC")
+    parser.add_argument(
+        "--model",
+        default=None,
+        help="a trained HRLPC (.zip from train_copilot.py) or a copilot file (default: the shipped copilot)",
+    )
     parser.add_argument("--member", default=None, help="the assisting member (default: the best active one)")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per pilot and setting (default: 20)")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.3)
     parser.add_argument("--reddy-alpha", type=float, default=0.6, help="alpha of Reddy's rule (its own meaning)")
-    parser.add_argument("--over", nargs="+", default=["constraint", "supported", "all"], help="Omega's action sets")
+    parser.add_argument(
+        "--over", nargs="+", default=None, help="Omega's action sets (default: all three; a copilot file: all)"
+    )
+    parser.add_argument(
+        "--min-q-range",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        help="Q-range floors m of the HRLPC arbitration, one setting each (default: 0, the paper's rule)",
+    )
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--name", default="shared_control", help="file stem of the results")
@@ -97,8 +112,16 @@ def main(argv: list[str] | None = None) -> None:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
-    model = HRLPC.load(args.model)
-    member = args.member or model.best_member().name
+    copilot_file = args.model is None or is_copilot_file(args.model)
+    if copilot_file:  # the network of one member: Omega over its constraint or over all actions only
+        saved = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+        model, member, members = saved.model, saved.member, None
+        args.model = args.model or "sb3_hrlpc/data/copilot.zip (shipped)"
+    else:
+        model = HRLPC.load(args.model)
+        member = args.member or model.best_member().name
+        members = model
+    over_sets = args.over or (["all"] if copilot_file else ["constraint", "supported", "all"])
     pilots = volunteer_population() + surrogate_pilots()
 
     def run(policy: SharedControlPolicy, modes: tuple[str, ...], setting: str | None) -> pd.DataFrame:
@@ -107,13 +130,21 @@ def main(argv: list[str] | None = None) -> None:
         return frame
 
     frames = []
-    for i, over in enumerate(args.over):
+    settings = [(over, m) for over in over_sets for m in args.min_q_range]
+    for i, (over, m) in enumerate(settings):
         policy = SharedControlPolicy(
-            model, args.alpha, args.beta, intent=default_intent_decoder(), member=member, arbitration_actions=over
+            model,
+            args.alpha,
+            args.beta,
+            intent=default_intent_decoder(),
+            member=member,
+            arbitration_actions=over,
+            min_q_range=m,
         )
         modes = ("pilot", "agent", "shared") if i == 0 else ("shared",)
         frame = run(policy, modes, None)
-        frame.loc[frame["mode"] == "shared", "setting"] = f"hrlpc a={args.alpha} b={args.beta} over {over}"
+        floor = f" m={m:g}" if len(args.min_q_range) > 1 or m else ""
+        frame.loc[frame["mode"] == "shared", "setting"] = f"hrlpc a={args.alpha} b={args.beta} over {over}{floor}"
         frames.append(frame)
     reddy = SharedControlPolicy(
         model,
@@ -140,16 +171,18 @@ def main(argv: list[str] | None = None) -> None:
     per_pilot = rows.pivot_table(index="pilot", columns="setting", values="win_rate", sort=False)
     fidelity = rows.pivot_table(index="pilot", columns="setting", values="fidelity", sort=False)
     command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
-    allowed = model.mean_allowed_actions()
+    allowed = members.mean_allowed_actions() if members is not None else None
     lines = [
         "# Shared control with the 12 volunteers and the literature's surrogate pilots",
         "",
         f"Command: `{command}`",
         "",
         f"Model `{args.model}`: {len(model.members)} members, {model.num_timesteps} training steps; assisting member "
-        f"`{member}` (allows {allowed[model.member_index(member)]:.2f} actions on average on replay states)."
+        f"`{member}` (allows {allowed[model.member_index(member)]:.2f} actions on average on replay states). "
+        f"Q-range floors m: {args.min_q_range} (0 = the paper's rule)."
         if allowed is not None
-        else f"Model `{args.model}`, assisting member `{member}`.",
+        else f"Model `{args.model}`, assisting member `{member}`. Q-range floors m: {args.min_q_range} (0 = the "
+        "paper's rule).",
         f"Evaluation: {args.episodes} episodes per pilot and setting, episode j with seed {args.seed} + j for every "
         "pilot and setting (paired). Intent decoder: `default_intent_decoder()`. Success = `landed` (at rest or both "
         "legs down inside the pad). Fidelity = share of steps on which the pilot's own action is executed "

@@ -234,6 +234,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
 
     path = None if args.model is None else _model_path(args.model)
     alpha, beta = getattr(args, "alpha", None), getattr(args, "beta", None)
+    floor = getattr(args, "min_q_range", None)
     member = _member(args.member)
     intent = _load_decoder(args.decoder) if args.decoder is not None else None
     if path is None or path.suffix == ".pkl" or (path.exists() and is_copilot_file(path)):
@@ -241,6 +242,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         model, similarity, rule = saved.model, saved.similarity, saved.rule
         alpha = saved.alpha if alpha is None else alpha
         beta = saved.beta if beta is None else beta
+        floor = saved.min_q_range if floor is None else floor
         member = saved.member if member is None else member
         intent = saved.intent if intent is None else intent
     else:
@@ -251,9 +253,17 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         similarity, rule = None, "hrlpc"
         alpha = 0.6 if alpha is None else alpha
         beta = 0.3 if beta is None else beta
+        floor = 0.0 if floor is None else floor
     try:
         return SharedControlPolicy(
-            model, alpha=alpha, beta=beta, intent=intent, similarity=similarity, member=member, rule=rule
+            model,
+            alpha=alpha,
+            beta=beta,
+            intent=intent,
+            similarity=similarity,
+            member=member,
+            rule=rule,
+            min_q_range=floor,
         )
     except (ValueError, KeyError, IndexError, TypeError) as e:  # an unknown member name or index
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
@@ -728,6 +738,12 @@ def build_parser() -> argparse.ArgumentParser:
                 type=fraction,
                 help="beta in [0, 1], the tolerance for dangerous human actions "
                 "(default: the copilot's saved value, 0.3 for a .zip)",
+            )
+            p.add_argument(
+                "--min-q-range",
+                type=non_negative_float,
+                help="the arbitration's Q-range floor m in return units: a human action costing at most "
+                "(1 - beta) m is kept (default: the copilot's saved value, 0 = the paper's rule for a .zip)",
             )
         p.add_argument(
             "--decoder",

@@ -207,6 +207,23 @@ def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, 
     assert (copilot.alpha, copilot.beta) == (0.5, 0.5)
 
 
+def test_a_q_range_floor_range_is_tuned_and_shipped_and_a_fixed_floor_is_kept(model, pilots, monkeypatch):
+    by_floor = scripted_evaluation(win=lambda p: p.min_q_range / 10)
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", by_floor)
+    study = tune_alpha_beta(model, pilots, 3, storage="memory", pruner="none", min_q_range=(1.0, 9.0), **FAST)
+    assert all(1.0 <= t.params["min_q_range"] <= 9.0 for t in study.trials)
+    policy = best_shared_control(study, model, intent=PriorMeanDecoder())
+    assert policy.min_q_range == study.best_params["min_q_range"] == max(t.params["min_q_range"] for t in study.trials)
+    # a copilot's own floor is kept when only alpha and beta are tuned
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), min_q_range=4.0)
+    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
+    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    assert "min_q_range" not in study.best_params and tuned.min_q_range == 4.0
+    with pytest.raises(ValueError, match="min_q_range"):
+        SharedControlObjective(model, pilots, min_q_range=(5.0, 1.0))
+
+
 def test_bad_settings_are_clear_errors(model, pilots):
     with pytest.raises(ValueError, match="no completed trial"):
         best_shared_control(create_study("empty", storage="memory"), model)

@@ -9,7 +9,9 @@ The HRLPC rule (the paper's equations 5 and 6), for one state ``s`` with human a
             a*                                       otherwise
 
 ``Omega_x`` shrinks as ``x`` grows: ``Omega_0`` is every allowed action, ``Omega_1`` the allowed actions of
-maximal Q.
+maximal Q. ``beta`` decides whether the human's action is safe enough to be honoured at all; ``alpha`` decides
+how far from optimal the action actually taken may be, and ``rho`` picks, among those, the one closest to what
+the human asked for.
 
 **The Q-range floor** ``min_q_range`` (``m``, in return units; 0, the default, is the paper's rule exactly). The
 thresholds are fractions of the range ``Q(a*) - Q(a')``. Where every action leads to about the same return (most
@@ -17,9 +19,7 @@ of a calm descent), that range is small and the test magnifies differences the c
 skilled pilot is overridden on steps that do not matter. With a floor, the range the fractions apply to is
 ``max(Q(a*) - Q(a'), m)``: an action is in ``Omega_x`` when ``Q(a*) - Q(a) <= (1 - x) max(Q(a*) - Q(a'), m)``.
 Where the range is at least ``m`` nothing changes; below it, a human action that costs at most ``(1 - beta) m``
-of expected return is always honoured. Measured in ``docs/results.md`` (shared control). ``beta`` decides whether the human's action is safe enough to be honoured at all; ``alpha`` decides
-how far from optimal the action actually taken may be, and ``rho`` picks, among those, the one closest to what
-the human asked for.
+of expected return is always honoured. Measured in ``docs/results.md`` (shared control).
 
 The baseline of Reddy et al. (2018) keeps the human action when it is in ``Omega_{1 - alpha}`` and takes
 ``a*`` otherwise (:func:`reddy_arbitrate`).

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import os
 import socket
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -12,7 +13,7 @@ from typing import Any
 import numpy as np
 import optuna
 
-from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES
+from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, check_min_q_range
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy
@@ -25,6 +26,18 @@ def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
         raise ValueError(f"{name} must be a pair (low, high), got {value!r}.") from None
     if not 0.0 <= low <= high <= 1.0:
         raise ValueError(f"{name} must satisfy 0 <= low <= high <= 1 (thresholds are fractions), got {value!r}.")
+    return low, high
+
+
+def _check_floor_range(value: Sequence[float]) -> tuple[float, float]:
+    try:
+        low, high = (check_min_q_range(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"min_q_range must be a number >= 0 (fixed) or a (low, high) pair of them (tuned), got {value!r}."
+        ) from None
+    if low > high:
+        raise ValueError(f"min_q_range range must have low <= high, got {value!r}.")
     return low, high
 
 
@@ -70,6 +83,9 @@ class SharedControlObjective:
     :param beta_range: ``(low, high)`` search range of ``beta``, the tolerance for dangerous human actions
     :param rule: ``"hrlpc"`` (the paper's arbitration, tunes alpha and beta) or ``"reddy"`` (tunes alpha alone)
     :param similarity: the action similarity ``rho`` (A x A); ``None``: the LunarLander default
+    :param min_q_range: the arbitration's Q-range floor ``m`` (return units, see
+        :mod:`sb3_hrlpc.shared_control.arbitration`): a number fixes it (0: the paper's rule), a ``(low, high)`` pair
+        tunes it as the trial parameter ``"min_q_range"``
     :param n_envs: environments stepped together in the evaluation
     :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``max_episode_steps``)
     """
@@ -89,6 +105,7 @@ class SharedControlObjective:
         similarity: np.ndarray | None = None,
         n_envs: int = 16,
         env_kwargs: dict[str, Any] | None = None,
+        min_q_range: float | Sequence[float] = 0.0,
     ) -> None:
         if int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
@@ -108,6 +125,11 @@ class SharedControlObjective:
         self.beta_range = _check_range(beta_range, "beta_range")
         self.rule = rule
         self.similarity = similarity
+        if isinstance(min_q_range, numbers.Real):
+            self.min_q_range: float | tuple[float, float] = check_min_q_range(min_q_range)
+        else:
+            low, high = _check_floor_range(min_q_range)
+            self.min_q_range = (low, high)
         self.n_envs = int(n_envs)
         self.env_kwargs = dict(env_kwargs or {})
         # resolve the member once (``None``: the best member now), so that every trial uses the same one
@@ -119,10 +141,15 @@ class SharedControlObjective:
         return self.rule != "reddy"
 
     def sample(self, trial: optuna.Trial) -> dict[str, float]:
-        """Sample the trial's thresholds: ``{"alpha": ..., "beta": ...}`` (``beta`` is 0, unused, for Reddy's rule)."""
+        """Sample the trial's thresholds: ``{"alpha": ..., "beta": ..., "min_q_range": ...}`` (``beta`` is 0, unused,
+        for Reddy's rule; ``min_q_range`` is sampled only when given a range)."""
         alpha = trial.suggest_float("alpha", *self.alpha_range)
         beta = trial.suggest_float("beta", *self.beta_range) if self.tunes_beta else 0.0
-        return {"alpha": alpha, "beta": beta}
+        if isinstance(self.min_q_range, tuple):
+            floor = trial.suggest_float("min_q_range", *self.min_q_range)
+        else:
+            floor = self.min_q_range
+        return {"alpha": alpha, "beta": beta, "min_q_range": floor}
 
     def make_policy(self, params: Mapping[str, float]) -> SharedControlPolicy:
         """The shared-control policy with thresholds ``params`` and a fresh intent decoder."""
@@ -134,6 +161,7 @@ class SharedControlObjective:
             similarity=self.similarity,
             member=self.member,
             rule=self.rule,
+            min_q_range=params.get("min_q_range", 0.0),
         )
 
     def config(self) -> dict[str, Any]:
@@ -147,6 +175,7 @@ class SharedControlObjective:
             "crash_weight": self.crash_weight,
             "alpha_range": list(self.alpha_range),
             "beta_range": list(self.beta_range) if self.tunes_beta else None,
+            "min_q_range": list(self.min_q_range) if isinstance(self.min_q_range, tuple) else self.min_q_range,
             "env_kwargs": self.env_kwargs,
             "intent": describe_decoder(self.intent_factory()),
         }

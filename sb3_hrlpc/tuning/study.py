@@ -261,6 +261,7 @@ def tune_alpha_beta(
     folder: str | pathlib.Path | None = None,
     heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
     grace_period: int | None = None,
+    min_q_range: float | Sequence[float] = 0.0,
 ) -> optuna.Study:
     """Tune the arbitration thresholds alpha and beta of shared control with Optuna.
 
@@ -303,7 +304,9 @@ def tune_alpha_beta(
     :param folder: folder of the default SQLite file
     :param heartbeat_interval: seconds between heartbeats of a running trial (database storages); ``None``: none
     :param grace_period: seconds without a heartbeat before a trial counts as dead; ``None``: twice the interval
-    :return: the study; ``study.best_params`` holds the best ``alpha`` and ``beta``
+    :param min_q_range: the arbitration's Q-range floor ``m``: a number fixes it (0: the paper's rule), a
+        ``(low, high)`` pair tunes it too
+    :return: the study; ``study.best_params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if tuned)
     """
     objective = SharedControlObjective(
         model,
@@ -319,6 +322,7 @@ def tune_alpha_beta(
         similarity=similarity,
         n_envs=n_envs,
         env_kwargs=env_kwargs,
+        min_q_range=min_q_range,
     )
     return _optimize(
         objective,
@@ -365,6 +369,7 @@ def tune_trade_off(
     folder: str | pathlib.Path | None = None,
     heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
     grace_period: int | None = None,
+    min_q_range: float | Sequence[float] = 0.0,
 ) -> optuna.Study:
     """Tune alpha and beta for the trade-off people care about: win rate against fidelity (multi-objective).
 
@@ -395,6 +400,7 @@ def tune_trade_off(
         similarity=similarity,
         n_envs=n_envs,
         env_kwargs=env_kwargs,
+        min_q_range=min_q_range,
     )
     return _optimize(
         objective,
@@ -646,6 +652,7 @@ def best_shared_control(
             f"({tuned.get('class')}): its best alpha and beta may not suit it.",
             stacklevel=2,
         )
+    fixed_floor = config.get("min_q_range", 0.0)  # a list when it was tuned: then it is in the params
     return SharedControlPolicy(
         model,
         alpha=params["alpha"],
@@ -654,6 +661,7 @@ def best_shared_control(
         similarity=similarity,
         member=config.get("member") if member is None else member,
         rule=rule or config.get("rule", "hrlpc"),
+        min_q_range=params.get("min_q_range", 0.0 if isinstance(fixed_floor, list) else fixed_floor),
     )
 
 
@@ -665,7 +673,8 @@ def tune_copilot(
     win_tolerance: float = DEFAULT_WIN_TOLERANCE,
     **kwargs: Any,
 ) -> tuple[optuna.Study, SharedControlPolicy]:
-    """Tune the alpha and beta of an existing shared-control policy, keeping its model, member, decoder and rule.
+    """Tune the alpha and beta of an existing shared-control policy, keeping its model, member, decoder, rule and
+    Q-range floor (unless ``min_q_range=(low, high)`` asks to tune it too).
 
     This is what ``hrlpc tune`` does with a saved copilot. When every trial scored the same
     (:func:`all_trials_score_the_same`), nothing was learnt: the returned policy keeps the copilot's own alpha and
@@ -685,6 +694,7 @@ def tune_copilot(
     kwargs.setdefault("member", copilot.member)
     kwargs.setdefault("similarity", copilot.similarity)
     kwargs.setdefault("intent_factory", lambda: copy.deepcopy(copilot.intent))
+    kwargs.setdefault("min_q_range", copilot.min_q_range)
     study = (tune_trade_off if trade_off else tune_alpha_beta)(copilot.model, pilots, n_trials, **kwargs)
     intent = copy.deepcopy(copilot.intent)
     if all_trials_score_the_same(study):
@@ -696,6 +706,7 @@ def tune_copilot(
             similarity=kwargs["similarity"],
             member=kwargs["member"],
             rule=kwargs["rule"],
+            min_q_range=copilot.min_q_range,
         )
         return study, tuned
     tuned = best_shared_control(
