@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
 from sb3_hrlpc.constraints.base import PolicyConstraint
 
@@ -39,6 +41,33 @@ def check_update_members(update_members: str) -> str:
     if update_members not in UPDATE_MEMBERS:
         raise ValueError(f"update_members must be one of {UPDATE_MEMBERS}, got {update_members!r}.")
     return update_members
+
+
+def check_conservative_weight(conservative_weight: float) -> float:
+    """Return ``conservative_weight`` as a float; raise unless it is ``>= 0``."""
+    if not float(conservative_weight) >= 0:
+        raise ValueError(f"conservative_weight must be >= 0 (0 = off), got {conservative_weight!r}.")
+    return float(conservative_weight)
+
+
+def check_train_freq(train_freq: TrainFreq, n_envs: int) -> None:
+    """Raise when ``train_freq`` counts episodes while the env has several copies (SB3 does not support it)."""
+    if n_envs > 1 and train_freq.unit == TrainFrequencyUnit.EPISODE:
+        raise ValueError(
+            f"train_freq={train_freq!r} counts episodes, which SB3 supports with one env only, but "
+            f"the env has {n_envs} copies: use train_freq=(n, 'step') with several envs."
+        )
+
+
+def warn_target_update_interval(n_envs: int, target_update_interval: int) -> None:
+    """QR-DQN's warning when the target networks would be updated at every ``env.step()``."""
+    if n_envs > target_update_interval:
+        warnings.warn(
+            "The number of environments used is greater than the target network update interval "
+            f"({n_envs} > {target_update_interval}), therefore the target network will be "
+            "updated after each call to env.step() which corresponds to "
+            f"{n_envs} steps."
+        )
 
 
 def check_observation_space(observation_space: spaces.Space) -> None:

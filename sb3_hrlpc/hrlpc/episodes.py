@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
 
 
 @dataclass
@@ -147,3 +148,17 @@ class EpisodeTracker:
         self._finished.append(FinishedEpisode(int(self.acting_members[env_idx]), arrays, for_td_error))
         self._steps[env_idx] = []
         self._credited_not_stored[env_idx] = False
+
+
+def last_stored_step(replay_buffer: ReplayBuffer, n_envs: int) -> tuple[np.ndarray, ...]:
+    """What the replay buffer stored at its latest step, every env's: ``(obs, next_obs, actions, rewards,
+    terminated)``, for :meth:`EpisodeTracker.store` (read back, so that the episodes hold exactly the buffer's data:
+    raw observations, the terminal observation, the timeout handling)."""
+    idx = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+    return (
+        replay_buffer.observations[idx],
+        replay_buffer.next_observations[idx],
+        replay_buffer.actions[idx].reshape(n_envs),
+        replay_buffer.rewards[idx],
+        replay_buffer.dones[idx] * (1.0 - replay_buffer.timeouts[idx]),  # terminated
+    )

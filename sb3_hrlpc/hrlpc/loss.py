@@ -1,20 +1,55 @@
-"""HRLPC's learning maths: the members' bootstrap targets, their summed QR-DQN loss, per-member gradient
-clipping and one episode's TD error (as sb3-contrib keeps ``quantile_huber_loss`` apart from its algorithms).
+"""HRLPC's learning maths: the actions each member bootstraps over, the members' bootstrap targets, their summed
+QR-DQN loss, the optimiser step with per-member gradient clipping and one episode's TD error and its scale (as
+sb3-contrib keeps ``quantile_huber_loss`` apart from its algorithms).
 
 Shapes: ``L`` learning members, ``B`` sampled transitions, ``N`` quantiles, ``A`` actions.
 """
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
 from sb3_contrib.common.utils import quantile_huber_loss
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_hrlpc.common.masking import masked_argmax, masked_max
+from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc.policies import QuantileEnsemble
+
+
+def bootstrap_masks(
+    constraints: Sequence[PolicyConstraint], next_raw: np.ndarray, learners: np.ndarray, active: np.ndarray, mode: str
+) -> np.ndarray:
+    """``(L, B, A)`` bool: the actions each learning member ``k`` bootstraps over in each next observation ``s'``.
+
+    ``mode="constraint"``: ``C_k(s')``. ``mode="supported"``: ``C_k(s') & U_k(s')`` with ``U_k`` the union of the
+    *other* active members' constraints, in the rows where that leaves an action (else ``C_k(s')``): a loose member
+    then never bootstraps over an action that no other member would take in ``s'``, whose value only extrapolation
+    gives.
+
+    :param constraints: ``C_k`` of every member
+    :param next_raw: ``(B, obs_dim)`` the next observations as the constraints see them (VecNormalize undone)
+    :param learners: the ``L`` learning members' indices
+    :param active: the active members' indices
+    :param mode: HRLPC's ``bootstrap``, ``"constraint"`` or ``"supported"``
+    """
+    if mode == "constraint":
+        return np.stack([constraints[k].mask(next_raw) for k in learners])
+    every = {k: constraints[k].mask(next_raw) for k in np.union1d(active, learners)}
+    rows = []
+    for k in learners:
+        own, others = every[k], [every[j] for j in active if j != k]
+        if not others:
+            rows.append(own)
+            continue
+        supported = own & np.logical_or.reduce(others)
+        rows.append(np.where(supported.any(axis=1, keepdims=True), supported, own))
+    return np.stack(rows)
 
 
 def target_quantiles(
@@ -99,11 +134,67 @@ _COMPILED_MEMBER_LOSSES: Any = None
 
 def compiled_member_losses() -> Any:
     """``torch.compile(member_losses)``, created once per process: the network is an argument, so new models of
-    the same architecture reuse the compiled graphs instead of compiling again."""
+    the same architecture reuse the compiled graphs instead of compiling again.
+
+    HRLPC's ``compile_loss`` runs the loss (the ensemble's online forward pass, the gather of the taken actions and
+    sb3-contrib's ``quantile_huber_loss``) and its backward pass through it: fused kernels instead of a dozen
+    ``(B, K, N, N)`` intermediates and per-layer bias/activation passes. The first update pays a few seconds of
+    compilation; where compilation is unavailable HRLPC falls back to the eager function, with a warning. The values
+    are the same either way."""
     global _COMPILED_MEMBER_LOSSES
     if _COMPILED_MEMBER_LOSSES is None:
         _COMPILED_MEMBER_LOSSES = th.compile(member_losses)
     return _COMPILED_MEMBER_LOSSES
+
+
+def online_loss(
+    net: QuantileEnsemble,
+    observations: th.Tensor,
+    actions: th.Tensor,
+    target: th.Tensor,
+    rows: th.Tensor | None,
+    conservative_weight: float,
+    compiled: bool,
+) -> tuple[th.Tensor, bool]:
+    """:func:`member_losses`, through :func:`compiled_member_losses` when ``compiled``.
+
+    :return: the summed loss and whether the compiled function is still to be used: where compilation fails (no
+        compiler, an unsupported platform) this warns and falls back to the eager function, which gives the same
+        values, for good
+    """
+    args = (net, observations, actions, target, rows, conservative_weight)
+    if compiled:
+        try:
+            return compiled_member_losses()(*args), True
+        except Exception as e:
+            warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
+    return member_losses(*args), False
+
+
+def optimizer_step(
+    optimizer: th.optim.Optimizer,
+    summed: th.Tensor,
+    params: list[th.nn.Parameter],
+    frozen: th.Tensor,
+    max_grad_norm: float | None,
+) -> th.Tensor:
+    """One optimiser step on the summed loss of the learning members; return the loss, detached.
+
+    :param optimizer: the ensemble's optimiser
+    :param summed: the summed loss (:func:`member_losses`)
+    :param params: the ensemble's stacked parameters (row ``k`` = member ``k``)
+    :param frozen: the non-learning members: their rows of ``params`` stay exactly as they were (no optimiser drift)
+    :param max_grad_norm: :func:`clip_grad_per_member` first, unless ``None``
+    """
+    optimizer.zero_grad()
+    summed.backward()
+    if max_grad_norm is not None:
+        clip_grad_per_member(params, max_grad_norm)
+    saved = [p.data[frozen].clone() for p in params] if len(frozen) else []
+    optimizer.step()
+    for p, s in zip(params, saved, strict=False):
+        p.data[frozen] = s
+    return summed.detach()
 
 
 def clip_grad_per_member(params: list[th.nn.Parameter], max_norm: float) -> None:
@@ -138,3 +229,61 @@ def mean_abs_td_error(
     not_done = 1.0 - th.as_tensor(episode["terminated"], device=device)
     td = (rewards + gamma * not_done * next_v - q_sa).abs().mean().item()
     return td, q_sa.abs().mean().item()
+
+
+def episode_td_error(
+    net: QuantileEnsemble,
+    k: int,
+    episode: dict[str, np.ndarray],
+    next_masks: np.ndarray,
+    gamma: float,
+    normalize_obs: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[float, float]:
+    """:func:`mean_abs_td_error` of member ``k`` on one episode, from the online net's mean-quantile Q-values.
+
+    :param net: the online ensemble (in eval mode: BatchNorm must not learn from this forward pass)
+    :param k: the member
+    :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
+    :param next_masks: ``(T, A)`` bool: the actions member ``k`` allows in each next observation
+    :param gamma: the discount factor
+    :param normalize_obs: how the network's input is normalised (VecNormalize), ``None`` = not at all
+    :return: ``(mean |delta|, mean |Q(s, a)|)``, unnormalised
+    """
+    n = len(episode["obs"])
+    net_in = np.concatenate([episode["obs"], episode["next_obs"]]).astype(np.float32)
+    if normalize_obs is not None:
+        net_in = normalize_obs(net_in)
+    with th.no_grad():
+        q = net.q_values(th.as_tensor(net_in, device=net.device))[k]
+    return mean_abs_td_error(q[:n], q[n:], episode, th.as_tensor(next_masks, device=net.device), gamma)
+
+
+def reward_scale(replay_buffer: ReplayBuffer | None) -> float:
+    """``max r - min r`` over the one-step rewards in the replay buffer (1.0 while it is empty or they are equal)."""
+    if replay_buffer is None or replay_buffer.size() == 0:
+        return 1.0
+    rewards = replay_buffer.rewards[: replay_buffer.size()]
+    return float(rewards.max() - rewards.min()) or 1.0
+
+
+def td_error_scale(kind: str, value_scale: float, replay_buffer: ReplayBuffer | None, return_scale: float) -> float:
+    """What ``delta_tau^k`` is divided by (HRLPC's ``td_error_scale``), floored at 1e-8.
+
+    ``"reward"``: the range of the one-step rewards in the buffer (:func:`reward_scale`), so ``T_l = 0.0125`` reads
+    "a mean one-step TD error below 1.25% of the reward range"; ``"value"``: the episode's mean ``|Q^k(s, a)|`` (a
+    relative TD error); ``"return"``: the bandit's return scale ``high - low``. ``docs/results.md`` has the
+    measurement behind the default: with ``"return"`` every member, learning or not, stays below ``T_l``; with
+    ``"value"`` every member stays above.
+
+    :param kind: ``"reward"``, ``"value"`` or ``"return"``
+    :param value_scale: the episode's mean ``|Q^k(s, a)|`` (:func:`episode_td_error`)
+    :param replay_buffer: the shared replay buffer
+    :param return_scale: the bandit's return scale (:attr:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler.scale`)
+    """
+    if kind == "reward":
+        scale = reward_scale(replay_buffer)
+    elif kind == "value":
+        scale = value_scale
+    else:
+        scale = return_scale
+    return max(scale, 1e-8)

@@ -167,3 +167,24 @@ def member_masks(members: Sequence[MemberRecord], raw_obs: np.ndarray, rows: np.
         chosen = rows == k
         masks[chosen] = members[int(k)].constraint.mask(raw_obs[chosen])
     return masks
+
+
+def learning_members(active: np.ndarray, explorers: set[int], update_members: str) -> np.ndarray:
+    """The indices of the members that learn from an update (HRLPC's ``update_members``).
+
+    :param active: ``(K,)`` bool: the active members
+    :param explorers: the members that explored since the previous update
+    :param update_members: ``"active"`` (every active member) or ``"explorer"`` (the active members among
+        ``explorers``, where there are any; else every active member)
+    """
+    if update_members == "explorer":
+        explored = np.zeros_like(active)
+        explored[list(explorers)] = True
+        if (active & explored).any():
+            active = active & explored
+    return np.flatnonzero(active)
+
+
+def mean_allowed_actions(members: Sequence[MemberRecord], observations: np.ndarray) -> np.ndarray:
+    """``(K,)`` each member's mean number of allowed actions on ``observations`` ``(B, obs_dim)`` (raw states)."""
+    return np.array([m.constraint.mask(observations).sum(axis=1).mean() for m in members])

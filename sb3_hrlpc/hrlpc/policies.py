@@ -13,6 +13,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_hrlpc.common.masking import masked_argmax_np, sample_allowed
+
 
 class EnsembleLinear(nn.Module):
     """``K`` independent linear layers stored as one weight ``(K, in, out)`` and bias ``(K, 1, out)``.
@@ -253,6 +255,25 @@ class HRLPCPolicy(BasePolicy):
             obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
             q = self.quantile_net.q_values(obs_t, th.as_tensor(unique, device=self.device)).cpu().numpy()
         return q[rows.reshape(-1), np.arange(len(obs))]
+
+    def allowed_actions(
+        self, obs: np.ndarray, members: np.ndarray, masks: np.ndarray, explore: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """``(B,)`` epsilon-greedy actions among the allowed ones: member ``members[i]``'s greedy allowed action
+        where not ``explore[i]``, a random allowed action (drawn from ``rng``) where ``explore[i]``.
+
+        :param obs: ``(B, obs_dim)`` observations as the network sees them
+        :param members: ``(B,)`` the member of each row
+        :param masks: ``(B, A)`` bool: the actions allowed in each row
+        :param explore: ``(B,)`` bool: the rows that take a random allowed action
+        :param rng: the generator of the random actions
+        """
+        actions = np.zeros(len(obs), dtype=np.int64)
+        if not explore.all():
+            actions = masked_argmax_np(self.member_q_values(obs, members), masks)
+        if explore.any():
+            actions[explore] = sample_allowed(masks[explore], rng)
+        return actions
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -186,6 +186,13 @@ class UCBScheduler:
             raise ValueError(f"Member {k} has no running episode to abandon.")
         self.n_started[k] -= 1
 
+    def abandon_running(self, members: Sequence[int]) -> None:
+        """:meth:`abandon` the running episodes of ``members`` (one entry per env, as
+        :attr:`~sb3_hrlpc.hrlpc.episodes.EpisodeTracker.members`), as far as they have one."""
+        for k in members:
+            if self.n_started[k] > self.n_finished[k]:
+                self.abandon(int(k))
+
     def state_dict(self) -> dict:
         """The bandit statistics, for inspection and tests."""
         return {
