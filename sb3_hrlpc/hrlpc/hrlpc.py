@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import logging
 import pathlib
-import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
@@ -23,22 +22,23 @@ from stable_baselines3.common.type_aliases import (
     RolloutReturn,
     Schedule,
     TrainFreq,
-    TrainFrequencyUnit,
 )
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_hrlpc.common.loading import check_model_file
-from sb3_hrlpc.common.masking import as_mask_batch, masked_argmax_np, sample_allowed
+from sb3_hrlpc.common.masking import as_mask_batch, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks, loss
 from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members, sample_observations
-from sb3_hrlpc.hrlpc.episodes import EpisodeTracker
+from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
 from sb3_hrlpc.hrlpc.loss import member_losses
 from sb3_hrlpc.hrlpc.members import (
     MemberRecord,
     best_member,
     find_member,
+    learning_members,
+    mean_allowed_actions,
     member_masks,
     members_table,
     record_member_logs,
@@ -62,18 +62,14 @@ __all__ = ["HRLPC", "member_losses"]
 class HRLPC(OffPolicyAlgorithm):
     """Human-in-the-loop RL with policy constraints (Li, Kang, Zhao, Zhu, You).
 
-    One *member* per policy constraint ``C_k``: a QR-DQN quantile network with its own target network that
-    only ever takes, and bootstraps over, the actions its constraint allows. All members share one replay
-    buffer and are computed as one batched ensemble (:class:`~sb3_hrlpc.hrlpc.policies.QuantileEnsemble`).
-
-    The algorithm step by step (rollouts, updates, TD errors and elimination) is described in
-    :mod:`sb3_hrlpc.hrlpc`. ``target_update_interval`` keeps its SB3 meaning (environment steps); with updates
-    after each episode the target networks are refreshed between post-episode updates and fixed within one.
+    One *member* per policy constraint ``C_k``: a QR-DQN quantile network with its own target network that only
+    takes, and bootstraps over, the actions ``C_k`` allows. The members share one replay buffer and run as one
+    batched ensemble (:class:`~sb3_hrlpc.hrlpc.policies.QuantileEnsemble`); :mod:`sb3_hrlpc.hrlpc` describes the
+    algorithm step by step (rollouts, updates, TD errors and elimination).
 
     :param policy: ``"MlpPolicy"`` or a :class:`~sb3_hrlpc.hrlpc.policies.HRLPCPolicy` subclass
-    :param env: the environment (a Gymnasium env, an env id or a VecEnv); 1-D ``Box`` observations and
-        ``Discrete`` actions
-    :param constraints: the members' policy constraints ``C_1..C_K`` (one member each, names unique)
+    :param env: the environment (Gymnasium env, env id or VecEnv): 1-D ``Box`` observations, ``Discrete`` actions
+    :param constraints: ``C_1..C_K``, the members' policy constraints (one member each, names unique)
     :param learning_rate: learning rate (paper: 1e-4), or a schedule
     :param buffer_size: size of the shared replay buffer
     :param learning_starts: env steps of random allowed actions before learning starts
@@ -82,47 +78,37 @@ class HRLPC(OffPolicyAlgorithm):
     :param gamma: discount factor
     :param train_freq: update every ``train_freq`` steps or ``(n, "episode")`` (default: after each episode)
     :param gradient_steps: gradient steps per update, ``-1`` = as many as env steps collected
-    :param replay_buffer_class: replay buffer class (default: SB3's ``ReplayBuffer``, ``NStepReplayBuffer``
-        when ``n_steps > 1``)
+    :param replay_buffer_class: buffer class (default: ``ReplayBuffer``; ``NStepReplayBuffer`` when ``n_steps > 1``)
     :param replay_buffer_kwargs: its keyword arguments
     :param n_steps: n-step returns for the bootstrap (Rainbow part, SB3's ``NStepReplayBuffer``); 1 = off
-    :param target_update_interval: update the target networks every this many environment steps (paper: 4)
+    :param target_update_interval: env steps between target-network updates (paper: 4); with updates after each
+        episode the target networks change between post-episode updates and stay fixed within one
     :param exploration_fraction: fraction of training over which epsilon decays
     :param exploration_initial_eps: initial epsilon
     :param exploration_final_eps: final epsilon
-    :param max_grad_norm: gradient clipping, applied per member (each member's gradient norm), ``None`` = off
+    :param max_grad_norm: gradient clipping, per member (each member's gradient norm); ``None`` = off
     :param n_quantiles: ``N``, quantiles per action (cost grows as ``batch * N^2``)
     :param ucb_c: ``c``, the UCB exploration coefficient (>= 0) on normalised returns
-    :param return_range: ``(low, high)`` return normalisation, or ``None`` for the running min/max of the
-        episode returns observed so far
-    :param stable_episodes: ``T_n``, episodes over which a member's TD error must stay below ``T_l`` (paper:
-        40)
+    :param return_range: ``(low, high)`` return normalisation; ``None`` = the running min/max of the episode returns
+    :param stable_episodes: ``T_n``, episodes over which a member's TD error must stay below ``T_l`` (paper: 40)
     :param stability_threshold: ``T_l`` in (0, 1], the threshold of the normalised TD error (paper: 0.0125)
-    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"`` (the range ``max r - min r`` of the
-        one-step rewards in the buffer, so ``T_l = 0.0125`` reads "a mean one-step TD error below 1.25% of the
-        reward range"), ``"value"`` (the episode's mean ``|Q^k(s, a)|``, a relative TD error) or ``"return"`` (the
-        bandit's return scale ``high - low``). ``docs/results.md`` has the measurement behind the default: with
-        ``"return"`` every member, learning or not, stays below ``T_l``; with ``"value"`` every member stays above.
-    :param min_explore_share: the bandit's exploration floor in [0, 1]: each active member explores at least
-        this share of ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule;
-        :class:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler`)
+    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"`` (the buffer's one-step reward range),
+        ``"value"`` (the episode's mean ``|Q^k(s, a)|``) or ``"return"`` (the bandit's ``high - low``); why the
+        default: :func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`
+    :param min_explore_share: the bandit's exploration floor in [0, 1]: each active member explores at least this
+        share of ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule; :class:`.UCBScheduler`)
     :param bootstrap: the actions member ``k`` bootstraps over in ``s'``: ``"constraint"`` (``C_k(s')``, the
-        paper's) or ``"supported"`` (``C_k(s')`` restricted to the actions another active member allows in
-        ``s'``, where that leaves any: no bootstrap over actions the other members never take)
-    :param conservative_weight: weight ``w`` of a conservative-Q term in every member's loss (0 = off; see
+        paper's) or ``"supported"`` (only those another active member allows; :func:`.loss.bootstrap_masks`)
+    :param conservative_weight: ``w`` of a conservative-Q term in every member's loss (0 = off;
         :func:`~sb3_hrlpc.hrlpc.loss.member_losses`)
-    :param update_members: which members learn from each update: ``"active"`` (all active members, on the
-        shared batch) or ``"explorer"`` (only the members that explored since the previous update)
-    :param double_q: double-Q targets (Rainbow part): next action chosen by the online net, valued by the
-        target
+    :param update_members: which members learn from each update: ``"active"`` (all active members, on the shared
+        batch) or ``"explorer"`` (only the members that explored since the previous update)
+    :param double_q: double-Q targets (Rainbow part): the online net chooses the next action, the target values it
     :param dueling: dueling heads (Rainbow part)
-    :param looser_check_observations: how many replay observations the looser-than relation is checked on,
-        where the constraints do not declare it
-    :param compile_loss: run the loss (online forward pass of the ensemble, gather of the taken actions and
-        sb3-contrib's ``quantile_huber_loss``) and its backward pass through ``torch.compile``: fused kernels
-        instead of a dozen ``(B, K, N, N)`` intermediates and per-layer bias/activation passes. The first
-        update pays a few seconds of compilation. Falls back to the eager function, with a warning, where
-        compilation is unavailable. The values are the same either way.
+    :param looser_check_observations: how many replay observations the looser-than relation is checked on, where
+        the constraints do not declare it
+    :param compile_loss: the loss and its backward pass through ``torch.compile``, with an eager fallback (the same
+        values; :func:`~sb3_hrlpc.hrlpc.loss.compiled_member_losses`)
     :param stats_window_size: window of SB3's rollout statistics
     :param tensorboard_log: TensorBoard log folder (``None`` = off)
     :param policy_kwargs: keyword arguments of the policy (``net_arch`` defaults to ``[128, 128]``)
@@ -183,7 +169,7 @@ class HRLPC(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        self.update_members = checks.check_update_members(update_members)
+        self.update_members = checks.check_choice("update_members", update_members, checks.UPDATE_MEMBERS)
         self.ucb_c = check_ucb_c(ucb_c)
         self.return_range = check_return_range(return_range)
         self.n_quantiles = checks.check_positive_int("n_quantiles", n_quantiles)
@@ -193,9 +179,7 @@ class HRLPC(OffPolicyAlgorithm):
         self.td_error_scale = checks.check_choice("td_error_scale", td_error_scale, checks.TD_ERROR_SCALES)
         self.min_explore_share = check_min_share(min_explore_share)
         self.bootstrap = checks.check_choice("bootstrap", bootstrap, checks.BOOTSTRAPS)
-        if not float(conservative_weight) >= 0:
-            raise ValueError(f"conservative_weight must be >= 0 (0 = off), got {conservative_weight!r}.")
-        self.conservative_weight = float(conservative_weight)
+        self.conservative_weight = checks.check_conservative_weight(conservative_weight)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -253,11 +237,7 @@ class HRLPC(OffPolicyAlgorithm):
                 self.policy_kwargs, len(self.constraints), self.n_quantiles, self.dueling, batch_size, self.device
             )
             self._setup_model()
-            if self.n_envs > 1 and self.train_freq.unit == TrainFrequencyUnit.EPISODE:  # type: ignore[union-attr]
-                raise ValueError(
-                    f"train_freq={self.train_freq!r} counts episodes, which SB3 supports with one env only, but "
-                    f"the env has {self.n_envs} copies: use train_freq=(n, 'step') with several envs."
-                )
+            checks.check_train_freq(self.train_freq, self.n_envs)  # type: ignore[arg-type]
 
     def _setup_model(self) -> None:
         loaded_rng = self._np_rng
@@ -270,20 +250,14 @@ class HRLPC(OffPolicyAlgorithm):
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
-        if self.n_envs > self.target_update_interval:
-            warnings.warn(
-                "The number of environments used is greater than the target network update interval "
-                f"({self.n_envs} > {self.target_update_interval}), therefore the target network will be "
-                "updated after each call to env.step() which corresponds to "
-                f"{self.n_envs} steps."
-            )
+        checks.warn_target_update_interval(self.n_envs, self.target_update_interval)
         self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
         if not self.members:  # a fresh model (a loaded one brings its members)
             self.members = [MemberRecord(index=k, constraint=c) for k, c in enumerate(self.constraints)]
             self.scheduler = UCBScheduler(
-                len(self.members), self.ucb_c, self.return_range, min_share=self.min_explore_share
+                self.n_members, self.ucb_c, self.return_range, min_share=self.min_explore_share
             )
-            self._last_ucb = np.full(len(self.members), np.inf)
+            self._last_ucb = np.full(self.n_members, np.inf)
 
     def _create_aliases(self) -> None:
         self.quantile_net = self.policy.quantile_net
@@ -309,7 +283,7 @@ class HRLPC(OffPolicyAlgorithm):
         return np.array([m.active for m in self.members], dtype=bool)
 
     def member_index(self, member: int | str | None = None) -> int:
-        """The member lookup: a member given by index, name or ``None`` (the best active member).
+        """The index of a member given by index, name or ``None`` (the best active member).
 
         :raises IndexError: for an index out of range
         :raises KeyError: for a name no member has
@@ -321,22 +295,16 @@ class HRLPC(OffPolicyAlgorithm):
         return best_member(self.members)
 
     def members_table(self, observations: np.ndarray | None = None) -> str:
-        """A printable table of the members: what each allows (the mean number of allowed actions on
-        ``observations``, by default a sample of the replay buffer), status, episodes, mean return, latest TD
-        error, elimination.
-
-        :param observations: ``(B, obs_dim)`` raw states to count the allowed actions on
-        """
+        """A printable table of the members (:func:`~sb3_hrlpc.hrlpc.members.members_table`), with the mean number
+        of actions each allows on ``observations`` ``(B, obs_dim)`` (raw; default: a sample of the replay buffer)."""
         return members_table(self.members, self.mean_allowed_actions(observations))
 
     def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
         """``(K,)`` each member's mean number of allowed actions on ``observations`` (default: a sample of the
         replay buffer; ``None`` when there is neither)."""
         if observations is None:
-            observations = sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
-        if observations is None:
-            return None
-        return np.array([m.constraint.mask(observations).sum(axis=1).mean() for m in self.members])
+            observations = self._sample_observations()
+        return None if observations is None else mean_allowed_actions(self.members, observations)
 
     def start_episode(self, env_idx: int) -> int:
         """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
@@ -359,21 +327,14 @@ class HRLPC(OffPolicyAlgorithm):
         )
         record_member_logs(self.logger, self.members, self._last_ucb, totals)
 
+    def _sample_observations(self) -> np.ndarray | None:
+        """Raw replay observations (``looser_check_observations`` of them) for the looser-than check and tables."""
+        return sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
+
     # acting
     def _raw(self, obs: np.ndarray) -> np.ndarray:
         """Observations as the constraints see them (VecNormalize undone)."""
         return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
-
-    def _epsilon_greedy(
-        self, obs: np.ndarray, members: np.ndarray, masks: np.ndarray, explore: np.ndarray
-    ) -> np.ndarray:
-        """Greedy allowed actions of ``members`` where not ``explore``, random allowed ones where ``explore``."""
-        actions = np.zeros(len(obs), dtype=np.int64)
-        if not explore.all():
-            actions = masked_argmax_np(self.policy.member_q_values(obs, members), masks)
-        if explore.any():
-            actions[explore] = sample_allowed(masks[explore], self._np_rng)
-        return actions
 
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
         """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
@@ -417,7 +378,7 @@ class HRLPC(OffPolicyAlgorithm):
         explore = np.zeros(len(obs), dtype=bool)
         if not deterministic and self.exploration_rate > 0:
             explore = self._np_rng.random(len(obs)) < self.exploration_rate  # type: ignore[union-attr]
-        actions = self._epsilon_greedy(obs, np.full(len(obs), k), masks, explore)
+        actions = self.policy.allowed_actions(obs, np.full(len(obs), k), masks, explore, self._np_rng)  # type: ignore[arg-type]
         return (np.asarray(actions[0]) if single else actions), state
 
     # rollouts
@@ -440,7 +401,7 @@ class HRLPC(OffPolicyAlgorithm):
             actions = sample_allowed(masks, self._np_rng)
         else:
             explore = self._np_rng.random(n_envs) < self.exploration_rate  # type: ignore[union-attr]
-            actions = self._epsilon_greedy(obs, members, masks, explore)
+            actions = self.policy.allowed_actions(obs, members, masks, explore, self._np_rng)  # type: ignore[arg-type]
         return actions, actions
 
     def _on_step(self) -> None:
@@ -463,19 +424,10 @@ class HRLPC(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Store the transition (SB3) and give it to :attr:`episodes`, for the episode's TD error."""
+        """Store the transition (SB3) and give what the buffer stored to :attr:`episodes`, for the TD error."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        # read back exactly what the buffer stored (raw observations, terminal observation, timeout handling)
-        idx = (replay_buffer.pos - 1) % replay_buffer.buffer_size
-        self.episodes.store(
-            replay_buffer.observations[idx],
-            replay_buffer.next_observations[idx],
-            replay_buffer.actions[idx].reshape(self.n_envs),
-            replay_buffer.rewards[idx],
-            replay_buffer.dones[idx] * (1.0 - replay_buffer.timeouts[idx]),  # terminated
-            dones,
-            for_td_error=self.num_timesteps > self.learning_starts,
-        )
+        step = last_stored_step(replay_buffer, self.n_envs)
+        self.episodes.store(*step, dones, for_td_error=self.num_timesteps > self.learning_starts)
 
     # training
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
@@ -490,7 +442,7 @@ class HRLPC(OffPolicyAlgorithm):
         assert self.replay_buffer is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
-        learners = self._learning_members()
+        learners = learning_members(self.active_mask(), self._explorers_since_update, self.update_members)
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
         frozen = th.as_tensor(np.setdiff1d(np.arange(self.n_members), learners), device=self.device)
         losses, done = [], 0
@@ -506,7 +458,12 @@ class HRLPC(OffPolicyAlgorithm):
                     target = self._target_quantiles(batch, learners, masks[:, part])
                 else:
                     target = targets[:, part].contiguous()  # one memory layout: no recompilation
-                losses.append(self._gradient_step(draw.observations[part], draw.actions[part], target, rows, frozen))
+                summed = self._online_loss(draw.observations[part], draw.actions[part], target, rows)
+                losses.append(
+                    loss.optimizer_step(
+                        self.policy.optimizer, summed, self._ensemble_params, frozen, self.max_grad_norm
+                    )
+                )
             done += n
         self._n_updates += gradient_steps
         self._explorers_since_update = set()
@@ -514,41 +471,15 @@ class HRLPC(OffPolicyAlgorithm):
         if losses:
             self.logger.record("train/loss", th.stack(losses).mean().item())
 
-    def _learning_members(self) -> np.ndarray:
-        """The members that learn from this update (``update_members``)."""
-        active = self.active_mask()
-        if self.update_members == "explorer":
-            explorers = np.zeros_like(active)
-            explorers[list(self._explorers_since_update)] = True
-            if (active & explorers).any():
-                active = active & explorers
-        return np.flatnonzero(active)
-
     def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
-        """``(L, B, A)`` bool: the actions each learning member ``k`` bootstraps over in each sampled next
-        observation ``s'`` (constraints see raw observations: VecNormalize is undone).
-
-        ``bootstrap="constraint"``: ``C_k(s')``. ``bootstrap="supported"``: ``C_k(s') & U_k(s')`` with ``U_k`` the
-        union of the *other* active members' constraints, in the rows where that leaves an action (else
-        ``C_k(s')``): a loose member then never bootstraps over an action that no other member would take in
-        ``s'``, whose value only extrapolation gives.
-        """
+        """``(L, B, A)`` bool: the actions each learning member bootstraps over in each sampled next observation
+        (``bootstrap``; :func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`, on the raw observations)."""
         next_raw = self._raw(next_observations.cpu().numpy())
-        if self.bootstrap == "constraint":
-            masks = np.stack([self.members[k].constraint.mask(next_raw) for k in learners])
-            return th.as_tensor(masks, device=self.device)
+        constraints = [m.constraint for m in self.members]
         active = np.flatnonzero(self.active_mask())
-        every = {k: self.members[k].constraint.mask(next_raw) for k in np.union1d(active, learners)}
-        rows = []
-        for k in learners:
-            others = [every[j] for j in active if j != k]
-            own = every[k]
-            if not others:
-                rows.append(own)
-                continue
-            supported = own & np.logical_or.reduce(others)
-            rows.append(np.where(supported.any(axis=1, keepdims=True), supported, own))
-        return th.as_tensor(np.stack(rows), device=self.device)
+        return th.as_tensor(
+            loss.bootstrap_masks(constraints, next_raw, learners, active, self.bootstrap), device=self.device
+        )
 
     def _target_quantiles(
         self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
@@ -561,79 +492,42 @@ class HRLPC(OffPolicyAlgorithm):
         chooser = self.quantile_net if self.double_q else None
         return loss.target_quantiles(data, self.quantile_net_target, rows, masks, self.gamma, chooser)
 
-    def _gradient_step(
-        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None, frozen: th.Tensor
-    ) -> th.Tensor:
-        """One optimiser step on the summed loss; the ``frozen`` members' rows stay exactly as they were."""
-        summed = self._online_loss(observations, actions, target, rows)
-        self.policy.optimizer.zero_grad()
-        summed.backward()
-        if self.max_grad_norm is not None:
-            loss.clip_grad_per_member(self._ensemble_params, self.max_grad_norm)
-        saved = [p.data[frozen].clone() for p in self._ensemble_params] if len(frozen) else []
-        self.policy.optimizer.step()
-        for p, s in zip(self._ensemble_params, saved, strict=False):
-            p.data[frozen] = s  # no optimizer drift for non-learning members
-        return summed.detach()
-
     def _online_loss(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
     ) -> th.Tensor:
-        """The summed quantile Huber loss of the learning members on one batch (:func:`member_losses`, through
-        ``torch.compile`` when ``compile_loss``, with an eager fallback)."""
-        if self.compile_loss:
-            try:
-                return loss.compiled_member_losses()(
-                    self.quantile_net, observations, actions, target, rows, self.conservative_weight
-                )
-            except Exception as e:
-                # no compiler or an unsupported platform: the eager function gives the same values
-                warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
-                self.compile_loss = False
-        return member_losses(self.quantile_net, observations, actions, target, rows, self.conservative_weight)
+        """The summed loss of the learning members on one batch (:func:`~sb3_hrlpc.hrlpc.loss.online_loss`)."""
+        args = (self.quantile_net, observations, actions, target, rows, self.conservative_weight)
+        summed, self.compile_loss = loss.online_loss(*args, compiled=self.compile_loss)
+        return summed
 
     # TD errors and elimination
     def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
-        """``delta_tau^k`` of one episode, normalised by ``td_error_scale``.
+        """``delta_tau^k`` of one episode: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') -
+        Q^k(s, a)|`` divided by the scale ``td_error_scale`` names (:func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`).
 
         :param member: the member ``k``
         :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
-        :return: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)| / scale``, the
-            scale being the episode's mean ``|Q^k(s, a)|`` (``"value"``) or the return scale (``"return"``)
         """
         return self._normalised_td_error(*self._raw_td_error(member, episode))
 
-    def _normalised_td_error(self, raw: float, value_scale: float) -> float:
-        """``raw / scale`` with the scale ``td_error_scale`` names (floored at 1e-8)."""
-        if self.td_error_scale == "reward":
-            scale = self.reward_scale()
-        elif self.td_error_scale == "value":
-            scale = value_scale
-        else:
-            scale = self.scheduler.scale  # type: ignore[union-attr]
-        return float(raw / max(scale, 1e-8))
-
     def reward_scale(self) -> float:
-        """``max r - min r`` over the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
+        """``max r - min r`` of the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
         ``td_error_scale="reward"``."""
-        if self.replay_buffer is None or self.replay_buffer.size() == 0:
-            return 1.0
-        rewards = self.replay_buffer.rewards[: self.replay_buffer.size()]
-        return float(rewards.max() - rewards.min()) or 1.0
+        return loss.reward_scale(self.replay_buffer)
+
+    def _normalised_td_error(self, raw: float, value_scale: float) -> float:
+        assert self.scheduler is not None
+        return float(
+            raw / loss.td_error_scale(self.td_error_scale, value_scale, self.replay_buffer, self.scheduler.scale)
+        )
 
     def _raw_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float]:
-        """``(mean |delta|, mean |Q(s, a)|)`` of one episode, unnormalised."""
-        assert self.scheduler is not None
+        """``(mean |delta|, mean |Q(s, a)|)`` of one episode, unnormalised (:func:`~.loss.episode_td_error`)."""
         k = self.member_index(member)
-        n = len(episode["obs"])
-        net_in = np.concatenate([episode["obs"], episode["next_obs"]]).astype(np.float32)
-        if self._vec_normalize_env is not None:
-            net_in = self._vec_normalize_env.normalize_obs(net_in)
+        normalize = None if self._vec_normalize_env is None else self._vec_normalize_env.normalize_obs
         self.policy.set_training_mode(False)  # after an update: BatchNorm must not learn from this forward pass
-        with th.no_grad():
-            q = self.quantile_net.q_values(th.as_tensor(net_in, device=self.device))[k]
-        next_masks = th.as_tensor(self.members[k].constraint.mask(episode["next_obs"]), device=self.device)
-        return loss.mean_abs_td_error(q[:n], q[n:], episode, next_masks, self.gamma)
+        next_masks = self.members[k].constraint.mask(episode["next_obs"])
+        return loss.episode_td_error(self.quantile_net, k, episode, next_masks, self.gamma, normalize)
 
     def _process_finished_episodes(self) -> None:
         """TD errors of the episodes finished before the latest update, then the elimination check."""
@@ -654,11 +548,7 @@ class HRLPC(OffPolicyAlgorithm):
     def _check_elimination(self) -> None:
         """Eliminate the members :attr:`elimination_rule` finds stable and beaten by a looser active member."""
         eliminated = eliminate_members(
-            self.members,
-            self.elimination_rule,
-            lambda: sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng),  # type: ignore[arg-type]
-            self.n_finished_episodes,
-            self.num_timesteps,
+            self.members, self.elimination_rule, self._sample_observations, self.n_finished_episodes, self.num_timesteps
         )
         for record in eliminated:
             message = f"HRLPC: eliminated member '{record.name}' at episode {record.eliminated_at_episode}: "
@@ -682,9 +572,7 @@ class HRLPC(OffPolicyAlgorithm):
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if resets:  # the env was reset: abandon the running episodes, pick a member for each env
             assert self.scheduler is not None
-            for k in self.episodes.members:
-                if self.scheduler.n_started[k] > self.scheduler.n_finished[k]:
-                    self.scheduler.abandon(int(k))
+            self.scheduler.abandon_running(self.episodes.members)
             self.episodes.restart(self.n_envs)
             for i in range(self.n_envs):
                 self.start_episode(i)
