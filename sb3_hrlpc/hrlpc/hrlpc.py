@@ -445,6 +445,7 @@ class HRLPC(OffPolicyAlgorithm):
         learners = learning_members(self.active_mask(), self._explorers_since_update, self.update_members)
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
         frozen = th.as_tensor(np.setdiff1d(np.arange(self.n_members), learners), device=self.device)
+        optimizer, params = self.policy.optimizer, self._ensemble_params
         losses, done = [], 0
         while done < gradient_steps:
             n = min(self.STEPS_PER_DRAW, gradient_steps - done)
@@ -459,11 +460,7 @@ class HRLPC(OffPolicyAlgorithm):
                 else:
                     target = targets[:, part].contiguous()  # one memory layout: no recompilation
                 summed = self._online_loss(draw.observations[part], draw.actions[part], target, rows)
-                losses.append(
-                    loss.optimizer_step(
-                        self.policy.optimizer, summed, self._ensemble_params, frozen, self.max_grad_norm
-                    )
-                )
+                losses.append(loss.optimizer_step(optimizer, summed, params, frozen, self.max_grad_norm))
             done += n
         self._n_updates += gradient_steps
         self._explorers_since_update = set()
@@ -475,11 +472,9 @@ class HRLPC(OffPolicyAlgorithm):
         """``(L, B, A)`` bool: the actions each learning member bootstraps over in each sampled next observation
         (``bootstrap``; :func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`, on the raw observations)."""
         next_raw = self._raw(next_observations.cpu().numpy())
-        constraints = [m.constraint for m in self.members]
         active = np.flatnonzero(self.active_mask())
-        return th.as_tensor(
-            loss.bootstrap_masks(constraints, next_raw, learners, active, self.bootstrap), device=self.device
-        )
+        masks = loss.bootstrap_masks([m.constraint for m in self.members], next_raw, learners, active, self.bootstrap)
+        return th.as_tensor(masks, device=self.device)
 
     def _target_quantiles(
         self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
@@ -508,39 +503,32 @@ class HRLPC(OffPolicyAlgorithm):
         :param member: the member ``k``
         :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
         """
-        return self._normalised_td_error(*self._raw_td_error(member, episode))
+        return self._td_errors(member, episode)[0]
 
     def reward_scale(self) -> float:
         """``max r - min r`` of the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
         ``td_error_scale="reward"``."""
         return loss.reward_scale(self.replay_buffer)
 
-    def _normalised_td_error(self, raw: float, value_scale: float) -> float:
+    def _td_errors(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float, float]:
+        """``(delta_tau^k, mean |delta|, mean |Q(s, a)|)`` of one episode (:func:`~.loss.episode_td_error`)."""
         assert self.scheduler is not None
-        return float(
-            raw / loss.td_error_scale(self.td_error_scale, value_scale, self.replay_buffer, self.scheduler.scale)
-        )
-
-    def _raw_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float]:
-        """``(mean |delta|, mean |Q(s, a)|)`` of one episode, unnormalised (:func:`~.loss.episode_td_error`)."""
         k = self.member_index(member)
         normalize = None if self._vec_normalize_env is None else self._vec_normalize_env.normalize_obs
         self.policy.set_training_mode(False)  # after an update: BatchNorm must not learn from this forward pass
         next_masks = self.members[k].constraint.mask(episode["next_obs"])
-        return loss.episode_td_error(self.quantile_net, k, episode, next_masks, self.gamma, normalize)
+        raw, value_scale = loss.episode_td_error(self.quantile_net, k, episode, next_masks, self.gamma, normalize)
+        scale = loss.td_error_scale(self.td_error_scale, value_scale, self.replay_buffer, self.scheduler.scale)
+        return float(raw / scale), raw, value_scale
 
     def _process_finished_episodes(self) -> None:
         """TD errors of the episodes finished before the latest update, then the elimination check."""
         finished = self.episodes.pop_finished()
         for ep in finished:
-            record = self.members[ep.member]
             if ep.for_td_error:
-                raw, value_scale = self._raw_td_error(ep.member, ep.steps)  # type: ignore[arg-type]
-                record.td_errors.append(self._normalised_td_error(raw, value_scale))
-                record.raw_td_errors.append(raw)
-                record.value_scales.append(value_scale)
-            else:
-                record.td_errors.append(float("nan"))
+                self.members[ep.member].add_td_error(*self._td_errors(ep.member, ep.steps))  # type: ignore[arg-type]
+            else:  # it ended before learning started
+                self.members[ep.member].td_errors.append(float("nan"))
         if any(ep.for_td_error for ep in finished):
             self._check_elimination()
             self.record_member_logs()

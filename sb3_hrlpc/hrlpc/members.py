@@ -56,6 +56,13 @@ class MemberRecord:
         episode)."""
         return float(np.mean(self.returns)) if self.returns else float("nan")
 
+    def add_td_error(self, td_error: float, raw: float, value_scale: float) -> None:
+        """Record one episode's TD error: ``delta_tau^k`` (normalised), unnormalised, and the episode's mean
+        ``|Q^k(s, a)|``."""
+        self.td_errors.append(td_error)
+        self.raw_td_errors.append(raw)
+        self.value_scales.append(value_scale)
+
     @property
     def last_td_error(self) -> float:
         """The TD error of its latest episode (``nan`` if none)."""
