@@ -37,8 +37,9 @@ stacked tensors, frozen).
 (measured in ``docs/results.md``).
 
 Where the parts live: ``hrlpc.py`` the algorithm (SB3 hooks), ``episodes.py`` the episode bookkeeping, ``loss.py`` the
-bootstrap targets, loss and TD error, ``scheduler.py`` the bandit and its callback, ``elimination.py`` the
-elimination rule, ``members.py`` the member records, ``checks.py`` the argument checks.
+bootstrap masks and targets, the loss and optimiser step, and the TD error and its scale, ``scheduler.py`` the bandit
+and its callback, ``elimination.py`` the elimination rule, ``members.py`` the member records and registry helpers,
+``policies.py`` the ensemble and its epsilon-greedy allowed actions, ``checks.py`` the argument checks.
 """
 
 from sb3_hrlpc.hrlpc.elimination import Elimination, EliminationRule
