@@ -11,6 +11,9 @@
   definition of the decoder that shared control uses by default;
 - :mod:`~sb3_hrlpc.shared_control.intent.qvalue`: :class:`QValueIntentDecoder`, inference with a
   Boltzmann-rational human over the agent's own target-conditioned Q-values (no model of the pilot);
+- :mod:`~sb3_hrlpc.shared_control.intent.trajectory`: :class:`TrajectoryIntentDecoder`, inference from the
+  lander's state trajectory (no pilot model; optionally fused with an action-based posterior), and
+  :func:`train_trajectory_decoder`;
 - :mod:`~sb3_hrlpc.shared_control.intent.data`: :class:`IntentDataset`, :func:`collect_pilot_rollouts` and the
   error metrics :func:`target_errors`, :func:`mean_target_error`.
 """
@@ -31,6 +34,12 @@ from sb3_hrlpc.shared_control.intent.data import (
 )
 from sb3_hrlpc.shared_control.intent.lstm import LSTMIntentDecoder, TrainingHistory, train_lstm_decoder
 from sb3_hrlpc.shared_control.intent.qvalue import QFunction, QValueIntentDecoder
+from sb3_hrlpc.shared_control.intent.trajectory import (
+    TrajectoryIntentDecoder,
+    TrajectoryTrainingHistory,
+    train_trajectory_decoder,
+    trajectory_features,
+)
 
 __all__ = [
     "DEFAULT_TARGET_RANGE",
@@ -46,9 +55,13 @@ __all__ = [
     "QFunction",
     "QValueIntentDecoder",
     "TrainingHistory",
+    "TrajectoryIntentDecoder",
+    "TrajectoryTrainingHistory",
     "collect_pilot_rollouts",
     "default_intent_decoder",
     "mean_target_error",
     "target_errors",
     "train_lstm_decoder",
+    "train_trajectory_decoder",
+    "trajectory_features",
 ]
