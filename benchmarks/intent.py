@@ -7,7 +7,15 @@ Two groups of pilots fly alone in ``SharedAutonomyEnv`` for N seeded episodes ea
 - ``held_out``: pilots of another design that no decoder was built or trained on: ``outside_expert``,
   Gymnasium's own LunarLander heuristic (``gymnasium.envs.box2d.lunar_lander.heuristic``) steered to the target by
   shifting x, and the literature's surrogates built on it: laggy (repeat the previous action w.p. 0.85, as Yoneda
-  et al. 2023, and 0.8, as Reddy et al. 2018) and noisy (a uniformly random action w.p. 0.3 and 0.15).
+  et al. 2023, and 0.8, as Reddy et al. 2018) and noisy (a uniformly random action w.p. 0.3 and 0.15);
+- ``held_out_2``: a second design written fresh in this file and used for nothing but this evaluation:
+  ``GlideSlopePilot`` (a square-root braking profile for the horizontal speed, a predictive bang-bang attitude
+  loop, a descent-speed schedule and attitude-first priorities; it lands on target in 20 of 20 episodes) and its
+  laggy 0.8 and noisy 0.15 / 0.3 variants.
+
+The project's own pilots are the only ones any decoder is built, trained or tuned on; ``held_out`` and
+``held_out_2`` are evaluation only. Note that Gymnasium's heuristic has the same cascaded structure as
+``HeuristicPilot`` (with other gains), so ``held_out_2`` is the harder test of "another design".
 
 Each decoder reads the recorded ``s*`` histories; its absolute target error ``|estimate - target|`` (observation
 units; the target range is [-0.5, 0.5], the pad's half-width 0.2) is averaged, at each step, over the episodes
@@ -18,12 +26,18 @@ still running, then over the pilots of a group. Decoders:
 - ``bayes_expert``: Bayesian inference with the default expert ``HeuristicPilot()`` as pilot model, eps 0.3;
 - ``bayes_population``: ``default_intent_decoder()``, the joint Bayesian inference over (pilot of
   ``pilot_population()``, target), eps 0.3, repeat probability 0.5;
+- ``trajectory``: ``TrajectoryIntentDecoder``, inference from the state trajectory only (no pilot model), its
+  classifier trained here on ``pilot_population()`` and ``flawed_pilot_population()`` rollouts (saved to
+  ``trajectory_decoder.pt``);
+- ``trajectory+bayes``: the same fused with ``default_intent_decoder()``'s posterior (a product);
 - ``qvalue_T<T>`` (with ``--model``): ``QValueIntentDecoder`` on the Q-values of a trained HRLPC member (a
   Boltzmann-rational human; no pilot model), one per ``--temperature``.
 
 Writes ``benchmarks/results/intent.csv``, ``intent.md`` and ``intent.png`` (and ``lstm_decoder.pt``)::
 
     python benchmarks/intent.py --model MODEL.zip --member unconstrained --temperature 0.05 0.1 0.3
+
+``--model shipped`` uses the copilot shipped in the package (``SharedControlPolicy.pretrained()``).
 
 A quick check that it runs (about 3 minutes on one core; the numbers mean little)::
 
@@ -46,7 +60,14 @@ from gymnasium.envs.box2d.lunar_lander import heuristic
 
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.layout import PAD_HALF_WIDTH_OBS, STATE_DIM, TARGET_INDEX
-from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, pilot_population, volunteer_population
+from sb3_hrlpc.pilots import (
+    HeuristicPilot,
+    LaggyPilot,
+    NoisyPilot,
+    flawed_pilot_population,
+    pilot_population,
+    volunteer_population,
+)
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
     IntentDecoder,
@@ -56,6 +77,7 @@ from sb3_hrlpc.shared_control.intent import (
     default_intent_decoder,
     target_errors,
     train_lstm_decoder,
+    train_trajectory_decoder,
 )
 
 REPORT_STEPS = (0, 10, 25, 50, 100, 200)
@@ -93,6 +115,72 @@ def held_out_pilots() -> list:
     ]
 
 
+class GlideSlopePilot:
+    """A second outside design, written for this benchmark only (no decoder is built, trained or tuned on it).
+
+    Horizontal: the wanted speed toward the target follows a square-root braking profile,
+    ``v* = sign(e) min(sqrt(2 accel |e|), max_speed)`` with ``e = target - x``; the wanted lean is
+    ``clip(-lean_gain (v* - vx), +-max_lean)``. Attitude: bang-bang on the angle predicted ``lead`` seconds ahead
+    (``angle + lead * angular velocity``) with a dead band. Vertical: a descent-speed schedule
+    ``vy* = -(sink_base + sink_per_height * y)``, three times slower while farther than ``far`` from the target.
+    Priorities: a large attitude error first, then the main engine when falling faster than the schedule, then a
+    small attitude error, else noop. With a leg down: brake a fast fall, else noop. Deterministic.
+    """
+
+    def __init__(
+        self,
+        name: str = "glide_slope",
+        accel: float = 0.25,
+        max_speed: float = 0.35,
+        lean_gain: float = 2.0,
+        max_lean: float = 0.3,
+        lead: float = 0.6,
+        deadband: float = 0.06,
+        sink_base: float = 0.08,
+        sink_per_height: float = 0.35,
+        far: float = 0.25,
+    ) -> None:
+        self.name = name
+        self.accel, self.max_speed, self.lean_gain, self.max_lean = accel, max_speed, lean_gain, max_lean
+        self.lead, self.deadband, self.sink_base, self.sink_per_height, self.far = (
+            lead, deadband, sink_base, sink_per_height, far,
+        )  # fmt: skip
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> int:
+        x, y, vx, vy, angle, spin, left, right, target = (float(v) for v in obs[:9])
+        if left > 0.5 or right > 0.5:
+            return 2 if vy < -0.15 else 0
+        error = target - x
+        wanted_speed = np.sign(error) * min(np.sqrt(2 * self.accel * abs(error)), self.max_speed)
+        lean = float(np.clip(-self.lean_gain * (wanted_speed - vx), -self.max_lean, self.max_lean))
+        attitude_error = angle + self.lead * spin - lean
+        wanted_sink = -(self.sink_base + self.sink_per_height * max(y, 0.0))
+        if abs(error) > self.far:
+            wanted_sink *= 0.3
+        if abs(attitude_error) > 2.5 * self.deadband:
+            return 3 if attitude_error > 0 else 1
+        if vy < wanted_sink:
+            return 2
+        if attitude_error > self.deadband:
+            return 3
+        if attitude_error < -self.deadband:
+            return 1
+        return 0
+
+
+def held_out_pilots_2() -> list:
+    """The second outside design and its laggy and noisy variants."""
+    return [
+        GlideSlopePilot("glide_slope"),
+        LaggyPilot(GlideSlopePilot(), 0.8, name="glide_laggy_0.80"),
+        NoisyPilot(GlideSlopePilot(), 0.15, name="glide_noisy_0.15"),
+        NoisyPilot(GlideSlopePilot(), 0.3, name="glide_noisy_0.30"),
+    ]
+
+
 def per_pilot_curves(errors: np.ndarray, names: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Mean error and number of running episodes at every step, for each pilot."""
     curves = {}
@@ -113,7 +201,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=40, help="episodes per pilot")
     parser.add_argument("--train-seed", type=int, default=0, help="LSTM rollouts use seeds train_seed + i")
     parser.add_argument("--test-seed", type=int, default=100_000, help="test episodes use test_seed + i")
-    parser.add_argument("--model", type=Path, default=None, help="a trained HRLPC .zip for the qvalue decoder")
+    parser.add_argument("--trajectory-episodes", type=int, default=900, help="rollouts for the trajectory decoder")
+    parser.add_argument("--trajectory-epochs", type=int, default=15, help="trajectory decoder training epochs")
+    parser.add_argument(
+        "--model", default=None, help="an HRLPC .zip for the qvalue decoder, or 'shipped' (the package's copilot)"
+    )
     parser.add_argument("--member", default=None, help="the HRLPC member whose Q-values qvalue reads (default: best)")
     parser.add_argument(
         "--temperature", type=float, nargs="+", default=[0.1], help="qvalue's temperature(s) T, one decoder each"
@@ -136,8 +228,18 @@ def main(argv: list[str] | None = None) -> None:
     )
     train_seconds = time.perf_counter() - start
     lstm.save(args.out / "lstm_decoder.pt")
+    tic = time.perf_counter()
+    trajectory, trajectory_history = train_trajectory_decoder(
+        pilot_population() + flawed_pilot_population(),
+        n_episodes=args.trajectory_episodes,
+        seed=args.train_seed,
+        epochs=args.trajectory_epochs,
+        max_steps=300,
+    )
+    trajectory_seconds = time.perf_counter() - tic
+    trajectory.save(args.out / "trajectory_decoder.pt")
 
-    groups = {"volunteers": volunteer_population(), "held_out": held_out_pilots()}
+    groups = {"volunteers": volunteer_population(), "held_out": held_out_pilots(), "held_out_2": held_out_pilots_2()}
     data = {
         group: collect_pilot_rollouts(
             pilots, args.episodes * len(pilots), seed=args.test_seed, max_steps=horizon, progress_bar=True,
@@ -150,10 +252,17 @@ def main(argv: list[str] | None = None) -> None:
         "lstm": lstm,
         "bayes_expert": BayesianIntentDecoder(HeuristicPilot(), epsilon=0.3),
         "bayes_population": default_intent_decoder(),
+        "trajectory": trajectory,
+        "trajectory+bayes": trajectory.with_action_decoder(default_intent_decoder()),
     }
     qvalue_note = "`qvalue`: not run (give `--model`)."
     if args.model is not None:
-        model = HRLPC.load(args.model, device="cpu")
+        if args.model == "shipped":
+            from sb3_hrlpc import SharedControlPolicy
+
+            model = SharedControlPolicy.pretrained().model
+        else:
+            model = HRLPC.load(Path(args.model), device="cpu")
         for temperature in args.temperature:
             qvalue = QValueIntentDecoder.from_model(model, member=args.member, temperature=temperature)
             decoders[f"qvalue_T{temperature:g}"] = qvalue
@@ -190,13 +299,16 @@ def main(argv: list[str] | None = None) -> None:
         "# Intent decoders: target error over time, on the project's volunteers and on held-out pilots",
         "",
         f"Command: `{command}` ({total_seconds:.0f} s on one CPU thread, of which {train_seconds:.0f} s LSTM "
-        "rollouts and training).",
+        f"rollouts and training, {trajectory_seconds:.0f} s trajectory decoder rollouts and training).",
         "",
         f"Pilots, {args.episodes} episodes each, flying alone in `SharedAutonomyEnv` (episode i of a group, flown by "
         f"its pilot i mod n, is reset with seed {args.test_seed} + i): `volunteers`, the "
         f"{len(groups['volunteers'])} of `volunteer_population()`; `held_out`, Gymnasium's LunarLander heuristic "
         "steered to the target (`outside_expert`, a design no decoder was built or trained on) and its laggy "
-        "(0.85, 0.8) and noisy (0.3, 0.15) surrogates. Error: |estimate - target| in observation units (target "
+        "(0.85, 0.8) and noisy (0.3, 0.15) surrogates; `held_out_2`, `GlideSlopePilot`, a second design written "
+        "fresh in the benchmark (square-root braking profile, predictive bang-bang attitude, descent-speed schedule) "
+        "and its laggy 0.8 and noisy 0.15 / 0.3 variants. No decoder is built, trained or tuned on either held-out "
+        "group. Error: |estimate - target| in observation units (target "
         f"range [-0.5, 0.5], pad half-width {PAD_HALF_WIDTH_OBS}), averaged over the episodes still running at that "
         "step, then over the group's pilots.",
         "",
@@ -204,6 +316,13 @@ def main(argv: list[str] | None = None) -> None:
         f"{args.train_seed} + i, truncated to 300 steps), {args.epochs} epochs, {history.n_held_out} held out: "
         f"held-out error {history.initial_held_out_error:.3f} untrained -> {history.final_held_out_error:.3f}. "
         "Saved as `lstm_decoder.pt`.",
+        "",
+        f"Trajectory decoder: MLP 2 x {trajectory.hidden_size} over state features (no actions), trained on "
+        f"{trajectory_history.n_episodes} rollouts of `pilot_population()` + `flawed_pilot_population()` (seeds "
+        f"{args.train_seed} + i, 300 steps, {trajectory_history.n_steps} steps), {args.trajectory_epochs} epochs, "
+        f"cross-entropy {trajectory_history.loss[0]:.3f} -> {trajectory_history.loss[-1]:.3f}; evidence weight "
+        f"{trajectory.evidence_weight}. `trajectory+bayes`: its evidence times the posterior of "
+        "`default_intent_decoder()` (action weight 1). Saved as `trajectory_decoder.pt`.",
         "",
         "Decoders: `prior_mean` (always 0), `lstm` (the paper's), `bayes_expert` (grid of 41 targets, "
         "`HeuristicPilot()` model, eps 0.3), `bayes_population` (`default_intent_decoder()`: joint posterior over "
@@ -231,11 +350,11 @@ def main(argv: list[str] | None = None) -> None:
         "",
         "## Step 100: volunteers beside held-out pilots",
         "",
-        "| decoder | volunteers | held_out |",
-        "|---|---:|---:|",
+        "| decoder | " + " | ".join(groups) + " |",
+        "|---|" + "---:|" * len(groups),
     ]
     for name in decoders:
-        lines.append(f"| {name} | {average(name, 'volunteers')[100]:.3f} | {average(name, 'held_out')[100]:.3f} |")
+        lines.append(f"| {name} | " + " | ".join(f"{average(name, group)[100]:.3f}" for group in groups) + " |")
     for step in (25, 100):
         lines += [
             "",
@@ -256,7 +375,7 @@ def main(argv: list[str] | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(groups), figsize=(12, 4.5), sharey=True)
+    fig, axes = plt.subplots(1, len(groups), figsize=(6 * len(groups), 4.5), sharey=True)
     for ax, group in zip(axes, groups):
         for name in decoders:
             ax.plot(np.arange(horizon), average(name, group), label=name)
