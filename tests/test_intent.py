@@ -16,6 +16,7 @@ from sb3_hrlpc.shared_control.intent import (
     LSTMIntentDecoder,
     PriorMeanDecoder,
     QValueIntentDecoder,
+    TrajectoryIntentDecoder,
     collect_pilot_rollouts,
     mean_target_error,
     target_errors,
@@ -370,7 +371,8 @@ def test_the_intent_modules_import_at_module_level_only():
 
 
 @pytest.mark.parametrize(
-    "decoder_cls", [PriorMeanDecoder, LSTMIntentDecoder, BayesianIntentDecoder, QValueIntentDecoder]
+    "decoder_cls",
+    [PriorMeanDecoder, LSTMIntentDecoder, BayesianIntentDecoder, QValueIntentDecoder, TrajectoryIntentDecoder],
 )
 def test_loading_finds_every_decoder_class_by_its_registered_name(decoder_cls):
     decoder = decoder_cls()

@@ -31,6 +31,7 @@ import torch as th
 from torch import nn
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.pilots import flawed_pilot_population, pilot_population
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
 
@@ -308,8 +309,6 @@ def train_trajectory_decoder(
     """
     if dataset is None:
         if pilots is None:
-            from sb3_hrlpc.pilots import flawed_pilot_population, pilot_population
-
             pilots = pilot_population() + flawed_pilot_population()
         datasets = [
             collect_pilot_rollouts(
