@@ -333,7 +333,7 @@ def main(argv: list[str] | None = None) -> None:
             "",
             f"## Mean absolute target error, averaged over the `{group}` pilots",
             "",
-            "| decoder | " + " | ".join(f"step {s}" for s in REPORT_STEPS) + " | decode time (s), both groups |",
+            "| decoder | " + " | ".join(f"step {s}" for s in REPORT_STEPS) + " | decode time (s), all groups |",
             "|---|" + "---:|" * (len(REPORT_STEPS) + 1),
         ]
         for name in decoders:
