@@ -7,6 +7,7 @@ evaluates the loaded copilot with the 12 volunteers and the literature's surroga
 alone and shared control, with win, crash and fidelity. Writes ``shipped_copilot.md``/``.csv`` under ``--out``.
 
     python benchmarks/shipped_copilot.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 15
+    python benchmarks/shipped_copilot.py --from-copilot sb3_hrlpc/data/copilot.zip --min-q-range 5  # new settings
 """
 
 from __future__ import annotations
@@ -31,6 +32,13 @@ PACKAGE_FILE = pathlib.Path(__file__).resolve().parents[1] / "sb3_hrlpc" / "data
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="benchmarks/results/models/copilot_hrlpc.zip")
+    parser.add_argument(
+        "--from-copilot",
+        type=pathlib.Path,
+        default=None,
+        help="rebuild from this copilot file (its network, member and decoder) instead of --model",
+    )
+    parser.add_argument("--min-q-range", type=float, default=0.0, help="the arbitration's Q-range floor m")
     parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
@@ -42,10 +50,23 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(1)
     command = "python benchmarks/shipped_copilot.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
-    model = HRLPC.load(args.model, device="cpu")
+    if args.from_copilot is not None:  # the same network, new settings (no retraining)
+        source = SharedControlPolicy.load(args.from_copilot)
+        model, args.member, args.model = source.model, source.member, str(args.from_copilot)
+        intent = source.intent
+    else:
+        model = HRLPC.load(args.model, device="cpu")
+        intent = default_intent_decoder()
     copilot = SharedControlPolicy(
-        model, args.alpha, args.beta, intent=default_intent_decoder(), member=args.member, arbitration_actions="all"
+        model,
+        args.alpha,
+        args.beta,
+        intent=intent,
+        member=args.member,
+        arbitration_actions="all",
+        min_q_range=args.min_q_range,
     )
+    steps = getattr(model, "num_timesteps", "80257 (the model of train_copilot.md)")
     path = copilot.save(args.file)
     loaded = SharedControlPolicy.load(path)
     frame = evaluate_shared_control(
@@ -61,8 +82,10 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Command: `{command}`",
         "",
-        f"Model `{args.model}` ({model.num_timesteps} training steps, `benchmarks/results/train_copilot.md`), member "
-        f"`{args.member}`, alpha {args.alpha}, beta {args.beta}, Omega over all actions, `default_intent_decoder()`. "
+        f"Model `{args.model}` ({steps} training steps, "
+        f"`benchmarks/results/train_copilot.md`), member `{args.member}`, alpha {args.alpha}, beta {args.beta}, "
+        f"Q-range floor m = {args.min_q_range:g} (`arbitration_floor.md`), Omega over all actions, "
+        "`default_intent_decoder()`. "
         f"File: {path.stat().st_size / 1024:.0f} kB, evaluated as loaded back from it. {args.episodes} episodes per "
         f"pilot and mode (seeds {args.seed} + j). Success = `landed`; fidelity = share of steps executing the "
         f"pilot's own action. Wall time {time.time() - started:.0f} s.",

@@ -604,7 +604,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             _frame_table(
                 row,
                 f"The shipped copilot (SharedControlPolicy.pretrained(): 80k training steps, alpha {shipped.alpha}, "
-                f"beta {shipped.beta}), same volunteers and episodes",
+                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}), same volunteers and episodes",
             )
         )
 
