@@ -27,6 +27,9 @@ MODEL_FILE = "hrlpc_model.zip"
 LOOSE_MEMBER_OPTIONS = dict(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
 #: Exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
 EXIT_INTERRUPTED = 130
+#: The arbitration's Q-range floor of the shipped copilot, chosen on the knowledge pilots
+#: (``benchmarks/results/arbitration_floor.md``); the demo shows it beside the paper's rule (0).
+SHIPPED_MIN_Q_RANGE = 5.0
 
 KEYS_HELP = """\
 keys (in the game window):
@@ -567,8 +570,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     console.rule("4. The trade-off the thresholds make: win rate against fidelity")
     trade_off = []
-    for alpha, beta in sorted({(0.0, 0.0), (args.alpha, args.beta), (0.9, 0.8), (1.0, 1.0)}):
-        policy = SharedControlPolicy(model, alpha=alpha, beta=beta, intent=default_intent_decoder())
+    settings = sorted({(0.0, 0.0, 0.0), (args.alpha, args.beta, 0.0), (0.9, 0.8, 0.0), (1.0, 1.0, 0.0)})
+    settings.append((args.alpha, args.beta, SHIPPED_MIN_Q_RANGE))  # the Q-range floor: keep control where it is cheap
+    for alpha, beta, floor in settings:
+        policy = SharedControlPolicy(model, alpha=alpha, beta=beta, intent=default_intent_decoder(), min_q_range=floor)
         shared = evaluate_shared_control(
             policy, volunteer_population(), args.episodes, seed=args.seed + 10_000, modes=("shared",)
         ).to_frame()
@@ -576,6 +581,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             {
                 "alpha": alpha,
                 "beta": beta,
+                "min_q_range": floor,
                 "win_rate": shared["win_rate"].mean(),
                 "crash_rate": shared["crash_rate"].mean(),
                 "fidelity": shared["fidelity"].mean(),
@@ -588,7 +594,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         _frame_table(
             trade_off_frame,
             "Mean over volunteers: higher alpha and beta follow the human less often (lower fidelity) and override "
-            "more of their mistakes",
+            "more of their mistakes; a Q-range floor (min_q_range, return units) keeps the human's action where "
+            "every action is about as good",
         )
     )
     try:  # the copilot shipped with the package: the same method, trained far longer than this demo's model

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import zipfile
 
+import pandas as pd
 import pytest
 
 import sb3_hrlpc.shared_control.evaluation as evaluation_module
@@ -35,6 +36,8 @@ def test_demo_runs_end_to_end_and_says_where_its_outputs_went(tmp_path, capsys):
         assert name in printed
     assert any((out / "tensorboard").rglob("events.out.tfevents.*"))
     assert "Mean over volunteers" in printed
+    trade_off = pd.read_csv(out / "trade_off.csv")
+    assert set(trade_off["min_q_range"]) == {0.0, 5.0}  # the paper's rule and the shipped copilot's floor
 
 
 @pytest.mark.slow
