@@ -1,0 +1,136 @@
+"""Where HRLPC's elimination stands at the end of a run, member by member, from ``beyond_pilots.py``'s histories.
+
+For every member of ``graded_constraint_family(flawed_pilot_population())``: its episodes, mean return ``mu_k``,
+the share of its last ``T_n`` per-episode TD errors below ``T_l``, whether it is *stable* (condition (a): all of
+them below), which active members are strictly looser with a higher mean return (condition (b)), and so whether
+the paper's rule eliminates it now. It also reads ``T_l`` against the TD errors: the share of *all* episodes below
+``T_l``, per member. The rule is :class:`sb3_hrlpc.hrlpc.elimination.EliminationRule` itself; the looser-than
+relation is the family's declared one, or checked on states the flawed pilots visit where none is declared.
+
+Reads ``<name>.histories.csv`` (or a ``.partial.json`` of a run still going) and ``<name>.members.csv`` if present
+(eliminations that fired); writes ``<name>.elimination.md``.
+
+    python benchmarks/elimination_state.py benchmarks/results/bp300_s0.histories.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+import sb3_hrlpc  # noqa: F401  (registers the env)
+from sb3_hrlpc.common.reporting import markdown_table
+from sb3_hrlpc.constraints import graded_constraint_family
+from sb3_hrlpc.hrlpc.elimination import EliminationRule
+from sb3_hrlpc.pilots import flawed_pilot_population
+
+
+def visited_states(n_episodes: int = 5, seed: int = 0) -> np.ndarray:
+    """States the flawed pilots' intended policies visit: where the looser-than relation is checked."""
+    env = gym.make("sb3_hrlpc/LunarLanderTarget-v0")
+    states = []
+    for i, pilot in enumerate(flawed_pilot_population()):
+        for j in range(n_episodes):
+            obs, _ = env.reset(seed=seed + 100 * i + j)
+            done = False
+            while not done:
+                states.append(obs)
+                obs, _, terminated, truncated, _ = env.step(int(pilot.intended_action(obs)))
+                done = terminated or truncated
+    env.close()
+    return np.asarray(states, dtype=np.float32)
+
+
+def read_histories(path: pathlib.Path) -> pd.DataFrame:
+    if path.suffix == ".json":
+        return pd.DataFrame(json.loads(path.read_text())["histories"])
+    return pd.read_csv(path)
+
+
+def state_table(histories: pd.DataFrame, rule: EliminationRule, active: dict[str, bool]) -> pd.DataFrame:
+    """One row per member: the two conditions of the rule at the end of the history."""
+    constraints = {c.name: c for c in graded_constraint_family(flawed_pilot_population())}
+    names = [n for n in constraints if n in set(histories["member"])]
+    td = {n: histories.loc[histories["member"] == n, "td_error"].astype(float).tolist() for n in names}
+    mu = {n: float(histories.loc[histories["member"] == n, "episode_return"].mean()) for n in names}
+    observations = visited_states()
+    rows = []
+    for name in names:
+        last = np.asarray(td[name][-rule.stable_episodes :])
+        beaten_by = [
+            other
+            for other in names
+            if other != name
+            and active.get(other, True)
+            and mu[other] > mu[name]
+            and constraints[other].is_looser_than(constraints[name], observations=observations)
+        ]
+        stable = rule.is_stable(td[name])
+        all_td = np.asarray(td[name])
+        rows.append(
+            dict(
+                member=name,
+                episodes=len(td[name]),
+                mean_return=mu[name],
+                td_median_last=float(np.nanmedian(last)) if len(last) else float("nan"),
+                td_max_last=float(np.nanmax(last)) if len(last) else float("nan"),
+                share_last_below_T_l=float(np.mean(last < rule.stability_threshold)) if len(last) else float("nan"),
+                share_all_below_T_l=float(np.mean(all_td < rule.stability_threshold)) if len(all_td) else float("nan"),
+                stable=stable,
+                looser_and_better=", ".join(beaten_by) or "-",
+                eliminated_now=bool(stable and beaten_by and active.get(name, True)),
+                active=active.get(name, True),
+            )
+        )
+    return pd.DataFrame(rows)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("histories", type=pathlib.Path, nargs="+", help="histories.csv or partial.json files")
+    parser.add_argument("--stable-episodes", type=int, default=40, help="T_n (default: the paper's 40)")
+    parser.add_argument("--stability-threshold", type=float, default=0.0125, help="T_l (default: the paper's)")
+    args = parser.parse_args(argv)
+    rule = EliminationRule(args.stable_episodes, args.stability_threshold)
+    for path in args.histories:
+        histories = read_histories(path)
+        members_file = path.with_name(path.name.replace(".histories.csv", ".members.csv"))
+        active: dict[str, bool] = {}
+        fired = pd.DataFrame()
+        if members_file.exists() and members_file != path:
+            members = pd.read_csv(members_file)
+            active = dict(zip(members["member"], members["active"].astype(bool)))
+            fired = members[~members["active"].astype(bool)]
+        for seed, group in histories.groupby("seed"):
+            table = state_table(group, rule, active)
+            lines = [
+                f"# Elimination at the end of the run: `{path.name}`, seed {seed}",
+                "",
+                f"Command: `python benchmarks/elimination_state.py {path}`",
+                "",
+                f"T_n = {rule.stable_episodes}, T_l = {rule.stability_threshold:g} (TD errors as the run normalised "
+                "them). `stable`: condition (a), the last T_n TD errors all below T_l. `looser_and_better`: the "
+                "active members strictly looser with a higher mean return, condition (b).",
+                "",
+                markdown_table(table, index=False, floatfmt=".4g"),
+                "",
+            ]
+            if not fired.empty:
+                lines += [
+                    "Eliminations that fired during the run:",
+                    "",
+                    markdown_table(fired[["member", "eliminated_at_timestep", "eliminated_reason"]], index=False),
+                    "",
+                ]
+            out = path.with_name(path.name.split(".")[0] + f".seed{seed}.elimination.md")
+            out.write_text("\n".join(lines))
+            print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
