@@ -12,45 +12,20 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import (
-    GymEnv,
-    MaybeCallback,
-    ReplayBufferSamples,
-    RolloutReturn,
-    Schedule,
-    TrainFreq,
-)
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_hrlpc.common.loading import check_model_file
-from sb3_hrlpc.common.masking import as_mask_batch, sample_allowed
+from sb3_hrlpc.common.masking import as_mask_batch
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks, loss
+from sb3_hrlpc.hrlpc.base import EpisodicEnsembleAlgorithm
 from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members, sample_observations
-from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
 from sb3_hrlpc.hrlpc.loss import member_losses
-from sb3_hrlpc.hrlpc.members import (
-    MemberRecord,
-    best_member,
-    find_member,
-    learning_members,
-    mean_allowed_actions,
-    member_masks,
-    members_table,
-    record_member_logs,
-)
+from sb3_hrlpc.hrlpc.members import MemberRecord, learning_members, mean_allowed_actions, members_table
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import (
-    UCBScheduler,
-    check_min_share,
-    check_return_range,
-    check_ucb_c,
-    with_scheduler_callback,
-)
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, check_min_share, check_return_range, check_ucb_c
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
@@ -59,7 +34,7 @@ logger = logging.getLogger(__name__)
 __all__ = ["HRLPC", "member_losses"]
 
 
-class HRLPC(OffPolicyAlgorithm):
+class HRLPC(EpisodicEnsembleAlgorithm):
     """Human-in-the-loop RL with policy constraints (Li, Kang, Zhao, Zhu, You).
 
     One *member* per policy constraint ``C_k``: a QR-DQN quantile network with its own target network that only
@@ -219,17 +194,7 @@ class HRLPC(OffPolicyAlgorithm):
         self.exploration_rate = 0.0
         self._n_calls = 0
         self.constraints: list[PolicyConstraint] = [] if constraints is None else list(constraints)
-        # training state (filled by _setup_model, restored by load)
-        self.members: list[MemberRecord] = []
-        self.scheduler: UCBScheduler | None = None
-        self.episodes = EpisodeTracker()
-        self.n_finished_episodes = 0
-        self.n_successes = 0
-        self.n_crashes = 0
-        self.n_feedback_given = 0
-        self._explorers_since_update: set[int] = set()
-        self._last_ucb = np.zeros(0)
-        self._np_rng: np.random.Generator | None = None
+        self._init_episode_state()  # members, bandit, episodes, counters: filled by _setup_model, restored by load
         if _init_setup_model:
             checks.check_observation_space(self.observation_space)
             checks.check_constraints(self.constraints, self.action_space)  # type: ignore[arg-type]
@@ -266,34 +231,7 @@ class HRLPC(OffPolicyAlgorithm):
             p for m in self.quantile_net.modules() if isinstance(m, EnsembleLinear) for p in m.parameters()
         ]
 
-    def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed SB3's generators and HRLPC's own (allowed-action sampling)."""
-        super().set_random_seed(seed)
-        if seed is not None:
-            self._np_rng = np.random.default_rng(seed)
-
     # members
-    @property
-    def n_members(self) -> int:
-        """``K``, the number of members (active or not)."""
-        return len(self.members)
-
-    def active_mask(self) -> np.ndarray:
-        """``(K,)`` bool: which members are still active."""
-        return np.array([m.active for m in self.members], dtype=bool)
-
-    def member_index(self, member: int | str | None = None) -> int:
-        """The index of a member given by index, name or ``None`` (the best active member).
-
-        :raises IndexError: for an index out of range
-        :raises KeyError: for a name no member has
-        """
-        return self.best_member().index if member is None else find_member(self.members, member)
-
-    def best_member(self) -> MemberRecord:
-        """The active member with the highest mean return (see :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
-        return best_member(self.members)
-
     def members_table(self, observations: np.ndarray | None = None) -> str:
         """A printable table of the members (:func:`~sb3_hrlpc.hrlpc.members.members_table`), with the mean number
         of actions each allows on ``observations`` ``(B, obs_dim)`` (raw; default: a sample of the replay buffer)."""
@@ -306,36 +244,11 @@ class HRLPC(OffPolicyAlgorithm):
             observations = self._sample_observations()
         return None if observations is None else mean_allowed_actions(self.members, observations)
 
-    def start_episode(self, env_idx: int) -> int:
-        """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
-        episode."""
-        assert self.scheduler is not None
-        active = self.active_mask()
-        self._last_ucb = self.scheduler.ucb_values(active)
-        k = self.scheduler.pick(active)
-        self.episodes.start(env_idx, k)
-        return k
-
-    def record_member_logs(self) -> None:
-        """Record each member's scalars (mean return, UCB value, episodes, TD error, active) and the totals."""
-        totals = dict(
-            episodes=self.n_finished_episodes,
-            successes=self.n_successes,
-            crashes=self.n_crashes,
-            feedback_given=self.n_feedback_given,
-            active_members=int(self.active_mask().sum()),
-        )
-        record_member_logs(self.logger, self.members, self._last_ucb, totals)
-
     def _sample_observations(self) -> np.ndarray | None:
         """Raw replay observations (``looser_check_observations`` of them) for the looser-than check and tables."""
         return sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
 
     # acting
-    def _raw(self, obs: np.ndarray) -> np.ndarray:
-        """Observations as the constraints see them (VecNormalize undone)."""
-        return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
-
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
         """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
 
@@ -381,29 +294,6 @@ class HRLPC(OffPolicyAlgorithm):
         actions = self.policy.allowed_actions(obs, np.full(len(obs), k), masks, explore, self._np_rng)  # type: ignore[arg-type]
         return (np.asarray(actions[0]) if single else actions), state
 
-    # rollouts
-    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        """SB3's ``set_env``; the feedback counters of the old env's wrappers are forgotten."""
-        super().set_env(env, force_reset=force_reset)
-        self.episodes.forget_feedback_counts(self.n_envs)
-
-    def _sample_action(
-        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Each env's exploring member acts epsilon-greedily among its own allowed actions."""
-        assert self._last_obs is not None, "self._last_obs was not set"
-        obs = np.asarray(self._last_obs)
-        raw = self._last_original_obs if self._vec_normalize_env is not None else obs
-        members = self.episodes.act()  # who takes this step's actions (the pick may change at on_step)
-        self._explorers_since_update.update(int(k) for k in np.unique(members))
-        masks = member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
-        if self.num_timesteps < learning_starts:
-            actions = sample_allowed(masks, self._np_rng)
-        else:
-            explore = self._np_rng.random(n_envs) < self.exploration_rate  # type: ignore[union-attr]
-            actions = self.policy.allowed_actions(obs, members, masks, explore, self._np_rng)  # type: ignore[arg-type]
-        return actions, actions
-
     def _on_step(self) -> None:
         """Target-network update every ``target_update_interval`` env steps and the epsilon schedule (as
         QR-DQN)."""
@@ -414,20 +304,6 @@ class HRLPC(OffPolicyAlgorithm):
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)  # BatchNorm running stats
         self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
-
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        """Store the transition (SB3) and give what the buffer stored to :attr:`episodes`, for the TD error."""
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        step = last_stored_step(replay_buffer, self.n_envs)
-        self.episodes.store(*step, dones, for_td_error=self.num_timesteps > self.learning_starts)
 
     # training
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
@@ -547,47 +423,6 @@ class HRLPC(OffPolicyAlgorithm):
         if eliminated:
             self.logger.record("hrlpc/eliminated", int((~self.active_mask()).sum()))
 
-    # learn
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        resets = reset_num_timesteps or self._last_obs is None or self.episodes.n_envs != self.n_envs
-        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if resets:  # the env was reset: abandon the running episodes, pick a member for each env
-            assert self.scheduler is not None
-            self.scheduler.abandon_running(self.episodes.members)
-            self.episodes.restart(self.n_envs)
-            for i in range(self.n_envs):
-                self.start_episode(i)
-            self.episodes.act()
-        return out
-
-    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        """SB3's callback set-up with :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` in front of the
-        user's callbacks."""
-        return super()._init_callback(with_scheduler_callback(callback), progress_bar)
-
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: Any = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        # the previous update (if any) is done: the TD errors of the episodes before it can be computed now
-        self._process_finished_episodes()
-        return super().collect_rollouts(
-            env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
-        )
-
     def learn(
         self: SelfHRLPC,
         total_timesteps: int,
@@ -602,7 +437,7 @@ class HRLPC(OffPolicyAlgorithm):
         :raises ValueError: when ``total_timesteps`` is not a positive integer
         """
         checks.check_positive_int("total_timesteps", total_timesteps)
-        super().learn(
+        return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
@@ -610,9 +445,6 @@ class HRLPC(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
-        self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
-        self._process_finished_episodes()
-        return self
 
     # save and load
     def _excluded_save_params(self) -> list[str]:

@@ -1,0 +1,226 @@
+"""The base class of HRLPC: SB3's off-policy rollouts for an ensemble of members that explore whole episodes.
+
+:class:`EpisodicEnsembleAlgorithm` is to :class:`~sb3_hrlpc.hrlpc.HRLPC` what SB3's ``OffPolicyAlgorithm`` is to
+``DQN``: the collection loop and its bookkeeping, so that the algorithm's file holds the algorithm.
+"""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_hrlpc.common.masking import sample_allowed
+from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
+from sb3_hrlpc.hrlpc.members import MemberRecord, best_member, find_member, member_masks, record_member_logs
+from sb3_hrlpc.hrlpc.policies import HRLPCPolicy
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, with_scheduler_callback
+
+SelfEpisodicEnsembleAlgorithm = TypeVar("SelfEpisodicEnsembleAlgorithm", bound="EpisodicEnsembleAlgorithm")
+
+__all__ = ["EpisodicEnsembleAlgorithm"]
+
+
+class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
+    """An off-policy algorithm over an ensemble of members, where one member explores each whole episode and the
+    updates run after each episode (or on any SB3 ``train_freq``).
+
+    Its one job is the rollouts and their episode bookkeeping; the subclass (:class:`~sb3_hrlpc.hrlpc.HRLPC`)
+    brings the networks, the updates and what is done with a finished episode:
+
+    - before an env's episode, :meth:`start_episode` lets the bandit (:attr:`scheduler`) pick the exploring member
+      among the active ones; :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which :meth:`_init_callback`
+      puts in front of the user's callbacks, credits the return at the episode's end and picks the next member;
+    - :meth:`_sample_action`: each env's member acts epsilon-greedily among the actions its constraint allows
+      (random allowed actions before ``learning_starts``);
+    - :meth:`_store_transition` gives what the replay buffer stored to :attr:`episodes`, which closes the episode
+      when it ends;
+    - :meth:`collect_rollouts` (before each rollout, so after the previous update) and :meth:`learn` (at its end)
+      hand the closed episodes to :meth:`_process_finished_episodes`, the subclass's hook;
+    - :meth:`set_random_seed` seeds the ensemble's own generator, :meth:`set_env` forgets the old env's feedback
+      counts, and :meth:`_setup_learn` picks a member for every env whenever SB3 resets the env.
+
+    The subclass's ``__init__`` calls :meth:`_init_episode_state` and sets ``exploration_rate``, the epsilon of
+    :meth:`_sample_action`; its ``_setup_model`` creates the :attr:`members` and the :attr:`scheduler`.
+    """
+
+    policy: HRLPCPolicy
+    exploration_rate: float
+
+    def _init_episode_state(self) -> None:
+        """The members, the bandit, the episodes and the episode counters, all empty (``_setup_model`` creates the
+        members and the bandit, ``load`` restores everything)."""
+        self.members: list[MemberRecord] = []
+        self.scheduler: UCBScheduler | None = None
+        self.episodes = EpisodeTracker()
+        self.n_finished_episodes = 0
+        self.n_successes = 0
+        self.n_crashes = 0
+        self.n_feedback_given = 0
+        self._explorers_since_update: set[int] = set()  # the members that took an action since the latest update
+        self._last_ucb = np.zeros(0)  # the bandit's UCB values at the latest pick
+        self._np_rng: np.random.Generator | None = None  # the ensemble's own generator (allowed-action sampling)
+
+    # members
+    @property
+    def n_members(self) -> int:
+        """``K``, the number of members (active or not)."""
+        return len(self.members)
+
+    def active_mask(self) -> np.ndarray:
+        """``(K,)`` bool: which members are still active."""
+        return np.array([m.active for m in self.members], dtype=bool)
+
+    def member_index(self, member: int | str | None = None) -> int:
+        """The index of a member given by index, name or ``None`` (the best active member).
+
+        :raises IndexError: for an index out of range
+        :raises KeyError: for a name no member has
+        """
+        return self.best_member().index if member is None else find_member(self.members, member)
+
+    def best_member(self) -> MemberRecord:
+        """The active member with the highest mean return (see :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
+        return best_member(self.members)
+
+    # episodes
+    def start_episode(self, env_idx: int) -> int:
+        """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
+        episode."""
+        assert self.scheduler is not None
+        active = self.active_mask()
+        self._last_ucb = self.scheduler.ucb_values(active)
+        k = self.scheduler.pick(active)
+        self.episodes.start(env_idx, k)
+        return k
+
+    def record_member_logs(self) -> None:
+        """Record each member's scalars (mean return, UCB value, episodes, TD error, active) and the totals."""
+        totals = dict(
+            episodes=self.n_finished_episodes,
+            successes=self.n_successes,
+            crashes=self.n_crashes,
+            feedback_given=self.n_feedback_given,
+            active_members=int(self.active_mask().sum()),
+        )
+        record_member_logs(self.logger, self.members, self._last_ucb, totals)
+
+    def _process_finished_episodes(self) -> None:
+        """The subclass's work on the episodes :attr:`episodes` closed since the previous call
+        (``episodes.pop_finished()``); called before each rollout, so after the previous update, and at the end of
+        :meth:`learn`."""
+        raise NotImplementedError()
+
+    # SB3 hooks
+    def _raw(self, obs: np.ndarray) -> np.ndarray:
+        """Observations as the constraints see them (VecNormalize undone)."""
+        return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed SB3's generators and the ensemble's own (allowed-action sampling)."""
+        super().set_random_seed(seed)
+        if seed is not None:
+            self._np_rng = np.random.default_rng(seed)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """SB3's ``set_env``; the feedback counters of the old env's wrappers are forgotten."""
+        super().set_env(env, force_reset=force_reset)
+        self.episodes.forget_feedback_counts(self.n_envs)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each env's exploring member acts epsilon-greedily among its own allowed actions."""
+        assert self._last_obs is not None, "self._last_obs was not set"
+        obs = np.asarray(self._last_obs)
+        raw = self._last_original_obs if self._vec_normalize_env is not None else obs
+        members = self.episodes.act()  # who takes this step's actions (the pick may change at on_step)
+        self._explorers_since_update.update(int(k) for k in np.unique(members))
+        masks = member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
+        if self.num_timesteps < learning_starts:
+            actions = sample_allowed(masks, self._np_rng)
+        else:
+            explore = self._np_rng.random(n_envs) < self.exploration_rate  # type: ignore[union-attr]
+            actions = self.policy.allowed_actions(obs, members, masks, explore, self._np_rng)  # type: ignore[arg-type]
+        return actions, actions
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store the transition (SB3) and give what the buffer stored to :attr:`episodes`, for the TD error."""
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        step = last_stored_step(replay_buffer, self.n_envs)
+        self.episodes.store(*step, dones, for_td_error=self.num_timesteps > self.learning_starts)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        resets = reset_num_timesteps or self._last_obs is None or self.episodes.n_envs != self.n_envs
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if resets:  # the env was reset: abandon the running episodes, pick a member for each env
+            assert self.scheduler is not None
+            self.scheduler.abandon_running(self.episodes.members)
+            self.episodes.restart(self.n_envs)
+            for i in range(self.n_envs):
+                self.start_episode(i)
+            self.episodes.act()
+        return out
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's callback set-up with :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` in front of the
+        user's callbacks."""
+        return super()._init_callback(with_scheduler_callback(callback), progress_bar)
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: Any = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        # the previous update (if any) is done: the episodes before it can be processed now
+        self._process_finished_episodes()
+        return super().collect_rollouts(
+            env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
+        )
+
+    def learn(
+        self: SelfEpisodicEnsembleAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfEpisodicEnsembleAlgorithm:
+        """SB3's ``learn``, then the episodes a callback cut off are closed and every closed episode processed."""
+        super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+        self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
+        self._process_finished_episodes()
+        return self
