@@ -16,8 +16,18 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Rollout
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_hrlpc.common.masking import sample_allowed
+from sb3_hrlpc.hrlpc import checks
+from sb3_hrlpc.hrlpc.elimination import sample_observations
 from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
-from sb3_hrlpc.hrlpc.members import MemberRecord, best_member, find_member, member_masks, record_member_logs
+from sb3_hrlpc.hrlpc.members import (
+    MemberRecord,
+    best_member,
+    find_member,
+    mean_allowed_actions,
+    member_masks,
+    members_table,
+    record_member_logs,
+)
 from sb3_hrlpc.hrlpc.policies import HRLPCPolicy
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, with_scheduler_callback
 
@@ -27,30 +37,34 @@ __all__ = ["EpisodicEnsembleAlgorithm"]
 
 
 class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
-    """An off-policy algorithm over an ensemble of members, where one member explores each whole episode and the
-    updates run after each episode (or on any SB3 ``train_freq``).
+    """An off-policy algorithm over an ensemble of members in which one member explores each whole episode, and
+    the updates run after each episode (or on any SB3 ``train_freq``).
 
-    Its one job is the rollouts and their episode bookkeeping; the subclass (:class:`~sb3_hrlpc.hrlpc.HRLPC`)
-    brings the networks, the updates and what is done with a finished episode:
+    Its one job is the ensemble's rollouts: who explores, how a member acts, what is stored and the episode
+    bookkeeping. The subclass (:class:`~sb3_hrlpc.hrlpc.HRLPC`) brings the networks, the updates (``train``,
+    ``_on_step``) and what is done with a finished episode (:meth:`_process_finished_episodes`). One episode:
 
-    - before an env's episode, :meth:`start_episode` lets the bandit (:attr:`scheduler`) pick the exploring member
-      among the active ones; :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which :meth:`_init_callback`
-      puts in front of the user's callbacks, credits the return at the episode's end and picks the next member;
+    - :meth:`start_episode`: the bandit (:attr:`scheduler`) picks the exploring member among the active ones;
+      :meth:`_setup_learn` does so for every env whenever SB3 resets the env, and
+      :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which :meth:`_init_callback` puts in front of the
+      user's callbacks, at each episode end, after crediting the return;
     - :meth:`_sample_action`: each env's member acts epsilon-greedily among the actions its constraint allows
       (random allowed actions before ``learning_starts``);
-    - :meth:`_store_transition` gives what the replay buffer stored to :attr:`episodes`, which closes the episode
+    - :meth:`_store_transition`: what the replay buffer stored goes to :attr:`episodes`, which closes the episode
       when it ends;
     - :meth:`collect_rollouts` (before each rollout, so after the previous update) and :meth:`learn` (at its end)
-      hand the closed episodes to :meth:`_process_finished_episodes`, the subclass's hook;
-    - :meth:`set_random_seed` seeds the ensemble's own generator, :meth:`set_env` forgets the old env's feedback
-      counts, and :meth:`_setup_learn` picks a member for every env whenever SB3 resets the env.
+      hand the closed episodes to :meth:`_process_finished_episodes`.
 
-    The subclass's ``__init__`` calls :meth:`_init_episode_state` and sets ``exploration_rate``, the epsilon of
-    :meth:`_sample_action`; its ``_setup_model`` creates the :attr:`members` and the :attr:`scheduler`.
+    It also holds the member queries (:meth:`member_index`, :meth:`best_member`, :meth:`q_values`,
+    :meth:`members_table`, ...) and the ensemble's own generator (:meth:`set_random_seed`). The subclass's
+    ``__init__`` calls :meth:`_init_episode_state` and sets ``exploration_rate`` (the epsilon of
+    :meth:`_sample_action`) and ``looser_check_observations`` (how many replay observations
+    :meth:`_sample_observations` draws); its ``_setup_model`` creates the :attr:`members` and the :attr:`scheduler`.
     """
 
     policy: HRLPCPolicy
     exploration_rate: float
+    looser_check_observations: int
 
     def _init_episode_state(self) -> None:
         """The members, the bandit, the episodes and the episode counters, all empty (``_setup_model`` creates the
@@ -88,6 +102,37 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         """The active member with the highest mean return (see :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
         return best_member(self.members)
 
+    def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
+        """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
+
+        :param observation: one observation or a batch ``(B, obs_dim)`` (as the network sees it)
+        :param member: index or name of the member; ``None`` = the best active member
+        :return: ``(B, n_actions)`` (``B = 1`` for one observation)
+        """
+        k = self.member_index(member)
+        obs, _ = checks.check_observation(observation, self.observation_space, "q_values")  # type: ignore[arg-type]
+        return self.policy.member_q_values(obs, np.full(len(obs), k))
+
+    def members_table(self, observations: np.ndarray | None = None) -> str:
+        """A printable table of the members (:func:`~sb3_hrlpc.hrlpc.members.members_table`), with the mean number
+        of actions each allows on ``observations`` ``(B, obs_dim)`` (raw; default: a sample of the replay buffer)."""
+        return members_table(self.members, self.mean_allowed_actions(observations))
+
+    def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
+        """``(K,)`` each member's mean number of allowed actions on ``observations`` (default: a sample of the
+        replay buffer; ``None`` when there is neither)."""
+        if observations is None:
+            observations = self._sample_observations()
+        return None if observations is None else mean_allowed_actions(self.members, observations)
+
+    def _sample_observations(self) -> np.ndarray | None:
+        """Raw replay observations (``looser_check_observations`` of them) for the looser-than check and tables."""
+        return sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
+
+    def _raw(self, obs: np.ndarray) -> np.ndarray:
+        """Observations as the constraints see them (VecNormalize undone)."""
+        return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
+
     # episodes
     def start_episode(self, env_idx: int) -> int:
         """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
@@ -117,9 +162,15 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         raise NotImplementedError()
 
     # SB3 hooks
-    def _raw(self, obs: np.ndarray) -> np.ndarray:
-        """Observations as the constraints see them (VecNormalize undone)."""
-        return obs if self._vec_normalize_env is None else self._vec_normalize_env.unnormalize_obs(obs)
+    def _setup_model(self) -> None:
+        """SB3's set-up (a replay buffer that stores next observations) and the ensemble's own generator (a loaded
+        model keeps the one it brings)."""
+        loaded_rng = self._np_rng
+        super()._setup_model()
+        if isinstance(self.replay_buffer, ReplayBuffer) and self.replay_buffer.optimize_memory_usage:
+            # the episodes are read back from the buffer's next observations (last_stored_step)
+            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True.")
+        self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed SB3's generators and the ensemble's own (allowed-action sampling)."""

@@ -21,9 +21,9 @@ from sb3_hrlpc.common.masking import as_mask_batch
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks, loss
 from sb3_hrlpc.hrlpc.base import EpisodicEnsembleAlgorithm
-from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members, sample_observations
+from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members
 from sb3_hrlpc.hrlpc.loss import member_losses
-from sb3_hrlpc.hrlpc.members import MemberRecord, learning_members, mean_allowed_actions, members_table
+from sb3_hrlpc.hrlpc.members import MemberRecord, learning_members
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, check_min_share, check_return_range, check_ucb_c
 
@@ -205,10 +205,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
             checks.check_train_freq(self.train_freq, self.n_envs)  # type: ignore[arg-type]
 
     def _setup_model(self) -> None:
-        loaded_rng = self._np_rng
         super()._setup_model()
-        if isinstance(self.replay_buffer, ReplayBuffer) and self.replay_buffer.optimize_memory_usage:
-            raise ValueError("HRLPC does not support optimize_memory_usage=True.")
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.quantile_net, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.quantile_net_target, ["running_"])
@@ -216,7 +213,6 @@ class HRLPC(EpisodicEnsembleAlgorithm):
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
         checks.warn_target_update_interval(self.n_envs, self.target_update_interval)
-        self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
         if not self.members:  # a fresh model (a loaded one brings its members)
             self.members = [MemberRecord(index=k, constraint=c) for k, c in enumerate(self.constraints)]
             self.scheduler = UCBScheduler(
@@ -231,35 +227,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
             p for m in self.quantile_net.modules() if isinstance(m, EnsembleLinear) for p in m.parameters()
         ]
 
-    # members
-    def members_table(self, observations: np.ndarray | None = None) -> str:
-        """A printable table of the members (:func:`~sb3_hrlpc.hrlpc.members.members_table`), with the mean number
-        of actions each allows on ``observations`` ``(B, obs_dim)`` (raw; default: a sample of the replay buffer)."""
-        return members_table(self.members, self.mean_allowed_actions(observations))
-
-    def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
-        """``(K,)`` each member's mean number of allowed actions on ``observations`` (default: a sample of the
-        replay buffer; ``None`` when there is neither)."""
-        if observations is None:
-            observations = self._sample_observations()
-        return None if observations is None else mean_allowed_actions(self.members, observations)
-
-    def _sample_observations(self) -> np.ndarray | None:
-        """Raw replay observations (``looser_check_observations`` of them) for the looser-than check and tables."""
-        return sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
-
     # acting
-    def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
-        """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
-
-        :param observation: one observation or a batch ``(B, obs_dim)`` (as the network sees it)
-        :param member: index or name of the member; ``None`` = the best active member
-        :return: ``(B, n_actions)`` (``B = 1`` for one observation)
-        """
-        k = self.member_index(member)
-        obs, _ = checks.check_observation(observation, self.observation_space, "q_values")  # type: ignore[arg-type]
-        return self.policy.member_q_values(obs, np.full(len(obs), k))
-
     def predict(
         self,
         observation: np.ndarray,
@@ -448,14 +416,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
 
     # save and load
     def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "quantile_net",
-            "quantile_net_target",
-            "_ensemble_params",
-            "batch_norm_stats",
-            "batch_norm_stats_target",
-        ]
+        aliases = ["quantile_net", "quantile_net_target", "_ensemble_params"]  # parts of the policy, saved with it
+        return [*super()._excluded_save_params(), *aliases, "batch_norm_stats", "batch_norm_stats_target"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []
