@@ -36,7 +36,10 @@ stacked tensors, frozen).
 (a conservative-Q term) are the levers that let loose members learn from a buffer their tighter peers mostly fill
 (measured in ``docs/results.md``).
 
-Where the parts live: ``hrlpc.py`` the algorithm (SB3 hooks), ``episodes.py`` the episode bookkeeping, ``loss.py`` the
+Where the parts live: ``hrlpc.py`` the algorithm (:class:`HRLPC`: its parameters, the networks, ``predict``, the
+target-network and epsilon updates, ``train``, the TD errors and elimination, saving), ``base.py`` its base class
+:class:`~sb3_hrlpc.hrlpc.base.EpisodicEnsembleAlgorithm` (the rollouts: the member picked for each episode, acting,
+storing, the episode hooks, seeding, and the member queries), ``episodes.py`` the episode bookkeeping, ``loss.py`` the
 bootstrap masks and targets, the loss and optimiser step, and the TD error and its scale, ``scheduler.py`` the bandit
 and its callback, ``elimination.py`` the elimination rule, ``members.py`` the member records and registry helpers,
 ``policies.py`` the ensemble and its epsilon-greedy allowed actions, ``checks.py`` the argument checks.
