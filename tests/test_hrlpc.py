@@ -10,7 +10,7 @@ import torch._dynamo
 from gymnasium import spaces
 from sb3_contrib import QRDQN
 from sb3_contrib.common.utils import quantile_huber_loss
-from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -145,6 +145,20 @@ def test_episode_train_freq_with_several_envs_is_rejected():
     env = make_vec_env("CartPole-v1", n_envs=2)
     with pytest.raises(ValueError, match="one env only"):
         HRLPC("MlpPolicy", env, cartpole_constraints(), **FAST)
+
+
+class MemorySavingBuffer(ReplayBuffer):
+    """A replay buffer that always saves memory: it keeps no next observations of its own."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.update(optimize_memory_usage=True, handle_timeout_termination=False)
+        super().__init__(*args, **kwargs)
+
+
+def test_a_replay_buffer_without_its_own_next_observations_is_rejected():
+    # the episodes (for the TD errors) are read back from the buffer's next observations
+    with pytest.raises(ValueError, match="does not support optimize_memory_usage"):
+        small_model(replay_buffer_class=MemorySavingBuffer)
 
 
 def test_observation_shape_mismatch_in_predict_and_q_values():
