@@ -84,6 +84,8 @@ def build(name: str, args: argparse.Namespace):
     if name == "QRDQN":
         return QRDQN("MlpPolicy", env, policy_kwargs=dict(net_arch=[128, 128], n_quantiles=25), **kwargs)
     k = int(name.split("K=")[1])
+    if args.loose_member_options:  # what hrlpc train and the shipped copilot use
+        kwargs.update(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
     return HRLPC("MlpPolicy", env, constraints(k), n_quantiles=25, policy_kwargs=dict(net_arch=[128, 128]), **kwargs)
 
 
@@ -107,6 +109,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to measure")
     parser.add_argument("--members", type=int, nargs="+", default=[1, 4, 11], help="HRLPC member counts K")
     parser.add_argument("--out", default="speed", help="file stem under benchmarks/results/")
+    parser.add_argument(
+        "--loose-member-options",
+        action="store_true",
+        help="HRLPC with min_explore_share=0.5, bootstrap='supported', conservative_weight=1.0 (hrlpc train's)",
+    )
     args = parser.parse_args(argv)
     names = ["QRDQN"] + [f"HRLPC K={k}" for k in args.members]
     configs = [(n, t) for t in args.threads for n in names]
@@ -164,8 +171,13 @@ def main(argv: list[str] | None = None) -> None:
         "Identical hyperparameters: 128x128, n_quantiles=25, batch 64, lr 1e-4, train_freq=(1, 'episode'), "
         "gradient_steps=-1 (one gradient step per env step), target_update_interval=4, "
         f"learning_starts={args.learning_starts} (untimed). Timed: {args.steps} env steps of learning per run, "
-        f"{args.rounds} interleaved rounds. HRLPC members: Unconstrained + nested rule constraints. "
-        "Ratio: median over rounds of the within-round ratio to QRDQN at the same thread count.",
+        f"{args.rounds} interleaved rounds. HRLPC members: Unconstrained + nested rule constraints"
+        + (
+            "; HRLPC with the loose-member options (floor 0.5, supported bootstrap, conservative term 1.0). "
+            if args.loose_member_options
+            else ". "
+        )
+        + "Ratio: median over rounds of the within-round ratio to QRDQN at the same thread count.",
         "",
         "| algorithm | members | torch threads | env steps/s (median) | runs | ratio to QRDQN (same threads) |",
         "|---|---|---|---|---|---|",
