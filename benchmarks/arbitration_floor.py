@@ -35,18 +35,22 @@ from sb3_hrlpc.pilots import pilot_population, volunteer_population
 from sb3_hrlpc.shared_control import evaluate_shared_control
 
 
+def with_floor(base: SharedControlPolicy, alpha: float, beta: float, m: float) -> SharedControlPolicy:
+    """``base``'s network, member, decoder and similarity with thresholds ``alpha``, ``beta`` and floor ``m``."""
+    return SharedControlPolicy(
+        base.model, alpha, beta, intent=base.intent, member=base.member, similarity=base.similarity, min_q_range=m
+    )
+
+
 def sweep(
-    model_file: str | None, alpha: float, beta: float, floors: list[float], pilots: list, episodes: int, seed: int
+    base: SharedControlPolicy, alpha: float, beta: float, floors: list[float], pilots: list, episodes: int, seed: int
 ) -> pd.DataFrame:
     """Mean win, crash and fidelity over ``pilots`` for each floor (paired episodes), and the pilots alone."""
     rows = []
-    base = SharedControlPolicy.load(model_file) if model_file else SharedControlPolicy.pretrained()
     alone = evaluate_shared_control(base, pilots, episodes, seed=seed, modes=("pilot",)).to_frame()
     rows.append(dict(setting="pilot alone", m=float("nan"), **_means(alone)))
     for m in floors:
-        policy = SharedControlPolicy(
-            base.model, alpha, beta, intent=base.intent, member=base.member, similarity=base.similarity, min_q_range=m
-        )
+        policy = with_floor(base, alpha, beta, m)
         frame = evaluate_shared_control(policy, pilots, episodes, seed=seed, modes=("shared",)).to_frame()
         rows.append(dict(setting=f"m={m:g}", m=m, **_means(frame)))
     return pd.DataFrame(rows)
@@ -104,22 +108,14 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/arbitration_floor.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    tuning = sweep(args.model, args.alpha, args.beta, args.floors, pilot_population(), args.episodes, args.seed)
+    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    tuning = sweep(base, args.alpha, args.beta, args.floors, pilot_population(), args.episodes, args.seed)
     chosen = choose(tuning)
 
-    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
     test_pilots = volunteer_population() + surrogate_pilots()
     frames = []
     for i, m in enumerate(sorted({0.0, chosen})):
-        policy = SharedControlPolicy(
-            base.model,
-            args.alpha,
-            args.beta,
-            intent=base.intent,
-            member=base.member,
-            similarity=base.similarity,
-            min_q_range=m,
-        )
+        policy = with_floor(base, args.alpha, args.beta, m)
         modes = ("pilot", "shared") if i == 0 else ("shared",)
         frame = evaluate_shared_control(policy, test_pilots, args.test_episodes, seed=args.test_seed, modes=modes)
         frame = frame.to_frame()
