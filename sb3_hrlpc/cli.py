@@ -224,6 +224,10 @@ def _load_saved_copilot(path: pathlib.Path | None) -> Any:
         raise CommandError(f"--model {str(path)!r}: {reason}") from None
 
 
+#: ``--cost-memory`` not given (``None`` is a value of its own: no budget).
+_UNSET = object()
+
+
 def _load_copilot(args: argparse.Namespace) -> Any:
     """The copilot named by ``--model`` (none: the shipped copilot), with ``--alpha``, ``--beta``, ``--decoder`` and
     ``--member`` applied.
@@ -238,6 +242,8 @@ def _load_copilot(args: argparse.Namespace) -> Any:
     path = None if args.model is None else _model_path(args.model)
     alpha, beta = getattr(args, "alpha", None), getattr(args, "beta", None)
     floor = getattr(args, "min_q_range", None)
+    override = getattr(args, "override_action", None)
+    memory = getattr(args, "cost_memory", _UNSET)
     member = _member(args.member)
     intent = _load_decoder(args.decoder) if args.decoder is not None else None
     if path is None or path.suffix == ".pkl" or (path.exists() and is_copilot_file(path)):
@@ -246,6 +252,8 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         alpha = saved.alpha if alpha is None else alpha
         beta = saved.beta if beta is None else beta
         floor = saved.min_q_range if floor is None else floor
+        override = saved.override_action if override is None else override
+        memory = saved.cost_memory if memory is _UNSET else memory
         member = saved.member if member is None else member
         intent = saved.intent if intent is None else intent
     else:
@@ -257,6 +265,8 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         alpha = 0.6 if alpha is None else alpha
         beta = 0.3 if beta is None else beta
         floor = 0.0 if floor is None else floor
+        override = "best" if override is None else override
+        memory = None if memory is _UNSET else memory
     try:
         return SharedControlPolicy(
             model,
@@ -267,6 +277,8 @@ def _load_copilot(args: argparse.Namespace) -> Any:
             member=member,
             rule=rule,
             min_q_range=floor,
+            override_action=override,
+            cost_memory=memory,
         )
     except (ValueError, KeyError, IndexError, TypeError) as e:  # an unknown member name or index
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
@@ -660,6 +672,16 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def cost_memory(text: str) -> float | None:
+    """``none`` (no cost budget) or a number in [0, 1), the budget's memory lambda (argparse type)."""
+    if text.strip().lower() == "none":
+        return None
+    value = _float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be 'none' or a number in [0, 1), got {text}")
+    return value
+
+
 def positive_float(text: str) -> float:
     """A finite number > 0 (argparse type)."""
     value = non_negative_float(text)
@@ -751,6 +773,20 @@ def build_parser() -> argparse.ArgumentParser:
                 type=non_negative_float,
                 help="the arbitration's Q-range floor m in return units: a human action costing at most "
                 "(1 - beta) m is kept (default: the copilot's saved value, 0 = the paper's rule for a .zip)",
+            )
+            p.add_argument(
+                "--override-action",
+                choices=["best", "member"],
+                help="what is executed when the human is overridden: best (the paper's a*) or member (the assisting "
+                "member's own greedy action over its constraint) (default: the copilot's saved value, best for a .zip)",
+            )
+            p.add_argument(
+                "--cost-memory",
+                type=cost_memory,
+                default=_UNSET,
+                metavar="LAMBDA",
+                help="the cost budget's memory in [0, 1): the floor shrinks while the executed actions' costs add up; "
+                "'none' keeps it fixed (default: the copilot's saved value, none for a .zip)",
             )
         p.add_argument(
             "--decoder",

@@ -10,6 +10,7 @@ import pytest
 from sb3_hrlpc.common import layout
 from sb3_hrlpc.shared_control import (
     ARBITRATION_RULES,
+    CostBudget,
     arbitrate,
     get_arbitration_rule,
     lunar_lander_similarity,
@@ -280,6 +281,42 @@ def test_q_range_floor_changes_nothing_where_the_range_is_at_least_the_floor():
 def test_q_range_floor_rejects_invalid_values(bad):
     with pytest.raises(ValueError, match="min_q_range"):
         arbitrate(np.zeros(4), 0, 0.5, 0.5, min_q_range=bad)
+
+
+def test_spent_tolerance_overrides_a_cheap_action_the_rule_alone_keeps():
+    q = np.array([[1.0, 0.5, 0.0, 0.8]] * 3)  # range 1; with beta 0.6 a human action may cost up to 0.4
+    human = [RIGHT, RIGHT, NOOP]  # RIGHT costs 0.2, NOOP nothing
+    actions, info = arbitrate(q, human, 0.6, 0.6, spent=np.array([0.0, 0.3, 5.0]), return_info=True)
+    # 0.2 <= 0.4 - 0: kept; 0.2 > 0.4 - 0.3: overridden; the optimal action is kept whatever was spent
+    assert actions.tolist() == [RIGHT, NOOP, NOOP] and info["overridden"].tolist() == [False, True, False]
+    assert info["kept"].tolist() == [True, False, True]
+    # Reddy's tolerance (alpha of the range) is spent the same way; a scalar applies to every row
+    assert reddy_arbitrate(q, human, 0.4, spent=0.3).tolist() == [NOOP, NOOP, NOOP]
+    assert reddy_arbitrate(q, human, 0.4, spent=0.1).tolist() == [RIGHT, RIGHT, NOOP]
+    with pytest.raises(ValueError, match="spent"):
+        arbitrate(q, human, 0.6, 0.6, spent=np.ones(2))
+    with pytest.raises(ValueError, match="spent"):
+        arbitrate(q, human, 0.6, 0.6, spent=-1.0)
+
+
+def test_cost_budget_overrides_a_cheap_mistake_once_it_repeats_and_forgives_it_later():
+    q = np.array([[1.0, 0.5, 0.0, 0.8]])  # the human's RIGHT costs 0.2 of a tolerance of 0.4
+    budget, spent, kept = CostBudget(memory=0.5), np.zeros(1), []
+    for _ in range(6):
+        actions, info = arbitrate(q, [RIGHT], 0.6, 0.6, spent=spent, return_info=True)
+        kept.append(bool(info["kept"][0]))
+        spent = budget.spend(spent, q, info["best_actions"], actions)
+    # the human's cost against what is left (0.4 - spent), then the new spent (0.5 spent + the executed cost):
+    # 0.2 <= 0.4 kept, 0.2; 0.2 <= 0.2 kept, 0.3; 0.2 > 0.1 overridden (a* costs 0), 0.15; 0.2 <= 0.25 kept,
+    # 0.275; 0.2 > 0.125 overridden, 0.1375; 0.2 <= 0.2625 kept
+    assert kept == [True, True, False, True, False, True]
+    assert budget.spend(np.array([2.0]), q, np.array([0]), np.array([3]))[0] == pytest.approx(1.2)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0, float("nan"), True, "0.5"])
+def test_cost_budget_rejects_a_memory_outside_zero_one(bad):
+    with pytest.raises(ValueError, match="cost_memory"):
+        CostBudget(bad)
 
 
 # ----------------------------------------------------------------------------------------------------

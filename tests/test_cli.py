@@ -113,6 +113,10 @@ def one_line_error(capsys, code, argv):
         (["evaluate", "--model", "{zip}", "--alpha", "1.5"], "--alpha: must be between 0 and 1"),
         (["evaluate", "--model", "{pkl}", "--beta", "-0.1"], "--beta: must be between 0 and 1"),
         (["evaluate", "--model", "{zip}", "--episodes", "0"], "--episodes: must be a whole number >= 1"),
+        (
+            ["evaluate", "--model", "{zip}", "--cost-memory", "1"],
+            r"--cost-memory: must be 'none' or a number in \[0",
+        ),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
         (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
@@ -177,6 +181,25 @@ def test_member_and_decoder_apply_to_a_copilot_file_too(trained, monkeypatch):
     assert (policy.alpha, policy.beta) == (0.25, 0.3)  # beta: the saved value
     assert policy.member == "unconstrained"  # index 0, given as a number
     assert type(policy.intent).__name__ == "BayesianIntentDecoder"  # not the saved PriorMeanDecoder
+
+
+def test_override_action_and_cost_memory_keep_the_files_values_unless_given(trained, monkeypatch, tmp_path):
+    _, copilot_path = trained
+    seen = []
+
+    def record(policy, *args, **kwargs):
+        seen.append(policy)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation_module, "evaluate_shared_control", record)
+    saved = SharedControlPolicy.load(copilot_path, min_q_range=5.0, override_action="member", cost_memory=0.8)
+    path = saved.save(tmp_path / "budget.zip")
+    assert main(["evaluate", "--model", str(path)]) == 130
+    assert (seen[-1].override_action, seen[-1].cost_memory) == ("member", 0.8)
+    assert main(["evaluate", "--model", str(path), "--cost-memory", "none", "--override-action", "best"]) == 130
+    assert (seen[-1].override_action, seen[-1].cost_memory, seen[-1].min_q_range) == ("best", None, 5.0)
+    assert main(["evaluate", "--model", str(copilot_path), "--cost-memory", "0.5", "--min-q-range", "3"]) == 130
+    assert (seen[-1].cost_memory, seen[-1].min_q_range) == (0.5, 3.0)
 
 
 def test_ctrl_c_is_exit_130_and_one_line(trained, monkeypatch, capsys):

@@ -15,6 +15,7 @@ from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
 from sb3_hrlpc.demonstrations import record_flights
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot, pilot_population
+from sb3_hrlpc.shared_control import copilot_file
 from sb3_hrlpc.shared_control.copilot_file import CopilotFileError, is_copilot_file, read_copilot
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
@@ -117,6 +118,22 @@ def test_q_range_floor_is_saved_and_can_be_overridden(tmp_path, hrlpc_model):
     assert SharedControlPolicy.load(path, min_q_range=0.0).min_q_range == 0.0
     with pytest.raises(ValueError, match="min_q_range"):
         SharedControlPolicy(hrlpc_model, 0.6, 0.6, intent=PriorMeanDecoder(), min_q_range=-1.0)
+
+
+def test_override_action_and_cost_budget_are_saved_and_older_files_get_the_paper_defaults(tmp_path, hrlpc_model):
+    copilot = SharedControlPolicy(
+        hrlpc_model, 0.6, 0.6, intent=PriorMeanDecoder(), min_q_range=5.0, override_action="member", cost_memory=0.8
+    )
+    path = copilot.save(tmp_path / "c.zip")
+    loaded = SharedControlPolicy.load(path)
+    assert (loaded.override_action, loaded.cost_memory) == ("member", 0.8)
+    assert SharedControlPolicy.load(path, cost_memory=None).budget is None
+    older = SharedControlPolicy(hrlpc_model, 0.6, 0.6, intent=PriorMeanDecoder(), min_q_range=5.0)
+    config, tensors = copilot_file.read_copilot(older.save(tmp_path / "old.zip"))
+    del config["override_action"], config["cost_memory"]  # what files written before these options hold
+    copilot_file.write_copilot(tmp_path / "old.zip", config, tensors)
+    old = SharedControlPolicy.load(tmp_path / "old.zip")
+    assert (old.override_action, old.cost_memory, old.min_q_range) == ("best", None, 5.0)
 
 
 class MarkerPayload:

@@ -8,7 +8,7 @@ from sb3_hrlpc.constraints import RuleConstraint, register_rule
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
 from sb3_hrlpc.shared_control.evaluation import EvaluationResults, evaluate_shared_control, wilson_interval
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
-from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+from sb3_hrlpc.shared_control.policy import CopilotState, SharedControlPolicy
 
 
 class ConstantDecoder:
@@ -79,6 +79,42 @@ def test_predict_rebuilds_the_agent_observation_and_respects_the_constraint(mode
     human = obs[8:].argmax()
     if human != 2:
         assert int(action) == human
+
+
+def test_member_override_executes_the_members_own_greedy_action_over_its_constraint(model):
+    obs = np.random.default_rng(1).uniform(-1, 1, size=(64, 12)).astype(np.float32)
+    obs[:, 8:] = np.eye(4, dtype=np.float32)[np.arange(64) % 4]
+    paper = SharedControlPolicy(model, alpha=1.0, beta=1.0, intent=ConstantDecoder(0.1))
+    member = SharedControlPolicy(model, alpha=1.0, beta=1.0, intent=ConstantDecoder(0.1), override_action="member")
+    best, _ = paper.predict(obs)
+    overridden = paper.last_info["overridden"]
+    own, _ = member.predict(obs)
+    agent_obs = np.concatenate([obs[:, :8], np.full((64, 1), 0.1, dtype=np.float32)], axis=1)
+    q = member.view.q_values(agent_obs)
+    greedy = np.where(NO_MAIN.mask(agent_obs), q, -np.inf).argmax(axis=1)
+    np.testing.assert_array_equal(own[overridden], greedy[overridden])  # overridden: the member's own action
+    np.testing.assert_array_equal(own[~overridden], best[~overridden])  # listened to: the rule's action
+    assert np.any(best == 2) and not np.any(own[overridden] == 2)  # a* over all actions may be the forbidden MAIN
+    with pytest.raises(ValueError, match="override_action"):
+        SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder(), override_action="human")
+
+
+def test_cost_budget_travels_in_the_state_and_restarts_with_each_episode(model):
+    # alpha = beta = 0 execute every human action until the budget says otherwise
+    policy = SharedControlPolicy(model, alpha=0.0, beta=0.0, intent=ConstantDecoder(), cost_memory=0.9)
+    obs = np.random.default_rng(2).uniform(-1, 1, size=(2, 12)).astype(np.float32)
+    obs[:, 8:] = np.eye(4, dtype=np.float32)[[0, 0]]
+    _, state = policy.predict(obs)
+    assert isinstance(state, CopilotState) and state.decoder.tolist() == [1, 1]
+    np.testing.assert_array_equal(policy.last_info["spent"], 0.0)  # a fresh episode has spent nothing
+    for _ in range(3):
+        _, state = policy.predict(obs, state=state, episode_start=np.array([False, False]))
+    assert np.all(state.spent > 0)  # the noops cost something (they are not the best action here)
+    _, restarted = policy.predict(obs, state=state, episode_start=np.array([True, False]))
+    assert restarted.decoder.tolist() == [1, 5]
+    assert policy.last_info["spent"][0] == 0.0 and policy.last_info["spent"][1] == state.spent[1]
+    returns, lengths = evaluate_policy(policy, shared_env(2), n_eval_episodes=2, return_episode_rewards=True)
+    assert len(returns) == 2 and all(length > 0 for length in lengths)
 
 
 def test_runs_unchanged_under_sb3_evaluate_policy_with_several_envs(model):

@@ -207,6 +207,26 @@ def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, 
     assert (copilot.alpha, copilot.beta) == (0.5, 0.5)
 
 
+def test_a_copilots_override_action_and_cost_budget_are_tuned_with_and_shipped(model, pilots, monkeypatch):
+    seen = []
+
+    def record(policy, *args, **kwargs):
+        seen.append((policy.override_action, policy.cost_memory))
+        return scripted_evaluation(win=lambda p: p.alpha)(policy, *args, **kwargs)
+
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", record)
+    options = dict(min_q_range=4.0, override_action="member", cost_memory=0.8)
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), **options)
+    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
+    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    assert seen and set(seen) == {("member", 0.8)}  # every trial flew with the copilot's own options
+    assert (tuned.override_action, tuned.cost_memory, tuned.min_q_range) == ("member", 0.8, 4.0)
+    with pytest.raises(ValueError, match="override_action"):
+        SharedControlObjective(model, pilots, override_action="nobody")
+    with pytest.raises(ValueError, match="cost_memory"):
+        SharedControlObjective(model, pilots, cost_memory=1.5)
+
+
 def test_a_q_range_floor_range_is_tuned_and_shipped_and_a_fixed_floor_is_kept(model, pilots, monkeypatch):
     by_floor = scripted_evaluation(win=lambda p: p.min_q_range / 10)
     monkeypatch.setattr(objective_module, "evaluate_shared_control", by_floor)

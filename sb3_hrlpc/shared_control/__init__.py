@@ -2,6 +2,7 @@
 
 from sb3_hrlpc.shared_control.arbitration import (
     ARBITRATION_RULES,
+    CostBudget,
     arbitrate,
     check_thresholds,
     get_arbitration_rule,
@@ -28,6 +29,7 @@ from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 __all__ = [
     "ARBITRATION_RULES",
     "BayesianIntentDecoder",
+    "CostBudget",
     "EvaluationResults",
     "IntentDataset",
     "IntentDecoder",

@@ -21,6 +21,9 @@ skilled pilot is overridden on steps that do not matter. With a floor, the range
 Where the range is at least ``m`` nothing changes; below it, a human action that costs at most ``(1 - beta) m``
 of expected return is always honoured. Measured in ``docs/results.md`` (shared control).
 
+**The cost budget** (:class:`CostBudget`, off by default): the tolerance above is spent by the recent costs of the
+executed actions (``spent``), so that cheap mistakes that repeat are not honoured step after step.
+
 The baseline of Reddy et al. (2018) keeps the human action when it is in ``Omega_{1 - alpha}`` and takes
 ``a*`` otherwise (:func:`reddy_arbitrate`).
 
@@ -174,6 +177,61 @@ def check_min_q_range(value: Any) -> float:
     return float(value)
 
 
+def _check_spent(value: Any, n_rows: int) -> float | np.ndarray:
+    """The spent tolerance ``C_{t-1}`` as the rules take it: a number for every row, or one per row."""
+    spent = np.asarray(value, dtype=float)
+    if spent.shape not in ((), (n_rows,)):
+        raise ValueError(f"spent must be a number or one value per row, shape ({n_rows},), got {spent.shape}.")
+    if not np.all(np.isfinite(spent)) or np.any(spent < 0):
+        raise ValueError(f"spent must be finite and >= 0 (return units), got {value!r}.")
+    return spent if spent.ndim else float(spent)
+
+
+def check_cost_memory(value: Any) -> float | None:
+    """Validate the cost budget's memory ``lambda`` (``None``: no budget, or a number in [0, 1)) and return it."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0 <= value < 1:
+        raise ValueError(
+            f"cost_memory must be None (no cost budget) or a number in [0, 1) (the discount of past costs), got "
+            f"{value!r}."
+        )
+    return float(value)
+
+
+class CostBudget:
+    """A budget of tolerated cost that the executed actions spend (``cost_memory``, ``lambda``).
+
+    The rules judge the human's action one step at a time: it is honoured when it costs at most a tolerance
+    (``(1 - beta) max(Q(a*) - Q(a'), m)`` for HRLPC's rule), as if the copilot flew optimally from the next step
+    on. A pilot whose cheap mistakes repeat (one who reacts late, or drifts) compounds them while every single step
+    looks cheap. The budget keeps the discounted sum of what the executed actions cost,
+    ``C_t = lambda C_{t-1} + Q(s_t, a*) - Q(s_t, a_t)``, and the rules honour the human's action only when it costs at
+    most what is left of the tolerance, ``tolerance - C_{t-1}`` (their ``spent`` argument). Occasional costs are
+    forgiven at the rate ``lambda``; repeated ones are overridden until the pilot stops making them.
+
+    :param memory: ``lambda`` in [0, 1), how much of the past costs still counts each step (0.5: about two steps)
+    """
+
+    def __init__(self, memory: float) -> None:
+        self.memory = check_cost_memory(memory)
+        if self.memory is None:
+            raise ValueError("cost_memory must be a number in [0, 1) for a CostBudget; None means no budget.")
+
+    def spend(self, spent: np.ndarray, q_values: np.ndarray, best: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The budget spent after this step: ``lambda C_{t-1} + Q(s, a*) - Q(s, a_t)`` per row.
+
+        :param spent: ``C_{t-1}``, shape ``(B,)``
+        :param q_values: the Q-values the arbitration used, shape ``(B, A)``
+        :param best: ``a*`` of each row (the arbitration's ``best_actions``)
+        :param actions: the executed actions
+        :return: ``C_t``, shape ``(B,)``
+        """
+        rows = np.arange(len(q_values))
+        cost = np.maximum(0.0, q_values[rows, best] - q_values[rows, actions])
+        return self.memory * np.asarray(spent, dtype=float) + cost
+
+
 class _Omegas:
     """The ingredients shared by both rules for a batch: ``a*`` and the ``Omega_x`` test."""
 
@@ -193,9 +251,11 @@ class _Omegas:
         self.gap = np.where(floored, min_q_range, self.gap)
         self.advantage = self.q - worst_q[:, None]  # Q(s, a) - Q(s, a')
 
-    def omega(self, x: float) -> np.ndarray:
-        """Boolean ``(B, A)`` membership of ``Omega_x`` (always inside ``allowed``)."""
-        threshold = (x - RELATIVE_TOLERANCE) * self.gap
+    def omega(self, x: float, spent: float | np.ndarray = 0.0) -> np.ndarray:
+        """Boolean ``(B, A)`` membership of ``Omega_x`` (always inside ``allowed``); with ``spent`` > 0, of the actions
+        whose cost ``Q(a*) - Q(a)`` is at most ``max(0, (1 - x) gap - spent)`` (:class:`CostBudget`: the optimal
+        actions stay in every ``Omega_x``)."""
+        threshold = np.minimum((x - RELATIVE_TOLERANCE) * self.gap + spent, (1 - RELATIVE_TOLERANCE) * self.gap)
         return self.allowed & (self.advantage >= threshold[:, None])
 
 
@@ -223,6 +283,7 @@ def arbitrate(
     allowed: Any = None,
     return_info: bool = False,
     min_q_range: float = 0.0,
+    spent: float | np.ndarray = 0.0,
 ) -> Any:
     """Combine the human's actions with the agent's Q-values by the HRLPC rule (the paper's eqs. 5 and 6).
 
@@ -248,6 +309,8 @@ def arbitrate(
         ``None`` for all allowed. Every row needs at least one True.
     :param min_q_range: ``m`` >= 0, the Q-range floor in return units (module docstring): the thresholds are
         fractions of ``max(Q(a*) - Q(a'), m)``. 0 (the default) is the paper's rule.
+    :param spent: ``C_{t-1}`` >= 0 of a :class:`CostBudget` (a number, or one per row): ``a_h`` is in ``Omega_beta``
+        only when it costs at most ``(1 - beta) max(Q(a*) - Q(a'), m) - spent``. 0 (the default) is the paper's rule.
     :param return_info: also return a dict of diagnostics (one entry per row): ``kept`` (the final action
         is ``a_h``), ``replaced`` (``a_h`` in ``Omega_beta`` but a different, more similar near-optimal
         action was taken), ``overridden`` (``a_h`` not in ``Omega_beta``, or disallowed: ``a*`` was taken),
@@ -261,11 +324,12 @@ def arbitrate(
     alpha, beta = check_thresholds(alpha, beta)
     min_q_range = check_min_q_range(min_q_range)
     q, human, mask, single = _prepare(q_values, human_actions, allowed)
+    spent = _check_spent(spent, len(q))
     rho = _prepare_similarity(similarity, q.shape[1])
 
     omegas = _Omegas(q, mask, min_q_range)
     omega_alpha = omegas.omega(alpha)
-    omega_beta = omegas.omega(beta)
+    omega_beta = omegas.omega(beta, spent)
     rows = np.arange(len(q))
 
     # argmax over Omega_alpha of rho(a, a_h), ties by the highest Q, then the lowest index
@@ -295,6 +359,7 @@ def reddy_arbitrate(
     allowed: Any = None,
     return_info: bool = False,
     min_q_range: float = 0.0,
+    spent: float | np.ndarray = 0.0,
 ) -> Any:
     """The baseline arbitration of Reddy, Dragan and Levine (2018), "Shared Autonomy via Deep RL".
 
@@ -309,6 +374,8 @@ def reddy_arbitrate(
         human actions, 1 keeps every allowed one (the opposite direction to HRLPC's alpha and beta).
     :param allowed: ``(B, A)`` boolean mask of allowed actions (True = allowed) or ``None`` for all allowed.
     :param min_q_range: the Q-range floor ``m`` of :func:`arbitrate` (0, the default, is Reddy's rule).
+    :param spent: ``C_{t-1}`` of a :class:`CostBudget`: ``a_h`` is kept only when it costs at most
+        ``alpha max(Q(a*) - Q(a'), m) - spent`` (0, the default, is Reddy's rule).
     :param return_info: also return the diagnostics dict of :func:`arbitrate` (``replaced`` is always False,
         ``omega_alpha`` and ``omega_beta`` both hold ``Omega_{1 - alpha}``).
     :return: the final actions, int64 of shape ``(B,)`` (an ``int`` for one state), and the info dict when
@@ -318,8 +385,9 @@ def reddy_arbitrate(
     alpha = _check_fraction(alpha, "alpha", "Reddy's tolerance for suboptimal human actions")
     min_q_range = check_min_q_range(min_q_range)
     q, human, mask, single = _prepare(q_values, human_actions, allowed)
+    spent = _check_spent(spent, len(q))
     omegas = _Omegas(q, mask, min_q_range)
-    omega = omegas.omega(1.0 - alpha)
+    omega = omegas.omega(1.0 - alpha, spent)
     listened = omega[np.arange(len(q)), human]
     actions = np.where(listened, human, omegas.best).astype(np.int64)
     info = {
@@ -342,17 +410,18 @@ def _reddy_rule(
     allowed: Any = None,
     return_info: bool = False,
     min_q_range: float = 0.0,
+    spent: float | np.ndarray = 0.0,
 ) -> Any:
     """:func:`reddy_arbitrate` under the common signature of :data:`ARBITRATION_RULES` (beta and similarity
     are not part of Reddy's rule and are ignored)."""
     return reddy_arbitrate(
-        q_values, human_actions, alpha, allowed=allowed, return_info=return_info, min_q_range=min_q_range
+        q_values, human_actions, alpha, allowed=allowed, return_info=return_info, min_q_range=min_q_range, spent=spent
     )
 
 
 #: Arbitration rules by name, all callable as
 #: ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False,
-#: min_q_range=0.0)``.
+#: min_q_range=0.0)``, and with ``spent=`` when the copilot has a :class:`CostBudget`.
 #: ``"hrlpc"`` is :func:`arbitrate`; ``"reddy"`` is :func:`reddy_arbitrate` (it ignores beta and similarity,
 #: and its alpha is Reddy's: keep the human action when it is in ``Omega_{1 - alpha}``).
 ARBITRATION_RULES: dict[str, ArbitrationRule] = {"hrlpc": arbitrate, "reddy": _reddy_rule}

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import importlib.resources
 import pathlib
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 
 from sb3_hrlpc.common.layout import STATE_DIM
+from sb3_hrlpc.common.masking import masked_argmax_np
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.combine import UnionConstraint
-from sb3_hrlpc.shared_control.arbitration import check_min_q_range, check_thresholds, get_arbitration_rule
+from sb3_hrlpc.shared_control.arbitration import (
+    CostBudget,
+    check_cost_memory,
+    check_min_q_range,
+    check_thresholds,
+    get_arbitration_rule,
+)
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 
@@ -90,6 +97,18 @@ class MemberView:
             return policy.quantile_net(obs_tensor).mean(dim=1).cpu().numpy()
 
 
+#: What :class:`SharedControlPolicy` executes when it overrides the human (``override_action``).
+OVERRIDE_ACTIONS = ("best", "member")
+
+
+class CopilotState(NamedTuple):
+    """``predict``'s state when the copilot has a cost budget: the intent decoder's state and the budget spent so
+    far in each env (``C_{t-1}`` of :class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`, shape ``(B,)``)."""
+
+    decoder: Any
+    spent: np.ndarray
+
+
 class SharedControlPolicy:
     """Shared control at test time (the paper's Section "Testing"): the human flies, the agent assists.
 
@@ -120,6 +139,15 @@ class SharedControlPolicy:
         :mod:`sb3_hrlpc.shared_control.arbitration`): the thresholds are fractions of ``max(Q(a*) - Q(a'), m)``, so
         a human action that costs at most ``(1 - beta) m`` of expected return is honoured. 0 (the default) is the
         paper's rule; the shipped copilot uses the measured value of ``docs/results.md``.
+    :param override_action: what is executed when the human's action is overridden (:data:`OVERRIDE_ACTIONS`):
+        ``"best"`` (the default, the paper's eq. 6: ``a*``, the best action over the ``Omega`` actions) or
+        ``"member"`` (the assisting member's own greedy action over its constraint ``C_k(s)``, the policy it was
+        trained to fly). Over all actions, ``a*`` may be an action the member's data barely covers: the member
+        greedy over all actions alone flies out of bounds in most episodes (``docs/results.md``).
+    :param cost_memory: ``lambda`` in [0, 1) of a :class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`: the
+        recent costs of the executed actions are taken off the tolerance for the human's next action, so that
+        cheap mistakes that repeat are overridden; ``None`` (the default, the paper's rule) has no budget. With a
+        budget, ``predict``'s ``state`` is a :class:`CopilotState` and the rule is called with ``spent=``.
     """
 
     def __init__(
@@ -133,9 +161,16 @@ class SharedControlPolicy:
         rule: str = "hrlpc",
         arbitration_actions: str = "all",
         min_q_range: float = 0.0,
+        override_action: str = "best",
+        cost_memory: float | None = None,
     ) -> None:
+        if override_action not in OVERRIDE_ACTIONS:
+            raise ValueError(f"override_action must be one of {OVERRIDE_ACTIONS}, got {override_action!r}.")
+        self.override_action = override_action
         self.arbitration_actions = arbitration_actions
         self.min_q_range = check_min_q_range(min_q_range)
+        self.cost_memory = check_cost_memory(cost_memory)
+        self.budget = None if self.cost_memory is None else CostBudget(self.cost_memory)
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
         self.alpha, self.beta = check_thresholds(alpha, beta, rule)
@@ -189,14 +224,16 @@ class SharedControlPolicy:
         batch, single = self._check_observation(observation)
         n = len(batch)
         if state is None:
-            state = self.intent.initial_state(n)
+            state = self.initial_state(n)
             episode_start = np.ones(n, dtype=bool)
         episode_start = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
-        target, state = self.intent.step(batch, state, episode_start)
+        decoder_state, spent = (state.decoder, state.spent) if self.budget is not None else (state, None)
+        target, decoder_state = self.intent.step(batch, decoder_state, episode_start)
         human = batch[:, STATE_DIM:].argmax(axis=1)
         agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
         q_values = self.view.q_values(agent_obs)
         allowed = self.arbitration_constraint.mask(agent_obs)
+        budget = {} if spent is None else {"spent": np.where(episode_start, 0.0, spent)}
         actions, info = self._rule(
             q_values,
             human,
@@ -206,10 +243,25 @@ class SharedControlPolicy:
             allowed=allowed,
             return_info=True,
             min_q_range=self.min_q_range,
+            **budget,
         )
-        self.last_info = {**info, "target_estimate": np.asarray(target), "human_actions": human}
         actions = np.asarray(actions, dtype=np.int64)
-        return (actions[0] if single else actions), state
+        if self.override_action == "member":
+            own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))
+            actions = np.where(info["overridden"], own, actions)
+        self.last_info = {**info, **budget, "target_estimate": np.asarray(target), "human_actions": human}
+        if spent is None:
+            return (actions[0] if single else actions), decoder_state
+        spent = self.budget.spend(budget["spent"], np.where(allowed, q_values, 0.0), info["best_actions"], actions)
+        return (actions[0] if single else actions), CopilotState(decoder_state, spent)
+
+    def initial_state(self, n_envs: int) -> Any:
+        """The state ``predict`` starts ``n_envs`` episodes from: the decoder's, with the spent budget when there is
+        one (a :class:`CopilotState`)."""
+        decoder_state = self.intent.initial_state(n_envs)
+        if self.budget is None:
+            return decoder_state
+        return CopilotState(decoder_state, np.zeros(n_envs))
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | pathlib.Path) -> pathlib.Path:
@@ -236,6 +288,8 @@ class SharedControlPolicy:
             "beta": self.beta,
             "rule": self.rule,
             "min_q_range": self.min_q_range,
+            "override_action": self.override_action,
+            "cost_memory": self.cost_memory,
             "member": self.constraint.name,
             "constraint": copilot_file.constraint_to_json(self.constraint),
             "arbitration_actions": self.arbitration_actions,
@@ -251,7 +305,7 @@ class SharedControlPolicy:
     @classmethod
     def load(cls, path: str | pathlib.Path, device: str = "auto", **overrides: Any) -> SharedControlPolicy:
         """Load a copilot saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ``intent``, ``rule``,
-        ``similarity``, ``min_q_range``) override the saved values.
+        ``similarity``, ``min_q_range``, ``override_action``, ``cost_memory``) override the saved values.
 
         Nothing in the file is unpickled and no module it names is imported: the network, the constraint (from the
         constraint registry) and the decoder (from the decoders' registry) are rebuilt from names and numbers. A
@@ -282,6 +336,9 @@ class SharedControlPolicy:
                 "similarity": np.asarray(config["similarity"], dtype=float),
                 "rule": str(config["rule"]),
                 "min_q_range": float(config.get("min_q_range", 0.0)),  # files before the floor: the paper's rule
+                # files before these options: the paper's override action, no cost budget
+                "override_action": str(config.get("override_action", "best")),
+                "cost_memory": config.get("cost_memory"),
             }
             if "intent" not in overrides:
                 kwargs["intent"] = copilot_file.decoder_from_json(config["decoder"], tensors)
@@ -305,8 +362,8 @@ class SharedControlPolicy:
 
         How it was trained and how it scores: ``sb3_hrlpc/data/README.md``.
 
-        :param overrides: ``alpha``, ``beta``, ``intent``, ``rule``, ``similarity`` or ``min_q_range`` to use instead
-            of the saved ones
+        :param overrides: ``alpha``, ``beta``, ``intent``, ``rule``, ``similarity``, ``min_q_range``,
+            ``override_action`` or ``cost_memory`` to use instead of the saved ones
         :raises FileNotFoundError: when this installation holds no shipped copilot
         """
         path = pretrained_copilot_path()
@@ -321,6 +378,7 @@ class SharedControlPolicy:
     def __repr__(self) -> str:
         return (
             f"SharedControlPolicy(member={self.member!r}, alpha={self.alpha}, beta={self.beta}, rule={self.rule!r}, "
-            f"min_q_range={self.min_q_range:g}, "
+            f"min_q_range={self.min_q_range:g}, override_action={self.override_action!r}, "
+            f"cost_memory={self.cost_memory}, "
             f"intent={type(self.intent).__name__})"
         )

@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 import optuna
 
-from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, check_min_q_range
+from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, check_cost_memory, check_min_q_range
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
-from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy
+from sb3_hrlpc.shared_control.policy import OVERRIDE_ACTIONS, MemberView, SharedControlPolicy
 
 
 def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
@@ -86,6 +86,8 @@ class SharedControlObjective:
     :param min_q_range: the arbitration's Q-range floor ``m`` (return units, see
         :mod:`sb3_hrlpc.shared_control.arbitration`): a number fixes it (0: the paper's rule), a ``(low, high)`` pair
         tunes it as the trial parameter ``"min_q_range"``
+    :param override_action: what the copilot executes when it overrides (``SharedControlPolicy``), fixed
+    :param cost_memory: the cost budget's ``lambda`` (``SharedControlPolicy``; ``None``: none), fixed
     :param n_envs: environments stepped together in the evaluation
     :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``max_episode_steps``)
     """
@@ -106,6 +108,8 @@ class SharedControlObjective:
         n_envs: int = 16,
         env_kwargs: dict[str, Any] | None = None,
         min_q_range: float | Sequence[float] = 0.0,
+        override_action: str = "best",
+        cost_memory: float | None = None,
     ) -> None:
         if int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
@@ -130,6 +134,10 @@ class SharedControlObjective:
         else:
             low, high = _check_floor_range(min_q_range)
             self.min_q_range = (low, high)
+        if override_action not in OVERRIDE_ACTIONS:
+            raise ValueError(f"override_action must be one of {OVERRIDE_ACTIONS}, got {override_action!r}.")
+        self.override_action = override_action
+        self.cost_memory = check_cost_memory(cost_memory)
         self.n_envs = int(n_envs)
         self.env_kwargs = dict(env_kwargs or {})
         # resolve the member once (``None``: the best member now), so that every trial uses the same one
@@ -162,6 +170,8 @@ class SharedControlObjective:
             member=self.member,
             rule=self.rule,
             min_q_range=params.get("min_q_range", 0.0),
+            override_action=self.override_action,
+            cost_memory=self.cost_memory,
         )
 
     def config(self) -> dict[str, Any]:
@@ -176,6 +186,8 @@ class SharedControlObjective:
             "alpha_range": list(self.alpha_range),
             "beta_range": list(self.beta_range) if self.tunes_beta else None,
             "min_q_range": list(self.min_q_range) if isinstance(self.min_q_range, tuple) else self.min_q_range,
+            "override_action": self.override_action,
+            "cost_memory": self.cost_memory,
             "env_kwargs": self.env_kwargs,
             "intent": describe_decoder(self.intent_factory()),
         }

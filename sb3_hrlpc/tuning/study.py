@@ -262,6 +262,8 @@ def tune_alpha_beta(
     heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
     grace_period: int | None = None,
     min_q_range: float | Sequence[float] = 0.0,
+    override_action: str = "best",
+    cost_memory: float | None = None,
 ) -> optuna.Study:
     """Tune the arbitration thresholds alpha and beta of shared control with Optuna.
 
@@ -306,6 +308,8 @@ def tune_alpha_beta(
     :param grace_period: seconds without a heartbeat before a trial counts as dead; ``None``: twice the interval
     :param min_q_range: the arbitration's Q-range floor ``m``: a number fixes it (0: the paper's rule), a
         ``(low, high)`` pair tunes it too
+    :param override_action: what the copilot executes when it overrides (``SharedControlPolicy``), fixed
+    :param cost_memory: the cost budget's ``lambda`` (``SharedControlPolicy``; ``None``: none), fixed
     :return: the study; ``study.best_params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if tuned)
     """
     objective = SharedControlObjective(
@@ -323,6 +327,8 @@ def tune_alpha_beta(
         n_envs=n_envs,
         env_kwargs=env_kwargs,
         min_q_range=min_q_range,
+        override_action=override_action,
+        cost_memory=cost_memory,
     )
     return _optimize(
         objective,
@@ -370,6 +376,8 @@ def tune_trade_off(
     heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
     grace_period: int | None = None,
     min_q_range: float | Sequence[float] = 0.0,
+    override_action: str = "best",
+    cost_memory: float | None = None,
 ) -> optuna.Study:
     """Tune alpha and beta for the trade-off people care about: win rate against fidelity (multi-objective).
 
@@ -401,6 +409,8 @@ def tune_trade_off(
         n_envs=n_envs,
         env_kwargs=env_kwargs,
         min_q_range=min_q_range,
+        override_action=override_action,
+        cost_memory=cost_memory,
     )
     return _optimize(
         objective,
@@ -662,6 +672,8 @@ def best_shared_control(
         member=config.get("member") if member is None else member,
         rule=rule or config.get("rule", "hrlpc"),
         min_q_range=params.get("min_q_range", 0.0 if isinstance(fixed_floor, list) else fixed_floor),
+        override_action=config.get("override_action", "best"),
+        cost_memory=config.get("cost_memory"),
     )
 
 
@@ -673,8 +685,8 @@ def tune_copilot(
     win_tolerance: float = DEFAULT_WIN_TOLERANCE,
     **kwargs: Any,
 ) -> tuple[optuna.Study, SharedControlPolicy]:
-    """Tune the alpha and beta of an existing shared-control policy, keeping its model, member, decoder, rule and
-    Q-range floor (unless ``min_q_range=(low, high)`` asks to tune it too).
+    """Tune the alpha and beta of an existing shared-control policy, keeping its model, member, decoder, rule,
+    override action, cost budget and Q-range floor (unless ``min_q_range=(low, high)`` asks to tune it too).
 
     This is what ``hrlpc tune`` does with a saved copilot. When every trial scored the same
     (:func:`all_trials_score_the_same`), nothing was learnt: the returned policy keeps the copilot's own alpha and
@@ -695,6 +707,8 @@ def tune_copilot(
     kwargs.setdefault("similarity", copilot.similarity)
     kwargs.setdefault("intent_factory", lambda: copy.deepcopy(copilot.intent))
     kwargs.setdefault("min_q_range", copilot.min_q_range)
+    kwargs.setdefault("override_action", copilot.override_action)
+    kwargs.setdefault("cost_memory", copilot.cost_memory)
     study = (tune_trade_off if trade_off else tune_alpha_beta)(copilot.model, pilots, n_trials, **kwargs)
     intent = copy.deepcopy(copilot.intent)
     if all_trials_score_the_same(study):
@@ -707,6 +721,8 @@ def tune_copilot(
             member=kwargs["member"],
             rule=kwargs["rule"],
             min_q_range=copilot.min_q_range,
+            override_action=copilot.override_action,
+            cost_memory=copilot.cost_memory,
         )
         return study, tuned
     tuned = best_shared_control(
