@@ -7,7 +7,7 @@ evaluates the loaded copilot with the 12 volunteers and the literature's surroga
 alone and shared control, with win, crash and fidelity. Writes ``shipped_copilot.md``/``.csv`` under ``--out``.
 
     python benchmarks/shipped_copilot.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 15
-    python benchmarks/shipped_copilot.py --from-copilot sb3_hrlpc/data/copilot.zip --min-q-range 5  # new settings
+    python benchmarks/shipped_copilot.py --from-copilot sb3_hrlpc/data/copilot.zip --min-q-range 8 --cost-memory 0.5
 """
 
 from __future__ import annotations
@@ -39,6 +39,10 @@ def main(argv: list[str] | None = None) -> None:
         help="rebuild from this copilot file (its network, member and decoder) instead of --model",
     )
     parser.add_argument("--min-q-range", type=float, default=0.0, help="the arbitration's Q-range floor m")
+    parser.add_argument("--cost-memory", type=float, default=None, help="the cost budget's lambda (default: no budget)")
+    parser.add_argument(
+        "--override-action", default="best", choices=["best", "member"], help="executed when the human is overridden"
+    )
     parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
@@ -65,6 +69,8 @@ def main(argv: list[str] | None = None) -> None:
         member=args.member,
         arbitration_actions="all",
         min_q_range=args.min_q_range,
+        override_action=args.override_action,
+        cost_memory=args.cost_memory,
     )
     steps = getattr(model, "num_timesteps", "80257 (the model of train_copilot.md)")
     path = copilot.save(args.file)
@@ -84,7 +90,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Model `{args.model}` ({steps} training steps, "
         f"`benchmarks/results/train_copilot.md`), member `{args.member}`, alpha {args.alpha}, beta {args.beta}, "
-        f"Q-range floor m = {args.min_q_range:g} (`arbitration_floor.md`), Omega over all actions, "
+        f"Q-range floor m = {args.min_q_range:g}, cost budget lambda = {args.cost_memory}, override action "
+        f"`{args.override_action}` (`arbitration_options.md`), Omega over all actions, "
         "`default_intent_decoder()`. "
         f"File: {path.stat().st_size / 1024:.0f} kB, evaluated as loaded back from it. {args.episodes} episodes per "
         f"pilot and mode (seeds {args.seed} + j). Success = `landed`; fidelity = share of steps executing the "

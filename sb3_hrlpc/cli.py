@@ -27,9 +27,11 @@ MODEL_FILE = "hrlpc_model.zip"
 LOOSE_MEMBER_OPTIONS = dict(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
 #: Exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
 EXIT_INTERRUPTED = 130
-#: The arbitration's Q-range floor of the shipped copilot, chosen on the knowledge pilots
-#: (``benchmarks/results/arbitration_floor.md``); the demo shows it beside the paper's rule (0).
-SHIPPED_MIN_Q_RANGE = 5.0
+#: The arbitration settings of the shipped copilot, chosen on the knowledge pilots
+#: (``benchmarks/results/arbitration_options.md``): the Q-range floor ``m`` and the cost budget's ``lambda``. The demo
+#: shows them beside the paper's rule (``m = 0``, no budget).
+SHIPPED_MIN_Q_RANGE = 8.0
+SHIPPED_COST_MEMORY = 0.5
 
 KEYS_HELP = """\
 keys (in the game window):
@@ -582,10 +584,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     console.rule("4. The trade-off the thresholds make: win rate against fidelity")
     trade_off = []
-    settings = sorted({(0.0, 0.0, 0.0), (args.alpha, args.beta, 0.0), (0.9, 0.8, 0.0), (1.0, 1.0, 0.0)})
-    settings.append((args.alpha, args.beta, SHIPPED_MIN_Q_RANGE))  # the Q-range floor: keep control where it is cheap
-    for alpha, beta, floor in settings:
-        policy = SharedControlPolicy(model, alpha=alpha, beta=beta, intent=default_intent_decoder(), min_q_range=floor)
+    settings = [(a, b, 0.0, None) for a, b in sorted({(0.0, 0.0), (args.alpha, args.beta), (0.9, 0.8), (1.0, 1.0)})]
+    # the shipped copilot's settings: keep control where it is cheap (the floor), but not cheap mistakes that repeat
+    settings.append((args.alpha, args.beta, SHIPPED_MIN_Q_RANGE, SHIPPED_COST_MEMORY))
+    for alpha, beta, floor, memory in settings:
+        policy = SharedControlPolicy(
+            model, alpha=alpha, beta=beta, intent=default_intent_decoder(), min_q_range=floor, cost_memory=memory
+        )
         shared = evaluate_shared_control(
             policy, volunteer_population(), args.episodes, seed=args.seed + 10_000, modes=("shared",)
         ).to_frame()
@@ -594,6 +599,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 "alpha": alpha,
                 "beta": beta,
                 "min_q_range": floor,
+                "cost_memory": "none" if memory is None else memory,
                 "win_rate": shared["win_rate"].mean(),
                 "crash_rate": shared["crash_rate"].mean(),
                 "fidelity": shared["fidelity"].mean(),
@@ -607,7 +613,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             trade_off_frame,
             "Mean over volunteers: higher alpha and beta follow the human less often (lower fidelity) and override "
             "more of their mistakes; a Q-range floor (min_q_range, return units) keeps the human's action where "
-            "every action is about as good",
+            "every action is about as good, and a cost budget (cost_memory) overrides cheap mistakes that repeat",
         )
     )
     try:  # the copilot shipped with the package: the same method, trained far longer than this demo's model
@@ -623,7 +629,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             _frame_table(
                 row,
                 f"The shipped copilot (SharedControlPolicy.pretrained(): 80k training steps, alpha {shipped.alpha}, "
-                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}), same volunteers and episodes",
+                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}, cost budget {shipped.cost_memory}), same "
+                "volunteers and episodes",
             )
         )
 

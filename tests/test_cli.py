@@ -37,7 +37,8 @@ def test_demo_runs_end_to_end_and_says_where_its_outputs_went(tmp_path, capsys):
     assert any((out / "tensorboard").rglob("events.out.tfevents.*"))
     assert "Mean over volunteers" in printed
     trade_off = pd.read_csv(out / "trade_off.csv")
-    assert set(trade_off["min_q_range"]) == {0.0, 5.0}  # the paper's rule and the shipped copilot's floor
+    assert set(trade_off["min_q_range"]) == {0.0, 8.0}  # the paper's rule and the shipped copilot's floor
+    assert set(trade_off["cost_memory"].astype(str)) == {"none", "0.5"}  # and its cost budget
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import pytest
 import torch as th
 
 import sb3_hrlpc.shared_control.policy as policy_module
-from sb3_hrlpc import HRLPC, MaskableQRDQN, SharedControlPolicy
+from sb3_hrlpc import HRLPC, MaskableQRDQN, SharedControlPolicy, cli
 from sb3_hrlpc.constraints import PilotConstraint, Unconstrained
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
 from sb3_hrlpc.demonstrations import record_flights
@@ -206,6 +206,13 @@ def test_pretrained_loads_the_shipped_file_and_says_so_when_it_is_absent(tmp_pat
 def test_the_shipped_copilot_is_found_inside_the_package_when_present():
     path = policy_module.pretrained_copilot_path()
     assert path is None or (path.name == "copilot.zip" and is_copilot_file(path))
+
+
+def test_the_shipped_copilot_has_the_settings_the_demo_and_docs_name():
+    assert policy_module.pretrained_copilot_path() is not None  # this checkout ships sb3_hrlpc/data/copilot.zip
+    copilot = SharedControlPolicy.pretrained()
+    assert (copilot.min_q_range, copilot.cost_memory) == (cli.SHIPPED_MIN_Q_RANGE, cli.SHIPPED_COST_MEMORY)
+    assert (copilot.alpha, copilot.beta, copilot.override_action) == (0.6, 0.6, "best")
 
 
 def test_decoder_pilot_models_are_saved_by_name_or_parameters_and_unknown_ones_refused(tmp_path, hrlpc_model):
