@@ -9,6 +9,12 @@ generalise? This script gives each group decoders that are allowed to know it:
 - ``trajectory_in_design``: :class:`~sb3_hrlpc.shared_control.intent.TrajectoryIntentDecoder` trained on the
   group's own pilots (``--train-episodes`` rollouts, seeds 0 + i: other episodes than the test ones).
 
+And one decoder that does not know the group, to see whether more designs in the model family generalise:
+
+- ``population+other_design``: the default decoder's family (the 10 pilots of ``pilot_population()``) plus the
+  *other* outside design (for ``held_out``, ``GlideSlopePilot``; for ``held_out_2``, Gymnasium's heuristic; for the
+  volunteers, both), leave-one-design-out.
+
 Both are evaluated on the test episodes of ``intent.py`` (seeds ``--test-seed`` + i, ``--episodes`` per pilot).
 If they reach 0.10, the target is reachable in principle and the default decoder's miss is one of generalisation;
 if they do not, the first 100 steps of these pilots do not carry the target to that precision.
@@ -34,7 +40,7 @@ import torch as th
 from intent import REPORT_STEPS, GlideSlopePilot, OutsideExpert, held_out_pilots, held_out_pilots_2, per_pilot_curves
 
 from sb3_hrlpc.common.reporting import markdown_table
-from sb3_hrlpc.pilots import HeuristicPilot, volunteer_population
+from sb3_hrlpc.pilots import HeuristicPilot, pilot_population, volunteer_population
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
     collect_pilot_rollouts,
@@ -70,13 +76,15 @@ def main(argv: list[str] | None = None) -> None:
     started = time.perf_counter()
     horizon = max(REPORT_STEPS) + 1
 
+    gym_design, glide_design = RowWise(OutsideExpert()), RowWise(GlideSlopePilot())
+    #: group -> (its pilots, its own design, the outside designs it does not contain)
     groups = {
-        "volunteers": (volunteer_population(), HeuristicPilot()),
-        "held_out": (held_out_pilots(), RowWise(OutsideExpert())),
-        "held_out_2": (held_out_pilots_2(), RowWise(GlideSlopePilot())),
+        "volunteers": (volunteer_population(), HeuristicPilot(), [gym_design, glide_design]),
+        "held_out": (held_out_pilots(), gym_design, [glide_design]),
+        "held_out_2": (held_out_pilots_2(), glide_design, [gym_design]),
     }
     rows = []
-    for group, (pilots, design) in groups.items():
+    for group, (pilots, design, others) in groups.items():
         test = collect_pilot_rollouts(pilots, args.episodes * len(pilots), seed=args.test_seed, max_steps=horizon)
         trajectory, _ = train_trajectory_decoder(
             pilots, n_episodes=args.train_episodes, seed=0, epochs=args.epochs, max_steps=300
@@ -85,6 +93,9 @@ def main(argv: list[str] | None = None) -> None:
             "default (bayes_population)": default_intent_decoder(),
             "bayes_oracle": BayesianIntentDecoder(design, epsilon=0.3, repeat_probability=0.5),
             "trajectory_in_design": trajectory,
+            "population+other_design": BayesianIntentDecoder(
+                [*pilot_population(), *others], epsilon=0.3, repeat_probability=0.5
+            ),
         }
         for name, decoder in decoders.items():
             curves = per_pilot_curves(target_errors(decoder, test), test.pilot_names)
@@ -106,7 +117,10 @@ def main(argv: list[str] | None = None) -> None:
         "`bayes_oracle`: the Bayesian decoder whose pilot model is the group's own design (volunteers: "
         "`HeuristicPilot()`; held_out: Gymnasium's heuristic; held_out_2: `GlideSlopePilot()`), eps 0.3, repeat "
         f"probability 0.5. `trajectory_in_design`: the trajectory decoder trained on {args.train_episodes} rollouts "
-        "of the group's own pilots (seeds 0 + i). Neither can be shipped: each knows the pilots it is tested on.",
+        "of the group's own pilots (seeds 0 + i). Neither can be shipped: each knows the pilots it is tested on. "
+        "`population+other_design`: the default decoder's 10 pilot models plus the outside design(s) the group does "
+        "not contain (held_out: `GlideSlopePilot()`; held_out_2: Gymnasium's heuristic; volunteers: both), "
+        "leave-one-design-out.",
         "",
         markdown_table(pd.DataFrame(rows), index=False, floatfmt=".3f"),
         "",
