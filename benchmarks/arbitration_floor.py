@@ -27,7 +27,7 @@ import time
 
 import pandas as pd
 import torch as th
-from shared_control import surrogate_pilots, target_checks  # benchmarks/shared_control.py
+from shared_control import surrogate_pilots, target_sections  # benchmarks/shared_control.py
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
@@ -155,16 +155,7 @@ def main(argv: list[str] | None = None) -> None:
         markdown_table(summary, floatfmt=".3f"),
         "",
     ]
-    for setting in test["setting"].unique():
-        if setting == "pilot alone":
-            continue
-        checks = target_checks(test, setting)
-        lines += [
-            f"### Targets, {setting}: {int(checks['met'].sum())} of {len(checks)} pilots met",
-            "",
-            markdown_table(checks, index=False, floatfmt=".2f"),
-            "",
-        ]
+    lines += target_sections(test, [s for s in test["setting"].unique() if s != "pilot alone"], heading="###")
     (args.out / "arbitration_floor.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

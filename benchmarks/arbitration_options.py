@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import pandas as pd
 import torch as th
-from shared_control import surrogate_pilots, target_checks  # benchmarks/shared_control.py
+from shared_control import surrogate_pilots, target_checks, target_sections  # benchmarks/shared_control.py
 from tqdm import tqdm
 
 from sb3_hrlpc import SharedControlPolicy
@@ -231,14 +231,7 @@ def main(argv: list[str] | None = None) -> None:
         markdown_table(test.drop(columns=["override_action", "m", "cost_memory"]), index=False, floatfmt=".3f"),
         "",
     ]
-    for options in checked:
-        checks = target_checks(test_rows, options.label)
-        lines += [
-            f"### Targets, {options.label}: {int(checks['met'].sum())} of {len(checks)} pilots met",
-            "",
-            markdown_table(checks, index=False, floatfmt=".2f"),
-            "",
-        ]
+    lines += target_sections(test_rows, [options.label for options in checked], heading="###")
     (args.out / "arbitration_options.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -82,6 +82,22 @@ def target_checks(rows: pd.DataFrame, setting: str) -> pd.DataFrame:
     return pd.DataFrame(checks)
 
 
+def target_sections(rows: pd.DataFrame, settings: list[str], heading: str = "##") -> list[str]:
+    """Markdown lines: for each setting, how many pilots meet the targets and the per-pilot table."""
+    lines = []
+    for setting in settings:
+        checks = target_checks(rows, setting)
+        if checks.empty:
+            continue
+        lines += [
+            f"{heading} Targets, {setting}: {int(checks['met'].sum())} of {len(checks)} pilots met",
+            "",
+            markdown_table(checks, index=False, floatfmt=".2f"),
+            "",
+        ]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
@@ -195,18 +211,8 @@ def main(argv: list[str] | None = None) -> None:
         markdown_table(summary),
         "",
     ]
-    for setting in rows["setting"].unique():
-        if setting in ("pilot alone", "agent alone"):
-            continue
-        checks = target_checks(rows, setting)
-        if checks.empty:
-            continue
-        lines += [
-            f"## Targets, {setting}: {int(checks['met'].sum())} of {len(checks)} pilots met",
-            "",
-            markdown_table(checks, index=False, floatfmt=".2f"),
-            "",
-        ]
+    shared_settings = [s for s in rows["setting"].unique() if s not in ("pilot alone", "agent alone")]
+    lines += target_sections(rows, shared_settings)
     lines += [
         "## Win rate per pilot",
         "",
