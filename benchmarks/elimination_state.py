@@ -8,7 +8,8 @@ the paper's rule eliminates it now. It also reads ``T_l`` against the TD errors:
 relation is the family's declared one, or checked on states the flawed pilots visit where none is declared.
 
 Reads ``<name>.histories.csv`` (or a ``.partial.json`` of a run still going) and ``<name>.members.csv`` if present
-(eliminations that fired); writes ``<name>.elimination.md``.
+(eliminations that fired); writes ``<name>.elimination.md``. For each elimination that fired it also weighs the
+evidence behind condition (b): the difference of the two mean returns in standard errors, ``z``.
 
     python benchmarks/elimination_state.py benchmarks/results/bp300_s0.histories.csv
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -90,11 +92,47 @@ def state_table(histories: pd.DataFrame, rule: EliminationRule, active: dict[str
     return pd.DataFrame(rows)
 
 
+def evidence_table(histories: pd.DataFrame, fired: pd.DataFrame, total_steps: float) -> pd.DataFrame:
+    """For each elimination that fired: ``z = (mu_j - mu_k) / sqrt(se_j^2 + se_k^2)``, the difference of the mean
+    returns the rule compared (from the recorded reason) in standard errors of the two means.
+
+    The eliminated member ``k`` flew no episode after its elimination, so its standard error is exact. The
+    histories do not record when the eliminator ``j`` flew each episode, so ``se_j`` is approximate: the standard
+    deviation of all of ``j``'s returns over the square root of its episodes up to then, taken as its final count
+    times the share of the run's steps elapsed.
+    """
+    rows = []
+    for _, row in fired.iterrows():
+        match = re.search(r"'(.+)' is strictly looser .*\((-?[\d.]+) > (-?[\d.]+)\)", str(row["eliminated_reason"]))
+        if match is None:
+            continue
+        by, mu_j, mu_k = match.group(1), float(match.group(2)), float(match.group(3))
+        returns_k = histories.loc[histories["member"] == row["member"], "episode_return"].astype(float)
+        returns_j = histories.loc[histories["member"] == by, "episode_return"].astype(float)
+        n_j = max(2.0, len(returns_j) * float(row["eliminated_at_timestep"]) / total_steps)
+        se_k = returns_k.std(ddof=1) / np.sqrt(len(returns_k))
+        se_j = returns_j.std(ddof=1) / np.sqrt(n_j)
+        rows.append(
+            dict(
+                eliminated=row["member"],
+                by=by,
+                at_step=int(row["eliminated_at_timestep"]),
+                mu_by=mu_j,
+                mu_eliminated=mu_k,
+                se_by_approx=se_j,
+                se_eliminated=se_k,
+                z=(mu_j - mu_k) / np.sqrt(se_j**2 + se_k**2),
+            )
+        )
+    return pd.DataFrame(rows)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("histories", type=pathlib.Path, nargs="+", help="histories.csv or partial.json files")
     parser.add_argument("--stable-episodes", type=int, default=40, help="T_n (default: the paper's 40)")
     parser.add_argument("--stability-threshold", type=float, default=0.0125, help="T_l (default: the paper's)")
+    parser.add_argument("--total-steps", type=float, default=300_000, help="the run's env steps (for se_j)")
     args = parser.parse_args(argv)
     rule = EliminationRule(args.stable_episodes, args.stability_threshold)
     for path in args.histories:
@@ -125,6 +163,12 @@ def main(argv: list[str] | None = None) -> None:
                     "Eliminations that fired during the run:",
                     "",
                     markdown_table(fired[["member", "eliminated_at_timestep", "eliminated_reason"]], index=False),
+                    "",
+                    "The evidence behind condition (b): the difference of the two mean returns in standard errors "
+                    "(`z`; `se_by_approx` is approximate, see `evidence_table`). A margin of one standard error "
+                    "would have kept the members with `z < 1`.",
+                    "",
+                    markdown_table(evidence_table(group, fired, args.total_steps), index=False, floatfmt=".3g"),
                     "",
                 ]
             out = path.with_name(path.name.split(".")[0] + f".seed{seed}.elimination.md")
