@@ -270,6 +270,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--min-explore-share", type=float, default=0.5, help="HRLPC's exploration floor")
     parser.add_argument("--bootstrap", default="supported", choices=["constraint", "supported"])
     parser.add_argument("--conservative-weight", type=float, default=0.0)
+    parser.add_argument(
+        "--elimination-margin", type=float, default=0.0, help="HRLPC's margin z in standard errors (0: the paper's)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="parallel processes, one torch thread each")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     parser.add_argument("--name", default="beyond_pilots", help="file stem of the results")
@@ -283,7 +286,7 @@ def main(argv: list[str] | None = None) -> None:
         ("min_explore_share", args.min_explore_share),
         ("bootstrap", args.bootstrap),
         ("conservative_weight", args.conservative_weight),
-    )
+    ) + ((("elimination_margin", args.elimination_margin),) if args.elimination_margin else ())
     specs = [
         RunSpec(
             a,

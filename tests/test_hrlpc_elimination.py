@@ -96,3 +96,35 @@ def test_invalid_stable_episodes_raise(t_n):
 def test_invalid_stability_threshold_raises(t_l):
     with pytest.raises(ValueError, match="T_l"):
         EliminationRule(10, t_l)
+
+
+def test_a_margin_keeps_a_member_beaten_by_less_than_z_standard_errors():
+    rule = EliminationRule(T_N, T_L, margin=1.0)
+    # means 10 and 5 with standard errors 3 and 4: the difference, 5, is exactly 1.0 x hypot(3, 4) = 5: not more
+    assert rule([UNC, TIGHT], [True, True], [10.0, 5.0], [UNSTABLE, STABLE], OBS, return_errors=[3.0, 4.0]) == []
+    decisions = rule([UNC, TIGHT], [True, True], [10.1, 5.0], [UNSTABLE, STABLE], OBS, return_errors=[3.0, 4.0])
+    assert [(d.index, d.by) for d in decisions] == [(1, 0)] and "1 standard errors" in decisions[0].reason
+    # a member with fewer than two episodes has no standard error and eliminates nobody under a margin
+    assert rule([UNC, TIGHT], [True, True], [99.0, 5.0], [UNSTABLE, STABLE], OBS, return_errors=[np.nan, 1.0]) == []
+    # the paper's rule (margin 0) ignores the standard errors
+    paper = EliminationRule(T_N, T_L)
+    assert paper([UNC, TIGHT], [True, True], [5.1, 5.0], [UNSTABLE, STABLE], OBS, return_errors=[30.0, 40.0])
+
+
+def test_a_margin_needs_standard_errors_and_must_be_non_negative():
+    with pytest.raises(ValueError, match="return_errors"):
+        EliminationRule(T_N, T_L, margin=1.0)([UNC, TIGHT], [True, True], [10.0, 5.0], [UNSTABLE, STABLE], OBS)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="margin"):
+            EliminationRule(T_N, T_L, margin=bad)
+
+
+def test_a_rule_pickled_before_the_margin_existed_is_the_papers_rule():
+    import pickle
+
+    rule = EliminationRule(T_N, T_L)
+    del rule.__dict__["margin"]  # what an HRLPC model saved before the option holds
+    old = pickle.loads(pickle.dumps(rule))
+    assert old.margin == 0.0
+    decisions = old([UNC, TIGHT], [True, True], [5.1, 5.0], [UNSTABLE, STABLE], OBS, return_errors=[30.0, 40.0])
+    assert [(d.index, d.by) for d in decisions] == [(1, 0)]

@@ -62,11 +62,21 @@ def test_exploration_floor_ignores_inactive_members():
         (dict(bootstrap="all"), "bootstrap"),
         (dict(td_error_scale="steps"), "td_error_scale"),
         (dict(conservative_weight=-1.0), "conservative_weight"),
+        (dict(elimination_margin=-1.0), "margin"),
     ],
 )
 def test_invalid_lever_arguments_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         two_members(**kwargs)
+
+
+def test_the_elimination_margin_reaches_the_rule_and_survives_save_and_load(tmp_path):
+    model = two_members(elimination_margin=1.5)
+    assert model.elimination_rule.margin == 1.5 and model.elimination_margin == 1.5
+    model.save(tmp_path / "m.zip")
+    loaded = HRLPC.load(tmp_path / "m.zip")
+    assert loaded.elimination_rule.margin == 1.5 and loaded.elimination_margin == 1.5
+    assert two_members().elimination_rule.margin == 0.0  # the paper's rule by default
 
 
 def test_supported_bootstrap_restricts_the_loose_member_to_actions_others_allow():

@@ -35,7 +35,10 @@ class EliminationRule:
     (a) **stable**: it has at least ``T_n`` TD errors and each of its last ``T_n`` per-episode TD errors
         ``delta_tau^k`` is strictly below ``T_l`` (a ``nan`` TD error is never below);
     (b) some other active member ``j`` has a strictly looser constraint
-        (``C_j.is_looser_than(C_k, observations)``) and a strictly higher mean return (``mu_j > mu_k``).
+        (``C_j.is_looser_than(C_k, observations)``) and a strictly higher mean return (``mu_j > mu_k``; with a
+        ``margin`` ``z`` > 0, higher by more than ``z`` standard errors of the difference,
+        ``mu_j - mu_k > z sqrt(se_j^2 + se_k^2)``, where ``se`` is a member's standard deviation of episode returns
+        over the square root of its episodes).
 
     A member that no other member is looser than (a loosest one, e.g. ``Unconstrained``) cannot satisfy (b)
     and is never eliminated; at least one member therefore stays active. All members are judged against the
@@ -45,9 +48,15 @@ class EliminationRule:
     :param stable_episodes: ``T_n``, the number of latest episodes over which the TD error must stay low (>=
         1)
     :param stability_threshold: ``T_l``, the TD-error threshold, in units of the return scale, in (0, 1]
+    :param margin: ``z`` >= 0, how many standard errors the looser member's mean return must be higher by in (b);
+        0 (the default) is the paper's rule. Measured on the recorded 300k runs, 5 of the 7 eliminations that fired
+        were decided by less than one standard error (``docs/results.md``).
     """
 
-    def __init__(self, stable_episodes: int = 40, stability_threshold: float = 0.0125) -> None:
+    #: ``z``; a class default, so that rules pickled before the margin existed read as the paper's rule
+    margin: float = 0.0
+
+    def __init__(self, stable_episodes: int = 40, stability_threshold: float = 0.0125, margin: float = 0.0) -> None:
         if int(stable_episodes) != stable_episodes or stable_episodes < 1:
             raise ValueError(f"stable_episodes (T_n) must be a positive integer, got {stable_episodes!r}.")
         if not 0.0 < stability_threshold <= 1.0:
@@ -56,8 +65,14 @@ class EliminationRule:
                 f"return scale), "
                 f"got {stability_threshold!r}."
             )
+        if isinstance(margin, bool) or not np.isfinite(margin) or margin < 0:
+            raise ValueError(
+                f"margin (z, in standard errors of the mean-return difference) must be a finite number >= 0, got "
+                f"{margin!r}; 0 is the paper's rule."
+            )
         self.stable_episodes = int(stable_episodes)
         self.stability_threshold = float(stability_threshold)
+        self.margin = float(margin)
 
     def is_stable(self, td_errors: Sequence[float]) -> bool:
         """Condition (a): at least ``T_n`` TD errors and the last ``T_n`` all below ``T_l``."""
@@ -73,6 +88,7 @@ class EliminationRule:
         mean_returns: Sequence[float],
         td_errors: Sequence[Sequence[float]],
         observations: np.ndarray | None = None,
+        return_errors: Sequence[float] | None = None,
     ) -> list[Elimination]:
         """Return the eliminations to apply now (possibly none).
 
@@ -82,11 +98,15 @@ class EliminationRule:
         :param td_errors: each member's per-episode TD-error history
         :param observations: ``(B, obs_dim)`` states on which the looser-than relation is checked where the
             constraints do not declare it structurally
+        :param return_errors: each member's standard error of its mean return ``se_k`` (``nan`` with fewer than two
+            episodes); needed when ``margin`` > 0
         :return: one :class:`Elimination` per eliminated member, in member order
         """
         n = len(constraints)
         if not (len(active) == len(mean_returns) == len(td_errors) == n):
             raise ValueError("constraints, active, mean_returns and td_errors must have one entry per member.")
+        if self.margin > 0 and (return_errors is None or len(return_errors) != n):
+            raise ValueError("An elimination margin needs return_errors: one standard error per member.")
         decisions = []
         for k in range(n):
             if not active[k] or not self.is_stable(td_errors[k]):
@@ -95,13 +115,16 @@ class EliminationRule:
             for j in range(n):
                 if j == k or not active[j]:
                     continue
-                # nan compares False, so a member without episodes never eliminates another
-                if not mean_returns[j] > mu_k:
+                # nan compares False, so a member without episodes (or, with a margin, fewer than two) never
+                # eliminates another
+                required = 0.0 if self.margin == 0 else self.margin * np.hypot(return_errors[j], return_errors[k])
+                if not mean_returns[j] - mu_k > required:
                     continue
                 if constraints[j].is_looser_than(constraints[k], observations=observations):
+                    by_margin = f" by more than {self.margin:g} standard errors" if self.margin > 0 else ""
                     reason = (
                         f"stable (last {self.stable_episodes} TD errors < {self.stability_threshold:g}) and "
-                        f"'{constraints[j].name}' is strictly looser with a higher mean return "
+                        f"'{constraints[j].name}' is strictly looser with a higher mean return{by_margin} "
                         f"({mean_returns[j]:.3f} > {mu_k:.3f})"
                     )
                     decisions.append(Elimination(index=k, by=j, reason=reason))
@@ -143,6 +166,7 @@ def eliminate_members(
         [m.mean_return for m in members],
         [m.td_errors for m in members],
         observations=observations(),
+        return_errors=[m.return_standard_error for m in members],
     )
     for d in decisions:
         record = members[d.index]

@@ -67,6 +67,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
     :param return_range: ``(low, high)`` return normalisation; ``None`` = the running min/max of the episode returns
     :param stable_episodes: ``T_n``, episodes over which a member's TD error must stay below ``T_l`` (paper: 40)
     :param stability_threshold: ``T_l`` in (0, 1], the threshold of the normalised TD error (paper: 0.0125)
+    :param elimination_margin: ``z`` >= 0: a looser member eliminates only with a mean return higher by more than
+        ``z`` standard errors of the difference (0 = the paper's rule; :class:`.EliminationRule`)
     :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"`` (the buffer's one-step reward range),
         ``"value"`` (the episode's mean ``|Q^k(s, a)|``) or ``"return"`` (the bandit's ``high - low``); why the
         default: :func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`
@@ -127,6 +129,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         return_range: tuple[float, float] | None = None,
         stable_episodes: int = 40,
         stability_threshold: float = 0.0125,
+        elimination_margin: float = 0.0,
         td_error_scale: str = "reward",
         min_explore_share: float = 0.0,
         bootstrap: str = "constraint",
@@ -150,7 +153,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self.n_quantiles = checks.check_positive_int("n_quantiles", n_quantiles)
         checks.check_positive_int("n_steps", n_steps)
         self.target_update_interval = checks.check_positive_int("target_update_interval", target_update_interval)
-        self.elimination_rule = EliminationRule(stable_episodes, stability_threshold)
+        self.elimination_rule = EliminationRule(stable_episodes, stability_threshold, elimination_margin)
         self.td_error_scale = checks.check_choice("td_error_scale", td_error_scale, checks.TD_ERROR_SCALES)
         self.min_explore_share = check_min_share(min_explore_share)
         self.bootstrap = checks.check_choice("bootstrap", bootstrap, checks.BOOTSTRAPS)
@@ -187,6 +190,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self.max_grad_norm = max_grad_norm
         self.stable_episodes = int(stable_episodes)
         self.stability_threshold = float(stability_threshold)
+        self.elimination_margin = self.elimination_rule.margin
         self.double_q = bool(double_q)
         self.dueling = bool(dueling)
         self.looser_check_observations = int(looser_check_observations)

@@ -56,6 +56,13 @@ class MemberRecord:
         episode)."""
         return float(np.mean(self.returns)) if self.returns else float("nan")
 
+    @property
+    def return_standard_error(self) -> float:
+        """``se_k``: the standard error of :attr:`mean_return` (``nan`` before its second episode)."""
+        if len(self.returns) < 2:
+            return float("nan")
+        return float(np.std(self.returns, ddof=1) / np.sqrt(len(self.returns)))
+
     def add_td_error(self, td_error: float, raw: float, value_scale: float) -> None:
         """Record one episode's TD error: ``delta_tau^k`` (normalised), unnormalised, and the episode's mean
         ``|Q^k(s, a)|``."""
