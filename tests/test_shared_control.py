@@ -115,6 +115,8 @@ def test_cost_budget_travels_in_the_state_and_restarts_with_each_episode(model):
     assert policy.last_info["spent"][0] == 0.0 and policy.last_info["spent"][1] == state.spent[1]
     returns, lengths = evaluate_policy(policy, shared_env(2), n_eval_episodes=2, return_episode_rewards=True)
     assert len(returns) == 2 and all(length > 0 for length in lengths)
+    with pytest.raises(TypeError, match="CopilotState"):
+        policy.predict(obs, state=state.decoder)
 
 
 def test_runs_unchanged_under_sb3_evaluate_policy_with_several_envs(model):

@@ -216,7 +216,8 @@ class SharedControlPolicy:
         """Arbitrated actions for a batch of ``SharedAutonomyEnv`` observations.
 
         :param observation: ``(B, 8 + A)`` or ``(8 + A,)`` observations ``s*``
-        :param state: the intent decoder's recurrent state from the previous call (``None`` starts fresh)
+        :param state: the state the previous call returned (``None`` starts fresh): the intent decoder's recurrent
+            state, or with a cost budget a :class:`CopilotState` of it and the spent budget
         :param episode_start: ``(B,)`` True where an episode starts (the decoder forgets its history there)
         :param deterministic: kept for SB3 compatibility; arbitration is deterministic
         :return: the actions (``(B,)``, or a scalar-shaped array for one observation) and the new state
@@ -227,6 +228,11 @@ class SharedControlPolicy:
             state = self.initial_state(n)
             episode_start = np.ones(n, dtype=bool)
         episode_start = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
+        if self.budget is not None and not isinstance(state, CopilotState):
+            raise TypeError(
+                f"This copilot has a cost budget (cost_memory={self.cost_memory}): pass the state its predict returned "
+                f"(a CopilotState) or None, not {type(state).__name__}."
+            )
         decoder_state, spent = (state.decoder, state.spent) if self.budget is not None else (state, None)
         target, decoder_state = self.intent.step(batch, decoder_state, episode_start)
         human = batch[:, STATE_DIM:].argmax(axis=1)
