@@ -59,7 +59,9 @@ def state_table(histories: pd.DataFrame, rule: EliminationRule, active: dict[str
     constraints = {c.name: c for c in graded_constraint_family(flawed_pilot_population())}
     names = [n for n in constraints if n in set(histories["member"])]
     td = {n: histories.loc[histories["member"] == n, "td_error"].astype(float).tolist() for n in names}
-    mu = {n: float(histories.loc[histories["member"] == n, "episode_return"].mean()) for n in names}
+    returns = {n: histories.loc[histories["member"] == n, "episode_return"].astype(float) for n in names}
+    mu = {n: float(r.mean()) for n, r in returns.items()}
+    se = {n: float(r.std(ddof=1) / np.sqrt(len(r))) if len(r) > 1 else float("nan") for n, r in returns.items()}
     observations = visited_states()
     rows = []
     for name in names:
@@ -69,7 +71,7 @@ def state_table(histories: pd.DataFrame, rule: EliminationRule, active: dict[str
             for other in names
             if other != name
             and active.get(other, True)
-            and mu[other] > mu[name]
+            and mu[other] - mu[name] > (rule.margin * np.hypot(se[other], se[name]) if rule.margin else 0.0)
             and constraints[other].is_looser_than(constraints[name], observations=observations)
         ]
         stable = rule.is_stable(td[name])
@@ -133,8 +135,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--stable-episodes", type=int, default=40, help="T_n (default: the paper's 40)")
     parser.add_argument("--stability-threshold", type=float, default=0.0125, help="T_l (default: the paper's)")
     parser.add_argument("--total-steps", type=float, default=300_000, help="the run's env steps (for se_j)")
+    parser.add_argument("--margin", type=float, default=0.0, help="the run's elimination margin z (default: 0)")
     args = parser.parse_args(argv)
-    rule = EliminationRule(args.stable_episodes, args.stability_threshold)
+    rule = EliminationRule(args.stable_episodes, args.stability_threshold, args.margin)
     for path in args.histories:
         histories = read_histories(path)
         members_file = path.with_name(path.name.replace(".histories.csv", ".members.csv"))
@@ -149,11 +152,13 @@ def main(argv: list[str] | None = None) -> None:
             lines = [
                 f"# Elimination at the end of the run: `{path.name}`, seed {seed}",
                 "",
-                f"Command: `python benchmarks/elimination_state.py {path}`",
+                f"Command: `python benchmarks/elimination_state.py {path}"
+                + (f" --margin {rule.margin:g}`" if rule.margin else "`"),
                 "",
                 f"T_n = {rule.stable_episodes}, T_l = {rule.stability_threshold:g} (TD errors as the run normalised "
-                "them). `stable`: condition (a), the last T_n TD errors all below T_l. `looser_and_better`: the "
-                "active members strictly looser with a higher mean return, condition (b).",
+                f"them), margin z = {rule.margin:g}. `stable`: condition (a), the last T_n TD errors all below T_l. "
+                "`looser_and_better`: the active members strictly looser with a higher mean return (by more than z "
+                "standard errors when z > 0), condition (b).",
                 "",
                 markdown_table(table, index=False, floatfmt=".4g"),
                 "",
