@@ -101,6 +101,13 @@ class MemberView:
 OVERRIDE_ACTIONS = ("best", "member")
 
 
+def check_override_action(value: Any) -> str:
+    """Validate ``override_action`` (one of :data:`OVERRIDE_ACTIONS`) and return it."""
+    if value not in OVERRIDE_ACTIONS:
+        raise ValueError(f"override_action must be one of {OVERRIDE_ACTIONS}, got {value!r}.")
+    return value
+
+
 class CopilotState(NamedTuple):
     """``predict``'s state when the copilot has a cost budget: the intent decoder's state and the budget spent so
     far in each env (``C_{t-1}`` of :class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`, shape ``(B,)``)."""
@@ -164,9 +171,7 @@ class SharedControlPolicy:
         override_action: str = "best",
         cost_memory: float | None = None,
     ) -> None:
-        if override_action not in OVERRIDE_ACTIONS:
-            raise ValueError(f"override_action must be one of {OVERRIDE_ACTIONS}, got {override_action!r}.")
-        self.override_action = override_action
+        self.override_action = check_override_action(override_action)
         self.arbitration_actions = arbitration_actions
         self.min_q_range = check_min_q_range(min_q_range)
         self.cost_memory = check_cost_memory(cost_memory)

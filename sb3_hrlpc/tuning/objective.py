@@ -16,7 +16,7 @@ import optuna
 from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, check_cost_memory, check_min_q_range
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
-from sb3_hrlpc.shared_control.policy import OVERRIDE_ACTIONS, MemberView, SharedControlPolicy
+from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy, check_override_action
 
 
 def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
@@ -134,9 +134,7 @@ class SharedControlObjective:
         else:
             low, high = _check_floor_range(min_q_range)
             self.min_q_range = (low, high)
-        if override_action not in OVERRIDE_ACTIONS:
-            raise ValueError(f"override_action must be one of {OVERRIDE_ACTIONS}, got {override_action!r}.")
-        self.override_action = override_action
+        self.override_action = check_override_action(override_action)
         self.cost_memory = check_cost_memory(cost_memory)
         self.n_envs = int(n_envs)
         self.env_kwargs = dict(env_kwargs or {})
