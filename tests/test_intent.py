@@ -11,6 +11,7 @@ import torch as th
 
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
+    CalibratedIntentDecoder,
     IntentDataset,
     IntentDecoder,
     LSTMIntentDecoder,
@@ -372,7 +373,14 @@ def test_the_intent_modules_import_at_module_level_only():
 
 @pytest.mark.parametrize(
     "decoder_cls",
-    [PriorMeanDecoder, LSTMIntentDecoder, BayesianIntentDecoder, QValueIntentDecoder, TrajectoryIntentDecoder],
+    [
+        PriorMeanDecoder,
+        LSTMIntentDecoder,
+        BayesianIntentDecoder,
+        QValueIntentDecoder,
+        TrajectoryIntentDecoder,
+        CalibratedIntentDecoder,
+    ],
 )
 def test_loading_finds_every_decoder_class_by_its_registered_name(decoder_cls):
     decoder = decoder_cls()

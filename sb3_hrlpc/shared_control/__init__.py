@@ -11,6 +11,7 @@ from sb3_hrlpc.shared_control.arbitration import (
 from sb3_hrlpc.shared_control.evaluation import EvaluationResults, evaluate_shared_control
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
+    CalibratedIntentDecoder,
     IntentDataset,
     IntentDecoder,
     LSTMIntentDecoder,
@@ -29,6 +30,7 @@ from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 __all__ = [
     "ARBITRATION_RULES",
     "BayesianIntentDecoder",
+    "CalibratedIntentDecoder",
     "CostBudget",
     "EvaluationResults",
     "IntentDataset",

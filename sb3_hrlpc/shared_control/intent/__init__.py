@@ -11,6 +11,9 @@
   definition of the decoder that shared control uses by default;
 - :mod:`~sb3_hrlpc.shared_control.intent.qvalue`: :class:`QValueIntentDecoder`, inference with a
   Boltzmann-rational human over the agent's own target-conditioned Q-values (no model of the pilot);
+- :mod:`~sb3_hrlpc.shared_control.intent.calibrated`: :class:`CalibratedIntentDecoder`, Bayesian inference with one
+  pilot's own action model learned from a calibration session with the target shown, and
+  :func:`calibrate_intent_decoder` (no model of the pilot's design);
 - :mod:`~sb3_hrlpc.shared_control.intent.trajectory`: :class:`TrajectoryIntentDecoder`, inference from the
   lander's state trajectory (no pilot model; optionally fused with an action-based posterior), and
   :func:`train_trajectory_decoder`;
@@ -26,6 +29,11 @@ from sb3_hrlpc.shared_control.intent.base import (
     PriorMeanDecoder,
 )
 from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder, default_intent_decoder
+from sb3_hrlpc.shared_control.intent.calibrated import (
+    CalibratedIntentDecoder,
+    CalibrationHistory,
+    calibrate_intent_decoder,
+)
 from sb3_hrlpc.shared_control.intent.data import (
     IntentDataset,
     collect_pilot_rollouts,
@@ -47,6 +55,8 @@ __all__ = [
     "N_ACTIONS",
     "STATE_DIM",
     "BayesianIntentDecoder",
+    "CalibratedIntentDecoder",
+    "CalibrationHistory",
     "DecoderState",
     "IntentDataset",
     "IntentDecoder",
@@ -57,6 +67,7 @@ __all__ = [
     "TrainingHistory",
     "TrajectoryIntentDecoder",
     "TrajectoryTrainingHistory",
+    "calibrate_intent_decoder",
     "collect_pilot_rollouts",
     "default_intent_decoder",
     "mean_target_error",

@@ -1,0 +1,293 @@
+"""A decoder calibrated to one pilot: Bayesian inference with that pilot's own action model, learned from a short
+calibration session in which the target is shown.
+
+The default decoder (:func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`) assumes the project's pilot
+population; on pilots of another design its action model is confidently wrong (``docs/results.md``). Decoders for
+brain-computer interfaces solve the same problem the same way: a short calibration session per user. Here the
+human flies ``K`` episodes alone with the target known (shown on the screen, or recorded afterwards); a small
+network learns the human's action distribution in target-relative coordinates,
+
+    p_phi(a | s, g) = softmax(f_phi(x - g, y, vx, vy, angle, angular velocity, legs)),
+
+(the same control law for every target: the pilot's behaviour is assumed to depend on the target only through
+``x - g``), and :class:`CalibratedIntentDecoder` runs recursive Bayesian inference over candidate targets with it::
+
+    P(a_h | s, g) = (1 - eps) p_phi(a_h | s, g) + eps / A,
+    P_t(a_h | ...) = rho [a_h == a_prev] + (1 - rho) P(a_h | s, g)        (after the first step),
+
+the robustness ``eps`` and the repeat probability ``rho`` as in
+:class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`. No model of the pilot's design is assumed.
+
+    decoder = calibrate_intent_decoder(pilot, n_episodes=30)          # simulated pilot
+    decoder = CalibratedIntentDecoder.fit(recorded_dataset)             # a person's recorded episodes
+    policy = SharedControlPolicy(model, intent=decoder)
+
+Measured in ``benchmarks/intent_calibrated.py`` (``benchmarks/results/intent_calibrated.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
+
+
+def relative_states(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """The pilot model's input: the 8 state values with x measured from the target, ``(..., 8)`` float32.
+
+    :param states: ``(..., >= 8)`` observations (only the first 8 values are used)
+    :param targets: target x of each row, broadcastable to ``states.shape[:-1]``
+    """
+    features = np.array(np.asarray(states)[..., :STATE_DIM], dtype=np.float32)
+    features[..., 0] -= np.asarray(targets, dtype=np.float32)
+    return features
+
+
+class _PilotNetwork(nn.Module):
+    """Normalised target-relative state -> two tanh hidden layers -> action logits."""
+
+    def __init__(self, hidden_size: int, n_actions: int) -> None:
+        super().__init__()
+        self.register_buffer("feature_mean", th.zeros(STATE_DIM))
+        self.register_buffer("feature_std", th.ones(STATE_DIM))
+        self.net = nn.Sequential(
+            nn.Linear(STATE_DIM, hidden_size),
+            nn.Tanh(),
+            nn.Linear(hidden_size, hidden_size),
+            nn.Tanh(),
+            nn.Linear(hidden_size, n_actions),
+        )
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        return self.net((features - self.feature_mean) / self.feature_std)
+
+
+@dataclass
+class CalibrationHistory:
+    """What happened while fitting a :class:`CalibratedIntentDecoder`'s pilot model.
+
+    :param loss: mean cross-entropy per epoch on the calibration steps
+    :param accuracy: share of calibration steps whose action is the model's most likely one, after training
+    :param n_episodes: calibration episodes
+    :param n_steps: calibration steps (rows)
+    """
+
+    loss: list[float] = field(default_factory=list)
+    accuracy: float = float("nan")
+    n_episodes: int = 0
+    n_steps: int = 0
+
+
+class CalibratedIntentDecoder(IntentDecoder):
+    """Recursive Bayesian inference of the target with an action model learned from one pilot's calibration.
+
+    See the module docstring for the model. The state is ``(log posterior (B, G), previous action (B,))``. A fresh
+    decoder has an untrained pilot model (near-uniform likelihoods, so its estimate stays near the prior); fit it
+    with :meth:`fit` or :func:`calibrate_intent_decoder`.
+
+    :param n_candidates: number G of candidate targets, evenly spaced over ``target_range``
+    :param hidden_size: units of each of the pilot model's two hidden layers
+    :param epsilon: probability ``eps`` in [0, 1] that the human's action is random (outside the learned model)
+    :param repeat_probability: probability ``rho`` in [0, 1) that the human repeats their previous action
+    :param n_actions: number of discrete actions A
+    :param target_range: ``(low, high)`` range of the target's x (observation units)
+    """
+
+    def __init__(
+        self,
+        n_candidates: int = 41,
+        hidden_size: int = 64,
+        epsilon: float = 0.1,
+        repeat_probability: float = 0.5,
+        n_actions: int = N_ACTIONS,
+        target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
+    ) -> None:
+        super().__init__(n_actions, target_range)
+        if int(n_candidates) < 2:
+            raise ValueError(f"n_candidates must be >= 2, got {n_candidates}.")
+        if int(hidden_size) < 1:
+            raise ValueError(f"hidden_size must be >= 1, got {hidden_size}.")
+        if not 0.0 <= float(epsilon) <= 1.0:
+            raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
+        if not 0.0 <= float(repeat_probability) < 1.0:
+            raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
+        self.n_candidates = int(n_candidates)
+        self.hidden_size = int(hidden_size)
+        self.epsilon = float(epsilon)
+        self.repeat_probability = float(repeat_probability)
+        self.candidates = np.linspace(*self.target_range, self.n_candidates)
+        self.network = _PilotNetwork(self.hidden_size, self.n_actions)
+
+    # ------------------------------------------------------------------ the pilot model
+    def action_probabilities(self, obs: np.ndarray) -> np.ndarray:
+        """The learned ``p_phi(a | s, g)`` on full observations ``(N, 9)`` (state and target): ``(N, A)``."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != STATE_DIM + 1:
+            raise ValueError(f"action_probabilities expects (N, {STATE_DIM + 1}) observations, got {obs.shape}.")
+        with th.no_grad():
+            logits = self.network(th.as_tensor(relative_states(obs, obs[:, STATE_DIM])))
+        return th.softmax(logits, dim=-1).numpy().astype(np.float64)
+
+    def intended_action(self, obs: np.ndarray) -> np.ndarray:
+        """The learned model's most likely action on full observations ``(N, 9)``: ``(N,)`` (a pilot model's API)."""
+        return self.action_probabilities(obs).argmax(axis=1)
+
+    def likelihood(self, obs: np.ndarray, previous_actions: np.ndarray | None = None) -> np.ndarray:
+        """``P(a_h | s, g)`` for every candidate ``g`` (with the repeat term when ``previous_actions`` is given).
+
+        :param obs: ``(B, 8 + A)`` shared-autonomy observations
+        :param previous_actions: ``(B,)`` the human's previous actions (-1: none, the episode's first step)
+        :return: ``(B, G)``
+        """
+        obs = self._check_obs(obs)
+        human = self._pilot_actions(obs)
+        n, g = len(obs), self.n_candidates
+        states = np.repeat(obs[:, None, :STATE_DIM], g, axis=1)
+        with th.no_grad():
+            logits = self.network(th.as_tensor(relative_states(states, self.candidates[None, :])))
+        probs = th.softmax(logits, dim=-1).numpy().astype(np.float64)[np.arange(n), :, human]
+        likelihood = (1.0 - self.epsilon) * probs + self.epsilon / self.n_actions
+        if self.repeat_probability > 0 and previous_actions is not None:
+            previous = np.asarray(previous_actions)[:, None]
+            mixed = self.repeat_probability * (previous == human[:, None]) + (1 - self.repeat_probability) * likelihood
+            likelihood = np.where(previous >= 0, mixed, likelihood)
+        return likelihood
+
+    def posterior(self, state: DecoderState) -> np.ndarray:
+        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state``."""
+        return np.exp(state[0])
+
+    def _initial_rows(self, n: int) -> DecoderState:
+        return np.full((n, self.n_candidates), -np.log(self.n_candidates)), np.full(n, -1, dtype=np.int64)
+
+    def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
+        with np.errstate(divide="ignore"):
+            log_post = state[0] + np.log(self.likelihood(obs, state[1]))
+        top = log_post.max(axis=1, keepdims=True)
+        vanished = ~np.isfinite(top[:, 0])  # only possible with epsilon = 0 and a model certain of another action
+        if vanished.any():
+            log_post[vanished] = -np.log(self.n_candidates)
+            top[vanished] = -np.log(self.n_candidates)
+        log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
+        return np.exp(log_post) @ self.candidates, (log_post, self._pilot_actions(obs))
+
+    # ------------------------------------------------------------------ calibration
+    @classmethod
+    def fit(
+        cls,
+        dataset: IntentDataset,
+        epochs: int = 40,
+        batch_size: int = 256,
+        learning_rate: float = 3e-3,
+        seed: int = 0,
+        **decoder_kwargs: Any,
+    ) -> tuple[CalibratedIntentDecoder, CalibrationHistory]:
+        """Learn the pilot model from calibration episodes whose targets are known.
+
+        Every valid step is one example: the target-relative state and the pilot's action (the one-hot of the
+        observation). Cross-entropy, Adam, shuffled minibatches; inputs standardised with the calibration set's
+        statistics (stored in the decoder).
+
+        :param dataset: the pilot's calibration episodes, with their targets (from
+            :func:`~sb3_hrlpc.shared_control.intent.collect_pilot_rollouts`, or recorded episodes of a person)
+        :param epochs: passes over the calibration steps
+        :param batch_size: steps per minibatch
+        :param learning_rate: Adam's learning rate
+        :param seed: seed of the network's initialisation and of the shuffling
+        :param decoder_kwargs: the decoder's parameters (``n_candidates``, ``hidden_size``, ``epsilon``, ...)
+        :return: the calibrated decoder and its training history
+        :raises ValueError: on an empty dataset, or observations that are not shared-autonomy ones
+        """
+        decoder = cls(**decoder_kwargs)
+        observations = np.asarray(dataset.observations)
+        if observations.ndim != 3 or observations.shape[2] != decoder.obs_dim:
+            raise ValueError(
+                f"Calibration needs (N, T, {decoder.obs_dim}) shared-autonomy observations, got {observations.shape}."
+            )
+        mask = dataset.mask
+        if len(dataset) == 0 or not mask.any():
+            raise ValueError("The calibration dataset has no steps; fly at least one calibration episode.")
+        targets = np.broadcast_to(np.asarray(dataset.targets, dtype=np.float32)[:, None], mask.shape)[mask]
+        rows = observations[mask]
+        actions = decoder._pilot_actions(rows.astype(np.float32))
+        features = th.as_tensor(relative_states(rows, targets))
+        labels = th.as_tensor(actions, dtype=th.long)
+        generator = th.Generator().manual_seed(int(seed))
+        with th.random.fork_rng(devices=[]):
+            th.manual_seed(int(seed))
+            decoder.network = _PilotNetwork(decoder.hidden_size, decoder.n_actions)
+        decoder.network.feature_mean.copy_(features.mean(dim=0))
+        if len(features) > 1:
+            decoder.network.feature_std.copy_(features.std(dim=0).clamp_min(1e-3))
+        optimizer = th.optim.Adam(decoder.network.parameters(), lr=learning_rate)
+        history = CalibrationHistory(n_episodes=len(dataset), n_steps=len(labels))
+        for _ in range(int(epochs)):
+            order = th.randperm(len(labels), generator=generator)
+            total = 0.0
+            for start in range(0, len(labels), int(batch_size)):
+                batch = order[start : start + int(batch_size)]
+                loss = nn.functional.cross_entropy(decoder.network(features[batch]), labels[batch])
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                total += loss.item() * len(batch)
+            history.loss.append(total / len(labels))
+        with th.no_grad():
+            history.accuracy = float((decoder.network(features).argmax(dim=1) == labels).float().mean())
+        return decoder, history
+
+    # ------------------------------------------------------------------ saving
+    def _config(self) -> dict[str, Any]:
+        return {
+            **super()._config(),
+            "n_candidates": self.n_candidates,
+            "hidden_size": self.hidden_size,
+            "epsilon": self.epsilon,
+            "repeat_probability": self.repeat_probability,
+        }
+
+    def _weights(self) -> dict[str, Any]:
+        return {name: tensor.detach().cpu() for name, tensor in self.network.state_dict().items()}
+
+    @classmethod
+    def _from_config(cls, config: dict[str, Any], weights: Mapping[str, Any]) -> CalibratedIntentDecoder:
+        decoder = cls(**config)
+        decoder.network.load_state_dict(dict(weights))
+        return decoder
+
+
+def calibrate_intent_decoder(
+    pilot: Any,
+    n_episodes: int = 30,
+    seed: int = 0,
+    max_steps: int = 300,
+    env_kwargs: dict[str, Any] | None = None,
+    **fit_kwargs: Any,
+) -> tuple[CalibratedIntentDecoder, CalibrationHistory]:
+    """Calibrate a decoder to one simulated pilot: it flies ``n_episodes`` alone, the targets known.
+
+    :param pilot: the pilot (anything :func:`~sb3_hrlpc.shared_control.intent.collect_pilot_rollouts` flies)
+    :param n_episodes: calibration episodes ``K`` (30 measured well; see the module docstring)
+    :param seed: seed of the first calibration episode (episode ``i`` uses ``seed + i``) and of the fit
+    :param max_steps: episodes are cut after this many steps
+    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`
+    :param fit_kwargs: passed to :meth:`CalibratedIntentDecoder.fit` (``epochs``, ``epsilon``, ...)
+    :return: the calibrated decoder and its training history
+    """
+    if int(n_episodes) < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
+    dataset = collect_pilot_rollouts(
+        [pilot], int(n_episodes), seed=seed, max_steps=max_steps, env_kwargs=env_kwargs, description="calibration"
+    )
+    return CalibratedIntentDecoder.fit(dataset, seed=seed, **fit_kwargs)
+
+
+__all__ = ["CalibratedIntentDecoder", "CalibrationHistory", "calibrate_intent_decoder", "relative_states"]

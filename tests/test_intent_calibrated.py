@@ -1,0 +1,167 @@
+"""The calibrated intent decoder: its learned pilot model, the likelihood, resets, calibration, saving and errors."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
+from sb3_hrlpc.constraints import Unconstrained
+from sb3_hrlpc.envs import LunarLanderTarget
+from sb3_hrlpc.shared_control.intent import (
+    CalibratedIntentDecoder,
+    IntentDataset,
+    IntentDecoder,
+    PriorMeanDecoder,
+    calibrate_intent_decoder,
+    collect_pilot_rollouts,
+    target_errors,
+)
+from sb3_hrlpc.shared_control.intent.calibrated import relative_states
+
+
+class BangBangPilot:
+    """A pilot of a design the project's population does not contain: bang-bang attitude and descent.
+
+    It leans toward the target in proportion to its error (no speed profile), holds that lean with full
+    side-engine pulses outside a dead band, and fires the main engine whenever it falls faster than a fixed speed.
+    """
+
+    def __init__(self, name: str = "bang_bang") -> None:
+        self.name = name
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> int:
+        if obs[3] < -0.2:
+            return 2
+        error = obs[8] - obs[0] - 1.5 * obs[2]
+        lean = float(np.clip(-0.8 * error, -0.25, 0.25))
+        attitude = lean - obs[4] - 0.8 * obs[5]
+        if abs(attitude) < 0.05:
+            return 0
+        return 1 if attitude > 0 else 3
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    pilot = BangBangPilot()
+    decoder, history = calibrate_intent_decoder(pilot, n_episodes=12, seed=0, max_steps=150, epochs=30)
+    test = collect_pilot_rollouts([pilot], n_episodes=12, seed=50_000, max_steps=150)
+    return decoder, history, test
+
+
+def late_error(decoder: IntentDecoder, test: IntentDataset, start: int = 40) -> float:
+    return float(np.nanmean(target_errors(decoder, test)[:, start:]))
+
+
+def test_calibration_learns_the_pilot_and_its_decoder_halves_the_prior_error(calibrated):
+    decoder, history, test = calibrated
+    assert history.n_episodes == 12 and history.n_steps > 12 * 40
+    assert history.loss[-1] < 0.7 * history.loss[0]
+    assert history.accuracy > 0.8  # a deterministic pilot's actions are learnable from the relative state
+    ours, prior = late_error(decoder, test), late_error(PriorMeanDecoder(), test)
+    assert ours < 0.6 * prior
+
+
+def test_the_pilot_model_sees_the_target_only_through_the_relative_position(calibrated):
+    decoder = calibrated[0]
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-0.5, 0.5, size=(64, 9)).astype(np.float32)
+    shifted = obs.copy()
+    shifted[:, [0, 8]] += 0.3
+    np.testing.assert_allclose(decoder.action_probabilities(shifted), decoder.action_probabilities(obs), atol=1e-6)
+    np.testing.assert_allclose(decoder.action_probabilities(obs).sum(axis=1), 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(decoder.intended_action(obs), decoder.action_probabilities(obs).argmax(axis=1))
+    np.testing.assert_allclose(relative_states(obs, obs[:, 8])[:, 0], obs[:, 0] - obs[:, 8], atol=1e-7)
+
+
+def test_likelihood_follows_the_documented_formula():
+    decoder = CalibratedIntentDecoder(n_candidates=5, epsilon=0.2, repeat_probability=0.4)
+    with th.no_grad():  # a model that ignores the state: logits (0, 0, log 2, 0) -> p = (0.2, 0.2, 0.4, 0.2)
+        for parameter in decoder.network.parameters():
+            parameter.zero_()
+        decoder.network.net[-1].bias[2] = np.log(2.0)
+    obs = np.zeros((2, 12), dtype=np.float32)
+    obs[0, 8 + 2] = 1.0  # the main engine
+    obs[1, 8 + 1] = 1.0  # the left engine
+    base = decoder.likelihood(obs)
+    np.testing.assert_allclose(base[0], 0.8 * 0.4 + 0.2 / 4)
+    np.testing.assert_allclose(base[1], 0.8 * 0.2 + 0.2 / 4)
+    repeated = decoder.likelihood(obs, previous_actions=np.array([2, -1]))
+    np.testing.assert_allclose(repeated[0], 0.4 + 0.6 * (0.8 * 0.4 + 0.05))  # repeats its previous action
+    np.testing.assert_allclose(repeated[1], base[1])  # first step: no repeat term
+
+
+def test_posterior_is_normalised_and_rows_reset_alone(calibrated):
+    decoder, _, test = calibrated
+    first, second = test.observations[0, :20], test.observations[1, :20]
+    state = decoder.initial_state(2)
+    for t in range(20):
+        estimate, state = decoder.step(np.stack([first[t], second[t]]), state, np.array([t == 0, t == 0]))
+        np.testing.assert_allclose(decoder.posterior(state).sum(axis=1), 1.0)
+        assert np.all((estimate >= -0.5) & (estimate <= 0.5))
+    state_fresh = decoder.initial_state(1)
+    for t in range(5):
+        fresh, state_fresh = decoder.step(second[t][None], state_fresh, np.array([t == 0]))
+        mixed, state = decoder.step(np.stack([second[t], first[t]]), state, np.array([t == 0, False]))
+        np.testing.assert_allclose(mixed[0], fresh[0])
+
+
+def test_save_load_round_trip_gives_identical_estimates(calibrated):
+    decoder, _, test = calibrated
+    buffer = io.BytesIO()
+    decoder.save(buffer)
+    buffer.seek(0)
+    loaded = IntentDecoder.load(buffer)
+    assert type(loaded) is CalibratedIntentDecoder and repr(loaded) == repr(decoder)
+    subset = test.subset(np.arange(3))
+    np.testing.assert_array_equal(
+        loaded.decode_episodes(subset.observations, subset.lengths),
+        decoder.decode_episodes(subset.observations, subset.lengths),
+    )
+
+
+def test_a_copilot_with_a_calibrated_decoder_saves_without_pickle_and_acts_the_same(tmp_path, calibrated):
+    decoder, _, test = calibrated
+    model = MaskableQRDQN(
+        "MlpPolicy", LunarLanderTarget(), constraint=Unconstrained(), policy_kwargs={"net_arch": [16]}
+    )
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.3, intent=decoder)
+    loaded = SharedControlPolicy.load(copilot.save(tmp_path / "copilot.zip"))
+    assert isinstance(loaded.intent, CalibratedIntentDecoder)
+    obs = test.observations[:3, :25]
+    state_a = state_b = None
+    for t in range(obs.shape[1]):
+        a, state_a = copilot.predict(obs[:, t], state=state_a, episode_start=np.full(3, t == 0))
+        b, state_b = loaded.predict(obs[:, t], state=state_b, episode_start=np.full(3, t == 0))
+        assert a.tolist() == b.tolist()
+
+
+def test_bad_calibration_data_and_parameters_raise_clear_errors():
+    empty = IntentDataset(
+        np.zeros((0, 5, 12), np.float32), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, str), np.zeros(0, np.int64)
+    )
+    with pytest.raises(ValueError, match="no steps"):
+        CalibratedIntentDecoder.fit(empty)
+    wrong = IntentDataset(
+        np.zeros((2, 5, 9), np.float32), np.zeros(2), np.full(2, 5), np.array(["a", "a"]), np.arange(2)
+    )
+    with pytest.raises(ValueError, match=r"\(N, T, 12\) shared-autonomy observations"):
+        CalibratedIntentDecoder.fit(wrong)
+    with pytest.raises(ValueError, match="n_episodes must be >= 1"):
+        calibrate_intent_decoder(BangBangPilot(), n_episodes=0)
+    with pytest.raises(ValueError, match="epsilon"):
+        CalibratedIntentDecoder(epsilon=1.5)
+    with pytest.raises(ValueError, match="repeat_probability"):
+        CalibratedIntentDecoder(repeat_probability=1.0)
+    with pytest.raises(ValueError, match="n_candidates"):
+        CalibratedIntentDecoder(n_candidates=1)
+    with pytest.raises(ValueError, match=r"\(N, 9\) observations"):
+        CalibratedIntentDecoder().action_probabilities(np.zeros((3, 12)))
+    with pytest.raises(ValueError, match="shape"):
+        CalibratedIntentDecoder().step(np.zeros((2, 9), np.float32), CalibratedIntentDecoder().initial_state(2))
