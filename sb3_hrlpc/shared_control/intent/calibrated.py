@@ -38,6 +38,7 @@ from torch import nn
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
+from sb3_hrlpc.shared_control.intent.networks import NormalisedMLP
 
 
 def relative_states(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -49,25 +50,6 @@ def relative_states(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
     features = np.array(np.asarray(states)[..., :STATE_DIM], dtype=np.float32)
     features[..., 0] -= np.asarray(targets, dtype=np.float32)
     return features
-
-
-class _PilotNetwork(nn.Module):
-    """Normalised target-relative state -> two tanh hidden layers -> action logits."""
-
-    def __init__(self, hidden_size: int, n_actions: int) -> None:
-        super().__init__()
-        self.register_buffer("feature_mean", th.zeros(STATE_DIM))
-        self.register_buffer("feature_std", th.ones(STATE_DIM))
-        self.net = nn.Sequential(
-            nn.Linear(STATE_DIM, hidden_size),
-            nn.Tanh(),
-            nn.Linear(hidden_size, hidden_size),
-            nn.Tanh(),
-            nn.Linear(hidden_size, n_actions),
-        )
-
-    def forward(self, features: th.Tensor) -> th.Tensor:
-        return self.net((features - self.feature_mean) / self.feature_std)
 
 
 @dataclass
@@ -124,7 +106,7 @@ class CalibratedIntentDecoder(IntentDecoder):
         self.epsilon = float(epsilon)
         self.repeat_probability = float(repeat_probability)
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
-        self.network = _PilotNetwork(self.hidden_size, self.n_actions)
+        self.network = NormalisedMLP(STATE_DIM, self.hidden_size, self.n_actions)
 
     # ------------------------------------------------------------------ the pilot model
     def action_probabilities(self, obs: np.ndarray) -> np.ndarray:
@@ -223,7 +205,7 @@ class CalibratedIntentDecoder(IntentDecoder):
         generator = th.Generator().manual_seed(int(seed))
         with th.random.fork_rng(devices=[]):
             th.manual_seed(int(seed))
-            decoder.network = _PilotNetwork(decoder.hidden_size, decoder.n_actions)
+            decoder.network = NormalisedMLP(STATE_DIM, decoder.hidden_size, decoder.n_actions)
         decoder.network.feature_mean.copy_(features.mean(dim=0))
         if len(features) > 1:
             decoder.network.feature_std.copy_(features.std(dim=0).clamp_min(1e-3))

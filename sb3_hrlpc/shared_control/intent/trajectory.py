@@ -34,6 +34,7 @@ from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.pilots import flawed_pilot_population, pilot_population
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
+from sb3_hrlpc.shared_control.intent.networks import NormalisedMLP
 
 #: Look-backs (steps) of the change features.
 DEFAULT_LAGS = (5, 10, 25)
@@ -66,23 +67,11 @@ def trajectory_features(states: np.ndarray, lags: Sequence[int] = DEFAULT_LAGS) 
     return np.concatenate(parts, axis=-1).astype(np.float32)
 
 
-class _Classifier(nn.Module):
-    """Normalised features -> two tanh hidden layers -> logits over the candidate targets."""
-
-    def __init__(self, n_features: int, hidden_size: int, n_candidates: int) -> None:
-        super().__init__()
-        self.register_buffer("feature_mean", th.zeros(n_features))
-        self.register_buffer("feature_std", th.ones(n_features))
-        self.net = nn.Sequential(
-            nn.Linear(n_features, hidden_size),
-            nn.Tanh(),
-            nn.Linear(hidden_size, hidden_size),
-            nn.Tanh(),
-            nn.Linear(hidden_size, n_candidates),
-        )
+class _Classifier(NormalisedMLP):
+    """Normalised features -> two tanh hidden layers -> log-probabilities over the candidate targets."""
 
     def forward(self, features: th.Tensor) -> th.Tensor:
-        return th.log_softmax(self.net((features - self.feature_mean) / self.feature_std), dim=-1)
+        return th.log_softmax(super().forward(features), dim=-1)
 
 
 class TrajectoryIntentDecoder(IntentDecoder):
