@@ -9,6 +9,7 @@ import pytest
 import torch as th
 
 from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
+from sb3_hrlpc.cli import _load_decoder
 from sb3_hrlpc.constraints import Unconstrained
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.shared_control.intent import (
@@ -165,3 +166,10 @@ def test_bad_calibration_data_and_parameters_raise_clear_errors():
         CalibratedIntentDecoder().action_probabilities(np.zeros((3, 12)))
     with pytest.raises(ValueError, match="shape"):
         CalibratedIntentDecoder().step(np.zeros((2, 9), np.float32), CalibratedIntentDecoder().initial_state(2))
+
+
+def test_the_cli_loads_a_saved_calibrated_decoder_for_play_and_evaluate(tmp_path, calibrated):
+    decoder = calibrated[0]
+    decoder.save(tmp_path / "calibrated.pt")
+    loaded = _load_decoder(str(tmp_path / "calibrated.pt"))
+    assert isinstance(loaded, CalibratedIntentDecoder) and repr(loaded) == repr(decoder)
