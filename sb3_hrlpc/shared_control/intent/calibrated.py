@@ -27,7 +27,7 @@ Measured in ``benchmarks/intent_calibrated.py`` (``benchmarks/results/intent_cal
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,7 +38,7 @@ from torch import nn
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
-from sb3_hrlpc.shared_control.intent.networks import NormalisedMLP
+from sb3_hrlpc.shared_control.intent.networks import NetworkWeights, NormalisedMLP
 
 
 def relative_states(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -68,7 +68,7 @@ class CalibrationHistory:
     n_steps: int = 0
 
 
-class CalibratedIntentDecoder(IntentDecoder):
+class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     """Recursive Bayesian inference of the target with an action model learned from one pilot's calibration.
 
     See the module docstring for the model. The state is ``(log posterior (B, G), previous action (B,))``. A fresh
@@ -235,15 +235,6 @@ class CalibratedIntentDecoder(IntentDecoder):
             "epsilon": self.epsilon,
             "repeat_probability": self.repeat_probability,
         }
-
-    def _weights(self) -> dict[str, Any]:
-        return {name: tensor.detach().cpu() for name, tensor in self.network.state_dict().items()}
-
-    @classmethod
-    def _from_config(cls, config: dict[str, Any], weights: Mapping[str, Any]) -> CalibratedIntentDecoder:
-        decoder = cls(**config)
-        decoder.network.load_state_dict(dict(weights))
-        return decoder
 
 
 def calibrate_intent_decoder(

@@ -15,6 +15,7 @@ from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.pilots import pilot_population
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
+from sb3_hrlpc.shared_control.intent.networks import NetworkWeights
 
 
 class _LSTMNetwork(nn.Module):
@@ -36,7 +37,7 @@ class _LSTMNetwork(nn.Module):
         return estimate, hidden
 
 
-class LSTMIntentDecoder(IntentDecoder):
+class LSTMIntentDecoder(NetworkWeights, IntentDecoder):
     """The paper's decoder: an LSTM over the ``s*`` history that regresses the target's x at every step.
 
     The output ``centre + half_width * tanh(linear(h_t))`` lies inside the target range. Train it with
@@ -84,15 +85,6 @@ class LSTMIntentDecoder(IntentDecoder):
 
     def _config(self) -> dict[str, Any]:
         return {**super()._config(), "hidden_size": self.hidden_size, "num_layers": self.num_layers}
-
-    def _weights(self) -> dict[str, Any]:
-        return {name: tensor.detach().cpu() for name, tensor in self.network.state_dict().items()}
-
-    @classmethod
-    def _from_config(cls, config: dict[str, Any], weights: Mapping[str, Any]) -> LSTMIntentDecoder:
-        decoder = cls(**config)
-        decoder.network.load_state_dict(dict(weights))
-        return decoder
 
 
 @dataclass

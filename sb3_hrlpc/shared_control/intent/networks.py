@@ -1,6 +1,9 @@
-"""The small network the learned decoders share: standardised inputs, two tanh hidden layers, linear outputs."""
+"""What the learned decoders share: their small network, and saving a decoder's network with its weights."""
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 import torch as th
 from torch import nn
@@ -32,4 +35,23 @@ class NormalisedMLP(nn.Module):
         return self.net((features - self.feature_mean) / self.feature_std)
 
 
-__all__ = ["NormalisedMLP"]
+class NetworkWeights:
+    """Saving for a decoder whose learned part is the torch module ``self.network``: its weights are the module's
+    state dict, and loading builds the decoder from its config and loads them back.
+
+    Mix in before :class:`~sb3_hrlpc.shared_control.intent.IntentDecoder`: ``class D(NetworkWeights, IntentDecoder)``.
+    """
+
+    network: nn.Module
+
+    def _weights(self) -> dict[str, Any]:
+        return {name: tensor.detach().cpu() for name, tensor in self.network.state_dict().items()}
+
+    @classmethod
+    def _from_config(cls, config: dict[str, Any], weights: Mapping[str, Any]) -> Any:
+        decoder = cls(**config)
+        decoder.network.load_state_dict(dict(weights))
+        return decoder
+
+
+__all__ = ["NetworkWeights", "NormalisedMLP"]

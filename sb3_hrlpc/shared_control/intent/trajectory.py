@@ -34,7 +34,7 @@ from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.pilots import flawed_pilot_population, pilot_population
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
-from sb3_hrlpc.shared_control.intent.networks import NormalisedMLP
+from sb3_hrlpc.shared_control.intent.networks import NetworkWeights, NormalisedMLP
 
 #: Look-backs (steps) of the change features.
 DEFAULT_LAGS = (5, 10, 25)
@@ -74,7 +74,7 @@ class _Classifier(NormalisedMLP):
         return th.log_softmax(super().forward(features), dim=-1)
 
 
-class TrajectoryIntentDecoder(IntentDecoder):
+class TrajectoryIntentDecoder(NetworkWeights, IntentDecoder):
     """Infers the target from the state trajectory (no pilot model), optionally fused with an action posterior.
 
     See the module docstring for the model. The state is ``(recent states (B, max(lags) + 1, 8), steps so far
@@ -220,15 +220,6 @@ class TrajectoryIntentDecoder(IntentDecoder):
             "action_decoder": None if self.action_decoder is None else self.action_decoder.to_dict(),
             "action_weight": self.action_weight,
         }
-
-    def _weights(self) -> dict[str, Any]:
-        return {name: tensor.detach().cpu() for name, tensor in self.network.state_dict().items()}
-
-    @classmethod
-    def _from_config(cls, config: dict[str, Any], weights: Mapping[str, Any]) -> TrajectoryIntentDecoder:
-        decoder = cls(**config)
-        decoder.network.load_state_dict(dict(weights))
-        return decoder
 
     def __repr__(self) -> str:
         fused = "None" if self.action_decoder is None else type(self.action_decoder).__name__
