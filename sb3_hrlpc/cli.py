@@ -376,6 +376,75 @@ def cmd_train_decoder(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Calibrate an intent decoder to one pilot: recorded flights, or a simulated pilot's calibration episodes."""
+    import numpy as np
+
+    from sb3_hrlpc.demonstrations import read_flights
+    from sb3_hrlpc.pilots import make_pilot
+    from sb3_hrlpc.shared_control.intent import (
+        CalibratedIntentDecoder,
+        IntentDataset,
+        collect_pilot_rollouts,
+        default_intent_decoder,
+        target_errors,
+    )
+
+    out = pathlib.Path(args.out)
+    if out.is_dir():
+        raise CommandError(f"--out {args.out!r} is a folder; give the decoder's file path (.pt).")
+    if out.exists() and not args.overwrite:
+        raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
+    console = _console()
+    pilot = None
+    if args.flights:
+        for name in args.flights:
+            if not pathlib.Path(name).is_file():
+                raise CommandError(f"--flights {name!r}: no such file (record one: hrlpc play --solo --record FILE).")
+        try:
+            flights = [f for f in read_flights(args.flights) if f.steps > 0]
+        except ValueError as e:
+            raise CommandError(str(e)) from None
+        if not flights:
+            raise CommandError(f"--flights {' '.join(args.flights)}: no recorded steps to calibrate on.")
+        dataset = IntentDataset.from_flights(flights, max_steps=args.max_steps)
+        source = f"{len(flights)} recorded flights of {', '.join(sorted(set(dataset.pilot_names)))}"
+    else:
+        try:
+            pilot = make_pilot(args.pilot)
+        except KeyError as e:
+            raise CommandError(f"--pilot {args.pilot!r}: {e.args[0]}") from None
+        dataset = collect_pilot_rollouts(
+            [pilot],
+            args.episodes,
+            seed=args.seed,
+            max_steps=args.max_steps,
+            progress_bar=True,
+            description="calibration",
+        )
+        last = args.seed + args.episodes - 1
+        source = f"{args.episodes} calibration episodes of {args.pilot} (seeds {args.seed}..{last})"
+    decoder, history = CalibratedIntentDecoder.fit(dataset, epochs=args.epochs, seed=args.seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    decoder.save(partial)
+    os.replace(partial, out)
+    console.print(
+        f"Calibrated intent decoder saved to {out}: {source}, {history.n_steps} steps; the pilot model predicts "
+        f"{history.accuracy:.0%} of the pilot's actions after {args.epochs} epochs"
+    )
+    if pilot is not None and args.check_episodes:
+        step = 100
+        test = collect_pilot_rollouts([pilot], args.check_episodes, seed=args.check_seed, max_steps=step + 1)
+        row = [float(np.nanmean(target_errors(d, test)[:, step])) for d in (default_intent_decoder(), decoder)]
+        console.print(
+            f"Check on {args.check_episodes} other episodes (seeds from {args.check_seed}): mean target error at step "
+            f"{step} {row[0]:.3f} with the default decoder, {row[1]:.3f} calibrated (the pad's half-width is 0.2)"
+        )
+    console.print(f"Fly with it: hrlpc play --decoder {out}")
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """Volunteers alone, the agent alone and shared control: tables, CSV and box plots."""
     from sb3_hrlpc.pilots import volunteer_population
@@ -863,6 +932,34 @@ def build_parser() -> argparse.ArgumentParser:
     decoder.add_argument("--seed", type=int, default=0, help="seed of the episodes and the network")
     decoder.add_argument("--out", default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to")
     decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+
+    calibrate = command(
+        "calibrate",
+        "calibrate an intent decoder to one pilot (a person's recorded flights, or a simulated pilot)",
+        cmd_calibrate,
+        epilog="A person first flies alone with the pad shown and records it:\n"
+        "  hrlpc play --solo --episodes 30 --record me.jsonl\n"
+        "  hrlpc calibrate --flights me.jsonl --out me_decoder.pt\n"
+        "  hrlpc play --decoder me_decoder.pt\n"
+        "30 episodes measured well (docs/results.md); with fewer than about 20 the default decoder is better for the\n"
+        "project's own pilots.",
+    )
+    who = calibrate.add_mutually_exclusive_group(required=True)
+    who.add_argument("--flights", nargs="+", metavar="FILE", help="flight files recorded by hrlpc play --record")
+    who.add_argument("--pilot", help="a simulated pilot by name (e.g. volunteer_11_late_noisy) that flies --episodes")
+    calibrate.add_argument("--episodes", type=positive_int, default=30, help="calibration episodes of --pilot")
+    calibrate.add_argument("--epochs", type=positive_int, default=40, help="passes over the calibration steps")
+    calibrate.add_argument("--max-steps", type=positive_int, default=300, help="steps of each episode used")
+    calibrate.add_argument("--seed", type=int, default=0, help="seed of the calibration episodes and of the fit")
+    calibrate.add_argument(
+        "--check-episodes",
+        type=non_negative_int,
+        default=10,
+        help="with --pilot: other episodes on which the default and the calibrated decoder are compared (0: none)",
+    )
+    calibrate.add_argument("--check-seed", type=int, default=100_000, help="seed of the first check episode")
+    calibrate.add_argument("--out", default=f"{DEFAULT_OUT}/calibrated_decoder.pt", help="file the decoder is saved to")
+    calibrate.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
     evaluate = command("evaluate", "evaluate shared control with the 12 simulated volunteers", cmd_evaluate)
     copilot_options(evaluate, required=False)

@@ -9,8 +9,9 @@ import pytest
 import torch as th
 
 from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
-from sb3_hrlpc.cli import _load_decoder
+from sb3_hrlpc.cli import _load_decoder, main
 from sb3_hrlpc.constraints import Unconstrained
+from sb3_hrlpc.demonstrations import record_flights
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.shared_control.intent import (
     CalibratedIntentDecoder,
@@ -173,3 +174,55 @@ def test_the_cli_loads_a_saved_calibrated_decoder_for_play_and_evaluate(tmp_path
     decoder.save(tmp_path / "calibrated.pt")
     loaded = _load_decoder(str(tmp_path / "calibrated.pt"))
     assert isinstance(loaded, CalibratedIntentDecoder) and repr(loaded) == repr(decoder)
+
+
+def test_recorded_flights_become_the_same_episodes_as_rollouts_of_that_pilot():
+    pilot = BangBangPilot()
+    flights = record_flights(pilot, 3, seed=7, max_steps=60)
+    from_flights = IntentDataset.from_flights(flights)
+    rollouts = collect_pilot_rollouts([pilot], n_episodes=3, seed=7, max_steps=60)
+    np.testing.assert_array_equal(from_flights.lengths, rollouts.lengths)
+    np.testing.assert_allclose(from_flights.targets, rollouts.targets)
+    np.testing.assert_allclose(from_flights.observations, rollouts.observations, atol=1e-6)
+    assert list(from_flights.seeds) == [7, 8, 9] and set(from_flights.pilot_names) == {"bang_bang"}
+    assert IntentDataset.from_flights(flights, max_steps=10).observations.shape == (3, 10, 12)
+    with pytest.raises(ValueError, match="No recorded steps"):
+        IntentDataset.from_flights([])
+
+
+def test_hrlpc_calibrate_fits_recorded_flights_and_the_decoder_loads_for_play(tmp_path, capsys):
+    flights = tmp_path / "me.jsonl"
+    record_flights(BangBangPilot(), 4, path=flights, seed=0, max_steps=120)
+    out = tmp_path / "me_decoder.pt"
+    assert main(["calibrate", "--flights", str(flights), "--epochs", "5", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "4 recorded flights of bang_bang" in printed and "hrlpc play --decoder" in printed
+    decoder = _load_decoder(str(out))
+    assert isinstance(decoder, CalibratedIntentDecoder)
+    assert not out.with_name(out.name + ".partial").exists()
+    # an existing file is kept unless --overwrite is given
+    assert main(["calibrate", "--flights", str(flights), "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+
+
+def test_hrlpc_calibrate_a_simulated_pilot_compares_with_the_default_decoder(tmp_path, capsys):
+    out = tmp_path / "late.pt"
+    args = ["calibrate", "--pilot", "volunteer_11_late_noisy", "--episodes", "3", "--epochs", "2", "--max-steps", "80"]
+    assert main([*args, "--check-episodes", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "3 calibration episodes of volunteer_11_late_noisy" in printed
+    assert "with the default decoder" in printed and out.exists()
+
+
+def test_hrlpc_calibrate_rejects_a_missing_file_an_unknown_pilot_and_a_corrupt_flight_file(tmp_path, capsys):
+    out = str(tmp_path / "d.pt")
+    assert main(["calibrate", "--flights", str(tmp_path / "none.jsonl"), "--out", out]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["calibrate", "--pilot", "nobody", "--out", out]) == 2
+    assert "nobody" in capsys.readouterr().err
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not json\n")
+    assert main(["calibrate", "--flights", str(bad), "--out", out]) == 2
+    assert "not a recorded flight" in capsys.readouterr().err
+    assert main(["calibrate", "--out", out]) == 2  # neither --flights nor --pilot
+    assert not (tmp_path / "d.pt").exists()

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from sb3_hrlpc.common.layout import N_ACTIONS, STATE_DIM
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
 from sb3_hrlpc.shared_control.evaluation import named_pilots
 from sb3_hrlpc.shared_control.intent.base import IntentDecoder
@@ -38,6 +39,39 @@ class IntentDataset:
     def mask(self) -> np.ndarray:
         """``(N, T)`` True where a step is part of its episode."""
         return np.arange(self.observations.shape[1])[None, :] < self.lengths[:, None]
+
+    @classmethod
+    def from_flights(cls, flights: Sequence[Any], max_steps: int | None = None) -> IntentDataset:
+        """Recorded flights (:mod:`sb3_hrlpc.demonstrations`, e.g. ``hrlpc play --solo --record``) as episodes.
+
+        Step ``t`` of a flight becomes ``s*_t = [its 8 state values; one-hot(the pilot's action)]``, the pairing of
+        :class:`~sb3_hrlpc.envs.SharedAutonomyEnv`; the target is the flight's ``target_x``. The pilot's own actions
+        are used, also in shared flights (where the copilot's ``applied`` actions moved the lander).
+
+        :param flights: the recorded :class:`~sb3_hrlpc.demonstrations.Flight` objects
+        :param max_steps: cut each flight after this many steps (default: the longest flight)
+        :return: the padded episodes, named after each flight's pilot and seeded with its seed (-1 when none)
+        :raises ValueError: when there is no flight, or no flight has a step
+        """
+        flights = list(flights)
+        longest = max((f.steps for f in flights), default=0)
+        if longest == 0:
+            raise ValueError("No recorded steps: give at least one flight with a step (hrlpc play --solo --record).")
+        horizon = longest if max_steps is None else int(max_steps)
+        if horizon < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}.")
+        observations = np.zeros((len(flights), horizon, STATE_DIM + N_ACTIONS), dtype=np.float32)
+        lengths = np.array([min(f.steps, horizon) for f in flights], dtype=np.int64)
+        for i, (flight, length) in enumerate(zip(flights, lengths)):
+            observations[i, :length, :STATE_DIM] = flight.observations[:length, :STATE_DIM]
+            observations[i, np.arange(length), STATE_DIM + flight.actions[:length]] = 1.0
+        return cls(
+            observations,
+            np.array([f.target_x for f in flights], dtype=np.float64),
+            lengths,
+            np.array([f.pilot for f in flights]).astype(str),
+            np.array([-1 if f.seed is None else f.seed for f in flights], dtype=np.int64),
+        )
 
     def subset(self, index: np.ndarray) -> IntentDataset:
         """The episodes at ``index`` (an integer or boolean array)."""
