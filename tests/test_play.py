@@ -198,3 +198,20 @@ def test_hrlpc_play_without_a_display_says_so_in_one_line(monkeypatch, capsys):
     assert main(["play", "--solo", "--episodes", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hrlpc play: No display to open the game window on")
+
+
+def test_a_copilot_with_a_trust_learns_each_played_episodes_outcome(tmp_path):
+    from sb3_hrlpc.shared_control import OutcomeTrust
+
+    model = MaskableQRDQN(
+        "MlpPolicy", LunarLanderTarget(), constraint=NO_MAIN, policy_kwargs={"net_arch": [8], "n_quantiles": 3}
+    )
+    copilot = SharedControlPolicy(model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), trust=OutcomeTrust())
+    session = PlaySession(copilot, pilot=KeyboardPilot(), log_path=tmp_path / "play.csv", fps=1000)
+    try:
+        stopped = session.play_episode(seed=0, max_steps=5)  # cut short: no outcome to learn from
+        assert stopped["outcome"] == "stopped" and not copilot.trust.cautious[0]
+        row = session.play_episode(seed=0)  # no key pressed, every action kept: the lander falls
+    finally:
+        session.close()
+    assert row["outcome"] != "landed" and copilot.trust.cautious[0]

@@ -26,6 +26,7 @@ from sb3_hrlpc.shared_control.intent import (
 )
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
+from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
 __all__ = [
     "ARBITRATION_RULES",
@@ -36,6 +37,7 @@ __all__ = [
     "IntentDataset",
     "IntentDecoder",
     "LSTMIntentDecoder",
+    "OutcomeTrust",
     "PriorMeanDecoder",
     "QValueIntentDecoder",
     "SharedControlPolicy",

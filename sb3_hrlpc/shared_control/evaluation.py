@@ -224,12 +224,23 @@ def _run_episodes(
     """Fly the episodes ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together.
 
     A slot that finishes an episode takes the next job (a fresh copy of its pilot, its seed), so the batch stays full
-    across pilots and the policy is called once per step for every running environment.
+    across pilots and the policy is called once per step for every running environment. A copilot with a ``trust``
+    (shared mode) learns across a pilot's episodes: then each pilot has its own slot and flies its episodes in seed
+    order, and the copilot is told each outcome (``observe_outcome``), as it would be by one person flying in turn.
     """
-    n_envs = max(1, min(n_envs, len(jobs)))
-    queue = list(jobs)
-    envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(queue[0][1])) for _ in range(n_envs)]
-    slot_job: list[tuple[str, Any, int]] = [queue[0]] * n_envs
+    learns = mode == "shared" and getattr(policy, "trust", None) is not None
+    if learns:
+        by_pilot: dict[str, list[tuple[str, Any, int]]] = {}
+        for job in jobs:
+            by_pilot.setdefault(job[0], []).append(job)
+        queues = list(by_pilot.values())
+        n_envs = len(queues)
+        policy.trust.reset(n_envs)
+    else:
+        n_envs = max(1, min(n_envs, len(jobs)))
+        queues = [list(jobs)] * n_envs  # one queue, shared by every slot
+    envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(jobs[0][1])) for _ in range(n_envs)]
+    slot_job: list[tuple[str, Any, int]] = [jobs[0]] * n_envs
     observations = np.zeros((n_envs, *envs[0].observation_space.shape), dtype=np.float32)
     active = np.zeros(n_envs, dtype=bool)
     episode_start = np.ones(n_envs, dtype=bool)
@@ -237,7 +248,7 @@ def _run_episodes(
     kept = np.zeros(n_envs, dtype=int)  # steps on which the executed action was the pilot's own
 
     def start_next(i: int) -> None:
-        name, pilot, seed = slot_job[i] = queue.pop(0)
+        name, pilot, seed = slot_job[i] = queues[i].pop(0)
         envs[i].pilot = copy.deepcopy(pilot)  # pilots keep state (laggy, fatigue): every episode gets its own copy
         observations[i] = envs[i].reset(seed=seed)[0]
         active[i], episode_start[i] = True, True
@@ -271,9 +282,11 @@ def _run_episodes(
                     name, mode, seed, info["outcome"], int(steps[i]), float(returns[i]), shared_overrides, int(kept[i])
                 )
                 records.append(record)
+                if learns:
+                    policy.observe_outcome(info["outcome"], env=i)
                 if progress is not None:
                     progress.update(1)
-                if queue:
+                if queues[i]:
                     start_next(i)
                 else:
                     active[i] = False
@@ -301,7 +314,10 @@ def evaluate_shared_control(
 
     Episode ``j`` of every pilot and mode uses seed ``seed + j`` (the same target and terrain), so modes are compared on
     paired episodes; the same seed gives the same numbers. Each mode's episodes run in ``n_envs`` environments stepped
-    together (the episodes of all pilots share the batch) with one batched policy call per step.
+    together (the episodes of all pilots share the batch) with one batched policy call per step. A copilot with a
+    ``trust`` (:class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`) learns from each pilot's outcomes: in shared
+    mode every pilot then flies its episodes in seed order in its own environment (``n_envs`` is ignored) and the
+    copilot starts trusting every pilot.
 
     :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode)
     :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``

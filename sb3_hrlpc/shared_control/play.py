@@ -145,6 +145,8 @@ class PlaySession:
                 break
         if outcome == "quit" and not self.quit_requested:
             outcome = "stopped"
+        if self.policy is not None and outcome not in ("quit", "stopped") and hasattr(self.policy, "observe_outcome"):
+            self.policy.observe_outcome(outcome)  # a copilot with a trust learns whom it flies with
         row = {
             "time": _dt.datetime.now().isoformat(timespec="seconds"),
             "episode": episode,

@@ -22,6 +22,7 @@ from sb3_hrlpc.shared_control.arbitration import (
 )
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
+from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
 #: Where the shipped copilot lies inside the package.
 PRETRAINED_COPILOT = "data/copilot.zip"
@@ -155,6 +156,10 @@ class SharedControlPolicy:
         recent costs of the executed actions are taken off the tolerance for the human's next action, so that
         cheap mistakes that repeat are overridden; ``None`` (the default, the paper's rule) has no budget. With a
         budget, ``predict``'s ``state`` is a :class:`CopilotState` and the rule is called with ``spent=``.
+    :param trust: an :class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`: after an episode that did not end landed
+        on the target (reported with :meth:`observe_outcome`), the copilot flies that pilot cautiously (its
+        ``beta_c`` and ``m_c``, overriding with the member's own action) until it trusts the pilot again; ``None``
+        (the default, the paper's rule) arbitrates every episode alike. Only with the ``"hrlpc"`` rule.
     """
 
     def __init__(
@@ -170,6 +175,7 @@ class SharedControlPolicy:
         min_q_range: float = 0.0,
         override_action: str = "best",
         cost_memory: float | None = None,
+        trust: OutcomeTrust | None = None,
     ) -> None:
         self.override_action = check_override_action(override_action)
         self.arbitration_actions = arbitration_actions
@@ -179,6 +185,11 @@ class SharedControlPolicy:
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
         self.alpha, self.beta = check_thresholds(alpha, beta, rule)
+        if trust is not None and not isinstance(trust, OutcomeTrust):
+            raise TypeError(f"trust must be an OutcomeTrust or None, got {trust!r}.")
+        if trust is not None and rule != "hrlpc":
+            raise ValueError(f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={rule!r}.")
+        self.trust = trust
         self.model = model
         self.view = MemberView(model, member)
         #: the constraint whose actions the Omega sets run over (``arbitration_actions``)
@@ -244,27 +255,66 @@ class SharedControlPolicy:
         agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
         q_values = self.view.q_values(agent_obs)
         allowed = self.arbitration_constraint.mask(agent_obs)
-        budget = {} if spent is None else {"spent": np.where(episode_start, 0.0, spent)}
-        actions, info = self._rule(
-            q_values,
-            human,
-            self.alpha,
-            self.beta,
-            similarity=self.similarity,
-            allowed=allowed,
-            return_info=True,
-            min_q_range=self.min_q_range,
-            **budget,
-        )
-        actions = np.asarray(actions, dtype=np.int64)
-        if self.override_action == "member":
-            own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))
-            actions = np.where(info["overridden"], own, actions)
+        spent = None if spent is None else np.where(episode_start, 0.0, spent)
+        own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))  # the member's greedy action
+        cautious = np.zeros(n, dtype=bool) if self.trust is None else self.trust.rows(n).copy()
+        actions, info = np.empty(n, dtype=np.int64), {}
+        for flag in (False, True):  # trusted and cautious rows: one rule call each
+            rows = np.flatnonzero(cautious == flag)
+            if len(rows):
+                part, part_info = self._arbitrate(rows, q_values, human, allowed, own, spent, cautious=flag)
+                actions[rows] = part
+                for key, value in part_info.items():
+                    info.setdefault(key, np.zeros((n, *value.shape[1:]), dtype=value.dtype))[rows] = value
+        budget = {} if spent is None else {"spent": spent}
+        info["cautious"] = cautious
         self.last_info = {**info, **budget, "target_estimate": np.asarray(target), "human_actions": human}
         if spent is None:
             return (actions[0] if single else actions), decoder_state
         spent = self.budget.spend(budget["spent"], np.where(allowed, q_values, 0.0), info["best_actions"], actions)
         return (actions[0] if single else actions), CopilotState(decoder_state, spent)
+
+    def _arbitrate(
+        self,
+        rows: np.ndarray,
+        q_values: np.ndarray,
+        human: np.ndarray,
+        allowed: np.ndarray,
+        own: np.ndarray,
+        spent: np.ndarray | None,
+        cautious: bool,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The rule on ``rows``, with the copilot's settings or, ``cautious``, with its trust's."""
+        if cautious:
+            beta, floor, override = self.trust.beta, self.trust.min_q_range, "member"
+        else:
+            beta, floor, override = self.beta, self.min_q_range, self.override_action
+        budget = {} if spent is None else {"spent": spent[rows]}
+        actions, info = self._rule(
+            q_values[rows],
+            human[rows],
+            self.alpha,
+            beta,
+            similarity=self.similarity,
+            allowed=allowed[rows],
+            return_info=True,
+            min_q_range=floor,
+            **budget,
+        )
+        actions = np.asarray(actions, dtype=np.int64)
+        if override == "member":
+            actions = np.where(info["overridden"], own[rows], actions)
+        return actions, info
+
+    def observe_outcome(self, outcome: str, env: int = 0) -> bool:
+        """Tell the copilot how the episode of environment ``env`` ended (``info["outcome"]``).
+
+        With a :attr:`trust`, a failed episode makes the copilot cautious with that pilot; without one this does
+        nothing. :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play`` call it.
+
+        :return: whether the copilot now flies environment ``env`` cautiously
+        """
+        return False if self.trust is None else self.trust.observe(outcome, env)
 
     def initial_state(self, n_envs: int) -> Any:
         """The state ``predict`` starts ``n_envs`` episodes from: the decoder's, with the spent budget when there is
@@ -301,6 +351,7 @@ class SharedControlPolicy:
             "min_q_range": self.min_q_range,
             "override_action": self.override_action,
             "cost_memory": self.cost_memory,
+            "trust": None if self.trust is None else self.trust.to_dict(),
             "member": self.constraint.name,
             "constraint": copilot_file.constraint_to_json(self.constraint),
             "arbitration_actions": self.arbitration_actions,
@@ -316,7 +367,7 @@ class SharedControlPolicy:
     @classmethod
     def load(cls, path: str | pathlib.Path, device: str = "auto", **overrides: Any) -> SharedControlPolicy:
         """Load a copilot saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ``intent``, ``rule``,
-        ``similarity``, ``min_q_range``, ``override_action``, ``cost_memory``) override the saved values.
+        ``similarity``, ``min_q_range``, ``override_action``, ``cost_memory``, ``trust``) override the saved values.
 
         Nothing in the file is unpickled and no module it names is imported: the network, the constraint (from the
         constraint registry) and the decoder (from the decoders' registry) are rebuilt from names and numbers. A
@@ -350,6 +401,7 @@ class SharedControlPolicy:
                 # files before these options: the paper's override action, no cost budget
                 "override_action": str(config.get("override_action", "best")),
                 "cost_memory": config.get("cost_memory"),
+                "trust": None if config.get("trust") is None else OutcomeTrust.from_dict(config["trust"]),
             }
             if "intent" not in overrides:
                 kwargs["intent"] = copilot_file.decoder_from_json(config["decoder"], tensors)
@@ -374,7 +426,7 @@ class SharedControlPolicy:
         How it was trained and how it scores: ``sb3_hrlpc/data/README.md``.
 
         :param overrides: ``alpha``, ``beta``, ``intent``, ``rule``, ``similarity``, ``min_q_range``,
-            ``override_action`` or ``cost_memory`` to use instead of the saved ones
+            ``override_action``, ``cost_memory`` or ``trust`` to use instead of the saved ones
         :raises FileNotFoundError: when this installation holds no shipped copilot
         """
         path = pretrained_copilot_path()
@@ -391,5 +443,6 @@ class SharedControlPolicy:
             f"SharedControlPolicy(member={self.member!r}, alpha={self.alpha}, beta={self.beta}, rule={self.rule!r}, "
             f"min_q_range={self.min_q_range:g}, override_action={self.override_action!r}, "
             f"cost_memory={self.cost_memory}, "
-            f"intent={type(self.intent).__name__})"
+            + ("" if self.trust is None else f"trust={self.trust!r}, ")
+            + f"intent={type(self.intent).__name__})"
         )

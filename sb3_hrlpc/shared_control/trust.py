@@ -1,0 +1,104 @@
+"""The copilot's trust in its pilot, learned from how the pilot's episodes end.
+
+The arbitration judges the human one step at a time. Some pilots' mistakes only show over many steps: a pilot who
+reacts late keeps proposing actions that each cost little, and crashes (``docs/results.md``, the late pilot). No
+setting of the thresholds serves both kinds of pilot: the tolerance a skilled pilot needs lets the late pilot's
+mistakes through, and the caution the late pilot needs overrides the skilled pilot on most steps. What separates
+them is the outcome of their episodes, which the copilot sees at every episode's end (it is also HRLPC's human
+feedback signal during training).
+
+:class:`OutcomeTrust` keeps, per environment (one person flies in each), whether the copilot trusts its pilot:
+
+- **trusting** (every pilot starts so): the copilot arbitrates with its own settings;
+- **cautious**: after an episode that did not end landed on the target, the copilot listens to the human only when
+  ``a_h`` is in ``Omega_beta_c`` measured over the raw Q-range (floor ``m_c``, 0 by default: the paper's rule) and,
+  when it overrides, executes the assisting member's own greedy action (``override_action="member"``);
+- after ``patience`` landed episodes in a row while cautious it trusts again (``None``: it stays cautious).
+
+    trust = OutcomeTrust(beta=0.9, patience=None)
+    policy = SharedControlPolicy(model, alpha=0.6, beta=0.6, trust=trust)
+    ... fly an episode with policy.predict ...
+    policy.observe_outcome(info["outcome"])        # after each episode (env 0), or env=i for env i
+
+Measured in ``benchmarks/trust.py`` (``benchmarks/results/trust.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from sb3_hrlpc.shared_control.arbitration import _check_fraction, check_min_q_range
+
+#: The outcome that counts as a success (landed on the target; ``sb3_hrlpc.envs.OUTCOMES``).
+SUCCESS = "landed"
+
+
+class OutcomeTrust:
+    """Trusting or cautious, per environment, from the outcomes of the pilot's episodes (module docstring).
+
+    :param beta: ``beta_c`` in [0, 1], the copilot's ``beta`` while cautious (the human is listened to only when
+        ``a_h`` is in ``Omega_beta_c``)
+    :param min_q_range: ``m_c`` >= 0, the Q-range floor while cautious (0: the paper's rule)
+    :param patience: landed episodes in a row after which a cautious copilot trusts again; ``None``: never
+    :param n_envs: number of environments (one pilot each) tracked from the start
+    """
+
+    def __init__(
+        self, beta: float = 0.9, min_q_range: float = 0.0, patience: int | None = None, n_envs: int = 1
+    ) -> None:
+        self.beta = _check_fraction(beta, "beta", "the cautious copilot's tolerance for dangerous human actions")
+        self.min_q_range = check_min_q_range(min_q_range)
+        if patience is not None and (isinstance(patience, bool) or int(patience) != patience or patience < 1):
+            raise ValueError(
+                f"patience must be a positive integer (episodes) or None (never trust again), got {patience!r}."
+            )
+        self.patience = None if patience is None else int(patience)
+        self.reset(n_envs)
+
+    def reset(self, n_envs: int = 1) -> None:
+        """Trust every pilot again, for ``n_envs`` environments (a new person, or a new evaluation)."""
+        if int(n_envs) < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
+        #: ``(n_envs,)`` True where the copilot is cautious
+        self.cautious = np.zeros(int(n_envs), dtype=bool)
+        self._landed_in_a_row = np.zeros(int(n_envs), dtype=np.int64)
+
+    def rows(self, n: int) -> np.ndarray:
+        """Which of ``n`` environments are flown cautiously (a new number of environments starts them trusting)."""
+        if len(self.cautious) != n:
+            self.reset(n)
+        return self.cautious
+
+    def observe(self, outcome: str, env: int = 0) -> bool:
+        """Record how an episode of environment ``env`` ended; return whether the copilot is cautious now.
+
+        :param outcome: the env's ``info["outcome"]`` (``"landed"`` is a success, anything else a failure)
+        :param env: the environment's index
+        """
+        if not 0 <= int(env) < len(self.cautious):
+            raise IndexError(f"env {env} is outside the {len(self.cautious)} environments the trust tracks.")
+        if outcome != SUCCESS:
+            self.cautious[env], self._landed_in_a_row[env] = True, 0
+        elif self.cautious[env]:
+            self._landed_in_a_row[env] += 1
+            if self.patience is not None and self._landed_in_a_row[env] >= self.patience:
+                self.cautious[env], self._landed_in_a_row[env] = False, 0
+        return bool(self.cautious[env])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings (not the per-pilot state) as plain JSON values."""
+        return {"beta": self.beta, "min_q_range": self.min_q_range, "patience": self.patience}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> OutcomeTrust:
+        """Rebuild from :meth:`to_dict`'s output."""
+        return cls(beta=data["beta"], min_q_range=data["min_q_range"], patience=data["patience"])
+
+    def __repr__(self) -> str:
+        return f"OutcomeTrust(beta={self.beta}, min_q_range={self.min_q_range:g}, patience={self.patience})"
+
+
+__all__ = ["OutcomeTrust", "SUCCESS"]

@@ -1,0 +1,139 @@
+"""OutcomeTrust: a copilot that turns cautious with a pilot whose episodes fail."""
+
+import numpy as np
+import pytest
+
+from sb3_hrlpc import MaskableQRDQN
+from sb3_hrlpc.constraints import RuleConstraint, register_rule
+from sb3_hrlpc.envs import LunarLanderTarget
+from sb3_hrlpc.shared_control import OutcomeTrust, evaluate_shared_control
+from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
+from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+
+
+def no_main_engine(observations):
+    return np.tile([True, True, False, True], (len(observations), 1))
+
+
+register_rule("trust_test_no_main_engine", no_main_engine)
+NO_MAIN = RuleConstraint(no_main_engine, "trust_test_no_main_engine")
+
+
+class FallingPilot:
+    """Never fires an engine: crashes in every episode."""
+
+    def __init__(self, name="falling"):
+        self.name = name
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, obs):
+        return 0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return MaskableQRDQN(
+        "MlpPolicy",
+        LunarLanderTarget(),
+        constraint=NO_MAIN,
+        policy_kwargs={"net_arch": [16], "n_quantiles": 5},
+        learning_starts=0,
+        seed=0,
+    )
+
+
+def observations(n=64, seed=0):
+    obs = np.random.default_rng(seed).uniform(-1, 1, size=(n, 12)).astype(np.float32)
+    obs[:, 8:] = np.eye(4, dtype=np.float32)[np.arange(n) % 4]
+    return obs
+
+
+def test_a_failed_episode_makes_the_copilot_cautious_until_enough_landings_in_a_row():
+    trust = OutcomeTrust(beta=0.9, patience=2, n_envs=2)
+    assert trust.cautious.tolist() == [False, False]  # every pilot starts trusted
+    assert trust.observe("crashed", env=0) is True
+    assert trust.cautious.tolist() == [True, False]  # the other pilot is not affected
+    assert trust.observe("landed", env=0) is True  # one landing is not enough with patience 2
+    assert trust.observe("landed_off_target", env=0) is True  # off the pad is a failure: the count restarts
+    assert trust.observe("landed", env=0) is True
+    assert trust.observe("landed", env=0) is False  # two in a row: trusted again
+    assert trust.observe("landed", env=1) is False  # landings keep a trusted pilot trusted
+    forever = OutcomeTrust(patience=None)
+    forever.observe("timeout")
+    assert all(forever.observe("landed") for _ in range(20))  # without patience it stays cautious
+    forever.reset(3)
+    assert forever.cautious.tolist() == [False] * 3
+
+
+def test_bad_trust_settings_are_clear_errors():
+    with pytest.raises(ValueError, match="beta"):
+        OutcomeTrust(beta=1.5)
+    with pytest.raises(ValueError, match="min_q_range"):
+        OutcomeTrust(min_q_range=-1)
+    with pytest.raises(ValueError, match="patience"):
+        OutcomeTrust(patience=0)
+    with pytest.raises(IndexError, match="outside the 1 environments"):
+        OutcomeTrust().observe("crashed", env=1)
+    assert OutcomeTrust.from_dict(OutcomeTrust(0.8, 2.0, 5).to_dict()).to_dict() == {
+        "beta": 0.8,
+        "min_q_range": 2.0,
+        "patience": 5,
+    }
+
+
+def test_cautious_rows_arbitrate_with_the_trusts_beta_floor_and_the_members_override(model):
+    obs = observations()
+    trusting = SharedControlPolicy(model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), min_q_range=5.0)
+    cautious = SharedControlPolicy(
+        model, alpha=0.0, beta=0.9, intent=PriorMeanDecoder(), min_q_range=0.0, override_action="member"
+    )
+    policy = SharedControlPolicy(
+        model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), min_q_range=5.0, trust=OutcomeTrust(beta=0.9)
+    )
+    policy.trust.reset(len(obs))
+    np.testing.assert_array_equal(policy.predict(obs)[0], trusting.predict(obs)[0])  # all trusted
+    for env in range(0, len(obs), 2):
+        policy.observe_outcome("crashed", env=env)
+    actions, _ = policy.predict(obs)
+    rows = np.arange(len(obs)) % 2 == 0
+    np.testing.assert_array_equal(actions[rows], cautious.predict(obs)[0][rows])
+    np.testing.assert_array_equal(actions[~rows], trusting.predict(obs)[0][~rows])
+    np.testing.assert_array_equal(policy.last_info["cautious"], rows)
+    assert policy.last_info["overridden"][rows].sum() > policy.last_info["overridden"][~rows].sum()
+
+
+def test_evaluation_tells_the_copilot_each_pilots_outcomes_in_seed_order(model):
+    policy = SharedControlPolicy(
+        model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), trust=OutcomeTrust(beta=1.0, patience=None)
+    )
+    told = []
+    observe = policy.observe_outcome
+    policy.observe_outcome = lambda outcome, env=0: told.append((env, outcome)) or observe(outcome, env)
+    pilots = {"falling": FallingPilot(), "also_falling": FallingPilot("also_falling")}
+    results = evaluate_shared_control(policy, pilots, n_episodes=3, seed=20, modes=["shared"], n_envs=8)
+    by_pilot = {name: [e.outcome for e in results.episodes if e.pilot == name] for name in pilots}
+    assert [outcome for env, outcome in told if env == 0] == by_pilot["falling"]  # one env per pilot, in order
+    assert [outcome for env, outcome in told if env == 1] == by_pilot["also_falling"]
+    assert [e.seed for e in results.episodes if e.pilot == "falling"] == [20, 21, 22]
+    assert policy.trust.cautious.tolist() == [True, True]  # they crashed: the copilot no longer trusts them
+    again = evaluate_shared_control(policy, pilots, n_episodes=3, seed=20, modes=["shared"])
+    assert again.rows == results.rows  # every evaluation starts by trusting every pilot
+
+
+def test_a_copilot_file_keeps_its_trust_and_trust_needs_the_hrlpc_rule(model, tmp_path):
+    policy = SharedControlPolicy(
+        model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder(), trust=OutcomeTrust(0.85, 1.0, 4)
+    )
+    policy.save(tmp_path / "copilot.zip")
+    loaded = SharedControlPolicy.load(tmp_path / "copilot.zip")
+    assert loaded.trust.to_dict() == {"beta": 0.85, "min_q_range": 1.0, "patience": 4}
+    assert "trust=OutcomeTrust" in repr(loaded)
+    SharedControlPolicy(model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder()).save(tmp_path / "plain.zip")
+    plain = SharedControlPolicy.load(tmp_path / "plain.zip")
+    assert plain.trust is None and plain.observe_outcome("crashed") is False
+    with pytest.raises(ValueError, match="hrlpc"):
+        SharedControlPolicy(model, alpha=0.6, beta=0.6, rule="reddy", trust=OutcomeTrust())
+    with pytest.raises(TypeError, match="OutcomeTrust"):
+        SharedControlPolicy(model, alpha=0.6, beta=0.6, trust={"beta": 0.9})
