@@ -175,7 +175,7 @@ def _load_decoder(spec: str) -> Any:
     if spec == "prior":
         return PriorMeanDecoder()
     path = pathlib.Path(spec)
-    choices = "give 'bayes', 'prior' or a decoder file written by `hrlpc train-decoder` (.pt)"
+    choices = "give 'bayes', 'prior' or a decoder file written by `hrlpc train-decoder` or `hrlpc calibrate` (.pt)"
     if path.is_dir():
         raise CommandError(f"--decoder {spec!r} is a folder; {choices}.")
     if not path.exists():
@@ -246,6 +246,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
     floor = getattr(args, "min_q_range", None)
     override = getattr(args, "override_action", None)
     memory = getattr(args, "cost_memory", _UNSET)
+    trust = _trust(args)
     member = _member(args.member)
     intent = _load_decoder(args.decoder) if args.decoder is not None else None
     if path is None or path.suffix == ".pkl" or (path.exists() and is_copilot_file(path)):
@@ -256,6 +257,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         floor = saved.min_q_range if floor is None else floor
         override = saved.override_action if override is None else override
         memory = saved.cost_memory if memory is _UNSET else memory
+        trust = saved.trust if trust is _UNSET else trust
         member = saved.member if member is None else member
         intent = saved.intent if intent is None else intent
     else:
@@ -269,6 +271,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         floor = 0.0 if floor is None else floor
         override = "best" if override is None else override
         memory = None if memory is _UNSET else memory
+        trust = None if trust is _UNSET else trust
     try:
         return SharedControlPolicy(
             model,
@@ -281,9 +284,21 @@ def _load_copilot(args: argparse.Namespace) -> Any:
             min_q_range=floor,
             override_action=override,
             cost_memory=memory,
+            trust=trust,
         )
     except (ValueError, KeyError, IndexError, TypeError) as e:  # an unknown member name or index
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
+
+
+def _trust(args: argparse.Namespace) -> Any:
+    """The ``OutcomeTrust`` of ``--trust`` and ``--trust-patience``; ``None`` for ``--trust none``; ``_UNSET`` when
+    ``--trust`` is not given (the copilot's own)."""
+    from sb3_hrlpc.shared_control import OutcomeTrust
+
+    beta = getattr(args, "trust", _UNSET)
+    if beta is _UNSET or beta is None:
+        return beta
+    return OutcomeTrust(beta=beta, patience=getattr(args, "trust_patience", None))
 
 
 def _interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
@@ -748,6 +763,16 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def trust_beta(text: str) -> float | None:
+    """``none`` (no trust) or ``beta_c`` in [0, 1], the cautious copilot's beta (argparse type)."""
+    return None if text.strip().lower() == "none" else fraction(text)
+
+
+def patience(text: str) -> int | None:
+    """``never`` or a positive number of episodes (argparse type)."""
+    return None if text.strip().lower() == "never" else positive_int(text)
+
+
 def cost_memory(text: str) -> float | None:
     """``none`` (no cost budget) or a number in [0, 1), the budget's memory lambda (argparse type)."""
     if text.strip().lower() == "none":
@@ -864,10 +889,27 @@ def build_parser() -> argparse.ArgumentParser:
                 help="the cost budget's memory in [0, 1): the floor shrinks while the executed actions' costs add up; "
                 "'none' keeps it fixed (default: the copilot's saved value, none for a .zip)",
             )
+            p.add_argument(
+                "--trust",
+                type=trust_beta,
+                default=_UNSET,
+                metavar="BETA_C",
+                help="learn whom to trust: after an episode that does not land on the target, fly that pilot "
+                "cautiously, with beta BETA_C and the member's own action on overrides; 'none': never (default: the "
+                "copilot's saved value, none for a .zip; benchmarks/results/trust.md)",
+            )
+            p.add_argument(
+                "--trust-patience",
+                type=patience,
+                default=None,
+                metavar="EPISODES",
+                help="with --trust: landings in a row after which the copilot trusts the pilot again ('never', the "
+                "default: it stays cautious)",
+            )
         p.add_argument(
             "--decoder",
-            help="intent decoder: bayes, prior or a file from hrlpc train-decoder (default: the copilot's saved "
-            "decoder, bayes for a .zip)",
+            help="intent decoder: bayes, prior or a file from hrlpc train-decoder or hrlpc calibrate (default: the "
+            "copilot's saved decoder, bayes for a .zip)",
         )
         p.add_argument(
             "--member",

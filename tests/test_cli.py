@@ -118,6 +118,8 @@ def one_line_error(capsys, code, argv):
             ["evaluate", "--model", "{zip}", "--cost-memory", "1"],
             r"--cost-memory: must be 'none' or a number in \[0",
         ),
+        (["evaluate", "--model", "{zip}", "--trust", "2"], "--trust: must be between 0 and 1"),
+        (["evaluate", "--model", "{zip}", "--trust", "0.9", "--trust-patience", "0"], "--trust-patience: must be a"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
         (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
@@ -201,6 +203,28 @@ def test_override_action_and_cost_memory_keep_the_files_values_unless_given(trai
     assert (seen[-1].override_action, seen[-1].cost_memory, seen[-1].min_q_range) == ("best", None, 5.0)
     assert main(["evaluate", "--model", str(copilot_path), "--cost-memory", "0.5", "--min-q-range", "3"]) == 130
     assert (seen[-1].cost_memory, seen[-1].min_q_range) == (0.5, 3.0)
+
+
+def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path):
+    from sb3_hrlpc.shared_control import OutcomeTrust
+
+    _, copilot_path = trained
+    seen = []
+
+    def record(policy, *args, **kwargs):
+        seen.append(policy)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation_module, "evaluate_shared_control", record)
+    path = SharedControlPolicy.load(copilot_path, trust=OutcomeTrust(0.85, patience=3)).save(tmp_path / "trust.zip")
+    assert main(["evaluate", "--model", str(path)]) == 130
+    assert seen[-1].trust.to_dict() == {"beta": 0.85, "min_q_range": 0.0, "patience": 3}
+    assert main(["evaluate", "--model", str(path), "--trust", "none"]) == 130
+    assert seen[-1].trust is None
+    assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9", "--trust-patience", "5"]) == 130
+    assert seen[-1].trust.to_dict() == {"beta": 0.9, "min_q_range": 0.0, "patience": 5}
+    assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9"]) == 130
+    assert seen[-1].trust.patience is None
 
 
 def test_ctrl_c_is_exit_130_and_one_line(trained, monkeypatch, capsys):
