@@ -32,13 +32,17 @@ from typing import NamedTuple
 
 import pandas as pd
 import torch as th
-from shared_control import surrogate_pilots, target_checks, target_sections  # benchmarks/shared_control.py
-from tqdm import tqdm
+from shared_control import (  # benchmarks/shared_control.py
+    add_tuning_test_arguments,
+    evaluate_settings,
+    summarise_settings,
+    surrogate_pilots,
+    target_sections,
+)
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import pilot_population, volunteer_population
-from sb3_hrlpc.shared_control import evaluate_shared_control
 
 
 class Options(NamedTuple):
@@ -89,36 +93,17 @@ def evaluate(
     desc: str,
 ) -> pd.DataFrame:
     """Per-pilot rows of the pilots alone and of shared control with each setting, on paired episodes."""
-    alone = evaluate_shared_control(base, pilots, episodes, seed=seed, modes=("pilot",)).to_frame()
-    frames = [alone.assign(setting="pilot alone")]
-    for options in tqdm(settings, desc=desc):
-        policy = with_options(base, alpha, beta, options)
-        frame = evaluate_shared_control(policy, pilots, episodes, seed=seed, modes=("shared",)).to_frame()
-        frames.append(frame.assign(setting=options.label))
-    return pd.concat(frames, ignore_index=True)
+    policies = {options.label: with_options(base, alpha, beta, options) for options in settings}
+    return evaluate_settings(base, policies, pilots, episodes, seed, desc)
 
 
 def summarise(rows: pd.DataFrame, settings: list[Options]) -> pd.DataFrame:
-    """Per setting: mean win, crash and fidelity over the pilots, and how many pilots meet the targets."""
-    table = []
-    for options in settings:
-        shared = rows[rows["setting"] == options.label]
-        checks = target_checks(rows, options.label)
-        table.append(
-            dict(
-                setting=options.label,
-                override_action=options.override_action,
-                m=options.min_q_range,
-                cost_memory=options.cost_memory,
-                targets_met=int(checks["met"].sum()),
-                targets_of=len(checks),
-                win_rate=shared["win_rate"].mean(),
-                crash_rate=shared["crash_rate"].mean(),
-                fidelity=shared["fidelity"].mean(),
-                unmet=", ".join(checks.loc[~checks["met"], "pilot"]),
-            )
-        )
-    return pd.DataFrame(table)
+    """Per setting: the options, how many pilots meet the targets, and the mean win, crash and fidelity."""
+    table = summarise_settings(rows, [options.label for options in settings])
+    table.insert(1, "override_action", [options.override_action for options in settings])
+    table.insert(2, "m", [options.min_q_range for options in settings])
+    table.insert(3, "cost_memory", [options.cost_memory for options in settings])
+    return table
 
 
 def choose(table: pd.DataFrame) -> str:
@@ -167,17 +152,12 @@ def _memory(value: str) -> float | None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", default=None, help="a copilot file (default: the shipped copilot)")
+    add_tuning_test_arguments(parser, episodes=12)
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
     parser.add_argument("--override-actions", nargs="+", default=["best", "member"], choices=["best", "member"])
     parser.add_argument("--floors", type=float, nargs="+", default=[0, 3, 5, 8, 12])
     parser.add_argument("--cost-memories", type=_memory, nargs="+", default=[None, 0.5, 0.8, 0.9, 0.95])
-    parser.add_argument("--episodes", type=int, default=12, help="episodes per tuning pilot and setting")
-    parser.add_argument("--test-episodes", type=int, default=20, help="episodes per test pilot and setting")
-    parser.add_argument("--seed", type=int, default=900_000, help="first episode seed on the tuning pilots")
-    parser.add_argument("--test-seed", type=int, default=100_000, help="first episode seed on the test pilots")
-    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/arbitration_options.py " + shlex.join(sys.argv[1:] if argv is None else argv)

@@ -10,7 +10,8 @@ episode i of a group flown by its pilot i mod n with seed ``--test-seed`` + i) b
 Groups: the 12 ``volunteers``; ``held_out`` (Gymnasium's heuristic and its surrogates) and ``held_out_2``
 (``GlideSlopePilot`` and its variants) from ``intent.py``; and ``held_out_3``, the planner of
 ``outside_pilots_3.py``, written by another engineer who did not read the decoders; the calibrated decoder first
-saw it *after* its settings were fixed on the other groups (its held-out check).
+saw it *after* its settings were fixed on the other groups (its held-out check); and ``held_out_4``, the phase-based
+pilot of ``outside_pilots_4.py``, written the same way later, which no decoder met before this benchmark ran.
 
 Part 2 (``--shared-episodes`` > 0): shared control with the shipped copilot (``SharedControlPolicy.pretrained()``,
 its settings), its saved decoder against a decoder calibrated to each pilot (``K`` = ``--shared-k``), on the
@@ -35,6 +36,7 @@ import pandas as pd
 import torch as th
 from intent import REPORT_STEPS, held_out_pilots, held_out_pilots_2, per_pilot_curves  # benchmarks/intent.py
 from outside_pilots_3 import held_out_pilots_3  # benchmarks/outside_pilots_3.py
+from outside_pilots_4 import held_out_pilots_4  # benchmarks/outside_pilots_4.py
 from tqdm import tqdm
 
 from sb3_hrlpc import SharedControlPolicy
@@ -54,6 +56,7 @@ def groups() -> dict[str, list]:
         "held_out": held_out_pilots(),
         "held_out_2": held_out_pilots_2(),
         "held_out_3": held_out_pilots_3(),
+        "held_out_4": held_out_pilots_4(),
     }
 
 
@@ -168,7 +171,8 @@ def main(argv: list[str] | None = None) -> None:
         f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, repeat probability 0.5, "
         "2 x 64 tanh, 40 epochs). `held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by "
         "another engineer without reading the decoders) met the calibrated decoder only after its settings were "
-        "fixed on the other groups.",
+        "fixed on the other groups; `held_out_4` (`outside_pilots_4.py`, a phase-based pilot with pulsed engines, "
+        "written the same way later) was added after the decoders' settings were fixed, with no change to them.",
         "",
         markdown_table(table, index=False, floatfmt=".3f"),
         "",

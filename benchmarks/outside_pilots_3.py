@@ -124,19 +124,30 @@ def held_out_pilots_3() -> list:
     ]
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="The third outside pilot group flying alone.")
-    parser.add_argument("--episodes", type=int, default=30, help="seeded episodes per pilot")
+def fly_alone(pilots: list, description: str, argv: list[str] | None = None, episodes: int = 30) -> None:
+    """The CLI of the outside pilot groups: each pilot flies ``--episodes`` seeded episodes alone; print the outcomes.
+
+    :param pilots: the group
+    :param description: the CLI's description
+    :param argv: the arguments (default: ``sys.argv[1:]``)
+    :param episodes: the default of ``--episodes``
+    """
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--episodes", type=int, default=episodes, help="seeded episodes per pilot")
     parser.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
     args = parser.parse_args(argv)
     env = gym.make("sb3_hrlpc/LunarLanderTarget-v0")
     print(f"{'pilot':<20} {'win':>6} {'crash':>6}  outcomes ({args.episodes} episodes)")
-    for pilot in held_out_pilots_3():
+    for pilot in pilots:
         outcomes = Counter(run_episode(pilot, env, seed=args.seed + k).outcome for k in range(args.episodes))
         counts = ", ".join(f"{o} {outcomes[o]}" for o in OUTCOMES if outcomes[o])
         win, crash = outcomes["landed"] / args.episodes, outcomes["crashed"] / args.episodes
         print(f"{pilot.name:<20} {win:6.2f} {crash:6.2f}  {counts}")
     env.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    fly_alone(held_out_pilots_3(), "The third outside pilot group flying alone.", argv)
 
 
 if __name__ == "__main__":

@@ -50,15 +50,10 @@ is built, trained or tuned on it. Measure the group flying alone with
 
 from __future__ import annotations
 
-import argparse
-from collections import Counter
-
-import gymnasium as gym
 import numpy as np
+from outside_pilots_3 import fly_alone  # benchmarks/outside_pilots_3.py: the groups' one CLI
 
-import sb3_hrlpc  # noqa: F401  (registers the env)
-from sb3_hrlpc.envs import OUTCOMES
-from sb3_hrlpc.pilots import LaggyPilot, NoisyPilot, run_episode
+from sb3_hrlpc.pilots import LaggyPilot, NoisyPilot
 
 NOOP, LEFT, MAIN, RIGHT = 0, 1, 2, 3
 #: Observation units moved per step per unit of velocity (x and y), and angle per step per unit of spin.
@@ -276,18 +271,7 @@ def held_out_pilots_4() -> list:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="The fourth outside pilot group flying alone.")
-    parser.add_argument("--episodes", type=int, default=50, help="seeded episodes per pilot")
-    parser.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
-    args = parser.parse_args(argv)
-    env = gym.make("sb3_hrlpc/LunarLanderTarget-v0")
-    print(f"{'pilot':<20} {'win':>6} {'crash':>6}  outcomes ({args.episodes} episodes)")
-    for pilot in held_out_pilots_4():
-        outcomes = Counter(run_episode(pilot, env, seed=args.seed + k).outcome for k in range(args.episodes))
-        counts = ", ".join(f"{o} {outcomes[o]}" for o in OUTCOMES if outcomes[o])
-        win, crash = outcomes["landed"] / args.episodes, outcomes["crashed"] / args.episodes
-        print(f"{pilot.name:<20} {win:6.2f} {crash:6.2f}  {counts}")
-    env.close()
+    fly_alone(held_out_pilots_4(), "The fourth outside pilot group flying alone.", argv, episodes=50)
 
 
 if __name__ == "__main__":

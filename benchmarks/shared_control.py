@@ -30,6 +30,7 @@ import time
 
 import pandas as pd
 import torch as th
+from tqdm import tqdm
 
 import sb3_hrlpc  # noqa: F401
 from sb3_hrlpc import HRLPC, SharedControlPolicy
@@ -96,6 +97,54 @@ def target_sections(rows: pd.DataFrame, settings: list[str], heading: str = "##"
             "",
         ]
     return lines
+
+
+def evaluate_settings(
+    base: SharedControlPolicy,
+    policies: dict[str, SharedControlPolicy],
+    pilots: list,
+    episodes: int,
+    seed: int,
+    desc: str,
+) -> pd.DataFrame:
+    """Per-pilot rows of the pilots alone (setting ``"pilot alone"``) and of shared control with each labelled policy,
+    on paired episodes (episode j of every pilot and setting uses seed ``seed + j``)."""
+    alone = evaluate_shared_control(base, pilots, episodes, seed=seed, modes=("pilot",)).to_frame()
+    frames = [alone.assign(setting="pilot alone")]
+    for label, policy in tqdm(policies.items(), desc=desc):
+        frame = evaluate_shared_control(policy, pilots, episodes, seed=seed, modes=("shared",)).to_frame()
+        frames.append(frame.assign(setting=label))
+    return pd.concat(frames, ignore_index=True)
+
+
+def summarise_settings(rows: pd.DataFrame, labels: list[str]) -> pd.DataFrame:
+    """Per setting: how many pilots meet the targets, and the mean win, crash and fidelity over the pilots."""
+    table = []
+    for label in labels:
+        shared = rows[rows["setting"] == label]
+        checks = target_checks(rows, label)
+        table.append(
+            dict(
+                setting=label,
+                targets_met=int(checks["met"].sum()),
+                targets_of=len(checks),
+                win_rate=shared["win_rate"].mean(),
+                crash_rate=shared["crash_rate"].mean(),
+                fidelity=shared["fidelity"].mean(),
+                unmet=", ".join(checks.loc[~checks["met"], "pilot"]),
+            )
+        )
+    return pd.DataFrame(table)
+
+
+def add_tuning_test_arguments(parser: argparse.ArgumentParser, episodes: int = 12) -> None:
+    """The arguments of the benchmarks that choose on the tuning pilots and check on the test pilots."""
+    parser.add_argument("--model", default=None, help="a copilot file (default: the shipped copilot)")
+    parser.add_argument("--episodes", type=int, default=episodes, help="episodes per tuning pilot and setting")
+    parser.add_argument("--test-episodes", type=int, default=20, help="episodes per test pilot and setting")
+    parser.add_argument("--seed", type=int, default=900_000, help="first episode seed on the tuning pilots")
+    parser.add_argument("--test-seed", type=int, default=100_000, help="first episode seed on the test pilots")
+    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,201 @@
+"""A copilot that learns from outcomes whom to trust: chosen on the tuning pilots, checked on the test pilots.
+
+The arbitration judges the human one step at a time, with one setting for every pilot. ``arbitration_options.py``
+found that no setting brings the late, noisy pilots to their target (>= 0.85 wins, <= 0.05 crashes) without
+overriding the skilled pilots on most steps: their one-step costs look alike. Their outcomes do not. With an
+:class:`~sb3_hrlpc.shared_control.OutcomeTrust` the copilot starts by trusting every pilot (its own settings) and,
+after an episode of that pilot that did not end landed on the target, flies that pilot cautiously: ``beta_c``,
+floor ``m_c``, overrides with the member's own action; after ``patience`` landings in a row it trusts again
+(``none``: never).
+
+Every pilot flies its episodes in seed order, and the copilot is told each outcome (``evaluate_shared_control`` does
+this for a copilot with a trust), as it would be by one person flying in turn; the first episodes of every pilot are
+flown trusting, and they count.
+
+1. **Choose** on the *tuning* pilots (the knowledge pilots of ``pilot_population()``; none is a test pilot): every
+   ``(beta_c, m_c, patience)`` of the grid, and no trust (the shipped copilot as it is). The rule, stated before
+   looking (``arbitration_options.py``'s): the most tuning pilots meeting the issue's per-pilot targets; then the
+   highest mean win rate; within 0.01 of it, the lowest crash rate, then the highest fidelity.
+2. **Check** on the *test* pilots (the 12 volunteers and the literature's 4 surrogates): the shipped copilot without
+   and with the chosen trust, targets per pilot.
+
+Writes ``trust.{md,csv,png}`` under ``--out``.
+
+    python benchmarks/trust.py --episodes 20 --test-episodes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import pathlib
+import shlex
+import sys
+import time
+from typing import NamedTuple
+
+import pandas as pd
+import torch as th
+from arbitration_options import choose  # benchmarks/arbitration_options.py: the stated rule
+from shared_control import (  # benchmarks/shared_control.py
+    add_tuning_test_arguments,
+    evaluate_settings,
+    summarise_settings,
+    surrogate_pilots,
+    target_sections,
+)
+
+from sb3_hrlpc import SharedControlPolicy
+from sb3_hrlpc.common.reporting import markdown_table
+from sb3_hrlpc.pilots import pilot_population, volunteer_population
+from sb3_hrlpc.shared_control import OutcomeTrust
+
+NO_TRUST = "no trust (the copilot as shipped)"
+
+
+class TrustSetting(NamedTuple):
+    """One trust of the grid; ``beta is None``: no trust."""
+
+    beta: float | None
+    min_q_range: float = 0.0
+    patience: int | None = None
+
+    @property
+    def label(self) -> str:
+        if self.beta is None:
+            return NO_TRUST
+        patience = "never" if self.patience is None else str(self.patience)
+        return f"beta_c={self.beta:g}, m_c={self.min_q_range:g}, patience={patience}"
+
+    def trust(self) -> OutcomeTrust | None:
+        return None if self.beta is None else OutcomeTrust(self.beta, self.min_q_range, self.patience)
+
+
+def with_trust(base: SharedControlPolicy, setting: TrustSetting) -> SharedControlPolicy:
+    """``base`` (every setting of it) with ``setting``'s trust."""
+    return SharedControlPolicy(
+        base.model,
+        base.alpha,
+        base.beta,
+        intent=base.intent,
+        member=base.member,
+        similarity=base.similarity,
+        min_q_range=base.min_q_range,
+        override_action=base.override_action,
+        cost_memory=base.cost_memory,
+        trust=setting.trust(),
+    )
+
+
+def evaluate(
+    base: SharedControlPolicy, settings: list[TrustSetting], pilots: list, episodes: int, seed: int, desc: str
+) -> pd.DataFrame:
+    """Per-pilot rows of the pilots alone and of shared control with each setting, on paired episodes."""
+    policies = {setting.label: with_trust(base, setting) for setting in settings}
+    return evaluate_settings(base, policies, pilots, episodes, seed, desc)
+
+
+def plot(test_rows: pd.DataFrame, labels: list[str], path: pathlib.Path) -> None:
+    """Test pilots: win rate against fidelity per pilot, without and with the chosen trust (arrows)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    before = test_rows[test_rows["setting"] == labels[0]].set_index("pilot")
+    after = test_rows[test_rows["setting"] == labels[1]].set_index("pilot")
+    fig, ax = plt.subplots(figsize=(7, 5))
+    ax.scatter(before["fidelity"], before["win_rate"], color="tab:gray", label=labels[0])
+    ax.scatter(after["fidelity"], after["win_rate"], color="tab:blue", label=f"with trust: {labels[1]}")
+    for pilot in after.index:
+        ax.annotate(
+            "",
+            xy=(after.loc[pilot, "fidelity"], after.loc[pilot, "win_rate"]),
+            xytext=(before.loc[pilot, "fidelity"], before.loc[pilot, "win_rate"]),
+            arrowprops=dict(arrowstyle="->", color="tab:blue", alpha=0.5),
+        )
+    ax.axhline(0.85, color="k", ls=":", lw=1, label="weak-pilot target 0.85")
+    ax.set_xlabel("fidelity (share of steps executing the pilot's own action)")
+    ax.set_ylabel("win rate (landed on target)")
+    ax.set_title("Test pilots: shared control without and with a trust", fontsize=10)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _patience(value: str) -> int | None:
+    return None if value == "never" else int(value)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_tuning_test_arguments(parser, episodes=20)
+    parser.add_argument("--betas", type=float, nargs="+", default=[0.8, 0.9, 1.0], help="beta_c of the grid")
+    parser.add_argument("--floors", type=float, nargs="+", default=[0.0, 3.0], help="m_c of the grid")
+    parser.add_argument(
+        "--patience", type=_patience, nargs="+", default=[None, 5, 10], help="patience of the grid ('never': none)"
+    )
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    started = time.time()
+
+    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    grid = [TrustSetting(*combo) for combo in itertools.product(args.betas, args.floors, args.patience)]
+    settings = [TrustSetting(None), *grid]
+    tuning_rows = evaluate(base, settings, pilot_population(), args.episodes, args.seed, "tuning pilots")
+    tuning = summarise_settings(tuning_rows, [s.label for s in settings])
+    chosen_label = choose(tuning)
+    chosen = next(setting for setting in settings if setting.label == chosen_label)
+
+    checked = list(dict.fromkeys([TrustSetting(None), chosen]))
+    test_pilots = volunteer_population() + surrogate_pilots()
+    test_rows = evaluate(base, checked, test_pilots, args.test_episodes, args.test_seed, "test pilots")
+    test = summarise_settings(test_rows, [s.label for s in checked])
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    pd.concat([tuning_rows.assign(group="tuning"), test_rows.assign(group="test")]).to_csv(
+        args.out / "trust.csv", index=False
+    )
+    if len(checked) == 2:
+        plot(test_rows, [s.label for s in checked], args.out / "trust.png")
+
+    lines = [
+        "# A copilot that learns from outcomes whom to trust: chosen on the tuning pilots, checked on the test pilots",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Copilot: {args.model or 'the shipped copilot (`sb3_hrlpc/data/copilot.zip`)'} ({base}), with an "
+        "`OutcomeTrust`: trusting, it arbitrates with its own settings; after an episode that did not end landed on "
+        "the target it flies that pilot with `beta_c` and floor `m_c`, overriding with the member's own action, "
+        "until `patience` landings in a row. Each pilot flies its episodes in seed order and the copilot is told "
+        f"each outcome; every episode counts, the first ones flown trusting. Tuning pilots: the "
+        f"{len(pilot_population())} knowledge pilots of `pilot_population()`, {args.episodes} episodes each (seeds "
+        f"{args.seed} + j). Test pilots: the 12 volunteers and 4 surrogates, {args.test_episodes} episodes each "
+        f"(seeds {args.test_seed} + j). Fidelity = share of steps executing the pilot's own action. Targets per "
+        "pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate within 0.05 with <= 15% of its steps "
+        "overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and <= 0.05 crashes. Wall time "
+        f"{time.time() - started:.0f} s.",
+        "",
+        "## 1. Tuning pilots: every setting (means over pilots)",
+        "",
+        markdown_table(tuning, index=False, floatfmt=".3f"),
+        "",
+        "Chosen by the stated rule (most targets met; then the highest win rate; within 0.01, the lowest crash rate, "
+        f"then the highest fidelity): **{chosen_label}**.",
+        "",
+        "## 2. Test pilots (means over the 16 pilots)",
+        "",
+        markdown_table(test, index=False, floatfmt=".3f"),
+        "",
+        "![win rate against fidelity, per test pilot](trust.png)",
+        "",
+    ]
+    lines += target_sections(test_rows, [s.label for s in checked], heading="###")
+    (args.out / "trust.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
