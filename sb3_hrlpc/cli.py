@@ -987,8 +987,17 @@ def build_parser() -> argparse.ArgumentParser:
         "project's own pilots.",
     )
     who = calibrate.add_mutually_exclusive_group(required=True)
-    who.add_argument("--flights", nargs="+", metavar="FILE", help="flight files recorded by hrlpc play --record")
-    who.add_argument("--pilot", help="a simulated pilot by name (e.g. volunteer_11_late_noisy) that flies --episodes")
+    who.add_argument(
+        "--flights",
+        nargs="+",
+        metavar="FILE",
+        help="flight files recorded by hrlpc play --record (this or --pilot; no default)",
+    )
+    who.add_argument(
+        "--pilot",
+        help="a simulated pilot by name (e.g. volunteer_11_late_noisy) that flies --episodes (this or --flights; no "
+        "default)",
+    )
     calibrate.add_argument("--episodes", type=positive_int, default=30, help="calibration episodes of --pilot")
     calibrate.add_argument("--epochs", type=positive_int, default=40, help="passes over the calibration steps")
     calibrate.add_argument("--max-steps", type=positive_int, default=300, help="steps of each episode used")
@@ -997,7 +1006,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--check-episodes",
         type=non_negative_int,
         default=10,
-        help="with --pilot: other episodes on which the default and the calibrated decoder are compared (0: none)",
+        help="with --pilot: other episodes on which the default and the calibrated decoder are compared; 0 for none",
     )
     calibrate.add_argument("--check-seed", type=int, default=100_000, help="seed of the first check episode")
     calibrate.add_argument("--out", default=f"{DEFAULT_OUT}/calibrated_decoder.pt", help="file the decoder is saved to")

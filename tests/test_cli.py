@@ -16,7 +16,7 @@ from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 
 
-@pytest.mark.parametrize("command", ["demo", "train", "train-decoder", "evaluate", "tune", "play"])
+@pytest.mark.parametrize("command", ["demo", "train", "train-decoder", "calibrate", "evaluate", "tune", "play"])
 def test_every_command_has_help(command, capsys):
     with pytest.raises(SystemExit) as exit_info:
         build_parser().parse_args([command, "--help"])
@@ -278,7 +278,7 @@ def test_train_refuses_to_replace_a_model_and_keeps_an_interrupted_run_apart(tmp
     assert model.read_bytes() != first  # --overwrite replaces it once training has finished
 
 
-@pytest.mark.parametrize("command", ["train", "train-decoder", "evaluate", "tune"])
+@pytest.mark.parametrize("command", ["train", "train-decoder", "calibrate", "evaluate", "tune"])
 def test_every_option_has_help_and_its_default(command):
     subparsers = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     parser = subparsers.choices[command]
