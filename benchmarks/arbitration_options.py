@@ -8,11 +8,13 @@ Three options of :class:`~sb3_hrlpc.SharedControlPolicy` change how it shares co
 - ``cost_memory`` (``lambda``): a budget that the executed actions' recent costs spend, taken off the tolerance for
   the human's next action, so that cheap mistakes that repeat are overridden (``CostBudget``; ``none``: no budget).
 
-1. **Choose** on the *tuning* pilots, the knowledge pilots of ``pilot_population()`` (none is a test pilot): every
+1. **Choose** on the *tuning* pilots (``--tuning-groups``, default the knowledge pilots of ``pilot_population()``;
+   none is a test pilot): every
    combination of the grid, ``--alpha`` and ``--beta`` fixed, the same seeded episodes. The rule, stated before
    looking: the most tuning pilots meeting the issue's per-pilot targets (``shared_control.target_checks``); then
    the highest mean win rate; within 0.01 of it, the lowest crash rate, then the highest fidelity.
-2. **Check** on the *test* pilots (the 12 volunteers and the literature's 4 surrogates), beside the paper's rule
+2. **Check** on the *test* pilots (``--test-groups``, default the 12 volunteers and the literature's 4 surrogates),
+   beside the paper's rule
    (``best``, ``m = 0``, no budget) and the floor alone (``best``, ``m = 5``, no budget), with the targets per pilot.
 
 Writes ``arbitration_options.{md,csv,png}`` under ``--out``.
@@ -32,17 +34,16 @@ from typing import NamedTuple
 
 import pandas as pd
 import torch as th
+from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
 from shared_control import (  # benchmarks/shared_control.py
     add_tuning_test_arguments,
     evaluate_settings,
     summarise_settings,
-    surrogate_pilots,
     target_sections,
 )
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
-from sb3_hrlpc.pilots import pilot_population, volunteer_population
 
 
 class Options(NamedTuple):
@@ -158,6 +159,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--override-actions", nargs="+", default=["best", "member"], choices=["best", "member"])
     parser.add_argument("--floors", type=float, nargs="+", default=[0, 3, 5, 8, 12])
     parser.add_argument("--cost-memories", type=_memory, nargs="+", default=[None, 0.5, 0.8, 0.9, 0.95])
+    parser.add_argument(
+        "--tuning-groups", nargs="+", default=["knowledge"], choices=sorted(PILOT_GROUPS), help="pilots to choose on"
+    )
+    parser.add_argument(
+        "--test-groups",
+        nargs="+",
+        default=["volunteers", "surrogates"],
+        choices=sorted(PILOT_GROUPS),
+        help="pilots to check on",
+    )
+    parser.add_argument("--name", default="arbitration_options", help="the result files' name")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/arbitration_options.py " + shlex.join(sys.argv[1:] if argv is None else argv)
@@ -165,15 +177,16 @@ def main(argv: list[str] | None = None) -> None:
 
     base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
     settings = grid(args.override_actions, args.floors, args.cost_memories)
+    tuning_pilots = pilots_of(args.tuning_groups)
     tuning_rows = evaluate(
-        base, args.alpha, args.beta, settings, pilot_population(), args.episodes, args.seed, "tuning pilots"
+        base, args.alpha, args.beta, settings, tuning_pilots, args.episodes, args.seed, "tuning pilots"
     )
     tuning = summarise(tuning_rows, settings)
     chosen_label = choose(tuning)
     chosen = next(options for options in settings if options.label == chosen_label)
 
     checked = list(dict.fromkeys([PAPER, FLOOR_ONLY, chosen]))
-    test_pilots = volunteer_population() + surrogate_pilots()
+    test_pilots = pilots_of(args.test_groups)
     test_rows = evaluate(
         base, args.alpha, args.beta, checked, test_pilots, args.test_episodes, args.test_seed, "test pilots"
     )
@@ -181,9 +194,9 @@ def main(argv: list[str] | None = None) -> None:
 
     args.out.mkdir(parents=True, exist_ok=True)
     pd.concat([tuning_rows.assign(group="tuning"), test_rows.assign(group="test")]).to_csv(
-        args.out / "arbitration_options.csv", index=False
+        args.out / f"{args.name}.csv", index=False
     )
-    plot(tuning, chosen_label, args.out / "arbitration_options.png")
+    plot(tuning, chosen_label, args.out / f"{args.name}.png")
 
     lines = [
         "# The arbitration's options: chosen on the tuning pilots, checked on the test pilots",
@@ -191,12 +204,13 @@ def main(argv: list[str] | None = None) -> None:
         f"Command: `{command}`",
         "",
         f"Copilot: {args.model or 'the shipped copilot (`sb3_hrlpc/data/copilot.zip`)'}, member `{base.member}`, "
-        f"alpha {args.alpha}, beta {args.beta}, Omega over all actions, its saved intent decoder. Tuning pilots: the "
-        f"{len(pilot_population())} knowledge pilots of `pilot_population()`, {args.episodes} episodes each (seeds "
-        f"{args.seed} + j). Test pilots: the 12 volunteers and 4 surrogates, {args.test_episodes} episodes each "
-        f"(seeds {args.test_seed} + j). Fidelity = share of steps executing the pilot's own action. Targets per "
-        "pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate within 0.05 with <= 15% of its steps "
-        "overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and <= 0.05 crashes. Wall time "
+        f"alpha {args.alpha}, beta {args.beta}, Omega over all actions, its saved intent decoder. Tuning pilots: "
+        f"{len(tuning_pilots)} ({', '.join(args.tuning_groups)}; `benchmarks/pilot_groups.py`), {args.episodes} "
+        f"episodes each (seeds {args.seed} + j). Test pilots: {len(test_pilots)} ({', '.join(args.test_groups)}), "
+        f"{args.test_episodes} episodes each (seeds {args.test_seed} + j). Fidelity = share of steps executing the "
+        "pilot's own action. Targets per pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate "
+        "within 0.05 with <= 15% of its steps overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and "
+        "<= 0.05 crashes. Wall time "
         f"{time.time() - started:.0f} s.",
         "",
         "## 1. Tuning pilots: every setting (means over pilots)",
@@ -206,13 +220,13 @@ def main(argv: list[str] | None = None) -> None:
         "Chosen by the stated rule (most targets met; then the highest win rate; within 0.01, the lowest crash rate, "
         f"then the highest fidelity): **{chosen_label}**.",
         "",
-        "## 2. Test pilots (means over the 16 pilots)",
+        f"## 2. Test pilots (means over the {len(test_pilots)} pilots)",
         "",
         markdown_table(test.drop(columns=["override_action", "m", "cost_memory"]), index=False, floatfmt=".3f"),
         "",
     ]
     lines += target_sections(test_rows, [options.label for options in checked], heading="###")
-    (args.out / "arbitration_options.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -34,14 +34,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import REPORT_STEPS, held_out_pilots, held_out_pilots_2, per_pilot_curves  # benchmarks/intent.py
-from outside_pilots_3 import held_out_pilots_3  # benchmarks/outside_pilots_3.py
-from outside_pilots_4 import held_out_pilots_4  # benchmarks/outside_pilots_4.py
+from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
+from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
 from tqdm import tqdm
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
-from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control import evaluate_shared_control
 from sb3_hrlpc.shared_control.intent import calibrate_intent_decoder, collect_pilot_rollouts, default_intent_decoder
 from sb3_hrlpc.shared_control.intent import target_errors as errors_of
@@ -51,13 +49,10 @@ RESULTS = Path(__file__).parent / "results"
 
 def groups() -> dict[str, list]:
     """The pilot groups, fresh pilots each call."""
-    return {
-        "volunteers": volunteer_population(),
-        "held_out": held_out_pilots(),
-        "held_out_2": held_out_pilots_2(),
-        "held_out_3": held_out_pilots_3(),
-        "held_out_4": held_out_pilots_4(),
-    }
+    return {name: PILOT_GROUPS[name]() for name in GROUPS}
+
+
+GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4")
 
 
 def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple[list[dict], dict]:
