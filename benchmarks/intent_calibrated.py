@@ -11,7 +11,8 @@ Groups: the 12 ``volunteers``; ``held_out`` (Gymnasium's heuristic and its surro
 (``GlideSlopePilot`` and its variants) from ``intent.py``; and ``held_out_3``, the planner of
 ``outside_pilots_3.py``, written by another engineer who did not read the decoders; the calibrated decoder first
 saw it *after* its settings were fixed on the other groups (its held-out check); and ``held_out_4``, the phase-based
-pilot of ``outside_pilots_4.py``, written the same way later, which no decoder met before this benchmark ran.
+pilot of ``outside_pilots_4.py``, and ``held_out_5``, the perceptual pilot of ``outside_pilots_5.py`` (bearing and time
+to contact), both written the same way later, which no decoder met before this benchmark ran.
 
 Part 2 (``--shared-episodes`` > 0): shared control with the shipped copilot (``SharedControlPolicy.pretrained()``,
 its settings), its saved decoder against a decoder calibrated to each pilot (``K`` = ``--shared-k``), on the
@@ -52,7 +53,7 @@ def groups() -> dict[str, list]:
     return {name: PILOT_GROUPS[name]() for name in GROUPS}
 
 
-GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4")
+GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4", "held_out_5")
 
 
 def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple[list[dict], dict]:
@@ -167,7 +168,9 @@ def main(argv: list[str] | None = None) -> None:
         "2 x 64 tanh, 40 epochs). `held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by "
         "another engineer without reading the decoders) met the calibrated decoder only after its settings were "
         "fixed on the other groups; `held_out_4` (`outside_pilots_4.py`, a phase-based pilot with pulsed engines, "
-        "written the same way later) was added after the decoders' settings were fixed, with no change to them.",
+        "written the same way later) and `held_out_5` (`outside_pilots_5.py`, a perceptual pilot steering by the pad's "
+        "bearing and braking by time to contact, written later still) were added after the decoders' settings were "
+        "fixed, with no change to them.",
         "",
         markdown_table(table, index=False, floatfmt=".3f"),
         "",
