@@ -227,6 +227,28 @@ def test_a_copilots_override_action_and_cost_budget_are_tuned_with_and_shipped(m
         SharedControlObjective(model, pilots, cost_memory=1.5)
 
 
+def test_a_copilots_trust_is_tuned_with_fresh_for_every_trial_and_shipped(model, pilots, monkeypatch):
+    from sb3_hrlpc.shared_control import OutcomeTrust
+
+    seen = []
+
+    def record(policy, *args, **kwargs):
+        seen.append(policy.trust)
+        return scripted_evaluation(win=lambda p: p.alpha)(policy, *args, **kwargs)
+
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", record)
+    trust = OutcomeTrust(beta=0.85, min_q_range=2.0, patience=4)
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), trust=trust)
+    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
+    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    assert seen and all(t.to_dict() == trust.to_dict() for t in seen)  # every trial flew with the copilot's trust
+    trial_trusts = {id(t) for t in seen}
+    assert len(trial_trusts) == 2 and id(trust) not in trial_trusts  # a fresh one per trial, never the copilot's
+    assert tuned.trust.to_dict() == trust.to_dict() and tuned.trust is not trust
+    with pytest.raises(TypeError, match="OutcomeTrust"):
+        SharedControlObjective(model, pilots, trust={"beta": 0.9})
+
+
 def test_a_q_range_floor_range_is_tuned_and_shipped_and_a_fixed_floor_is_kept(model, pilots, monkeypatch):
     by_floor = scripted_evaluation(win=lambda p: p.min_q_range / 10)
     monkeypatch.setattr(objective_module, "evaluate_shared_control", by_floor)

@@ -17,6 +17,7 @@ from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, check_cost_m
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy, check_override_action
+from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
 
 def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
@@ -88,6 +89,8 @@ class SharedControlObjective:
         tunes it as the trial parameter ``"min_q_range"``
     :param override_action: what the copilot executes when it overrides (``SharedControlPolicy``), fixed
     :param cost_memory: the cost budget's ``lambda`` (``SharedControlPolicy``; ``None``: none), fixed
+    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` whose settings every trial's copilot gets
+        (a fresh one per trial; ``None``: none), fixed
     :param n_envs: environments stepped together in the evaluation
     :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``max_episode_steps``)
     """
@@ -110,6 +113,7 @@ class SharedControlObjective:
         min_q_range: float | Sequence[float] = 0.0,
         override_action: str = "best",
         cost_memory: float | None = None,
+        trust: OutcomeTrust | None = None,
     ) -> None:
         if int(n_episodes) < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
@@ -136,6 +140,10 @@ class SharedControlObjective:
             self.min_q_range = (low, high)
         self.override_action = check_override_action(override_action)
         self.cost_memory = check_cost_memory(cost_memory)
+        if trust is not None and not isinstance(trust, OutcomeTrust):
+            raise TypeError(f"trust must be an OutcomeTrust or None, got {trust!r}.")
+        #: the trust's settings (every trial's copilot gets a fresh trust with them), or None
+        self.trust = None if trust is None else trust.to_dict()
         self.n_envs = int(n_envs)
         self.env_kwargs = dict(env_kwargs or {})
         # resolve the member once (``None``: the best member now), so that every trial uses the same one
@@ -170,6 +178,7 @@ class SharedControlObjective:
             min_q_range=params.get("min_q_range", 0.0),
             override_action=self.override_action,
             cost_memory=self.cost_memory,
+            trust=None if self.trust is None else OutcomeTrust.from_dict(self.trust),
         )
 
     def config(self) -> dict[str, Any]:
@@ -186,6 +195,7 @@ class SharedControlObjective:
             "min_q_range": list(self.min_q_range) if isinstance(self.min_q_range, tuple) else self.min_q_range,
             "override_action": self.override_action,
             "cost_memory": self.cost_memory,
+            "trust": self.trust,
             "env_kwargs": self.env_kwargs,
             "intent": describe_decoder(self.intent_factory()),
         }

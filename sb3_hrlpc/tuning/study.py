@@ -19,6 +19,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+from sb3_hrlpc.shared_control.trust import OutcomeTrust
 from sb3_hrlpc.tuning.objective import (
     TRIALS_TAKE_CONSTRAINTS,
     SharedControlObjective,
@@ -264,6 +265,7 @@ def tune_alpha_beta(
     min_q_range: float | Sequence[float] = 0.0,
     override_action: str = "best",
     cost_memory: float | None = None,
+    trust: OutcomeTrust | None = None,
 ) -> optuna.Study:
     """Tune the arbitration thresholds alpha and beta of shared control with Optuna.
 
@@ -310,6 +312,7 @@ def tune_alpha_beta(
         ``(low, high)`` pair tunes it too
     :param override_action: what the copilot executes when it overrides (``SharedControlPolicy``), fixed
     :param cost_memory: the cost budget's ``lambda`` (``SharedControlPolicy``; ``None``: none), fixed
+    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` every trial's copilot gets (``None``: none), fixed
     :return: the study; ``study.best_params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if tuned)
     """
     objective = SharedControlObjective(
@@ -329,6 +332,7 @@ def tune_alpha_beta(
         min_q_range=min_q_range,
         override_action=override_action,
         cost_memory=cost_memory,
+        trust=trust,
     )
     return _optimize(
         objective,
@@ -378,6 +382,7 @@ def tune_trade_off(
     min_q_range: float | Sequence[float] = 0.0,
     override_action: str = "best",
     cost_memory: float | None = None,
+    trust: OutcomeTrust | None = None,
 ) -> optuna.Study:
     """Tune alpha and beta for the trade-off people care about: win rate against fidelity (multi-objective).
 
@@ -411,6 +416,7 @@ def tune_trade_off(
         min_q_range=min_q_range,
         override_action=override_action,
         cost_memory=cost_memory,
+        trust=trust,
     )
     return _optimize(
         objective,
@@ -674,6 +680,7 @@ def best_shared_control(
         min_q_range=params.get("min_q_range", 0.0 if isinstance(fixed_floor, list) else fixed_floor),
         override_action=config.get("override_action", "best"),
         cost_memory=config.get("cost_memory"),
+        trust=None if config.get("trust") is None else OutcomeTrust.from_dict(config["trust"]),
     )
 
 
@@ -686,7 +693,7 @@ def tune_copilot(
     **kwargs: Any,
 ) -> tuple[optuna.Study, SharedControlPolicy]:
     """Tune the alpha and beta of an existing shared-control policy, keeping its model, member, decoder, rule,
-    override action, cost budget and Q-range floor (unless ``min_q_range=(low, high)`` asks to tune it too).
+    override action, cost budget, trust and Q-range floor (unless ``min_q_range=(low, high)`` asks to tune it too).
 
     This is what ``hrlpc tune`` does with a saved copilot. When every trial scored the same
     (:func:`all_trials_score_the_same`), nothing was learnt: the returned policy keeps the copilot's own alpha and
@@ -709,6 +716,7 @@ def tune_copilot(
     kwargs.setdefault("min_q_range", copilot.min_q_range)
     kwargs.setdefault("override_action", copilot.override_action)
     kwargs.setdefault("cost_memory", copilot.cost_memory)
+    kwargs.setdefault("trust", copilot.trust)
     study = (tune_trade_off if trade_off else tune_alpha_beta)(copilot.model, pilots, n_trials, **kwargs)
     intent = copy.deepcopy(copilot.intent)
     if all_trials_score_the_same(study):
@@ -723,6 +731,7 @@ def tune_copilot(
             min_q_range=copilot.min_q_range,
             override_action=copilot.override_action,
             cost_memory=copilot.cost_memory,
+            trust=copilot.trust,
         )
         return study, tuned
     tuned = best_shared_control(
