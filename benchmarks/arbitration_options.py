@@ -14,7 +14,7 @@ Three options of :class:`~sb3_hrlpc.SharedControlPolicy` change how it shares co
    looking: the most tuning pilots meeting the issue's per-pilot targets (``shared_control.target_checks``); then
    the highest mean win rate; within 0.01 of it, the lowest crash rate, then the highest fidelity.
 2. **Check** on the *test* pilots (``--test-groups``, default the 12 volunteers and the literature's 4 surrogates),
-   beside the paper's rule
+   beside the copilot's own options, the paper's rule
    (``best``, ``m = 0``, no budget) and the floor alone (``best``, ``m = 5``, no budget), with the targets per pilot.
 
 Writes ``arbitration_options.{md,csv,png}`` under ``--out``.
@@ -185,7 +185,8 @@ def main(argv: list[str] | None = None) -> None:
     chosen_label = choose(tuning)
     chosen = next(options for options in settings if options.label == chosen_label)
 
-    checked = list(dict.fromkeys([PAPER, FLOOR_ONLY, chosen]))
+    own = Options(base.override_action, base.min_q_range, base.cost_memory)  # the copilot's own (shipped) options
+    checked = list(dict.fromkeys([PAPER, FLOOR_ONLY, own, chosen]))
     test_pilots = pilots_of(args.test_groups)
     test_rows = evaluate(
         base, args.alpha, args.beta, checked, test_pilots, args.test_episodes, args.test_seed, "test pilots"
