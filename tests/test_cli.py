@@ -218,11 +218,11 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
     monkeypatch.setattr(evaluation_module, "evaluate_shared_control", record)
     path = SharedControlPolicy.load(copilot_path, trust=OutcomeTrust(0.85, patience=3)).save(tmp_path / "trust.zip")
     assert main(["evaluate", "--model", str(path)]) == 130
-    assert seen[-1].trust.to_dict() == {"beta": 0.85, "min_q_range": 0.0, "patience": 3}
+    assert seen[-1].trust.to_dict() == {"beta": 0.85, "min_q_range": 0.0, "patience": 3, "cost_memory": None}
     assert main(["evaluate", "--model", str(path), "--trust", "none"]) == 130
     assert seen[-1].trust is None
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9", "--trust-patience", "5"]) == 130
-    assert seen[-1].trust.to_dict() == {"beta": 0.9, "min_q_range": 0.0, "patience": 5}
+    assert seen[-1].trust.to_dict() == {"beta": 0.9, "min_q_range": 0.0, "patience": 5, "cost_memory": None}
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9"]) == 130
     assert seen[-1].trust.patience is None
 

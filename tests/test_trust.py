@@ -76,11 +76,15 @@ def test_bad_trust_settings_are_clear_errors():
         OutcomeTrust(patience=0)
     with pytest.raises(IndexError, match="outside the 1 environments"):
         OutcomeTrust().observe("crashed", env=1)
-    assert OutcomeTrust.from_dict(OutcomeTrust(0.8, 2.0, 5).to_dict()).to_dict() == {
+    assert OutcomeTrust.from_dict(OutcomeTrust(0.8, 2.0, 5, 0.5).to_dict()).to_dict() == {
         "beta": 0.8,
         "min_q_range": 2.0,
         "patience": 5,
+        "cost_memory": 0.5,
     }
+    assert OutcomeTrust.from_dict({"beta": 0.8, "min_q_range": 0.0, "patience": None}).cost_memory is None
+    with pytest.raises(ValueError, match="cost_memory"):
+        OutcomeTrust(cost_memory=1.0)
 
 
 def test_cautious_rows_arbitrate_with_the_trusts_beta_floor_and_the_members_override(model):
@@ -104,6 +108,32 @@ def test_cautious_rows_arbitrate_with_the_trusts_beta_floor_and_the_members_over
     assert policy.last_info["overridden"][rows].sum() > policy.last_info["overridden"][~rows].sum()
 
 
+def test_a_cautious_budget_spends_only_on_cautious_rows_and_acts_as_that_copilot_would(model):
+    obs = observations(8, seed=3)
+    trust = OutcomeTrust(beta=0.3, min_q_range=2.0, cost_memory=0.8, n_envs=8)
+    policy = SharedControlPolicy(model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), trust=trust)
+    cautious_copilot = SharedControlPolicy(
+        model,
+        alpha=0.0,
+        beta=0.3,
+        intent=PriorMeanDecoder(),
+        min_q_range=2.0,
+        override_action="member",
+        cost_memory=0.8,
+    )
+    for env in range(4):
+        policy.observe_outcome("crashed", env=env)
+    rows = np.arange(8) < 4
+    state, reference = None, None
+    for step in range(4):  # the same observations again: the cautious rows' budget adds up
+        start = np.full(8, step == 0)
+        actions, state = policy.predict(obs, state=state, episode_start=start)
+        expected, reference = cautious_copilot.predict(obs, state=reference, episode_start=start)
+        np.testing.assert_array_equal(actions[rows], expected[rows])
+    assert np.all(state.spent[~rows] == 0) and np.any(state.spent[rows] > 0)  # trusted rows have no budget
+    np.testing.assert_allclose(state.spent[rows], reference.spent[rows])
+
+
 def test_evaluation_tells_the_copilot_each_pilots_outcomes_in_seed_order(model):
     policy = SharedControlPolicy(
         model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), trust=OutcomeTrust(beta=1.0, patience=None)
@@ -123,12 +153,12 @@ def test_evaluation_tells_the_copilot_each_pilots_outcomes_in_seed_order(model):
 
 
 def test_a_copilot_file_keeps_its_trust_and_trust_needs_the_hrlpc_rule(model, tmp_path):
-    policy = SharedControlPolicy(
-        model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder(), trust=OutcomeTrust(0.85, 1.0, 4)
-    )
+    trust = OutcomeTrust(0.85, 1.0, 4, cost_memory=0.5)
+    policy = SharedControlPolicy(model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder(), trust=trust)
     policy.save(tmp_path / "copilot.zip")
     loaded = SharedControlPolicy.load(tmp_path / "copilot.zip")
-    assert loaded.trust.to_dict() == {"beta": 0.85, "min_q_range": 1.0, "patience": 4}
+    assert loaded.trust.to_dict() == {"beta": 0.85, "min_q_range": 1.0, "patience": 4, "cost_memory": 0.5}
+    assert loaded.cautious_budget is not None and loaded.budget is None
     assert "trust=OutcomeTrust" in repr(loaded)
     SharedControlPolicy(model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder()).save(tmp_path / "plain.zip")
     plain = SharedControlPolicy.load(tmp_path / "plain.zip")

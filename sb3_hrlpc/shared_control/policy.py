@@ -190,6 +190,8 @@ class SharedControlPolicy:
         if trust is not None and rule != "hrlpc":
             raise ValueError(f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={rule!r}.")
         self.trust = trust
+        #: the cost budget of the cautious rows (the trust's ``cost_memory``), or None
+        self.cautious_budget = None if trust is None or trust.cost_memory is None else CostBudget(trust.cost_memory)
         self.model = model
         self.view = MemberView(model, member)
         #: the constraint whose actions the Omega sets run over (``arbitration_actions``)
@@ -244,12 +246,12 @@ class SharedControlPolicy:
             state = self.initial_state(n)
             episode_start = np.ones(n, dtype=bool)
         episode_start = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool)
-        if self.budget is not None and not isinstance(state, CopilotState):
+        if self._tracks_budget and not isinstance(state, CopilotState):
             raise TypeError(
-                f"This copilot has a cost budget (cost_memory={self.cost_memory}): pass the state its predict returned "
-                f"(a CopilotState) or None, not {type(state).__name__}."
+                f"This copilot has a cost budget (cost_memory={self.cost_memory}, trust={self.trust}): pass the state "
+                f"its predict returned (a CopilotState) or None, not {type(state).__name__}."
             )
-        decoder_state, spent = (state.decoder, state.spent) if self.budget is not None else (state, None)
+        decoder_state, spent = (state.decoder, state.spent) if self._tracks_budget else (state, None)
         target, decoder_state = self.intent.step(batch, decoder_state, episode_start)
         human = batch[:, STATE_DIM:].argmax(axis=1)
         agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
@@ -259,20 +261,31 @@ class SharedControlPolicy:
         own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))  # the member's greedy action
         cautious = np.zeros(n, dtype=bool) if self.trust is None else self.trust.rows(n).copy()
         actions, info = np.empty(n, dtype=np.int64), {}
+        next_spent = None if spent is None else np.zeros(n)
         for flag in (False, True):  # trusted and cautious rows: one rule call each
             rows = np.flatnonzero(cautious == flag)
-            if len(rows):
-                part, part_info = self._arbitrate(rows, q_values, human, allowed, own, spent, cautious=flag)
-                actions[rows] = part
-                for key, value in part_info.items():
-                    info.setdefault(key, np.zeros((n, *value.shape[1:]), dtype=value.dtype))[rows] = value
-        budget = {} if spent is None else {"spent": spent}
+            if not len(rows):
+                continue
+            budget = self.cautious_budget if flag else self.budget
+            row_spent = None if budget is None else spent[rows]
+            part, part_info = self._arbitrate(rows, q_values, human, allowed, own, row_spent, cautious=flag)
+            actions[rows] = part
+            for key, value in part_info.items():
+                info.setdefault(key, np.zeros((n, *value.shape[1:]), dtype=value.dtype))[rows] = value
+            if budget is not None:
+                q_rows = np.where(allowed[rows], q_values[rows], 0.0)
+                next_spent[rows] = budget.spend(row_spent, q_rows, part_info["best_actions"], part)
         info["cautious"] = cautious
-        self.last_info = {**info, **budget, "target_estimate": np.asarray(target), "human_actions": human}
+        extra = {} if spent is None else {"spent": spent}
+        self.last_info = {**info, **extra, "target_estimate": np.asarray(target), "human_actions": human}
         if spent is None:
             return (actions[0] if single else actions), decoder_state
-        spent = self.budget.spend(budget["spent"], np.where(allowed, q_values, 0.0), info["best_actions"], actions)
-        return (actions[0] if single else actions), CopilotState(decoder_state, spent)
+        return (actions[0] if single else actions), CopilotState(decoder_state, next_spent)
+
+    @property
+    def _tracks_budget(self) -> bool:
+        """Whether ``predict``'s state carries a spent budget (the copilot's own, or its cautious rows')."""
+        return self.budget is not None or self.cautious_budget is not None
 
     def _arbitrate(
         self,
@@ -284,12 +297,13 @@ class SharedControlPolicy:
         spent: np.ndarray | None,
         cautious: bool,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The rule on ``rows``, with the copilot's settings or, ``cautious``, with its trust's."""
+        """The rule on ``rows``, with the copilot's settings or, ``cautious``, with its trust's (``spent``: those rows'
+        spent budget, ``None`` without one)."""
         if cautious:
             beta, floor, override = self.trust.beta, self.trust.min_q_range, "member"
         else:
             beta, floor, override = self.beta, self.min_q_range, self.override_action
-        budget = {} if spent is None else {"spent": spent[rows]}
+        budget = {} if spent is None else {"spent": spent}
         actions, info = self._rule(
             q_values[rows],
             human[rows],
@@ -320,7 +334,7 @@ class SharedControlPolicy:
         """The state ``predict`` starts ``n_envs`` episodes from: the decoder's, with the spent budget when there is
         one (a :class:`CopilotState`)."""
         decoder_state = self.intent.initial_state(n_envs)
-        if self.budget is None:
+        if not self._tracks_budget:
             return decoder_state
         return CopilotState(decoder_state, np.zeros(n_envs))
 

@@ -11,8 +11,9 @@ feedback signal during training).
 
 - **trusting** (every pilot starts so): the copilot arbitrates with its own settings;
 - **cautious**: after an episode that did not end landed on the target, the copilot listens to the human only when
-  ``a_h`` is in ``Omega_beta_c`` measured over the raw Q-range (floor ``m_c``, 0 by default: the paper's rule) and,
-  when it overrides, executes the assisting member's own greedy action (``override_action="member"``);
+  ``a_h`` is in ``Omega_beta_c`` measured over the raw Q-range (floor ``m_c``, 0 by default: the paper's rule), with
+  a cost budget of memory ``lambda_c`` if one is given, and, when it overrides, executes the assisting member's own
+  greedy action (``override_action="member"``);
 - after ``patience`` landed episodes in a row while cautious it trusts again (``None``: it stays cautious).
 
     trust = OutcomeTrust(beta=0.9, patience=None)
@@ -30,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.shared_control.arbitration import _check_fraction, check_min_q_range
+from sb3_hrlpc.shared_control.arbitration import _check_fraction, check_cost_memory, check_min_q_range
 
 #: The outcome that counts as a success (landed on the target; ``sb3_hrlpc.envs.OUTCOMES``).
 SUCCESS = "landed"
@@ -43,11 +44,18 @@ class OutcomeTrust:
         ``a_h`` is in ``Omega_beta_c``)
     :param min_q_range: ``m_c`` >= 0, the Q-range floor while cautious (0: the paper's rule)
     :param patience: landed episodes in a row after which a cautious copilot trusts again; ``None``: never
+    :param cost_memory: ``lambda_c`` in [0, 1), the cost budget's memory while cautious
+        (:class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`); ``None``: no budget while cautious
     :param n_envs: number of environments (one pilot each) tracked from the start
     """
 
     def __init__(
-        self, beta: float = 0.9, min_q_range: float = 0.0, patience: int | None = None, n_envs: int = 1
+        self,
+        beta: float = 0.9,
+        min_q_range: float = 0.0,
+        patience: int | None = None,
+        cost_memory: float | None = None,
+        n_envs: int = 1,
     ) -> None:
         self.beta = _check_fraction(beta, "beta", "the cautious copilot's tolerance for dangerous human actions")
         self.min_q_range = check_min_q_range(min_q_range)
@@ -56,6 +64,7 @@ class OutcomeTrust:
                 f"patience must be a positive integer (episodes) or None (never trust again), got {patience!r}."
             )
         self.patience = None if patience is None else int(patience)
+        self.cost_memory = check_cost_memory(cost_memory)
         self.reset(n_envs)
 
     def reset(self, n_envs: int = 1) -> None:
@@ -90,15 +99,28 @@ class OutcomeTrust:
 
     def to_dict(self) -> dict[str, Any]:
         """The settings (not the per-pilot state) as plain JSON values."""
-        return {"beta": self.beta, "min_q_range": self.min_q_range, "patience": self.patience}
+        return {
+            "beta": self.beta,
+            "min_q_range": self.min_q_range,
+            "patience": self.patience,
+            "cost_memory": self.cost_memory,
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> OutcomeTrust:
         """Rebuild from :meth:`to_dict`'s output."""
-        return cls(beta=data["beta"], min_q_range=data["min_q_range"], patience=data["patience"])
+        return cls(
+            beta=data["beta"],
+            min_q_range=data["min_q_range"],
+            patience=data["patience"],
+            cost_memory=data.get("cost_memory"),  # settings written before the cautious budget: none
+        )
 
     def __repr__(self) -> str:
-        return f"OutcomeTrust(beta={self.beta}, min_q_range={self.min_q_range:g}, patience={self.patience})"
+        return (
+            f"OutcomeTrust(beta={self.beta}, min_q_range={self.min_q_range:g}, patience={self.patience}, "
+            f"cost_memory={self.cost_memory})"
+        )
 
 
 __all__ = ["OutcomeTrust", "SUCCESS"]
