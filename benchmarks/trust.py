@@ -32,25 +32,25 @@ import pathlib
 import shlex
 import sys
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import pandas as pd
 import torch as th
 from arbitration_options import choose  # benchmarks/arbitration_options.py: the stated rule
+from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
 from shared_control import (  # benchmarks/shared_control.py
     add_tuning_test_arguments,
     evaluate_settings,
     summarise_settings,
-    surrogate_pilots,
     target_sections,
 )
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
-from sb3_hrlpc.pilots import pilot_population, volunteer_population
 from sb3_hrlpc.shared_control import OutcomeTrust
 
 NO_TRUST = "no trust (the copilot as shipped)"
+SHIPPED = "the copilot as shipped"
 
 
 class TrustSetting(NamedTuple):
@@ -59,20 +59,25 @@ class TrustSetting(NamedTuple):
     beta: float | None
     min_q_range: float = 0.0
     patience: int | None = None
+    cost_memory: float | None = None
 
     @property
     def label(self) -> str:
         if self.beta is None:
             return NO_TRUST
         patience = "never" if self.patience is None else str(self.patience)
-        return f"beta_c={self.beta:g}, m_c={self.min_q_range:g}, patience={patience}"
+        label = f"beta_c={self.beta:g}, m_c={self.min_q_range:g}, patience={patience}"
+        return label if self.cost_memory is None else f"{label}, lambda_c={self.cost_memory:g}"
 
     def trust(self) -> OutcomeTrust | None:
-        return None if self.beta is None else OutcomeTrust(self.beta, self.min_q_range, self.patience)
+        if self.beta is None:
+            return None
+        return OutcomeTrust(self.beta, self.min_q_range, self.patience, cost_memory=self.cost_memory)
 
 
-def with_trust(base: SharedControlPolicy, setting: TrustSetting) -> SharedControlPolicy:
-    """``base`` (every setting of it) with ``setting``'s trust."""
+def with_trust(base: SharedControlPolicy, setting: TrustSetting, cost_memory: Any = "own") -> SharedControlPolicy:
+    """``base`` (every setting of it, its cost budget replaced by ``cost_memory`` unless ``"own"``) with ``setting``'s
+    trust."""
     return SharedControlPolicy(
         base.model,
         base.alpha,
@@ -82,17 +87,9 @@ def with_trust(base: SharedControlPolicy, setting: TrustSetting) -> SharedContro
         similarity=base.similarity,
         min_q_range=base.min_q_range,
         override_action=base.override_action,
-        cost_memory=base.cost_memory,
+        cost_memory=base.cost_memory if cost_memory == "own" else cost_memory,
         trust=setting.trust(),
     )
-
-
-def evaluate(
-    base: SharedControlPolicy, settings: list[TrustSetting], pilots: list, episodes: int, seed: int, desc: str
-) -> pd.DataFrame:
-    """Per-pilot rows of the pilots alone and of shared control with each setting, on paired episodes."""
-    policies = {setting.label: with_trust(base, setting) for setting in settings}
-    return evaluate_settings(base, policies, pilots, episodes, seed, desc)
 
 
 def plot(test_rows: pd.DataFrame, labels: list[str], path: pathlib.Path) -> None:
@@ -128,6 +125,10 @@ def _patience(value: str) -> int | None:
     return None if value == "never" else int(value)
 
 
+def _memory(value: str) -> Any:
+    return value if value == "own" else (None if value == "none" else float(value))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_tuning_test_arguments(parser, episodes=20)
@@ -136,30 +137,64 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--patience", type=_patience, nargs="+", default=[None, 5, 10], help="patience of the grid ('never': none)"
     )
+    parser.add_argument(
+        "--cost-memories", type=_memory, nargs="+", default=[None], help="lambda_c of the grid ('none': no budget)"
+    )
+    parser.add_argument(
+        "--trusting-cost-memory",
+        type=_memory,
+        default="own",
+        help="the cost budget while trusting: 'own' (the copilot's), 'none' or a lambda",
+    )
+    parser.add_argument(
+        "--tuning-groups", nargs="+", default=["knowledge"], choices=sorted(PILOT_GROUPS), help="pilots to choose on"
+    )
+    parser.add_argument(
+        "--test-groups",
+        nargs="+",
+        default=["volunteers", "surrogates"],
+        choices=sorted(PILOT_GROUPS),
+        help="pilots to check on",
+    )
+    parser.add_argument("--name", default="trust", help="the result files' name")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
-    grid = [TrustSetting(*combo) for combo in itertools.product(args.betas, args.floors, args.patience)]
-    settings = [TrustSetting(None), *grid]
-    tuning_rows = evaluate(base, settings, pilot_population(), args.episodes, args.seed, "tuning pilots")
-    tuning = summarise_settings(tuning_rows, [s.label for s in settings])
-    chosen_label = choose(tuning)
-    chosen = next(setting for setting in settings if setting.label == chosen_label)
+    combos = itertools.product(args.betas, args.floors, args.patience, args.cost_memories)
+    settings = [TrustSetting(None), *(TrustSetting(*combo) for combo in combos)]
+    own = args.trusting_cost_memory == "own"
+    tuning_pilots, test_pilots = pilots_of(args.tuning_groups), pilots_of(args.test_groups)
 
-    checked = list(dict.fromkeys([TrustSetting(None), chosen]))
-    test_pilots = volunteer_population() + surrogate_pilots()
-    test_rows = evaluate(base, checked, test_pilots, args.test_episodes, args.test_seed, "test pilots")
-    test = summarise_settings(test_rows, [s.label for s in checked])
+    def label(setting: TrustSetting) -> str:
+        return (
+            setting.label if own or setting.beta is not None else f"no trust (cost budget {args.trusting_cost_memory})"
+        )
+
+    def policies(chosen: list[TrustSetting]) -> dict[str, SharedControlPolicy]:
+        return {label(s): with_trust(base, s, args.trusting_cost_memory) for s in chosen}
+
+    tuning_rows = evaluate_settings(base, policies(settings), tuning_pilots, args.episodes, args.seed, "tuning pilots")
+    tuning = summarise_settings(tuning_rows, [label(s) for s in settings])
+    chosen_label = choose(tuning)
+    chosen = next(setting for setting in settings if label(setting) == chosen_label)
+
+    checked = policies(list(dict.fromkeys([TrustSetting(None), chosen])))
+    if not own:  # the copilot with its own budget and no trust, for reference
+        checked = {SHIPPED: base, **checked}
+    test_rows = evaluate_settings(base, checked, test_pilots, args.test_episodes, args.test_seed, "test pilots")
+    test = summarise_settings(test_rows, list(checked))
 
     args.out.mkdir(parents=True, exist_ok=True)
     pd.concat([tuning_rows.assign(group="tuning"), test_rows.assign(group="test")]).to_csv(
-        args.out / "trust.csv", index=False
+        args.out / f"{args.name}.csv", index=False
     )
-    if len(checked) == 2:
-        plot(test_rows, [s.label for s in checked], args.out / "trust.png")
+    labels = list(checked)
+    if chosen.beta is not None:
+        plot(test_rows, [labels[0], chosen_label], args.out / f"{args.name}.png")
+    trusting = "its own settings" if own else f"its own settings with the cost budget {args.trusting_cost_memory}"
 
     lines = [
         "# A copilot that learns from outcomes whom to trust: chosen on the tuning pilots, checked on the test pilots",
@@ -167,15 +202,16 @@ def main(argv: list[str] | None = None) -> None:
         f"Command: `{command}`",
         "",
         f"Copilot: {args.model or 'the shipped copilot (`sb3_hrlpc/data/copilot.zip`)'} ({base}), with an "
-        "`OutcomeTrust`: trusting, it arbitrates with its own settings; after an episode that did not end landed on "
-        "the target it flies that pilot with `beta_c` and floor `m_c`, overriding with the member's own action, "
+        f"`OutcomeTrust`: trusting, it arbitrates with {trusting}; after an episode that did not end landed on "
+        "the target it flies that pilot with `beta_c`, floor `m_c` and budget `lambda_c` (none unless given), "
+        "overriding with the member's own action, "
         "until `patience` landings in a row. Each pilot flies its episodes in seed order and the copilot is told "
-        f"each outcome; every episode counts, the first ones flown trusting. Tuning pilots: the "
-        f"{len(pilot_population())} knowledge pilots of `pilot_population()`, {args.episodes} episodes each (seeds "
-        f"{args.seed} + j). Test pilots: the 12 volunteers and 4 surrogates, {args.test_episodes} episodes each "
-        f"(seeds {args.test_seed} + j). Fidelity = share of steps executing the pilot's own action. Targets per "
-        "pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate within 0.05 with <= 15% of its steps "
-        "overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and <= 0.05 crashes. Wall time "
+        f"each outcome; every episode counts, the first ones flown trusting. Tuning pilots: {len(tuning_pilots)} "
+        f"({', '.join(args.tuning_groups)}; `benchmarks/pilot_groups.py`), {args.episodes} episodes each (seeds "
+        f"{args.seed} + j). Test pilots: {len(test_pilots)} ({', '.join(args.test_groups)}), {args.test_episodes} "
+        f"episodes each (seeds {args.test_seed} + j). Fidelity = share of steps executing the pilot's own action. "
+        "Targets per pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate within 0.05 with <= 15% "
+        "of its steps overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and <= 0.05 crashes. Wall time "
         f"{time.time() - started:.0f} s.",
         "",
         "## 1. Tuning pilots: every setting (means over pilots)",
@@ -185,15 +221,15 @@ def main(argv: list[str] | None = None) -> None:
         "Chosen by the stated rule (most targets met; then the highest win rate; within 0.01, the lowest crash rate, "
         f"then the highest fidelity): **{chosen_label}**.",
         "",
-        "## 2. Test pilots (means over the 16 pilots)",
+        f"## 2. Test pilots (means over the {len(test_pilots)} pilots)",
         "",
         markdown_table(test, index=False, floatfmt=".3f"),
         "",
-        "![win rate against fidelity, per test pilot](trust.png)",
+        f"![win rate against fidelity, per test pilot]({args.name}.png)",
         "",
     ]
-    lines += target_sections(test_rows, [s.label for s in checked], heading="###")
-    (args.out / "trust.md").write_text("\n".join(lines) + "\n")
+    lines += target_sections(test_rows, labels, heading="###")
+    (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
