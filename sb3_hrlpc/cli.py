@@ -298,7 +298,9 @@ def _trust(args: argparse.Namespace) -> Any:
     beta = getattr(args, "trust", _UNSET)
     if beta is _UNSET or beta is None:
         return beta
-    return OutcomeTrust(beta=beta, patience=getattr(args, "trust_patience", None))
+    return OutcomeTrust(
+        beta=beta, patience=getattr(args, "trust_patience", None), cost_memory=getattr(args, "trust_cost_memory", None)
+    )
 
 
 def _interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
@@ -905,6 +907,13 @@ def build_parser() -> argparse.ArgumentParser:
                 metavar="EPISODES",
                 help="with --trust: landings in a row after which the copilot trusts the pilot again ('never', the "
                 "default: it stays cautious)",
+            )
+            p.add_argument(
+                "--trust-cost-memory",
+                type=cost_memory,
+                default=None,
+                metavar="LAMBDA",
+                help="with --trust: a cost budget of this memory while cautious ('none', the default: no budget)",
             )
         p.add_argument(
             "--decoder",

@@ -225,6 +225,8 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
     assert seen[-1].trust.to_dict() == {"beta": 0.9, "min_q_range": 0.0, "patience": 5, "cost_memory": None}
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9"]) == 130
     assert seen[-1].trust.patience is None
+    assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.8", "--trust-cost-memory", "0.5"]) == 130
+    assert (seen[-1].trust.cost_memory, seen[-1].cautious_budget.memory) == (0.5, 0.5)
 
 
 def test_ctrl_c_is_exit_130_and_one_line(trained, monkeypatch, capsys):
