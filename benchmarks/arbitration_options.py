@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import pandas as pd
 import torch as th
-from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
+from pilot_groups import pilots_of  # benchmarks/pilot_groups.py
 from shared_control import (  # benchmarks/shared_control.py
     add_tuning_test_arguments,
     evaluate_settings,
@@ -153,23 +153,12 @@ def _memory(value: str) -> float | None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_tuning_test_arguments(parser, episodes=12)
+    add_tuning_test_arguments(parser, episodes=12, name="arbitration_options")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
     parser.add_argument("--override-actions", nargs="+", default=["best", "member"], choices=["best", "member"])
     parser.add_argument("--floors", type=float, nargs="+", default=[0, 3, 5, 8, 12])
     parser.add_argument("--cost-memories", type=_memory, nargs="+", default=[None, 0.5, 0.8, 0.9, 0.95])
-    parser.add_argument(
-        "--tuning-groups", nargs="+", default=["knowledge"], choices=sorted(PILOT_GROUPS), help="pilots to choose on"
-    )
-    parser.add_argument(
-        "--test-groups",
-        nargs="+",
-        default=["volunteers", "surrogates"],
-        choices=sorted(PILOT_GROUPS),
-        help="pilots to check on",
-    )
-    parser.add_argument("--name", default="arbitration_options", help="the result files' name")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/arbitration_options.py " + shlex.join(sys.argv[1:] if argv is None else argv)

@@ -137,14 +137,32 @@ def summarise_settings(rows: pd.DataFrame, labels: list[str]) -> pd.DataFrame:
     return pd.DataFrame(table)
 
 
-def add_tuning_test_arguments(parser: argparse.ArgumentParser, episodes: int = 12) -> None:
-    """The arguments of the benchmarks that choose on the tuning pilots and check on the test pilots."""
+def add_tuning_test_arguments(parser: argparse.ArgumentParser, episodes: int, name: str) -> None:
+    """The arguments of the benchmarks that choose on the tuning pilots and check on the test pilots.
+
+    :param parser: the benchmark's parser
+    :param episodes: the default of ``--episodes`` (per tuning pilot and setting)
+    :param name: the default of ``--name`` (the result files' name)
+    """
+    from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py (which imports this module lazily)
+
     parser.add_argument("--model", default=None, help="a copilot file (default: the shipped copilot)")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes per tuning pilot and setting")
     parser.add_argument("--test-episodes", type=int, default=20, help="episodes per test pilot and setting")
     parser.add_argument("--seed", type=int, default=900_000, help="first episode seed on the tuning pilots")
     parser.add_argument("--test-seed", type=int, default=100_000, help="first episode seed on the test pilots")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
+    parser.add_argument(
+        "--tuning-groups", nargs="+", default=["knowledge"], choices=sorted(PILOT_GROUPS), help="pilots to choose on"
+    )
+    parser.add_argument(
+        "--test-groups",
+        nargs="+",
+        default=["volunteers", "surrogates"],
+        choices=sorted(PILOT_GROUPS),
+        help="pilots to check on",
+    )
+    parser.add_argument("--name", default=name, help="the result files' name")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 import pandas as pd
 import torch as th
 from arbitration_options import choose  # benchmarks/arbitration_options.py: the stated rule
-from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
+from pilot_groups import pilots_of  # benchmarks/pilot_groups.py
 from shared_control import (  # benchmarks/shared_control.py
     add_tuning_test_arguments,
     evaluate_settings,
@@ -131,7 +131,7 @@ def _memory(value: str) -> Any:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_tuning_test_arguments(parser, episodes=20)
+    add_tuning_test_arguments(parser, episodes=20, name="trust")
     parser.add_argument("--betas", type=float, nargs="+", default=[0.8, 0.9, 1.0], help="beta_c of the grid")
     parser.add_argument("--floors", type=float, nargs="+", default=[0.0, 3.0], help="m_c of the grid")
     parser.add_argument(
@@ -146,17 +146,6 @@ def main(argv: list[str] | None = None) -> None:
         default="own",
         help="the cost budget while trusting: 'own' (the copilot's), 'none' or a lambda",
     )
-    parser.add_argument(
-        "--tuning-groups", nargs="+", default=["knowledge"], choices=sorted(PILOT_GROUPS), help="pilots to choose on"
-    )
-    parser.add_argument(
-        "--test-groups",
-        nargs="+",
-        default=["volunteers", "surrogates"],
-        choices=sorted(PILOT_GROUPS),
-        help="pilots to check on",
-    )
-    parser.add_argument("--name", default="trust", help="the result files' name")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
