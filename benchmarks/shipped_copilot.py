@@ -24,7 +24,7 @@ from shared_control import surrogate_pilots  # benchmarks/shared_control.py
 from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import volunteer_population
-from sb3_hrlpc.shared_control import default_intent_decoder, evaluate_shared_control
+from sb3_hrlpc.shared_control import OutcomeTrust, default_intent_decoder, evaluate_shared_control
 
 PACKAGE_FILE = pathlib.Path(__file__).resolve().parents[1] / "sb3_hrlpc" / "data" / "copilot.zip"
 
@@ -43,6 +43,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--override-action", default="best", choices=["best", "member"], help="executed when the human is overridden"
     )
+    parser.add_argument(
+        "--trust-beta", type=float, default=None, help="an OutcomeTrust with this beta_c (default: no trust)"
+    )
+    parser.add_argument("--trust-min-q-range", type=float, default=0.0, help="the trust's floor m_c")
+    parser.add_argument("--trust-patience", type=int, default=None, help="the trust's patience (default: never)")
+    parser.add_argument("--trust-cost-memory", type=float, default=None, help="the trust's lambda_c (default: none)")
     parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
@@ -71,6 +77,9 @@ def main(argv: list[str] | None = None) -> None:
         min_q_range=args.min_q_range,
         override_action=args.override_action,
         cost_memory=args.cost_memory,
+        trust=None
+        if args.trust_beta is None
+        else OutcomeTrust(args.trust_beta, args.trust_min_q_range, args.trust_patience, args.trust_cost_memory),
     )
     steps = getattr(model, "num_timesteps", "80257 (the model of train_copilot.md)")
     path = copilot.save(args.file)
@@ -91,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
         f"Model `{args.model}` ({steps} training steps, "
         f"`benchmarks/results/train_copilot.md`), member `{args.member}`, alpha {args.alpha}, beta {args.beta}, "
         f"Q-range floor m = {args.min_q_range:g}, cost budget lambda = {args.cost_memory}, override action "
-        f"`{args.override_action}` (`arbitration_options.md`), Omega over all actions, "
+        f"`{args.override_action}` (`arbitration_options.md`), trust {copilot.trust}, Omega over all actions, "
         "`default_intent_decoder()`. "
         f"File: {path.stat().st_size / 1024:.0f} kB, evaluated as loaded back from it. {args.episodes} episodes per "
         f"pilot and mode (seeds {args.seed} + j). Success = `landed`; fidelity = share of steps executing the "
