@@ -22,7 +22,7 @@ import time
 import pandas as pd
 import torch as th
 from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
-from shared_control import target_checks  # benchmarks/shared_control.py
+from shared_control import summarise_settings  # benchmarks/shared_control.py
 from trust import TrustSetting, _memory, _patience, with_trust  # benchmarks/trust.py
 
 from sb3_hrlpc import SharedControlPolicy
@@ -69,22 +69,9 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(result.to_frame().assign(setting=label))
         frame = pd.concat(rows, ignore_index=True).assign(seed=seed)
         frames.append(frame)
-        for label in copilots:
-            checks = target_checks(frame, label)
-            shared = frame[frame["setting"] == label]
-            per_seed.append(
-                dict(
-                    seed=seed,
-                    setting=label,
-                    targets_met=int(checks["met"].sum()),
-                    targets_of=len(checks),
-                    win_rate=shared["win_rate"].mean(),
-                    crash_rate=shared["crash_rate"].mean(),
-                    fidelity=shared["fidelity"].mean(),
-                    unmet=", ".join(checks.loc[~checks["met"], "pilot"]),
-                )
-            )
+        per_seed.append(summarise_settings(frame, list(copilots)).assign(seed=seed))
     rows = pd.concat(frames, ignore_index=True)
+    summary_columns = list(per_seed[0].columns.drop("seed"))
     args.out.mkdir(parents=True, exist_ok=True)
     rows.to_csv(args.out / f"{args.name}.csv", index=False)
 
@@ -123,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         "## Per seed set",
         "",
-        markdown_table(pd.DataFrame(per_seed), index=False, floatfmt=".3f"),
+        markdown_table(pd.concat(per_seed)[["seed", *summary_columns]], index=False, floatfmt=".3f"),
         "",
         f"## Per pilot, pooled over the seed sets ({n} episodes; Wilson 95% intervals)",
         "",

@@ -258,8 +258,10 @@ class SharedControlPolicy:
         q_values = self.view.q_values(agent_obs)
         allowed = self.arbitration_constraint.mask(agent_obs)
         spent = None if spent is None else np.where(episode_start, 0.0, spent)
-        own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))  # the member's greedy action
         cautious = np.zeros(n, dtype=bool) if self.trust is None else self.trust.rows(n).copy()
+        own = None  # the member's greedy action, computed only where an override may execute it
+        if self.override_action == "member" or cautious.any():
+            own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))
         actions, info = np.empty(n, dtype=np.int64), {}
         next_spent = None if spent is None else np.zeros(n)
         for flag in (False, True):  # trusted and cautious rows: one rule call each
@@ -293,7 +295,7 @@ class SharedControlPolicy:
         q_values: np.ndarray,
         human: np.ndarray,
         allowed: np.ndarray,
-        own: np.ndarray,
+        own: np.ndarray | None,
         spent: np.ndarray | None,
         cautious: bool,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
