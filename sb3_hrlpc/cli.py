@@ -296,6 +296,13 @@ def _trust(args: argparse.Namespace) -> Any:
     from sb3_hrlpc.shared_control import OutcomeTrust
 
     beta = getattr(args, "trust", _UNSET)
+    extras = [
+        flag
+        for flag, value in (("--trust-patience", "trust_patience"), ("--trust-cost-memory", "trust_cost_memory"))
+        if getattr(args, value, None) is not None
+    ]
+    if extras and (beta is _UNSET or beta is None):
+        raise CommandError(f"{' and '.join(extras)} set the trust of --trust BETA_C; give --trust too, or drop them.")
     if beta is _UNSET or beta is None:
         return beta
     return OutcomeTrust(

@@ -120,6 +120,7 @@ def one_line_error(capsys, code, argv):
         ),
         (["evaluate", "--model", "{zip}", "--trust", "2"], "--trust: must be between 0 and 1"),
         (["evaluate", "--model", "{zip}", "--trust", "0.9", "--trust-patience", "0"], "--trust-patience: must be a"),
+        (["evaluate", "--model", "{zip}", "--trust-patience", "3"], "--trust-patience set the trust of --trust"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
         (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
