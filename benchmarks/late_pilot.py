@@ -9,10 +9,14 @@ Two diagnostics behind ``arbitration_options.py`` (the reading: ``docs/results.m
 2. **The member alone over all actions.** alpha = beta = 1 (the pilot is never followed unless optimal), so an
    override's action decides: ``a*`` over all four actions (``override_action="best"``) or the member's own greedy
    action over its constraint (``"member"``), with the decoded target, for every test pilot.
+3. **What is left when the member flies: the target.** ``volunteer_11_late_noisy`` with the member alone
+   (``override_action="member"``) over ``--member-episodes`` episodes, with the decoded target and, in the
+   ``"agent"`` mode of ``evaluate_shared_control``, with the true target; per episode the decoder's error at step
+   100 and at the last step, in the closed loop where the copilot flies most steps.
 
 Writes ``late_pilot.{md,csv}`` under ``--out``.
 
-    python benchmarks/late_pilot.py --episodes 20
+    python benchmarks/late_pilot.py --episodes 20 --member-episodes 80
 """
 
 from __future__ import annotations
@@ -41,11 +45,12 @@ def log_episode(policy: SharedControlPolicy, pilot, seed: int, costly: float = 0
     """Fly one shared episode and summarise its last ``tail`` steps."""
     env = SharedAutonomyEnv(LunarLanderTarget(), copy.deepcopy(pilot))
     obs, _ = env.reset(seed=seed)
-    state, start, steps = None, np.ones(1, dtype=bool), []
+    state, start, steps, estimates = None, np.ones(1, dtype=bool), [], []
     while True:
         actions, state = policy.predict(obs[None], state=state, episode_start=start)
         start[:] = False
         estimate = float(policy.last_info["target_estimate"][0])
+        estimates.append(estimate)
         agent_obs = np.concatenate([obs[None, :STATE_DIM], [[estimate]]], axis=1).astype(np.float32)
         q = policy.view.q_values(agent_obs)[0]
         human = env.pilot_action
@@ -59,6 +64,7 @@ def log_episode(policy: SharedControlPolicy, pilot, seed: int, costly: float = 0
         seed=seed,
         outcome=info["outcome"],
         steps=len(steps),
+        decoder_error_at_100=abs(estimates[min(100, len(estimates) - 1)] - float(env.full_observation[-1])),
         decoder_error_at_end=abs(estimate - float(env.full_observation[-1])),
         kept_costly_last60=len(kept_costly),
         kept_cost_sum_last60=float(kept_costly.sum()),
@@ -69,6 +75,9 @@ def log_episode(policy: SharedControlPolicy, pilot, seed: int, costly: float = 0
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=20, help="episodes per pilot (default: 20)")
+    parser.add_argument(
+        "--member-episodes", type=int, default=80, help="episodes of part 3, the late pilot with the member alone"
+    )
     parser.add_argument("--seed", type=int, default=100_000)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
@@ -93,11 +102,22 @@ def main(argv: list[str] | None = None) -> None:
     columns = ["win_rate", "crash_rate", "out_of_bounds_rate", "timeout_rate", "fidelity"]
     summary = member_alone.groupby("override_action")[columns].mean()
 
+    member = SharedControlPolicy.pretrained(
+        alpha=1.0, beta=1.0, min_q_range=0.0, cost_memory=None, override_action="member"
+    )
+    closed_loop = pd.DataFrame([log_episode(member, late, args.seed + j) for j in range(args.member_episodes)])
+    true_target = evaluate_shared_control(member, [late], args.member_episodes, seed=args.seed, modes=("agent",))
+    true_row = true_target.to_frame().iloc[0]
+    by_outcome = closed_loop.groupby("outcome")[["decoder_error_at_100", "decoder_error_at_end", "fidelity"]]
+    by_outcome = by_outcome.mean().assign(episodes=closed_loop["outcome"].value_counts())
+    decoded_wins = int((closed_loop["outcome"] == "landed").sum())
+
     args.out.mkdir(parents=True, exist_ok=True)
     log.assign(part="late_pilot_log").to_csv(args.out / "late_pilot.csv", index=False)
     member_alone.assign(part="member_alone").to_csv(args.out / "late_pilot.csv", mode="a", index=False)
+    closed_loop.assign(part="member_alone_late_pilot").to_csv(args.out / "late_pilot.csv", mode="a", index=False)
     lines = [
-        "# A late, noisy pilot with the floor alone, and the member alone over all actions",
+        "# A late, noisy pilot with the floor alone, the member alone over all actions, and the target it needs",
         "",
         f"Command: `{command}` (wall time {time.time() - started:.0f} s, one CPU thread)",
         "",
@@ -120,6 +140,22 @@ def main(argv: list[str] | None = None) -> None:
         markdown_table(summary, floatfmt=".3f"),
         "",
         "Per pilot: `late_pilot.csv` (part `member_alone`).",
+        "",
+        f"## 3. volunteer_11_late_noisy with the member alone: decoded against true target ({args.member_episodes} "
+        "episodes)",
+        "",
+        f"- decoded target (the copilot's own decoder, in the closed loop): landed {decoded_wins} of "
+        f"{args.member_episodes} ({decoded_wins / args.member_episodes:.3f}), crashed "
+        f"{int((closed_loop['outcome'] == 'crashed').sum())}, landed off the target "
+        f"{int((closed_loop['outcome'] == 'landed_off_target').sum())};",
+        f"- true target (`evaluate_shared_control`'s `agent` mode, the same seeds): win rate "
+        f"{true_row['win_rate']:.3f}, crash rate {true_row['crash_rate']:.3f}.",
+        "",
+        "Decoder error and fidelity by outcome (decoded target):",
+        "",
+        markdown_table(by_outcome, floatfmt=".3f"),
+        "",
+        "Per episode: `late_pilot.csv` (part `member_alone_late_pilot`).",
         "",
     ]
     (args.out / "late_pilot.md").write_text("\n".join(lines) + "\n")
