@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import io
+from types import SimpleNamespace
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -142,6 +144,12 @@ def test_a_copilot_with_a_calibrated_decoder_saves_without_pickle_and_acts_the_s
         a, state_a = copilot.predict(obs[:, t], state=state_a, episode_start=np.full(3, t == 0))
         b, state_b = loaded.predict(obs[:, t], state=state_b, episode_start=np.full(3, t == 0))
         assert a.tolist() == b.tolist()
+
+
+def test_passing_calibrate_intent_decoders_whole_result_as_the_decoder_says_take_its_first_element(calibrated):
+    model = SimpleNamespace(action_space=gym.spaces.Discrete(4))
+    with pytest.raises(TypeError, match="pass its first element"):
+        SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=calibrated[:2])
 
 
 def test_bad_calibration_data_and_parameters_raise_clear_errors():

@@ -133,6 +133,8 @@ def test_wrong_observation_shape_and_bad_thresholds_are_clear_errors(model):
         SharedControlPolicy(model, alpha=1.5, beta=0.5, intent=ConstantDecoder())
     with pytest.raises(ValueError, match="beta"):
         SharedControlPolicy(model, alpha=0.5, beta=-0.1, intent=ConstantDecoder())
+    with pytest.raises(TypeError, match="intent decoder"):
+        SharedControlPolicy(model, alpha=0.5, beta=0.5, intent="bayesian")
 
 
 def test_saves_and_loads_as_one_file_with_the_same_actions(model, tmp_path):

@@ -98,6 +98,17 @@ class MemberView:
             return policy.quantile_net(obs_tensor).mean(dim=1).cpu().numpy()
 
 
+def check_intent_decoder(intent: Any) -> Any:
+    """Check that ``intent`` is an intent decoder (it has ``initial_state`` and ``step``) and return it."""
+    if callable(getattr(intent, "initial_state", None)) and callable(getattr(intent, "step", None)):
+        return intent
+    hint = "Pass an IntentDecoder (for example default_intent_decoder()), or None for the default."
+    if isinstance(intent, tuple) and intent and callable(getattr(intent[0], "step", None)):
+        hint = "calibrate_intent_decoder returns (decoder, history): pass its first element."
+    what = type(intent).__name__
+    raise TypeError(f"intent must be an intent decoder with initial_state and step, got {what}. {hint}")
+
+
 #: What :class:`SharedControlPolicy` executes when it overrides the human (``override_action``).
 OVERRIDE_ACTIONS = ("best", "member")
 
@@ -198,7 +209,7 @@ class SharedControlPolicy:
         self.arbitration_constraint = arbitration_constraint(model, self.view.constraint, arbitration_actions)
         self.n_actions = int(model.action_space.n)
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
-        self.intent = default_intent_decoder() if intent is None else intent
+        self.intent = default_intent_decoder() if intent is None else check_intent_decoder(intent)
         self.last_info: dict[str, np.ndarray] = {}
 
     @property
