@@ -60,6 +60,7 @@ class TrustSetting(NamedTuple):
     min_q_range: float = 0.0
     patience: int | None = None
     cost_memory: float | None = None
+    relax_budget: bool = False
 
     @property
     def label(self) -> str:
@@ -67,12 +68,15 @@ class TrustSetting(NamedTuple):
             return NO_TRUST
         patience = "never" if self.patience is None else str(self.patience)
         label = f"beta_c={self.beta:g}, m_c={self.min_q_range:g}, patience={patience}"
-        return label if self.cost_memory is None else f"{label}, lambda_c={self.cost_memory:g}"
+        label = label if self.cost_memory is None else f"{label}, lambda_c={self.cost_memory:g}"
+        return f"{label}, relaxed budget" if self.relax_budget else label
 
     def trust(self) -> OutcomeTrust | None:
         if self.beta is None:
             return None
-        return OutcomeTrust(self.beta, self.min_q_range, self.patience, cost_memory=self.cost_memory)
+        return OutcomeTrust(
+            self.beta, self.min_q_range, self.patience, cost_memory=self.cost_memory, relax_budget=self.relax_budget
+        )
 
 
 def with_trust(base: SharedControlPolicy, setting: TrustSetting, cost_memory: Any = "own") -> SharedControlPolicy:
@@ -146,6 +150,11 @@ def main(argv: list[str] | None = None) -> None:
         default="own",
         help="the cost budget while trusting: 'own' (the copilot's), 'none' or a lambda",
     )
+    parser.add_argument(
+        "--relax-budget",
+        action="store_true",
+        help="every trust of the grid flies a pilot whose last episode landed without the copilot's cost budget",
+    )
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
@@ -153,7 +162,7 @@ def main(argv: list[str] | None = None) -> None:
 
     base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
     combos = itertools.product(args.betas, args.floors, args.patience, args.cost_memories)
-    settings = [TrustSetting(None), *(TrustSetting(*combo) for combo in combos)]
+    settings = [TrustSetting(None), *(TrustSetting(*combo, relax_budget=args.relax_budget) for combo in combos)]
     own = args.trusting_cost_memory == "own"
     tuning_pilots, test_pilots = pilots_of(args.tuning_groups), pilots_of(args.test_groups)
 
@@ -184,6 +193,8 @@ def main(argv: list[str] | None = None) -> None:
     if chosen.beta is not None:
         plot(test_rows, [labels[0], chosen_label], args.out / f"{args.name}.png")
     trusting = "its own settings" if own else f"its own settings with the cost budget {args.trusting_cost_memory}"
+    if args.relax_budget:
+        trusting += " (a pilot whose last episode landed without the cost budget: `relax_budget`)"
 
     lines = [
         "# A copilot that learns from outcomes whom to trust: chosen on the tuning pilots, checked on the test pilots",

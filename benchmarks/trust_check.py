@@ -46,6 +46,11 @@ def main(argv: list[str] | None = None) -> None:
         default="own",
         help="the budget while trusting: 'own', 'none' or a lambda",
     )
+    parser.add_argument(
+        "--relax-budget",
+        action="store_true",
+        help="the trust flies a pilot whose last episode landed without the copilot's cost budget",
+    )
     parser.add_argument("--groups", nargs="+", default=["volunteers", "surrogates"], choices=sorted(PILOT_GROUPS))
     parser.add_argument("--seeds", type=int, nargs="+", default=[200_000, 300_000, 400_000], help="first seeds")
     parser.add_argument("--episodes", type=int, default=20, help="paired episodes per pilot and seed set")
@@ -57,7 +62,7 @@ def main(argv: list[str] | None = None) -> None:
     started = time.time()
 
     base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
-    setting = TrustSetting(args.beta_c, args.m_c, args.patience, args.lambda_c)
+    setting = TrustSetting(args.beta_c, args.m_c, args.patience, args.lambda_c, args.relax_budget)
     copilots = {SHIPPED: base, setting.label: with_trust(base, setting, args.trusting_cost_memory)}
     frames, per_seed = [], []
     for seed in args.seeds:

@@ -291,22 +291,26 @@ def _load_copilot(args: argparse.Namespace) -> Any:
 
 
 def _trust(args: argparse.Namespace) -> Any:
-    """The ``OutcomeTrust`` of ``--trust`` and ``--trust-patience``; ``None`` for ``--trust none``; ``_UNSET`` when
+    """The ``OutcomeTrust`` of ``--trust`` and its ``--trust-*`` options; ``None`` for ``--trust none``; ``_UNSET`` when
     ``--trust`` is not given (the copilot's own)."""
     from sb3_hrlpc.shared_control import OutcomeTrust
 
     beta = getattr(args, "trust", _UNSET)
-    extras = [
-        flag
-        for flag, value in (("--trust-patience", "trust_patience"), ("--trust-cost-memory", "trust_cost_memory"))
-        if getattr(args, value, None) is not None
-    ]
+    given = {
+        "--trust-patience": getattr(args, "trust_patience", None) is not None,
+        "--trust-cost-memory": getattr(args, "trust_cost_memory", None) is not None,
+        "--trust-relax-budget": bool(getattr(args, "trust_relax_budget", False)),
+    }
+    extras = [flag for flag, is_given in given.items() if is_given]
     if extras and (beta is _UNSET or beta is None):
         raise CommandError(f"{' and '.join(extras)} set the trust of --trust BETA_C; give --trust too, or drop them.")
     if beta is _UNSET or beta is None:
         return beta
     return OutcomeTrust(
-        beta=beta, patience=getattr(args, "trust_patience", None), cost_memory=getattr(args, "trust_cost_memory", None)
+        beta=beta,
+        patience=getattr(args, "trust_patience", None),
+        cost_memory=getattr(args, "trust_cost_memory", None),
+        relax_budget=bool(getattr(args, "trust_relax_budget", False)),
     )
 
 
@@ -921,6 +925,12 @@ def build_parser() -> argparse.ArgumentParser:
                 default=None,
                 metavar="LAMBDA",
                 help="with --trust: a cost budget of this memory while cautious ('none', the default: no budget)",
+            )
+            p.add_argument(
+                "--trust-relax-budget",
+                action="store_true",
+                help="with --trust: fly a pilot whose last episode landed without the copilot's cost budget (a pilot "
+                "not yet seen landing keeps it)",
             )
         p.add_argument(
             "--decoder",

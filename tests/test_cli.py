@@ -121,6 +121,7 @@ def one_line_error(capsys, code, argv):
         (["evaluate", "--model", "{zip}", "--trust", "2"], "--trust: must be between 0 and 1"),
         (["evaluate", "--model", "{zip}", "--trust", "0.9", "--trust-patience", "0"], "--trust-patience: must be a"),
         (["evaluate", "--model", "{zip}", "--trust-patience", "3"], "--trust-patience set the trust of --trust"),
+        (["evaluate", "--model", "{zip}", "--trust-relax-budget"], "--trust-relax-budget set the trust of --trust"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
         (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
@@ -219,15 +220,29 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
     monkeypatch.setattr(evaluation_module, "evaluate_shared_control", record)
     path = SharedControlPolicy.load(copilot_path, trust=OutcomeTrust(0.85, patience=3)).save(tmp_path / "trust.zip")
     assert main(["evaluate", "--model", str(path)]) == 130
-    assert seen[-1].trust.to_dict() == {"beta": 0.85, "min_q_range": 0.0, "patience": 3, "cost_memory": None}
+    assert seen[-1].trust.to_dict() == {
+        "beta": 0.85,
+        "min_q_range": 0.0,
+        "patience": 3,
+        "cost_memory": None,
+        "relax_budget": False,
+    }
     assert main(["evaluate", "--model", str(path), "--trust", "none"]) == 130
     assert seen[-1].trust is None
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9", "--trust-patience", "5"]) == 130
-    assert seen[-1].trust.to_dict() == {"beta": 0.9, "min_q_range": 0.0, "patience": 5, "cost_memory": None}
+    assert seen[-1].trust.to_dict() == {
+        "beta": 0.9,
+        "min_q_range": 0.0,
+        "patience": 5,
+        "cost_memory": None,
+        "relax_budget": False,
+    }
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9"]) == 130
     assert seen[-1].trust.patience is None
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.8", "--trust-cost-memory", "0.5"]) == 130
     assert (seen[-1].trust.cost_memory, seen[-1].cautious_budget.memory) == (0.5, 0.5)
+    assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.8", "--trust-relax-budget"]) == 130
+    assert seen[-1].trust.relax_budget is True
 
 
 def test_ctrl_c_is_exit_130_and_one_line(trained, monkeypatch, capsys):

@@ -81,8 +81,13 @@ def test_bad_trust_settings_are_clear_errors():
         "min_q_range": 2.0,
         "patience": 5,
         "cost_memory": 0.5,
+        "relax_budget": False,
     }
-    assert OutcomeTrust.from_dict({"beta": 0.8, "min_q_range": 0.0, "patience": None}).cost_memory is None
+    older = OutcomeTrust.from_dict({"beta": 0.8, "min_q_range": 0.0, "patience": None})
+    assert older.cost_memory is None and older.relax_budget is False
+    assert OutcomeTrust.from_dict(OutcomeTrust(relax_budget=True).to_dict()).relax_budget is True
+    with pytest.raises(ValueError, match="relax_budget"):
+        OutcomeTrust(relax_budget="yes")
     with pytest.raises(ValueError, match="cost_memory"):
         OutcomeTrust(cost_memory=1.0)
 
@@ -134,6 +139,37 @@ def test_a_cautious_budget_spends_only_on_cautious_rows_and_acts_as_that_copilot
     np.testing.assert_allclose(state.spent[rows], reference.spent[rows])
 
 
+def test_relax_budget_flies_only_proven_pilots_without_the_budget_and_changes_nothing_unless_told(model):
+    obs = observations(6, seed=5)
+    with_budget = SharedControlPolicy(model, alpha=0.0, beta=0.2, intent=PriorMeanDecoder(), cost_memory=0.9)
+    without = SharedControlPolicy(model, alpha=0.0, beta=0.2, intent=PriorMeanDecoder())
+    trust = OutcomeTrust(beta=1.0, patience=1, relax_budget=True, n_envs=6)
+    policy = SharedControlPolicy(model, alpha=0.0, beta=0.2, intent=PriorMeanDecoder(), cost_memory=0.9, trust=trust)
+
+    def fly(copilot, steps=5):
+        state, actions = None, []
+        for step in range(steps):  # the same observations again: the budget adds up where there is one
+            action, state = copilot.predict(obs, state=state, episode_start=np.full(6, step == 0))
+            actions.append(action)
+        return np.array(actions), state
+
+    np.testing.assert_array_equal(fly(policy)[0], fly(with_budget)[0])  # told nothing: the copilot's own settings
+    assert trust.unbudgeted_rows(6).tolist() == [False] * 6
+    for env, outcome in enumerate(["landed", "landed", "crashed", "crashed", "crashed", "timeout"]):
+        policy.observe_outcome(outcome, env=env)
+    policy.observe_outcome("landed", env=2)  # cautious, then patience 1 landing: trusted and proven again
+    proven = np.array([True, True, True, False, False, False])
+    assert trust.unbudgeted_rows(6).tolist() == proven.tolist()
+    actions, state = fly(policy)
+    np.testing.assert_array_equal(actions[:, proven], fly(without)[0][:, proven])
+    assert np.any(fly(with_budget)[0][:, proven] != actions[:, proven])  # the budget would have changed them
+    assert np.all(state.spent[proven] == 0)
+    np.testing.assert_array_equal(policy.last_info["unbudgeted"], proven)
+    policy.observe_outcome("landed_off_target", env=0)  # a failure ends the proof
+    assert trust.unbudgeted_rows(6).tolist() == [False, True, True, False, False, False]
+    assert trust.cautious.tolist() == [True, False, False, True, True, True]
+
+
 def test_evaluation_tells_the_copilot_each_pilots_outcomes_in_seed_order(model):
     policy = SharedControlPolicy(
         model, alpha=0.0, beta=0.0, intent=PriorMeanDecoder(), trust=OutcomeTrust(beta=1.0, patience=None)
@@ -157,7 +193,13 @@ def test_a_copilot_file_keeps_its_trust_and_trust_needs_the_hrlpc_rule(model, tm
     policy = SharedControlPolicy(model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder(), trust=trust)
     policy.save(tmp_path / "copilot.zip")
     loaded = SharedControlPolicy.load(tmp_path / "copilot.zip")
-    assert loaded.trust.to_dict() == {"beta": 0.85, "min_q_range": 1.0, "patience": 4, "cost_memory": 0.5}
+    assert loaded.trust.to_dict() == {
+        "beta": 0.85,
+        "min_q_range": 1.0,
+        "patience": 4,
+        "cost_memory": 0.5,
+        "relax_budget": False,
+    }
     assert loaded.cautious_budget is not None and loaded.budget is None
     assert "trust=OutcomeTrust" in repr(loaded)
     SharedControlPolicy(model, alpha=0.6, beta=0.6, intent=PriorMeanDecoder()).save(tmp_path / "plain.zip")

@@ -169,8 +169,10 @@ class SharedControlPolicy:
         budget, ``predict``'s ``state`` is a :class:`CopilotState` and the rule is called with ``spent=``.
     :param trust: an :class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`: after an episode that did not end landed
         on the target (reported with :meth:`observe_outcome`), the copilot flies that pilot cautiously (its
-        ``beta_c`` and ``m_c``, overriding with the member's own action) until it trusts the pilot again; ``None``
-        (the default, the paper's rule) arbitrates every episode alike. Only with the ``"hrlpc"`` rule.
+        ``beta_c`` and ``m_c``, overriding with the member's own action) until it trusts the pilot again; with its
+        ``relax_budget``, a pilot whose last episode landed is flown without ``cost_memory``'s budget. ``None``
+        (the default, the paper's rule) arbitrates every episode alike. Only with the ``"hrlpc"`` rule. A copilot
+        never told an outcome flies with its own settings.
     """
 
     def __init__(
@@ -270,16 +272,18 @@ class SharedControlPolicy:
         allowed = self.arbitration_constraint.mask(agent_obs)
         spent = None if spent is None else np.where(episode_start, 0.0, spent)
         cautious = np.zeros(n, dtype=bool) if self.trust is None else self.trust.rows(n).copy()
+        unbudgeted = np.zeros(n, dtype=bool) if self.trust is None else self.trust.unbudgeted_rows(n).copy()
         own = None  # the member's greedy action, computed only where an override may execute it
         if self.override_action == "member" or cautious.any():
             own = masked_argmax_np(q_values, self.constraint.mask(agent_obs))
         actions, info = np.empty(n, dtype=np.int64), {}
         next_spent = None if spent is None else np.zeros(n)
-        for flag in (False, True):  # trusted and cautious rows: one rule call each
-            rows = np.flatnonzero(cautious == flag)
+        # one rule call per mode: trusted rows with the copilot's budget, proven rows without it, cautious rows
+        modes = ((~cautious & ~unbudgeted, self.budget, False), (unbudgeted, None, False))
+        for mask, budget, flag in (*modes, (cautious, self.cautious_budget, True)):
+            rows = np.flatnonzero(mask)
             if not len(rows):
                 continue
-            budget = self.cautious_budget if flag else self.budget
             row_spent = None if budget is None else spent[rows]
             part, part_info = self._arbitrate(rows, q_values, human, allowed, own, row_spent, cautious=flag)
             actions[rows] = part
@@ -288,7 +292,7 @@ class SharedControlPolicy:
             if budget is not None:
                 q_rows = np.where(allowed[rows], q_values[rows], 0.0)
                 next_spent[rows] = budget.spend(row_spent, q_rows, part_info["best_actions"], part)
-        info["cautious"] = cautious
+        info["cautious"], info["unbudgeted"] = cautious, unbudgeted
         extra = {} if spent is None else {"spent": spent}
         self.last_info = {**info, **extra, "target_estimate": np.asarray(target), "human_actions": human}
         if spent is None:

@@ -9,12 +9,17 @@ feedback signal during training).
 
 :class:`OutcomeTrust` keeps, per environment (one person flies in each), whether the copilot trusts its pilot:
 
-- **trusting** (every pilot starts so): the copilot arbitrates with its own settings;
+- **trusting** (every pilot starts so): the copilot arbitrates with its own settings; with ``relax_budget``, a pilot
+  whose last episode landed on the target (a *proven* pilot) is flown without the copilot's cost budget, and a pilot
+  the copilot has heard nothing about yet keeps it;
 - **cautious**: after an episode that did not end landed on the target, the copilot listens to the human only when
   ``a_h`` is in ``Omega_beta_c`` measured over the raw Q-range (floor ``m_c``, 0 by default: the paper's rule), with
   a cost budget of memory ``lambda_c`` if one is given, and, when it overrides, executes the assisting member's own
   greedy action (``override_action="member"``);
 - after ``patience`` landed episodes in a row while cautious it trusts again (``None``: it stays cautious).
+
+A copilot that is never told an outcome (SB3's ``evaluate_policy`` does not tell it) flies every pilot with its own
+settings, as it would without a trust.
 
     trust = OutcomeTrust(beta=0.9, patience=None)
     policy = SharedControlPolicy(model, alpha=0.6, beta=0.6, trust=trust)
@@ -46,6 +51,9 @@ class OutcomeTrust:
     :param patience: landed episodes in a row after which a cautious copilot trusts again; ``None``: never
     :param cost_memory: ``lambda_c`` in [0, 1), the cost budget's memory while cautious
         (:class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`); ``None``: no budget while cautious
+    :param relax_budget: fly a proven pilot (its last episode landed) without the copilot's own cost budget. The
+        budget reads a skilled pilot of another style as repeated cheap mistakes (``docs/results.md``, pilots of
+        other designs); a landing is the evidence that the pilot does not need it. False: every trusted pilot keeps it
     :param n_envs: number of environments (one pilot each) tracked from the start
     """
 
@@ -55,6 +63,7 @@ class OutcomeTrust:
         min_q_range: float = 0.0,
         patience: int | None = None,
         cost_memory: float | None = None,
+        relax_budget: bool = False,
         n_envs: int = 1,
     ) -> None:
         self.beta = _check_fraction(beta, "beta", "the cautious copilot's tolerance for dangerous human actions")
@@ -65,6 +74,9 @@ class OutcomeTrust:
             )
         self.patience = None if patience is None else int(patience)
         self.cost_memory = check_cost_memory(cost_memory)
+        if not isinstance(relax_budget, (bool, np.bool_)):
+            raise ValueError(f"relax_budget must be True or False, got {relax_budget!r}.")
+        self.relax_budget = bool(relax_budget)
         self.reset(n_envs)
 
     def reset(self, n_envs: int = 1) -> None:
@@ -73,6 +85,8 @@ class OutcomeTrust:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
         #: ``(n_envs,)`` True where the copilot is cautious
         self.cautious = np.zeros(int(n_envs), dtype=bool)
+        #: ``(n_envs,)`` True where the pilot's last episode landed on the target and the copilot trusts it
+        self.proven = np.zeros(int(n_envs), dtype=bool)
         self._landed_in_a_row = np.zeros(int(n_envs), dtype=np.int64)
 
     def rows(self, n: int) -> np.ndarray:
@@ -80,6 +94,12 @@ class OutcomeTrust:
         if len(self.cautious) != n:
             self.reset(n)
         return self.cautious
+
+    def unbudgeted_rows(self, n: int) -> np.ndarray:
+        """Which of ``n`` environments are flown without the copilot's own cost budget (``relax_budget``: the
+        proven pilots; none otherwise)."""
+        self.rows(n)
+        return self.proven & ~self.cautious if self.relax_budget else np.zeros(n, dtype=bool)
 
     def observe(self, outcome: str, env: int = 0) -> bool:
         """Record how an episode of environment ``env`` ended; return whether the copilot is cautious now.
@@ -90,11 +110,13 @@ class OutcomeTrust:
         if not 0 <= int(env) < len(self.cautious):
             raise IndexError(f"env {env} is outside the {len(self.cautious)} environments the trust tracks.")
         if outcome != SUCCESS:
-            self.cautious[env], self._landed_in_a_row[env] = True, 0
+            self.cautious[env], self.proven[env], self._landed_in_a_row[env] = True, False, 0
         elif self.cautious[env]:
             self._landed_in_a_row[env] += 1
             if self.patience is not None and self._landed_in_a_row[env] >= self.patience:
-                self.cautious[env], self._landed_in_a_row[env] = False, 0
+                self.cautious[env], self.proven[env], self._landed_in_a_row[env] = False, True, 0
+        else:
+            self.proven[env] = True
         return bool(self.cautious[env])
 
     def to_dict(self) -> dict[str, Any]:
@@ -104,6 +126,7 @@ class OutcomeTrust:
             "min_q_range": self.min_q_range,
             "patience": self.patience,
             "cost_memory": self.cost_memory,
+            "relax_budget": self.relax_budget,
         }
 
     @classmethod
@@ -114,12 +137,13 @@ class OutcomeTrust:
             min_q_range=data["min_q_range"],
             patience=data["patience"],
             cost_memory=data.get("cost_memory"),  # settings written before the cautious budget: none
+            relax_budget=data.get("relax_budget", False),  # and before the relaxed budget: kept
         )
 
     def __repr__(self) -> str:
         return (
             f"OutcomeTrust(beta={self.beta}, min_q_range={self.min_q_range:g}, patience={self.patience}, "
-            f"cost_memory={self.cost_memory})"
+            f"cost_memory={self.cost_memory}, relax_budget={self.relax_budget})"
         )
 
 
