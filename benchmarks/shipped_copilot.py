@@ -49,6 +49,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--trust-min-q-range", type=float, default=0.0, help="the trust's floor m_c")
     parser.add_argument("--trust-patience", type=int, default=None, help="the trust's patience (default: never)")
     parser.add_argument("--trust-cost-memory", type=float, default=None, help="the trust's lambda_c (default: none)")
+    parser.add_argument(
+        "--trust-relax-budget", action="store_true", help="the trust flies proven pilots without the cost budget"
+    )
     parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
@@ -79,7 +82,13 @@ def main(argv: list[str] | None = None) -> None:
         cost_memory=args.cost_memory,
         trust=None
         if args.trust_beta is None
-        else OutcomeTrust(args.trust_beta, args.trust_min_q_range, args.trust_patience, args.trust_cost_memory),
+        else OutcomeTrust(
+            args.trust_beta,
+            args.trust_min_q_range,
+            args.trust_patience,
+            args.trust_cost_memory,
+            relax_budget=args.trust_relax_budget,
+        ),
     )
     steps = getattr(model, "num_timesteps", "80257 (the model of train_copilot.md)")
     path = copilot.save(args.file)
