@@ -124,8 +124,8 @@ def main(argv: list[str] | None = None) -> None:
     test = pd.concat(frames, ignore_index=True)
     test["m"] = test["setting"].str.removeprefix("m=").replace("pilot alone", "nan").astype(float)
     args.out.mkdir(parents=True, exist_ok=True)
-    tuning.assign(group="tuning").to_csv(args.out / "arbitration_floor.csv", index=False)
-    test.assign(group="test").to_csv(args.out / "arbitration_floor.csv", mode="a", header=False, index=False)
+    both = pd.concat([tuning.assign(group="tuning"), test.assign(group="test")], ignore_index=True)
+    both.to_csv(args.out / "arbitration_floor.csv", index=False)  # one header; the group column tells them apart
     plot(tuning, chosen, args.out / "arbitration_floor.png")
 
     summary = test.groupby("setting", sort=False).agg(

@@ -113,9 +113,12 @@ def main(argv: list[str] | None = None) -> None:
     decoded_wins = int((closed_loop["outcome"] == "landed").sum())
 
     args.out.mkdir(parents=True, exist_ok=True)
-    log.assign(part="late_pilot_log").to_csv(args.out / "late_pilot.csv", index=False)
-    member_alone.assign(part="member_alone").to_csv(args.out / "late_pilot.csv", mode="a", index=False)
-    closed_loop.assign(part="member_alone_late_pilot").to_csv(args.out / "late_pilot.csv", mode="a", index=False)
+    parts = [
+        log.assign(part="late_pilot_log"),
+        member_alone.assign(part="member_alone"),
+        closed_loop.assign(part="member_alone_late_pilot"),
+    ]
+    pd.concat(parts, ignore_index=True).to_csv(args.out / "late_pilot.csv", index=False)  # one header, parts by row
     lines = [
         "# A late, noisy pilot with the floor alone, the member alone over all actions, and the target it needs",
         "",
