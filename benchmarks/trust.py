@@ -27,6 +27,7 @@ Writes ``trust.{md,csv,png}`` under ``--out``.
 from __future__ import annotations
 
 import argparse
+import copy
 import itertools
 import pathlib
 import shlex
@@ -50,6 +51,7 @@ from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import OutcomeTrust
 
 NO_TRUST = "no trust (the copilot as shipped)"
+REMEMBERING = "no trust, decoder remembers pilots"
 SHIPPED = "the copilot as shipped"
 
 
@@ -79,14 +81,16 @@ class TrustSetting(NamedTuple):
         )
 
 
-def with_trust(base: SharedControlPolicy, setting: TrustSetting, cost_memory: Any = "own") -> SharedControlPolicy:
-    """``base`` (every setting of it, its cost budget replaced by ``cost_memory`` unless ``"own"``) with ``setting``'s
-    trust."""
+def with_trust(
+    base: SharedControlPolicy, setting: TrustSetting, cost_memory: Any = "own", intent: Any = None
+) -> SharedControlPolicy:
+    """``base`` (every setting of it, its cost budget replaced by ``cost_memory`` unless ``"own"``, its decoder by
+    ``intent`` unless ``None``) with ``setting``'s trust."""
     return SharedControlPolicy(
         base.model,
         base.alpha,
         base.beta,
-        intent=base.intent,
+        intent=base.intent if intent is None else intent,
         member=base.member,
         similarity=base.similarity,
         min_q_range=base.min_q_range,
@@ -94,6 +98,15 @@ def with_trust(base: SharedControlPolicy, setting: TrustSetting, cost_memory: An
         cost_memory=base.cost_memory if cost_memory == "own" else cost_memory,
         trust=setting.trust(),
     )
+
+
+def remembering(base: SharedControlPolicy) -> SharedControlPolicy:
+    """``base`` with a copy of its Bayesian decoder that remembers pilots (``remember_pilots=True``)."""
+    decoder = copy.deepcopy(base.intent)
+    if not hasattr(decoder, "remember_pilots"):
+        raise SystemExit(f"--remember-pilots needs a BayesianIntentDecoder, the copilot has {type(decoder).__name__}.")
+    decoder.remember_pilots = True
+    return with_trust(base, TrustSetting(None), intent=decoder)
 
 
 def plot(test_rows: pd.DataFrame, labels: list[str], path: pathlib.Path) -> None:
@@ -155,33 +168,41 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="every trust of the grid flies a pilot whose last episode landed without the copilot's cost budget",
     )
+    parser.add_argument(
+        "--remember-pilots",
+        action="store_true",
+        help="the copilot's decoder remembers each pilot's kind across its episodes (remember_pilots), every setting",
+    )
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    shipped = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    base = remembering(shipped) if args.remember_pilots else shipped
     combos = itertools.product(args.betas, args.floors, args.patience, args.cost_memories)
     settings = [TrustSetting(None), *(TrustSetting(*combo, relax_budget=args.relax_budget) for combo in combos)]
     own = args.trusting_cost_memory == "own"
     tuning_pilots, test_pilots = pilots_of(args.tuning_groups), pilots_of(args.test_groups)
 
     def label(setting: TrustSetting) -> str:
-        return (
-            setting.label if own or setting.beta is not None else f"no trust (cost budget {args.trusting_cost_memory})"
-        )
+        if setting.beta is None and not own:
+            return f"no trust (cost budget {args.trusting_cost_memory})"
+        if setting.beta is None and args.remember_pilots:
+            return REMEMBERING
+        return setting.label
 
-    def policies(chosen: list[TrustSetting]) -> dict[str, SharedControlPolicy]:
-        return {label(s): with_trust(base, s, args.trusting_cost_memory) for s in chosen}
-
-    tuning_rows = evaluate_settings(base, policies(settings), tuning_pilots, args.episodes, args.seed, "tuning pilots")
-    tuning = summarise_settings(tuning_rows, [label(s) for s in settings])
+    # with a decoder that remembers pilots, the copilot as shipped competes too
+    references = {NO_TRUST: shipped} if args.remember_pilots else {}
+    candidates = {**references, **{label(s): with_trust(base, s, args.trusting_cost_memory) for s in settings}}
+    tuning_rows = evaluate_settings(base, candidates, tuning_pilots, args.episodes, args.seed, "tuning pilots")
+    tuning = summarise_settings(tuning_rows, list(candidates))
     chosen_label = choose(tuning)
-    chosen = next(setting for setting in settings if label(setting) == chosen_label)
 
-    checked = policies(list(dict.fromkeys([TrustSetting(None), chosen])))
+    checked = {**references, label(TrustSetting(None)): candidates[label(TrustSetting(None))]}
+    checked[chosen_label] = candidates[chosen_label]
     if not own:  # the copilot with its own budget and no trust, for reference
-        checked = {SHIPPED: base, **checked}
+        checked = {SHIPPED: shipped, **checked}
     test_rows = evaluate_settings(base, checked, test_pilots, args.test_episodes, args.test_seed, "test pilots")
     test = summarise_settings(test_rows, list(checked))
 
@@ -190,11 +211,13 @@ def main(argv: list[str] | None = None) -> None:
         args.out / f"{args.name}.csv", index=False
     )
     labels = list(checked)
-    if chosen.beta is not None:
+    if chosen_label != labels[0]:
         plot(test_rows, [labels[0], chosen_label], args.out / f"{args.name}.png")
     trusting = "its own settings" if own else f"its own settings with the cost budget {args.trusting_cost_memory}"
     if args.relax_budget:
         trusting += " (a pilot whose last episode landed without the cost budget: `relax_budget`)"
+    if args.remember_pilots:
+        trusting += "; its decoder remembers each pilot's kind across its episodes (`remember_pilots`)"
 
     lines = [
         "# A copilot that learns from outcomes whom to trust: chosen on the tuning pilots, checked on the test pilots",

@@ -23,7 +23,7 @@ import pandas as pd
 import torch as th
 from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
 from shared_control import summarise_settings  # benchmarks/shared_control.py
-from trust import TrustSetting, _memory, _patience, with_trust  # benchmarks/trust.py
+from trust import REMEMBERING, TrustSetting, _memory, _patience, remembering, with_trust  # benchmarks/trust.py
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
@@ -51,6 +51,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="the trust flies a pilot whose last episode landed without the copilot's cost budget",
     )
+    parser.add_argument(
+        "--remember-pilots",
+        action="store_true",
+        help="the copilot's decoder remembers each pilot's kind across its episodes (remember_pilots), every setting",
+    )
     parser.add_argument("--groups", nargs="+", default=["volunteers", "surrogates"], choices=sorted(PILOT_GROUPS))
     parser.add_argument("--seeds", type=int, nargs="+", default=[200_000, 300_000, 400_000], help="first seeds")
     parser.add_argument("--episodes", type=int, default=20, help="paired episodes per pilot and seed set")
@@ -61,9 +66,11 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/trust_check.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    shipped = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    base = remembering(shipped) if args.remember_pilots else shipped
     setting = TrustSetting(args.beta_c, args.m_c, args.patience, args.lambda_c, args.relax_budget)
-    copilots = {SHIPPED: base, setting.label: with_trust(base, setting, args.trusting_cost_memory)}
+    copilots = {SHIPPED: shipped, **({REMEMBERING: base} if args.remember_pilots else {})}
+    copilots[setting.label] = with_trust(base, setting, args.trusting_cost_memory)
     frames, per_seed = [], []
     for seed in args.seeds:
         pilots = pilots_of(args.groups)
@@ -101,6 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     trusting = {"own": "its own cost budget", None: "no cost budget"}.get(
         args.trusting_cost_memory, f"a cost budget of memory {args.trusting_cost_memory}"
     )
+    if args.remember_pilots:
+        trusting += "; its decoder remembers each pilot's kind across its episodes (`remember_pilots`)"
     lines = [
         "# A trust setting against the shipped copilot, over several seed sets",
         "",

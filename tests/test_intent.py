@@ -511,3 +511,42 @@ def test_qvalue_decoder_rejects_bad_parameters_and_bad_q_functions():
         QValueIntentDecoder(lambda o: np.full((len(o), 4), np.nan)).step(obs, None)
     with pytest.raises(ValueError, match="one-hot of the pilot's action"):
         QValueIntentDecoder(target_q).step(np.zeros((1, 12)), None)
+
+
+def split_posterior(decoder: BayesianIntentDecoder, cells: list[tuple[int, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """A one-env decoder state whose posterior is spread evenly over ``(model, target)`` cells."""
+    log_post = np.full((1, len(decoder.pilot_models), decoder.n_candidates), -np.inf)
+    for model, target in cells:
+        log_post[0, model, int(np.argmin(np.abs(decoder.candidates - target)))] = -np.log(len(cells))
+    return log_post, np.full(1, -1, dtype=np.int64)
+
+
+def test_a_decoder_that_remembers_pilots_learns_from_the_outcome_which_kind_of_pilot_flies():
+    from sb3_hrlpc.pilots import BiasedPilot, HeuristicPilot
+
+    models = [HeuristicPilot("expert"), BiasedPilot(HeuristicPilot("expert"), 0.3, name="aims_right")]
+    decoder = BayesianIntentDecoder(models, n_candidates=21, remember_pilots=True)
+    # an expert aiming at the pad at 0.3, or a pilot aiming 0.3 right of a pad at 0.0: the actions cannot tell
+    state = split_posterior(decoder, [(0, 0.3), (1, 0.0)])
+    decoder.observe_outcome(state, 0, "landed", landing_x=0.02)  # it landed on a pad near 0: the biased pilot
+    memory = np.exp(decoder.model_memory[0])
+    assert memory[1] > 0.95 and memory.sum() == pytest.approx(1.0)
+    # the next episode starts from what was learned: the model posterior, with every target equally likely
+    fresh = decoder._fresh_rows(np.array([True]))
+    np.testing.assert_allclose(np.exp(fresh[0][0]).sum(axis=1), memory)
+    np.testing.assert_allclose(np.exp(fresh[0][0])[1], memory[1] / decoder.n_candidates)
+
+    decoder.forget_pilots()
+    decoder.observe_outcome(state, 0, "landed_off_target", landing_x=0.02)  # not near 0: the expert
+    assert np.exp(decoder.model_memory[0])[0] > 0.95
+    decoder.forget_pilots()
+    decoder.observe_outcome(state, 0, "crashed", landing_x=0.02)  # a crash says nothing about the pad
+    np.testing.assert_allclose(np.exp(decoder.model_memory[0]), [0.5, 0.5])
+    with pytest.raises(IndexError, match="outside the 1 environments"):
+        decoder.observe_outcome(state, 1, "landed", landing_x=0.0)
+
+    plain = BayesianIntentDecoder(models, n_candidates=21)
+    plain.observe_outcome(state, 0, "landed", landing_x=0.02)
+    np.testing.assert_allclose(np.exp(plain.model_memory[0]), [0.5, 0.5])  # without remember_pilots: nothing
+    with pytest.raises(ValueError, match="remember_pilots"):
+        BayesianIntentDecoder(models, remember_pilots="yes")

@@ -1,4 +1,5 @@
-"""OutcomeTrust: a copilot that turns cautious with a pilot whose episodes fail."""
+"""A copilot that learns from outcomes: OutcomeTrust turns cautious with a pilot whose episodes fail, and a decoder
+that remembers pilots learns which kind of pilot flies."""
 
 import numpy as np
 import pytest
@@ -6,8 +7,9 @@ import pytest
 from sb3_hrlpc import MaskableQRDQN
 from sb3_hrlpc.constraints import RuleConstraint, register_rule
 from sb3_hrlpc.envs import LunarLanderTarget
+from sb3_hrlpc.pilots import BiasedPilot, HeuristicPilot, pilot_population
 from sb3_hrlpc.shared_control import OutcomeTrust, evaluate_shared_control
-from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
+from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder, PriorMeanDecoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
 
@@ -209,3 +211,31 @@ def test_a_copilot_file_keeps_its_trust_and_trust_needs_the_hrlpc_rule(model, tm
         SharedControlPolicy(model, alpha=0.6, beta=0.6, rule="reddy", trust=OutcomeTrust())
     with pytest.raises(TypeError, match="OutcomeTrust"):
         SharedControlPolicy(model, alpha=0.6, beta=0.6, trust={"beta": 0.9})
+
+
+def test_the_copilot_passes_each_outcome_with_the_last_posterior_and_position_to_a_decoder_that_remembers(
+    model, tmp_path
+):
+    models = [HeuristicPilot("expert"), BiasedPilot(HeuristicPilot("expert"), 0.3, name="aims_right")]
+    decoder = BayesianIntentDecoder(models, n_candidates=11, remember_pilots=True)
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=decoder)
+    assert policy.learns_from_outcomes and not SharedControlPolicy(model, 0.5, 0.5).learns_from_outcomes
+    told = []
+    decoder.observe_outcome = lambda state, env, outcome, landing_x: told.append((state, env, outcome, landing_x))
+    obs = observations(3, seed=1)
+    _, state = policy.predict(obs)
+    assert policy.observe_outcome("landed", env=2) is False  # no trust: never cautious
+    ((seen, env, outcome, landing_x),) = told
+    assert seen is state and (env, outcome) == (2, "landed") and landing_x == pytest.approx(float(obs[2, 0]))
+    del decoder.observe_outcome  # the real method again
+    policy.reset_pilots(3)
+    assert decoder.model_memory.shape == (3, 2)
+
+    pilots = {"falling": FallingPilot(), "also_falling": FallingPilot("also_falling")}
+    results = evaluate_shared_control(policy, pilots, n_episodes=2, seed=5, modes=["shared"], n_envs=8)
+    assert decoder.model_memory.shape == (2, 2)  # one environment per pilot, as with a trust
+    assert [e.seed for e in results.episodes if e.pilot == "falling"] == [5, 6]
+    saved = BayesianIntentDecoder(pilot_population()[:2], n_candidates=5, remember_pilots=True)
+    path = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=saved).save(tmp_path / "remembers.zip")
+    loaded = SharedControlPolicy.load(path)
+    assert loaded.intent.remember_pilots is True and loaded.learns_from_outcomes  # the copilot file keeps it

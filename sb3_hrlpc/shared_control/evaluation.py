@@ -224,18 +224,19 @@ def _run_episodes(
     """Fly the episodes ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together.
 
     A slot that finishes an episode takes the next job (a fresh copy of its pilot, its seed), so the batch stays full
-    across pilots and the policy is called once per step for every running environment. A copilot with a ``trust``
-    (shared mode) learns across a pilot's episodes: then each pilot has its own slot and flies its episodes in seed
-    order, and the copilot is told each outcome (``observe_outcome``), as it would be by one person flying in turn.
+    across pilots and the policy is called once per step for every running environment. A copilot that learns from
+    outcomes (a ``trust``, or a decoder that remembers pilots; shared mode) learns across a pilot's episodes: then
+    each pilot has its own slot and flies its episodes in seed order, and the copilot is told each outcome
+    (``observe_outcome``), as it would be by one person flying in turn.
     """
-    learns = mode == "shared" and getattr(policy, "trust", None) is not None
+    learns = mode == "shared" and getattr(policy, "learns_from_outcomes", False)
     if learns:
         by_pilot: dict[str, list[tuple[str, Any, int]]] = {}
         for job in jobs:
             by_pilot.setdefault(job[0], []).append(job)
         queues = list(by_pilot.values())
         n_envs = len(queues)
-        policy.trust.reset(n_envs)
+        policy.reset_pilots(n_envs)
     else:
         n_envs = max(1, min(n_envs, len(jobs)))
         queues = [list(jobs)] * n_envs  # one queue, shared by every slot
@@ -314,10 +315,11 @@ def evaluate_shared_control(
 
     Episode ``j`` of every pilot and mode uses seed ``seed + j`` (the same target and terrain), so modes are compared on
     paired episodes; the same seed gives the same numbers. Each mode's episodes run in ``n_envs`` environments stepped
-    together (the episodes of all pilots share the batch) with one batched policy call per step. A copilot with a
-    ``trust`` (:class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`) learns from each pilot's outcomes: in shared
-    mode every pilot then flies its episodes in seed order in its own environment (``n_envs`` is ignored) and the
-    copilot starts trusting every pilot.
+    together (the episodes of all pilots share the batch) with one batched policy call per step. A copilot that learns
+    from each pilot's outcomes (``policy.learns_from_outcomes``: a ``trust``,
+    :class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`, or a decoder that remembers pilots): in shared mode every
+    pilot then flies its episodes in seed order in its own environment (``n_envs`` is ignored), and the copilot
+    starts knowing nothing of any pilot (``policy.reset_pilots``).
 
     :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode)
     :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``

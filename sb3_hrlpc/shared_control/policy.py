@@ -213,6 +213,9 @@ class SharedControlPolicy:
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
         self.intent = default_intent_decoder() if intent is None else check_intent_decoder(intent)
         self.last_info: dict[str, np.ndarray] = {}
+        #: the decoder's state and the lander's x after the last ``predict``, for :meth:`observe_outcome`
+        self._last_decoder_state: Any = None
+        self._last_x: np.ndarray | None = None
 
     @property
     def member(self) -> int | str | None:
@@ -266,6 +269,7 @@ class SharedControlPolicy:
             )
         decoder_state, spent = (state.decoder, state.spent) if self._tracks_budget else (state, None)
         target, decoder_state = self.intent.step(batch, decoder_state, episode_start)
+        self._last_decoder_state, self._last_x = decoder_state, batch[:, 0].copy()
         human = batch[:, STATE_DIM:].argmax(axis=1)
         agent_obs = np.concatenate([batch[:, :STATE_DIM], np.asarray(target, dtype=np.float32)[:, None]], axis=1)
         q_values = self.view.q_values(agent_obs)
@@ -338,14 +342,31 @@ class SharedControlPolicy:
         return actions, info
 
     def observe_outcome(self, outcome: str, env: int = 0) -> bool:
-        """Tell the copilot how the episode of environment ``env`` ended (``info["outcome"]``).
+        """Tell the copilot how the episode of environment ``env`` ended (``info["outcome"]``), right after it ended.
 
-        With a :attr:`trust`, a failed episode makes the copilot cautious with that pilot; without one this does
-        nothing. :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play`` call it.
+        With a :attr:`trust`, a failed episode makes the copilot cautious with that pilot. A decoder that remembers
+        pilots (``BayesianIntentDecoder(remember_pilots=True)``) learns from it which kind of pilot flies there.
+        Otherwise this does nothing. :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play``
+        call it.
 
         :return: whether the copilot now flies environment ``env`` cautiously
         """
+        remember = getattr(self.intent, "observe_outcome", None)
+        if remember is not None and self._last_decoder_state is not None:
+            remember(self._last_decoder_state, env, outcome, float(self._last_x[env]))
         return False if self.trust is None else self.trust.observe(outcome, env)
+
+    @property
+    def learns_from_outcomes(self) -> bool:
+        """Whether :meth:`observe_outcome` changes anything: a trust, or a decoder that remembers pilots."""
+        return self.trust is not None or bool(getattr(self.intent, "remember_pilots", False))
+
+    def reset_pilots(self, n_envs: int = 1) -> None:
+        """Forget what was learned from outcomes about the pilots of ``n_envs`` environments (new people)."""
+        if self.trust is not None:
+            self.trust.reset(n_envs)
+        if hasattr(self.intent, "forget_pilots"):
+            self.intent.forget_pilots(n_envs)
 
     def initial_state(self, n_envs: int) -> Any:
         """The state ``predict`` starts ``n_envs`` episodes from: the decoder's, with the spent budget when there is

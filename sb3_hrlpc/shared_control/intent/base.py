@@ -127,7 +127,7 @@ class IntentDecoder(ABC):
                     f"episode_start must have shape ({n_envs},) (one flag per env), got {np.shape(episode_start)}."
                 )
         if starts.any():
-            fresh = self._initial_rows(int(starts.sum()))
+            fresh = self._fresh_rows(starts)
             state = tuple(part.copy() for part in state)
             for part, new in zip(state, fresh, strict=True):
                 part[starts] = new
@@ -216,6 +216,11 @@ class IntentDecoder(ABC):
     @abstractmethod
     def _initial_rows(self, n: int) -> DecoderState:
         """State of ``n`` fresh episodes."""
+
+    def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
+        """State of the episodes starting where ``starts`` (``(B,)`` bool) is True; a decoder that remembers each
+        environment's pilot across episodes starts them from what it remembers."""
+        return self._initial_rows(int(starts.sum()))
 
     @abstractmethod
     def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:

@@ -7,10 +7,22 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, OBS_DIM, STATE_DIM, TARGET_INDEX
+from sb3_hrlpc.common.layout import (
+    DEFAULT_TARGET_RANGE,
+    N_ACTIONS,
+    OBS_DIM,
+    PAD_HALF_WIDTH_OBS,
+    STATE_DIM,
+    TARGET_INDEX,
+)
 from sb3_hrlpc.pilots import HeuristicPilot, pilot_population
 from sb3_hrlpc.pilots.heuristic import HeuristicBank
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+
+#: The weight an outcome gives the targets it rules out (``BayesianIntentDecoder.observe_outcome``): soft, not 0.
+OUTCOME_SLACK = 0.02
+#: The share of the remembered posterior over models spread evenly, so that a model once ruled out can come back.
+MEMORY_FLOOR = 1e-3
 
 
 class BayesianIntentDecoder(IntentDecoder):
@@ -38,6 +50,16 @@ class BayesianIntentDecoder(IntentDecoder):
     becoming fully certain). The estimate is the posterior mean of ``g``. One step makes one ``intended_action``
     call per model on a ``(B * G, 9)`` batch. The state is ``(log posterior (B, M, G), previous action (B,))``.
 
+    **Remembering pilots** (``remember_pilots=True``). The target changes every episode; the kind of pilot does not.
+    With several models, "an expert aiming at ``g``" and "a pilot who aims beside the pad by ``b``, whose pad is at
+    ``g - b``" explain the same actions, so one episode cannot tell them apart and the estimate falls between them
+    (``docs/results.md``, the closed loop). The episode's outcome can: after a landing the pad lies within the pad's
+    half-width of where the lander stands, after a landing off the target it does not. :meth:`observe_outcome` takes
+    the episode's last posterior, weighs each target by that evidence (crashes, timeouts and leaving the screen say
+    nothing about the pad), and keeps the resulting posterior over the models as that environment's prior for its
+    next episode (:attr:`model_memory`), so the decoder learns over a pilot's episodes which kind of pilot it is.
+    :meth:`forget_pilots` starts afresh (a new person).
+
     :param pilot_model: a model with vectorised ``intended_action``, or a sequence of M of them;
         default: ``HeuristicPilot()`` (the target-aware expert of :mod:`sb3_hrlpc.pilots`)
     :param n_candidates: number G of candidate targets
@@ -47,6 +69,8 @@ class BayesianIntentDecoder(IntentDecoder):
     :param repeat_probability: probability ``rho`` in [0, 1) that the human repeats their previous action
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units); the grid spans it
+    :param remember_pilots: carry the posterior over the models across each environment's episodes, updated with
+        their outcomes (see above; needs the outcomes, which ``SharedControlPolicy.observe_outcome`` passes on)
     """
 
     def __init__(
@@ -58,6 +82,7 @@ class BayesianIntentDecoder(IntentDecoder):
         repeat_probability: float = 0.0,
         n_actions: int = N_ACTIONS,
         target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
+        remember_pilots: bool = False,
     ) -> None:
         super().__init__(n_actions, target_range)
         if pilot_model is None:
@@ -79,6 +104,8 @@ class BayesianIntentDecoder(IntentDecoder):
             raise ValueError(f"forgetting (lambda) must be in (0, 1], got {forgetting}.")
         if not 0.0 <= float(repeat_probability) < 1.0:
             raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
+        if not isinstance(remember_pilots, (bool, np.bool_)):
+            raise ValueError(f"remember_pilots must be True or False, got {remember_pilots!r}.")
         self.pilot_models = models
         self._bank = HeuristicBank.from_models(models)
         self.n_candidates = int(n_candidates)
@@ -88,9 +115,57 @@ class BayesianIntentDecoder(IntentDecoder):
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
         shape = (len(models), self.n_candidates)
         self._log_prior = np.full(shape, -np.log(shape[0] * shape[1]))
+        self.remember_pilots = bool(remember_pilots)
+        self.forget_pilots()
 
     def _initial_rows(self, n: int) -> DecoderState:
         return np.tile(self._log_prior, (n, 1, 1)), np.full(n, -1, dtype=np.int64)
+
+    def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
+        log_post, previous = self._initial_rows(int(starts.sum()))
+        if self.remember_pilots:
+            if len(self.model_memory) != len(starts):  # another number of environments: other pilots
+                self.forget_pilots(len(starts))
+            prior = self.model_memory[starts][:, :, None] - np.log(self.n_candidates)  # p(m) p(g), g uniform
+            log_post = np.broadcast_to(prior, log_post.shape).copy()
+        return log_post, previous
+
+    def forget_pilots(self, n_envs: int = 1) -> None:
+        """Forget the pilots of ``n_envs`` environments: every model equally likely again (a new person each)."""
+        if int(n_envs) < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
+        #: ``(n_envs, M)`` the log prior over :attr:`pilot_models` each environment's next episode starts from
+        self.model_memory = np.full((int(n_envs), len(self.pilot_models)), -np.log(len(self.pilot_models)))
+
+    def observe_outcome(self, state: DecoderState, env: int, outcome: str, landing_x: float) -> None:
+        """Learn from how environment ``env``'s episode ended which kind of pilot flies there (``remember_pilots``;
+        without it this does nothing).
+
+        :param state: the decoder's state after the episode's last step (all environments)
+        :param env: the environment's index (its row in ``state``)
+        :param outcome: the env's ``info["outcome"]``: ``"landed"`` puts the pad within the pad's half-width of
+            ``landing_x``, ``"landed_off_target"`` outside it; any other outcome says nothing about the pad
+        :param landing_x: the lander's x (observation units) at the episode's end
+        """
+        if not self.remember_pilots:
+            return
+        n_envs = len(state[0])
+        if len(self.model_memory) != n_envs:
+            self.forget_pilots(n_envs)
+        if not 0 <= int(env) < n_envs:
+            raise IndexError(f"env {env} is outside the {n_envs} environments of the decoder's state.")
+        near = np.abs(self.candidates - float(landing_x)) <= PAD_HALF_WIDTH_OBS
+        # a soft indicator: the last observation is a step before touchdown, and a pad edge is not a wall
+        if outcome == "landed":
+            evidence = np.where(near, 1.0, OUTCOME_SLACK)
+        elif outcome == "landed_off_target":
+            evidence = np.where(near, OUTCOME_SLACK, 1.0)
+        else:
+            evidence = np.ones(self.n_candidates)
+        weights = np.exp(state[0][int(env)]) * evidence[None, :]
+        models = weights.sum(axis=1)
+        models = (1.0 - MEMORY_FLOOR) * models / models.sum() + MEMORY_FLOOR / len(models)
+        self.model_memory[int(env)] = np.log(models)
 
     def likelihood(self, obs: np.ndarray, previous_actions: np.ndarray | None = None) -> np.ndarray:
         """``P(a_h | s, g, m)`` (with the repeat term when ``previous_actions`` is given): ``(B, M, G)``.
@@ -148,6 +223,7 @@ class BayesianIntentDecoder(IntentDecoder):
             "epsilon": self.epsilon,
             "forgetting": self.forgetting,
             "repeat_probability": self.repeat_probability,
+            "remember_pilots": self.remember_pilots,
         }
 
     def __repr__(self) -> str:
@@ -155,7 +231,7 @@ class BayesianIntentDecoder(IntentDecoder):
         return (
             f"BayesianIntentDecoder(pilot_model={names}, n_candidates={self.n_candidates}, "
             f"epsilon={self.epsilon}, forgetting={self.forgetting}, repeat_probability={self.repeat_probability}, "
-            f"target_range={self.target_range})"
+            f"target_range={self.target_range}, remember_pilots={self.remember_pilots})"
         )
 
 
