@@ -9,6 +9,7 @@ code (2: bad arguments or files, 1: a run that failed, 130: interrupted) instead
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import pathlib
 import re
@@ -231,8 +232,8 @@ _UNSET = object()
 
 
 def _load_copilot(args: argparse.Namespace) -> Any:
-    """The copilot named by ``--model`` (none: the shipped copilot), with ``--alpha``, ``--beta``, ``--decoder`` and
-    ``--member`` applied.
+    """The copilot named by ``--model`` (none: the shipped copilot), with ``--alpha``, ``--beta``, ``--decoder``,
+    ``--remember-pilots`` and ``--member`` applied.
 
     A copilot file (:meth:`SharedControlPolicy.save`) keeps its saved values for the options not given; an HRLPC
     model (``.zip`` from ``hrlpc train``) gets alpha 0.6, beta 0.3, the Bayesian decoder and its best member unless
@@ -240,6 +241,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
     """
     from sb3_hrlpc import HRLPC, SharedControlPolicy
     from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
+    from sb3_hrlpc.shared_control.intent import default_intent_decoder
 
     path = None if args.model is None else _model_path(args.model)
     alpha, beta = getattr(args, "alpha", None), getattr(args, "beta", None)
@@ -249,6 +251,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
     trust = _trust(args)
     member = _member(args.member)
     intent = _load_decoder(args.decoder) if args.decoder is not None else None
+    remember = bool(getattr(args, "remember_pilots", False))
     if path is None or path.suffix == ".pkl" or (path.exists() and is_copilot_file(path)):
         saved = _load_saved_copilot(path)
         model, similarity, rule = saved.model, saved.similarity, saved.rule
@@ -272,6 +275,13 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         override = "best" if override is None else override
         memory = None if memory is _UNSET else memory
         trust = None if trust is _UNSET else trust
+    if remember:
+        intent = default_intent_decoder() if intent is None else copy.deepcopy(intent)
+        if not hasattr(intent, "remember_pilots"):
+            raise CommandError(
+                f"--remember-pilots needs a Bayesian decoder (--decoder bayes), got {type(intent).__name__}."
+            )
+        intent.remember_pilots = True
     try:
         return SharedControlPolicy(
             model,
@@ -925,6 +935,12 @@ def build_parser() -> argparse.ArgumentParser:
                 default=None,
                 metavar="LAMBDA",
                 help="with --trust: a cost budget of this memory while cautious ('none', the default: no budget)",
+            )
+            p.add_argument(
+                "--remember-pilots",
+                action="store_true",
+                help="the Bayesian decoder learns from each episode's outcome which kind of pilot flies and starts "
+                "the next episode from it (docs/results.md, the closed loop)",
             )
             p.add_argument(
                 "--trust-relax-budget",

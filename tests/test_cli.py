@@ -122,6 +122,7 @@ def one_line_error(capsys, code, argv):
         (["evaluate", "--model", "{zip}", "--trust", "0.9", "--trust-patience", "0"], "--trust-patience: must be a"),
         (["evaluate", "--model", "{zip}", "--trust-patience", "3"], "--trust-patience set the trust of --trust"),
         (["evaluate", "--model", "{zip}", "--trust-relax-budget"], "--trust-relax-budget set the trust of --trust"),
+        (["evaluate", "--model", "{zip}", "--decoder", "prior", "--remember-pilots"], "needs a Bayesian decoder"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
         (["evaluate", "--model", "{dir}"], r"is a folder \(did you mean"),
@@ -243,6 +244,8 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
     assert (seen[-1].trust.cost_memory, seen[-1].cautious_budget.memory) == (0.5, 0.5)
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.8", "--trust-relax-budget"]) == 130
     assert seen[-1].trust.relax_budget is True
+    assert main(["evaluate", "--model", str(copilot_path), "--decoder", "bayes", "--remember-pilots"]) == 130
+    assert seen[-1].intent.remember_pilots is True and seen[-1].learns_from_outcomes
 
 
 def test_ctrl_c_is_exit_130_and_one_line(trained, monkeypatch, capsys):
