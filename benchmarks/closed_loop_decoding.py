@@ -1,4 +1,5 @@
-"""The decoded target when the copilot flies: what it costs, and what the decoder's biased pilot models do to it.
+"""The decoded target when the copilot flies: what it costs, what the decoder's biased pilot models do to it, and a
+decoder that learns from outcomes which kind of pilot flies.
 
 ``late_pilot.py`` found that the member alone (alpha = beta = 1, overriding with its own action) lands about 0.9
 of the test pilots' episodes with the decoded target and every one with the true target, so every cautious
@@ -12,6 +13,9 @@ pilot only proposes. This benchmark measures that bound for two decoders:
   pilot aiming at ``g`` from a pad beside it explain the same actions, so the posterior over the pad is split
   between ``g`` and ``g`` minus the bias. Its *mean* lies between them, and near the edge of the target range, where
   one side is cut off, it is pulled toward the centre.
+- ``remembers pilots``: the default decoder with ``remember_pilots=True``: each pilot flies its episodes in order,
+  and after each one the posterior over the models, weighed by what the outcome says about the pad, is the prior of
+  the next (closed loop only: the open loop has no outcomes).
 
 For each decoder, on the 16 test pilots (12 volunteers, 4 surrogates), ``--episodes`` paired episodes each:
 
@@ -61,12 +65,16 @@ COPILOTS = {
 STEP = 100
 
 
-def decoders() -> dict[str, IntentDecoder]:
-    """Fresh decoders of this benchmark, by name."""
+def decoders(closed: bool = True) -> dict[str, IntentDecoder]:
+    """Fresh decoders of this benchmark, by name (``closed``: with the one that needs outcomes, which the open loop
+    has none of, so there it is the default decoder)."""
     unbiased = [pilot for pilot in pilot_population() if "aims" not in pilot.name]
+    remembering = default_intent_decoder()
+    remembering.remember_pilots = True
     return {
         "default": default_intent_decoder(),
         "without biased models": BayesianIntentDecoder(unbiased, epsilon=0.3, repeat_probability=0.5),
+        **({"remembers pilots": remembering} if closed else {}),
     }
 
 
@@ -95,7 +103,7 @@ def open_loop(groups: list[str], episodes: int, seed: int) -> pd.DataFrame:
     for group in groups:
         pilots = pilots_of([group])
         data = collect_pilot_rollouts(pilots, episodes * len(pilots), seed=seed, max_steps=STEP + 1)
-        for name, decoder in decoders().items():
+        for name, decoder in decoders(closed=False).items():
             curves = per_pilot_curves(target_errors(decoder, data), data.pilot_names)
             error = float(np.nanmean([mean[STEP] for mean, _ in curves.values()]))
             rows.append(dict(decoder=name, group=group, error_at_step_100=error))
@@ -132,7 +140,7 @@ def main(argv: list[str] | None = None) -> None:
     per_pilot.columns = [f"{copilot}, {decoder}" for copilot, decoder in per_pilot.columns]
     errors = opened.pivot_table(index="decoder", columns="group", values="error_at_step_100", sort=False)
     lines = [
-        "# The decoded target when the copilot flies, with and without the decoder's biased pilot models",
+        "# The decoded target when the copilot flies: the decoder's biased pilot models, and a decoder that remembers",
         "",
         f"Command: `{command}` (wall time {time.time() - started:.0f} s, one CPU thread)",
         "",

@@ -13,6 +13,7 @@ alone and shared control, with win, crash and fidelity. Writes ``shipped_copilot
 from __future__ import annotations
 
 import argparse
+import copy
 import pathlib
 import shlex
 import sys
@@ -52,6 +53,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--trust-relax-budget", action="store_true", help="the trust flies proven pilots without the cost budget"
     )
+    parser.add_argument(
+        "--remember-pilots", action="store_true", help="the Bayesian decoder remembers each pilot's kind (outcomes)"
+    )
     parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
@@ -70,6 +74,9 @@ def main(argv: list[str] | None = None) -> None:
     else:
         model = HRLPC.load(args.model, device="cpu")
         intent = default_intent_decoder()
+    if args.remember_pilots:
+        intent = copy.deepcopy(intent)
+        intent.remember_pilots = True
     copilot = SharedControlPolicy(
         model,
         args.alpha,
@@ -110,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
         f"`benchmarks/results/train_copilot.md`), member `{args.member}`, alpha {args.alpha}, beta {args.beta}, "
         f"Q-range floor m = {args.min_q_range:g}, cost budget lambda = {args.cost_memory}, override action "
         f"`{args.override_action}` (`arbitration_options.md`), trust {copilot.trust}, Omega over all actions, "
-        "`default_intent_decoder()`. "
+        f"`default_intent_decoder()` (remember_pilots={getattr(copilot.intent, 'remember_pilots', False)}). "
         f"File: {path.stat().st_size / 1024:.0f} kB, evaluated as loaded back from it. {args.episodes} episodes per "
         f"pilot and mode (seeds {args.seed} + j). Success = `landed`; fidelity = share of steps executing the "
         f"pilot's own action. Wall time {time.time() - started:.0f} s.",
