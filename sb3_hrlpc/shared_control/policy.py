@@ -283,8 +283,12 @@ class SharedControlPolicy:
         actions, info = np.empty(n, dtype=np.int64), {}
         next_spent = None if spent is None else np.zeros(n)
         # one rule call per mode: trusted rows with the copilot's budget, proven rows without it, cautious rows
-        modes = ((~cautious & ~unbudgeted, self.budget, False), (unbudgeted, None, False))
-        for mask, budget, flag in (*modes, (cautious, self.cautious_budget, True)):
+        modes = (
+            (~cautious & ~unbudgeted, self.budget, False),
+            (unbudgeted, None, False),
+            (cautious, self.cautious_budget, True),
+        )
+        for mask, budget, flag in modes:
             rows = np.flatnonzero(mask)
             if not len(rows):
                 continue
