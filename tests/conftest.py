@@ -22,7 +22,8 @@ def one_torch_thread():
 
 
 POSTGRES_SCRIPT = pathlib.Path(__file__).resolve().parents[1] / ".ci" / "postgres.sh"
-#: Written when a test process started the PostgreSQL server, so that the session's end stops it (and only then).
+#: Written when a test process started the PostgreSQL server, holding the pid of the run's main process, so that
+#: that run's end stops it (and only then; another pytest run at the same time leaves it alone).
 POSTGRES_STARTED_FLAG = (
     pathlib.Path(os.environ.get("HRLPC_PG_DIR", os.path.join(tempfile.gettempdir(), "hrlpc_postgres")))
     / "started-by-pytest"
@@ -42,14 +43,21 @@ def postgres_url():
     started = subprocess.run(["bash", str(POSTGRES_SCRIPT)], capture_output=True, text=True, timeout=120)
     assert started.returncode == 0, f".ci/postgres.sh failed:\n{started.stderr}"
     if "starting PostgreSQL" in started.stderr:
-        POSTGRES_STARTED_FLAG.touch()
+        POSTGRES_STARTED_FLAG.write_text(str(_main_pid()))
     (line,) = [x for x in started.stdout.splitlines() if x.startswith("HRLPC_TEST_POSTGRES_URL=")]
     return line.split("=", 1)[1]
 
 
+def _main_pid() -> int:
+    """The pid of this pytest run's main process: the parent of a pytest-xdist worker, else this process."""
+    return os.getppid() if os.environ.get("PYTEST_XDIST_WORKER") else os.getpid()
+
+
 def pytest_sessionfinish(session):
-    """Stop a PostgreSQL server that the tests started, once, in the main process after every worker is done."""
+    """Stop a PostgreSQL server that this run's tests started, once, in the main process after every worker is done."""
     if hasattr(session.config, "workerinput") or not POSTGRES_STARTED_FLAG.exists():
         return
+    if POSTGRES_STARTED_FLAG.read_text().strip() != str(os.getpid()):
+        return  # another pytest run started it and still uses it
     POSTGRES_STARTED_FLAG.unlink()
     subprocess.run(["bash", str(POSTGRES_SCRIPT), "stop"], capture_output=True, timeout=60)
