@@ -33,6 +33,10 @@ EXIT_INTERRUPTED = 130
 #: shows them beside the paper's rule (``m = 0``, no budget).
 SHIPPED_MIN_Q_RANGE = 8.0
 SHIPPED_COST_MEMORY = 0.5
+#: The shipped copilot's trust, chosen on tuning pilots of four designs
+#: (``benchmarks/results/trust_remembering_budget.md``): after a failed episode the member flies (beta_c = 1) and
+#: the pilot is honoured only where its action is the best; its decoder remembers each pilot's kind.
+SHIPPED_TRUST = {"beta": 1.0, "min_q_range": 0.0, "patience": None, "cost_memory": None, "relax_budget": False}
 
 KEYS_HELP = """\
 keys (in the game window):
@@ -736,7 +740,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             _frame_table(
                 row,
                 f"The shipped copilot (SharedControlPolicy.pretrained(): 80k training steps, alpha {shipped.alpha}, "
-                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}, cost budget {shipped.cost_memory}), same "
+                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}, cost budget {shipped.cost_memory}; it "
+                "learns from each volunteer's outcomes whom to trust and which kind of pilot flies), same "
                 "volunteers and episodes",
             )
         )

@@ -213,6 +213,10 @@ def test_the_shipped_copilot_has_the_settings_the_demo_and_docs_name():
     copilot = SharedControlPolicy.pretrained()
     assert (copilot.min_q_range, copilot.cost_memory) == (cli.SHIPPED_MIN_Q_RANGE, cli.SHIPPED_COST_MEMORY)
     assert (copilot.alpha, copilot.beta, copilot.override_action) == (0.6, 0.6, "best")
+    # it learns from outcomes (benchmarks/results/trust_remembering_budget.md): cautious after a failed episode,
+    # and its decoder remembers which kind of pilot flies; told nothing, it acts as the settings above
+    assert copilot.trust.to_dict() == cli.SHIPPED_TRUST
+    assert copilot.intent.remember_pilots is True and copilot.learns_from_outcomes
 
 
 def test_decoder_pilot_models_are_saved_by_name_or_parameters_and_unknown_ones_refused(tmp_path, hrlpc_model):
