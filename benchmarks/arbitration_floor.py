@@ -27,7 +27,7 @@ import time
 
 import pandas as pd
 import torch as th
-from shared_control import surrogate_pilots, target_sections  # benchmarks/shared_control.py
+from shared_control import shipped_arbitration, surrogate_pilots, target_sections  # benchmarks/shared_control.py
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/arbitration_floor.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    base = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
     tuning = sweep(base, args.alpha, args.beta, args.floors, pilot_population(), args.episodes, args.seed)
     chosen = choose(tuning)
 

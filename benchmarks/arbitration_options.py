@@ -38,6 +38,7 @@ from pilot_groups import pilots_of  # benchmarks/pilot_groups.py
 from shared_control import (  # benchmarks/shared_control.py
     add_tuning_test_arguments,
     evaluate_settings,
+    shipped_arbitration,
     summarise_settings,
     target_sections,
 )
@@ -164,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/arbitration_options.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    base = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    base = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
     settings = grid(args.override_actions, args.floors, args.cost_memories)
     tuning_pilots = pilots_of(args.tuning_groups)
     tuning_rows = evaluate(

@@ -42,8 +42,8 @@ import pandas as pd
 import torch as th
 from intent import per_pilot_curves  # benchmarks/intent.py
 from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
+from shared_control import shipped_arbitration  # benchmarks/shared_control.py
 
-from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import pilot_population
 from sb3_hrlpc.shared_control import evaluate_shared_control
@@ -88,10 +88,10 @@ def closed_loop(episodes: int, seed: int) -> pd.DataFrame:
     frames = []
     for decoder_name in decoders():
         for copilot_name, settings in COPILOTS.items():
-            policy = SharedControlPolicy.pretrained(intent=decoders()[decoder_name], **settings)
+            policy = shipped_arbitration(intent=decoders()[decoder_name], **settings)
             frame = evaluate_shared_control(policy, test_pilots(), episodes, seed=seed, modes=("shared",))
             frames.append(frame.to_frame().assign(decoder=decoder_name, copilot=copilot_name))
-    member = SharedControlPolicy.pretrained(**COPILOTS["member alone"])
+    member = shipped_arbitration(**COPILOTS["member alone"])
     frame = evaluate_shared_control(member, test_pilots(), episodes, seed=seed, modes=("agent",))
     frames.append(frame.to_frame().assign(decoder="true target", copilot="member alone"))
     return pd.concat(frames, ignore_index=True)

@@ -37,6 +37,7 @@ import pandas as pd
 import torch as th
 from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
 from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
+from shared_control import shipped_arbitration  # benchmarks/shared_control.py
 from tqdm import tqdm
 
 from sb3_hrlpc import SharedControlPolicy
@@ -83,7 +84,7 @@ def _at_steps(curve: np.ndarray) -> dict[str, float]:
 
 def shared_control(group: str, pilots: list, decoders: dict, args: argparse.Namespace) -> list[dict]:
     """Shared control with the shipped copilot: its own decoder against one calibrated to each pilot."""
-    base = SharedControlPolicy.pretrained()
+    base = shipped_arbitration()
     rows = []
     for pilot in tqdm(pilots, desc=f"shared control, {group}", leave=False):
         for label, intent in (

@@ -31,7 +31,7 @@ import time
 import numpy as np
 import pandas as pd
 import torch as th
-from shared_control import surrogate_pilots  # benchmarks/shared_control.py
+from shared_control import shipped_arbitration, surrogate_pilots  # benchmarks/shared_control.py
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.layout import STATE_DIM
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     started = time.time()
 
     late = next(p for p in volunteer_population() if p.name == "volunteer_11_late_noisy")
-    floor_only = SharedControlPolicy.pretrained(alpha=0.6, beta=0.6, min_q_range=5.0, cost_memory=None)
+    floor_only = shipped_arbitration(alpha=0.6, beta=0.6, min_q_range=5.0, cost_memory=None)
     log = pd.DataFrame([log_episode(floor_only, late, args.seed + j) for j in range(args.episodes)])
     failed = log[log["outcome"] != "landed"]
     close = int((log["decoder_error_at_end"] <= 0.02).sum())
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
     pilots = volunteer_population() + surrogate_pilots()
     frames = []
     for action in ("best", "member"):
-        alone = SharedControlPolicy.pretrained(alpha=1.0, beta=1.0, min_q_range=0.0, cost_memory=None)
+        alone = shipped_arbitration(alpha=1.0, beta=1.0, min_q_range=0.0, cost_memory=None)
         alone.override_action = action
         frame = evaluate_shared_control(alone, pilots, args.episodes, seed=args.seed, modes=("shared",)).to_frame()
         frames.append(frame.assign(override_action=action))
@@ -102,9 +102,7 @@ def main(argv: list[str] | None = None) -> None:
     columns = ["win_rate", "crash_rate", "out_of_bounds_rate", "timeout_rate", "fidelity"]
     summary = member_alone.groupby("override_action")[columns].mean()
 
-    member = SharedControlPolicy.pretrained(
-        alpha=1.0, beta=1.0, min_q_range=0.0, cost_memory=None, override_action="member"
-    )
+    member = shipped_arbitration(alpha=1.0, beta=1.0, min_q_range=0.0, cost_memory=None, override_action="member")
     closed_loop = pd.DataFrame([log_episode(member, late, args.seed + j) for j in range(args.member_episodes)])
     true_target = evaluate_shared_control(member, [late], args.member_episodes, seed=args.seed, modes=("agent",))
     true_row = true_target.to_frame().iloc[0]

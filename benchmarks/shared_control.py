@@ -41,6 +41,17 @@ from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
 from sb3_hrlpc.shared_control.evaluation import plot_rates
 
 
+def shipped_arbitration(**overrides) -> SharedControlPolicy:
+    """The shipped copilot's network, member and arbitration without what it learns from outcomes (no trust, the
+    default decoder): the copilot every benchmark before session 9 ran with, ``results/copilot_no_trust.zip``. The
+    benchmarks that measure arbitration and trust options start from it, so their commands give their committed
+    numbers.
+
+    :param overrides: settings of :meth:`SharedControlPolicy.load` to replace (``alpha``, ``min_q_range``, ...)
+    """
+    return SharedControlPolicy.pretrained(**{"trust": None, "intent": default_intent_decoder(), **overrides})
+
+
 def surrogate_pilots() -> list:
     """The literature's surrogate pilots, built on the default expert."""
     return [
@@ -197,7 +208,7 @@ def main(argv: list[str] | None = None) -> None:
     started = time.time()
     copilot_file = args.model is None or is_copilot_file(args.model)
     if copilot_file:  # the network of one member: Omega over its constraint or over all actions only
-        saved = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+        saved = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
         model, member, members = saved.model, saved.member, None
         args.model = args.model or "sb3_hrlpc/data/copilot.zip (shipped)"
     else:

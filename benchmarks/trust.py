@@ -19,6 +19,10 @@ flown trusting, and they count.
 2. **Check** on the *test* pilots (the 12 volunteers and the literature's 4 surrogates): the shipped copilot without
    and with the chosen trust, targets per pilot.
 
+"The copilot as shipped" is the shipped network and arbitration without what the shipped copilot learns from
+outcomes (``shared_control.shipped_arbitration``, the shipped file before session 9: ``results/copilot_no_trust.zip``),
+so that every trust here is measured against, and on top of, the same copilot.
+
 Writes ``trust.{md,csv,png}`` under ``--out``.
 
     python benchmarks/trust.py --episodes 20 --test-episodes 20
@@ -42,6 +46,7 @@ from pilot_groups import pilots_of  # benchmarks/pilot_groups.py
 from shared_control import (  # benchmarks/shared_control.py
     add_tuning_test_arguments,
     evaluate_settings,
+    shipped_arbitration,
     summarise_settings,
     target_sections,
 )
@@ -178,7 +183,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    shipped = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    shipped = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
     base = remembering(shipped) if args.remember_pilots else shipped
     combos = itertools.product(args.betas, args.floors, args.patience, args.cost_memories)
     settings = [TrustSetting(None), *(TrustSetting(*combo, relax_budget=args.relax_budget) for combo in combos)]

@@ -6,6 +6,9 @@ the first seed of ``--episodes`` paired episodes per pilot) for one trust settin
 the shipped copilot as it is: the issue's per-pilot targets per seed set, and per pilot the pooled win and crash
 rates with Wilson 95% intervals. Nothing is chosen here.
 
+"The copilot as shipped" is ``shared_control.shipped_arbitration()``: the shipped network and arbitration without
+what the shipped copilot learns from outcomes (the shipped file before session 9, ``results/copilot_no_trust.zip``).
+
 Writes ``--name``.{md,csv} under ``--out``.
 
     python benchmarks/trust_check.py --beta-c 0.8 --m-c 3 --patience never --lambda-c 0.5 --trusting-cost-memory none
@@ -22,7 +25,7 @@ import time
 import pandas as pd
 import torch as th
 from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
-from shared_control import summarise_settings  # benchmarks/shared_control.py
+from shared_control import shipped_arbitration, summarise_settings  # benchmarks/shared_control.py
 from trust import REMEMBERING, TrustSetting, _memory, _patience, remembering, with_trust  # benchmarks/trust.py
 
 from sb3_hrlpc import SharedControlPolicy
@@ -66,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/trust_check.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
-    shipped = SharedControlPolicy.load(args.model) if args.model else SharedControlPolicy.pretrained()
+    shipped = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
     base = remembering(shipped) if args.remember_pilots else shipped
     setting = TrustSetting(args.beta_c, args.m_c, args.patience, args.lambda_c, args.relax_budget)
     copilots = {SHIPPED: shipped, **({REMEMBERING: base} if args.remember_pilots else {})}
