@@ -243,3 +243,17 @@ def test_the_actions_arbitrated_over_survive_the_file(tmp_path, hrlpc_model, ove
     assert loaded.arbitration_actions == over
     np.testing.assert_array_equal(loaded.arbitration_constraint.mask(obs9), copilot.arbitration_constraint.mask(obs9))
     assert_same_actions_along_an_episode(copilot, loaded)
+
+
+def test_the_shipped_copilot_told_no_outcome_acts_as_the_copilot_before_it_learned_from_outcomes():
+    shipped = SharedControlPolicy.pretrained()
+    before = SharedControlPolicy.pretrained(trust=None, intent=default_intent_decoder())  # the file before session 9
+    for _ in range(2):  # two episodes, and no outcome told between them
+        assert_same_actions_along_an_episode(shipped, before)
+    shipped.observe_outcome("crashed")  # told a failure, it flies this pilot cautiously: it overrides more
+    obs, states, overridden = episode_observations(200), [None, None], [0, 0]
+    for t in range(len(obs)):
+        for i, copilot in enumerate((shipped, before)):
+            action, states[i] = copilot.predict(obs[t : t + 1], state=states[i], episode_start=np.array([t == 0]))
+            overridden[i] += int(action[0] != obs[t, 8:].argmax())
+    assert overridden[0] > overridden[1]
