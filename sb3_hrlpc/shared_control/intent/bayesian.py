@@ -122,13 +122,17 @@ class BayesianIntentDecoder(IntentDecoder):
         return np.tile(self._log_prior, (n, 1, 1)), np.full(n, -1, dtype=np.int64)
 
     def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
-        log_post, previous = self._initial_rows(int(starts.sum()))
-        if self.remember_pilots:
-            if len(self.model_memory) != len(starts):  # another number of environments: other pilots
-                self.forget_pilots(len(starts))
-            prior = self.model_memory[starts][:, :, None] - np.log(self.n_candidates)  # p(m) p(g), g uniform
-            log_post = np.broadcast_to(prior, log_post.shape).copy()
-        return log_post, previous
+        if not self.remember_pilots:
+            return self._initial_rows(int(starts.sum()))
+        prior = self._memory(len(starts))[starts][:, :, None] - np.log(self.n_candidates)  # p(m) p(g), g uniform
+        log_post = np.repeat(prior, self.n_candidates, axis=2)
+        return log_post, np.full(len(log_post), -1, dtype=np.int64)
+
+    def _memory(self, n_envs: int) -> np.ndarray:
+        """:attr:`model_memory` for ``n_envs`` environments (another number of environments: other pilots)."""
+        if len(self.model_memory) != n_envs:
+            self.forget_pilots(n_envs)
+        return self.model_memory
 
     def forget_pilots(self, n_envs: int = 1) -> None:
         """Forget the pilots of ``n_envs`` environments: every model equally likely again (a new person each)."""
@@ -150,8 +154,7 @@ class BayesianIntentDecoder(IntentDecoder):
         if not self.remember_pilots:
             return
         n_envs = len(state[0])
-        if len(self.model_memory) != n_envs:
-            self.forget_pilots(n_envs)
+        memory = self._memory(n_envs)
         if not 0 <= int(env) < n_envs:
             raise IndexError(f"env {env} is outside the {n_envs} environments of the decoder's state.")
         near = np.abs(self.candidates - float(landing_x)) <= PAD_HALF_WIDTH_OBS
@@ -165,7 +168,7 @@ class BayesianIntentDecoder(IntentDecoder):
         weights = np.exp(state[0][int(env)]) * evidence[None, :]
         models = weights.sum(axis=1)
         models = (1.0 - MEMORY_FLOOR) * models / models.sum() + MEMORY_FLOOR / len(models)
-        self.model_memory[int(env)] = np.log(models)
+        memory[int(env)] = np.log(models)
 
     def likelihood(self, obs: np.ndarray, previous_actions: np.ndarray | None = None) -> np.ndarray:
         """``P(a_h | s, g, m)`` (with the repeat term when ``previous_actions`` is given): ``(B, M, G)``.
