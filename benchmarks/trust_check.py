@@ -3,8 +3,9 @@
 ``trust.py`` chooses a trust on the tuning pilots and checks it on one seed set of the test pilots (20 episodes per
 pilot, where one episode moves a rate by 0.05). This script repeats that check on other seed sets (``--seeds``, each
 the first seed of ``--episodes`` paired episodes per pilot) for one trust setting, given on the command line, and
-the shipped copilot as it is: the issue's per-pilot targets per seed set, and per pilot the pooled win and crash
-rates with Wilson 95% intervals. Nothing is chosen here.
+the shipped copilot as it is: the issue's per-pilot targets per seed set and on the rates pooled over the seed sets
+(each pilot classed as skilled or weak by its pooled rate alone), and per pilot the pooled win and crash rates with
+Wilson 95% intervals. Nothing is chosen here.
 
 "The copilot as shipped" is ``shared_control.shipped_arbitration()``: the shipped network and arbitration without
 what the shipped copilot learns from outcomes (the shipped file before session 9, ``results/copilot_no_trust.zip``).
@@ -108,6 +109,11 @@ def main(argv: list[str] | None = None) -> None:
                 fidelity=group["fidelity"].mean(),
             )
         )
+    # The issue asks for >= 3 seeds: the targets once more on the pooled rates (mean over the seed sets, which have
+    # equal episodes), so that which pilots count as skilled or weak no longer depends on one seed set's luck.
+    rates = list(rows.select_dtypes("number").columns.drop("seed"))
+    pooled_rates = rows.groupby(["pilot", "setting"], sort=False)[rates].mean().reset_index()
+    pooled_targets = summarise_settings(pooled_rates, list(copilots))
     trusting = {"own": "its own cost budget", None: "no cost budget"}.get(
         args.trusting_cost_memory, f"a cost budget of memory {args.trusting_cost_memory}"
     )
@@ -128,6 +134,13 @@ def main(argv: list[str] | None = None) -> None:
         "## Per seed set",
         "",
         markdown_table(pd.concat(per_seed)[["seed", *summary_columns]], index=False, floatfmt=".3f"),
+        "",
+        f"## Targets on the rates pooled over the seed sets ({n} episodes per pilot)",
+        "",
+        "The same targets, with each pilot classed as skilled or weak by its pooled win rate alone, and every rate the "
+        "mean over the seed sets.",
+        "",
+        markdown_table(pooled_targets[summary_columns], index=False, floatfmt=".3f"),
         "",
         f"## Per pilot, pooled over the seed sets ({n} episodes; Wilson 95% intervals)",
         "",
