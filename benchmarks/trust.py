@@ -6,7 +6,7 @@ overriding the skilled pilots on most steps: their one-step costs look alike. Th
 :class:`~sb3_hrlpc.shared_control.OutcomeTrust` the copilot starts by trusting every pilot (its own settings) and,
 after an episode of that pilot that did not end landed on the target, flies that pilot cautiously: ``beta_c``,
 floor ``m_c``, overrides with the member's own action; after ``patience`` landings in a row it trusts again
-(``none``: never).
+(``none``: never); with ``probation`` k, after k cautious episodes it flies a trusted trial (``--probations``).
 
 Every pilot flies its episodes in seed order, and the copilot is told each outcome (``evaluate_shared_control`` does
 this for a copilot with a trust), as it would be by one person flying in turn; the first episodes of every pilot are
@@ -68,6 +68,7 @@ class TrustSetting(NamedTuple):
     patience: int | None = None
     cost_memory: float | None = None
     relax_budget: bool = False
+    probation: int | None = None
 
     @property
     def label(self) -> str:
@@ -76,13 +77,19 @@ class TrustSetting(NamedTuple):
         patience = "never" if self.patience is None else str(self.patience)
         label = f"beta_c={self.beta:g}, m_c={self.min_q_range:g}, patience={patience}"
         label = label if self.cost_memory is None else f"{label}, lambda_c={self.cost_memory:g}"
+        label = label if self.probation is None else f"{label}, probation={self.probation}"
         return f"{label}, relaxed budget" if self.relax_budget else label
 
     def trust(self) -> OutcomeTrust | None:
         if self.beta is None:
             return None
         return OutcomeTrust(
-            self.beta, self.min_q_range, self.patience, cost_memory=self.cost_memory, relax_budget=self.relax_budget
+            self.beta,
+            self.min_q_range,
+            self.patience,
+            cost_memory=self.cost_memory,
+            relax_budget=self.relax_budget,
+            probation=self.probation,
         )
 
 
@@ -160,6 +167,13 @@ def main(argv: list[str] | None = None) -> None:
         "--patience", type=_patience, nargs="+", default=[None, 5, 10], help="patience of the grid ('never': none)"
     )
     parser.add_argument(
+        "--probations",
+        type=_patience,
+        nargs="+",
+        default=[None],
+        help="probation of the grid: cautious episodes before a trusted trial ('never': no trials)",
+    )
+    parser.add_argument(
         "--cost-memories", type=_memory, nargs="+", default=[None], help="lambda_c of the grid ('none': no budget)"
     )
     parser.add_argument(
@@ -185,8 +199,14 @@ def main(argv: list[str] | None = None) -> None:
 
     shipped = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
     base = remembering(shipped) if args.remember_pilots else shipped
-    combos = itertools.product(args.betas, args.floors, args.patience, args.cost_memories)
-    settings = [TrustSetting(None), *(TrustSetting(*combo, relax_budget=args.relax_budget) for combo in combos)]
+    combos = itertools.product(args.betas, args.floors, args.patience, args.cost_memories, args.probations)
+    settings = [
+        TrustSetting(None),
+        *(
+            TrustSetting(beta, floor, patience, memory, relax_budget=args.relax_budget, probation=probation)
+            for beta, floor, patience, memory, probation in combos
+        ),
+    ]
     own = args.trusting_cost_memory == "own"
     tuning_pilots, test_pilots = pilots_of(args.tuning_groups), pilots_of(args.test_groups)
 
@@ -233,7 +253,8 @@ def main(argv: list[str] | None = None) -> None:
         f"`OutcomeTrust`: trusting, it arbitrates with {trusting}; after an episode that did not end landed on "
         "the target it flies that pilot with `beta_c`, floor `m_c` and budget `lambda_c` (none unless given), "
         "overriding with the member's own action, "
-        "until `patience` landings in a row. Each pilot flies its episodes in seed order and the copilot is told "
+        "until `patience` landings in a row (with `probation` k: after k cautious episodes a trusted trial, the "
+        "wait doubling after each failed one). Each pilot flies its episodes in seed order and the copilot is told "
         f"each outcome; every episode counts, the first ones flown trusting. Tuning pilots: {len(tuning_pilots)} "
         f"({', '.join(args.tuning_groups)}; `benchmarks/pilot_groups.py`), {args.episodes} episodes each (seeds "
         f"{args.seed} + j). Test pilots: {len(test_pilots)} ({', '.join(args.test_groups)}), {args.test_episodes} "

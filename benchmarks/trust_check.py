@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--beta-c", type=float, required=True, help="the trust's beta_c")
     parser.add_argument("--m-c", type=float, default=0.0, help="the trust's floor m_c")
     parser.add_argument("--patience", type=_patience, default=None, help="the trust's patience ('never': none)")
+    parser.add_argument(
+        "--probation", type=_patience, default=None, help="the trust's probation: cautious episodes before a trial"
+    )
     parser.add_argument("--lambda-c", type=_memory, default=None, help="the trust's cost budget ('none': none)")
     parser.add_argument(
         "--trusting-cost-memory",
@@ -72,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
 
     shipped = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()
     base = remembering(shipped) if args.remember_pilots else shipped
-    setting = TrustSetting(args.beta_c, args.m_c, args.patience, args.lambda_c, args.relax_budget)
+    setting = TrustSetting(args.beta_c, args.m_c, args.patience, args.lambda_c, args.relax_budget, args.probation)
     copilots = {SHIPPED: shipped, **({REMEMBERING: base} if args.remember_pilots else {})}
     copilots[setting.label] = with_trust(base, setting, args.trusting_cost_memory)
     frames, per_seed = [], []

@@ -36,7 +36,14 @@ SHIPPED_COST_MEMORY = 0.5
 #: The shipped copilot's trust, chosen on tuning pilots of four designs
 #: (``benchmarks/results/trust_remembering_budget.md``): after a failed episode the member flies (beta_c = 1) and
 #: the pilot is honoured only where its action is the best; its decoder remembers each pilot's kind.
-SHIPPED_TRUST = {"beta": 1.0, "min_q_range": 0.0, "patience": None, "cost_memory": None, "relax_budget": False}
+SHIPPED_TRUST = {
+    "beta": 1.0,
+    "min_q_range": 0.0,
+    "patience": None,
+    "cost_memory": None,
+    "relax_budget": False,
+    "probation": None,
+}
 
 KEYS_HELP = """\
 keys (in the game window):
@@ -314,6 +321,7 @@ def _trust(args: argparse.Namespace) -> Any:
         "--trust-patience": getattr(args, "trust_patience", None) is not None,
         "--trust-cost-memory": getattr(args, "trust_cost_memory", None) is not None,
         "--trust-relax-budget": bool(getattr(args, "trust_relax_budget", False)),
+        "--trust-probation": getattr(args, "trust_probation", None) is not None,
     }
     extras = [flag for flag, is_given in given.items() if is_given]
     if extras and (beta is _UNSET or beta is None):
@@ -325,6 +333,7 @@ def _trust(args: argparse.Namespace) -> Any:
         patience=getattr(args, "trust_patience", None),
         cost_memory=getattr(args, "trust_cost_memory", None),
         relax_budget=bool(getattr(args, "trust_relax_budget", False)),
+        probation=getattr(args, "trust_probation", None),
     )
 
 
@@ -933,6 +942,14 @@ def build_parser() -> argparse.ArgumentParser:
                 metavar="EPISODES",
                 help="with --trust: landings in a row after which the copilot trusts the pilot again ('never', the "
                 "default: it stays cautious)",
+            )
+            p.add_argument(
+                "--trust-probation",
+                type=patience,
+                default=None,
+                metavar="EPISODES",
+                help="with --trust: after this many cautious episodes fly a trusted trial; a landed trial trusts the "
+                "pilot again, a failed one doubles the wait ('never', the default: no trials)",
             )
             p.add_argument(
                 "--trust-cost-memory",

@@ -122,6 +122,7 @@ def one_line_error(capsys, code, argv):
         (["evaluate", "--model", "{zip}", "--trust", "0.9", "--trust-patience", "0"], "--trust-patience: must be a"),
         (["evaluate", "--model", "{zip}", "--trust-patience", "3"], "--trust-patience set the trust of --trust"),
         (["evaluate", "--model", "{zip}", "--trust-relax-budget"], "--trust-relax-budget set the trust of --trust"),
+        (["evaluate", "--model", "{zip}", "--trust-probation", "3"], "--trust-probation set the trust of --trust"),
         (["evaluate", "--model", "{zip}", "--decoder", "prior", "--remember-pilots"], "needs a Bayesian decoder"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
@@ -227,6 +228,7 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
         "patience": 3,
         "cost_memory": None,
         "relax_budget": False,
+        "probation": None,
     }
     assert main(["evaluate", "--model", str(path), "--trust", "none"]) == 130
     assert seen[-1].trust is None
@@ -237,6 +239,7 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
         "patience": 5,
         "cost_memory": None,
         "relax_budget": False,
+        "probation": None,
     }
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.9"]) == 130
     assert seen[-1].trust.patience is None
@@ -244,6 +247,8 @@ def test_trust_keeps_the_files_value_unless_given(trained, monkeypatch, tmp_path
     assert (seen[-1].trust.cost_memory, seen[-1].cautious_budget.memory) == (0.5, 0.5)
     assert main(["evaluate", "--model", str(copilot_path), "--trust", "0.8", "--trust-relax-budget"]) == 130
     assert seen[-1].trust.relax_budget is True
+    assert main(["evaluate", "--model", str(copilot_path), "--trust", "1", "--trust-probation", "4"]) == 130
+    assert seen[-1].trust.probation == 4
     assert main(["evaluate", "--model", str(copilot_path), "--decoder", "bayes", "--remember-pilots"]) == 130
     assert seen[-1].intent.remember_pilots is True and seen[-1].learns_from_outcomes
 

@@ -69,6 +69,25 @@ def test_a_failed_episode_makes_the_copilot_cautious_until_enough_landings_in_a_
     assert forever.cautious.tolist() == [False] * 3
 
 
+def test_probation_flies_a_trusted_trial_after_k_cautious_episodes_and_doubles_the_wait_after_a_failed_one():
+    trust = OutcomeTrust(beta=1.0, probation=2, n_envs=2)
+    assert trust.observe("crashed") is True  # a failure while trusted: cautious
+    assert trust.observe("landed") is True  # 1 of 2 cautious episodes
+    assert trust.observe("crashed") is False  # 2 of 2, landed or not: the next episode is a trusted trial
+    assert trust.on_trial.tolist() == [True, False] and trust.cautious.tolist() == [False, False]
+    assert trust.observe("timeout") is True  # the trial failed: cautious again, and now it waits 4 episodes
+    assert not trust.on_trial[0]
+    assert [trust.observe("landed") for _ in range(4)] == [True, True, True, False]
+    assert trust.observe("landed") is False  # the trial landed: trusted again
+    assert not trust.on_trial[0] and trust.proven[0]
+    assert trust.observe("crashed") is True  # a later failure of a trusted pilot (not a trial) keeps the wait
+    assert [trust.observe("landed") for _ in range(4)] == [True, True, True, False]
+    assert not trust.cautious[1] and trust.observe("landed", env=1) is False  # the other pilot: untouched
+    never = OutcomeTrust(beta=1.0)  # the shipped trust: no trials, cautious for good
+    never.observe("crashed")
+    assert all(never.observe("landed") for _ in range(10)) and not never.on_trial.any()
+
+
 def test_bad_trust_settings_are_clear_errors():
     with pytest.raises(ValueError, match="beta"):
         OutcomeTrust(beta=1.5)
@@ -84,9 +103,14 @@ def test_bad_trust_settings_are_clear_errors():
         "patience": 5,
         "cost_memory": 0.5,
         "relax_budget": False,
+        "probation": None,
     }
     older = OutcomeTrust.from_dict({"beta": 0.8, "min_q_range": 0.0, "patience": None})
-    assert older.cost_memory is None and older.relax_budget is False
+    assert older.cost_memory is None and older.relax_budget is False and older.probation is None
+    assert OutcomeTrust.from_dict(OutcomeTrust(probation=3).to_dict()).probation == 3
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="probation"):
+            OutcomeTrust(probation=bad)
     assert OutcomeTrust.from_dict(OutcomeTrust(relax_budget=True).to_dict()).relax_budget is True
     with pytest.raises(ValueError, match="relax_budget"):
         OutcomeTrust(relax_budget="yes")
@@ -201,6 +225,7 @@ def test_a_copilot_file_keeps_its_trust_and_trust_needs_the_hrlpc_rule(model, tm
         "patience": 4,
         "cost_memory": 0.5,
         "relax_budget": False,
+        "probation": None,
     }
     assert loaded.cautious_budget is not None and loaded.budget is None
     assert "trust=OutcomeTrust" in repr(loaded)

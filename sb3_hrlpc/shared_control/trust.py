@@ -16,7 +16,13 @@ feedback signal during training).
   ``a_h`` is in ``Omega_beta_c`` measured over the raw Q-range (floor ``m_c``, 0 by default: the paper's rule), with
   a cost budget of memory ``lambda_c`` if one is given, and, when it overrides, executes the assisting member's own
   greedy action (``override_action="member"``);
-- after ``patience`` landed episodes in a row while cautious it trusts again (``None``: it stays cautious).
+- after ``patience`` landed episodes in a row while cautious it trusts again (``None``: it stays cautious);
+- with ``probation`` ``k``, after ``k`` cautious episodes the next episode is a trusted *trial*: if it lands, the
+  copilot trusts the pilot again; if not, it is cautious once more and waits twice as many episodes before the next
+  trial. While cautious, the landings are mostly the copilot's doing (it flies wherever the human's action is not
+  the best), and the human's proposals pass the trusting arbitration on 0.89-0.98 of the steps for weak and skilled
+  pilots alike (``docs/results.md``), so only a trusted episode tells a skilled pilot's rare failure from a weak
+  pilot's habit; the doubling keeps the weak pilot's trials rare.
 
 A copilot that is never told an outcome (SB3's ``evaluate_policy`` does not tell it) flies every pilot with its own
 settings, as it would without a trust.
@@ -49,6 +55,8 @@ class OutcomeTrust:
         ``a_h`` is in ``Omega_beta_c``)
     :param min_q_range: ``m_c`` >= 0, the Q-range floor while cautious (0: the paper's rule)
     :param patience: landed episodes in a row after which a cautious copilot trusts again; ``None``: never
+    :param probation: cautious episodes after which the next episode is a trusted trial (the wait doubles after
+        each failed trial); ``None``: no trials
     :param cost_memory: ``lambda_c`` in [0, 1), the cost budget's memory while cautious
         (:class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`); ``None``: no budget while cautious
     :param relax_budget: fly a proven pilot (its last episode landed) without the copilot's own cost budget. The
@@ -64,6 +72,7 @@ class OutcomeTrust:
         patience: int | None = None,
         cost_memory: float | None = None,
         relax_budget: bool = False,
+        probation: int | None = None,
         n_envs: int = 1,
     ) -> None:
         self.beta = _check_fraction(beta, "beta", "the cautious copilot's tolerance for dangerous human actions")
@@ -73,6 +82,12 @@ class OutcomeTrust:
                 f"patience must be a positive integer (episodes) or None (never trust again), got {patience!r}."
             )
         self.patience = None if patience is None else int(patience)
+        if probation is not None and (isinstance(probation, bool) or int(probation) != probation or probation < 1):
+            raise ValueError(
+                f"probation must be a positive integer (cautious episodes before a trusted trial) or None (no "
+                f"trials), got {probation!r}."
+            )
+        self.probation = None if probation is None else int(probation)
         self.cost_memory = check_cost_memory(cost_memory)
         if not isinstance(relax_budget, (bool, np.bool_)):
             raise ValueError(f"relax_budget must be True or False, got {relax_budget!r}.")
@@ -88,6 +103,10 @@ class OutcomeTrust:
         #: ``(n_envs,)`` True where the pilot's last episode landed on the target and the copilot trusts it
         self.proven = np.zeros(int(n_envs), dtype=bool)
         self._landed_in_a_row = np.zeros(int(n_envs), dtype=np.int64)
+        #: ``(n_envs,)`` True where the next (trusted) episode is a trial after a probation
+        self.on_trial = np.zeros(int(n_envs), dtype=bool)
+        self._cautious_episodes = np.zeros(int(n_envs), dtype=np.int64)
+        self._wait = np.full(int(n_envs), self.probation or 0, dtype=np.int64)
 
     def rows(self, n: int) -> np.ndarray:
         """Which of ``n`` environments are flown cautiously (a new number of environments starts them trusting)."""
@@ -109,14 +128,22 @@ class OutcomeTrust:
         """
         if not 0 <= int(env) < len(self.cautious):
             raise IndexError(f"env {env} is outside the {len(self.cautious)} environments the trust tracks.")
-        if outcome != SUCCESS:
-            self.cautious[env], self.proven[env], self._landed_in_a_row[env] = True, False, 0
-        elif self.cautious[env]:
-            self._landed_in_a_row[env] += 1
-            if self.patience is not None and self._landed_in_a_row[env] >= self.patience:
-                self.cautious[env], self.proven[env], self._landed_in_a_row[env] = False, True, 0
-        else:
-            self.proven[env] = True
+        if not self.cautious[env]:  # a trusted episode (a trial where on_trial)
+            if outcome != SUCCESS:
+                self.cautious[env], self.proven[env] = True, False
+                self._landed_in_a_row[env] = self._cautious_episodes[env] = 0
+                if self.on_trial[env]:
+                    self._wait[env] *= 2
+            else:
+                self.proven[env] = True
+            self.on_trial[env] = False
+            return bool(self.cautious[env])
+        self._cautious_episodes[env] += 1
+        self._landed_in_a_row[env] = self._landed_in_a_row[env] + 1 if outcome == SUCCESS else 0
+        if self.patience is not None and self._landed_in_a_row[env] >= self.patience:
+            self.cautious[env], self.proven[env], self._landed_in_a_row[env] = False, True, 0
+        elif self.probation is not None and self._cautious_episodes[env] >= self._wait[env]:
+            self.cautious[env], self.on_trial[env] = False, True
         return bool(self.cautious[env])
 
     def to_dict(self) -> dict[str, Any]:
@@ -127,6 +154,7 @@ class OutcomeTrust:
             "patience": self.patience,
             "cost_memory": self.cost_memory,
             "relax_budget": self.relax_budget,
+            "probation": self.probation,
         }
 
     @classmethod
@@ -138,12 +166,13 @@ class OutcomeTrust:
             patience=data["patience"],
             cost_memory=data.get("cost_memory"),  # settings written before the cautious budget: none
             relax_budget=data.get("relax_budget", False),  # and before the relaxed budget: kept
+            probation=data.get("probation"),  # and before trials: none
         )
 
     def __repr__(self) -> str:
         return (
             f"OutcomeTrust(beta={self.beta}, min_q_range={self.min_q_range:g}, patience={self.patience}, "
-            f"cost_memory={self.cost_memory}, relax_budget={self.relax_budget})"
+            f"cost_memory={self.cost_memory}, relax_budget={self.relax_budget}, probation={self.probation})"
         )
 
 
