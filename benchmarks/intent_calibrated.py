@@ -43,7 +43,7 @@ from tqdm import tqdm
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import evaluate_shared_control
-from sb3_hrlpc.shared_control.intent import calibrate_intent_decoder, collect_pilot_rollouts, default_intent_decoder
+from sb3_hrlpc.shared_control.intent import CalibratedIntentDecoder, collect_pilot_rollouts, default_intent_decoder
 from sb3_hrlpc.shared_control.intent import target_errors as errors_of
 
 RESULTS = Path(__file__).parent / "results"
@@ -64,17 +64,31 @@ def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple
     rows, kept = [], {}
     default = per_pilot_curves(errors_of(default_intent_decoder(), test), test.pilot_names)
     for pilot in pilots:
-        rows.append(dict(pilot=pilot.name, decoder="default", k=0, **_at_steps(default[pilot.name][0])))
+        rows.append(
+            dict(pilot=pilot.name, decoder="default", k=0, fitted_repeat=True, **_at_steps(default[pilot.name][0]))
+        )
     for pilot in tqdm(pilots, desc="calibrating", leave=False):
         mine = test.subset(test.pilot_names == pilot.name)
-        for k in ks:
-            decoder, history = calibrate_intent_decoder(pilot, n_episodes=k, seed=args.calibration_seed)
-            curve = per_pilot_curves(errors_of(decoder, mine), mine.pilot_names)[pilot.name][0]
-            rows.append(
-                dict(pilot=pilot.name, decoder=f"calibrated K={k}", k=k, accuracy=history.accuracy, **_at_steps(curve))
-            )
-            if k == args.shared_k:
-                kept[pilot.name] = decoder
+        for k in ks:  # what calibrate_intent_decoder does, with the repeat probability fitted and fixed
+            calibration = collect_pilot_rollouts([pilot], k, seed=args.calibration_seed, max_steps=300)
+            for learn, label in ((True, f"calibrated K={k}"), (False, f"calibrated K={k}, rho 0.5 fixed")):
+                decoder, history = CalibratedIntentDecoder.fit(
+                    calibration, seed=args.calibration_seed, learn_repeat=learn
+                )
+                curve = per_pilot_curves(errors_of(decoder, mine), mine.pilot_names)[pilot.name][0]
+                rows.append(
+                    dict(
+                        pilot=pilot.name,
+                        decoder=label,
+                        k=k,
+                        fitted_repeat=learn,
+                        rho=history.repeat_probability,
+                        accuracy=history.accuracy,
+                        **_at_steps(curve),
+                    )
+                )
+                if k == args.shared_k and learn:
+                    kept[pilot.name] = decoder
     return rows, kept
 
 
@@ -114,11 +128,13 @@ def plot(table: pd.DataFrame, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for group, rows in table.groupby("group", sort=False):
-        rows = rows.sort_values("k")
-        line = ax.plot(rows["k"], rows["step 100"], marker="o", label=group)
+        fitted = rows[rows["fitted_repeat"]].sort_values("k")
+        line = ax.plot(fitted["k"], fitted["step 100"], marker="o", label=group)
+        fixed = rows[~rows["fitted_repeat"]].sort_values("k")
+        ax.plot(fixed["k"], fixed["step 100"], marker=".", ls="--", lw=0.8, color=line[0].get_color())
         ax.axhline(float(rows[rows["k"] == 0]["step 100"].iloc[0]), color=line[0].get_color(), ls=":", lw=1)
     ax.axhline(0.10, color="k", lw=1, ls="--", label="target 0.10")
-    ax.set_xlabel("calibration episodes K (0: the default decoder, dotted)")
+    ax.set_xlabel("calibration episodes K (0: the default decoder, dotted; dashed: rho fixed at 0.5)")
     ax.set_ylabel("mean target error at step 100")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -150,7 +166,7 @@ def main(argv: list[str] | None = None) -> None:
         print(group, "done", flush=True)
     per_pilot = pd.DataFrame(per_pilot)
     steps = [f"step {s}" for s in REPORT_STEPS]
-    table = per_pilot.groupby(["group", "decoder", "k"], sort=False)[steps].mean().reset_index()
+    table = per_pilot.groupby(["group", "decoder", "k", "fitted_repeat"], sort=False)[steps].mean().reset_index()
     table.to_csv(args.out / "intent_calibrated.csv", index=False, quoting=csv.QUOTE_MINIMAL)
     per_pilot.to_csv(args.out / "intent_calibrated.pilots.csv", index=False)
     plot(table, args.out / "intent_calibrated.png")
@@ -165,13 +181,15 @@ def main(argv: list[str] | None = None) -> None:
         f"the test episodes of `intent.py` ({args.episodes} per pilot, seeds {args.test_seed} + i). `default`: "
         "`default_intent_decoder()` (the pilot population's action models). `calibrated K`: "
         "`calibrate_intent_decoder(pilot, n_episodes=K)`, one decoder per pilot, fitted on K episodes the pilot "
-        f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, repeat probability 0.5, "
-        "2 x 64 tanh, 40 epochs). `held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by "
-        "another engineer without reading the decoders) met the calibrated decoder only after its settings were "
-        "fixed on the other groups; `held_out_4` (`outside_pilots_4.py`, a phase-based pilot with pulsed engines, "
-        "written the same way later) and `held_out_5` (`outside_pilots_5.py`, a perceptual pilot steering by the pad's "
-        "bearing and braking by time to contact, written later still) were added after the decoders' settings were "
-        "fixed, with no change to them.",
+        f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, 2 x 64 tanh, 40 epochs), "
+        "the repeat probability rho fitted with the pilot model (the default since session 10); `calibrated K, rho "
+        "0.5 fixed`: the same episodes, the model fitted alone by cross-entropy and rho 0.5 (the decoder before). "
+        "`held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by another engineer without "
+        "reading the decoders) met the calibrated decoder only after its settings were fixed on the other groups; "
+        "`held_out_4` (`outside_pilots_4.py`, a phase-based pilot with pulsed engines) and `held_out_5` "
+        "(`outside_pilots_5.py`, a perceptual pilot steering by the pad's bearing and braking by time to contact), "
+        "written the same way later, were added after those settings were fixed. The fitted rho (session 10) was "
+        "chosen after every group had been seen; run with another `--test-seed` for episodes it was not chosen on.",
         "",
         markdown_table(table, index=False, floatfmt=".3f"),
         "",
@@ -180,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
         f"## Per pilot at step 100 (default against calibrated K={max(ks)})",
         "",
     ]
-    pivot = per_pilot[per_pilot["k"].isin([0, max(ks)])].pivot_table(
+    pivot = per_pilot[per_pilot["k"].isin([0, max(ks)])].pivot_table(  # both calibrated variants
         index=["group", "pilot"], columns="decoder", values="step 100", sort=False
     )
     lines += [markdown_table(pivot.reset_index(), index=False, floatfmt=".3f"), ""]

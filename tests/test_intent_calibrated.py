@@ -72,6 +72,20 @@ def test_calibration_learns_the_pilot_and_its_decoder_halves_the_prior_error(cal
     assert ours < 0.6 * prior
 
 
+def test_calibration_fits_the_repeat_probability_of_a_laggy_pilot_and_keeps_the_given_one_when_told_to():
+    from sb3_hrlpc.pilots import LaggyPilot
+
+    laggy = collect_pilot_rollouts([LaggyPilot(BangBangPilot(), 0.8, name="laggy")], 8, seed=0, max_steps=150)
+    decoder, history = CalibratedIntentDecoder.fit(laggy, seed=0)
+    # the pilot repeats w.p. 0.8 and otherwise acts (which may repeat too): rho sits at 0.8 or a little above
+    assert 0.75 < decoder.repeat_probability < 0.95 and history.repeat_probability == decoder.repeat_probability
+    steady = collect_pilot_rollouts([BangBangPilot()], 8, seed=0, max_steps=150)
+    steady_rho = CalibratedIntentDecoder.fit(steady, seed=0)[0].repeat_probability
+    assert steady_rho < decoder.repeat_probability - 0.2  # a pilot whose repeats its own policy explains
+    fixed, _ = CalibratedIntentDecoder.fit(laggy, epochs=2, seed=0, learn_repeat=False, repeat_probability=0.3)
+    assert fixed.repeat_probability == 0.3
+
+
 def test_the_pilot_model_sees_the_target_only_through_the_relative_position(calibrated):
     decoder = calibrated[0]
     rng = np.random.default_rng(0)

@@ -18,6 +18,12 @@ network learns the human's action distribution in target-relative coordinates,
 the robustness ``eps`` and the repeat probability ``rho`` as in
 :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`. No model of the pilot's design is assumed.
 
+The calibration fits ``phi`` and ``rho`` together, by the likelihood the decoder itself uses,
+``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)`` (``learn_repeat``, the default since session 10). Fitting
+``p_phi`` alone by cross-entropy teaches a laggy pilot's *blurred* policy (repeats included), on top of which the
+decoder's fixed ``rho`` then counts the repeats a second time; fitted together, ``rho`` absorbs the repeats and
+``p_phi`` learns the pilot's policy from the steps it acted on (measured: ``docs/results.md``).
+
     decoder = calibrate_intent_decoder(pilot, n_episodes=30)          # simulated pilot
     decoder = CalibratedIntentDecoder.fit(recorded_dataset)             # a person's recorded episodes
     policy = SharedControlPolicy(model, intent=decoder)
@@ -60,12 +66,14 @@ class CalibrationHistory:
     :param accuracy: share of calibration steps whose action is the model's most likely one, after training
     :param n_episodes: calibration episodes
     :param n_steps: calibration steps (rows)
+    :param repeat_probability: the fitted ``rho`` (``learn_repeat``), or the decoder's given one
     """
 
     loss: list[float] = field(default_factory=list)
     accuracy: float = float("nan")
     n_episodes: int = 0
     n_steps: int = 0
+    repeat_probability: float = float("nan")
 
 
 class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
@@ -170,13 +178,17 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         batch_size: int = 256,
         learning_rate: float = 3e-3,
         seed: int = 0,
+        learn_repeat: bool = True,
         **decoder_kwargs: Any,
     ) -> tuple[CalibratedIntentDecoder, CalibrationHistory]:
         """Learn the pilot model from calibration episodes whose targets are known.
 
         Every valid step is one example: the target-relative state and the pilot's action (the one-hot of the
-        observation). Cross-entropy, Adam, shuffled minibatches; inputs standardised with the calibration set's
-        statistics (stored in the decoder).
+        observation). With ``learn_repeat`` the loss is the negative log of the decoder's own mixture,
+        ``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)`` (``p_phi`` alone at an episode's first step), and
+        ``rho`` is fitted with ``phi`` (it replaces ``repeat_probability``); without it, plain cross-entropy on
+        ``p_phi`` and the given ``repeat_probability``. Adam, shuffled minibatches; inputs standardised with the
+        calibration set's statistics (stored in the decoder).
 
         :param dataset: the pilot's calibration episodes, with their targets (from
             :func:`~sb3_hrlpc.shared_control.intent.collect_pilot_rollouts`, or recorded episodes of a person)
@@ -184,6 +196,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         :param batch_size: steps per minibatch
         :param learning_rate: Adam's learning rate
         :param seed: seed of the network's initialisation and of the shuffling
+        :param learn_repeat: fit the repeat probability ``rho`` with the pilot model (see above)
         :param decoder_kwargs: the decoder's parameters (``n_candidates``, ``hidden_size``, ``epsilon``, ...)
         :return: the calibrated decoder and its training history
         :raises ValueError: on an empty dataset, or observations that are not shared-autonomy ones
@@ -200,8 +213,12 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         targets = np.broadcast_to(np.asarray(dataset.targets, dtype=np.float32)[:, None], mask.shape)[mask]
         rows = observations[mask]
         actions = decoder._pilot_actions(rows.astype(np.float32))
+        previous = np.full(mask.shape, -1, dtype=np.int64)  # each step's previous action (-1: an episode's first)
+        previous[:, 1:] = np.argmax(observations[:, :-1, STATE_DIM:], axis=2)
         features = th.as_tensor(relative_states(rows, targets))
         labels = th.as_tensor(actions, dtype=th.long)
+        repeated = th.as_tensor(previous[mask] == actions, dtype=th.float32)
+        has_previous = th.as_tensor(previous[mask] >= 0)
         generator = th.Generator().manual_seed(int(seed))
         with th.random.fork_rng(devices=[]):
             th.manual_seed(int(seed))
@@ -209,19 +226,34 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         decoder.network.feature_mean.copy_(features.mean(dim=0))
         if len(features) > 1:
             decoder.network.feature_std.copy_(features.std(dim=0).clamp_min(1e-3))
-        optimizer = th.optim.Adam(decoder.network.parameters(), lr=learning_rate)
+        # rho = sigmoid(repeat_logit), started at the share of steps that repeat the previous action
+        start = float(repeated[has_previous].mean()) if bool(has_previous.any()) else 0.5
+        start = min(max(start, 0.01), 0.99)
+        repeat_logit = th.tensor([np.log(start / (1.0 - start))], dtype=th.float32, requires_grad=True)
+        parameters = [*decoder.network.parameters(), *([repeat_logit] if learn_repeat else [])]
+        optimizer = th.optim.Adam(parameters, lr=learning_rate)
         history = CalibrationHistory(n_episodes=len(dataset), n_steps=len(labels))
         for _ in range(int(epochs)):
             order = th.randperm(len(labels), generator=generator)
             total = 0.0
             for start in range(0, len(labels), int(batch_size)):
                 batch = order[start : start + int(batch_size)]
-                loss = nn.functional.cross_entropy(decoder.network(features[batch]), labels[batch])
+                logits = decoder.network(features[batch])
+                if learn_repeat:
+                    rho = th.sigmoid(repeat_logit)
+                    policy = th.softmax(logits, dim=1).gather(1, labels[batch, None])[:, 0]
+                    mixture = th.where(has_previous[batch], rho * repeated[batch] + (1 - rho) * policy, policy)
+                    loss = -th.log(mixture.clamp_min(1e-12)).mean()
+                else:
+                    loss = nn.functional.cross_entropy(logits, labels[batch])
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
                 total += loss.item() * len(batch)
             history.loss.append(total / len(labels))
+        if learn_repeat:  # below 1, as the decoder requires
+            decoder.repeat_probability = min(float(th.sigmoid(repeat_logit.detach())), 0.99)
+        history.repeat_probability = decoder.repeat_probability
         with th.no_grad():
             history.accuracy = float((decoder.network(features).argmax(dim=1) == labels).float().mean())
         return decoder, history
