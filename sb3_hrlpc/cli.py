@@ -482,7 +482,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     os.replace(partial, out)
     console.print(
         f"Calibrated intent decoder saved to {out}: {source}, {history.n_steps} steps; the pilot model predicts "
-        f"{history.accuracy:.0%} of the pilot's actions after {args.epochs} epochs"
+        f"{history.accuracy:.0%} of the pilot's actions after {args.epochs} epochs; fitted repeat probability "
+        f"rho = {history.repeat_probability:.2f} (the share of steps the pilot repeats its last action regardless)"
     )
     if pilot is not None and args.check_episodes:
         step = 100
