@@ -73,7 +73,7 @@ def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple
             calibration = collect_pilot_rollouts([pilot], k, seed=args.calibration_seed, max_steps=300)
             for learn, label in ((True, f"calibrated K={k}"), (False, f"calibrated K={k}, rho 0.5 fixed")):
                 decoder, history = CalibratedIntentDecoder.fit(
-                    calibration, seed=args.calibration_seed, learn_repeat=learn
+                    calibration, seed=args.calibration_seed, learn_repeat=learn, lags=args.lags
                 )
                 curve = per_pilot_curves(errors_of(decoder, mine), mine.pilot_names)[pilot.name][0]
                 rows.append(
@@ -149,6 +149,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--test-seed", type=int, default=100_000, help="test episodes use this + i")
     parser.add_argument("--shared-episodes", type=int, default=20, help="shared-control episodes per pilot (0: skip)")
     parser.add_argument("--shared-k", type=int, default=30, help="K of the decoders used in shared control")
+    parser.add_argument(
+        "--lags", type=int, nargs="*", default=[], help="the calibrated decoders' lags (reaction delays, steps)"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
@@ -182,7 +185,8 @@ def main(argv: list[str] | None = None) -> None:
         "`default_intent_decoder()` (the pilot population's action models). `calibrated K`: "
         "`calibrate_intent_decoder(pilot, n_episodes=K)`, one decoder per pilot, fitted on K episodes the pilot "
         f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, 2 x 64 tanh, 40 epochs), "
-        "the repeat probability rho fitted with the pilot model (the default since session 10); `calibrated K, rho "
+        f"the repeat probability rho fitted with the pilot model (the default since session 10), lags "
+        f"{tuple(args.lags) or 'none'} (the states the pilot model reads besides the current one); `calibrated K, rho "
         "0.5 fixed`: the same episodes, the model fitted alone by cross-entropy and rho 0.5 (the decoder before). "
         "`held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by another engineer without "
         "reading the decoders) met the calibrated decoder only after its settings were fixed on the other groups; "

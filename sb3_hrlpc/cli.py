@@ -475,7 +475,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         )
         last = args.seed + args.episodes - 1
         source = f"{args.episodes} calibration episodes of {args.pilot} (seeds {args.seed}..{last})"
-    decoder, history = CalibratedIntentDecoder.fit(dataset, epochs=args.epochs, seed=args.seed)
+    try:
+        decoder, history = CalibratedIntentDecoder.fit(dataset, epochs=args.epochs, seed=args.seed, lags=args.lags)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial")
     decoder.save(partial)
@@ -1067,6 +1070,15 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--epochs", type=positive_int, default=40, help="passes over the calibration steps")
     calibrate.add_argument("--max-steps", type=positive_int, default=300, help="steps of each episode used")
     calibrate.add_argument("--seed", type=int, default=0, help="seed of the calibration episodes and of the fit")
+    calibrate.add_argument(
+        "--lags",
+        type=positive_int,
+        nargs="+",
+        default=(),
+        metavar="STEPS",
+        help="also give the pilot model the states these many steps before (a reaction delay; 50 steps per second; "
+        "default: none)",
+    )
     calibrate.add_argument(
         "--check-episodes",
         type=non_negative_int,

@@ -86,6 +86,60 @@ def test_calibration_fits_the_repeat_probability_of_a_laggy_pilot_and_keeps_the_
     assert fixed.repeat_probability == 0.3
 
 
+class DelayedPilot:
+    """Acts on the observation of ``delay`` steps before (the episode's first one until then): a reaction delay."""
+
+    def __init__(self, pilot, delay: int = 4, name: str = "delayed") -> None:
+        self.pilot, self.delay, self.name = pilot, delay, name
+        self.seen: list = []
+
+    def reset(self, seed: int | None = None) -> None:
+        self.seen = []
+        self.pilot.reset(seed)
+
+    def act(self, obs: np.ndarray) -> int:
+        self.seen.append(np.asarray(obs))
+        return self.pilot.act(self.seen[max(len(self.seen) - 1 - self.delay, 0)])
+
+
+def test_lags_give_the_pilot_model_the_earlier_states_in_training_and_in_decoding_alike():
+    pilot = DelayedPilot(BangBangPilot(), delay=4)
+    calibration = collect_pilot_rollouts([pilot], 8, seed=0, max_steps=150)
+    plain, plain_history = CalibratedIntentDecoder.fit(calibration, epochs=30, seed=0)
+    lagged, lagged_history = CalibratedIntentDecoder.fit(calibration, epochs=30, seed=0, lags=(4, 2, 4))
+    assert lagged.lags == (2, 4) and lagged.n_features == 24 and lagged.max_lag == 4
+    # the delayed pilot's action is a function of the state 4 steps before, not of the current one
+    assert lagged_history.accuracy > plain_history.accuracy + 0.1
+    # decoding keeps the same earlier states the training used: the step's likelihood is the model's probability
+    episode = calibration.subset(np.arange(1))
+    observations, target = episode.observations[0], float(episode.targets[0])
+    state = lagged.initial_state(1)
+    for t in range(12):
+        _, state = lagged.step(observations[t][None], state, np.array([t == 0]))
+    history = state[2][0]  # after step 11: the states of steps 8..11, oldest first
+    np.testing.assert_allclose(history, observations[8:12, :8], atol=1e-6)
+    wanted = lagged.model_inputs(observations[12, :8], history, target)
+    expected = np.concatenate([observations[12, :8], observations[10, :8], observations[8, :8]]) - np.array(
+        ([target] + [0.0] * 7) * 3, dtype=np.float32
+    )
+    np.testing.assert_allclose(wanted, expected, atol=1e-6)
+    # the decoder that reads the delay finds the target better
+    test = collect_pilot_rollouts([pilot], 8, seed=50_000, max_steps=150)
+    assert late_error(lagged, test) < late_error(plain, test)
+    buffer = io.BytesIO()
+    lagged.save(buffer)
+    buffer.seek(0)
+    loaded = IntentDecoder.load(buffer)
+    assert loaded.lags == (2, 4)
+    np.testing.assert_allclose(
+        loaded.decode_episodes(test.observations[:2]), lagged.decode_episodes(test.observations[:2])
+    )
+    with pytest.raises(ValueError, match="lags"):
+        CalibratedIntentDecoder(lags=(0,))
+    with pytest.raises(ValueError, match="lags"):
+        CalibratedIntentDecoder(lags=(2.5,))
+
+
 def test_the_pilot_model_sees_the_target_only_through_the_relative_position(calibrated):
     decoder = calibrated[0]
     rng = np.random.default_rng(0)
@@ -230,10 +284,11 @@ def test_hrlpc_calibrate_fits_recorded_flights_and_the_decoder_loads_for_play(tm
 def test_hrlpc_calibrate_a_simulated_pilot_compares_with_the_default_decoder(tmp_path, capsys):
     out = tmp_path / "late.pt"
     args = ["calibrate", "--pilot", "volunteer_11_late_noisy", "--episodes", "3", "--epochs", "2", "--max-steps", "80"]
-    assert main([*args, "--check-episodes", "2", "--out", str(out)]) == 0
+    assert main([*args, "--check-episodes", "2", "--lags", "3", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "3 calibration episodes of volunteer_11_late_noisy" in printed
+    assert "3 calibration episodes of volunteer_11_late_noisy" in printed and "fitted repeat probability" in printed
     assert "with the default decoder" in printed and out.exists()
+    assert IntentDecoder.load(out).lags == (3,)
 
 
 def test_hrlpc_calibrate_rejects_a_missing_file_an_unknown_pilot_and_a_corrupt_flight_file(tmp_path, capsys):

@@ -79,9 +79,15 @@ class CalibrationHistory:
 class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     """Recursive Bayesian inference of the target with an action model learned from one pilot's calibration.
 
-    See the module docstring for the model. The state is ``(log posterior (B, G), previous action (B,))``. A fresh
-    decoder has an untrained pilot model (near-uniform likelihoods, so its estimate stays near the prior); fit it
-    with :meth:`fit` or :func:`calibrate_intent_decoder`.
+    See the module docstring for the model. The state is ``(log posterior (B, G), previous action (B,), the last
+    max(lags) states (B, max(lags), 8))``. A fresh decoder has an untrained pilot model (near-uniform likelihoods, so
+    its estimate stays near the prior); fit it with :meth:`fit` or :func:`calibrate_intent_decoder`.
+
+    **Reaction delay** (``lags``). A person acts on what they saw a moment ago (a reaction time of 0.1-0.3 s is 5-15
+    steps at the env's 50 steps per second), which the current state alone cannot express. With ``lags`` the pilot
+    model also reads the (target-relative) state ``L`` steps before, for each ``L`` in ``lags``:
+    ``p_phi(a_t | s_t, s_{t-L1}, ..., g)``, the first state of the episode standing in for the steps before it.
+    Off by default (``docs/results.md``: the lags were measured on one delayed pilot).
 
     :param n_candidates: number G of candidate targets, evenly spaced over ``target_range``
     :param hidden_size: units of each of the pilot model's two hidden layers
@@ -89,6 +95,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     :param repeat_probability: probability ``rho`` in [0, 1) that the human repeats their previous action
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units)
+    :param lags: the delays ``L`` (steps, 1-100) of the earlier states the pilot model also reads; ``()``: none
     """
 
     def __init__(
@@ -99,6 +106,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         repeat_probability: float = 0.5,
         n_actions: int = N_ACTIONS,
         target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
+        lags: Sequence[int] = (),
     ) -> None:
         super().__init__(n_actions, target_range)
         if int(n_candidates) < 2:
@@ -109,40 +117,76 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
             raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
         if not 0.0 <= float(repeat_probability) < 1.0:
             raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
+        lags = list(lags)
+        if any(isinstance(lag, bool) or int(lag) != lag or not 1 <= lag <= 100 for lag in lags):
+            raise ValueError(f"lags must be whole numbers of steps in [1, 100], got {lags!r}.")
         self.n_candidates = int(n_candidates)
         self.hidden_size = int(hidden_size)
         self.epsilon = float(epsilon)
         self.repeat_probability = float(repeat_probability)
+        self.lags = tuple(sorted({int(lag) for lag in lags}))
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
-        self.network = NormalisedMLP(STATE_DIM, self.hidden_size, self.n_actions)
+        self.network = NormalisedMLP(self.n_features, self.hidden_size, self.n_actions)
+
+    @property
+    def n_features(self) -> int:
+        """The pilot model's input size: the target-relative state now and at each lag."""
+        return STATE_DIM * (1 + len(self.lags))
+
+    @property
+    def max_lag(self) -> int:
+        """How many earlier states the decoder keeps (the largest lag, 0 without lags)."""
+        return max(self.lags, default=0)
+
+    def model_inputs(self, states: np.ndarray, history: np.ndarray | None, targets: Any) -> np.ndarray:
+        """The pilot model's input: the target-relative state and, for each lag ``L``, the one ``L`` steps before.
+
+        :param states: ``(..., >= 8)`` the current states
+        :param history: ``(..., max_lag, 8)`` the earlier states, oldest first (``history[..., -1]`` is the
+            previous step's); ``None``: the current state stands in for every earlier one
+        :param targets: target x of each row, broadcastable to ``states.shape[:-1]``
+        :return: ``(..., n_features)`` float32
+        """
+        parts = [relative_states(states, targets)]
+        for lag in self.lags:
+            earlier = states if history is None else history[..., self.max_lag - lag, :]
+            parts.append(relative_states(earlier, targets))
+        return np.concatenate(parts, axis=-1)
 
     # ------------------------------------------------------------------ the pilot model
-    def action_probabilities(self, obs: np.ndarray) -> np.ndarray:
-        """The learned ``p_phi(a | s, g)`` on full observations ``(N, 9)`` (state and target): ``(N, A)``."""
+    def action_probabilities(self, obs: np.ndarray, history: np.ndarray | None = None) -> np.ndarray:
+        """The learned ``p_phi(a | s, g)`` on full observations ``(N, 9)`` (state and target): ``(N, A)``.
+
+        :param history: ``(N, max_lag, 8)`` the earlier states (with ``lags``); ``None``: the current ones
+        """
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != STATE_DIM + 1:
             raise ValueError(f"action_probabilities expects (N, {STATE_DIM + 1}) observations, got {obs.shape}.")
         with th.no_grad():
-            logits = self.network(th.as_tensor(relative_states(obs, obs[:, STATE_DIM])))
+            logits = self.network(th.as_tensor(self.model_inputs(obs, history, obs[:, STATE_DIM])))
         return th.softmax(logits, dim=-1).numpy().astype(np.float64)
 
     def intended_action(self, obs: np.ndarray) -> np.ndarray:
         """The learned model's most likely action on full observations ``(N, 9)``: ``(N,)`` (a pilot model's API)."""
         return self.action_probabilities(obs).argmax(axis=1)
 
-    def likelihood(self, obs: np.ndarray, previous_actions: np.ndarray | None = None) -> np.ndarray:
+    def likelihood(
+        self, obs: np.ndarray, previous_actions: np.ndarray | None = None, history: np.ndarray | None = None
+    ) -> np.ndarray:
         """``P(a_h | s, g)`` for every candidate ``g`` (with the repeat term when ``previous_actions`` is given).
 
         :param obs: ``(B, 8 + A)`` shared-autonomy observations
         :param previous_actions: ``(B,)`` the human's previous actions (-1: none, the episode's first step)
+        :param history: ``(B, max_lag, 8)`` the earlier states (with ``lags``); ``None``: the current ones
         :return: ``(B, G)``
         """
         obs = self._check_obs(obs)
         human = self._pilot_actions(obs)
         n, g = len(obs), self.n_candidates
         states = np.repeat(obs[:, None, :STATE_DIM], g, axis=1)
+        earlier = None if history is None else np.repeat(np.asarray(history)[:, None], g, axis=1)
         with th.no_grad():
-            logits = self.network(th.as_tensor(relative_states(states, self.candidates[None, :])))
+            logits = self.network(th.as_tensor(self.model_inputs(states, earlier, self.candidates[None, :])))
         probs = th.softmax(logits, dim=-1).numpy().astype(np.float64)[np.arange(n), :, human]
         likelihood = (1.0 - self.epsilon) * probs + self.epsilon / self.n_actions
         if self.repeat_probability > 0 and previous_actions is not None:
@@ -156,18 +200,26 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         return np.exp(state[0])
 
     def _initial_rows(self, n: int) -> DecoderState:
-        return np.full((n, self.n_candidates), -np.log(self.n_candidates)), np.full(n, -1, dtype=np.int64)
+        return (
+            np.full((n, self.n_candidates), -np.log(self.n_candidates)),
+            np.full(n, -1, dtype=np.int64),
+            np.zeros((n, self.max_lag, STATE_DIM), dtype=np.float32),
+        )
 
     def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
+        current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
+        first = state[1] < 0  # an episode's first step: its state stands in for the steps before it
+        history = np.where(first[:, None, None], current[:, None, :], state[2])
         with np.errstate(divide="ignore"):
-            log_post = state[0] + np.log(self.likelihood(obs, state[1]))
+            log_post = state[0] + np.log(self.likelihood(obs, state[1], history if self.lags else None))
         top = log_post.max(axis=1, keepdims=True)
         vanished = ~np.isfinite(top[:, 0])  # only possible with epsilon = 0 and a model certain of another action
         if vanished.any():
             log_post[vanished] = -np.log(self.n_candidates)
             top[vanished] = -np.log(self.n_candidates)
         log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
-        return np.exp(log_post) @ self.candidates, (log_post, self._pilot_actions(obs))
+        history = np.concatenate([history[:, 1:], current[:, None, :]], axis=1) if self.max_lag else history
+        return np.exp(log_post) @ self.candidates, (log_post, self._pilot_actions(obs), history)
 
     # ------------------------------------------------------------------ calibration
     @classmethod
@@ -215,14 +267,18 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         actions = decoder._pilot_actions(rows.astype(np.float32))
         previous = np.full(mask.shape, -1, dtype=np.int64)  # each step's previous action (-1: an episode's first)
         previous[:, 1:] = np.argmax(observations[:, :-1, STATE_DIM:], axis=2)
-        features = th.as_tensor(relative_states(rows, targets))
+        steps = np.arange(observations.shape[1])
+        history = np.zeros((*mask.shape, decoder.max_lag, STATE_DIM), dtype=np.float32)  # oldest first, as decoding
+        for lag in decoder.lags:  # the episode's first state stands in for the steps before it
+            history[:, :, decoder.max_lag - lag] = observations[:, np.maximum(steps - lag, 0), :STATE_DIM]
+        features = th.as_tensor(decoder.model_inputs(rows, history[mask], targets))
         labels = th.as_tensor(actions, dtype=th.long)
         repeated = th.as_tensor(previous[mask] == actions, dtype=th.float32)
         has_previous = th.as_tensor(previous[mask] >= 0)
         generator = th.Generator().manual_seed(int(seed))
         with th.random.fork_rng(devices=[]):
             th.manual_seed(int(seed))
-            decoder.network = NormalisedMLP(STATE_DIM, decoder.hidden_size, decoder.n_actions)
+            decoder.network = NormalisedMLP(decoder.n_features, decoder.hidden_size, decoder.n_actions)
         decoder.network.feature_mean.copy_(features.mean(dim=0))
         if len(features) > 1:
             decoder.network.feature_std.copy_(features.std(dim=0).clamp_min(1e-3))
@@ -266,6 +322,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
             "hidden_size": self.hidden_size,
             "epsilon": self.epsilon,
             "repeat_probability": self.repeat_probability,
+            "lags": list(self.lags),
         }
 
 
