@@ -57,6 +57,15 @@ def groups() -> dict[str, list]:
 GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4", "held_out_5")
 
 
+#: The calibrated decoders measured: (variant, label, fit options). "joined" is ``calibrate_intent_decoder``'s
+#: (the default's models beside the calibrated one, rho fitted; session 10); the others are the decoders before it.
+VARIANTS = (
+    ("joined", "calibrated K={k}", {}),
+    ("alone", "calibrated K={k}, alone", {"population_weight": 0.0}),
+    ("fixed rho, alone", "calibrated K={k}, rho 0.5 fixed, alone", {"population_weight": 0.0, "learn_repeat": False}),
+)
+
+
 def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple[list[dict], dict]:
     """Per pilot and decoder, the mean error at each reported step; and the calibrated decoders of ``--shared-k``."""
     horizon = max(REPORT_STEPS) + 1
@@ -65,29 +74,29 @@ def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple
     default = per_pilot_curves(errors_of(default_intent_decoder(), test), test.pilot_names)
     for pilot in pilots:
         rows.append(
-            dict(pilot=pilot.name, decoder="default", k=0, fitted_repeat=True, **_at_steps(default[pilot.name][0]))
+            dict(pilot=pilot.name, decoder="default", k=0, variant="default", **_at_steps(default[pilot.name][0]))
         )
     for pilot in tqdm(pilots, desc="calibrating", leave=False):
         mine = test.subset(test.pilot_names == pilot.name)
-        for k in ks:  # what calibrate_intent_decoder does, with the repeat probability fitted and fixed
+        for k in ks:  # what calibrate_intent_decoder does, and the decoders before session 10
             calibration = collect_pilot_rollouts([pilot], k, seed=args.calibration_seed, max_steps=300)
-            for learn, label in ((True, f"calibrated K={k}"), (False, f"calibrated K={k}, rho 0.5 fixed")):
+            for variant, label, options in VARIANTS:
                 decoder, history = CalibratedIntentDecoder.fit(
-                    calibration, seed=args.calibration_seed, learn_repeat=learn, lags=args.lags
+                    calibration, seed=args.calibration_seed, lags=args.lags, **options
                 )
                 curve = per_pilot_curves(errors_of(decoder, mine), mine.pilot_names)[pilot.name][0]
                 rows.append(
                     dict(
                         pilot=pilot.name,
-                        decoder=label,
+                        decoder=label.format(k=k),
                         k=k,
-                        fitted_repeat=learn,
+                        variant=variant,
                         rho=history.repeat_probability,
                         accuracy=history.accuracy,
                         **_at_steps(curve),
                     )
                 )
-                if k == args.shared_k and learn:
+                if k == args.shared_k and variant == "joined":
                     kept[pilot.name] = decoder
     return rows, kept
 
@@ -128,13 +137,16 @@ def plot(table: pd.DataFrame, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for group, rows in table.groupby("group", sort=False):
-        fitted = rows[rows["fitted_repeat"]].sort_values("k")
-        line = ax.plot(fitted["k"], fitted["step 100"], marker="o", label=group)
-        fixed = rows[~rows["fitted_repeat"]].sort_values("k")
-        ax.plot(fixed["k"], fixed["step 100"], marker=".", ls="--", lw=0.8, color=line[0].get_color())
-        ax.axhline(float(rows[rows["k"] == 0]["step 100"].iloc[0]), color=line[0].get_color(), ls=":", lw=1)
+        line = None
+        for variant, style in (("joined", "-"), ("alone", "--"), ("fixed rho, alone", ":")):
+            part = rows[rows["variant"] == variant].sort_values("k")
+            color = None if line is None else line[0].get_color()
+            drawn = ax.plot(part["k"], part["step 100"], marker="o" if style == "-" else ".", ls=style, color=color,
+                            label=group if style == "-" else None)  # fmt: skip
+            line = drawn if line is None else line
+        ax.axhline(float(rows[rows["k"] == 0]["step 100"].iloc[0]), color=line[0].get_color(), ls="-.", lw=0.8)
     ax.axhline(0.10, color="k", lw=1, ls="--", label="target 0.10")
-    ax.set_xlabel("calibration episodes K (0: the default decoder, dotted; dashed: rho fixed at 0.5)")
+    ax.set_xlabel("K (solid: joined; dashed: alone; dotted: rho 0.5 fixed, alone; dash-dot: the default)")
     ax.set_ylabel("mean target error at step 100")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -169,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
         print(group, "done", flush=True)
     per_pilot = pd.DataFrame(per_pilot)
     steps = [f"step {s}" for s in REPORT_STEPS]
-    table = per_pilot.groupby(["group", "decoder", "k", "fitted_repeat"], sort=False)[steps].mean().reset_index()
+    table = per_pilot.groupby(["group", "decoder", "k", "variant"], sort=False)[steps].mean().reset_index()
     table.to_csv(args.out / "intent_calibrated.csv", index=False, quoting=csv.QUOTE_MINIMAL)
     per_pilot.to_csv(args.out / "intent_calibrated.pilots.csv", index=False)
     plot(table, args.out / "intent_calibrated.png")
@@ -184,10 +196,11 @@ def main(argv: list[str] | None = None) -> None:
         f"the test episodes of `intent.py` ({args.episodes} per pilot, seeds {args.test_seed} + i). `default`: "
         "`default_intent_decoder()` (the pilot population's action models). `calibrated K`: "
         "`calibrate_intent_decoder(pilot, n_episodes=K)`, one decoder per pilot, fitted on K episodes the pilot "
-        f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, 2 x 64 tanh, 40 epochs), "
-        f"the repeat probability rho fitted with the pilot model (the default since session 10), lags "
-        f"{tuple(args.lags) or 'none'} (the states the pilot model reads besides the current one); `calibrated K, rho "
-        "0.5 fixed`: the same episodes, the model fitted alone by cross-entropy and rho 0.5 (the decoder before). "
+        f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, 2 x 64 tanh, 40 epochs, lags "
+        f"{tuple(args.lags) or 'none'}): the calibrated model joined to the default decoder's 10 pilot models in one "
+        "posterior (prior 0.5 each side), its repeat probability rho fitted with it (both since session 10). "
+        "`calibrated K, alone`: the calibrated model alone (`population_weight=0`), rho fitted; `calibrated K, rho "
+        "0.5 fixed, alone`: the decoder before session 10 (the model fitted alone by cross-entropy, rho 0.5). "
         "`held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by another engineer without "
         "reading the decoders) met the calibrated decoder only after its settings were fixed on the other groups; "
         "`held_out_4` (`outside_pilots_4.py`, a phase-based pilot with pulsed engines) and `held_out_5` "

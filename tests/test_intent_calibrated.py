@@ -140,6 +140,41 @@ def test_lags_give_the_pilot_model_the_earlier_states_in_training_and_in_decodin
         CalibratedIntentDecoder(lags=(2.5,))
 
 
+def test_joined_with_the_default_models_a_short_calibration_costs_a_project_pilot_nothing():
+    from sb3_hrlpc.pilots import HeuristicPilot
+    from sb3_hrlpc.shared_control.intent import default_intent_decoder
+
+    expert = HeuristicPilot()
+    short = collect_pilot_rollouts([expert], 2, seed=0, max_steps=150)  # far too little to learn the pilot
+    alone, _ = CalibratedIntentDecoder.fit(short, epochs=2, seed=0, population_weight=0.0)
+    joined, _ = CalibratedIntentDecoder.fit(short, epochs=2, seed=0)  # population_weight 0.5, the default
+    assert alone.population is None and joined.population_weight == 0.5 and joined.population is not None
+    test = collect_pilot_rollouts([expert], 6, seed=50_000, max_steps=150)
+    default = late_error(default_intent_decoder(), test)
+    assert late_error(joined, test) < late_error(alone, test)
+    assert late_error(joined, test) < default + 0.03  # the posterior follows the population's models
+
+
+def test_a_well_calibrated_model_takes_over_the_joint_posterior(calibrated):
+    decoder, _, test = calibrated  # BangBangPilot, a design the population does not contain
+    state = decoder.initial_state(2)
+    np.testing.assert_allclose(decoder.calibrated_share(state), 0.5)  # the prior
+    for t in range(60):
+        _, state = decoder.step(test.observations[:2, t], state, np.full(2, t == 0))
+    assert np.all(decoder.calibrated_share(state) > 0.95)
+    np.testing.assert_allclose(decoder.posterior(state).sum(axis=1), 1.0)
+
+
+def test_a_calibrated_file_from_before_the_population_joined_loads_as_the_calibrated_model_alone(calibrated):
+    data = calibrated[0].to_dict()
+    del data["config"]["population_weight"]
+    old = IntentDecoder.from_dict(data)
+    assert old.population_weight == 0.0 and old.population is None
+    assert IntentDecoder.from_dict(calibrated[0].to_dict()).population_weight == 0.5
+    with pytest.raises(ValueError, match="population_weight"):
+        CalibratedIntentDecoder(population_weight=1.0)
+
+
 def test_the_pilot_model_sees_the_target_only_through_the_relative_position(calibrated):
     decoder = calibrated[0]
     rng = np.random.default_rng(0)

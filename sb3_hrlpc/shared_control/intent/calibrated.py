@@ -24,6 +24,13 @@ The calibration fits ``phi`` and ``rho`` together, by the likelihood the decoder
 decoder's fixed ``rho`` then counts the repeats a second time; fitted together, ``rho`` absorbs the repeats and
 ``p_phi`` learns the pilot's policy from the steps it acted on (measured: ``docs/results.md``).
 
+**Joined with the default's models** (``population_weight``, 0.5 by default since session 10). The calibrated model
+is one more hypothesis beside the default decoder's 10 pilot models (:func:`~sb3_hrlpc.pilots.pilot_population`,
+eps 0.3, rho 0.5): one joint posterior over (model, target), the population's models sharing the prior
+``population_weight`` and the calibrated model the rest. A short calibration whose model is not learned yet then
+costs a pilot of the project's kinds nothing (the posterior follows the population's models), and a well-calibrated
+model takes over where it predicts the human's actions better.
+
     decoder = calibrate_intent_decoder(pilot, n_episodes=30)          # simulated pilot
     decoder = CalibratedIntentDecoder.fit(recorded_dataset)             # a person's recorded episodes
     policy = SharedControlPolicy(model, intent=decoder)
@@ -42,7 +49,9 @@ import torch as th
 from torch import nn
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.pilots import pilot_population
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
 from sb3_hrlpc.shared_control.intent.networks import NetworkWeights, NormalisedMLP
 
@@ -79,7 +88,8 @@ class CalibrationHistory:
 class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     """Recursive Bayesian inference of the target with an action model learned from one pilot's calibration.
 
-    See the module docstring for the model. The state is ``(log posterior (B, G), previous action (B,), the last
+    See the module docstring for the model. The state is ``(log joint posterior (B, M + 1, G) over the population's
+    M models (none without ``population_weight``) and the calibrated model (last), previous action (B,), the last
     max(lags) states (B, max(lags), 8))``. A fresh decoder has an untrained pilot model (near-uniform likelihoods, so
     its estimate stays near the prior); fit it with :meth:`fit` or :func:`calibrate_intent_decoder`.
 
@@ -96,6 +106,8 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units)
     :param lags: the delays ``L`` (steps, 1-100) of the earlier states the pilot model also reads; ``()``: none
+    :param population_weight: prior probability in [0, 1) that the human is one of the default decoder's pilot
+        models rather than the calibrated one (module docstring); 0: the calibrated model alone
     """
 
     def __init__(
@@ -107,6 +119,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         n_actions: int = N_ACTIONS,
         target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
         lags: Sequence[int] = (),
+        population_weight: float = 0.5,
     ) -> None:
         super().__init__(n_actions, target_range)
         if int(n_candidates) < 2:
@@ -125,6 +138,28 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         self.epsilon = float(epsilon)
         self.repeat_probability = float(repeat_probability)
         self.lags = tuple(sorted({int(lag) for lag in lags}))
+        if not 0.0 <= float(population_weight) < 1.0:
+            raise ValueError(
+                f"population_weight (the prior of the default decoder's pilot models) must be in [0, 1), got "
+                f"{population_weight}; 0 uses the calibrated model alone."
+            )
+        self.population_weight = float(population_weight)
+        #: the default decoder's pilot models as one more set of hypotheses (``None`` with ``population_weight=0``)
+        self.population = None
+        if self.population_weight > 0:
+            self.population = BayesianIntentDecoder(
+                pilot_population(),
+                n_candidates=int(n_candidates),
+                epsilon=0.3,
+                repeat_probability=0.5,
+                n_actions=n_actions,
+                target_range=target_range,
+            )
+        n_population = 0 if self.population is None else len(self.population.pilot_models)
+        model_prior = [self.population_weight / max(n_population, 1)] * n_population + [1.0 - self.population_weight]
+        #: ``(M + 1, G)`` the log prior over (model, target): the population's models, then the calibrated one
+        self._log_prior = np.log(np.asarray(model_prior))[:, None] - np.log(int(n_candidates))
+        self._log_prior = np.repeat(self._log_prior, int(n_candidates), axis=1)
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
         self.network = NormalisedMLP(self.n_features, self.hidden_size, self.n_actions)
 
@@ -196,30 +231,45 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         return likelihood
 
     def posterior(self, state: DecoderState) -> np.ndarray:
-        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state``."""
-        return np.exp(state[0])
+        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state`` (summed over the models)."""
+        return np.exp(state[0]).sum(axis=1)
+
+    def calibrated_share(self, state: DecoderState) -> np.ndarray:
+        """``(B,)`` the posterior probability that the calibrated model, not one of the population's, is the human's."""
+        return np.exp(state[0][:, -1]).sum(axis=1)
 
     def _initial_rows(self, n: int) -> DecoderState:
         return (
-            np.full((n, self.n_candidates), -np.log(self.n_candidates)),
+            np.tile(self._log_prior, (n, 1, 1)),
             np.full(n, -1, dtype=np.int64),
             np.zeros((n, self.max_lag, STATE_DIM), dtype=np.float32),
         )
 
     def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
+        n = len(obs)
         current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
         first = state[1] < 0  # an episode's first step: its state stands in for the steps before it
         history = np.where(first[:, None, None], current[:, None, :], state[2])
+        likelihood = self.likelihood(obs, state[1], history if self.lags else None)[:, None, :]
+        if self.population is not None:
+            likelihood = np.concatenate([self.population.likelihood(obs, state[1]), likelihood], axis=1)
         with np.errstate(divide="ignore"):
-            log_post = state[0] + np.log(self.likelihood(obs, state[1], history if self.lags else None))
+            log_post = (state[0] + np.log(likelihood)).reshape(n, -1)
         top = log_post.max(axis=1, keepdims=True)
         vanished = ~np.isfinite(top[:, 0])  # only possible with epsilon = 0 and a model certain of another action
         if vanished.any():
-            log_post[vanished] = -np.log(self.n_candidates)
-            top[vanished] = -np.log(self.n_candidates)
+            log_post[vanished] = self._log_prior.reshape(-1)
+            top[vanished] = self._log_prior.max()
         log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
+        log_post = log_post.reshape(state[0].shape)
         history = np.concatenate([history[:, 1:], current[:, None, :]], axis=1) if self.max_lag else history
-        return np.exp(log_post) @ self.candidates, (log_post, self._pilot_actions(obs), history)
+        estimate = np.exp(log_post).sum(axis=1) @ self.candidates
+        return estimate, (log_post, self._pilot_actions(obs), history)
+
+    @classmethod
+    def _from_config(cls, config: dict[str, Any], weights: Any) -> Any:
+        # a file written before the population joined (session 10) is the calibrated model alone
+        return super()._from_config({"population_weight": 0.0, **config}, weights)
 
     # ------------------------------------------------------------------ calibration
     @classmethod
@@ -323,6 +373,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
             "epsilon": self.epsilon,
             "repeat_probability": self.repeat_probability,
             "lags": list(self.lags),
+            "population_weight": self.population_weight,
         }
 
 
