@@ -441,6 +441,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         target_errors,
     )
 
+    if not 0.0 <= args.population_weight < 1.0:  # before any episode is flown
+        raise CommandError(
+            f"--population-weight: must be in [0, 1) (the prior of the default decoder's pilot models; 0: the "
+            f"calibrated model alone), got {args.population_weight}."
+        )
     out = pathlib.Path(args.out)
     if out.is_dir():
         raise CommandError(f"--out {args.out!r} is a folder; give the decoder's file path (.pt).")
@@ -476,7 +481,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         last = args.seed + args.episodes - 1
         source = f"{args.episodes} calibration episodes of {args.pilot} (seeds {args.seed}..{last})"
     try:
-        decoder, history = CalibratedIntentDecoder.fit(dataset, epochs=args.epochs, seed=args.seed, lags=args.lags)
+        decoder, history = CalibratedIntentDecoder.fit(
+            dataset, epochs=args.epochs, seed=args.seed, lags=args.lags, population_weight=args.population_weight
+        )
     except ValueError as error:
         raise CommandError(str(error)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -1078,6 +1085,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="STEPS",
         help="also give the pilot model the states these many steps before (a reaction delay; 50 steps per second; "
         "default: none)",
+    )
+    calibrate.add_argument(
+        "--population-weight",
+        type=float,
+        default=0.5,
+        metavar="W",
+        help="prior probability in [0, 1) that the pilot is one of the default decoder's pilot models rather than "
+        "the calibrated one; 0: the calibrated model alone (default: 0.5)",
     )
     calibrate.add_argument(
         "--check-episodes",

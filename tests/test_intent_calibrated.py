@@ -337,4 +337,8 @@ def test_hrlpc_calibrate_rejects_a_missing_file_an_unknown_pilot_and_a_corrupt_f
     assert main(["calibrate", "--flights", str(bad), "--out", out]) == 2
     assert "not a recorded flight" in capsys.readouterr().err
     assert main(["calibrate", "--out", out]) == 2  # neither --flights nor --pilot
+    capsys.readouterr()
+    short = ["calibrate", "--pilot", "volunteer_01_steady", "--episodes", "1", "--epochs", "1", "--max-steps", "20"]
+    assert main([*short, "--population-weight", "1", "--out", out]) == 2
+    assert "--population-weight: must be in [0, 1)" in capsys.readouterr().err
     assert not (tmp_path / "d.pt").exists()
