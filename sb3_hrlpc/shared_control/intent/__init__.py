@@ -12,8 +12,8 @@
 - :mod:`~sb3_hrlpc.shared_control.intent.qvalue`: :class:`QValueIntentDecoder`, inference with a
   Boltzmann-rational human over the agent's own target-conditioned Q-values (no model of the pilot);
 - :mod:`~sb3_hrlpc.shared_control.intent.calibrated`: :class:`CalibratedIntentDecoder`, Bayesian inference with one
-  pilot's own action model learned from a calibration session with the target shown, and
-  :func:`calibrate_intent_decoder` (no model of the pilot's design);
+  pilot's own action model learned from a calibration session with the target shown, beside the default
+  decoder's pilot models in one posterior, and :func:`calibrate_intent_decoder` (no model of the pilot's design);
 - :mod:`~sb3_hrlpc.shared_control.intent.trajectory`: :class:`TrajectoryIntentDecoder`, inference from the
   lander's state trajectory (no pilot model; optionally fused with an action-based posterior), and
   :func:`train_trajectory_decoder`;
