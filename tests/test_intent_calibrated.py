@@ -140,7 +140,7 @@ def test_lags_give_the_pilot_model_the_earlier_states_in_training_and_in_decodin
         CalibratedIntentDecoder(lags=(2.5,))
 
 
-def test_joined_with_the_default_models_a_short_calibration_costs_a_project_pilot_nothing():
+def test_joined_with_the_default_models_a_short_calibration_costs_a_project_pilot_little():
     from sb3_hrlpc.pilots import HeuristicPilot
     from sb3_hrlpc.shared_control.intent import default_intent_decoder
 

@@ -28,7 +28,7 @@ decoder's fixed ``rho`` then counts the repeats a second time; fitted together, 
 is one more hypothesis beside the default decoder's 10 pilot models (:func:`~sb3_hrlpc.pilots.pilot_population`,
 eps 0.3, rho 0.5): one joint posterior over (model, target), the population's models sharing the prior
 ``population_weight`` and the calibrated model the rest. A short calibration whose model is not learned yet then
-costs a pilot of the project's kinds nothing (the posterior follows the population's models), and a well-calibrated
+costs a pilot of the project's kinds little (the posterior follows the population's models), and a well-calibrated
 model takes over where it predicts the human's actions better.
 
     decoder = calibrate_intent_decoder(pilot, n_episodes=30)          # simulated pilot
