@@ -238,14 +238,21 @@ class BayesianIntentDecoder(IntentDecoder):
         )
 
 
-def default_intent_decoder() -> BayesianIntentDecoder:
+def default_intent_decoder(**grid: Any) -> BayesianIntentDecoder:
     """The decoder that measured best in ``benchmarks/intent.py``: a joint posterior over the 10 pilots of
     :func:`sb3_hrlpc.pilots.pilot_population` and 41 candidate targets (``epsilon=0.3``, ``repeat_probability=0.5``).
 
     The one definition of the default decoder: :class:`~sb3_hrlpc.SharedControlPolicy` with ``intent=None`` builds
-    it here, and so must anything that tunes or evaluates "the default decoder".
+    it here, and so must anything that tunes or evaluates "the default decoder" (or, like
+    :class:`~sb3_hrlpc.shared_control.intent.CalibratedIntentDecoder`, keeps its models as hypotheses).
+
+    :param grid: another candidate grid or action count for the same models (``n_candidates``, ``target_range``,
+        ``n_actions``); default: the default's
     """
-    return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5)
+    unknown = set(grid) - {"n_candidates", "target_range", "n_actions"}
+    if unknown:
+        raise TypeError(f"default_intent_decoder takes only n_candidates, target_range and n_actions, got {unknown}.")
+    return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5, **grid)
 
 
 __all__ = ["BayesianIntentDecoder", "default_intent_decoder"]

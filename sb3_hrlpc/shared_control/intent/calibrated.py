@@ -49,9 +49,8 @@ import torch as th
 from torch import nn
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
-from sb3_hrlpc.pilots import pilot_population
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
-from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder
+from sb3_hrlpc.shared_control.intent.bayesian import default_intent_decoder
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
 from sb3_hrlpc.shared_control.intent.networks import NetworkWeights, NormalisedMLP
 
@@ -147,13 +146,8 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         #: the default decoder's pilot models as one more set of hypotheses (``None`` with ``population_weight=0``)
         self.population = None
         if self.population_weight > 0:
-            self.population = BayesianIntentDecoder(
-                pilot_population(),
-                n_candidates=int(n_candidates),
-                epsilon=0.3,
-                repeat_probability=0.5,
-                n_actions=n_actions,
-                target_range=target_range,
+            self.population = default_intent_decoder(
+                n_candidates=int(n_candidates), target_range=target_range, n_actions=n_actions
             )
         n_population = 0 if self.population is None else len(self.population.pilot_models)
         model_prior = [self.population_weight / max(n_population, 1)] * n_population + [1.0 - self.population_weight]
