@@ -21,8 +21,8 @@ feedback signal during training).
   copilot trusts the pilot again; if not, it is cautious once more and waits twice as many episodes before the next
   trial. While cautious, the landings are mostly the copilot's doing (it flies wherever the human's action is not
   the best), and the human's proposals pass the trusting arbitration on 0.89-0.98 of the steps for weak and skilled
-  pilots alike (``benchmarks/results/trust_signal.md``), so only a trusted episode tells a skilled pilot's rare failure from a weak
-  pilot's habit; the doubling keeps the weak pilot's trials rare.
+  pilots alike (``benchmarks/results/trust_signal.md``), so only a trusted episode tells a skilled pilot's rare
+  failure from a weak pilot's habit; the doubling keeps the weak pilot's trials rare.
 
 A copilot that is never told an outcome (SB3's ``evaluate_policy`` does not tell it) flies every pilot with its own
 settings, as it would without a trust.
