@@ -14,6 +14,8 @@
 - :mod:`~sb3_hrlpc.shared_control.intent.calibrated`: :class:`CalibratedIntentDecoder`, Bayesian inference with one
   pilot's own action model learned from a calibration session with the target shown, beside the default
   decoder's pilot models in one posterior, and :func:`calibrate_intent_decoder` (no model of the pilot's design);
+- :mod:`~sb3_hrlpc.shared_control.intent.adaptive`: :class:`AdaptiveIntentDecoder`, the default decoder that learns
+  each pilot's action model from their landings in shared control (no target shown, no calibration session);
 - :mod:`~sb3_hrlpc.shared_control.intent.trajectory`: :class:`TrajectoryIntentDecoder`, inference from the
   lander's state trajectory (no pilot model; optionally fused with an action-based posterior), and
   :func:`train_trajectory_decoder`;
@@ -22,6 +24,7 @@
 """
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.shared_control.intent.adaptive import AdaptiveIntentDecoder
 from sb3_hrlpc.shared_control.intent.base import (
     FORMAT_VERSION,
     DecoderState,
@@ -54,6 +57,7 @@ __all__ = [
     "FORMAT_VERSION",
     "N_ACTIONS",
     "STATE_DIM",
+    "AdaptiveIntentDecoder",
     "BayesianIntentDecoder",
     "CalibratedIntentDecoder",
     "CalibrationHistory",

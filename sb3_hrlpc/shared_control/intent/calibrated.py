@@ -66,6 +66,42 @@ def relative_states(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
     return features
 
 
+def earlier_states(obs: np.ndarray, previous_actions: np.ndarray, history: np.ndarray) -> np.ndarray:
+    """The earlier states a step's pilot model reads: ``history``, or at an episode's first step (previous action
+    -1) the current state standing in for every step before it. ``(B, max_lag, 8)``."""
+    current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
+    return np.where((previous_actions < 0)[:, None, None], current[:, None, :], history)
+
+
+def shift_history(history: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """``history`` with the current state appended and the oldest dropped (unchanged when it holds no state)."""
+    if history.shape[1] == 0:
+        return history
+    current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
+    return np.concatenate([history[:, 1:], current[:, None, :]], axis=1)
+
+
+def bayes_update(log_joint: np.ndarray, likelihood: np.ndarray, log_prior: np.ndarray) -> np.ndarray:
+    """One step of recursive Bayes over (model, target): ``log p_t = log p_{t-1} + log P(a_h | ...) - log Z_t``.
+
+    :param log_joint: ``(B, M, G)`` the log joint posterior before the step
+    :param likelihood: ``(B, M, G)`` the step's likelihoods
+    :param log_prior: ``(B, M, G)`` where a row's every hypothesis has likelihood 0 (possible only with ``eps`` 0 and
+        models certain of another action), it restarts from this prior
+    :return: ``(B, M, G)`` the normalised log joint posterior
+    """
+    n = len(log_joint)
+    with np.errstate(divide="ignore"):
+        log_post = (log_joint + np.log(likelihood)).reshape(n, -1)
+    top = log_post.max(axis=1, keepdims=True)
+    vanished = ~np.isfinite(top[:, 0])
+    if vanished.any():
+        log_post[vanished] = log_prior[vanished].reshape(int(vanished.sum()), -1)
+        top[vanished] = log_post[vanished].max(axis=1, keepdims=True)
+    log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
+    return log_post.reshape(log_joint.shape)
+
+
 @dataclass
 class CalibrationHistory:
     """What happened while fitting a :class:`CalibratedIntentDecoder`'s pilot model.
@@ -240,25 +276,13 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         )
 
     def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
-        n = len(obs)
-        current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
-        first = state[1] < 0  # an episode's first step: its state stands in for the steps before it
-        history = np.where(first[:, None, None], current[:, None, :], state[2])
+        history = earlier_states(obs, state[1], state[2])
         likelihood = self.likelihood(obs, state[1], history if self.lags else None)[:, None, :]
         if self.population is not None:
             likelihood = np.concatenate([self.population.likelihood(obs, state[1]), likelihood], axis=1)
-        with np.errstate(divide="ignore"):
-            log_post = (state[0] + np.log(likelihood)).reshape(n, -1)
-        top = log_post.max(axis=1, keepdims=True)
-        vanished = ~np.isfinite(top[:, 0])  # only possible with epsilon = 0 and a model certain of another action
-        if vanished.any():
-            log_post[vanished] = self._log_prior.reshape(-1)
-            top[vanished] = self._log_prior.max()
-        log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
-        log_post = log_post.reshape(state[0].shape)
-        history = np.concatenate([history[:, 1:], current[:, None, :]], axis=1) if self.max_lag else history
+        log_post = bayes_update(state[0], likelihood, np.broadcast_to(self._log_prior, state[0].shape))
         estimate = np.exp(log_post).sum(axis=1) @ self.candidates
-        return estimate, (log_post, self._pilot_actions(obs), history)
+        return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
 
     @classmethod
     def _from_config(cls, config: dict[str, Any], weights: Any) -> Any:
@@ -397,4 +421,12 @@ def calibrate_intent_decoder(
     return CalibratedIntentDecoder.fit(dataset, seed=seed, **fit_kwargs)
 
 
-__all__ = ["CalibratedIntentDecoder", "CalibrationHistory", "calibrate_intent_decoder", "relative_states"]
+__all__ = [
+    "CalibratedIntentDecoder",
+    "CalibrationHistory",
+    "bayes_update",
+    "calibrate_intent_decoder",
+    "earlier_states",
+    "relative_states",
+    "shift_history",
+]

@@ -1,0 +1,281 @@
+"""A decoder that learns each pilot from their landings: the default decoder first, then a model of this pilot.
+
+The default decoder (:func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`) assumes the project's pilot
+population and is confidently wrong on pilots of another design; :class:`CalibratedIntentDecoder` learns a pilot's
+own action model, but from a calibration session in which the target is shown. :class:`AdaptiveIntentDecoder`
+needs neither. It starts as the default decoder and learns while the person flies with the copilot:
+
+1. every step it records the environment's observations ``s*`` (the state and the human's own action ``a_h``);
+2. when an episode ends with a landing on the pad (``outcome == "landed"``), the pad lay within its half-width of
+   where the lander came down, so the episode is kept with the landing x as its target label (the label's error is
+   the landing's distance from the pad's centre, 0.01-0.1 for the project's pilots: ``docs/results.md``);
+3. after ``min_landings`` such episodes, and again after every ``refit_every`` more, it fits a
+   :class:`CalibratedIntentDecoder` on them (:meth:`CalibratedIntentDecoder.fit`: the pilot model ``p_phi(a | x - g,
+   ...)`` and the repeat probability ``rho``);
+4. from then on each step's likelihood is the joint posterior of the calibrated decoder: the default's 10 pilot
+   models sharing the prior ``population_weight``, the learned model the rest.
+
+Crashes, timeouts and landings beside the pad teach nothing (they do not say where the pad was). A shared-control
+landing is the copilot's as much as the human's, but the model learns the *human's* actions ``a_h`` in the states
+shared control visits, which is what decoding in shared control needs.
+
+Each environment of a batch is one pilot, as with ``BayesianIntentDecoder(remember_pilots=True)``:
+:class:`~sb3_hrlpc.SharedControlPolicy` passes each episode's outcome on (:meth:`observe_outcome`), and
+:func:`~sb3_hrlpc.shared_control.evaluate_shared_control` then flies every pilot's episodes in order in its own
+environment. :meth:`forget_pilots` starts afresh; another number of environments means other pilots. What was
+learned is not part of the decoder's file (:meth:`save` keeps the settings); :meth:`calibrated_decoder` returns an
+environment's learned decoder, which saves and loads on its own (``hrlpc play --decoder learned.pt``).
+
+    policy = SharedControlPolicy.pretrained(intent=AdaptiveIntentDecoder())
+    evaluate_shared_control(policy, pilots, n_episodes=40)     # learns each pilot over its 40 episodes
+    policy.intent.calibrated_decoder(env=0).save("pilot_0.pt")
+
+Measured in ``benchmarks/intent_from_use.py`` (``benchmarks/results/intent_from_use.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+from sb3_hrlpc.shared_control.intent.bayesian import default_intent_decoder
+from sb3_hrlpc.shared_control.intent.calibrated import (
+    CalibratedIntentDecoder,
+    bayes_update,
+    earlier_states,
+    shift_history,
+)
+from sb3_hrlpc.shared_control.intent.data import IntentDataset
+
+
+@dataclass
+class PilotMemory:
+    """What an :class:`AdaptiveIntentDecoder` has learned about the pilot of one environment.
+
+    :param landings: the kept episodes, ``(observations (T, 8 + A), landing x)``, oldest first
+    :param decoder: the decoder fitted on them (``None`` before ``min_landings``)
+    :param fitted_on: how many landings the last fit saw (it counts every landing kept, also those dropped since)
+    :param n_landings: landings on the pad seen so far
+    :param recording: the current episode's observations
+    """
+
+    landings: list[tuple[np.ndarray, float]] = field(default_factory=list)
+    decoder: CalibratedIntentDecoder | None = None
+    fitted_on: int = 0
+    n_landings: int = 0
+    recording: list[np.ndarray] = field(default_factory=list)
+
+
+class AdaptiveIntentDecoder(IntentDecoder):
+    """The default decoder, joined by a model of each pilot learned from their landings in shared control.
+
+    See the module docstring. The state is that of :class:`CalibratedIntentDecoder`: ``(log joint posterior (B, M +
+    1, G) over the default's M models and the environment's learned model (last; probability 0 before it is
+    fitted), previous action (B,), the last max(lags) states (B, max(lags), 8))``.
+
+    :param min_landings: landings on the pad before the first fit (>= 1)
+    :param refit_every: landings between fits (>= 1)
+    :param max_landings: the most recent landings kept for fitting (>= ``min_landings``)
+    :param max_steps: the first steps of each episode kept (>= 1)
+    :param population_weight: prior probability in [0, 1) of the default decoder's models once a model is learned
+    :param epsilon: probability ``eps`` in [0, 1] that the human's action is random (outside the learned model)
+    :param hidden_size: units of each of the learned model's two hidden layers
+    :param lags: delays ``L`` (steps) of the earlier states the learned model also reads (reaction delay)
+    :param epochs: passes over the kept landings in each fit
+    :param seed: seed of each fit
+    :param n_candidates: number G of candidate targets
+    :param n_actions: number of discrete actions A
+    :param target_range: ``(low, high)`` range of the target's x (observation units)
+    """
+
+    #: this decoder learns from each environment's outcomes (``SharedControlPolicy.learns_from_outcomes``)
+    remember_pilots = True
+
+    def __init__(
+        self,
+        min_landings: int = 10,
+        refit_every: int = 10,
+        max_landings: int = 100,
+        max_steps: int = 400,
+        population_weight: float = 0.5,
+        epsilon: float = 0.1,
+        hidden_size: int = 64,
+        lags: Sequence[int] = (),
+        epochs: int = 40,
+        seed: int = 0,
+        n_candidates: int = 41,
+        n_actions: int = N_ACTIONS,
+        target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
+    ) -> None:
+        super().__init__(n_actions, target_range)
+        for name, value in (("min_landings", min_landings), ("refit_every", refit_every), ("max_steps", max_steps)):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a whole number >= 1, got {value!r}.")
+        if isinstance(max_landings, bool) or int(max_landings) != max_landings or max_landings < min_landings:
+            raise ValueError(
+                f"max_landings must be a whole number >= min_landings ({min_landings}), got {max_landings!r}."
+            )
+        self.min_landings = int(min_landings)
+        self.refit_every = int(refit_every)
+        self.max_landings = int(max_landings)
+        self.max_steps = int(max_steps)
+        self.epochs = int(epochs)
+        self.seed = int(seed)
+        #: the settings of every fitted decoder (checked here, by building one)
+        self.fit_settings: dict[str, Any] = dict(
+            population_weight=float(population_weight), epsilon=float(epsilon), hidden_size=int(hidden_size),
+            lags=tuple(int(lag) for lag in lags), n_candidates=int(n_candidates), n_actions=int(n_actions),
+            target_range=self.target_range,
+        )  # fmt: skip
+        template = CalibratedIntentDecoder(**self.fit_settings)
+        self.population_weight = template.population_weight
+        self.max_lag = template.max_lag
+        self.candidates = template.candidates
+        #: the default decoder's models, the hypotheses before (and beside) a learned one
+        self.population = default_intent_decoder(
+            n_candidates=int(n_candidates), target_range=self.target_range, n_actions=int(n_actions)
+        )
+        self.forget_pilots()
+
+    # ------------------------------------------------------------------ what is learned
+    def forget_pilots(self, n_envs: int = 1) -> None:
+        """Forget the pilots of ``n_envs`` environments (new people): the default decoder again for each."""
+        if int(n_envs) < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
+        #: what is known about each environment's pilot
+        self.pilots = [PilotMemory() for _ in range(int(n_envs))]
+
+    def observe_outcome(self, state: DecoderState, env: int, outcome: str, landing_x: float) -> None:
+        """Keep environment ``env``'s episode if it landed on the pad, labelled with ``landing_x``; fit when due.
+
+        :param state: the decoder's state after the episode's last step (all environments)
+        :param env: the environment's index (its row in ``state``)
+        :param outcome: the env's ``info["outcome"]``; only ``"landed"`` (on the pad) is kept
+        :param landing_x: the lander's x (observation units) at the episode's end
+        """
+        memory = self._memory(len(state[0]))
+        if not 0 <= int(env) < len(memory):
+            raise IndexError(f"env {env} is outside the {len(memory)} environments of the decoder's state.")
+        pilot = memory[int(env)]
+        if outcome != "landed" or not pilot.recording:
+            return
+        pilot.landings = [*pilot.landings, (np.stack(pilot.recording), float(landing_x))][-self.max_landings :]
+        pilot.n_landings += 1
+        due = pilot.decoder is None or pilot.n_landings - pilot.fitted_on >= self.refit_every
+        if pilot.n_landings >= self.min_landings and due:
+            pilot.decoder, _ = CalibratedIntentDecoder.fit(
+                landings_dataset(pilot.landings), epochs=self.epochs, seed=self.seed, **self.fit_settings
+            )
+            pilot.fitted_on = pilot.n_landings
+
+    def calibrated_decoder(self, env: int = 0) -> CalibratedIntentDecoder:
+        """The decoder learned for environment ``env``'s pilot (joined with the default's models), to save or reuse.
+
+        :raises ValueError: before that pilot has landed ``min_landings`` times
+        """
+        if not 0 <= int(env) < len(self.pilots) or self.pilots[int(env)].decoder is None:
+            landed = self.pilots[int(env)].n_landings if 0 <= int(env) < len(self.pilots) else 0
+            raise ValueError(
+                f"No model is learned for environment {env} yet: it needs {self.min_landings} landings on the pad "
+                f"(it has {landed}). Fly more shared-control episodes with this pilot first."
+            )
+        return self.pilots[int(env)].decoder
+
+    def _memory(self, n_envs: int) -> list[PilotMemory]:
+        if len(self.pilots) != n_envs:  # another number of environments: other pilots
+            self.forget_pilots(n_envs)
+        return self.pilots
+
+    # ------------------------------------------------------------------ decoding
+    def _log_prior(self, decoders: list[CalibratedIntentDecoder | None]) -> np.ndarray:
+        """``(B, M + 1, G)`` the log prior of each row: the population alone, or joined with the learned model."""
+        n_models, g = len(self.population.pilot_models), len(self.candidates)
+        learned = np.array([decoder is not None for decoder in decoders])
+        population = np.where(learned, self.population_weight, 1.0) / n_models
+        models = np.concatenate(
+            [np.repeat(population[:, None], n_models, axis=1), (1.0 - population * n_models)[:, None]], axis=1
+        )
+        with np.errstate(divide="ignore"):
+            return np.repeat(np.log(np.clip(models, 0.0, 1.0))[:, :, None], g, axis=2) - np.log(g)
+
+    def _initial_rows(self, n: int) -> DecoderState:
+        decoders = [p.decoder for p in self.pilots] if len(self.pilots) == n else [None] * n
+        return (
+            self._log_prior(decoders),
+            np.full(n, -1, dtype=np.int64),
+            np.zeros((n, self.max_lag, STATE_DIM), dtype=np.float32),
+        )
+
+    def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
+        memory = self._memory(len(starts))
+        for i in np.flatnonzero(starts):
+            memory[i].recording = []
+        rows = self._initial_rows(len(starts))
+        return tuple(part[starts] for part in rows)
+
+    def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
+        memory = self._memory(len(obs))
+        history = earlier_states(obs, state[1], state[2])
+        learned = np.ones((len(obs), 1, len(self.candidates)))  # probability 0 in the prior where none is learned
+        for i, pilot in enumerate(memory):
+            if len(pilot.recording) < self.max_steps:
+                pilot.recording.append(obs[i].copy())
+            if pilot.decoder is not None:
+                rows = slice(i, i + 1)
+                learned[i, 0] = pilot.decoder.likelihood(
+                    obs[rows], state[1][rows], history[rows] if self.max_lag else None
+                )[0]
+        likelihood = np.concatenate([self.population.likelihood(obs, state[1]), learned], axis=1)
+        log_post = bayes_update(state[0], likelihood, self._initial_rows(len(obs))[0])
+        estimate = np.exp(log_post).sum(axis=1) @ self.candidates
+        return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
+
+    def posterior(self, state: DecoderState) -> np.ndarray:
+        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state`` (summed over the models)."""
+        return np.exp(state[0]).sum(axis=1)
+
+    def learned_share(self, state: DecoderState) -> np.ndarray:
+        """``(B,)`` the posterior probability that the learned model, not one of the default's, is the human's."""
+        return np.exp(state[0][:, -1]).sum(axis=1)
+
+    # ------------------------------------------------------------------ saving
+    def _config(self) -> dict[str, Any]:
+        settings = dict(self.fit_settings)
+        return {
+            **super()._config(),
+            "min_landings": self.min_landings,
+            "refit_every": self.refit_every,
+            "max_landings": self.max_landings,
+            "max_steps": self.max_steps,
+            "population_weight": settings["population_weight"],
+            "epsilon": settings["epsilon"],
+            "hidden_size": settings["hidden_size"],
+            "lags": list(settings["lags"]),
+            "epochs": self.epochs,
+            "seed": self.seed,
+            "n_candidates": settings["n_candidates"],
+        }
+
+
+def landings_dataset(landings: Sequence[tuple[np.ndarray, float]]) -> IntentDataset:
+    """Kept landings ``(observations (T_i, 8 + A), landing x)`` as padded episodes labelled with their landing x."""
+    horizon = max(len(observations) for observations, _ in landings)
+    width = landings[0][0].shape[1]
+    observations = np.zeros((len(landings), horizon, width), dtype=np.float32)
+    for i, (episode, _) in enumerate(landings):
+        observations[i, : len(episode)] = episode
+    return IntentDataset(
+        observations,
+        np.array([x for _, x in landings], dtype=np.float64),
+        np.array([len(episode) for episode, _ in landings], dtype=np.int64),
+        np.full(len(landings), "pilot"),
+        np.full(len(landings), -1, dtype=np.int64),
+    )
+
+
+__all__ = ["AdaptiveIntentDecoder", "PilotMemory", "landings_dataset"]
