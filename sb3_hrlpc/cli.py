@@ -179,15 +179,25 @@ def _first_line(error: BaseException) -> str:
 
 
 def _load_decoder(spec: str) -> Any:
-    """``bayes``, ``prior`` or the path of a decoder saved by ``hrlpc train-decoder`` (``IntentDecoder.save``)."""
-    from sb3_hrlpc.shared_control.intent import IntentDecoder, PriorMeanDecoder, default_intent_decoder
+    """``bayes``, ``adaptive``, ``prior`` or the path of a saved decoder (``IntentDecoder.save``)."""
+    from sb3_hrlpc.shared_control.intent import (
+        AdaptiveIntentDecoder,
+        IntentDecoder,
+        PriorMeanDecoder,
+        default_intent_decoder,
+    )
 
     if spec == "bayes":
         return default_intent_decoder()
+    if spec == "adaptive":
+        return AdaptiveIntentDecoder()
     if spec == "prior":
         return PriorMeanDecoder()
     path = pathlib.Path(spec)
-    choices = "give 'bayes', 'prior' or a decoder file written by `hrlpc train-decoder` or `hrlpc calibrate` (.pt)"
+    choices = (
+        "give 'bayes', 'adaptive', 'prior' or a decoder file written by `hrlpc train-decoder`, `hrlpc calibrate` or "
+        "`hrlpc play --save-decoder` (.pt)"
+    )
     if path.is_dir():
         raise CommandError(f"--decoder {spec!r} is a folder; {choices}.")
     if not path.exists():
@@ -624,6 +634,12 @@ def cmd_play(args: argparse.Namespace) -> int:
         print(f"hrlpc play: --episodes 0, so no flight is flown{written}.")
         return 0
     copilot = None if args.solo else _load_copilot(args)
+    learner = None if copilot is None else getattr(copilot.intent, "calibrated_decoder", None)
+    if args.save_decoder and learner is None:
+        raise CommandError(
+            "--save-decoder saves what the copilot's decoder learned about you; fly with the copilot and "
+            "--decoder adaptive."
+        )
     try:
         rows = play(
             copilot,
@@ -638,6 +654,14 @@ def cmd_play(args: argparse.Namespace) -> int:
     for row in rows:
         print(f"episode {row['episode']}: {row['outcome']} in {row['steps']} steps, return {row['return']}")
     print(f"Episodes appended to {args.log}")
+    if args.save_decoder:
+        try:
+            learned = learner(0)
+        except ValueError as e:
+            print(f"No decoder saved: {e}")
+        else:
+            learned.save(args.save_decoder)
+            print(f"The decoder learned from your landings is in {args.save_decoder} (fly with it: --decoder FILE)")
     if args.record:
         print(f"Flights appended to {args.record} (learn from them: hrlpc train --constraints-from {args.record})")
     return 0
@@ -983,8 +1007,9 @@ def build_parser() -> argparse.ArgumentParser:
             )
         p.add_argument(
             "--decoder",
-            help="intent decoder: bayes, prior or a file from hrlpc train-decoder or hrlpc calibrate (default: the "
-            "copilot's saved decoder, bayes for a .zip)",
+            help="intent decoder: bayes; adaptive (bayes, then a model of each pilot learned from their landings on "
+            "the pad: AdaptiveIntentDecoder); prior; or a file from hrlpc train-decoder, hrlpc calibrate or hrlpc play "
+            "--save-decoder (default: the copilot's saved decoder, bayes for a .zip)",
         )
         p.add_argument(
             "--member",
@@ -1183,6 +1208,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="append each flight (observations, your actions, target, outcome) to FILE, JSON lines "
         "(sb3_hrlpc.demonstrations); train on them with hrlpc train --constraints-from FILE",
+    )
+    play.add_argument(
+        "--save-decoder",
+        metavar="FILE",
+        help="with --decoder adaptive: save the decoder learned from your landings on the pad to FILE at the end "
+        "(it needs 10 landings), to fly with later: --decoder FILE",
     )
     return parser
 

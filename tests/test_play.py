@@ -215,3 +215,17 @@ def test_a_copilot_with_a_trust_learns_each_played_episodes_outcome(tmp_path):
     finally:
         session.close()
     assert row["outcome"] != "landed" and copilot.trust.cautious[0]
+
+
+def test_hrlpc_play_saves_only_a_decoder_that_learned_and_says_what_it_still_needs(tmp_path, copilot, capsys):
+    path = copilot.save(tmp_path / "copilot.zip")
+    saved = tmp_path / "learned.pt"
+    common = ["--model", str(path), "--episodes", "1", "--max-steps", "10", "--log", str(tmp_path / "log.csv")]
+    assert main(["play", *common, "--save-decoder", str(saved)]) == 2  # the copilot's decoder learns nothing
+    assert "--save-decoder saves what the copilot's decoder learned" in capsys.readouterr().err
+    assert main(["play", *common, "--decoder", "adaptive", "--save-decoder", str(saved)]) == 0
+    assert (
+        "No decoder saved: No model is learned for environment 0 yet: it needs 10 landings on the pad (it has 0)"
+        in (capsys.readouterr().out)
+    )
+    assert not saved.exists()
