@@ -97,7 +97,7 @@ def test_it_fits_after_min_landings_and_refits_every_refit_every_keeping_the_lat
 
 def test_the_learned_model_decodes_a_pilot_of_another_design_and_takes_over_the_posterior(flights):
     train, test = flights
-    decoder = AdaptiveIntentDecoder(min_landings=12)
+    decoder = AdaptiveIntentDecoder(min_landings=12, remember_kinds=False)
     land(decoder, train, range(12))
     learned = decoder.calibrated_decoder(0)
     assert late_error(learned, test) < 0.6 * late_error(PriorMeanDecoder(), test)
@@ -123,6 +123,21 @@ def test_each_environment_learns_its_own_pilot_and_forget_pilots_starts_afresh(f
     land(decoder, train, range(2), n_envs=2, env=0)
     fly(decoder, test, 0, n_envs=3)  # another number of environments: other pilots
     assert len(decoder.pilots) == 3 and all(p.decoder is None for p in decoder.pilots)
+
+
+def test_it_remembers_which_of_the_defaults_models_the_pilot_flies_like(flights):
+    from sb3_hrlpc.pilots import pilot_population
+
+    expert = collect_pilot_rollouts([pilot_population()[0]], n_episodes=3, seed=0, max_steps=150)
+    decoder, forgetful = (
+        AdaptiveIntentDecoder(min_landings=50),
+        AdaptiveIntentDecoder(min_landings=50, remember_kinds=False),
+    )
+    for d in (decoder, forgetful):
+        land(d, expert, range(3))
+    kinds = np.exp(decoder.initial_state(1)[0][0, :-1]).sum(axis=1)  # (M,) the next episode's prior over the models
+    assert kinds.sum() == pytest.approx(1.0) and kinds.max() > 0.15  # the uniform prior is 0.1 each
+    assert np.allclose(np.exp(forgetful.initial_state(1)[0][0, :-1]).sum(axis=1), 0.1)
 
 
 def test_landings_dataset_pads_the_kept_episodes_and_labels_them():

@@ -15,6 +15,10 @@ needs neither. It starts as the default decoder and learns while the person flie
 4. from then on each step's likelihood is the joint posterior of the calibrated decoder: the default's 10 pilot
    models sharing the prior ``population_weight``, the learned model the rest.
 
+Beside this it remembers, as ``BayesianIntentDecoder(remember_pilots=True)`` does, which of the default's 10 models
+the pilot flies like (``remember_kinds``, on by default): each episode's outcome weighs the models' posterior, which
+becomes the population's share of the next episode's prior.
+
 Crashes, timeouts and landings beside the pad teach nothing (they do not say where the pad was). A shared-control
 landing is the copilot's as much as the human's, but the model learns the *human's* actions ``a_h`` in the states
 shared control visits, which is what decoding in shared control needs.
@@ -88,6 +92,8 @@ class AdaptiveIntentDecoder(IntentDecoder):
     :param lags: delays ``L`` (steps) of the earlier states the learned model also reads (reaction delay)
     :param epochs: passes over the kept landings in each fit
     :param seed: seed of each fit
+    :param remember_kinds: also carry the posterior over the default's models across a pilot's episodes, weighed by
+        each outcome (:meth:`BayesianIntentDecoder.observe_outcome`)
     :param n_candidates: number G of candidate targets
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units)
@@ -108,6 +114,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
         lags: Sequence[int] = (),
         epochs: int = 40,
         seed: int = 0,
+        remember_kinds: bool = True,
         n_candidates: int = 41,
         n_actions: int = N_ACTIONS,
         target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
@@ -140,6 +147,10 @@ class AdaptiveIntentDecoder(IntentDecoder):
         self.population = default_intent_decoder(
             n_candidates=int(n_candidates), target_range=self.target_range, n_actions=int(n_actions)
         )
+        if not isinstance(remember_kinds, (bool, np.bool_)):
+            raise ValueError(f"remember_kinds must be True or False, got {remember_kinds!r}.")
+        self.remember_kinds = bool(remember_kinds)
+        self.population.remember_pilots = self.remember_kinds
         self.forget_pilots()
 
     # ------------------------------------------------------------------ what is learned
@@ -149,6 +160,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
             raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
         #: what is known about each environment's pilot
         self.pilots = [PilotMemory() for _ in range(int(n_envs))]
+        self.population.forget_pilots(int(n_envs))
 
     def observe_outcome(self, state: DecoderState, env: int, outcome: str, landing_x: float) -> None:
         """Keep environment ``env``'s episode if it landed on the pad, labelled with ``landing_x``; fit when due.
@@ -162,6 +174,13 @@ class AdaptiveIntentDecoder(IntentDecoder):
         if not 0 <= int(env) < len(memory):
             raise IndexError(f"env {env} is outside the {len(memory)} environments of the decoder's state.")
         pilot = memory[int(env)]
+        n_models = len(self.population.pilot_models)
+        population = state[0][
+            :, :n_models
+        ]  # shifted so that its largest entry is 0 (the learned model may hold the rest)
+        self.population.observe_outcome(
+            (population - population.max(axis=(1, 2), keepdims=True), state[1]), int(env), outcome, landing_x
+        )
         if outcome != "landed" or not pilot.recording:
             return
         pilot.landings = [*pilot.landings, (np.stack(pilot.recording), float(landing_x))][-self.max_landings :]
@@ -187,26 +206,30 @@ class AdaptiveIntentDecoder(IntentDecoder):
         return self.pilots[int(env)].decoder
 
     def _memory(self, n_envs: int) -> list[PilotMemory]:
-        if len(self.pilots) != n_envs:  # another number of environments: other pilots
+        if len(self.pilots) != n_envs or len(self.population.model_memory) != n_envs:  # other pilots
             self.forget_pilots(n_envs)
         return self.pilots
 
     # ------------------------------------------------------------------ decoding
-    def _log_prior(self, decoders: list[CalibratedIntentDecoder | None]) -> np.ndarray:
-        """``(B, M + 1, G)`` the log prior of each row: the population alone, or joined with the learned model."""
-        n_models, g = len(self.population.pilot_models), len(self.candidates)
+    def _log_prior(self, decoders: list[CalibratedIntentDecoder | None], kinds: np.ndarray) -> np.ndarray:
+        """``(B, M + 1, G)`` the log prior of each row: the population alone, or joined with the learned model.
+
+        :param kinds: ``(B, M)`` the log prior over the default's models (uniform, or what is remembered)
+        """
+        g = len(self.candidates)
         learned = np.array([decoder is not None for decoder in decoders])
-        population = np.where(learned, self.population_weight, 1.0) / n_models
-        models = np.concatenate(
-            [np.repeat(population[:, None], n_models, axis=1), (1.0 - population * n_models)[:, None]], axis=1
-        )
+        share = np.where(learned, self.population_weight, 1.0)  # the population's prior; the learned model the rest
         with np.errstate(divide="ignore"):
-            return np.repeat(np.log(np.clip(models, 0.0, 1.0))[:, :, None], g, axis=2) - np.log(g)
+            models = np.concatenate([kinds + np.log(share)[:, None], np.log(1.0 - share)[:, None]], axis=1)
+        return np.repeat(models[:, :, None], g, axis=2) - np.log(g)
 
     def _initial_rows(self, n: int) -> DecoderState:
-        decoders = [p.decoder for p in self.pilots] if len(self.pilots) == n else [None] * n
+        n_models = len(self.population.pilot_models)
+        known = len(self.pilots) == n and len(self.population.model_memory) == n
+        decoders = [p.decoder for p in self.pilots] if known else [None] * n
+        kinds = self.population.model_memory if known else np.full((n, n_models), -np.log(n_models))
         return (
-            self._log_prior(decoders),
+            self._log_prior(decoders, kinds),
             np.full(n, -1, dtype=np.int64),
             np.zeros((n, self.max_lag, STATE_DIM), dtype=np.float32),
         )
@@ -258,6 +281,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
             "lags": list(settings["lags"]),
             "epochs": self.epochs,
             "seed": self.seed,
+            "remember_kinds": self.remember_kinds,
             "n_candidates": settings["n_candidates"],
         }
 
