@@ -71,7 +71,7 @@ def run_group(group: str, args: argparse.Namespace) -> tuple[list[dict], list[di
     th.set_num_threads(1)
     pilots = PILOT_GROUPS[group]()
     test = collect_pilot_rollouts(pilots, args.episodes * len(pilots), seed=args.test_seed, max_steps=101)
-    adaptive = AdaptiveIntentDecoder(lags=args.lags)
+    adaptive = AdaptiveIntentDecoder(lags=args.lags, min_human_share=args.min_human_share)
     learning = SharedControlPolicy.pretrained(intent=adaptive)
     learned_run = evaluate_shared_control(learning, pilots, args.use_episodes, seed=args.use_seed, modes=("shared",))
     shipped_run = evaluate_shared_control(
@@ -153,6 +153,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=15, help="test episodes per pilot")
     parser.add_argument("--test-seed", type=int, default=100_000, help="test episodes use this + i")
     parser.add_argument("--lags", type=int, nargs="*", default=[], help="the learned models' lags (steps)")
+    parser.add_argument(
+        "--min-human-share", type=float, default=0.0, help="keep only landings whose human share is at least this"
+    )
     parser.add_argument("--groups", nargs="+", default=list(GROUPS), choices=GROUPS, help="pilot groups")
     parser.add_argument("--workers", type=int, default=1, help="processes (one group each at a time)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
@@ -180,7 +183,7 @@ def main(argv: list[str] | None = None) -> None:
         f"Command: `{command}` ({elapsed:.0f} s, {args.workers} process(es), one CPU thread each)",
         "",
         f"Each pilot flew {args.use_episodes} shared-control episodes in order (seeds {args.use_seed} + j) with the "
-        "shipped copilot and `AdaptiveIntentDecoder()` (lags "
+        f"shipped copilot and `AdaptiveIntentDecoder(min_human_share={args.min_human_share})` (lags "
         f"{tuple(args.lags) or 'none'}): the default decoder until the pilot's 10th landing on the pad, then the "
         "default's models joined by a model fitted on the landings, labelled with the landing x (no target shown). "
         f"`learned after k landings`: that decoder, measured on the test episodes of `intent.py` ({args.episodes} "

@@ -156,11 +156,19 @@ def test_a_copilot_with_it_learns_from_outcomes_and_it_saves_its_settings(tmp_pa
     assert isinstance(loaded, AdaptiveIntentDecoder) and loaded._config() == decoder._config()
 
 
+class SharesSeen(AdaptiveIntentDecoder):
+    """An adaptive decoder that also notes the human share each outcome came with."""
+
+    def observe_outcome(self, state, env, outcome, landing_x, human_share=float("nan")):
+        self.shares = [*getattr(self, "shares", []), human_share]
+        super().observe_outcome(state, env, outcome, landing_x, human_share)
+
+
 @pytest.mark.slow
 def test_flying_with_the_shipped_copilot_every_landing_on_the_pad_is_kept_with_the_steps_it_flew():
     from sb3_hrlpc.pilots import HeuristicPilot
 
-    policy = SharedControlPolicy.pretrained(intent=AdaptiveIntentDecoder(min_landings=3, epochs=2), trust=None)
+    policy = SharedControlPolicy.pretrained(intent=SharesSeen(min_landings=3, epochs=2), trust=None)
     results = evaluate_shared_control(policy, [HeuristicPilot()], n_episodes=5, seed=0, modes=("shared",))
     episodes = results.episodes_frame()
     landed = episodes[episodes["outcome"] == "landed"]
@@ -169,6 +177,18 @@ def test_flying_with_the_shipped_copilot_every_landing_on_the_pad_is_kept_with_t
     # every step the copilot decided is kept (each is one observation the decoder stepped on)
     assert [len(observations) for observations, _ in memory.landings] == landed["steps"].tolist()
     assert isinstance(policy.intent.calibrated_decoder(0), CalibratedIntentDecoder)
+    # the copilot tells the decoder each episode's fidelity, the share of steps that executed the human's action
+    assert policy.intent.shares == pytest.approx((episodes["pilot_action_steps"] / episodes["steps"]).tolist())
+
+
+def test_a_landing_the_copilot_flew_is_not_kept_below_min_human_share(flights):
+    train, _ = flights
+    decoder = AdaptiveIntentDecoder(min_human_share=0.5)
+    for share in (0.3, 0.6, float("nan")):  # NaN: not known, kept
+        decoder.observe_outcome(fly(decoder, train, 0), 0, "landed", 0.1, human_share=share)
+    assert decoder.pilots[0].n_landings == 2
+    with pytest.raises(ValueError, match="min_human_share must be in \\[0, 1\\]"):
+        AdaptiveIntentDecoder(min_human_share=1.5)
 
 
 def test_bad_settings_raise_clear_errors():

@@ -216,6 +216,8 @@ class SharedControlPolicy:
         #: the decoder's state and the lander's x after the last ``predict``, for :meth:`observe_outcome`
         self._last_decoder_state: Any = None
         self._last_x: np.ndarray | None = None
+        #: per environment, the current episode's steps and those on which the human's own action was executed
+        self._steps, self._human_steps = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
 
     @property
     def member(self) -> int | str | None:
@@ -301,6 +303,10 @@ class SharedControlPolicy:
                 q_rows = np.where(allowed[rows], q_values[rows], 0.0)
                 next_spent[rows] = budget.spend(row_spent, q_rows, part_info["best_actions"], part)
         info["cautious"], info["unbudgeted"] = cautious, unbudgeted
+        if len(self._steps) != n:
+            self._steps, self._human_steps = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+        self._steps = np.where(episode_start, 0, self._steps) + 1
+        self._human_steps = np.where(episode_start, 0, self._human_steps) + (actions == human)
         extra = {} if spent is None else {"spent": spent}
         self.last_info = {**info, **extra, "target_estimate": np.asarray(target), "human_actions": human}
         if spent is None:
@@ -349,15 +355,18 @@ class SharedControlPolicy:
         """Tell the copilot how the episode of environment ``env`` ended (``info["outcome"]``), right after it ended.
 
         With a :attr:`trust`, a failed episode makes the copilot cautious with that pilot. A decoder that remembers
-        pilots (``BayesianIntentDecoder(remember_pilots=True)``) learns from it which kind of pilot flies there.
-        Otherwise this does nothing. :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play``
+        pilots (``BayesianIntentDecoder(remember_pilots=True)``) learns from it which kind of pilot flies there, and
+        an :class:`~sb3_hrlpc.shared_control.intent.AdaptiveIntentDecoder` keeps a landing to learn the pilot from
+        (it is also told the share of the episode's steps that executed the human's own action). Otherwise this does
+        nothing. :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play``
         call it.
 
         :return: whether the copilot now flies environment ``env`` cautiously
         """
         remember = getattr(self.intent, "observe_outcome", None)
         if remember is not None and self._last_decoder_state is not None:
-            remember(self._last_decoder_state, env, outcome, float(self._last_x[env]))
+            share = self._human_steps[env] / self._steps[env] if env < len(self._steps) and self._steps[env] else np.nan
+            remember(self._last_decoder_state, env, outcome, float(self._last_x[env]), human_share=float(share))
         return False if self.trust is None else self.trust.observe(outcome, env)
 
     @property

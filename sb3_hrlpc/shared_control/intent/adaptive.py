@@ -92,6 +92,9 @@ class AdaptiveIntentDecoder(IntentDecoder):
     :param lags: delays ``L`` (steps) of the earlier states the learned model also reads (reaction delay)
     :param epochs: passes over the kept landings in each fit
     :param seed: seed of each fit
+    :param min_human_share: keep a landing only if at least this share of its steps executed the human's own
+        action (0: every landing). Where the copilot flew most of an episode, its landing x is where the copilot
+        aimed, the decoded target, not the human's aim
     :param remember_kinds: also carry the posterior over the default's models across a pilot's episodes, weighed by
         each outcome (:meth:`BayesianIntentDecoder.observe_outcome`)
     :param n_candidates: number G of candidate targets
@@ -114,6 +117,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
         lags: Sequence[int] = (),
         epochs: int = 40,
         seed: int = 0,
+        min_human_share: float = 0.0,
         remember_kinds: bool = True,
         n_candidates: int = 41,
         n_actions: int = N_ACTIONS,
@@ -150,6 +154,9 @@ class AdaptiveIntentDecoder(IntentDecoder):
         if not isinstance(remember_kinds, (bool, np.bool_)):
             raise ValueError(f"remember_kinds must be True or False, got {remember_kinds!r}.")
         self.remember_kinds = bool(remember_kinds)
+        if not 0.0 <= float(min_human_share) <= 1.0:
+            raise ValueError(f"min_human_share must be in [0, 1], got {min_human_share}.")
+        self.min_human_share = float(min_human_share)
         self.population.remember_pilots = self.remember_kinds
         self.forget_pilots()
 
@@ -162,13 +169,17 @@ class AdaptiveIntentDecoder(IntentDecoder):
         self.pilots = [PilotMemory() for _ in range(int(n_envs))]
         self.population.forget_pilots(int(n_envs))
 
-    def observe_outcome(self, state: DecoderState, env: int, outcome: str, landing_x: float) -> None:
+    def observe_outcome(
+        self, state: DecoderState, env: int, outcome: str, landing_x: float, human_share: float = float("nan")
+    ) -> None:
         """Keep environment ``env``'s episode if it landed on the pad, labelled with ``landing_x``; fit when due.
 
         :param state: the decoder's state after the episode's last step (all environments)
         :param env: the environment's index (its row in ``state``)
         :param outcome: the env's ``info["outcome"]``; only ``"landed"`` (on the pad) is kept
         :param landing_x: the lander's x (observation units) at the episode's end
+        :param human_share: share of the episode's steps that executed the human's own action (NaN: unknown); a
+            landing below ``min_human_share`` is not kept
         """
         memory = self._memory(len(state[0]))
         if not 0 <= int(env) < len(memory):
@@ -181,7 +192,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
         self.population.observe_outcome(
             (population - population.max(axis=(1, 2), keepdims=True), state[1]), int(env), outcome, landing_x
         )
-        if outcome != "landed" or not pilot.recording:
+        if outcome != "landed" or not pilot.recording or float(human_share) < self.min_human_share:
             return
         pilot.landings = [*pilot.landings, (np.stack(pilot.recording), float(landing_x))][-self.max_landings :]
         pilot.n_landings += 1
@@ -281,6 +292,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
             "lags": list(settings["lags"]),
             "epochs": self.epochs,
             "seed": self.seed,
+            "min_human_share": self.min_human_share,
             "remember_kinds": self.remember_kinds,
             "n_candidates": settings["n_candidates"],
         }

@@ -141,7 +141,9 @@ class BayesianIntentDecoder(IntentDecoder):
         #: ``(n_envs, M)`` the log prior over :attr:`pilot_models` each environment's next episode starts from
         self.model_memory = np.full((int(n_envs), len(self.pilot_models)), -np.log(len(self.pilot_models)))
 
-    def observe_outcome(self, state: DecoderState, env: int, outcome: str, landing_x: float) -> None:
+    def observe_outcome(
+        self, state: DecoderState, env: int, outcome: str, landing_x: float, human_share: float = float("nan")
+    ) -> None:
         """Learn from how environment ``env``'s episode ended which kind of pilot flies there (``remember_pilots``;
         without it this does nothing).
 
@@ -150,6 +152,7 @@ class BayesianIntentDecoder(IntentDecoder):
         :param outcome: the env's ``info["outcome"]``: ``"landed"`` puts the pad within the pad's half-width of
             ``landing_x``, ``"landed_off_target"`` outside it; any other outcome says nothing about the pad
         :param landing_x: the lander's x (observation units) at the episode's end
+        :param human_share: share of the episode's steps that executed the human's own action (not used here)
         """
         if not self.remember_pilots:
             return
