@@ -87,7 +87,11 @@ def run_group(group: str, args: argparse.Namespace) -> tuple[list[dict], list[di
     for env, pilot in enumerate(pilots):
         mine = test.subset(test.pilot_names == pilot.name)
         memory = adaptive.pilots[env]
-        landed_seeds = episodes[(episodes["pilot"] == pilot.name) & (episodes["outcome"] == "landed")]["seed"]
+        mine_flown = episodes[episodes["pilot"] == pilot.name]
+        kept = (mine_flown["outcome"] == "landed") & (  # the landings the decoder kept (see min_human_share)
+            mine_flown["pilot_action_steps"] / mine_flown["steps"] >= args.min_human_share
+        )
+        landed_seeds = mine_flown[kept]["seed"]
         label_errors = np.abs(np.array([x for _, x in memory.landings]) - [targets[s] for s in landed_seeds])
         errors.append(dict(group=group, pilot=pilot.name, decoder="default", k=0, step_100=default[pilot.name][0][100]))
         for k in args.k:
