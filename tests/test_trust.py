@@ -246,12 +246,15 @@ def test_the_copilot_passes_each_outcome_with_the_last_posterior_and_position_to
     policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=decoder)
     assert policy.learns_from_outcomes and not SharedControlPolicy(model, 0.5, 0.5).learns_from_outcomes
     told = []
-    decoder.observe_outcome = lambda state, env, outcome, landing_x: told.append((state, env, outcome, landing_x))
+    decoder.observe_outcome = lambda state, env, outcome, landing_x, human_share: told.append(
+        (state, env, outcome, landing_x, human_share)
+    )
     obs = observations(3, seed=1)
-    _, state = policy.predict(obs)
+    actions, state = policy.predict(obs)
     assert policy.observe_outcome("landed", env=2) is False  # no trust: never cautious
-    ((seen, env, outcome, landing_x),) = told
+    ((seen, env, outcome, landing_x, human_share),) = told
     assert seen is state and (env, outcome) == (2, "landed") and landing_x == pytest.approx(float(obs[2, 0]))
+    assert human_share == float(actions[2] == obs[2, 8:].argmax())  # one step: was the human's action executed?
     del decoder.observe_outcome  # the real method again
     policy.reset_pilots(3)
     assert decoder.model_memory.shape == (3, 2)

@@ -357,9 +357,10 @@ class SharedControlPolicy:
         With a :attr:`trust`, a failed episode makes the copilot cautious with that pilot. A decoder that remembers
         pilots (``BayesianIntentDecoder(remember_pilots=True)``) learns from it which kind of pilot flies there, and
         an :class:`~sb3_hrlpc.shared_control.intent.AdaptiveIntentDecoder` keeps a landing to learn the pilot from
-        (it is also told the share of the episode's steps that executed the human's own action). Otherwise this does
-        nothing. :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play``
-        call it.
+        (it is also told the share of the episode's steps that executed the human's own action). A decoder's
+        ``observe_outcome(state, env, outcome, landing_x, human_share)`` is called with the decoder's state after the
+        episode's last step, the lander's x then and that share. Otherwise this does nothing.
+        :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play`` call it.
 
         :return: whether the copilot now flies environment ``env`` cautiously
         """
