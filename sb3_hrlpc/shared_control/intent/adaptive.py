@@ -8,7 +8,8 @@ needs neither. It starts as the default decoder and learns while the person flie
 1. every step it records the environment's observations ``s*`` (the state and the human's own action ``a_h``);
 2. when an episode ends with a landing on the pad (``outcome == "landed"``), the pad lay within its half-width of
    where the lander came down, so the episode is kept with the landing x as its target label (the label's error is
-   the landing's distance from the pad's centre, 0.01-0.1 for the project's pilots: ``docs/results.md``);
+   the landing's distance from the pad's centre: 0.06-0.07 on average for the project's volunteers, 0.01-0.11 for
+   the outside designs, ``benchmarks/results/intent_from_use.md``);
 3. after ``min_landings`` such episodes, and again after every ``refit_every`` more, it fits a
    :class:`CalibratedIntentDecoder` on them (:meth:`CalibratedIntentDecoder.fit`: the pilot model ``p_phi(a | x - g,
    ...)`` and the repeat probability ``rho``);
@@ -19,9 +20,13 @@ Beside this it remembers, as ``BayesianIntentDecoder(remember_pilots=True)`` doe
 the pilot flies like (``remember_kinds``, on by default): each episode's outcome weighs the models' posterior, which
 becomes the population's share of the next episode's prior.
 
-Crashes, timeouts and landings beside the pad teach nothing (they do not say where the pad was). A shared-control
-landing is the copilot's as much as the human's, but the model learns the *human's* actions ``a_h`` in the states
-shared control visits, which is what decoding in shared control needs.
+Crashes, timeouts and landings beside the pad teach nothing (they do not say where the pad was). The model learns
+the *human's* actions ``a_h`` in the states shared control visits, which is what decoding in shared control needs.
+But a shared-control landing is the copilot's as much as the human's: where the copilot flew most of the episode,
+the landing x is where it aimed, the decoded target, and the labels then teach the model the decoder's own errors
+(measured: Gymnasium's heuristic and its surrogates land less often with this decoder than with the shipped one).
+``min_human_share`` keeps only the landings the human flew; it took back about half of that loss, and half of the
+gain on other designs. So this decoder is an option, not the default (``docs/results.md``).
 
 Each environment of a batch is one pilot, as with ``BayesianIntentDecoder(remember_pilots=True)``:
 :class:`~sb3_hrlpc.SharedControlPolicy` passes each episode's outcome on (:meth:`observe_outcome`), and
@@ -31,7 +36,7 @@ learned is not part of the decoder's file (:meth:`save` keeps the settings); :me
 environment's learned decoder, which saves and loads on its own (``hrlpc play --decoder learned.pt``).
 
     policy = SharedControlPolicy.pretrained(intent=AdaptiveIntentDecoder())
-    evaluate_shared_control(policy, pilots, n_episodes=40)     # learns each pilot over its 40 episodes
+    evaluate_shared_control(policy, pilots, n_episodes=50)     # learns each pilot over its 50 episodes
     policy.intent.calibrated_decoder(env=0).save("pilot_0.pt")
 
 Measured in ``benchmarks/intent_from_use.py`` (``benchmarks/results/intent_from_use.md``).
@@ -63,8 +68,9 @@ class PilotMemory:
 
     :param landings: the kept episodes, ``(observations (T, 8 + A), landing x)``, oldest first
     :param decoder: the decoder fitted on them (``None`` before ``min_landings``)
-    :param fitted_on: how many landings the last fit saw (it counts every landing kept, also those dropped since)
-    :param n_landings: landings on the pad seen so far
+    :param fitted_on: the value of ``n_landings`` at the last fit
+    :param n_landings: landings kept so far (on the pad, and flown enough by the human: ``min_human_share``), also
+        those since dropped for ``max_landings``
     :param recording: the current episode's observations
     """
 
