@@ -21,7 +21,7 @@ of which the decoder's settings were chosen on except by the scratch check descr
 
 Writes ``intent_from_use.{md,csv,png}`` (and ``.pilots.csv``, ``.shared.csv``) under ``--out``.
 
-    python benchmarks/intent_from_use.py --use-episodes 40 --k 10 20 30 40 --episodes 15 --workers 2
+    python benchmarks/intent_from_use.py --use-episodes 50 --k 10 20 30 40 --episodes 15 --workers 2
 """
 
 from __future__ import annotations
@@ -151,7 +151,7 @@ def plot(table: pd.DataFrame, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--use-episodes", type=int, default=40, help="shared-control episodes each pilot flies")
+    parser.add_argument("--use-episodes", type=int, default=50, help="shared-control episodes each pilot flies")
     parser.add_argument("--use-seed", type=int, default=0, help="the shared-control episodes use this + j")
     parser.add_argument("--k", type=int, nargs="+", default=[10, 20, 30, 40], help="landings learned from")
     parser.add_argument("--episodes", type=int, default=15, help="test episodes per pilot")
