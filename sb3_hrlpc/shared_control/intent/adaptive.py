@@ -191,13 +191,11 @@ class AdaptiveIntentDecoder(IntentDecoder):
         if not 0 <= int(env) < len(memory):
             raise IndexError(f"env {env} is outside the {len(memory)} environments of the decoder's state.")
         pilot = memory[int(env)]
-        n_models = len(self.population.pilot_models)
-        population = state[0][
-            :, :n_models
-        ]  # shifted so that its largest entry is 0 (the learned model may hold the rest)
-        self.population.observe_outcome(
-            (population - population.max(axis=(1, 2), keepdims=True), state[1]), int(env), outcome, landing_x
-        )
+        # the population's part of the posterior, shifted so that its largest entry is 0 (the learned model may hold
+        # nearly all the mass), weighed by the outcome: which of the default's models the pilot flies like
+        population = state[0][:, : len(self.population.pilot_models)]
+        population = population - population.max(axis=(1, 2), keepdims=True)
+        self.population.observe_outcome((population, state[1]), int(env), outcome, landing_x)
         if outcome != "landed" or not pilot.recording or float(human_share) < self.min_human_share:
             return
         pilot.landings = [*pilot.landings, (np.stack(pilot.recording), float(landing_x))][-self.max_landings :]
@@ -214,13 +212,13 @@ class AdaptiveIntentDecoder(IntentDecoder):
 
         :raises ValueError: before that pilot has landed ``min_landings`` times
         """
-        if not 0 <= int(env) < len(self.pilots) or self.pilots[int(env)].decoder is None:
-            landed = self.pilots[int(env)].n_landings if 0 <= int(env) < len(self.pilots) else 0
+        pilot = self.pilots[int(env)] if 0 <= int(env) < len(self.pilots) else PilotMemory()
+        if pilot.decoder is None:
             raise ValueError(
                 f"No model is learned for environment {env} yet: it needs {self.min_landings} landings on the pad "
-                f"(it has {landed}). Fly more shared-control episodes with this pilot first."
+                f"(it has {pilot.n_landings}). Fly more shared-control episodes with this pilot first."
             )
-        return self.pilots[int(env)].decoder
+        return pilot.decoder
 
     def _memory(self, n_envs: int) -> list[PilotMemory]:
         if len(self.pilots) != n_envs or len(self.population.model_memory) != n_envs:  # other pilots
@@ -271,7 +269,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
                     obs[rows], state[1][rows], history[rows] if self.max_lag else None
                 )[0]
         likelihood = np.concatenate([self.population.likelihood(obs, state[1]), learned], axis=1)
-        log_post = bayes_update(state[0], likelihood, self._initial_rows(len(obs))[0])
+        log_post = bayes_update(state[0], likelihood, lambda rows: self._initial_rows(len(obs))[0][rows])
         estimate = np.exp(log_post).sum(axis=1) @ self.candidates
         return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
 

@@ -40,7 +40,7 @@ Measured in ``benchmarks/intent_calibrated.py`` (``benchmarks/results/intent_cal
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,13 +81,16 @@ def shift_history(history: np.ndarray, obs: np.ndarray) -> np.ndarray:
     return np.concatenate([history[:, 1:], current[:, None, :]], axis=1)
 
 
-def bayes_update(log_joint: np.ndarray, likelihood: np.ndarray, log_prior: np.ndarray) -> np.ndarray:
+def bayes_update(
+    log_joint: np.ndarray, likelihood: np.ndarray, restart: Callable[[np.ndarray], np.ndarray]
+) -> np.ndarray:
     """One step of recursive Bayes over (model, target): ``log p_t = log p_{t-1} + log P(a_h | ...) - log Z_t``.
 
     :param log_joint: ``(B, M, G)`` the log joint posterior before the step
     :param likelihood: ``(B, M, G)`` the step's likelihoods
-    :param log_prior: ``(B, M, G)`` where a row's every hypothesis has likelihood 0 (possible only with ``eps`` 0 and
-        models certain of another action), it restarts from this prior
+    :param restart: where a row's every hypothesis has likelihood 0 (possible only with ``eps`` 0 and models certain
+        of another action), that row restarts from its prior: ``restart(rows)`` gives the ``(R, M, G)`` log prior of
+        the rows where the boolean ``(B,)`` mask ``rows`` is True (called only then)
     :return: ``(B, M, G)`` the normalised log joint posterior
     """
     n = len(log_joint)
@@ -96,7 +99,7 @@ def bayes_update(log_joint: np.ndarray, likelihood: np.ndarray, log_prior: np.nd
     top = log_post.max(axis=1, keepdims=True)
     vanished = ~np.isfinite(top[:, 0])
     if vanished.any():
-        log_post[vanished] = log_prior[vanished].reshape(int(vanished.sum()), -1)
+        log_post[vanished] = restart(vanished).reshape(int(vanished.sum()), -1)
         top[vanished] = log_post[vanished].max(axis=1, keepdims=True)
     log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
     return log_post.reshape(log_joint.shape)
@@ -280,7 +283,11 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         likelihood = self.likelihood(obs, state[1], history if self.lags else None)[:, None, :]
         if self.population is not None:
             likelihood = np.concatenate([self.population.likelihood(obs, state[1]), likelihood], axis=1)
-        log_post = bayes_update(state[0], likelihood, np.broadcast_to(self._log_prior, state[0].shape))
+        log_post = bayes_update(
+            state[0],
+            likelihood,
+            lambda rows: np.broadcast_to(self._log_prior, (int(rows.sum()), *self._log_prior.shape)),
+        )
         estimate = np.exp(log_post).sum(axis=1) @ self.candidates
         return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
 
