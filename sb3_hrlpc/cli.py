@@ -179,24 +179,27 @@ def _first_line(error: BaseException) -> str:
 
 
 def _load_decoder(spec: str) -> Any:
-    """``bayes``, ``adaptive``, ``prior`` or the path of a saved decoder (``IntentDecoder.save``)."""
+    """``bayes``, ``gain-tolerant``, ``adaptive``, ``prior`` or the path of a saved decoder (``IntentDecoder.save``)."""
     from sb3_hrlpc.shared_control.intent import (
         AdaptiveIntentDecoder,
         IntentDecoder,
         PriorMeanDecoder,
         default_intent_decoder,
+        gain_tolerant_intent_decoder,
     )
 
     if spec == "bayes":
         return default_intent_decoder()
+    if spec == "gain-tolerant":
+        return gain_tolerant_intent_decoder()
     if spec == "adaptive":
         return AdaptiveIntentDecoder()
     if spec == "prior":
         return PriorMeanDecoder()
     path = pathlib.Path(spec)
     choices = (
-        "give 'bayes', 'adaptive', 'prior' or a decoder file written by `hrlpc train-decoder`, `hrlpc calibrate` or "
-        "`hrlpc play --save-decoder` (.pt)"
+        "give 'bayes', 'gain-tolerant', 'adaptive', 'prior' or a decoder file written by `hrlpc train-decoder`, "
+        "`hrlpc calibrate` or `hrlpc play --save-decoder` (.pt)"
     )
     if path.is_dir():
         raise CommandError(f"--decoder {spec!r} is a folder; {choices}.")
@@ -1007,7 +1010,8 @@ def build_parser() -> argparse.ArgumentParser:
             )
         p.add_argument(
             "--decoder",
-            help="intent decoder: bayes; adaptive (bayes, then a model of each pilot learned from their landings on "
+            help="intent decoder: bayes; gain-tolerant (bayes plus 150 random gain variants of the expert, for pilots "
+            "tuned otherwise); adaptive (bayes, then a model of each pilot learned from their landings on "
             "the pad: AdaptiveIntentDecoder); prior; or a file from hrlpc train-decoder, hrlpc calibrate or hrlpc play "
             "--save-decoder (default: the copilot's saved decoder, bayes for a .zip)",
         )

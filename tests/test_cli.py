@@ -190,6 +190,21 @@ def test_member_and_decoder_apply_to_a_copilot_file_too(trained, monkeypatch):
     assert type(policy.intent).__name__ == "BayesianIntentDecoder"  # not the saved PriorMeanDecoder
 
 
+def test_decoder_gain_tolerant_gives_the_default_models_and_the_gain_variants(trained, monkeypatch):
+    _, copilot_path = trained
+    seen = {}
+
+    def record(policy, *args, **kwargs):
+        seen["policy"] = policy
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation_module, "evaluate_shared_control", record)
+    assert main(["evaluate", "--model", str(copilot_path), "--decoder", "gain-tolerant", "--remember-pilots"]) == 130
+    intent = seen["policy"].intent
+    assert len(intent.pilot_models) == 160 and intent.model_weights[:10].sum() == pytest.approx(0.5)
+    assert intent.remember_pilots
+
+
 def test_override_action_and_cost_memory_keep_the_files_values_unless_given(trained, monkeypatch, tmp_path):
     _, copilot_path = trained
     seen = []

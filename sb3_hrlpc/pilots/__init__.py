@@ -14,7 +14,7 @@ from sb3_hrlpc.pilots.base import (
     PreferencePilot,
     run_episode,
 )
-from sb3_hrlpc.pilots.heuristic import HeuristicPilot
+from sb3_hrlpc.pilots.heuristic import HeuristicPilot, gain_variants
 from sb3_hrlpc.pilots.keyboard import KeyboardPilot
 from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, NoisyPilot, SensorPilot
 from sb3_hrlpc.pilots.populations import (
@@ -41,6 +41,7 @@ __all__ = [
     "SensorPilot",
     "describe",
     "flawed_pilot_population",
+    "gain_variants",
     "make_pilot",
     "pilot_population",
     "run_episode",

@@ -180,6 +180,34 @@ class HeuristicPilot(DeterministicPilot):
         return f"HeuristicPilot(name={self.name!r}, {gains})"
 
 
+def gain_variants(n: int, spread: float, seed: int = 0, base: HeuristicPilot | None = None) -> list[HeuristicPilot]:
+    """``n`` random :class:`HeuristicPilot` s around ``base``: every gain but ``aim_offset`` scaled by its own
+    log-uniform factor ``exp(U(-spread, spread))``.
+
+    A decoder that is not sure how a person's gains are tuned can keep many such variants as hypotheses
+    (:func:`~sb3_hrlpc.shared_control.intent.gain_tolerant_intent_decoder`). ``aim_offset`` stays the base's: the
+    target is what the decoder infers, so the variants must not move it.
+
+    :param n: number of variants (>= 1)
+    :param spread: half-width of the log-scale factor (> 0; 0.7 scales each gain by 0.5-2)
+    :param seed: seed of the factors (the same seed gives the same variants)
+    :param base: the pilot whose gains are varied; default ``HeuristicPilot()`` (the expert)
+    :return: pilots named ``gain_variant_000``, ``gain_variant_001``, ...
+    """
+    if int(n) < 1:
+        raise ValueError(f"n must be >= 1, got {n}.")
+    if not float(spread) > 0:
+        raise ValueError(f"spread must be > 0, got {spread}.")
+    gains = (base or HeuristicPilot()).gains
+    factors = np.exp(np.random.default_rng(seed).uniform(-spread, spread, size=(int(n), len(gains))))
+    variants = []
+    for i, row in enumerate(factors):
+        scaled = {key: value * f for (key, value), f in zip(gains.items(), row, strict=True)}
+        scaled["aim_offset"] = gains["aim_offset"]
+        variants.append(HeuristicPilot(f"gain_variant_{i:03d}", **scaled))
+    return variants
+
+
 class HeuristicBank:
     r"""Several heuristic pilots' intended actions computed together: ``(N, 9) -> (M, N)`` in one pass.
 

@@ -31,7 +31,11 @@ from sb3_hrlpc.shared_control.intent.base import (
     IntentDecoder,
     PriorMeanDecoder,
 )
-from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder, default_intent_decoder
+from sb3_hrlpc.shared_control.intent.bayesian import (
+    BayesianIntentDecoder,
+    default_intent_decoder,
+    gain_tolerant_intent_decoder,
+)
 from sb3_hrlpc.shared_control.intent.calibrated import (
     CalibratedIntentDecoder,
     CalibrationHistory,
@@ -74,6 +78,7 @@ __all__ = [
     "calibrate_intent_decoder",
     "collect_pilot_rollouts",
     "default_intent_decoder",
+    "gain_tolerant_intent_decoder",
     "mean_target_error",
     "target_errors",
     "train_lstm_decoder",

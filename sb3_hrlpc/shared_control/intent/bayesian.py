@@ -15,7 +15,7 @@ from sb3_hrlpc.common.layout import (
     STATE_DIM,
     TARGET_INDEX,
 )
-from sb3_hrlpc.pilots import HeuristicPilot, pilot_population
+from sb3_hrlpc.pilots import HeuristicPilot, gain_variants, pilot_population
 from sb3_hrlpc.pilots.heuristic import HeuristicBank
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 
@@ -71,6 +71,8 @@ class BayesianIntentDecoder(IntentDecoder):
     :param target_range: ``(low, high)`` range of the target's x (observation units); the grid spans it
     :param remember_pilots: carry the posterior over the models across each environment's episodes, updated with
         their outcomes (see above; needs the outcomes, which ``SharedControlPolicy.observe_outcome`` passes on)
+    :param model_weights: the prior ``p(m)`` of each of the M models (non-negative, normalised here); default:
+        every model equally likely
     """
 
     def __init__(
@@ -83,6 +85,7 @@ class BayesianIntentDecoder(IntentDecoder):
         n_actions: int = N_ACTIONS,
         target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
         remember_pilots: bool = False,
+        model_weights: Sequence[float] | None = None,
     ) -> None:
         super().__init__(n_actions, target_range)
         if pilot_model is None:
@@ -107,14 +110,16 @@ class BayesianIntentDecoder(IntentDecoder):
         if not isinstance(remember_pilots, (bool, np.bool_)):
             raise ValueError(f"remember_pilots must be True or False, got {remember_pilots!r}.")
         self.pilot_models = models
+        self.model_weights = _check_weights(model_weights, len(models))
         self._bank = HeuristicBank.from_models(models)
         self.n_candidates = int(n_candidates)
         self.epsilon = float(epsilon)
         self.forgetting = float(forgetting)
         self.repeat_probability = float(repeat_probability)
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
-        shape = (len(models), self.n_candidates)
-        self._log_prior = np.full(shape, -np.log(shape[0] * shape[1]))
+        with np.errstate(divide="ignore"):  # a model of weight 0 is never believed
+            self._log_prior = np.log(self.model_weights)[:, None] - np.log(self.n_candidates)
+        self._log_prior = np.repeat(self._log_prior, self.n_candidates, axis=1)
         self.remember_pilots = bool(remember_pilots)
         self.forget_pilots()
 
@@ -139,7 +144,8 @@ class BayesianIntentDecoder(IntentDecoder):
         if int(n_envs) < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
         #: ``(n_envs, M)`` the log prior over :attr:`pilot_models` each environment's next episode starts from
-        self.model_memory = np.full((int(n_envs), len(self.pilot_models)), -np.log(len(self.pilot_models)))
+        with np.errstate(divide="ignore"):
+            self.model_memory = np.tile(np.log(self.model_weights), (int(n_envs), 1))
 
     def observe_outcome(
         self, state: DecoderState, env: int, outcome: str, landing_x: float, human_share: float = float("nan")
@@ -170,8 +176,9 @@ class BayesianIntentDecoder(IntentDecoder):
             evidence = np.ones(self.n_candidates)
         weights = np.exp(state[0][int(env)]) * evidence[None, :]
         models = weights.sum(axis=1)
-        models = (1.0 - MEMORY_FLOOR) * models / models.sum() + MEMORY_FLOOR / len(models)
-        memory[int(env)] = np.log(models)
+        models = (1.0 - MEMORY_FLOOR) * models / models.sum() + MEMORY_FLOOR * self.model_weights
+        with np.errstate(divide="ignore"):
+            memory[int(env)] = np.log(models)
 
     def likelihood(self, obs: np.ndarray, previous_actions: np.ndarray | None = None) -> np.ndarray:
         """``P(a_h | s, g, m)`` (with the repeat term when ``previous_actions`` is given): ``(B, M, G)``.
@@ -230,15 +237,31 @@ class BayesianIntentDecoder(IntentDecoder):
             "forgetting": self.forgetting,
             "repeat_probability": self.repeat_probability,
             "remember_pilots": self.remember_pilots,
+            "model_weights": self.model_weights.tolist(),
         }
 
     def __repr__(self) -> str:
         names = [getattr(m, "name", type(m).__name__) for m in self.pilot_models]
+        if len(names) > 12:
+            names = f"[{names[0]!r}, ..., {names[-1]!r}] ({len(names)} models)"
         return (
             f"BayesianIntentDecoder(pilot_model={names}, n_candidates={self.n_candidates}, "
             f"epsilon={self.epsilon}, forgetting={self.forgetting}, repeat_probability={self.repeat_probability}, "
             f"target_range={self.target_range}, remember_pilots={self.remember_pilots})"
         )
+
+
+def _check_weights(weights: Sequence[float] | None, n_models: int) -> np.ndarray:
+    """``weights`` as a normalised ``(n_models,)`` prior over the models (equal weights for ``None``)."""
+    if weights is None:
+        return np.full(n_models, 1.0 / n_models)
+    array = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(array) != n_models or not np.all(np.isfinite(array)) or np.any(array < 0) or not array.sum() > 0:
+        raise ValueError(
+            f"model_weights must be {n_models} non-negative numbers (one per pilot model) with a positive sum, "
+            f"got {weights!r}."
+        )
+    return array / array.sum()
 
 
 def default_intent_decoder(**grid: Any) -> BayesianIntentDecoder:
@@ -258,4 +281,47 @@ def default_intent_decoder(**grid: Any) -> BayesianIntentDecoder:
     return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5, **grid)
 
 
-__all__ = ["BayesianIntentDecoder", "default_intent_decoder"]
+def gain_tolerant_intent_decoder(
+    n_variants: int = 150,
+    spread: float = 0.7,
+    population_weight: float = 0.5,
+    epsilon: float = 0.5,
+    seed: int = 0,
+    **grid: Any,
+) -> BayesianIntentDecoder:
+    """The default decoder's 10 pilot models joined with ``n_variants`` random gain variants of the expert.
+
+    The default decoder knows 10 fixed tunings of one control law. A person of another design, or of the same
+    law tuned otherwise, disagrees with all 10 near the decision boundaries, and the posterior then settles on a
+    wrong target with confidence (``benchmarks/results/intent_bound_designs.md``: the default errs *more* at
+    step 100 than at step 0 on three held-out designs). Many random tunings
+    (:func:`~sb3_hrlpc.pilots.heuristic.gain_variants`) widen what the decoder can explain; the default's models
+    keep prior weight ``population_weight`` so that the project's own pilots lose little. Measured in
+    ``benchmarks/intent_gain_tolerant.py`` (results in ``benchmarks/results/intent_gain_tolerant.md``); it is an
+    option, not the default, and it costs about ``(10 + n_variants) / 10`` times the default's decoding time.
+
+    :param n_variants: number of random gain variants (>= 1)
+    :param spread: each gain is scaled by ``exp(U(-spread, spread))`` (0.7: by 0.5-2)
+    :param population_weight: prior weight of the default's 10 models, together, in (0, 1); the variants share
+        the rest equally
+    :param epsilon: probability ``eps`` that the human's action is random (0.5 here: a variant is only close)
+    :param seed: seed of the variants
+    :param grid: another candidate grid or action count (``n_candidates``, ``target_range``, ``n_actions``)
+    """
+    unknown = set(grid) - {"n_candidates", "target_range", "n_actions"}
+    if unknown:
+        raise TypeError(
+            f"gain_tolerant_intent_decoder takes only n_candidates, target_range and n_actions, got {unknown}."
+        )
+    if not 0.0 < float(population_weight) < 1.0:
+        raise ValueError(f"population_weight must be in (0, 1), got {population_weight}.")
+    population = pilot_population()
+    variants = gain_variants(n_variants, spread, seed=seed)
+    weights = [population_weight / len(population)] * len(population)
+    weights += [(1.0 - population_weight) / len(variants)] * len(variants)
+    return BayesianIntentDecoder(
+        population + variants, epsilon=epsilon, repeat_probability=0.5, model_weights=weights, **grid
+    )
+
+
+__all__ = ["BayesianIntentDecoder", "default_intent_decoder", "gain_tolerant_intent_decoder"]
