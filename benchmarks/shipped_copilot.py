@@ -13,7 +13,6 @@ alone and shared control, with win, crash and fidelity. Writes ``shipped_copilot
 from __future__ import annotations
 
 import argparse
-import copy
 import pathlib
 import shlex
 import sys
@@ -26,6 +25,7 @@ from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control import OutcomeTrust, default_intent_decoder, evaluate_shared_control
+from sb3_hrlpc.shared_control.intent import remembering_pilots
 
 PACKAGE_FILE = pathlib.Path(__file__).resolve().parents[1] / "sb3_hrlpc" / "data" / "copilot.zip"
 
@@ -75,8 +75,7 @@ def main(argv: list[str] | None = None) -> None:
         model = HRLPC.load(args.model, device="cpu")
         intent = default_intent_decoder()
     if args.remember_pilots:
-        intent = copy.deepcopy(intent)
-        intent.remember_pilots = True
+        intent = remembering_pilots(intent)
     copilot = SharedControlPolicy(
         model,
         args.alpha,

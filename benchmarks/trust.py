@@ -31,7 +31,6 @@ Writes ``trust.{md,csv,png}`` under ``--out``.
 from __future__ import annotations
 
 import argparse
-import copy
 import itertools
 import pathlib
 import shlex
@@ -54,6 +53,7 @@ from shared_control import (  # benchmarks/shared_control.py
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import OutcomeTrust
+from sb3_hrlpc.shared_control.intent import remembering_pilots
 
 NO_TRUST = "no trust (the copilot as shipped)"
 REMEMBERING = "no trust, decoder remembers pilots"
@@ -114,10 +114,10 @@ def with_trust(
 
 def remembering(base: SharedControlPolicy) -> SharedControlPolicy:
     """``base`` with a copy of its Bayesian decoder that remembers pilots (``remember_pilots=True``)."""
-    decoder = copy.deepcopy(base.intent)
-    if not hasattr(decoder, "remember_pilots"):
-        raise SystemExit(f"--remember-pilots needs a BayesianIntentDecoder, the copilot has {type(decoder).__name__}.")
-    decoder.remember_pilots = True
+    try:
+        decoder = remembering_pilots(base.intent)
+    except TypeError as e:
+        raise SystemExit(f"--remember-pilots: {e}") from None
     return with_trust(base, TrustSetting(None), intent=decoder)
 
 

@@ -9,7 +9,6 @@ code (2: bad arguments or files, 1: a run that failed, 130: interrupted) instead
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import pathlib
 import re
@@ -265,7 +264,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
     """
     from sb3_hrlpc import HRLPC, SharedControlPolicy
     from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
-    from sb3_hrlpc.shared_control.intent import default_intent_decoder
+    from sb3_hrlpc.shared_control.intent import default_intent_decoder, remembering_pilots
 
     path = None if args.model is None else _model_path(args.model)
     alpha, beta = getattr(args, "alpha", None), getattr(args, "beta", None)
@@ -300,12 +299,12 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         memory = None if memory is _UNSET else memory
         trust = None if trust is _UNSET else trust
     if remember:
-        intent = default_intent_decoder() if intent is None else copy.deepcopy(intent)
-        if not hasattr(intent, "remember_pilots"):
+        try:
+            intent = remembering_pilots(default_intent_decoder() if intent is None else intent)
+        except TypeError:
             raise CommandError(
                 f"--remember-pilots needs a Bayesian decoder (--decoder bayes), got {type(intent).__name__}."
-            )
-        intent.remember_pilots = True
+            ) from None
     try:
         return SharedControlPolicy(
             model,

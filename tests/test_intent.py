@@ -20,6 +20,7 @@ from sb3_hrlpc.shared_control.intent import (
     TrajectoryIntentDecoder,
     collect_pilot_rollouts,
     mean_target_error,
+    remembering_pilots,
     target_errors,
     train_lstm_decoder,
 )
@@ -550,3 +551,12 @@ def test_a_decoder_that_remembers_pilots_learns_from_the_outcome_which_kind_of_p
     np.testing.assert_allclose(np.exp(plain.model_memory[0]), [0.5, 0.5])  # without remember_pilots: nothing
     with pytest.raises(ValueError, match="remember_pilots"):
         BayesianIntentDecoder(models, remember_pilots="yes")
+
+
+def test_remembering_pilots_switches_the_memory_on_in_a_copy_and_refuses_decoders_without_one():
+    decoder = BayesianIntentDecoder(epsilon=0.2)
+    remembering = remembering_pilots(decoder)
+    assert remembering.remember_pilots and not decoder.remember_pilots
+    assert remembering is not decoder and remembering.epsilon == 0.2
+    with pytest.raises(TypeError, match="needs a Bayesian decoder.*PriorMeanDecoder"):
+        remembering_pilots(PriorMeanDecoder())

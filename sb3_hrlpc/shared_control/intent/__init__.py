@@ -35,6 +35,7 @@ from sb3_hrlpc.shared_control.intent.bayesian import (
     BayesianIntentDecoder,
     default_intent_decoder,
     gain_tolerant_intent_decoder,
+    remembering_pilots,
 )
 from sb3_hrlpc.shared_control.intent.calibrated import (
     CalibratedIntentDecoder,
@@ -80,6 +81,7 @@ __all__ = [
     "default_intent_decoder",
     "gain_tolerant_intent_decoder",
     "mean_target_error",
+    "remembering_pilots",
     "target_errors",
     "train_lstm_decoder",
     "train_trajectory_decoder",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -251,6 +252,22 @@ class BayesianIntentDecoder(IntentDecoder):
         )
 
 
+def remembering_pilots(decoder: IntentDecoder) -> IntentDecoder:
+    """A copy of ``decoder`` that remembers each environment's pilot across its episodes (``remember_pilots=True``).
+
+    :param decoder: a decoder with a pilot memory (:class:`BayesianIntentDecoder` or one built on it)
+    :raises TypeError: when the decoder has no pilot memory to switch on
+    """
+    if not hasattr(decoder, "remember_pilots"):
+        raise TypeError(
+            "remembering pilots needs a Bayesian decoder (such as default_intent_decoder()), got "
+            f"{type(decoder).__name__}."
+        )
+    remembering = copy.deepcopy(decoder)
+    remembering.remember_pilots = True
+    return remembering
+
+
 def _check_weights(weights: Sequence[float] | None, n_models: int) -> np.ndarray:
     """``weights`` as a normalised ``(n_models,)`` prior over the models (equal weights for ``None``)."""
     if weights is None:
@@ -324,4 +341,4 @@ def gain_tolerant_intent_decoder(
     )
 
 
-__all__ = ["BayesianIntentDecoder", "default_intent_decoder", "gain_tolerant_intent_decoder"]
+__all__ = ["BayesianIntentDecoder", "default_intent_decoder", "gain_tolerant_intent_decoder", "remembering_pilots"]
