@@ -7,8 +7,10 @@
   history, and :func:`train_lstm_decoder`, which trains it on rollouts of a pilot population
   (``examples/train_intent_decoder.py``);
 - :mod:`~sb3_hrlpc.shared_control.intent.bayesian`: :class:`BayesianIntentDecoder`, recursive Bayesian inference
-  over a grid of candidate targets with a model of how pilots act, and :func:`default_intent_decoder`, the one
-  definition of the decoder that shared control uses by default;
+  over a grid of candidate targets with a model of how pilots act; :func:`default_intent_decoder`, the one
+  definition of the decoder that shared control uses by default; :func:`gain_tolerant_intent_decoder`, the
+  default's models plus random gain variants of the expert (for pilots tuned otherwise); and
+  :func:`remembering_pilots`, a copy of a decoder that remembers each environment's pilot;
 - :mod:`~sb3_hrlpc.shared_control.intent.qvalue`: :class:`QValueIntentDecoder`, inference with a
   Boltzmann-rational human over the agent's own target-conditioned Q-values (no model of the pilot);
 - :mod:`~sb3_hrlpc.shared_control.intent.calibrated`: :class:`CalibratedIntentDecoder`, Bayesian inference with one
