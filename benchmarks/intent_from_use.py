@@ -13,7 +13,9 @@ copilot (``SharedControlPolicy.pretrained()``, its settings) whose decoder is an
    landings, exactly the fit the decoder made at that point) is measured on the test episodes of ``intent.py``
    (``--episodes`` solo flights per pilot, seeds ``--test-seed`` + i), beside the default decoder; mean target error
    at step 100, and the labels' error (landing x against the true target).
-2. **Shared control.** The same episodes flown by the shipped copilot with its own decoder, and by the pilot alone:
+2. **Shared control.** The same episodes flown by the shipped copilot with its own decoder (the one it shipped with
+   until session 12, ``default_intent_decoder()`` remembering pilots: ``shipped_with_default_decoder()``), and by
+   the pilot alone:
    win, crash and fidelity, over all episodes and over the second half (when the decoder has learned).
 
 Groups: the 12 ``volunteers`` and the five outside designs ``held_out`` .. ``held_out_5`` (``pilot_groups.py``), none
@@ -38,6 +40,7 @@ import pandas as pd
 import torch as th
 from intent import per_pilot_curves  # benchmarks/intent.py
 from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
+from shared_control import shipped_with_default_decoder  # benchmarks/shared_control.py
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
@@ -75,7 +78,7 @@ def run_group(group: str, args: argparse.Namespace) -> tuple[list[dict], list[di
     learning = SharedControlPolicy.pretrained(intent=adaptive)
     learned_run = evaluate_shared_control(learning, pilots, args.use_episodes, seed=args.use_seed, modes=("shared",))
     shipped_run = evaluate_shared_control(
-        SharedControlPolicy.pretrained(), pilots, args.use_episodes, seed=args.use_seed, modes=("pilot", "shared")
+        shipped_with_default_decoder(), pilots, args.use_episodes, seed=args.use_seed, modes=("pilot", "shared")
     )
     seeds = [args.use_seed + j for j in range(args.use_episodes)]
     targets = episode_targets(seeds)

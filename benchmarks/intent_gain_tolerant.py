@@ -35,6 +35,7 @@ import pandas as pd
 import torch as th
 from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
 from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
+from shared_control import shipped_with_default_decoder  # benchmarks/shared_control.py
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
@@ -90,7 +91,7 @@ def shared_group(group: str, args: argparse.Namespace) -> list[dict]:
     th.set_num_threads(1)
     pilots = PILOT_GROUPS[group]()
     rows = []
-    shipped = SharedControlPolicy.pretrained()  # its decoder: the default one, remembering each pilot's kind
+    shipped = shipped_with_default_decoder()  # the copilot as shipped until this benchmark's finding
     tolerant = remembering_pilots(gain_tolerant_intent_decoder())  # the same memory, for a paired comparison
     for name, intent in ((DEFAULT, None), ("gain_tolerant (package defaults)", tolerant)):
         policy = shipped if intent is None else SharedControlPolicy.pretrained(intent=intent)

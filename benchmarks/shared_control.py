@@ -39,6 +39,7 @@ from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, volunteer_p
 from sb3_hrlpc.shared_control import default_intent_decoder, evaluate_shared_control
 from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
 from sb3_hrlpc.shared_control.evaluation import plot_rates
+from sb3_hrlpc.shared_control.intent import remembering_pilots
 
 
 def shipped_arbitration(**overrides) -> SharedControlPolicy:
@@ -50,6 +51,17 @@ def shipped_arbitration(**overrides) -> SharedControlPolicy:
     :param overrides: settings of :meth:`SharedControlPolicy.load` to replace (``alpha``, ``min_q_range``, ...)
     """
     return SharedControlPolicy.pretrained(**{"trust": None, "intent": default_intent_decoder(), **overrides})
+
+
+def shipped_with_default_decoder(**overrides) -> SharedControlPolicy:
+    """The shipped copilot with the decoder it shipped with until session 12: ``default_intent_decoder()``
+    remembering pilots (the file since then holds ``gain_tolerant_intent_decoder()``, remembering pilots). The
+    benchmarks that compare a decoder with "the shipped decoder" start from it, so their commands give their
+    committed numbers.
+
+    :param overrides: settings of :meth:`SharedControlPolicy.load` to replace
+    """
+    return SharedControlPolicy.pretrained(**{"intent": remembering_pilots(default_intent_decoder()), **overrides})
 
 
 def surrogate_pilots() -> list:

@@ -25,7 +25,7 @@ from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control import OutcomeTrust, default_intent_decoder, evaluate_shared_control
-from sb3_hrlpc.shared_control.intent import remembering_pilots
+from sb3_hrlpc.shared_control.intent import gain_tolerant_intent_decoder, remembering_pilots
 
 PACKAGE_FILE = pathlib.Path(__file__).resolve().parents[1] / "sb3_hrlpc" / "data" / "copilot.zip"
 
@@ -56,6 +56,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--remember-pilots", action="store_true", help="the Bayesian decoder remembers each pilot's kind (outcomes)"
     )
+    parser.add_argument(
+        "--decoder",
+        choices=["default", "gain-tolerant"],
+        default=None,
+        help="the intent decoder: default_intent_decoder() or gain_tolerant_intent_decoder() (default: the "
+        "--from-copilot file's decoder, else default_intent_decoder())",
+    )
     parser.add_argument("--member", default="pilot_02_noisy~0.25", help="the assisting member")
     parser.add_argument("--alpha", type=float, default=0.6)
     parser.add_argument("--beta", type=float, default=0.6)
@@ -74,6 +81,8 @@ def main(argv: list[str] | None = None) -> None:
     else:
         model = HRLPC.load(args.model, device="cpu")
         intent = default_intent_decoder()
+    if args.decoder is not None:
+        intent = {"default": default_intent_decoder, "gain-tolerant": gain_tolerant_intent_decoder}[args.decoder]()
     if args.remember_pilots:
         intent = remembering_pilots(intent)
     copilot = SharedControlPolicy(
@@ -116,7 +125,7 @@ def main(argv: list[str] | None = None) -> None:
         f"`benchmarks/results/train_copilot.md`), member `{args.member}`, alpha {args.alpha}, beta {args.beta}, "
         f"Q-range floor m = {args.min_q_range:g}, cost budget lambda = {args.cost_memory}, override action "
         f"`{args.override_action}` (`arbitration_options.md`), trust {copilot.trust}, Omega over all actions, "
-        f"`default_intent_decoder()` (remember_pilots={getattr(copilot.intent, 'remember_pilots', False)}). "
+        f"decoder `{copilot.intent!r}`. "
         f"File: {path.stat().st_size / 1024:.0f} kB, evaluated as loaded back from it. {args.episodes} episodes per "
         f"pilot and mode (seeds {args.seed} + j). Success = `landed`; fidelity = share of steps executing the "
         f"pilot's own action. Wall time {time.time() - started:.0f} s.",
