@@ -13,8 +13,8 @@ copilot (``SharedControlPolicy.pretrained()``, its settings) whose decoder is an
    landings, exactly the fit the decoder made at that point) is measured on the test episodes of ``intent.py``
    (``--episodes`` solo flights per pilot, seeds ``--test-seed`` + i), beside the default decoder; mean target error
    at step 100, and the labels' error (landing x against the true target).
-2. **Shared control.** The same episodes flown by the shipped copilot with its own decoder (the one it shipped with
-   until session 12, ``default_intent_decoder()`` remembering pilots: ``shipped_with_default_decoder()``), and by
+2. **Shared control.** The same episodes flown by the shipped copilot with its own decoder (pinned:
+   ``default_intent_decoder()`` remembering pilots, ``shipped_with_default_decoder()``), and by
    the pilot alone:
    win, crash and fidelity, over all episodes and over the second half (when the decoder has learned).
 

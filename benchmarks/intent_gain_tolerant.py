@@ -91,7 +91,7 @@ def shared_group(group: str, args: argparse.Namespace) -> list[dict]:
     th.set_num_threads(1)
     pilots = PILOT_GROUPS[group]()
     rows = []
-    shipped = shipped_with_default_decoder()  # the copilot as shipped until this benchmark's finding
+    shipped = shipped_with_default_decoder()  # the copilot as shipped, its decoder pinned
     tolerant = remembering_pilots(gain_tolerant_intent_decoder())  # the same memory, for a paired comparison
     for name, intent in ((DEFAULT, None), ("gain_tolerant (package defaults)", tolerant)):
         policy = shipped if intent is None else SharedControlPolicy.pretrained(intent=intent)
@@ -144,7 +144,9 @@ def plot(frame: pd.DataFrame, path: Path, package_setting: str) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=15, help="test episodes per pilot and test set")
+    parser.add_argument(
+        "--episodes", type=int, default=15, help="test episodes per pilot and test set (0: shared control only)"
+    )
     parser.add_argument("--test-seeds", type=int, nargs=2, default=[100_000, 600_000], help="the two test sets")
     parser.add_argument("--variants", type=int, default=150, help="gain variants of every gain-tolerant decoder")
     parser.add_argument("--spreads", type=float, nargs="+", default=[0.5, 0.7], help="the grid's spreads")
@@ -152,30 +154,60 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--shared-episodes", type=int, default=20, help="shared-control episodes per pilot (0: none)")
     parser.add_argument("--shared-seed", type=int, default=100_000, help="shared-control episodes use this + j")
     parser.add_argument("--workers", type=int, default=1, help="processes")
+    parser.add_argument("--name", default="intent_gain_tolerant", help="the result files' name")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     command = shlex.join(["python", "benchmarks/intent_gain_tolerant.py", *(sys.argv[1:] if argv is None else argv)])
     started = time.perf_counter()
     first, second = args.test_seeds
+    if args.episodes < 0 or args.shared_episodes < 0 or args.episodes + args.shared_episodes == 0:
+        parser.error("--episodes and --shared-episodes must be >= 0, and one of them > 0")
 
     with ProcessPoolExecutor(args.workers) as pool:
-        decoded = [pool.submit(decode_group, g, s, args) for s in (first, second) for g in GROUPS]
+        tests = (first, second) if args.episodes > 0 else ()
+        decoded = [pool.submit(decode_group, g, s, args) for s in tests for g in GROUPS]
         shared = [pool.submit(shared_group, g, args) for g in GROUPS] if args.shared_episodes > 0 else []
         frame = pd.DataFrame([row for job in decoded for row in job.result()])
         shared_frame = pd.DataFrame([row for job in shared for row in job.result()])
-    frame.to_csv(args.out / "intent_gain_tolerant.csv", index=False)
-    package_setting = setting_name(0.7, 0.5)  # gain_tolerant_intent_decoder's defaults (or the grid's last)
-    if package_setting not in set(frame["decoder"]):
-        package_setting = str(frame["decoder"].iloc[-1])
-    plot(frame, args.out / "intent_gain_tolerant.png", package_setting)
-    lodo = leave_one_design_out(frame, first, second)
+    name = args.name
 
     lines = [
         "# A decoder unsure of the pilot's tuning: the default's models plus random gain variants of the expert",
         "",
         f"Command: `{command}` ({time.perf_counter() - started:.0f} s, {args.workers} processes, one CPU thread each)",
         "",
+    ]
+    if len(frame):
+        lines += decoding_report(frame, args, name)
+    if len(shared_frame):
+        shared_frame.to_csv(args.out / f"{name}.shared.csv", index=False)
+        means = shared_frame.groupby(["group", "setting"], sort=False)[["win_rate", "crash_rate", "fidelity"]].mean()
+        lines += [
+            f"## Shared control: the shipped copilot, {args.shared_episodes} paired episodes per pilot "
+            f"(seeds {args.shared_seed} + j), means over each group's pilots",
+            "",
+            "`default`: the copilot as shipped (its decoder: `default_intent_decoder()`, remembering pilots); "
+            "`gain_tolerant`: the same copilot with `gain_tolerant_intent_decoder()`, remembering pilots. Fidelity: "
+            "the share of steps that executed the pilot's own action.",
+            "",
+            markdown_table(means.reset_index(), index=False, floatfmt=".3f"),
+            "",
+        ]
+    (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def decoding_report(frame: pd.DataFrame, args: argparse.Namespace, name: str) -> list[str]:
+    """Write the decoding CSV and plot; return the decoding sections of the report."""
+    first, second = args.test_seeds
+    frame.to_csv(args.out / f"{name}.csv", index=False)
+    package_setting = setting_name(0.7, 0.5)  # gain_tolerant_intent_decoder's defaults (or the grid's last)
+    if package_setting not in set(frame["decoder"]):
+        package_setting = str(frame["decoder"].iloc[-1])
+    plot(frame, args.out / f"{name}.png", package_setting)
+    lodo = leave_one_design_out(frame, first, second)
+    lines = [
         f"Pilots fly alone, {args.episodes} episodes per pilot and test set (episode i: seed test_seed + i, as in "
         "`intent.py`). Error: |estimate - target| (observation units; pad half-width 0.2), averaged over the episodes "
         "still running at that step, then over the group's pilots. `default`: `default_intent_decoder()`. "
@@ -203,20 +235,7 @@ def main(argv: list[str] | None = None) -> None:
         markdown_table(at_100.reset_index(), index=False, floatfmt=".3f"),
         "",
     ]
-    if len(shared_frame):
-        shared_frame.to_csv(args.out / "intent_gain_tolerant.shared.csv", index=False)
-        means = shared_frame.groupby(["group", "setting"], sort=False)[["win_rate", "crash_rate", "fidelity"]].mean()
-        lines += [
-            f"## Shared control: the shipped copilot, {args.shared_episodes} paired episodes per pilot "
-            f"(seeds {args.shared_seed} + j), means over each group's pilots",
-            "",
-            "Fidelity: the share of steps that executed the pilot's own action.",
-            "",
-            markdown_table(means.reset_index(), index=False, floatfmt=".3f"),
-            "",
-        ]
-    (args.out / "intent_gain_tolerant.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    return lines
 
 
 if __name__ == "__main__":

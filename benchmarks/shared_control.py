@@ -54,10 +54,10 @@ def shipped_arbitration(**overrides) -> SharedControlPolicy:
 
 
 def shipped_with_default_decoder(**overrides) -> SharedControlPolicy:
-    """The shipped copilot with the decoder it shipped with until session 12: ``default_intent_decoder()``
-    remembering pilots (the file since then holds ``gain_tolerant_intent_decoder()``, remembering pilots). The
-    benchmarks that compare a decoder with "the shipped decoder" start from it, so their commands give their
-    committed numbers.
+    """The shipped copilot with its decoder pinned: ``default_intent_decoder()`` remembering pilots, what
+    ``sb3_hrlpc/data/copilot.zip`` holds since session 9. The benchmarks that compare a decoder with "the shipped
+    decoder" start from it, so that their commands keep giving their committed numbers if the shipped file's decoder
+    ever changes.
 
     :param overrides: settings of :meth:`SharedControlPolicy.load` to replace
     """
