@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 import torch as th
 from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
-from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
+from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
 from shared_control import shipped_arbitration  # benchmarks/shared_control.py
 from tqdm import tqdm
 
@@ -54,7 +54,7 @@ def groups() -> dict[str, list]:
     return {name: PILOT_GROUPS[name]() for name in GROUPS}
 
 
-GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4", "held_out_5")
+GROUPS = DECODING_GROUPS
 
 
 #: The calibrated decoders measured: (variant, label, fit options). "joined" is ``calibrate_intent_decoder``'s

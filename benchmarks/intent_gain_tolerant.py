@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 import torch as th
 from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
-from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
+from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
 from shared_control import shipped_with_default_decoder  # benchmarks/shared_control.py
 
 from sb3_hrlpc import SharedControlPolicy
@@ -49,7 +49,7 @@ from sb3_hrlpc.shared_control.intent import (
 )
 
 RESULTS = Path(__file__).parent / "results"
-GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4", "held_out_5")
+GROUPS = DECODING_GROUPS
 HELD_OUT = GROUPS[1:]
 DEFAULT = "default"
 

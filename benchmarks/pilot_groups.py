@@ -75,6 +75,10 @@ PILOT_GROUPS: dict[str, Callable[[], list]] = {
 }
 
 
+#: The groups every decoder benchmark reports: the project's volunteers and the five outside designs.
+DECODING_GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_out_4", "held_out_5")
+
+
 def pilots_of(groups: list[str]) -> list:
     """Fresh pilots of the named groups, in order."""
     unknown = [g for g in groups if g not in PILOT_GROUPS]

@@ -281,6 +281,13 @@ def _check_weights(weights: Sequence[float] | None, n_models: int) -> np.ndarray
     return array / array.sum()
 
 
+def _check_grid(grid: dict[str, Any], caller: str) -> None:
+    """Refuse keyword arguments other than a grid's (``n_candidates``, ``target_range``, ``n_actions``)."""
+    unknown = set(grid) - {"n_candidates", "target_range", "n_actions"}
+    if unknown:
+        raise TypeError(f"{caller} takes only n_candidates, target_range and n_actions, got {unknown}.")
+
+
 def default_intent_decoder(**grid: Any) -> BayesianIntentDecoder:
     """The decoder that measured best in ``benchmarks/intent.py``: a joint posterior over the 10 pilots of
     :func:`sb3_hrlpc.pilots.pilot_population` and 41 candidate targets (``epsilon=0.3``, ``repeat_probability=0.5``).
@@ -292,9 +299,7 @@ def default_intent_decoder(**grid: Any) -> BayesianIntentDecoder:
     :param grid: another candidate grid or action count for the same models (``n_candidates``, ``target_range``,
         ``n_actions``); default: the default's
     """
-    unknown = set(grid) - {"n_candidates", "target_range", "n_actions"}
-    if unknown:
-        raise TypeError(f"default_intent_decoder takes only n_candidates, target_range and n_actions, got {unknown}.")
+    _check_grid(grid, "default_intent_decoder")
     return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5, **grid)
 
 
@@ -325,11 +330,7 @@ def gain_tolerant_intent_decoder(
     :param seed: seed of the variants
     :param grid: another candidate grid or action count (``n_candidates``, ``target_range``, ``n_actions``)
     """
-    unknown = set(grid) - {"n_candidates", "target_range", "n_actions"}
-    if unknown:
-        raise TypeError(
-            f"gain_tolerant_intent_decoder takes only n_candidates, target_range and n_actions, got {unknown}."
-        )
+    _check_grid(grid, "gain_tolerant_intent_decoder")
     if not 0.0 < float(population_weight) < 1.0:
         raise ValueError(f"population_weight must be in (0, 1), got {population_weight}.")
     population = pilot_population()
