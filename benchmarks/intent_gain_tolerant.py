@@ -23,6 +23,7 @@ Writes ``intent_gain_tolerant.{md,csv,png}`` and ``intent_gain_tolerant.shared.c
 from __future__ import annotations
 
 import argparse
+import inspect
 import itertools
 import shlex
 import sys
@@ -202,7 +203,8 @@ def decoding_report(frame: pd.DataFrame, args: argparse.Namespace, name: str) ->
     """Write the decoding CSV and plot; return the decoding sections of the report."""
     first, second = args.test_seeds
     frame.to_csv(args.out / f"{name}.csv", index=False)
-    package_setting = setting_name(0.7, 0.5)  # gain_tolerant_intent_decoder's defaults (or the grid's last)
+    defaults = inspect.signature(gain_tolerant_intent_decoder).parameters
+    package_setting = setting_name(defaults["spread"].default, defaults["epsilon"].default)  # or the grid's last
     if package_setting not in set(frame["decoder"]):
         package_setting = str(frame["decoder"].iloc[-1])
     plot(frame, args.out / f"{name}.png", package_setting)
