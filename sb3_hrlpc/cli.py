@@ -303,7 +303,8 @@ def _load_copilot(args: argparse.Namespace) -> Any:
             intent = remembering_pilots(default_intent_decoder() if intent is None else intent)
         except TypeError:
             raise CommandError(
-                f"--remember-pilots needs a Bayesian decoder (--decoder bayes), got {type(intent).__name__}."
+                "--remember-pilots needs a Bayesian decoder (--decoder bayes or gain-tolerant), got "
+                f"{type(intent).__name__}."
             ) from None
     try:
         return SharedControlPolicy(
