@@ -364,8 +364,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     console = _console()
     out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CommandError(f"--out {args.out!r} is a file; give a folder (the model is written inside it).")
     final = out / MODEL_FILE
     if final.exists() and not args.overwrite:
         raise CommandError(
@@ -422,8 +420,6 @@ def cmd_train_decoder(args: argparse.Namespace) -> int:
     from sb3_hrlpc.shared_control.intent import train_lstm_decoder
 
     out = pathlib.Path(args.out)
-    if out.is_dir():
-        raise CommandError(f"--out {args.out!r} is a folder; give the decoder's file path (.pt).")
     if out.exists() and not args.overwrite:
         raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
     decoder, history = train_lstm_decoder(
@@ -460,8 +456,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             f"calibrated model alone), got {args.population_weight}."
         )
     out = pathlib.Path(args.out)
-    if out.is_dir():
-        raise CommandError(f"--out {args.out!r} is a folder; give the decoder's file path (.pt).")
     if out.exists() and not args.overwrite:
         raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
     console = _console()
@@ -880,6 +874,38 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
 
 
+def _file_in_the_way(path: pathlib.Path) -> pathlib.Path | None:
+    """The nearest existing folder above ``path``, when it is in fact a file (nothing can be made below it)."""
+    for parent in path.absolute().parents:
+        if parent.exists():
+            return None if parent.is_dir() else parent
+    return None
+
+
+def output_folder(text: str) -> str:
+    """A folder a command writes in, checked before any work starts: not a file, and not below one (argparse
+    type; a missing folder is created when the command writes)."""
+    path = pathlib.Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file; give a folder (it is created if missing)")
+    blocking = _file_in_the_way(path)
+    if blocking is not None:
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be made: {str(blocking)!r} is a file, not a folder")
+    return text
+
+
+def output_file(text: str) -> str:
+    """A file a command writes, checked before any work starts: not a folder, and not below a file (argparse
+    type; missing folders above it are created when the command writes)."""
+    path = pathlib.Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; give a file's path")
+    blocking = _file_in_the_way(path)
+    if blocking is not None:
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be written: {str(blocking)!r} is a file, not a folder")
+    return text
+
+
 # ---------------------------------------------------------------------------- parser
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the layout of descriptions and epilogs, and adds ``(default: ...)`` to every option that has one."""
@@ -1028,7 +1054,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--alpha", type=fraction, default=0.6, help="alpha: tolerance for suboptimal human actions")
     demo.add_argument("--beta", type=fraction, default=0.3, help="beta: tolerance for dangerous human actions")
     demo.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
-    demo.add_argument("--out", default=f"{DEFAULT_OUT}/demo", help="folder for logs, models, CSV and plots")
+    demo.add_argument(
+        "--out", type=output_folder, default=f"{DEFAULT_OUT}/demo", help="folder for logs, models, CSV and plots"
+    )
 
     train = command(
         "train",
@@ -1069,14 +1097,18 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")
     train.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
     train.add_argument("--progress-bar", action="store_true", help="show a progress bar")
-    train.add_argument("--out", default=f"{DEFAULT_OUT}/train", help="folder for the model and TensorBoard logs")
+    train.add_argument(
+        "--out", type=output_folder, default=f"{DEFAULT_OUT}/train", help="folder for the model and TensorBoard logs"
+    )
     train.add_argument("--overwrite", action="store_true", help=f"replace an existing OUT/{MODEL_FILE}")
 
     decoder = command("train-decoder", "train the LSTM intent decoder on pilot rollouts", cmd_train_decoder)
     decoder.add_argument("--episodes", type=positive_int, default=300, help="pilot episodes to train on")
     decoder.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
     decoder.add_argument("--seed", type=int, default=0, help="seed of the episodes and the network")
-    decoder.add_argument("--out", default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to")
+    decoder.add_argument(
+        "--out", type=output_file, default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to"
+    )
     decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
     calibrate = command(
@@ -1130,14 +1162,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --pilot: other episodes on which the default and the calibrated decoder are compared; 0 for none",
     )
     calibrate.add_argument("--check-seed", type=int, default=100_000, help="seed of the first check episode")
-    calibrate.add_argument("--out", default=f"{DEFAULT_OUT}/calibrated_decoder.pt", help="file the decoder is saved to")
+    calibrate.add_argument(
+        "--out", type=output_file, default=f"{DEFAULT_OUT}/calibrated_decoder.pt", help="file the decoder is saved to"
+    )
     calibrate.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
     evaluate = command("evaluate", "evaluate shared control with the 12 simulated volunteers", cmd_evaluate)
     copilot_options(evaluate, required=False)
     evaluate.add_argument("--episodes", type=positive_int, default=20, help="episodes per volunteer and mode")
     evaluate.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    evaluate.add_argument("--out", default=f"{DEFAULT_OUT}/evaluate", help="folder for the CSV and the plot")
+    evaluate.add_argument(
+        "--out", type=output_folder, default=f"{DEFAULT_OUT}/evaluate", help="folder for the CSV and the plot"
+    )
 
     tune = command(
         "tune",
@@ -1196,7 +1232,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=positive_int,
         help="seconds without a heartbeat before a trial counts as dead (default: twice --heartbeat-interval)",
     )
-    tune.add_argument("--out", default=f"{DEFAULT_OUT}/tune", help="folder for the study database, trials.csv, copilot")
+    tune.add_argument(
+        "--out",
+        type=output_folder,
+        default=f"{DEFAULT_OUT}/tune",
+        help="folder for the study database, trials.csv, copilot",
+    )
 
     play = command(
         "play", "fly the lander yourself with the arrow keys, with the copilot or alone", cmd_play, epilog=KEYS_HELP
@@ -1206,15 +1247,19 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--episodes", type=non_negative_int, default=3, help="episodes to fly")
     play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     play.add_argument("--max-steps", type=positive_int, help="end an episode after this many steps (default: none)")
-    play.add_argument("--log", default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to")
+    play.add_argument(
+        "--log", type=output_file, default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to"
+    )
     play.add_argument(
         "--record",
+        type=output_file,
         metavar="FILE",
         help="append each flight (observations, your actions, target, outcome) to FILE, JSON lines "
         "(sb3_hrlpc.demonstrations); train on them with hrlpc train --constraints-from FILE",
     )
     play.add_argument(
         "--save-decoder",
+        type=output_file,
         metavar="FILE",
         help="with --decoder adaptive: save the decoder learned from your landings on the pad to FILE at the end "
         "(it needs 10 landings), to fly with later: --decoder FILE",

@@ -138,6 +138,16 @@ def one_line_error(capsys, code, argv):
         (["tune", "--model", "{zip}", "--max-crash-rate", "0.1"], "add --trade-off"),
         (["demo", "--timesteps", "0"], "--timesteps: must be a whole number >= 1"),
         (["train", "--timesteps", "lots"], "--timesteps: must be a whole number, got 'lots'"),
+        # output paths are checked before any work starts (a file where a folder must be, or the reverse)
+        (["evaluate", "--model", "{zip}", "--out", "{zip}"], "--out: .* is a file; give a folder"),
+        (["tune", "--model", "{zip}", "--out", "{zip}/sub"], "--out: .* cannot be made: .* is a file, not a folder"),
+        (["train", "--out", "{zip}/sub"], "--out: .* cannot be made: .* is a file, not a folder"),
+        (["demo", "--out", "{zip}"], "--out: .* is a file; give a folder"),
+        (["calibrate", "--out", "{zip}/c.pt"], "--out: .* cannot be written: .* is a file, not a folder"),
+        (["train-decoder", "--out", "{dir}"], "--out: .* is a folder; give a file's path"),
+        (["play", "--record", "{zip}/flights.jsonl"], "--record: .* cannot be written: .* is a file"),
+        (["play", "--log", "{dir}"], "--log: .* is a folder; give a file's path"),
+        (["play", "--save-decoder", "{dir}"], "--save-decoder: .* is a folder; give a file's path"),
     ],
 )
 def test_a_mistake_is_one_line_and_an_exit_code_not_a_traceback(trained, capsys, argv, message):
