@@ -91,10 +91,34 @@ class CheckAllowedActions(BaseCallback):
 
 
 # ------------------------------------------------------------------------------------------------- errors
-def test_non_discrete_action_space_is_rejected():
-    # SB3's check of supported_action_spaces
-    with pytest.raises(AssertionError, match="only supports .*Discrete"):
-        HRLPC("MlpPolicy", "Pendulum-v1", [Unconstrained(1)], **FAST)
+def test_non_discrete_action_space_is_rejected_with_what_to_do():
+    for env in ("Pendulum-v1", gym.make("Pendulum-v1")):  # a gym id and an env object
+        with pytest.raises(ValueError, match="needs a Discrete action space .* got Box.*SAC or TD3"):
+            HRLPC("MlpPolicy", env, [Unconstrained(1)], **FAST)
+
+
+def test_observations_the_constraints_cannot_read_are_rejected_before_training():
+    from sb3_hrlpc.constraints import PilotConstraint
+    from sb3_hrlpc.pilots import HeuristicPilot
+
+    pilot = PilotConstraint([HeuristicPilot()])
+    # plain LunarLander: 8 values, no target's x for the pilots to read (a declared size)
+    with pytest.raises(ValueError, match="reads observations of 9 values, but the env's have shape \\(8,\\).*"
+                       "LunarLanderTarget"):  # fmt: skip
+        HRLPC("MlpPolicy", "LunarLander-v3", [pilot, Unconstrained(4)], **FAST)
+
+    class ReadsTheTenthValue(PolicyConstraint):  # no declared size: found by asking it for one mask
+        def _batch_mask(self, observations):
+            return np.broadcast_to(observations[:, 9:10] > -np.inf, (len(observations), 4)).copy()
+
+    with pytest.raises(ValueError, match="'tenth' cannot read the env's observations of shape \\(8,\\)"):
+        HRLPC("MlpPolicy", "LunarLander-v3", [ReadsTheTenthValue("tenth", 4)], **FAST)
+    HRLPC("MlpPolicy", "LunarLander-v3", [Unconstrained(4)], **FAST)  # reads any observation
+
+
+def test_one_constraint_not_in_a_list_is_rejected_with_the_fix():
+    with pytest.raises(TypeError, match="must be a list of constraints .* pass \\[Unconstrained"):
+        HRLPC("MlpPolicy", "CartPole-v1", Unconstrained(2), **FAST)
 
 
 def test_zero_constraints_are_rejected():

@@ -28,6 +28,10 @@ class PolicyConstraint(ABC):
     :param n_actions: the size ``A`` of the discrete action space
     """
 
+    #: The number of values an observation must have for this constraint to read it (``None``: any number). HRLPC
+    #: checks it against the env's observation space before training.
+    obs_dim: int | None = None
+
     def __init__(self, name: str, n_actions: int) -> None:
         if n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")

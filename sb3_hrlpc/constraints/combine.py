@@ -61,8 +61,12 @@ class UnionConstraint(PolicyConstraint):
         sizes = {part.n_actions for part in parts}
         if len(sizes) != 1:
             raise ValueError(f"The parts of a union must share one action space, got sizes {sorted(sizes)}.")
+        dims = {part.obs_dim for part in parts} - {None}
+        if len(dims) > 1:
+            raise ValueError(f"The parts of a union must read observations of one size, got sizes {sorted(dims)}.")
         super().__init__(name if name is not None else " or ".join(part.name for part in parts), sizes.pop())
         self.parts = list(parts)
+        self.obs_dim = dims.pop() if dims else None
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         allowed = np.zeros((len(observations), self.n_actions), dtype=bool)

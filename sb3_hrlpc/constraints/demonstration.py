@@ -179,6 +179,7 @@ class DemonstrationConstraint(PolicyConstraint):
         super().__init__(name if name is not None else f"demo({self.source},{allowance})", n_actions)
         self.classifier = classifier.eval()
         self.classifier_id = _fingerprint(classifier)
+        self.obs_dim = len(classifier.obs_mean)
 
     # ------------------------------------------------------------------ building
     @classmethod

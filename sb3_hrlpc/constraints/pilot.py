@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_hrlpc.common.layout import OBS_DIM
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.registry import register_constraint
 from sb3_hrlpc.pilots.base import KnowledgePilot, PreferencePilot
@@ -63,6 +64,9 @@ class PilotConstraint(PolicyConstraint):
     :param name: the constraint's name; defaults to the pilots' names joined by ``+``
     """
 
+    #: The pilots read the observation of :class:`~sb3_hrlpc.envs.LunarLanderTarget`: 8 state values and the
+    #: target's x.
+    obs_dim: int | None = OBS_DIM
     #: Number of top-ranked actions of each pilot that are allowed (1: its intended action).
     top_k: int = 1
     #: Share of a state's score spread within which an action counts as close to the best (0: none).

@@ -11,7 +11,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
-from sb3_hrlpc.constraints.base import PolicyConstraint
+from sb3_hrlpc.constraints.base import EmptyMaskError, PolicyConstraint
 
 #: The values of HRLPC's ``update_members``: all active members learn, or only those that explored.
 UPDATE_MEMBERS = ("active", "explorer")
@@ -70,6 +70,17 @@ def warn_target_update_interval(n_envs: int, target_update_interval: int) -> Non
         )
 
 
+def check_action_space(env: Any) -> None:
+    """Raise unless ``env`` (an env, a VecEnv, or a gym id that SB3 makes later) has a Discrete action space."""
+    space = getattr(env, "action_space", None)
+    if space is not None and not isinstance(space, spaces.Discrete):
+        raise ValueError(
+            f"HRLPC needs a Discrete action space (its members are masked QR-DQNs: one Q-value per action, and "
+            f"constraints allow a subset of the actions), got {space}. Discretise the actions with a wrapper, or use "
+            "an algorithm for continuous actions (SB3's SAC or TD3)."
+        )
+
+
 def check_observation_space(observation_space: spaces.Space) -> None:
     """Raise unless the observations are a 1-D ``Box`` (constraints take ``(B, obs_dim)`` arrays)."""
     if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
@@ -78,9 +89,21 @@ def check_observation_space(observation_space: spaces.Space) -> None:
         )
 
 
-def check_constraints(constraints: Sequence[PolicyConstraint], action_space: spaces.Discrete) -> None:
+def constraint_list(constraints: Sequence[PolicyConstraint] | None) -> list[PolicyConstraint]:
+    """``constraints`` as a list (``None``: empty); one constraint not in a list is a :class:`TypeError`."""
+    if constraints is None:
+        return []
+    if isinstance(constraints, PolicyConstraint):
+        raise TypeError(f"constraints must be a list of constraints (one member each); pass [{constraints!r}].")
+    return list(constraints)
+
+
+def check_constraints(
+    constraints: Sequence[PolicyConstraint], action_space: spaces.Discrete, observation_space: spaces.Box | None = None
+) -> None:
     """Raise unless there is at least one constraint, each a :class:`PolicyConstraint` over the action space's
-    actions, with unique names (one member each)."""
+    actions, with unique names (one member each), and, given the observation space, each able to read its
+    observations (its declared ``obs_dim``, and one mask of a zero observation)."""
     if len(constraints) == 0:
         raise ValueError(
             "HRLPC needs at least one constraint (one member per constraint), got none; pass e.g. "
@@ -99,6 +122,31 @@ def check_constraints(constraints: Sequence[PolicyConstraint], action_space: spa
         if c.name in names:
             raise ValueError(f"Two constraints are named '{c.name}'; member names must be unique.")
         names.add(c.name)
+        if observation_space is not None:
+            _check_constraint_reads(c, observation_space)
+
+
+def _check_constraint_reads(constraint: PolicyConstraint, observation_space: spaces.Box) -> None:
+    """Raise unless ``constraint`` can read the observations of ``observation_space`` (a 1-D Box)."""
+    size = int(observation_space.shape[0])
+    hint = (
+        "Train on sb3_hrlpc.envs.LunarLanderTarget (its observations carry the target's x, which the pilots read), "
+        "or give constraints that read this env's observations (for example Unconstrained(n_actions))."
+    )
+    if constraint.obs_dim is not None and constraint.obs_dim != size:
+        raise ValueError(
+            f"Constraint '{constraint.name}' reads observations of {constraint.obs_dim} values, but the env's have "
+            f"shape {observation_space.shape}. {hint}"
+        )
+    try:
+        constraint.mask(np.zeros((1, size), dtype=np.float32))
+    except EmptyMaskError:  # it reads the observation; that it allows nothing in this one state is not a misfit
+        pass
+    except Exception as e:
+        raise ValueError(
+            f"Constraint '{constraint.name}' cannot read the env's observations of shape {observation_space.shape} "
+            f"({type(e).__name__}: {e}). {hint}"
+        ) from e
 
 
 def check_policy_kwargs(policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool) -> None:

@@ -11,6 +11,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
@@ -147,6 +148,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        env = maybe_make_env(env, verbose)  # as SB3 makes a gym id, but here: its spaces are checked first
+        checks.check_action_space(env)
         self.update_members = checks.check_choice("update_members", update_members, checks.UPDATE_MEMBERS)
         self.ucb_c = check_ucb_c(ucb_c)
         self.return_range = check_return_range(return_range)
@@ -197,11 +200,11 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self.compile_loss = bool(compile_loss)
         self.exploration_rate = 0.0
         self._n_calls = 0
-        self.constraints: list[PolicyConstraint] = [] if constraints is None else list(constraints)
+        self.constraints: list[PolicyConstraint] = checks.constraint_list(constraints)
         self._init_episode_state()  # members, bandit, episodes, counters: filled by _setup_model, restored by load
         if _init_setup_model:
             checks.check_observation_space(self.observation_space)
-            checks.check_constraints(self.constraints, self.action_space)  # type: ignore[arg-type]
+            checks.check_constraints(self.constraints, self.action_space, self.observation_space)  # type: ignore[arg-type]
             self.policy_kwargs = checks.hrlpc_policy_kwargs(
                 self.policy_kwargs, len(self.constraints), self.n_quantiles, self.dueling, batch_size, self.device
             )
