@@ -9,6 +9,7 @@ from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
 from sb3_hrlpc.shared_control.evaluation import EvaluationResults, evaluate_shared_control, wilson_interval
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 from sb3_hrlpc.shared_control.policy import CopilotState, SharedControlPolicy
+from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
 
 class ConstantDecoder:
@@ -266,6 +267,33 @@ def test_pilots_are_named_one_way_for_evaluation_and_rollouts():
         named_pilots([object()])
     with pytest.raises(TypeError, match="must have reset"):
         named_pilots({"x": object()})
+    with pytest.raises(TypeError, match="list of pilots .* for one pilot pass \\[pilot\\]"):
+        named_pilots(pilot)  # one pilot, not in a list
+    with pytest.raises(TypeError, match="list of pilots .*make_pilot\\(name\\)"):
+        named_pilots("volunteer_01_steady")  # a name, not a pilot
+
+
+def test_the_wrong_kind_of_object_is_a_type_error_that_says_what_to_pass(model, tmp_path):
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    with pytest.raises(TypeError, match="flies a copilot, got MaskableQRDQN: wrap a trained model as SharedControl"):
+        evaluate_shared_control(model, [TowardTargetPilot("a")], n_episodes=1)
+    with pytest.raises(ValueError, match="n_episodes must be a whole number >= 1, got 1.5"):
+        evaluate_shared_control(copilot, [TowardTargetPilot("a")], n_episodes=1.5)
+    with pytest.raises(TypeError, match="got str \\(a path: load it first"):
+        SharedControlPolicy(str(tmp_path / "model.zip"), alpha=0.5, beta=0.5)
+    with pytest.raises(TypeError, match="got NoneType"):
+        SharedControlPolicy(None, alpha=0.5, beta=0.5)
+    with pytest.raises(TypeError, match="pass copilot.model, or, to tune a copilot, .*tune_copilot"):
+        SharedControlPolicy(copilot, alpha=0.5, beta=0.5)
+
+
+def test_an_outcome_that_is_not_the_envs_is_refused_and_changes_nothing(model):
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder(), trust=OutcomeTrust())
+    for wrong in ("banana", True, None):  # a typo, info["is_success"], nothing
+        with pytest.raises(ValueError, match="outcome must be one of .*'landed'.*info\\['is_success'\\] is not"):
+            copilot.observe_outcome(wrong)
+    assert not copilot.trust.cautious.any()  # refused before the trust heard anything
+    assert copilot.observe_outcome("crashed") and copilot.trust.cautious[0]
 
 
 def test_a_qvalue_decoder_on_the_models_own_q_values_runs_the_policy(model):

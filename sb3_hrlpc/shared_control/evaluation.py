@@ -197,6 +197,11 @@ def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, A
     :raises ValueError: when there is no pilot, or a pilot of a sequence has no ``name``
     :raises TypeError: when a pilot lacks ``reset(seed)`` or ``act(obs)``
     """
+    if isinstance(pilots, str) or hasattr(pilots, "act"):
+        raise TypeError(
+            f"pilots must be a list of pilots (or a mapping name -> pilot), got {pilots!r}; for one pilot pass "
+            "[pilot], and for a pilot by name [sb3_hrlpc.pilots.make_pilot(name)]."
+        )
     if isinstance(pilots, Mapping):
         named = [(str(name), pilot) for name, pilot in pilots.items()]
     else:
@@ -331,8 +336,16 @@ def evaluate_shared_control(
     :param progress_bar: show a tqdm progress bar over episodes
     :return: the rows (pilot x mode) and the episodes
     """
-    if n_episodes < 1:
-        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
+    if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
+        raise ValueError(f"n_episodes must be a whole number >= 1, got {n_episodes!r}.")
+    n_episodes = int(n_episodes)
+    from sb3_hrlpc.shared_control.policy import SharedControlPolicy  # here: its decoders import this module
+
+    if not isinstance(policy, SharedControlPolicy):
+        raise TypeError(
+            f"evaluate_shared_control flies a copilot, got {type(policy).__name__}: wrap a trained model as "
+            "SharedControlPolicy(model, alpha=..., beta=...), or use SharedControlPolicy.pretrained()."
+        )
     unknown = [m for m in modes if m not in MODES]
     if unknown:
         raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")

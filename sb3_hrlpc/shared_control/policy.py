@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.resources
+import os
 import pathlib
 from typing import Any, NamedTuple
 
@@ -22,7 +23,7 @@ from sb3_hrlpc.shared_control.arbitration import (
 )
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
-from sb3_hrlpc.shared_control.trust import OutcomeTrust
+from sb3_hrlpc.shared_control.trust import OutcomeTrust, check_outcome
 
 #: Where the shipped copilot lies inside the package.
 PRETRAINED_COPILOT = "data/copilot.zip"
@@ -75,8 +76,19 @@ class MemberView:
     """
 
     def __init__(self, model: Any, member: int | str | None) -> None:
+        if isinstance(model, SharedControlPolicy):
+            raise TypeError(
+                "Got a copilot (SharedControlPolicy) where its trained model is needed: pass copilot.model, or, to "
+                "tune a copilot, sb3_hrlpc.tuning.tune_copilot(copilot, ...)."
+            )
+        is_hrlpc = hasattr(model, "members") and hasattr(model, "q_values")
+        if not is_hrlpc and not hasattr(model, "action_space"):
+            hint = " (a path: load it first, HRLPC.load(path))" if isinstance(model, (str, os.PathLike)) else ""
+            raise TypeError(
+                f"model must be a trained HRLPC or sb3-contrib QR-DQN model, got {type(model).__name__}{hint}."
+            )
         self.model = model
-        if hasattr(model, "members") and hasattr(model, "q_values"):
+        if is_hrlpc:
             record = model.members[model.member_index(member)]
             self.member: int | str | None = record.name
             self.constraint: PolicyConstraint = record.constraint
@@ -362,8 +374,12 @@ class SharedControlPolicy:
         episode's last step, the lander's x then and that share. Otherwise this does nothing.
         :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play`` call it.
 
+        :param outcome: one of :data:`sb3_hrlpc.envs.OUTCOMES` (``"landed"``, ``"landed_off_target"``, ...)
+        :param env: the environment's index
         :return: whether the copilot now flies environment ``env`` cautiously
+        :raises ValueError: for anything but one of the env's outcomes
         """
+        check_outcome(outcome)
         remember = getattr(self.intent, "observe_outcome", None)
         if remember is not None and self._last_decoder_state is not None:
             share = self._human_steps[env] / self._steps[env] if env < len(self._steps) and self._steps[env] else np.nan

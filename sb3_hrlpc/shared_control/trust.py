@@ -42,10 +42,21 @@ from typing import Any
 
 import numpy as np
 
+from sb3_hrlpc.common.layout import OUTCOMES
 from sb3_hrlpc.shared_control.arbitration import _check_fraction, check_cost_memory, check_min_q_range
 
 #: The outcome that counts as a success (landed on the target; ``sb3_hrlpc.envs.OUTCOMES``).
 SUCCESS = "landed"
+
+
+def check_outcome(outcome: Any) -> str:
+    """``outcome`` if it is one of the env's outcomes (``info["outcome"]`` at an episode's end), else a ValueError."""
+    if not isinstance(outcome, str) or outcome not in OUTCOMES:
+        raise ValueError(
+            f"outcome must be one of {OUTCOMES}, the env's info['outcome'] at an episode's end, got {outcome!r} "
+            "(info['is_success'] is not enough: a landing beside the pad and a crash teach different things)."
+        )
+    return outcome
 
 
 class OutcomeTrust:
@@ -128,6 +139,7 @@ class OutcomeTrust:
         """
         if not 0 <= int(env) < len(self.cautious):
             raise IndexError(f"env {env} is outside the {len(self.cautious)} environments the trust tracks.")
+        check_outcome(outcome)
         if not self.cautious[env]:  # a trusted episode (a trial where on_trial)
             if outcome != SUCCESS:
                 self.cautious[env], self.proven[env] = True, False
@@ -176,4 +188,4 @@ class OutcomeTrust:
         )
 
 
-__all__ = ["OutcomeTrust", "SUCCESS"]
+__all__ = ["OutcomeTrust", "SUCCESS", "check_outcome"]
