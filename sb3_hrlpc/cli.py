@@ -551,6 +551,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if args.max_crash_rate is not None and not args.trade_off:
         raise CommandError("--max-crash-rate applies to the trade-off study: add --trade-off, or leave it out.")
     copilot = _load_copilot(args)
+    if (args.rule or copilot.rule) != "hrlpc" and copilot.trust is not None:
+        raise CommandError(
+            f"--rule {args.rule or copilot.rule}: this copilot learns whom to trust ({copilot.trust!r}), and its trust "
+            "needs the 'hrlpc' rule; tune with --rule hrlpc, or add --trust none to tune the copilot without it."
+        )
     options: dict[str, Any] = {
         "storage": args.storage,
         "folder": out,
@@ -1204,6 +1209,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--crash-weight", type=non_negative_float, default=1.0, help="W in score = win rate - W * crash rate"
     )
     tune.add_argument("--rule", choices=["hrlpc", "reddy"], help="arbitration rule (default: the copilot's)")
+    tune.add_argument(
+        "--trust",
+        type=trust_beta,
+        default=_UNSET,
+        metavar="BETA_C",
+        help="the trust every trial's copilot learns whom to trust with (cautious beta BETA_C, as in hrlpc evaluate); "
+        "'none': no trust, which --rule reddy needs (default: the copilot's saved trust)",
+    )
     tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
     tune.add_argument(
         "--trade-off",

@@ -174,6 +174,18 @@ def test_a_damaged_copilot_file_says_so_in_one_line(trained, tmp_path, capsys):
     assert "truncated.pkl" in line and "BytesIO" not in line
 
 
+def test_tune_with_reddys_rule_names_the_shipped_copilots_trust_and_runs_without_it(tmp_path, capsys):
+    from sb3_hrlpc.shared_control.policy import pretrained_copilot_path
+
+    shipped = str(pretrained_copilot_path())
+    argv = ["tune", "--model", shipped, "--rule", "reddy", "--trials", "1", "--episodes", "1", "--storage", "memory"]
+    line = one_line_error(capsys, 2, [*argv, "--out", str(tmp_path / "a")])
+    assert "learns whom to trust" in line and "--trust none" in line
+    assert not (tmp_path / "a" / "trials.csv").exists()  # refused before any trial
+    assert main([*argv, "--trust", "none", "--out", str(tmp_path / "b")]) == 0
+    assert (tmp_path / "b" / "trials.csv").exists()
+
+
 def test_play_and_evaluate_without_a_model_say_when_no_copilot_is_shipped(monkeypatch, capsys):
     from sb3_hrlpc.shared_control import policy as policy_module
 

@@ -196,6 +196,15 @@ def test_reddy_rule_tunes_alpha_alone(model, pilots):
     assert policy.rule == "reddy" and policy.alpha == study.best_params["alpha"]
 
 
+def test_a_trust_with_reddys_rule_is_refused_before_any_trial(model, pilots):
+    from sb3_hrlpc.shared_control import OutcomeTrust
+
+    storage = optuna.storages.InMemoryStorage()
+    with pytest.raises(ValueError, match="trust needs the 'hrlpc' rule .* or without a trust"):
+        tune_alpha_beta(model, pilots, 2, storage=storage, rule="reddy", trust=OutcomeTrust(), **FAST)
+    assert optuna.get_all_study_summaries(storage) == []  # no study, no trial
+
+
 def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, pilots, monkeypatch):
     # scripted scores that depend on alpha (the untrained model scores every trial alike, which is the flat case)
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))

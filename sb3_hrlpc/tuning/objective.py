@@ -142,6 +142,11 @@ class SharedControlObjective:
         self.cost_memory = check_cost_memory(cost_memory)
         if trust is not None and not isinstance(trust, OutcomeTrust):
             raise TypeError(f"trust must be an OutcomeTrust or None, got {trust!r}.")
+        if trust is not None and rule != "hrlpc":  # every trial's copilot would refuse it: say so before the first
+            raise ValueError(
+                f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={rule!r}: tune with "
+                "rule='hrlpc', or without a trust (trust=None)."
+            )
         #: the trust's settings (every trial's copilot gets a fresh trust with them), or None
         self.trust = None if trust is None else trust.to_dict()
         self.n_envs = int(n_envs)
