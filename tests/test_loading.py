@@ -46,6 +46,12 @@ def not_a_zip(raw, tmp_path):
     (tmp_path / "bad.zip").write_bytes(b"this is not a model")
 
 
+def garbage_networks(raw, tmp_path):
+    with zipfile.ZipFile(tmp_path / "good.zip") as good, zipfile.ZipFile(tmp_path / "bad.zip", "w") as bad:
+        for name in good.namelist():
+            bad.writestr(name, b"\x80\x04garbage" * 64 if name == "policy.pth" else good.read(name))
+
+
 def no_networks(raw, tmp_path):
     with zipfile.ZipFile(tmp_path / "good.zip") as good, zipfile.ZipFile(tmp_path / "bad.zip", "w") as bad:
         for name in good.namelist():
@@ -59,6 +65,9 @@ DAMAGE = {
     unreadable_networks: "damaged: torch cannot read its part 'policy.pth'",
     not_a_zip: "not a readable model file",
     no_networks: "not a complete SB3 model file: it lacks policy.pth \\(a truncated file",
+    # torch's own advice (load it with weights_only=False) would run code from a damaged file: not passed on
+    garbage_networks: "damaged: torch cannot read its part 'policy.pth' \\(not a network file torch can read "
+    "without running code from it\\)",
 }
 
 
@@ -90,6 +99,15 @@ def test_a_model_of_another_algorithm_is_refused_with_the_class_to_use(cls, save
     other.save(tmp_path / "other.zip")
     with pytest.raises(ValueError, match=f"another algorithm, not {cls.__name__}: its saved settings lack {names}"):
         cls.load(tmp_path / "other.zip")
+
+
+def test_a_copilot_file_is_refused_with_the_class_that_loads_it(tmp_path):
+    from sb3_hrlpc import SharedControlPolicy
+
+    path = SharedControlPolicy(make(HRLPC), alpha=0.5, beta=0.5).save(tmp_path / "copilot.zip")
+    with pytest.raises(ValueError, match="is a copilot file .* load it with SharedControlPolicy.load\\(path\\)"):
+        HRLPC.load(path)
+    assert SharedControlPolicy.load(path).alpha == 0.5
 
 
 def test_a_missing_file_names_both_paths_tried(tmp_path):

@@ -22,6 +22,8 @@ from stable_baselines3.common.save_util import open_path
 
 #: Members of the zip archive that SB3's ``save`` writes and ``load`` needs.
 REQUIRED_ARCHIVE_MEMBERS = ("data", "policy.pth")
+#: The part that marks a copilot file (``sb3_hrlpc.shared_control.copilot_file``), which is not an SB3 model.
+COPILOT_CONFIG = "copilot.json"
 
 _REPAIR = "Save the model again, or use another copy of the file."
 
@@ -53,6 +55,11 @@ def check_model_file(
         with file, zipfile.ZipFile(file) as archive:
             names = set(archive.namelist())
             missing = [m for m in REQUIRED_ARCHIVE_MEMBERS if m not in names]
+            if missing and COPILOT_CONFIG in names:
+                raise ValueError(
+                    f"{shown!r} is a copilot file (SharedControlPolicy.save), not an SB3 model: load it with "
+                    "SharedControlPolicy.load(path); its trained model is then copilot.model."
+                )
             if missing:
                 raise ValueError(
                     f"{shown!r} is not a complete SB3 model file: it lacks {', '.join(missing)} (a truncated file, "
@@ -67,6 +74,8 @@ def check_model_file(
                     th.load(io.BytesIO(archive.read(name)), map_location="cpu", weights_only=True)
                 except Exception as e:  # torch's reader raises RuntimeError, pickle errors, ...
                     first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+                    if "weights_only" in first:  # torch's advice to unpickle it anyway is wrong for a damaged file
+                        first = "not a network file torch can read without running code from it"
                     raise ValueError(
                         f"{shown!r} is damaged: torch cannot read its part {name!r} ({first}). {_REPAIR}"
                     ) from None

@@ -42,11 +42,12 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from sb3_hrlpc.common.loading import COPILOT_CONFIG
 from sb3_hrlpc.constraints.base import PolicyConstraint
 
 FORMAT = "sb3_hrlpc.copilot"
 FORMAT_VERSION = 1
-CONFIG_NAME = "copilot.json"
+CONFIG_NAME = COPILOT_CONFIG  # the one definition is where SB3 model files are checked
 WEIGHTS_NAME = "weights.safetensors"
 #: Refuse archive members larger than this (a copilot is a few MB).
 MAX_MEMBER_BYTES = 256 * 1024 * 1024
