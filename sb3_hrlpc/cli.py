@@ -18,6 +18,8 @@ import warnings
 from collections.abc import Sequence
 from typing import Any
 
+from sb3_hrlpc.version import __version__
+
 #: Folder under which the commands write by default.
 DEFAULT_OUT = "hrlpc_runs"
 #: File name of the model that ``hrlpc train`` writes in ``--out``.
@@ -422,9 +424,12 @@ def cmd_train_decoder(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.out)
     if out.exists() and not args.overwrite:
         raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
-    decoder, history = train_lstm_decoder(
-        pilot_population(), n_episodes=args.episodes, seed=args.seed, epochs=args.epochs, progress_bar=True
-    )
+    try:
+        decoder, history = train_lstm_decoder(
+            pilot_population(), n_episodes=args.episodes, seed=args.seed, epochs=args.epochs, progress_bar=True
+        )
+    except ValueError as e:  # too few episodes to hold some out
+        raise CommandError(f"--episodes {args.episodes}: {_first_line(e)}") from None
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial")
     decoder.save(partial)
@@ -550,6 +555,13 @@ def cmd_tune(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.max_crash_rate is not None and not args.trade_off:
         raise CommandError("--max-crash-rate applies to the trade-off study: add --trade-off, or leave it out.")
+    if args.grace_period is not None and args.grace_period <= args.heartbeat_interval:
+        raise CommandError(
+            f"--grace-period ({args.grace_period} s) must be longer than --heartbeat-interval "
+            f"({args.heartbeat_interval} s), or a live trial would count as dead; leave it out for twice the interval."
+        )
+    if args.study_name is not None and not args.study_name.strip():
+        raise CommandError("--study-name is empty; give a name, or leave it out for the default.")
     copilot = _load_copilot(args)
     if (args.rule or copilot.rule) != "hrlpc" and copilot.trust is not None:
         raise CommandError(
@@ -941,6 +953,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=_HelpFormatter,
     )
     parser.add_argument("--threads", type=positive_int, default=1, help="torch threads (default: 1)")
+    parser.add_argument("--version", action="version", version=f"hrlpc (sb3_hrlpc) {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
 
     def command(name: str, help_text: str, func: Any, epilog: str | None = None) -> argparse.ArgumentParser:
@@ -1056,8 +1069,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--timesteps", type=positive_int, default=20_000, help="HRLPC training steps")
     demo.add_argument("--episodes", type=positive_int, default=10, help="evaluation episodes per volunteer and mode")
     demo.add_argument("--pilot-episodes", type=positive_int, default=20, help="episodes per pilot in the pilot table")
-    demo.add_argument("--alpha", type=fraction, default=0.6, help="alpha: tolerance for suboptimal human actions")
-    demo.add_argument("--beta", type=fraction, default=0.3, help="beta: tolerance for dangerous human actions")
+    demo.add_argument(
+        "--alpha", type=fraction, default=0.6, help="alpha in [0, 1], the tolerance for suboptimal human actions"
+    )
+    demo.add_argument(
+        "--beta", type=fraction, default=0.3, help="beta in [0, 1], the tolerance for dangerous human actions"
+    )
     demo.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
     demo.add_argument(
         "--out", type=output_folder, default=f"{DEFAULT_OUT}/demo", help="folder for logs, models, CSV and plots"
@@ -1164,7 +1181,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--check-episodes",
         type=non_negative_int,
         default=10,
-        help="with --pilot: other episodes on which the default and the calibrated decoder are compared; 0 for none",
+        help="with --pilot: other episodes on which the default and the calibrated decoder are compared; 0 for none "
+        "(default: %(default)s)",
     )
     calibrate.add_argument("--check-seed", type=int, default=100_000, help="seed of the first check episode")
     calibrate.add_argument(

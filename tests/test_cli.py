@@ -148,6 +148,9 @@ def one_line_error(capsys, code, argv):
         (["play", "--record", "{zip}/flights.jsonl"], "--record: .* cannot be written: .* is a file"),
         (["play", "--log", "{dir}"], "--log: .* is a folder; give a file's path"),
         (["play", "--save-decoder", "{dir}"], "--save-decoder: .* is a folder; give a file's path"),
+        (["tune", "--model", "{zip}", "--grace-period", "5"], "--grace-period \\(5 s\\) must be longer than --heart"),
+        (["tune", "--model", "{zip}", "--study-name", " "], "--study-name is empty"),
+        (["train-decoder", "--episodes", "1", "--out", "{dir}/d.pt"], "--episodes 1: Too few episodes"),
     ],
 )
 def test_a_mistake_is_one_line_and_an_exit_code_not_a_traceback(trained, capsys, argv, message):
@@ -172,6 +175,13 @@ def test_a_damaged_copilot_file_says_so_in_one_line(trained, tmp_path, capsys):
     truncated.write_bytes(copilot_path.read_bytes()[:100])
     line = one_line_error(capsys, 2, ["evaluate", "--model", str(truncated)])
     assert "truncated.pkl" in line and "BytesIO" not in line
+
+
+def test_version_names_the_package_version(capsys):
+    from sb3_hrlpc import __version__
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"hrlpc (sb3_hrlpc) {__version__}"
 
 
 def test_tune_with_reddys_rule_names_the_shipped_copilots_trust_and_runs_without_it(tmp_path, capsys):

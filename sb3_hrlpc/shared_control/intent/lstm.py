@@ -116,6 +116,20 @@ def _sequence_error(decoder: LSTMIntentDecoder, observations: th.Tensor, targets
     return float((errors * mask).sum() / mask.sum())
 
 
+def _held_out_count(n_total: int, held_out_fraction: float) -> int:
+    """How many of ``n_total`` episodes are held out (at least one when the fraction is > 0); a ValueError when
+    none would be left to train on."""
+    n_held_out = int(round(held_out_fraction * n_total))
+    if held_out_fraction > 0:
+        n_held_out = max(1, n_held_out)
+    if n_total - n_held_out < 1:
+        raise ValueError(
+            f"Too few episodes ({n_total}) to hold out {held_out_fraction:.0%} and still train; give at least "
+            f"{n_held_out + 1}."
+        )
+    return n_held_out
+
+
 def train_lstm_decoder(
     pilots: Sequence[Any] | Mapping[str, Any] | None = None,
     n_episodes: int = 300,
@@ -168,6 +182,7 @@ def train_lstm_decoder(
     env_kwargs = dict(env_kwargs or {})
     target_range = env_kwargs.get("target_range", DEFAULT_TARGET_RANGE)
     if dataset is None:
+        _held_out_count(int(n_episodes), held_out_fraction)  # too few to split: say so before flying them
         if pilots is None:
             pilots = pilot_population()
         dataset = collect_pilot_rollouts(
@@ -179,11 +194,7 @@ def train_lstm_decoder(
             progress_bar=progress_bar,
         )
     n_total = len(dataset)
-    n_held_out = int(round(held_out_fraction * n_total))
-    if held_out_fraction > 0:
-        n_held_out = max(1, n_held_out)
-    if n_total - n_held_out < 1:
-        raise ValueError(f"Too few episodes ({n_total}) to hold out {held_out_fraction:.0%} and still train.")
+    n_held_out = _held_out_count(n_total, held_out_fraction)
 
     rng = np.random.default_rng(seed)
     order = rng.permutation(n_total)
