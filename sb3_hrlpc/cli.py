@@ -273,7 +273,6 @@ def _load_copilot(args: argparse.Namespace) -> Any:
     floor = getattr(args, "min_q_range", None)
     override = getattr(args, "override_action", None)
     memory = getattr(args, "cost_memory", _UNSET)
-    trust = _trust(args)
     member = _member(args.member)
     intent = _load_decoder(args.decoder) if args.decoder is not None else None
     remember = bool(getattr(args, "remember_pilots", False))
@@ -285,6 +284,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         floor = saved.min_q_range if floor is None else floor
         override = saved.override_action if override is None else override
         memory = saved.cost_memory if memory is _UNSET else memory
+        trust = _trust(args, saved.trust)
         trust = saved.trust if trust is _UNSET else trust
         member = saved.member if member is None else member
         intent = saved.intent if intent is None else intent
@@ -299,6 +299,7 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         floor = 0.0 if floor is None else floor
         override = "best" if override is None else override
         memory = None if memory is _UNSET else memory
+        trust = _trust(args)
         trust = None if trust is _UNSET else trust
     if remember:
         try:
@@ -326,30 +327,31 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
 
 
-def _trust(args: argparse.Namespace) -> Any:
+def _trust(args: argparse.Namespace, saved: Any = None) -> Any:
     """The ``OutcomeTrust`` of ``--trust`` and its ``--trust-*`` options; ``None`` for ``--trust none``; ``_UNSET`` when
-    ``--trust`` is not given (the copilot's own)."""
+    neither is given (the copilot's own). Without ``--trust``, the ``--trust-*`` options change ``saved``, the
+    trust saved in the copilot file."""
     from sb3_hrlpc.shared_control import OutcomeTrust
 
     beta = getattr(args, "trust", _UNSET)
     given = {
-        "--trust-patience": getattr(args, "trust_patience", None) is not None,
-        "--trust-cost-memory": getattr(args, "trust_cost_memory", None) is not None,
-        "--trust-relax-budget": bool(getattr(args, "trust_relax_budget", False)),
-        "--trust-probation": getattr(args, "trust_probation", None) is not None,
+        "--trust-patience": ("patience", getattr(args, "trust_patience", None)),
+        "--trust-cost-memory": ("cost_memory", getattr(args, "trust_cost_memory", None)),
+        "--trust-relax-budget": ("relax_budget", bool(getattr(args, "trust_relax_budget", False)) or None),
+        "--trust-probation": ("probation", getattr(args, "trust_probation", None)),
     }
-    extras = [flag for flag, is_given in given.items() if is_given]
-    if extras and (beta is _UNSET or beta is None):
-        raise CommandError(f"{' and '.join(extras)} set the trust of --trust BETA_C; give --trust too, or drop them.")
-    if beta is _UNSET or beta is None:
+    extras = {flag: setting for flag, setting in given.items() if setting[1] is not None}
+    if beta is None or (beta is _UNSET and saved is None):
+        if extras:
+            where = "--trust none turns the trust off" if beta is None else "this copilot has no trust of its own"
+            raise CommandError(
+                f"{' and '.join(extras)} {'sets an option' if len(extras) == 1 else 'set options'} of the trust, but "
+                f"{where}; give --trust BETA_C too, or drop {'it' if len(extras) == 1 else 'them'}."
+            )
         return beta
-    return OutcomeTrust(
-        beta=beta,
-        patience=getattr(args, "trust_patience", None),
-        cost_memory=getattr(args, "trust_cost_memory", None),
-        relax_budget=bool(getattr(args, "trust_relax_budget", False)),
-        probation=getattr(args, "trust_probation", None),
-    )
+    settings = saved.to_dict() if beta is _UNSET else {"beta": beta, "min_q_range": 0.0}
+    settings.update(dict(extras.values()))
+    return OutcomeTrust(**settings)
 
 
 def _interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:

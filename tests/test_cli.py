@@ -13,6 +13,7 @@ import sb3_hrlpc.tuning.objective as objective_module
 from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.cli import build_parser, main
 from sb3_hrlpc.pilots import volunteer_population
+from sb3_hrlpc.shared_control import OutcomeTrust
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 
 
@@ -120,9 +121,16 @@ def one_line_error(capsys, code, argv):
         ),
         (["evaluate", "--model", "{zip}", "--trust", "2"], "--trust: must be between 0 and 1"),
         (["evaluate", "--model", "{zip}", "--trust", "0.9", "--trust-patience", "0"], "--trust-patience: must be a"),
-        (["evaluate", "--model", "{zip}", "--trust-patience", "3"], "--trust-patience set the trust of --trust"),
-        (["evaluate", "--model", "{zip}", "--trust-relax-budget"], "--trust-relax-budget set the trust of --trust"),
-        (["evaluate", "--model", "{zip}", "--trust-probation", "3"], "--trust-probation set the trust of --trust"),
+        (
+            ["evaluate", "--model", "{zip}", "--trust-patience", "3"],
+            "--trust-patience sets an option of the trust, but this "
+            "copilot has no trust of its own; give --trust BETA_C too, or drop it",
+        ),
+        (["evaluate", "--model", "{zip}", "--trust-relax-budget"], "--trust-relax-budget sets an option of the trust"),
+        (
+            ["evaluate", "--model", "{zip}", "--trust", "none", "--trust-probation", "3"],
+            "--trust-probation sets an option of the trust, but --trust none turns the trust off",
+        ),
         (["evaluate", "--model", "{zip}", "--decoder", "prior", "--remember-pilots"], "needs a Bayesian decoder"),
         (["evaluate", "--model", "{zip}", "--member", "bogus"], "--member 'bogus': No member named 'bogus'"),
         (["evaluate", "--model", "{pkl}", "--member", "bogus"], "--member 'bogus': No member 'bogus'"),
@@ -175,6 +183,17 @@ def test_a_damaged_copilot_file_says_so_in_one_line(trained, tmp_path, capsys):
     truncated.write_bytes(copilot_path.read_bytes()[:100])
     line = one_line_error(capsys, 2, ["evaluate", "--model", str(truncated)])
     assert "truncated.pkl" in line and "BytesIO" not in line
+
+
+def test_trust_options_without_trust_change_the_trust_saved_in_the_copilot_file():
+    from sb3_hrlpc.cli import _load_copilot
+
+    shipped = SharedControlPolicy.pretrained()
+    args = build_parser().parse_args(["evaluate", "--trust-patience", "3", "--trust-probation", "4"])
+    trust = _load_copilot(args).trust.to_dict()
+    assert trust == {**shipped.trust.to_dict(), "patience": 3, "probation": 4}  # its beta_c and the rest kept
+    args = build_parser().parse_args(["evaluate", "--trust", "0.8", "--trust-patience", "3"])
+    assert _load_copilot(args).trust.to_dict() == OutcomeTrust(beta=0.8, patience=3).to_dict()  # a new trust
 
 
 def test_version_names_the_package_version(capsys):
