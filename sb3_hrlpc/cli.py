@@ -327,6 +327,16 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
 
 
+def _copilot_options_given(args: argparse.Namespace) -> list[str]:
+    """The copilot options (``--model``, ``--alpha``, ``--decoder``, ``--trust``, ...) given on the command line."""
+    names = (
+        *("model", "alpha", "beta", "min_q_range", "override_action", "cost_memory", "decoder", "member"),
+        *("trust", "trust_patience", "trust_probation", "trust_cost_memory", "trust_relax_budget", "remember_pilots"),
+    )
+    given = [name for name in names if not any(getattr(args, name, None) is unset for unset in (None, _UNSET, False))]
+    return ["--" + name.replace("_", "-") for name in given]
+
+
 def _trust(args: argparse.Namespace, saved: Any = None) -> Any:
     """The ``OutcomeTrust`` of ``--trust`` and its ``--trust-*`` options; ``None`` for ``--trust none``; ``_UNSET`` when
     neither is given (the copilot's own). Without ``--trust``, the ``--trust-*`` options change ``saved``, the
@@ -649,6 +659,12 @@ def cmd_play(args: argparse.Namespace) -> int:
         written = f"; nothing written to {args.record}" if args.record else ""
         print(f"hrlpc play: --episodes 0, so no flight is flown{written}.")
         return 0
+    if args.solo:
+        ignored = _copilot_options_given(args)
+        if ignored:
+            them = "it" if len(ignored) == 1 else "them"
+            options = ", ".join(ignored)
+            raise CommandError(f"--solo flies without the copilot, so {options} would do nothing: drop {them}.")
     copilot = None if args.solo else _load_copilot(args)
     learner = None if copilot is None else getattr(copilot.intent, "calibrated_decoder", None)
     if args.save_decoder and learner is None:

@@ -158,6 +158,7 @@ def one_line_error(capsys, code, argv):
         (["play", "--save-decoder", "{dir}"], "--save-decoder: .* is a folder; give a file's path"),
         (["tune", "--model", "{zip}", "--grace-period", "5"], "--grace-period \\(5 s\\) must be longer than --heart"),
         (["tune", "--model", "{zip}", "--study-name", " "], "--study-name is empty"),
+        (["play", "--solo", "--alpha", "0", "--decoder", "adaptive"], "--solo .* --alpha, --decoder would do nothing"),
         (["train-decoder", "--episodes", "1", "--out", "{dir}/d.pt"], "--episodes 1: Too few episodes"),
     ],
 )
