@@ -584,3 +584,21 @@ def test_make_pilot_rebuilds_every_named_pilot_with_the_same_knowledge():
             np.testing.assert_array_equal(rebuilt.action_preferences(obs), pilot.action_preferences(obs))
     with pytest.raises(KeyError, match="pilot_01_expert"):
         make_pilot("pilot_99_unknown")
+
+
+def test_a_pilots_name_where_the_pilot_is_needed_says_to_make_the_pilot():
+    from sb3_hrlpc.constraints import PilotConstraint, graded_constraint_family
+    from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
+    from sb3_hrlpc.shared_control.evaluation import named_pilots
+    from sb3_hrlpc.shared_control.intent import IntentDataset
+
+    for build in (
+        lambda: graded_constraint_family(["pilot_01_expert"]),
+        lambda: PilotConstraint(["pilot_01_expert"]),
+        lambda: named_pilots(["volunteer_01_steady"]),
+        lambda: SharedAutonomyEnv(LunarLanderTarget(), "volunteer_01_steady"),
+    ):
+        with pytest.raises(TypeError, match=r"make_pilot\(name\)"):
+            build()
+    with pytest.raises(TypeError, match=r"got the path 'flights.jsonl': read the file first"):
+        IntentDataset.from_flights("flights.jsonl")

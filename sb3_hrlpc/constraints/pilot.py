@@ -10,7 +10,7 @@ import numpy as np
 from sb3_hrlpc.common.layout import OBS_DIM
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.registry import register_constraint
-from sb3_hrlpc.pilots.base import KnowledgePilot, PreferencePilot
+from sb3_hrlpc.pilots.base import KnowledgePilot, PreferencePilot, refuse_a_name
 from sb3_hrlpc.pilots.heuristic import HeuristicBank
 
 
@@ -76,6 +76,7 @@ class PilotConstraint(PolicyConstraint):
         if len(pilots) == 0:
             raise ValueError(f"{type(self).__name__} needs at least one pilot; use Unconstrained for no constraint.")
         for pilot in pilots:
+            refuse_a_name(pilot)
             if not isinstance(pilot, KnowledgePilot):
                 raise TypeError(
                     f"{pilot!r} has no name or no intended_action(obs); {type(self).__name__} needs pilots whose "
@@ -199,6 +200,7 @@ class PilotSetConstraint(PilotConstraint):
         self.top_k = int(top_k)
         self.tolerance = float(tolerance)
         for pilot in pilots:
+            refuse_a_name(pilot)
             if not isinstance(pilot, PreferencePilot):
                 raise TypeError(
                     f"{pilot!r} has no action_preferences(obs); PilotSetConstraint rates actions with it. Use "

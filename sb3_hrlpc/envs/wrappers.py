@@ -133,6 +133,11 @@ class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
                 f"SharedAutonomyEnv expects the full observation of shape ({OBS_DIM},) "
                 f"(8 state values and the target's x), got {env.observation_space.shape}."
             )
+        if not (callable(getattr(pilot, "act", None)) and callable(getattr(pilot, "reset", None))):
+            made = " (a pilot by name: sb3_hrlpc.pilots.make_pilot(name))" if isinstance(pilot, str) else ""
+            raise TypeError(
+                f"SharedAutonomyEnv needs a pilot with reset(seed) and act(obs) -> int, got {pilot!r}{made}."
+            )
         self.pilot = pilot
         self.n_actions = int(env.action_space.n)
         low = np.concatenate([env.observation_space.low[:STATE_DIM], np.zeros(self.n_actions)]).astype(np.float32)

@@ -84,6 +84,12 @@ class PreferencePilot(KnowledgePilot, Protocol):
         ...
 
 
+def refuse_a_name(pilot: Any) -> None:
+    """Raise a TypeError when ``pilot`` is a pilot's name where the pilot itself is needed (what to do included)."""
+    if isinstance(pilot, str):
+        raise TypeError(f"{pilot!r} is a pilot's name; pass the pilot itself: sb3_hrlpc.pilots.make_pilot(name).")
+
+
 def break_ties_toward(scores: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """Make ``actions`` the strict first argmax of ``scores`` where it ties with another action.
 

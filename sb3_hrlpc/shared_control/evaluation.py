@@ -15,6 +15,7 @@ from tqdm.auto import tqdm
 from sb3_hrlpc.common.masking import masked_argmax_np
 from sb3_hrlpc.envs.lunar_lander_target import LunarLanderTarget
 from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
+from sb3_hrlpc.pilots.base import refuse_a_name
 
 #: The three ways of flying an episode.
 MODES = ("pilot", "agent", "shared")
@@ -207,6 +208,7 @@ def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, A
     else:
         named = []
         for pilot in pilots:
+            refuse_a_name(pilot)
             if not hasattr(pilot, "name"):
                 raise ValueError(f"Pilot {pilot!r} has no `name`; pass a mapping name -> pilot instead.")
             named.append((str(pilot.name), pilot))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -53,6 +54,11 @@ class IntentDataset:
         :return: the padded episodes, named after each flight's pilot and seeded with its seed (-1 when none)
         :raises ValueError: when there is no flight, or no flight has a step
         """
+        if isinstance(flights, (str, os.PathLike)):
+            raise TypeError(
+                f"from_flights takes Flight objects, got the path {str(flights)!r}: read the file first, "
+                "IntentDataset.from_flights(sb3_hrlpc.demonstrations.read_flights(path))."
+            )
         flights = list(flights)
         longest = max((f.steps for f in flights), default=0)
         if longest == 0:
