@@ -470,3 +470,12 @@ def test_python_dash_m_gives_one_line_errors_with_threads_after_the_command(trai
     assert done.returncode == 2 and done.stderr.strip() == (
         "hrlpc train: error: argument --n-envs: must be a whole number >= 1, got 0 (see hrlpc train --help)"
     )
+
+
+def test_the_help_and_a_mistyped_option_answer_without_loading_torch():
+    code = (
+        "import sys; from sb3_hrlpc.cli import build_parser; build_parser(); import sb3_hrlpc; "
+        "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.stdout.split() == ["False", "False"], done.stderr
