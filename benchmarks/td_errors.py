@@ -1,7 +1,7 @@
 """Which elimination condition binds in a real run: the members' TD errors beside ``T_l``, their episodes beside
 ``T_n``.
 
-HRLPC eliminates a member once its TD error ``delta_tau^k`` (normalised by the return scale) has stayed below
+HRLPC eliminates a member once its TD error ``delta_tau^k`` (normalised as ``td_error_scale`` says) has stayed below
 ``T_l`` over its last ``T_n`` explored episodes and a strictly looser active member has a higher mean return.
 This script trains HRLPC on the feedback lander with the constraint family of the first ``--pilots`` pilots and
 reports, per member, its explored episodes and the median and maximum TD error of its last ``--last`` episodes.
@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> None:
         "`HumanFeedback(LunarLanderTarget-v0)` with "
         f"`pilot_constraint_family(pilot_population()[:{args.pilots}])` ({model.n_members} members), "
         f"{model.num_timesteps} env steps, {model.n_finished_episodes} episodes, seed {args.seed}, {seconds:.0f} s. "
-        f"TD error: `delta_tau^k` of the member's explored episodes (normalised by the return scale), the last "
+        f"TD error: `delta_tau^k` of the member's explored episodes (normalised: td_error_scale="
+        f"{model.td_error_scale!r}), the last "
         f"{args.last} with a value.",
         "",
         markdown_table(frame, floatfmt=".4f", index=False),

@@ -18,7 +18,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC, EliminationRule, EnsembleLinear
-from sb3_hrlpc.hrlpc.hrlpc import member_losses
+from sb3_hrlpc.hrlpc.loss import member_losses
 
 FAST = dict(compile_loss=False, seed=0, device="cpu")
 

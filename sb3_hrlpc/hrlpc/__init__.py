@@ -43,6 +43,13 @@ storing, the episode hooks, seeding, and the member queries), ``episodes.py`` th
 bootstrap masks and targets, the loss and optimiser step, and the TD error and its scale, ``scheduler.py`` the bandit
 and its callback, ``elimination.py`` the elimination rule, ``members.py`` the member records and registry helpers,
 ``policies.py`` the ensemble and its epsilon-greedy allowed actions, ``checks.py`` the argument checks.
+
+Outside this folder: the reward ``R = R_task + R_feedback`` comes from the env (``R_task``:
+``envs/lunar_lander_target.py``; ``R_feedback``, the human's verdict at the episode's end:
+``envs.wrappers.HumanFeedback``), and HRLPC only counts the feedback given (``info["feedback_given"]``, in the
+bandit's callback). HRLPC does not use :class:`~sb3_hrlpc.MaskableQRDQN` or its replay buffer: the masks of ``s'``
+are computed from the constraints on each sampled batch (``loss.bootstrap_masks``). The constraints and their
+looser-than relation are in ``sb3_hrlpc/constraints/``.
 """
 
 from sb3_hrlpc.hrlpc.elimination import Elimination, EliminationRule

@@ -36,13 +36,6 @@ def check_positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
-def check_update_members(update_members: str) -> str:
-    """Return ``update_members``; raise unless it is one of :data:`UPDATE_MEMBERS`."""
-    if update_members not in UPDATE_MEMBERS:
-        raise ValueError(f"update_members must be one of {UPDATE_MEMBERS}, got {update_members!r}.")
-    return update_members
-
-
 def check_conservative_weight(conservative_weight: float) -> float:
     """Return ``conservative_weight`` as a float; raise unless it is ``>= 0``."""
     if not float(conservative_weight) >= 0:

@@ -35,9 +35,11 @@ class EliminationRule:
     (a) **stable**: it has at least ``T_n`` TD errors and each of its last ``T_n`` per-episode TD errors
         ``delta_tau^k`` is strictly below ``T_l`` (a ``nan`` TD error is never below);
     (b) some other active member ``j`` has a strictly looser constraint
-        (``C_j.is_looser_than(C_k, observations)``) and a strictly higher mean return (``mu_j > mu_k``; with a
+        (``C_j.is_looser_than(C_k, observations)``) and a strictly higher raw mean return (``mean_j > mean_k``,
+        :attr:`MemberRecord.mean_return`; the bandit's ``mu`` is its affine normalisation, so either compares alike;
+        with a
         ``margin`` ``z`` > 0, higher by more than ``z`` standard errors of the difference,
-        ``mu_j - mu_k > z sqrt(se_j^2 + se_k^2)``, where ``se`` is a member's standard deviation of episode returns
+        ``mean_j - mean_k > z sqrt(se_j^2 + se_k^2)``, where ``se`` is a member's standard deviation of episode returns
         over the square root of its episodes).
 
     A member that no other member is looser than (a loosest one, e.g. ``Unconstrained``) cannot satisfy (b)
@@ -47,7 +49,8 @@ class EliminationRule:
 
     :param stable_episodes: ``T_n``, the number of latest episodes over which the TD error must stay low (>=
         1)
-    :param stability_threshold: ``T_l``, the TD-error threshold, in units of the return scale, in (0, 1]
+    :param stability_threshold: ``T_l``, the threshold of the normalised TD error (normalised as HRLPC's
+        ``td_error_scale`` says; by default by the buffer's one-step reward range), in (0, 1]
     :param margin: ``z`` >= 0, how many standard errors the looser member's mean return must be higher by in (b);
         0 (the default) is the paper's rule. Measured on the recorded 300k runs, 5 of the 7 eliminations that fired
         were decided by less than one standard error (``docs/results.md``).
@@ -61,9 +64,8 @@ class EliminationRule:
             raise ValueError(f"stable_episodes (T_n) must be a positive integer, got {stable_episodes!r}.")
         if not 0.0 < stability_threshold <= 1.0:
             raise ValueError(
-                "stability_threshold (T_l) must be in (0, 1] (it is a TD error normalised by the "
-                f"return scale), "
-                f"got {stability_threshold!r}."
+                "stability_threshold (T_l) must be in (0, 1] (it is a normalised TD error: see HRLPC's "
+                f"td_error_scale), got {stability_threshold!r}."
             )
         if isinstance(margin, bool) or not np.isfinite(margin) or margin < 0:
             raise ValueError(
@@ -94,7 +96,7 @@ class EliminationRule:
 
         :param constraints: ``C_k`` of every member
         :param active: whether each member is still active
-        :param mean_returns: each member's mean episode return ``mu_k`` (``nan`` if it has no episode)
+        :param mean_returns: each member's raw mean episode return ``mean_k`` (``nan`` if it has no episode)
         :param td_errors: each member's per-episode TD-error history
         :param observations: ``(B, obs_dim)`` states on which the looser-than relation is checked where the
             constraints do not declare it structurally
@@ -111,21 +113,21 @@ class EliminationRule:
         for k in range(n):
             if not active[k] or not self.is_stable(td_errors[k]):
                 continue
-            mu_k = mean_returns[k]
+            mean_k = mean_returns[k]
             for j in range(n):
                 if j == k or not active[j]:
                     continue
                 # nan compares False, so a member without episodes (or, with a margin, fewer than two) never
                 # eliminates another
                 required = 0.0 if self.margin == 0 else self.margin * np.hypot(return_errors[j], return_errors[k])
-                if not mean_returns[j] - mu_k > required:
+                if not mean_returns[j] - mean_k > required:
                     continue
                 if constraints[j].is_looser_than(constraints[k], observations=observations):
                     by_margin = f" by more than {self.margin:g} standard errors" if self.margin > 0 else ""
                     reason = (
                         f"stable (last {self.stable_episodes} TD errors < {self.stability_threshold:g}) and "
                         f"'{constraints[j].name}' is strictly looser with a higher mean return{by_margin} "
-                        f"({mean_returns[j]:.3f} > {mu_k:.3f})"
+                        f"({mean_returns[j]:.3f} > {mean_k:.3f})"
                     )
                     decisions.append(Elimination(index=k, by=j, reason=reason))
                     break

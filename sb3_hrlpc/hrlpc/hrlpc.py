@@ -23,7 +23,6 @@ from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks, loss
 from sb3_hrlpc.hrlpc.base import EpisodicEnsembleAlgorithm
 from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members
-from sb3_hrlpc.hrlpc.loss import member_losses
 from sb3_hrlpc.hrlpc.members import MemberRecord, learning_members
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, check_min_share, check_return_range, check_ucb_c
@@ -32,7 +31,7 @@ SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["HRLPC", "member_losses"]
+__all__ = ["HRLPC"]
 
 
 class HRLPC(EpisodicEnsembleAlgorithm):
@@ -76,11 +75,13 @@ class HRLPC(EpisodicEnsembleAlgorithm):
     :param min_explore_share: the bandit's exploration floor in [0, 1]: each active member explores at least this
         share of ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule; :class:`.UCBScheduler`)
     :param bootstrap: the actions member ``k`` bootstraps over in ``s'``: ``"constraint"`` (``C_k(s')``, the
-        paper's) or ``"supported"`` (only those another active member allows; :func:`.loss.bootstrap_masks`)
+        paper's) or ``"supported"`` (only those another active member allows; :func:`.loss.bootstrap_masks`); the
+        TD error that elimination reads always takes ``C_k(s')``
     :param conservative_weight: ``w`` of a conservative-Q term in every member's loss (0 = off;
         :func:`~sb3_hrlpc.hrlpc.loss.member_losses`)
     :param update_members: which members learn from each update: ``"active"`` (all active members, on the shared
-        batch) or ``"explorer"`` (only the members that explored since the previous update)
+        batch) or ``"explorer"`` (only the members that explored since the previous update; all active members
+        when none of them did)
     :param double_q: double-Q targets (Rainbow part): the online net chooses the next action, the target values it
     :param dueling: dueling heads (Rainbow part)
     :param looser_check_observations: how many replay observations the looser-than relation is checked on, where
@@ -191,6 +192,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
         self.max_grad_norm = max_grad_norm
+        # Mirrors of the settings, saved with the model and shown in tables; the bandit and the rule read their own
+        # copies (self.scheduler.c / .return_range / .min_share and self.elimination_rule), so set those to change one.
         self.stable_episodes = int(stable_episodes)
         self.stability_threshold = float(stability_threshold)
         self.elimination_margin = self.elimination_rule.margin
@@ -289,11 +292,18 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         together from one replay draw of ``n * batch_size`` transitions (independent uniform draws, the same
         distribution as ``n`` separate draws). With ``double_q`` the online net, which changes every step,
         chooses the next action, so the targets are computed step by step.
+
+        SB3's ``learn`` calls it after each rollout: by default one episode (``train_freq=(1, "episode")``) and one
+        gradient step per env step collected (``gradient_steps=-1``). The TD errors and the elimination check of
+        those episodes run at the start of the next rollout (``collect_rollouts`` calls
+        :meth:`_process_finished_episodes`).
         """
         assert self.replay_buffer is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         learners = learning_members(self.active_mask(), self._explorers_since_update, self.update_members)
+        # learners: the indices of the members that learn (numpy); rows: the same as a tensor, None for all (no
+        # index_select); frozen: the others, whose weights optimizer_step puts back after each step
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
         frozen = th.as_tensor(np.setdiff1d(np.arange(self.n_members), learners), device=self.device)
         optimizer, params = self.policy.optimizer, self._ensemble_params
@@ -343,6 +353,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
     ) -> th.Tensor:
         """The summed loss of the learning members on one batch (:func:`~sb3_hrlpc.hrlpc.loss.online_loss`)."""
         args = (self.quantile_net, observations, actions, target, rows, self.conservative_weight)
+        # compile_loss turns False for good after a failed torch.compile (and is saved so)
         summed, self.compile_loss = loss.online_loss(*args, compiled=self.compile_loss)
         return summed
 
@@ -354,19 +365,20 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         :param member: the member ``k``
         :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
         """
-        return self._td_errors(member, episode)[0]
+        return self._episode_td_error_terms(member, episode)[0]
 
     def reward_scale(self) -> float:
         """``max r - min r`` of the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
         ``td_error_scale="reward"``."""
         return loss.reward_scale(self.replay_buffer)
 
-    def _td_errors(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float, float]:
+    def _episode_td_error_terms(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float, float]:
         """``(delta_tau^k, mean |delta|, mean |Q(s, a)|)`` of one episode (:func:`~.loss.episode_td_error`)."""
         assert self.scheduler is not None
         k = self.member_index(member)
         normalize = None if self._vec_normalize_env is None else self._vec_normalize_env.normalize_obs
         self.policy.set_training_mode(False)  # after an update: BatchNorm must not learn from this forward pass
+        # the paper's delta: over C_k(s') whatever ``bootstrap`` is, with the online net, one step
         next_masks = self.members[k].constraint.mask(episode["next_obs"])
         raw, value_scale = loss.episode_td_error(self.quantile_net, k, episode, next_masks, self.gamma, normalize)
         scale = loss.td_error_scale(self.td_error_scale, value_scale, self.replay_buffer, self.scheduler.scale)
@@ -377,8 +389,10 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         finished = self.episodes.pop_finished()
         for ep in finished:
             if ep.for_td_error:
-                self.members[ep.member].add_td_error(*self._td_errors(ep.member, ep.steps))  # type: ignore[arg-type]
-            else:  # it ended before learning started
+                terms = self._episode_td_error_terms(ep.member, ep.steps)  # type: ignore[arg-type]
+                self.members[ep.member].add_td_error(*terms)
+            else:  # no TD error (it ended before learning started, or was cut off before a step was stored): nan keeps
+                # td_errors aligned with returns
                 self.members[ep.member].td_errors.append(float("nan"))
         if any(ep.for_td_error for ep in finished):
             self._check_elimination()

@@ -120,7 +120,8 @@ def member_losses(
     n_learn, b, n_q = target.shape
     act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
     taken = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
-    # sb3-contrib's loss on (B, L, N) means over members: times L gives the sum of per-member losses
+    # (B, L, N) is sb3-contrib's TQC layout with L in place of n_critics and a target per member: each member's
+    # quantiles meet only its own target; the loss means over B and L, so times L it is the sum of the members' losses
     loss = quantile_huber_loss(taken.transpose(0, 1), target.transpose(0, 1), sum_over_quantiles=True) * n_learn
     if conservative_weight > 0:
         q_all = current.mean(dim=2)  # (L, B, A)

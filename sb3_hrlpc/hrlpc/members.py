@@ -22,7 +22,8 @@ class MemberRecord:
     :param returns: the return of every episode this member explored, in order
     :param td_errors: ``delta_tau^k`` of every episode this member explored (normalised as HRLPC's
         ``td_error_scale`` says; ``nan`` for episodes that ended before learning started)
-    :param raw_td_errors: the same, unnormalised, for the episodes that have one
+    :param raw_td_errors: the same, unnormalised, for the episodes that have one (the finite entries of
+        ``td_errors``; not index-aligned with ``returns``)
     :param value_scales: each of those episodes' mean ``|Q^k(s, a)|``
     :param eliminated_reason: why the member was eliminated (``None`` while active)
     :param eliminated_at_episode: the total number of finished episodes (all members) when it was eliminated
@@ -47,13 +48,14 @@ class MemberRecord:
 
     @property
     def n_episodes(self) -> int:
-        """``n_k``: the number of finished episodes this member explored."""
+        """The number of finished episodes this member explored (the bandit's ``n_k`` counts started ones:
+        ``UCBScheduler.n_started``)."""
         return len(self.returns)
 
     @property
     def mean_return(self) -> float:
-        """``mu_k`` before normalisation: the mean return of its episodes (``nan`` before its first
-        episode)."""
+        """``mean_k``: the raw mean return of its episodes (``nan`` before its first episode); the bandit's ``mu_k`` is
+        its normalisation."""
         return float(np.mean(self.returns)) if self.returns else float("nan")
 
     @property
@@ -144,7 +146,7 @@ def best_member(members: Sequence[MemberRecord]) -> MemberRecord:
 def record_member_logs(
     logger: Logger, members: Sequence[MemberRecord], ucb: np.ndarray, totals: dict[str, Any]
 ) -> None:
-    """Record the per-member scalars (TensorBoard only) and the run's totals.
+    """Record the per-member scalars (in every logger output except stdout) and the run's totals.
 
     :param logger: the model's SB3 logger
     :param members: the member records
@@ -201,4 +203,4 @@ def learning_members(active: np.ndarray, explorers: set[int], update_members: st
 
 def mean_allowed_actions(members: Sequence[MemberRecord], observations: np.ndarray) -> np.ndarray:
     """``(K,)`` each member's mean number of allowed actions on ``observations`` ``(B, obs_dim)`` (raw states)."""
-    return np.array([m.constraint.mask(observations).sum(axis=1).mean() for m in members])
+    return np.array([m.constraint.mean_allowed_actions(observations) for m in members])

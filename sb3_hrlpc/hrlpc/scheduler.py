@@ -118,7 +118,8 @@ class UCBScheduler:
 
     @property
     def scale(self) -> float:
-        """The return scale ``high - low`` (floored at ``eps``), also used to normalise TD errors."""
+        """The return scale ``high - low`` (floored at ``eps``); also the TD-error scale with
+        ``td_error_scale="return"``."""
         low, high = self.bounds
         return max(high - low, self.eps)
 
@@ -221,7 +222,7 @@ class UCBSchedulerCallback(BaseCallback):
     At every step the (original, un-normalised) rewards are added to each env's running return. When an env's
     episode ends (``done``), for the member ``k`` that explored it (``model.episodes.finish``):
 
-    - :meth:`UCBScheduler.record` gets the return (``n_k`` finished, ``mu_k``, the running return range);
+    - :meth:`UCBScheduler.record` gets the return (``n_finished[k]``, ``mu_k``, the running return range);
     - the member's ``returns`` get it, and HRLPC's counters of episodes, successes (``info["is_success"]``),
       crashes (``info["outcome"] == "crashed"``) and human feedback given (``info["feedback_given"]``, the
       running count of :class:`~sb3_hrlpc.envs.HumanFeedback`);
