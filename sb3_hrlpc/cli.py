@@ -665,6 +665,13 @@ def cmd_play(args: argparse.Namespace) -> int:
             them = "it" if len(ignored) == 1 else "them"
             options = ", ".join(ignored)
             raise CommandError(f"--solo flies without the copilot, so {options} would do nothing: drop {them}.")
+    if args.record:  # before any flight is flown, so that none is lost
+        from sb3_hrlpc.demonstrations import check_flight_file
+
+        try:
+            check_flight_file(args.record)
+        except ValueError as e:
+            raise CommandError(f"--record: {e}") from None
     copilot = None if args.solo else _load_copilot(args)
     learner = None if copilot is None else getattr(copilot.intent, "calibrated_decoder", None)
     if args.save_decoder and learner is None:

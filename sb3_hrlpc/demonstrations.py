@@ -218,16 +218,40 @@ class FlightRecorder:
         )
 
 
+def check_flight_file(path: str | os.PathLike) -> None:
+    """Raise a ValueError when ``path`` is an existing, non-empty file whose first line is not a flight: flights
+    appended to it would spoil a file of something else.
+
+    :param path: the file flights are to be appended to
+    """
+    path = pathlib.Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        return
+    with open(path, encoding="utf-8", errors="replace") as file:
+        first = file.readline()
+    try:
+        is_flight = json.loads(first).get("format") == FLIGHT_FORMAT
+    except (json.JSONDecodeError, AttributeError):
+        is_flight = False
+    if not is_flight:
+        raise ValueError(
+            f"{str(path)!r} is not a flight file (its first line is not a flight of format {FLIGHT_FORMAT!r}); "
+            "give a new file, or one that hrlpc play --record wrote."
+        )
+
+
 def append_flights(path: str | os.PathLike, flights: Iterable[Flight]) -> pathlib.Path:
     """Append flights to a flight file (created with its folder if missing), one JSON line each.
 
     :param path: the file (conventionally ``*.jsonl``)
     :param flights: the flights to add
     :return: the file's path
+    :raises ValueError: when ``path`` holds something other than flights (:func:`check_flight_file`)
     """
     path = pathlib.Path(path)
     if path.is_dir():
         raise IsADirectoryError(f"{path} is a directory; give the path of a flight file (for example flights.jsonl).")
+    check_flight_file(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a", encoding="utf-8") as file:
         for flight in flights:
@@ -333,6 +357,7 @@ __all__ = [
     "Flight",
     "FlightRecorder",
     "append_flights",
+    "check_flight_file",
     "flight_arrays",
     "read_flights",
     "record_flights",

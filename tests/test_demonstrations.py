@@ -101,6 +101,20 @@ def test_bad_flight_files_give_errors_naming_the_file_and_line(tmp_path, expert_
         Flight(np.zeros((1, 9)), [7], [0], 0.0, "crashed", 0.0, "p")
 
 
+def test_flights_are_never_appended_to_a_file_of_something_else(tmp_path, expert_flights, capsys):
+    from sb3_hrlpc.cli import main
+
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    with pytest.raises(ValueError, match="'.*notes.txt' is not a flight file"):
+        append_flights(notes, expert_flights[:1])
+    assert main(["play", "--solo", "--episodes", "1", "--record", str(notes)]) == 2  # refused before flying
+    assert "--record: " in capsys.readouterr().err
+    assert notes.read_text() == "my notes\n"  # untouched
+    append_flights(tmp_path / "empty.jsonl", [])  # a new or empty file takes flights
+    assert len(read_flights(append_flights(tmp_path / "empty.jsonl", expert_flights[:1]))) == 1
+
+
 def test_recorder_keeps_the_pilot_and_the_applied_action_apart():
     recorder = FlightRecorder("person", seed=5, mode="shared")
     recorder.step(np.arange(9), action=2, applied=1)

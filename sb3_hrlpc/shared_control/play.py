@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.demonstrations import Flight, FlightRecorder, append_flights
+from sb3_hrlpc.demonstrations import Flight, FlightRecorder, append_flights, check_flight_file
 from sb3_hrlpc.envs.lunar_lander_target import VIEWPORT_H, VIEWPORT_W, LunarLanderTarget
 from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
 from sb3_hrlpc.pilots.keyboard import KEY_HELP_LINE
@@ -86,6 +86,8 @@ class PlaySession:
         pygame.display.flip()
         self.log_path = pathlib.Path(log_path)
         self.record_path = None if record_path is None else pathlib.Path(record_path)
+        if self.record_path is not None:
+            check_flight_file(self.record_path)  # before the first flight, so that none is lost
         #: the flights of this session, in order (also appended to ``record_path`` when given)
         self.flights: list[Flight] = []
         #: per step of the last episode: the human's action, the applied action and who was in control
