@@ -994,6 +994,8 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     def copilot_options(p: argparse.ArgumentParser, required: bool, thresholds: bool = True) -> None:
+        """The options that build the copilot: its model, decoder and member, the arbitration's options and trust,
+        and with ``thresholds`` alpha and beta (``hrlpc tune`` searches those itself)."""
         p.add_argument(
             "--model",
             required=required,
@@ -1013,70 +1015,71 @@ def build_parser() -> argparse.ArgumentParser:
                 help="beta in [0, 1], the tolerance for dangerous human actions "
                 "(default: the copilot's saved value, 0.3 for a .zip)",
             )
-            p.add_argument(
-                "--min-q-range",
-                type=non_negative_float,
-                help="the arbitration's Q-range floor m in return units: a human action costing at most "
-                "(1 - beta) m is kept (default: the copilot's saved value, 0 = the paper's rule for a .zip)",
-            )
-            p.add_argument(
-                "--override-action",
-                choices=["best", "member"],
-                help="what is executed when the human is overridden: best (the paper's a*) or member (the assisting "
-                "member's own greedy action over its constraint) (default: the copilot's saved value, best for a .zip)",
-            )
-            p.add_argument(
-                "--cost-memory",
-                type=cost_memory,
-                default=_UNSET,
-                metavar="LAMBDA",
-                help="the cost budget's memory in [0, 1): the floor shrinks while the executed actions' costs add up; "
-                "'none' keeps it fixed (default: the copilot's saved value, none for a .zip)",
-            )
-            p.add_argument(
-                "--trust",
-                type=trust_beta,
-                default=_UNSET,
-                metavar="BETA_C",
-                help="learn whom to trust: after an episode that does not land on the target, fly that pilot "
-                "cautiously, with beta BETA_C and the member's own action on overrides; 'none': never (default: the "
-                "copilot's saved value, none for a .zip; benchmarks/results/trust.md)",
-            )
-            p.add_argument(
-                "--trust-patience",
-                type=patience,
-                default=None,
-                metavar="EPISODES",
-                help="with --trust: landings in a row after which the copilot trusts the pilot again ('never', the "
-                "default: it stays cautious)",
-            )
-            p.add_argument(
-                "--trust-probation",
-                type=patience,
-                default=None,
-                metavar="EPISODES",
-                help="with --trust: after this many cautious episodes fly a trusted trial; a landed trial trusts the "
-                "pilot again, a failed one doubles the wait ('never', the default: no trials)",
-            )
-            p.add_argument(
-                "--trust-cost-memory",
-                type=cost_memory,
-                default=None,
-                metavar="LAMBDA",
-                help="with --trust: a cost budget of this memory while cautious ('none', the default: no budget)",
-            )
-            p.add_argument(
-                "--remember-pilots",
-                action="store_true",
-                help="the Bayesian decoder learns from each episode's outcome which kind of pilot flies and starts "
-                "the next episode from it (docs/results.md, the closed loop)",
-            )
-            p.add_argument(
-                "--trust-relax-budget",
-                action="store_true",
-                help="with --trust: fly a pilot whose last episode landed without the copilot's cost budget (a pilot "
-                "not yet seen landing keeps it)",
-            )
+        # the arbitration's options and the trust: every command that builds a copilot
+        p.add_argument(
+            "--min-q-range",
+            type=non_negative_float,
+            help="the arbitration's Q-range floor m in return units: a human action costing at most "
+            "(1 - beta) m is kept (default: the copilot's saved value, 0 = the paper's rule for a .zip)",
+        )
+        p.add_argument(
+            "--override-action",
+            choices=["best", "member"],
+            help="what is executed when the human is overridden: best (the paper's a*) or member (the assisting "
+            "member's own greedy action over its constraint) (default: the copilot's saved value, best for a .zip)",
+        )
+        p.add_argument(
+            "--cost-memory",
+            type=cost_memory,
+            default=_UNSET,
+            metavar="LAMBDA",
+            help="the cost budget's memory in [0, 1): the floor shrinks while the executed actions' costs add up; "
+            "'none' keeps it fixed (default: the copilot's saved value, none for a .zip)",
+        )
+        p.add_argument(
+            "--trust",
+            type=trust_beta,
+            default=_UNSET,
+            metavar="BETA_C",
+            help="learn whom to trust: after an episode that does not land on the target, fly that pilot "
+            "cautiously, with beta BETA_C and the member's own action on overrides; 'none': never (default: the "
+            "copilot's saved value, none for a .zip; benchmarks/results/trust.md)",
+        )
+        p.add_argument(
+            "--trust-patience",
+            type=patience,
+            default=None,
+            metavar="EPISODES",
+            help="with --trust: landings in a row after which the copilot trusts the pilot again ('never', the "
+            "default: it stays cautious)",
+        )
+        p.add_argument(
+            "--trust-probation",
+            type=patience,
+            default=None,
+            metavar="EPISODES",
+            help="with --trust: after this many cautious episodes fly a trusted trial; a landed trial trusts the "
+            "pilot again, a failed one doubles the wait ('never', the default: no trials)",
+        )
+        p.add_argument(
+            "--trust-cost-memory",
+            type=cost_memory,
+            default=None,
+            metavar="LAMBDA",
+            help="with --trust: a cost budget of this memory while cautious ('none', the default: no budget)",
+        )
+        p.add_argument(
+            "--remember-pilots",
+            action="store_true",
+            help="the Bayesian decoder learns from each episode's outcome which kind of pilot flies and starts "
+            "the next episode from it (docs/results.md, the closed loop)",
+        )
+        p.add_argument(
+            "--trust-relax-budget",
+            action="store_true",
+            help="with --trust: fly a pilot whose last episode landed without the copilot's cost budget (a pilot "
+            "not yet seen landing keeps it)",
+        )
         p.add_argument(
             "--decoder",
             help="intent decoder: bayes; gain-tolerant (bayes plus 150 random gain variants of the expert, for pilots "
@@ -1252,14 +1255,6 @@ def build_parser() -> argparse.ArgumentParser:
         "--crash-weight", type=non_negative_float, default=1.0, help="W in score = win rate - W * crash rate"
     )
     tune.add_argument("--rule", choices=["hrlpc", "reddy"], help="arbitration rule (default: the copilot's)")
-    tune.add_argument(
-        "--trust",
-        type=trust_beta,
-        default=_UNSET,
-        metavar="BETA_C",
-        help="the trust every trial's copilot learns whom to trust with (cautious beta BETA_C, as in hrlpc evaluate); "
-        "'none': no trust, which --rule reddy needs (default: the copilot's saved trust)",
-    )
     tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
     tune.add_argument(
         "--trade-off",

@@ -197,6 +197,19 @@ def test_trust_options_without_trust_change_the_trust_saved_in_the_copilot_file(
     assert _load_copilot(args).trust.to_dict() == OutcomeTrust(beta=0.8, patience=3).to_dict()  # a new trust
 
 
+def test_tune_builds_the_copilot_it_tunes_with_the_arbitrations_options(trained):
+    from sb3_hrlpc.cli import _load_copilot
+
+    model_path, _ = trained
+    argv = ["tune", "--model", str(model_path), "--min-q-range", "8", "--cost-memory", "0.5"]
+    args = build_parser().parse_args([*argv, "--override-action", "member", "--trust", "0.9"])
+    copilot = _load_copilot(args)
+    assert (copilot.min_q_range, copilot.cost_memory, copilot.override_action) == (8.0, 0.5, "member")
+    assert copilot.trust.beta == 0.9
+    with pytest.raises(SystemExit):  # alpha and beta are what tune searches
+        build_parser().parse_args([*argv, "--alpha", "0.5"])
+
+
 def test_version_names_the_package_version(capsys):
     from sb3_hrlpc import __version__
 
