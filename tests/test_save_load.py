@@ -95,6 +95,19 @@ def test_a_loaded_hrlpc_keeps_its_members_bandit_and_episode_tracker(tmp_path):
     assert loaded.best_member().name == model.best_member().name
 
 
+def test_the_bandits_and_the_elimination_rules_settings_given_to_load_reach_them(tmp_path):
+    make(HRLPC).save(tmp_path / "model")
+    loaded = HRLPC.load(tmp_path / "model.zip", ucb_c=2.5, min_explore_share=0.3, stability_threshold=0.02)
+    assert (loaded.scheduler.c, loaded.ucb_c) == (2.5, 2.5)
+    assert (loaded.scheduler.min_share, loaded.min_explore_share) == (0.3, 0.3)
+    rule = loaded.elimination_rule
+    assert (rule.stability_threshold, rule.stable_episodes, rule.margin) == (0.02, 40, 0.0)  # the others kept
+    with pytest.raises(ValueError, match="T_l"):
+        HRLPC.load(tmp_path / "model.zip", stability_threshold=2.0)
+    with pytest.raises(ValueError, match="return_range cannot be changed on load"):
+        HRLPC.load(tmp_path / "model.zip", return_range=(-1.0, 1.0))
+
+
 @pytest.mark.parametrize(("model_class", "other_class"), [(HRLPC, MaskableQRDQN), (MaskableQRDQN, HRLPC)])
 def test_a_model_of_the_other_algorithm_is_a_clear_error(model_class, other_class, tmp_path):
     make(other_class).save(tmp_path / "model")

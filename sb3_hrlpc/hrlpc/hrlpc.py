@@ -193,7 +193,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self.exploration_fraction = exploration_fraction
         self.max_grad_norm = max_grad_norm
         # Mirrors of the settings, saved with the model and shown in tables; the bandit and the rule read their own
-        # copies (self.scheduler.c / .return_range / .min_share and self.elimination_rule), so set those to change one.
+        # copies (self.scheduler.c / .return_range / .min_share and self.elimination_rule), so set those to change one
+        # (load(path, ucb_c=...) and the like do: _apply_loaded_settings).
         self.stable_episodes = int(stable_episodes)
         self.stability_threshold = float(stability_threshold)
         self.elimination_margin = self.elimination_rule.margin
@@ -451,9 +452,38 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         ``custom_objects``, ...), with the members, the bandit and the elimination state.
 
         The file is checked first: a missing, truncated or damaged file, or a model of another algorithm (say
-        ``sb3_contrib.QRDQN``), is a :class:`ValueError` that says what is wrong, and nothing is loaded.
+        ``sb3_contrib.QRDQN``), is a :class:`ValueError` that says what is wrong, and nothing is loaded. The bandit's
+        and the elimination rule's settings given as keyword arguments (``ucb_c``, ``min_explore_share``,
+        ``stable_episodes``, ``stability_threshold``, ``elimination_margin``) change the loaded model's bandit and
+        rule, not only its attributes.
         """
         check_model_file(
             path, cls.__name__, ("constraints", "members", "scheduler"), hint="e.g. MaskableQRDQN.load or QRDQN.load"
         )
-        return super().load(path, *args, **kwargs)
+        if "return_range" in kwargs:
+            raise ValueError(
+                "return_range cannot be changed on load: the bandit's running return range is part of its state; "
+                "train a new model with it."
+            )
+        model = super().load(path, *args, **kwargs)
+        model._apply_loaded_settings(kwargs)
+        return model
+
+    def _apply_loaded_settings(self, settings: dict[str, Any]) -> None:
+        """Pass the bandit's and the elimination rule's settings given to :meth:`load` (SB3 sets only the model's
+        attributes) on to the bandit and the rule, which keep their own copies."""
+        assert self.scheduler is not None
+        if "ucb_c" in settings:
+            self.scheduler.c = self.ucb_c = check_ucb_c(settings["ucb_c"])
+        if "min_explore_share" in settings:
+            self.scheduler.min_share = self.min_explore_share = check_min_share(settings["min_explore_share"])
+        if {"stable_episodes", "stability_threshold", "elimination_margin"} & set(settings):
+            rule = self.elimination_rule
+            self.elimination_rule = EliminationRule(
+                settings.get("stable_episodes", rule.stable_episodes),
+                settings.get("stability_threshold", rule.stability_threshold),
+                settings.get("elimination_margin", rule.margin),
+            )
+            self.stable_episodes = self.elimination_rule.stable_episodes
+            self.stability_threshold = self.elimination_rule.stability_threshold
+            self.elimination_margin = self.elimination_rule.margin
