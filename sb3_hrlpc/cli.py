@@ -327,13 +327,17 @@ def _load_copilot(args: argparse.Namespace) -> Any:
         raise CommandError(f"--member {args.member!r}: {_first_line(e)}") from None
 
 
+#: The destinations of the options that build the copilot (``copilot_options`` in :func:`build_parser`).
+COPILOT_OPTION_DESTS = (
+    *("model", "alpha", "beta", "min_q_range", "override_action", "cost_memory", "decoder", "member"),
+    *("trust", "trust_patience", "trust_probation", "trust_cost_memory", "trust_relax_budget", "remember_pilots"),
+)
+
+
 def _copilot_options_given(args: argparse.Namespace) -> list[str]:
     """The copilot options (``--model``, ``--alpha``, ``--decoder``, ``--trust``, ...) given on the command line."""
-    names = (
-        *("model", "alpha", "beta", "min_q_range", "override_action", "cost_memory", "decoder", "member"),
-        *("trust", "trust_patience", "trust_probation", "trust_cost_memory", "trust_relax_budget", "remember_pilots"),
-    )
-    given = [name for name in names if not any(getattr(args, name, None) is unset for unset in (None, _UNSET, False))]
+    unset = (None, _UNSET, False)
+    given = [name for name in COPILOT_OPTION_DESTS if not any(getattr(args, name, None) is u for u in unset)]
     return ["--" + name.replace("_", "-") for name in given]
 
 

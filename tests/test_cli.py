@@ -210,6 +210,17 @@ def test_tune_builds_the_copilot_it_tunes_with_the_arbitrations_options(trained)
         build_parser().parse_args([*argv, "--alpha", "0.5"])
 
 
+def test_the_list_of_copilot_options_is_the_options_the_commands_build_the_copilot_with():
+    from sb3_hrlpc.cli import COPILOT_OPTION_DESTS
+
+    def dests(command):
+        parser = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+        return {a.dest for a in parser._actions}
+
+    own = {"help", "threads", "solo", "episodes", "seed", "max_steps", "log", "record", "save_decoder"}
+    assert dests("play") - own == set(COPILOT_OPTION_DESTS)  # what --solo refuses is what play's copilot reads
+
+
 def test_version_names_the_package_version(capsys):
     from sb3_hrlpc import __version__
 
