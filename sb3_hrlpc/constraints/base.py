@@ -73,6 +73,32 @@ class PolicyConstraint(ABC):
             )
         return masks[0] if single else masks
 
+    def check_observation_space(self, observation_space: Any) -> None:
+        """Raise a ValueError, before any training, unless this constraint can read the observations of
+        ``observation_space`` (a 1-D Box): its declared :attr:`obs_dim`, then one mask of a zero observation.
+
+        :param observation_space: the env's observation space
+        """
+        shape = tuple(observation_space.shape)
+        hint = (
+            "Train on sb3_hrlpc.envs.LunarLanderTarget (its observations carry the target's x, which the pilots "
+            "read), or give constraints that read this env's observations (for example Unconstrained(n_actions))."
+        )
+        if self.obs_dim is not None and (self.obs_dim,) != shape:
+            raise ValueError(
+                f"Constraint '{self.name}' reads observations of {self.obs_dim} values, but the env's have shape "
+                f"{shape}. {hint}"
+            )
+        try:
+            self.mask(np.zeros((1, *shape), dtype=np.float32))
+        except EmptyMaskError:  # it reads the observation; that it allows nothing in this one state is no misfit
+            pass
+        except Exception as e:
+            raise ValueError(
+                f"Constraint '{self.name}' cannot read the env's observations of shape {shape} "
+                f"({type(e).__name__}: {e}). {hint}"
+            ) from e
+
     def mean_allowed_actions(self, observations: np.ndarray) -> float:
         """Mean number of actions the constraint allows on a sample of states (1.0: a fixed policy there).
 

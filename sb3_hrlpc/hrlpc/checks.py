@@ -11,7 +11,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
-from sb3_hrlpc.constraints.base import EmptyMaskError, PolicyConstraint
+from sb3_hrlpc.constraints.base import PolicyConstraint
 
 #: The values of HRLPC's ``update_members``: all active members learn, or only those that explored.
 UPDATE_MEMBERS = ("active", "explorer")
@@ -116,30 +116,7 @@ def check_constraints(
             raise ValueError(f"Two constraints are named '{c.name}'; member names must be unique.")
         names.add(c.name)
         if observation_space is not None:
-            _check_constraint_reads(c, observation_space)
-
-
-def _check_constraint_reads(constraint: PolicyConstraint, observation_space: spaces.Box) -> None:
-    """Raise unless ``constraint`` can read the observations of ``observation_space`` (a 1-D Box)."""
-    size = int(observation_space.shape[0])
-    hint = (
-        "Train on sb3_hrlpc.envs.LunarLanderTarget (its observations carry the target's x, which the pilots read), "
-        "or give constraints that read this env's observations (for example Unconstrained(n_actions))."
-    )
-    if constraint.obs_dim is not None and constraint.obs_dim != size:
-        raise ValueError(
-            f"Constraint '{constraint.name}' reads observations of {constraint.obs_dim} values, but the env's have "
-            f"shape {observation_space.shape}. {hint}"
-        )
-    try:
-        constraint.mask(np.zeros((1, size), dtype=np.float32))
-    except EmptyMaskError:  # it reads the observation; that it allows nothing in this one state is not a misfit
-        pass
-    except Exception as e:
-        raise ValueError(
-            f"Constraint '{constraint.name}' cannot read the env's observations of shape {observation_space.shape} "
-            f"({type(e).__name__}: {e}). {hint}"
-        ) from e
+            c.check_observation_space(observation_space)
 
 
 def check_policy_kwargs(policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool) -> None:

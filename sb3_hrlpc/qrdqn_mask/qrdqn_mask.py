@@ -290,6 +290,7 @@ class MaskableQRDQN(QRDQN):
                 )
             if constraint is not None:
                 ConstraintMasks.check_observation_space(env.observation_space)
+                constraint.check_observation_space(env.observation_space)
         # set before QRDQN.__init__, which may call _setup_model()
         self.constraint = constraint
         self._uses_constraint = constraint is not None
