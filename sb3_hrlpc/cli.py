@@ -335,9 +335,11 @@ COPILOT_OPTION_DESTS = (
 
 
 def _copilot_options_given(args: argparse.Namespace) -> list[str]:
-    """The copilot options (``--model``, ``--alpha``, ``--decoder``, ``--trust``, ...) given on the command line."""
-    unset = (None, _UNSET, False)
-    given = [name for name in COPILOT_OPTION_DESTS if not any(getattr(args, name, None) is u for u in unset)]
+    """The copilot options (``--model``, ``--alpha``, ``--decoder``, ``--trust``, ...) given on the command line:
+    those whose value is not the command's default (``--trust none`` is given; ``--alpha 0`` too)."""
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    command = sub.choices[args.command]
+    given = [name for name in COPILOT_OPTION_DESTS if getattr(args, name, None) is not command.get_default(name)]
     return ["--" + name.replace("_", "-") for name in given]
 
 
@@ -348,13 +350,16 @@ def _trust(args: argparse.Namespace, saved: Any = None) -> Any:
     from sb3_hrlpc.shared_control import OutcomeTrust
 
     beta = getattr(args, "trust", _UNSET)
+    relax = getattr(args, "trust_relax_budget", None)  # True, False (--no-trust-relax-budget) or not given
     given = {
-        "--trust-patience": ("patience", getattr(args, "trust_patience", None)),
-        "--trust-cost-memory": ("cost_memory", getattr(args, "trust_cost_memory", None)),
-        "--trust-relax-budget": ("relax_budget", bool(getattr(args, "trust_relax_budget", False)) or None),
-        "--trust-probation": ("probation", getattr(args, "trust_probation", None)),
+        "--trust-patience": ("patience", getattr(args, "trust_patience", _UNSET)),  # None: 'never'
+        "--trust-cost-memory": ("cost_memory", getattr(args, "trust_cost_memory", _UNSET)),  # None: 'none'
+        "--trust-relax-budget": ("relax_budget", _UNSET if relax is None else bool(relax)),
+        "--trust-probation": ("probation", getattr(args, "trust_probation", _UNSET)),  # None: 'never'
     }
-    extras = {flag: setting for flag, setting in given.items() if setting[1] is not None}
+    extras = {flag: setting for flag, setting in given.items() if setting[1] is not _UNSET}
+    if beta is _UNSET and not extras:
+        return _UNSET  # the copilot's own
     if beta is None or (beta is _UNSET and saved is None):
         if extras:
             where = "--trust none turns the trust off" if beta is None else "this copilot has no trust of its own"
@@ -568,7 +573,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # the progress bar shows the best trial so far
     console = _console()
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if args.max_crash_rate is not None and not args.trade_off:
         raise CommandError("--max-crash-rate applies to the trade-off study: add --trade-off, or leave it out.")
     if args.grace_period is not None and args.grace_period <= args.heartbeat_interval:
@@ -584,6 +588,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             f"--rule {args.rule or copilot.rule}: this copilot learns whom to trust ({copilot.trust!r}), and its trust "
             "needs the 'hrlpc' rule; tune with --rule hrlpc, or add --trust none to tune the copilot without it."
         )
+    out.mkdir(parents=True, exist_ok=True)  # after every check: a refused command leaves nothing behind
     options: dict[str, Any] = {
         "storage": args.storage,
         "folder": out,
@@ -1052,25 +1057,27 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--trust-patience",
             type=patience,
-            default=None,
+            default=_UNSET,
             metavar="EPISODES",
-            help="with --trust: landings in a row after which the copilot trusts the pilot again ('never', the "
-            "default: it stays cautious)",
+            help="landings in a row after which the cautious copilot trusts the pilot again; 'never': it stays "
+            "cautious (default: the copilot's saved trust's, never for a new --trust)",
         )
         p.add_argument(
             "--trust-probation",
             type=patience,
-            default=None,
+            default=_UNSET,
             metavar="EPISODES",
-            help="with --trust: after this many cautious episodes fly a trusted trial; a landed trial trusts the "
-            "pilot again, a failed one doubles the wait ('never', the default: no trials)",
+            help="after this many cautious episodes fly a trusted trial; a landed trial trusts the pilot again, a "
+            "failed one doubles the wait; 'never': no trials (default: the copilot's saved trust's, never for a new "
+            "--trust)",
         )
         p.add_argument(
             "--trust-cost-memory",
             type=cost_memory,
-            default=None,
+            default=_UNSET,
             metavar="LAMBDA",
-            help="with --trust: a cost budget of this memory while cautious ('none', the default: no budget)",
+            help="a cost budget of this memory while cautious; 'none': no budget (default: the copilot's saved "
+            "trust's, none for a new --trust)",
         )
         p.add_argument(
             "--remember-pilots",
@@ -1080,9 +1087,11 @@ def build_parser() -> argparse.ArgumentParser:
         )
         p.add_argument(
             "--trust-relax-budget",
-            action="store_true",
-            help="with --trust: fly a pilot whose last episode landed without the copilot's cost budget (a pilot "
-            "not yet seen landing keeps it)",
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help="fly a pilot whose last episode landed without the copilot's cost budget (a pilot not yet seen "
+            "landing keeps it); --no-trust-relax-budget: keep it for all (default: the copilot's saved trust's, off "
+            "for a new --trust)",
         )
         p.add_argument(
             "--decoder",

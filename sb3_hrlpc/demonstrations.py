@@ -228,7 +228,9 @@ def check_flight_file(path: str | os.PathLike) -> None:
     if not path.is_file() or path.stat().st_size == 0:
         return
     with open(path, encoding="utf-8", errors="replace") as file:
-        first = file.readline()
+        first = next((line for line in file if line.strip()), None)  # read_flights skips blank lines too
+    if first is None:
+        return
     try:
         is_flight = json.loads(first).get("format") == FLIGHT_FORMAT
     except (json.JSONDecodeError, AttributeError):

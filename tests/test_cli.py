@@ -159,6 +159,7 @@ def one_line_error(capsys, code, argv):
         (["tune", "--model", "{zip}", "--grace-period", "5"], "--grace-period \\(5 s\\) must be longer than --heart"),
         (["tune", "--model", "{zip}", "--study-name", " "], "--study-name is empty"),
         (["play", "--solo", "--alpha", "0", "--decoder", "adaptive"], "--solo .* --alpha, --decoder would do nothing"),
+        (["play", "--solo", "--trust", "none", "--cost-memory", "none"], "--solo .* --cost-memory, --trust would do"),
         (["train-decoder", "--episodes", "1", "--out", "{dir}/d.pt"], "--episodes 1: Too few episodes"),
     ],
 )
@@ -195,6 +196,16 @@ def test_trust_options_without_trust_change_the_trust_saved_in_the_copilot_file(
     assert trust == {**shipped.trust.to_dict(), "patience": 3, "probation": 4}  # its beta_c and the rest kept
     args = build_parser().parse_args(["evaluate", "--trust", "0.8", "--trust-patience", "3"])
     assert _load_copilot(args).trust.to_dict() == OutcomeTrust(beta=0.8, patience=3).to_dict()  # a new trust
+
+
+def test_trust_options_can_turn_a_saved_setting_off():
+    from sb3_hrlpc.cli import _UNSET, _trust
+
+    saved = OutcomeTrust(beta=0.9, patience=3, cost_memory=0.5, relax_budget=True, probation=2)
+    argv = ["play", "--trust-patience", "never", "--trust-probation", "never", "--trust-cost-memory", "none"]
+    trust = _trust(build_parser().parse_args([*argv, "--no-trust-relax-budget"]), saved)
+    assert trust.to_dict() == OutcomeTrust(beta=0.9).to_dict()  # every setting off, beta_c kept
+    assert _trust(build_parser().parse_args(["play"]), saved) is _UNSET  # nothing given: the copilot's own
 
 
 def test_tune_builds_the_copilot_it_tunes_with_the_arbitrations_options(trained):
@@ -235,7 +246,7 @@ def test_tune_with_reddys_rule_names_the_shipped_copilots_trust_and_runs_without
     argv = ["tune", "--model", shipped, "--rule", "reddy", "--trials", "1", "--episodes", "1", "--storage", "memory"]
     line = one_line_error(capsys, 2, [*argv, "--out", str(tmp_path / "a")])
     assert "learns whom to trust" in line and "--trust none" in line
-    assert not (tmp_path / "a" / "trials.csv").exists()  # refused before any trial
+    assert not (tmp_path / "a").exists()  # refused before any trial, and nothing left behind
     assert main([*argv, "--trust", "none", "--out", str(tmp_path / "b")]) == 0
     assert (tmp_path / "b" / "trials.csv").exists()
 

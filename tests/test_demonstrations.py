@@ -213,3 +213,11 @@ def test_demonstration_constraints_share_one_classifier_in_a_hierarchy(expert_fl
     assert top4.is_looser_than(top2) and top2.is_looser_than(top1)
     with pytest.raises(ValueError, match="distinct"):
         demonstration_constraints(expert_flights[:1], top_ks=(2, 2))
+
+
+def test_a_flight_file_that_starts_with_a_blank_line_still_takes_flights(tmp_path, expert_flights):
+    path = tmp_path / "flights.jsonl"
+    append_flights(path, expert_flights[:1])
+    path.write_text("\n" + path.read_text())  # read_flights skips blank lines, so appending must accept it too
+    append_flights(path, expert_flights[1:2])
+    assert len(read_flights(path)) == 2

@@ -420,6 +420,7 @@ def state_rule(obs: np.ndarray) -> np.ndarray:
 
 def test_a_constraint_on_discrete_observations_masks_a_batch_of_observations() -> None:
     constraint = RuleConstraint(state_rule, "state", N_ACTIONS)
+    constraint.obs_dim = 1  # a Discrete state reaches the constraint as one value: declaring so is accepted
     model = MaskableQRDQN("MlpPolicy", DiscreteStateEnv(), constraint=constraint, learning_starts=20, **SMALL)
     model.learn(60)
     states = np.arange(10) % 5

@@ -277,6 +277,8 @@ def test_the_wrong_kind_of_object_is_a_type_error_that_says_what_to_pass(model, 
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
     with pytest.raises(TypeError, match="flies a copilot, got MaskableQRDQN: wrap a trained model as SharedControl"):
         evaluate_shared_control(model, [TowardTargetPilot("a")], n_episodes=1)
+    alone = evaluate_shared_control(None, [TowardTargetPilot("a")], n_episodes=1, modes=("pilot",))  # no copilot
+    assert [row["mode"] for row in alone.rows] == ["pilot"]
     with pytest.raises(ValueError, match="n_episodes must be a whole number >= 1, got 1.5"):
         evaluate_shared_control(copilot, [TowardTargetPilot("a")], n_episodes=1.5)
     with pytest.raises(TypeError, match="got str \\(a path: load it first"):

@@ -79,7 +79,8 @@ class PolicyConstraint(ABC):
 
         :param observation_space: the env's observation space
         """
-        shape = tuple(observation_space.shape)
+        # a Discrete state reaches a constraint as one value (sb3_hrlpc.qrdqn_mask's masks)
+        shape = (1,) if not observation_space.shape else tuple(observation_space.shape)
         hint = (
             "Train on sb3_hrlpc.envs.LunarLanderTarget (its observations carry the target's x, which the pilots "
             "read), or give constraints that read this env's observations (for example Unconstrained(n_actions))."

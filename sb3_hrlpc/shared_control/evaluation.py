@@ -328,7 +328,8 @@ def evaluate_shared_control(
     pilot then flies its episodes in seed order in its own environment (``n_envs`` is ignored), and the copilot
     starts knowing nothing of any pilot (``policy.reset_pilots``).
 
-    :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode)
+    :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode); ``None``
+        will do when ``modes`` is only ``("pilot",)``
     :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``
     :param n_episodes: episodes per pilot and mode
     :param seed: the first episode's seed
@@ -341,16 +342,16 @@ def evaluate_shared_control(
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
         raise ValueError(f"n_episodes must be a whole number >= 1, got {n_episodes!r}.")
     n_episodes = int(n_episodes)
+    unknown = [m for m in modes if m not in MODES]
+    if unknown:
+        raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")
     from sb3_hrlpc.shared_control.policy import SharedControlPolicy  # here: its decoders import this module
 
-    if not isinstance(policy, SharedControlPolicy):
+    if set(modes) & {"agent", "shared"} and not isinstance(policy, SharedControlPolicy):  # "pilot" needs none
         raise TypeError(
             f"evaluate_shared_control flies a copilot, got {type(policy).__name__}: wrap a trained model as "
             "SharedControlPolicy(model, alpha=..., beta=...), or use SharedControlPolicy.pretrained()."
         )
-    unknown = [m for m in modes if m not in MODES]
-    if unknown:
-        raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")
     named = named_pilots(pilots)
     seeds = [seed + j for j in range(n_episodes)]
     env_kwargs = dict(env_kwargs or {})
