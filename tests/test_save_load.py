@@ -108,6 +108,26 @@ def test_the_bandits_and_the_elimination_rules_settings_given_to_load_reach_them
         HRLPC.load(tmp_path / "model.zip", return_range=(-1.0, 1.0))
 
 
+def test_the_bandits_and_the_elimination_rules_settings_set_on_the_model_reach_them_and_are_saved(tmp_path):
+    model = make(HRLPC)
+    model.ucb_c, model.min_explore_share = 3.0, 0.4
+    model.stable_episodes, model.stability_threshold, model.elimination_margin = 10, 0.05, 1.5
+    assert (model.scheduler.c, model.scheduler.min_share) == (3.0, 0.4)
+    rule = model.elimination_rule
+    assert (rule.stable_episodes, rule.stability_threshold, rule.margin) == (10, 0.05, 1.5)
+    with pytest.raises(ValueError, match="ucb_c"):
+        model.ucb_c = -1.0
+    with pytest.raises(ValueError, match="T_n"):
+        model.stable_episodes = 0
+    with pytest.raises(AttributeError, match="return_range cannot be changed"):
+        model.return_range = (0.0, 1.0)
+    assert (model.ucb_c, model.stable_episodes) == (3.0, 10)  # a refused value changes nothing
+    model.save(tmp_path / "model")
+    loaded = HRLPC.load(tmp_path / "model.zip")
+    assert (loaded.ucb_c, loaded.min_explore_share, loaded.stable_episodes) == (3.0, 0.4, 10)
+    assert (loaded.elimination_rule.stability_threshold, loaded.elimination_margin) == (0.05, 1.5)
+
+
 @pytest.mark.parametrize(("model_class", "other_class"), [(HRLPC, MaskableQRDQN), (MaskableQRDQN, HRLPC)])
 def test_a_model_of_the_other_algorithm_is_a_clear_error(model_class, other_class, tmp_path):
     make(other_class).save(tmp_path / "model")

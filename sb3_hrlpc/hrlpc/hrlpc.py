@@ -33,6 +33,16 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["HRLPC"]
 
+#: The model's settings that live in its bandit and its elimination rule (properties of :class:`HRLPC`).
+BANDIT_AND_RULE_SETTINGS = (
+    "ucb_c",
+    "min_explore_share",
+    "return_range",
+    "stable_episodes",
+    "stability_threshold",
+    "elimination_margin",
+)
+
 
 class HRLPC(EpisodicEnsembleAlgorithm):
     """Human-in-the-loop RL with policy constraints (Li, Kang, Zhao, Zhu, You).
@@ -95,6 +105,10 @@ class HRLPC(EpisodicEnsembleAlgorithm):
     :param seed: random seed
     :param device: torch device
     :param _init_setup_model: whether to build the networks now (``False`` when loading)
+
+    The bandit's and the elimination rule's settings (``ucb_c``, ``min_explore_share``, ``stable_episodes``,
+    ``stability_threshold``, ``elimination_margin``) can also be set on the model, or given to :meth:`load`; they
+    take effect from the next episode or elimination check. ``return_range`` is fixed at construction.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
@@ -152,14 +166,15 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         env = maybe_make_env(env, verbose)  # as SB3 makes a gym id, but here: its spaces are checked first
         checks.check_action_space(env)
         self.update_members = checks.check_choice("update_members", update_members, checks.UPDATE_MEMBERS)
-        self.ucb_c = check_ucb_c(ucb_c)
-        self.return_range = check_return_range(return_range)
+        # the bandit's settings until _setup_model creates it; then the properties below read the bandit's own
+        self._ucb_c = check_ucb_c(ucb_c)
+        self._return_range = check_return_range(return_range)
         self.n_quantiles = checks.check_positive_int("n_quantiles", n_quantiles)
         checks.check_positive_int("n_steps", n_steps)
         self.target_update_interval = checks.check_positive_int("target_update_interval", target_update_interval)
         self.elimination_rule = EliminationRule(stable_episodes, stability_threshold, elimination_margin)
         self.td_error_scale = checks.check_choice("td_error_scale", td_error_scale, checks.TD_ERROR_SCALES)
-        self.min_explore_share = check_min_share(min_explore_share)
+        self._min_explore_share = check_min_share(min_explore_share)
         self.bootstrap = checks.check_choice("bootstrap", bootstrap, checks.BOOTSTRAPS)
         self.conservative_weight = checks.check_conservative_weight(conservative_weight)
         super().__init__(
@@ -192,12 +207,6 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction
         self.max_grad_norm = max_grad_norm
-        # Mirrors of the settings, saved with the model and shown in tables; the bandit and the rule read their own
-        # copies (self.scheduler.c / .return_range / .min_share and self.elimination_rule), so set those to change one
-        # (load(path, ucb_c=...) and the like do: _apply_loaded_settings).
-        self.stable_episodes = int(stable_episodes)
-        self.stability_threshold = float(stability_threshold)
-        self.elimination_margin = self.elimination_rule.margin
         self.double_q = bool(double_q)
         self.dueling = bool(dueling)
         self.looser_check_observations = int(looser_check_observations)
@@ -227,7 +236,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         if not self.members:  # a fresh model (a loaded one brings its members)
             self.members = [MemberRecord(index=k, constraint=c) for k, c in enumerate(self.constraints)]
             self.scheduler = UCBScheduler(
-                self.n_members, self.ucb_c, self.return_range, min_share=self.min_explore_share
+                self.n_members, self._ucb_c, self._return_range, min_share=self._min_explore_share
             )
             self._last_ucb = np.full(self.n_members, np.inf)
 
@@ -470,20 +479,82 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         return model
 
     def _apply_loaded_settings(self, settings: dict[str, Any]) -> None:
-        """Pass the bandit's and the elimination rule's settings given to :meth:`load` (SB3 sets only the model's
-        attributes) on to the bandit and the rule, which keep their own copies."""
-        assert self.scheduler is not None
-        if "ucb_c" in settings:
-            self.scheduler.c = self.ucb_c = check_ucb_c(settings["ucb_c"])
-        if "min_explore_share" in settings:
-            self.scheduler.min_share = self.min_explore_share = check_min_share(settings["min_explore_share"])
-        if {"stable_episodes", "stability_threshold", "elimination_margin"} & set(settings):
-            rule = self.elimination_rule
-            self.elimination_rule = EliminationRule(
-                settings.get("stable_episodes", rule.stable_episodes),
-                settings.get("stability_threshold", rule.stability_threshold),
-                settings.get("elimination_margin", rule.margin),
-            )
-            self.stable_episodes = self.elimination_rule.stable_episodes
-            self.stability_threshold = self.elimination_rule.stability_threshold
-            self.elimination_margin = self.elimination_rule.margin
+        """Pass the bandit's and the elimination rule's settings given to :meth:`load` on to the bandit and the rule.
+
+        SB3's ``load`` writes its keyword arguments, and the saved attributes, into the model's ``__dict__``, where
+        the properties below never read them (files saved before they were properties hold them too): drop those
+        copies, then set the given settings through the properties.
+        """
+        for name in BANDIT_AND_RULE_SETTINGS:
+            self.__dict__.pop(name, None)
+        for name in BANDIT_AND_RULE_SETTINGS:
+            if name in settings:
+                setattr(self, name, settings[name])
+
+    # The bandit's and the elimination rule's settings. They live in the bandit (scheduler) and the rule
+    # (elimination_rule), which are saved with the model; these properties read and set them there, so that
+    # ``model.ucb_c = 2.0`` changes the next ``learn`` as the constructor's argument would.
+    @property
+    def ucb_c(self) -> float:
+        """``c``, the bandit's UCB exploration coefficient (>= 0); settable."""
+        return self._ucb_c if self.scheduler is None else self.scheduler.c
+
+    @ucb_c.setter
+    def ucb_c(self, value: float) -> None:
+        self._ucb_c = check_ucb_c(value)
+        if self.scheduler is not None:
+            self.scheduler.c = self._ucb_c
+
+    @property
+    def min_explore_share(self) -> float:
+        """The bandit's exploration floor in [0, 1] (:class:`.UCBScheduler`'s ``min_share``); settable."""
+        return self._min_explore_share if self.scheduler is None else self.scheduler.min_share
+
+    @min_explore_share.setter
+    def min_explore_share(self, value: float) -> None:
+        self._min_explore_share = check_min_share(value)
+        if self.scheduler is not None:
+            self.scheduler.min_share = self._min_explore_share
+
+    @property
+    def return_range(self) -> tuple[float, float] | None:
+        """The bandit's fixed return normalisation ``(low, high)``, ``None`` for the running min/max; fixed at
+        construction."""
+        return self._return_range if self.scheduler is None else self.scheduler.return_range
+
+    @return_range.setter
+    def return_range(self, value: tuple[float, float] | None) -> None:
+        raise AttributeError(
+            "return_range cannot be changed on a model: the bandit's normalised returns depend on it from the first "
+            "episode; train a new model with it."
+        )
+
+    @property
+    def stable_episodes(self) -> int:
+        """``T_n`` of the elimination rule; settable."""
+        return self.elimination_rule.stable_episodes
+
+    @stable_episodes.setter
+    def stable_episodes(self, value: int) -> None:
+        rule = self.elimination_rule
+        self.elimination_rule = EliminationRule(value, rule.stability_threshold, rule.margin)
+
+    @property
+    def stability_threshold(self) -> float:
+        """``T_l`` of the elimination rule; settable."""
+        return self.elimination_rule.stability_threshold
+
+    @stability_threshold.setter
+    def stability_threshold(self, value: float) -> None:
+        rule = self.elimination_rule
+        self.elimination_rule = EliminationRule(rule.stable_episodes, value, rule.margin)
+
+    @property
+    def elimination_margin(self) -> float:
+        """``z`` of the elimination rule, in standard errors; settable."""
+        return self.elimination_rule.margin
+
+    @elimination_margin.setter
+    def elimination_margin(self, value: float) -> None:
+        rule = self.elimination_rule
+        self.elimination_rule = EliminationRule(rule.stable_episodes, rule.stability_threshold, value)
