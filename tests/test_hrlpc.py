@@ -15,6 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC, EliminationRule, EnsembleLinear
@@ -241,6 +242,24 @@ def test_predict_obeys_the_member_constraint_and_q_values_are_unmasked():
     model.exploration_rate = 1.0
     random_actions, _ = model.predict(np.repeat(b_state, 50, axis=0), deterministic=False, member="safe")
     assert np.all(random_actions == 0)
+
+
+def test_predict_applies_the_constraint_to_the_raw_observation_under_vec_normalize():
+    seen = []
+
+    def records_what_it_sees(obs: np.ndarray) -> np.ndarray:
+        seen.append(np.array(obs))
+        return np.ones((len(obs), 2), dtype=bool)
+
+    env = VecNormalize(make_vec_env("CartPole-v1", n_envs=1, seed=0))
+    rule = RuleConstraint(records_what_it_sees, "records", 2)
+    model = HRLPC("MlpPolicy", env, [Unconstrained(2), rule], learning_starts=10**6, **FAST)
+    model.learn(300)  # VecNormalize's running statistics move away from (0, 1)
+    normalised = env.normalize_obs(np.random.default_rng(0).normal(scale=0.5, size=(16, 4)).astype(np.float32))
+    seen.clear()
+    model.predict(normalised, deterministic=True, member="records")  # what SB3's evaluate_policy passes
+    np.testing.assert_allclose(seen[-1], env.unnormalize_obs(normalised), rtol=1e-5, atol=1e-5)
+    assert not np.allclose(seen[-1], normalised)
 
 
 # ---------------------------------------------------------------------------------------------- bootstrap
@@ -470,6 +489,8 @@ def test_td_errors_are_recorded_per_explored_episode_and_scaled(td_error_scale):
         "return": model.scheduler.scale,
     }[td_error_scale]
     np.testing.assert_allclose(model.episode_td_error(m.index, episode), manual.mean() / scale, rtol=1e-5)
+    as_bools = {**episode, "terminated": episode["terminated"].astype(bool), "rewards": np.ones(steps)}
+    np.testing.assert_allclose(model.episode_td_error(m.index, as_bools), manual.mean() / scale, rtol=1e-5)
 
 
 # ------------------------------------------------------------------------------------------------ save/load

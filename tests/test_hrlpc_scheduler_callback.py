@@ -1,6 +1,7 @@
 """UCBSchedulerCallback: the bandit runs as an SB3 callback in every learn call, and each episode (its last
 transition included) stays with the member that explored it."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
@@ -146,3 +147,55 @@ def test_stopping_at_an_episode_end_keeps_every_episode_with_its_own_member_acro
         assert actions == {k}  # no episode holds another member's steps
     for m in model.members:  # every credited return has its TD error entry
         assert len(m.returns) == len(m.td_errors) == model.scheduler.n_finished[m.index]
+
+
+class StopsAfter(CallbackList):
+    """A user's CallbackList that stops training itself after ``n`` steps."""
+
+    def __init__(self, n: int):
+        super().__init__([SeesThePick()])
+        self.n = n
+
+    def _on_step(self) -> bool:
+        super()._on_step()
+        return self.n_calls < self.n
+
+
+def test_a_callback_list_runs_as_one_callback_and_can_stop_training():
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)
+    stops = StopsAfter(100)
+    model.learn(2000, callback=stops)
+    assert stops.n_calls == 100
+    assert model.num_timesteps == 100  # as sb3_contrib.QRDQN stops
+
+
+class FailsAtEpisodeEnd(BaseCallback):
+    """Raises (as Ctrl-C would) at the last step of the ``n``-th episode, before SB3 stores that step."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        self.n, self.ends = n, 0
+
+    def _on_step(self) -> bool:
+        self.ends += int(self.locals["dones"].sum())
+        if self.ends >= self.n:
+            raise KeyboardInterrupt
+        return True
+
+
+def test_a_failure_at_an_episode_end_leaves_one_td_error_per_episode_saved_and_when_learning_goes_on(tmp_path):
+    model = HRLPC("MlpPolicy", "CartPole-v1", left_or_right(), learning_starts=10**6, **FAST)  # warm-up only
+    queued = record_closed_episodes(model)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(10**5, callback=FailsAtEpisodeEnd(3))
+    assert model.n_finished_episodes == 3
+    model.save(tmp_path / "model")  # the cut-off episode is closed, queued for its TD error and saved so
+    model.learn(300, reset_num_timesteps=False)
+    for k, actions in queued:
+        assert actions == {k}  # the cut-off episode's steps were not merged into the next member's episode
+    for m in model.members:
+        assert len(m.returns) == len(m.td_errors) == model.scheduler.n_finished[m.index]
+    loaded = HRLPC.load(tmp_path / "model.zip", env=gym.make("CartPole-v1"))
+    loaded.learn(300, reset_num_timesteps=False)
+    for m in loaded.members:
+        assert len(m.returns) == len(m.td_errors) == loaded.scheduler.n_finished[m.index]

@@ -263,15 +263,22 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfEpisodicEnsembleAlgorithm:
-        """SB3's ``learn``, then the episodes a callback cut off are closed and every closed episode processed."""
-        super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-        self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
+        """SB3's ``learn``, then the episodes a callback cut off are closed and every closed episode processed.
+
+        The cut-off episodes are closed even when ``learn`` raises (an exception in a callback, Ctrl-C at an
+        episode's last step), so that the model saved afterwards has one TD error per episode and a later ``learn``
+        does not merge that episode's steps into the next one.
+        """
+        try:
+            super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+        finally:
+            self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
         self._process_finished_episodes()
         return self

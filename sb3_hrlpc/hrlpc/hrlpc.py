@@ -266,14 +266,15 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         :param deterministic: greedy actions; otherwise a random allowed action with probability
             ``exploration_rate``, as SB3's DQN does
         :param member: index or name of the member; ``None`` = the best active member
-        :param action_masks: masks ``(B, A)`` to use instead of the member's constraint (True = allowed), e.g.
-            when the observation given is VecNormalize-normalised and the constraint needs the original one
+        :param action_masks: masks ``(B, A)`` to use instead of the member's constraint (True = allowed); without
+            them the constraint is applied to the observation with the model's ``VecNormalize`` (if any) undone, as
+            in the rollouts, so ``observation`` is what the network sees (what SB3's ``evaluate_policy`` passes)
         :return: the actions (shape ``()`` for one observation, ``(B,)`` for a batch) and ``state``
         """
         k = self.member_index(member)
         obs, single = checks.check_observation(observation, self.observation_space, "predict")  # type: ignore[arg-type]
-        if action_masks is None:
-            masks = self.members[k].constraint.mask(obs)
+        if action_masks is None:  # the constraint reads raw observations: VecNormalize undone, as in the rollouts
+            masks = self.members[k].constraint.mask(self._raw(obs))
         else:
             masks = as_mask_batch(action_masks, len(obs), self.action_space.n)  # type: ignore[attr-defined]
         explore = np.zeros(len(obs), dtype=bool)
@@ -336,8 +337,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         self._n_updates += gradient_steps
         self._explorers_since_update = set()
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if losses:
-            self.logger.record("train/loss", th.stack(losses).mean().item())
+        if losses:  # per learning member, as QR-DQN's loss of one network: its scale does not move with eliminations
+            self.logger.record("train/loss", th.stack(losses).mean().item() / len(learners))
 
     def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
         """``(L, B, A)`` bool: the actions each learning member bootstraps over in each sampled next observation

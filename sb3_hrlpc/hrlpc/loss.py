@@ -244,12 +244,17 @@ def episode_td_error(
 
     :param net: the online ensemble (in eval mode: BatchNorm must not learn from this forward pass)
     :param k: the member
-    :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
+    :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated`` (bool or 0/1)
     :param next_masks: ``(T, A)`` bool: the actions member ``k`` allows in each next observation
     :param gamma: the discount factor
     :param normalize_obs: how the network's input is normalised (VecNormalize), ``None`` = not at all
     :return: ``(mean |delta|, mean |Q(s, a)|)``, unnormalised
     """
+    episode = {
+        **episode,
+        "rewards": np.asarray(episode["rewards"], dtype=np.float32),
+        "terminated": np.asarray(episode["terminated"], dtype=np.float32),
+    }
     n = len(episode["obs"])
     net_in = np.concatenate([episode["obs"], episode["next_obs"]]).astype(np.float32)
     if normalize_obs is not None:

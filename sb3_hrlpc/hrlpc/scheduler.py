@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 if TYPE_CHECKING:
@@ -268,10 +268,8 @@ def with_scheduler_callback(callback: MaybeCallback) -> list[BaseCallback]:
     ``CallbackList`` or a function, as SB3's ``learn`` takes them)."""
     if callback is None:
         callbacks: list[BaseCallback] = []
-    elif isinstance(callback, CallbackList):
-        callbacks = list(callback.callbacks)
     elif isinstance(callback, list):
         callbacks = list(callback)
-    else:
+    else:  # one callback, a CallbackList among them: it runs (and counts its calls, and can stop training) itself
         callbacks = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
     return [UCBSchedulerCallback(), *callbacks]
