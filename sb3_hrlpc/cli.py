@@ -588,6 +588,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
             f"--rule {args.rule or copilot.rule}: this copilot learns whom to trust ({copilot.trust!r}), and its trust "
             "needs the 'hrlpc' rule; tune with --rule hrlpc, or add --trust none to tune the copilot without it."
         )
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)  # after every check: a refused command leaves nothing behind
     options: dict[str, Any] = {
         "storage": args.storage,
@@ -615,6 +616,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
                 copilot, volunteer_population(), args.trials, trade_off=args.trade_off, **options
             )
     except ValueError as e:  # a storage that cannot be opened, a worker whose set-up differs from the study's, ...
+        if created and not any(out.iterdir()):
+            out.rmdir()
         raise CommandError(str(e), code=1) from None
     frame = study.trials_dataframe(attrs=("number", "values" if args.trade_off else "value", "params", "user_attrs"))
     frame["state"] = [t.state.name for t in study.get_trials(deepcopy=False)]
@@ -1259,7 +1262,11 @@ def build_parser() -> argparse.ArgumentParser:
         "hrlpc_trade_off with --trade-off)",
     )
     tune.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (the same for all workers)")
-    tune.add_argument("--sampler-seed", type=int, help="sampler seed, one per worker (default: --seed)")
+    tune.add_argument(
+        "--sampler-seed",
+        type=int,
+        help="sampler seed, one per worker (default: --seed + the trials in the study: a rerun draws new points)",
+    )
     tune.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
     tune.add_argument(
         "--total-trials", type=positive_int, help="stop when the study has this many finished trials (default: none)"

@@ -251,6 +251,16 @@ def test_tune_with_reddys_rule_names_the_shipped_copilots_trust_and_runs_without
     assert (tmp_path / "b" / "trials.csv").exists()
 
 
+def test_tune_on_a_storage_that_cannot_be_opened_exits_1_and_leaves_no_out_folder(tmp_path, capsys):
+    from sb3_hrlpc.shared_control.policy import pretrained_copilot_path
+
+    argv = ["tune", "--model", str(pretrained_copilot_path()), "--trials", "1", "--episodes", "1"]
+    argv += ["--storage", "postgresql://nobody@127.0.0.1:1/x", "--out", str(tmp_path / "out")]
+    line = one_line_error(capsys, 1, argv)
+    assert "Cannot open the Optuna storage" in line
+    assert not (tmp_path / "out").exists()
+
+
 def test_play_and_evaluate_without_a_model_say_when_no_copilot_is_shipped(monkeypatch, capsys):
     from sb3_hrlpc.shared_control import policy as policy_module
 

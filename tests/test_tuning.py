@@ -118,6 +118,26 @@ def test_runs_with_the_same_study_name_and_storage_share_one_study(model, pilots
         create_study("shared", storage=storage, load_if_exists=False)
 
 
+def test_running_the_same_tuning_again_draws_new_points(model, pilots, tmp_path, monkeypatch):
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
+    storage = f"sqlite:///{tmp_path / 'rerun.db'}"
+    for _ in range(2):  # the same call twice, as the same `hrlpc tune` command run twice
+        study = tune_alpha_beta(model, pilots, 3, study_name="rerun", storage=storage, pruner="none", **FAST)
+    points = [(t.params["alpha"], t.params["beta"]) for t in study.trials]
+    assert len(points) == 6 and len(set(points)) == 6
+
+
+def test_a_study_run_with_plain_optuna_ships_the_set_up_it_was_tuned_with(model, pilots):
+    study = optuna.create_study(direction="maximize")
+    objective = SharedControlObjective(model, pilots, rule="reddy", min_q_range=8.0, cost_memory=0.5, **FAST)
+    study.optimize(objective, n_trials=1)
+    tuned = best_shared_control(study, model, intent=PriorMeanDecoder())
+    assert (tuned.rule, tuned.min_q_range, tuned.cost_memory) == ("reddy", 8.0, 0.5)
+    other = SharedControlObjective(model, pilots, rule="hrlpc", **FAST)
+    with pytest.raises(ValueError, match="another set-up.*rule"):
+        study.optimize(other, n_trials=1)  # refused, not mixed in
+
+
 def test_every_trial_flies_the_same_episodes_so_equal_thresholds_score_equally(model, pilots):
     study = create_study("paired", storage="memory", pruner="none")
     for _ in range(2):
@@ -187,6 +207,15 @@ def test_a_broken_storage_is_a_clear_error_without_a_chain(storage, message):
     # nothing chained above the message: no "During handling of the above exception..." wall of tracebacks
     assert error.value.__cause__ is None
     assert error.value.__context__ is None or error.value.__suppress_context__
+
+
+def test_a_file_that_is_not_a_database_and_a_missing_driver_are_named(tmp_path):
+    (tmp_path / "notes.db").write_text("not a database")
+    with pytest.raises(ValueError, match="exists but is not a SQLite database: give another file name"):
+        create_study("broken", storage=str(tmp_path / "notes.db"))
+    assert (tmp_path / "notes.db").read_text() == "not a database"  # left as it was
+    with pytest.raises(ValueError, match=r"pip install asyncpg\)"):  # the driver the URL names, not psycopg2's
+        create_study("broken", storage="postgresql+asyncpg://user@127.0.0.1:1/db")
 
 
 def test_reddy_rule_tunes_alpha_alone(model, pilots):
@@ -330,6 +359,11 @@ def test_a_study_where_every_trial_scores_the_same_is_flagged_and_tunes_nothing(
     assert (tuned.alpha, tuned.beta) == (0.42, 0.17)  # not a random draw presented as tuned
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
     assert not all_trials_score_the_same(tune_alpha_beta(model, pilots, 3, storage="memory", **FAST))
+    repeated = create_study("repeated", storage="memory", pruner="none")
+    for _ in range(2):  # one point tried twice (a retried trial, a rerun): equal scores say nothing about alpha
+        repeated.enqueue_trial({"alpha": 0.3, "beta": 0.6})
+    repeated.optimize(SharedControlObjective(model, pilots, **FAST), n_trials=2)
+    assert not all_trials_score_the_same(repeated)
 
 
 def test_trade_off_study_picks_the_most_faithful_trial_near_the_best_win_rate(model, pilots, monkeypatch):

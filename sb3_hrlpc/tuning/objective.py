@@ -19,6 +19,9 @@ from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy, check_override_action
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
+#: The study's user attribute that records the objective's set-up (:func:`check_study_config`).
+CONFIG_ATTR = "objective"
+
 
 def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
     try:
@@ -50,6 +53,28 @@ def shared_control_score(win_rate: float, crash_rate: float, crash_weight: float
     :param crash_weight: how much a crash costs, in wins
     """
     return float(win_rate) - float(crash_weight) * float(crash_rate)
+
+
+def check_study_config(study: optuna.Study, config: dict[str, Any]) -> None:
+    """Record the objective's set-up in the study, or check that it is the one recorded there.
+
+    Every worker of a study must score trials the same way (same pilots, seeds, episodes, weights), and
+    :func:`~sb3_hrlpc.tuning.best_shared_control` builds the copilot from this record (rule, member, floor, trust).
+    The objectives call it at each trial, so a study run with plain ``study.optimize(objective)`` has it too.
+
+    :raises ValueError: when the study records another set-up
+    """
+    existing = study.user_attrs.get(CONFIG_ATTR)
+    if existing is None:
+        study.set_user_attr(CONFIG_ATTR, config)
+        return
+    different = sorted(k for k in set(existing) | set(config) if existing.get(k) != config.get(k))
+    if different:
+        details = "; ".join(f"{k}: study has {existing.get(k)!r}, this run {config.get(k)!r}" for k in different)
+        raise ValueError(
+            f"The study {study.study_name!r} was tuned with another set-up, so its scores are not comparable with this "
+            f"run's ({details}). Use the same settings, or another study name."
+        )
 
 
 class SharedControlObjective:
@@ -208,6 +233,7 @@ class SharedControlObjective:
 
     def __call__(self, trial: optuna.Trial) -> float:
         """Evaluate one trial, pilot by pilot, reporting the running score and pruning when told to."""
+        check_study_config(trial.study, self.config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         wins: dict[str, float] = {}
@@ -304,6 +330,7 @@ class TradeOffObjective(SharedControlObjective):
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:  # type: ignore[override]
         """Evaluate one trial with every pilot and return its objective values."""
+        check_study_config(trial.study, self.config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         results = evaluate_shared_control(

@@ -191,22 +191,26 @@ def _rdb_storage(url_text: str, heartbeat: dict) -> RDBStorage:
         if backend == "postgresql":
             return _postgres_storage(url, engine_kwargs, heartbeat)
         return _open_rdb(url.render_as_string(hide_password=False), engine_kwargs, heartbeat)
-    except ImportError:
+    except ImportError as e:
+        package = e.name if url.drivername != backend and e.name else _BACKENDS[backend][1]  # the driver the URL names
         raise ValueError(
             f"The database driver for {shown!r} ({url.drivername}) cannot be imported. Install it "
-            f"(pip install {_BACKENDS[backend][1]}), or use a SQLite file or a journal file (.log) instead."
+            f"(pip install {package}), or use a SQLite file or a journal file (.log) instead."
         ) from None
     except sqlalchemy.exc.SQLAlchemyError as e:
         cause = str(getattr(e, "orig", None) or e).strip().splitlines()
         reason = cause[0] if cause else type(e).__name__
-        hint = (
-            "Check that the file's folder is writable."
-            if backend == "sqlite"
-            else "Check that the database server is running and reachable at that host and port (start it with your "
-            "system's service manager, e.g. `systemctl start postgresql`, or `pg_ctl -D DATADIR start`), that the "
-            "user may log in and that the database exists (createdb NAME); or use a SQLite file or a journal file "
-            "(.log) instead."
-        )
+        if backend == "sqlite" and "not a database" in reason:
+            hint = "The file exists but is not a SQLite database: give another file name (it is created)."
+        elif backend == "sqlite":
+            hint = "Check that the file's folder is writable."
+        else:
+            hint = (
+                "Check that the database server is running and reachable at that host and port (start it with your "
+                "system's service manager, e.g. `systemctl start postgresql`, or `pg_ctl -D DATADIR start`), that the "
+                "user may log in and that the database exists (createdb NAME); or use a SQLite file or a journal file "
+                "(.log) instead."
+            )
         raise ValueError(f"Cannot open the Optuna storage {shown!r}: {reason}. {hint}") from None
 
 

@@ -21,9 +21,11 @@ from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
 from sb3_hrlpc.tuning.objective import (
+    CONFIG_ATTR,
     TRIALS_TAKE_CONSTRAINTS,
     SharedControlObjective,
     TradeOffObjective,
+    check_study_config,
     crash_constraint,
     describe_decoder,
 )
@@ -36,7 +38,6 @@ DEFAULT_TRADE_OFF_STUDY_NAME = "hrlpc_trade_off"
 #: How much win rate the trade-off rule gives up for fidelity (see :func:`pick_trade_off`).
 DEFAULT_WIN_TOLERANCE = 0.05
 #: Study user attribute holding the objective's set-up (see :meth:`SharedControlObjective.config`).
-CONFIG_ATTR = "objective"
 
 SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "halving", "none")
@@ -160,21 +161,6 @@ def create_study(
     return study
 
 
-def _check_config(study: optuna.Study, config: dict[str, Any]) -> None:
-    """Make sure every worker of a study scores trials the same way (same pilots, seeds, episodes, weights)."""
-    existing = study.user_attrs.get(CONFIG_ATTR)
-    if existing is None:
-        study.set_user_attr(CONFIG_ATTR, config)
-        return
-    different = sorted(k for k in set(existing) | set(config) if existing.get(k) != config.get(k))
-    if different:
-        details = "; ".join(f"{k}: study has {existing.get(k)!r}, this run {config.get(k)!r}" for k in different)
-        raise ValueError(
-            f"The study {study.study_name!r} was tuned with another set-up, so its scores are not comparable with this "
-            f"run's ({details}). Use the same settings, or another study name."
-        )
-
-
 def _optimize(
     objective: SharedControlObjective,
     n_trials: int,
@@ -199,6 +185,7 @@ def _optimize(
         raise ValueError(f"total_trials must be None or >= 1, got {total_trials}.")
     trade_off = isinstance(objective, TradeOffObjective)
     limited = trade_off and objective.max_crash_rate is not None
+    constraints_func = crash_constraint if limited and not TRIALS_TAKE_CONSTRAINTS else None
     study = create_study(
         study_name,
         storage=storage,
@@ -207,11 +194,14 @@ def _optimize(
         seed=seed if sampler_seed is None else sampler_seed,
         folder=folder,
         directions=objective.directions if trade_off else ("maximize",),
-        constraints_func=crash_constraint if limited and not TRIALS_TAKE_CONSTRAINTS else None,
+        constraints_func=constraints_func,
         heartbeat_interval=heartbeat_interval,
         grace_period=grace_period,
     )
-    _check_config(study, objective.config())
+    check_study_config(study, objective.config())
+    if sampler_seed is None and seed is not None and study.trials and not isinstance(sampler, BaseSampler):
+        # the same command run again: a sampler seeded as the first run's would draw the first run's points again
+        study.sampler = make_sampler(sampler, seed=seed + len(study.trials), constraints_func=constraints_func)
     callbacks = []
     if total_trials is not None:
         states = (TrialState.COMPLETE, TrialState.PRUNED)
@@ -300,7 +290,8 @@ def tune_alpha_beta(
     :param similarity: the action similarity ``rho``; ``None``: the LunarLander default
     :param sampler: ``"tpe"``, ``"random"`` or an Optuna sampler
     :param pruner: ``"median"``, ``"halving"``, ``"none"`` or an Optuna pruner
-    :param sampler_seed: the sampler's seed; ``None``: ``seed``
+    :param sampler_seed: the sampler's seed; ``None``: ``seed`` plus the number of trials the study already holds,
+        so that running the same tuning again draws new points
     :param total_trials: stop once the study holds this many finished (complete or pruned) trials from all workers
     :param timeout: stop starting trials after this many seconds
     :param n_envs: environments stepped together in each evaluation
@@ -451,13 +442,16 @@ def _completed(study: optuna.Study) -> list[FrozenTrial]:
 
 
 def all_trials_score_the_same(study: optuna.Study) -> bool:
-    """Whether the study has at least two completed trials and all scored the same (every objective value equal).
+    """Whether the study's completed trials tried at least two different settings and all scored the same (every
+    objective value equal).
 
     Then its "best" thresholds are an arbitrary draw: alpha and beta make no difference with these pilots and
     episodes (a copilot whose member never disagrees with them, too few episodes to see a difference).
     """
-    values = [tuple(trial.values) for trial in _completed(study)]
-    return len(values) >= 2 and len(set(values)) == 1
+    completed = _completed(study)
+    values = {tuple(trial.values) for trial in completed}
+    points = {tuple(sorted(trial.params.items())) for trial in completed}
+    return len(points) >= 2 and len(values) == 1
 
 
 def _is_trade_off(study: optuna.Study) -> bool:
