@@ -182,7 +182,10 @@ def test_corrupt_missing_and_foreign_files_give_clear_errors(tmp_path, hrlpc_mod
     for change, message in (
         ({"format_version": 99}, "newer"),
         ({"network": {**config["network"], "sizes": [9, 7]}}, "does not match its weights"),
-        ({"decoder": {**config["decoder"], "class": "os.system"}}, "Unknown intent decoder"),
+        (
+            {"decoder": {**config["decoder"], "class": "os.system"}},
+            "its intent decoder is a os.system, a class this process has not defined",
+        ),
         ({"alpha": None}, "damaged copilot file"),
     ):
         broken = tmp_path / "broken.zip"

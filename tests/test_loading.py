@@ -103,8 +103,11 @@ def test_a_model_of_another_algorithm_is_refused_with_the_class_to_use(cls, save
 
 def test_a_copilot_file_is_refused_with_the_class_that_loads_it(tmp_path):
     from sb3_hrlpc import SharedControlPolicy
+    from sb3_hrlpc.envs import LunarLanderTarget
 
-    path = SharedControlPolicy(make(HRLPC), alpha=0.5, beta=0.5).save(tmp_path / "copilot.zip")
+    model = HRLPC("MlpPolicy", LunarLanderTarget(), [Unconstrained(4)], compile_loss=False, n_quantiles=5,
+                  policy_kwargs=dict(net_arch=[16]))  # fmt: skip
+    path = SharedControlPolicy(model, alpha=0.5, beta=0.5).save(tmp_path / "copilot.zip")
     with pytest.raises(ValueError, match="is a copilot file .* load it with SharedControlPolicy.load\\(path\\)"):
         HRLPC.load(path)
     assert SharedControlPolicy.load(path).alpha == 0.5

@@ -380,3 +380,80 @@ def test_the_omega_sets_run_over_the_chosen_actions():
     )
     with pytest.raises(ValueError, match="arbitration_actions"):
         SharedControlPolicy(model, 0.5, 0.5, intent=ConstantDecoder(), arbitration_actions="some")
+
+
+def test_a_model_of_another_env_or_a_decoder_of_other_actions_is_refused_when_the_copilot_is_built(model):
+    from sb3_contrib import QRDQN
+
+    cartpole = QRDQN("MlpPolicy", "CartPole-v1", policy_kwargs={"net_arch": [8], "n_quantiles": 5}, seed=0)
+    with pytest.raises(ValueError, match=r"LunarLanderTarget-v0's observation .* shape \(4,\)"):
+        SharedControlPolicy(cartpole, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    with pytest.raises(ValueError, match="one-hot of 3 pilot actions, the model has 4"):
+        SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(n_actions=3))
+    with pytest.raises(ValueError, match=r"similarity \(rho\) must be a 4 x 4 matrix"):
+        SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), similarity=np.eye(3))
+
+
+def test_a_decoder_grid_beyond_the_pad_or_of_a_fractional_size_is_refused():
+    from sb3_hrlpc.pilots import pilot_population
+    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+
+    with pytest.raises(ValueError, match=r"reaches beyond where the env can put the pad"):
+        PriorMeanDecoder(target_range=(0.6, 0.9))
+    with pytest.raises(ValueError, match="n_candidates must be a whole number >= 2, got 2.7"):
+        BayesianIntentDecoder(pilot_population()[:1], n_candidates=2.7)
+
+
+def test_observe_outcome_for_an_env_the_copilot_does_not_fly_is_an_index_error(model):
+    from sb3_hrlpc.pilots import pilot_population
+    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
+
+    remembers = BayesianIntentDecoder(pilot_population()[:2], remember_pilots=True)
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=remembers, trust=OutcomeTrust())
+    policy.predict(shared_env().reset())  # one env
+    with pytest.raises(IndexError, match="env 3 is outside the 1 environments"):
+        policy.observe_outcome("crashed", env=3)
+
+
+def test_an_uncopyable_pilot_is_refused_with_what_to_do():
+    import threading
+
+    class DevicePilot(TowardTargetPilot):
+        def __init__(self):
+            super().__init__("device")
+            self.handle = threading.Lock()  # as a joystick or a socket
+
+    with pytest.raises(TypeError, match="Pilot 'device' cannot be copied .* fly it in your own loop"):
+        evaluate_shared_control(None, [DevicePilot()], 1, modes=("pilot",))
+
+
+def test_a_copilot_with_thresholds_set_out_of_range_is_not_saved(model, tmp_path):
+    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    policy.alpha = 3.0
+    with pytest.raises(ValueError, match="alpha"):
+        policy.save(tmp_path / "copilot.zip")
+    assert not (tmp_path / "copilot.zip").exists()
+
+
+def test_loading_refuses_a_change_of_the_omega_sets_actions(model, tmp_path):
+    path = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder()).save(tmp_path / "c.zip")
+    with pytest.raises(TypeError, match="arbitration_actions cannot be changed on load"):
+        SharedControlPolicy.load(path, arbitration_actions="constraint")
+
+
+def test_a_users_decoder_cannot_take_a_built_in_decoders_name():
+    from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder, IntentDecoder
+
+    with pytest.raises(TypeError, match="already has an intent decoder named BayesianIntentDecoder"):
+
+        class BayesianIntentDecoder(IntentDecoder):  # noqa: F811
+            pass
+
+    assert IntentDecoder._registry["BayesianIntentDecoder"] is BayesianIntentDecoder
+
+
+def test_the_printed_table_shows_the_out_of_bounds_rate(model):
+    results = evaluate_shared_control(
+        None, [TowardTargetPilot()], 1, modes=("pilot",), env_kwargs={"max_episode_steps": 20}
+    )
+    assert "out_of_bounds_rate" in str(results)

@@ -267,3 +267,13 @@ def test_the_copilot_passes_each_outcome_with_the_last_posterior_and_position_to
     path = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=saved).save(tmp_path / "remembers.zip")
     loaded = SharedControlPolicy.load(path)
     assert loaded.intent.remember_pilots is True and loaded.learns_from_outcomes  # the copilot file keeps it
+
+
+def test_last_info_says_what_was_executed_when_the_members_own_action_is_the_humans(model):
+    obs = observations(256)
+    policy = SharedControlPolicy(model, alpha=0.0, beta=1.0, intent=PriorMeanDecoder(), override_action="member")
+    actions, _ = policy.predict(obs)
+    info, human = policy.last_info, obs[:, 8:].argmax(1)
+    np.testing.assert_array_equal(info["kept"], actions == human)
+    assert not np.any(info["overridden"] & (actions == human))  # an override executes another action than a_h
+    assert np.any(info["kept"] & (info["best_actions"] != human))  # the member's own action was the human's

@@ -148,7 +148,8 @@ class EvaluationResults:
 
     def __str__(self) -> str:
         frame = self.to_frame()
-        columns = ["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "off_target_rate", "mean_steps"]
+        columns = ["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "off_target_rate", "out_of_bounds_rate"]
+        columns += ["mean_steps"]
         columns += ["mean_return", "override_rate", "fidelity", "n_episodes"]
         return frame[columns].to_string(index=False, float_format=lambda x: f"{x:.3f}")
 
@@ -218,6 +219,24 @@ def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, A
         if not (callable(getattr(pilot, "act", None)) and callable(getattr(pilot, "reset", None))):
             raise TypeError(f"Pilot {name!r} must have reset(seed) and act(obs) -> int, got {pilot!r}.")
     return named
+
+
+def check_copyable(named: list[tuple[str, Any]]) -> None:
+    """Refuse a pilot that cannot be copied: every episode flies a fresh copy (pilots keep state, lag or fatigue,
+    between steps), so that episodes do not depend on one another.
+
+    :raises TypeError: naming the pilot, the reason and what to do instead
+    """
+    for name, pilot in named:
+        try:
+            copy.deepcopy(pilot)
+        except Exception as e:  # a device handle, a lock, a socket, a window
+            raise TypeError(
+                f"Pilot {name!r} cannot be copied ({type(e).__name__}: {e}), and evaluate_shared_control flies every "
+                "episode with a fresh copy of its pilot. Give the pilot a __deepcopy__ that shares its device, or fly "
+                "it in your own loop: env = SharedAutonomyEnv(LunarLanderTarget(), pilot), copilot.predict(...) "
+                "(hrlpc play does so for the keyboard)."
+            ) from None
 
 
 def _run_episodes(
@@ -353,6 +372,7 @@ def evaluate_shared_control(
             "SharedControlPolicy(model, alpha=..., beta=...), or use SharedControlPolicy.pretrained()."
         )
     named = named_pilots(pilots)
+    check_copyable(named)
     seeds = [seed + j for j in range(n_episodes)]
     env_kwargs = dict(env_kwargs or {})
     progress = tqdm(total=len(named) * len(modes) * n_episodes, desc="evaluating", disable=not progress_bar)

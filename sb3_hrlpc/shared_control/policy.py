@@ -9,8 +9,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
-from sb3_hrlpc.common.layout import STATE_DIM
+from sb3_hrlpc.common.layout import OBS_DIM, STATE_DIM
 from sb3_hrlpc.common.masking import masked_argmax_np
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.combine import UnionConstraint
@@ -87,6 +88,7 @@ class MemberView:
             raise TypeError(
                 f"model must be a trained HRLPC or sb3-contrib QR-DQN model, got {type(model).__name__}{hint}."
             )
+        check_model_spaces(model)
         self.model = model
         if is_hrlpc:
             record = model.members[model.member_index(member)]
@@ -108,6 +110,24 @@ class MemberView:
         with th.no_grad():
             obs_tensor, _ = policy.obs_to_tensor(observations)
             return policy.quantile_net(obs_tensor).mean(dim=1).cpu().numpy()
+
+
+def check_model_spaces(model: Any) -> None:
+    """Refuse a model that does not act on the target-conditioned observation of
+    :class:`~sb3_hrlpc.envs.LunarLanderTarget` (``OBS_DIM`` = 9 floats: the state and the target's x) with
+    ``Discrete`` actions: the copilot rebuilds exactly that observation from the decoded target.
+
+    :raises ValueError: naming the model's spaces and what to train instead
+    """
+    space = getattr(model, "observation_space", None)  # every SB3 model has one; a stand-in may not
+    shape = None if space is None else space.shape
+    if not isinstance(getattr(model, "action_space", None), spaces.Discrete) or shape not in (None, (OBS_DIM,)):
+        raise ValueError(
+            f"The copilot's model must act on sb3_hrlpc/LunarLanderTarget-v0's observation ({OBS_DIM} floats: the "
+            f"8 state values and the target's x) with Discrete actions; this {type(model).__name__} has observations "
+            f"of shape {shape} and actions {getattr(model, 'action_space', None)}. Train it on "
+            "gym.make('sb3_hrlpc/LunarLanderTarget-v0') (hrlpc train, or the README's example)."
+        )
 
 
 def check_intent_decoder(intent: Any) -> Any:
@@ -223,7 +243,23 @@ class SharedControlPolicy:
         self.arbitration_constraint = arbitration_constraint(model, self.view.constraint, arbitration_actions)
         self.n_actions = int(model.action_space.n)
         self.similarity = lunar_lander_similarity() if similarity is None else np.asarray(similarity, dtype=float)
+        if self.similarity.shape != (self.n_actions, self.n_actions):
+            raise ValueError(
+                f"similarity (rho) must be a {self.n_actions} x {self.n_actions} matrix, one row and column per action "
+                f"of the model, got shape {self.similarity.shape}."
+            )
         self.intent = default_intent_decoder() if intent is None else check_intent_decoder(intent)
+        decoder_actions = getattr(self.intent, "n_actions", self.n_actions)
+        if decoder_actions != self.n_actions:
+            raise ValueError(
+                f"The intent decoder reads a one-hot of {decoder_actions} pilot actions, the model has "
+                f"{self.n_actions} actions: build the decoder with n_actions={self.n_actions}."
+            )
+        #: diagnostics of the latest :meth:`predict`, one entry per env: ``kept`` (the human's action was executed),
+        #: ``replaced`` (a similar action a' was), ``overridden`` (the copilot's action a* was, and it is not the
+        #: human's), ``best_actions`` (a*), ``omega_alpha``, ``omega_beta``, ``cautious`` (flown with the trust's
+        #: cautious settings), ``unbudgeted``, ``target_estimate``, ``human_actions`` and, with a cost budget,
+        #: ``spent``
         self.last_info: dict[str, np.ndarray] = {}
         #: the decoder's state and the lander's x after the last ``predict``, for :meth:`observe_outcome`
         self._last_decoder_state: Any = None
@@ -361,6 +397,9 @@ class SharedControlPolicy:
         actions = np.asarray(actions, dtype=np.int64)
         if override == "member":
             actions = np.where(info["overridden"], own[rows], actions)
+            # the member's own action can be the human's: then the human's action was executed after all
+            kept = actions == human[rows]
+            info = {**info, "kept": kept, "overridden": info["overridden"] & ~kept}
         return actions, info
 
     def observe_outcome(self, outcome: str, env: int = 0) -> bool:
@@ -380,6 +419,8 @@ class SharedControlPolicy:
         :raises ValueError: for anything but one of the env's outcomes
         """
         check_outcome(outcome)
+        if self._last_x is not None and not 0 <= env < len(self._last_x):
+            raise IndexError(f"env {env} is outside the {len(self._last_x)} environments of the latest predict.")
         remember = getattr(self.intent, "observe_outcome", None)
         if remember is not None and self._last_decoder_state is not None:
             share = self._human_steps[env] / self._steps[env] if env < len(self._steps) and self._steps[env] else np.nan
@@ -423,6 +464,7 @@ class SharedControlPolicy:
         from sb3_hrlpc.shared_control import copilot_file
         from sb3_hrlpc.version import __version__
 
+        check_thresholds(self.alpha, self.beta, self.rule)  # set after construction: never write a file load refuses
         network = copilot_file.member_network(self.model, self.view.member)
         tensors = copilot_file.network_tensors(network)
         config = {
@@ -460,11 +502,16 @@ class SharedControlPolicy:
         :raises FileNotFoundError: when the file does not exist
         :raises CopilotFileError: (a ``ValueError``) when it is not a copilot file, is damaged or is a pickle
         """
-        from gymnasium import spaces
-
         from sb3_hrlpc.shared_control import copilot_file
 
+        if "arbitration_actions" in overrides:
+            raise TypeError(
+                "arbitration_actions cannot be changed on load: the file holds only the assisting member, not the "
+                "constraints the Omega sets would run over. Build the copilot from the trained model instead: "
+                "SharedControlPolicy(model, alpha, beta, arbitration_actions=...)."
+            )
         config, tensors = copilot_file.read_copilot(path)
+        copilot_file.check_decoder_class(path, config, "intent" in overrides)
         try:
             network = copilot_file.network_from_json(config["network"], tensors)
             constraint = copilot_file.constraint_from_json(config["constraint"])

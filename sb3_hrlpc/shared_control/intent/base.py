@@ -32,7 +32,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch as th
 
-from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM, TARGET_LIMIT
 
 #: Version of the dict / file format written by :meth:`IntentDecoder.to_dict`.
 FORMAT_VERSION = 1
@@ -44,14 +44,29 @@ DecoderState = tuple[np.ndarray, ...]
 def check_target_range(target_range: Sequence[float]) -> tuple[float, float]:
     """Return ``target_range`` as ``(low, high)`` floats.
 
-    :raises ValueError: unless it is a pair with ``low < high``
+    :raises ValueError: unless it is a pair with ``-TARGET_LIMIT <= low < high <= TARGET_LIMIT`` (where
+        :class:`~sb3_hrlpc.envs.LunarLanderTarget` can put the pad)
     """
     if len(target_range) != 2:
         raise ValueError(f"target_range must be (low, high), got {target_range!r}.")
     low, high = float(target_range[0]), float(target_range[1])
     if not low < high:
         raise ValueError(f"target_range must satisfy low < high, got {target_range!r}.")
+    if not -TARGET_LIMIT <= low < high <= TARGET_LIMIT:
+        raise ValueError(
+            f"target_range {target_range!r} reaches beyond where the env can put the pad (|x| <= {TARGET_LIMIT}, "
+            f"observation units); the env's default draws targets from {DEFAULT_TARGET_RANGE}."
+        )
     return low, high
+
+
+def check_n_candidates(n_candidates: Any) -> int:
+    """Return the number of candidate targets ``G`` as an int; raise unless it is a whole number >= 2."""
+    if isinstance(n_candidates, bool) or not isinstance(n_candidates, (int, float, np.integer)):
+        raise ValueError(f"n_candidates must be a whole number >= 2, got {n_candidates!r}.")
+    if int(n_candidates) != n_candidates or n_candidates < 2:
+        raise ValueError(f"n_candidates must be a whole number >= 2, got {n_candidates!r}.")
+    return int(n_candidates)
 
 
 class IntentDecoder(ABC):
@@ -75,7 +90,13 @@ class IntentDecoder(ABC):
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        IntentDecoder._registry[cls.__name__] = cls
+        known = IntentDecoder._registry.get(cls.__name__)
+        if known is not None and known.__module__.startswith("sb3_hrlpc.") and known.__module__ != cls.__module__:
+            raise TypeError(
+                f"sb3_hrlpc already has an intent decoder named {cls.__name__} ({known.__module__}), and decoders are "
+                "saved and loaded by class name: give this class another name."
+            )
+        IntentDecoder._registry[cls.__name__] = cls  # a class defined again (a reloaded module) replaces itself
 
     @property
     def obs_dim(self) -> int:
@@ -299,4 +320,11 @@ class PriorMeanDecoder(IntentDecoder):
         return np.full(obs.shape[0], self.prior_mean), (state[0] + 1,)
 
 
-__all__ = ["FORMAT_VERSION", "DecoderState", "IntentDecoder", "PriorMeanDecoder", "check_target_range"]
+__all__ = [
+    "FORMAT_VERSION",
+    "DecoderState",
+    "IntentDecoder",
+    "PriorMeanDecoder",
+    "check_n_candidates",
+    "check_target_range",
+]

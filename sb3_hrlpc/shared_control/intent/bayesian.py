@@ -18,7 +18,7 @@ from sb3_hrlpc.common.layout import (
 )
 from sb3_hrlpc.pilots import HeuristicPilot, gain_variants, pilot_population
 from sb3_hrlpc.pilots.heuristic import HeuristicBank
-from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder, check_n_candidates
 
 #: The weight an outcome gives the targets it rules out (``BayesianIntentDecoder.observe_outcome``): soft, not 0.
 OUTCOME_SLACK = 0.02
@@ -100,8 +100,7 @@ class BayesianIntentDecoder(IntentDecoder):
                     "A pilot model needs a vectorised intended_action(obs (N, 9)) -> (N,) (such as "
                     f"HeuristicPilot, or a mistake wrapper around one), got {model!r}."
                 )
-        if int(n_candidates) < 2:
-            raise ValueError(f"n_candidates must be >= 2, got {n_candidates}.")
+        n_candidates = check_n_candidates(n_candidates)
         if not 0.0 <= float(epsilon) <= 1.0:
             raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
         if not 0.0 < float(forgetting) <= 1.0:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, OBS_DIM, STATE_DIM, TARGET_INDEX
-from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder, check_n_candidates
 
 #: A Q-function over full observations: ``q_function(obs (N, 9) float32) -> (N, A)`` Q-values.
 QFunction = Callable[[np.ndarray], np.ndarray]
@@ -78,8 +78,7 @@ class QValueIntentDecoder(IntentDecoder):
         super().__init__(n_actions, target_range)
         if not float(temperature) > 0.0:
             raise ValueError(f"temperature (T) must be > 0, got {temperature}.")
-        if int(n_candidates) < 2:
-            raise ValueError(f"n_candidates must be >= 2, got {n_candidates}.")
+        n_candidates = check_n_candidates(n_candidates)
         if not 0.0 <= float(epsilon) < 1.0:
             raise ValueError(f"epsilon (share of random human actions) must be in [0, 1), got {epsilon}.")
         if not 0.0 < float(forgetting) <= 1.0:

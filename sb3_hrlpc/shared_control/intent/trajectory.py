@@ -32,7 +32,7 @@ from torch import nn
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.pilots import flawed_pilot_population, pilot_population
-from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
+from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder, check_n_candidates
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
 from sb3_hrlpc.shared_control.intent.networks import NetworkWeights, NormalisedMLP
 
@@ -106,8 +106,7 @@ class TrajectoryIntentDecoder(NetworkWeights, IntentDecoder):
         target_range: Sequence[float] = DEFAULT_TARGET_RANGE,
     ) -> None:
         super().__init__(n_actions, target_range)
-        if int(n_candidates) < 2:
-            raise ValueError(f"n_candidates must be >= 2, got {n_candidates}.")
+        n_candidates = check_n_candidates(n_candidates)
         if int(hidden_size) < 1:
             raise ValueError(f"hidden_size must be >= 1, got {hidden_size}.")
         lags = tuple(int(lag) for lag in lags)
