@@ -434,7 +434,7 @@ def plot(
         binned = pd.cut(hrlpc["timestep"], bins, include_lowest=True)
         share = pd.crosstab(binned, labelled, normalize="index")
         order = [*top, *(["other members"] if "other members" in share.columns else [])]
-        share = share[order]
+        share = share.reindex(columns=order, fill_value=0.0)  # a member whose episodes all end past the last bin
         centres = (bins[:-1] + bins[1:]) / 2
         bottom = np.zeros(len(share))
         for member in share.columns:
