@@ -392,8 +392,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CommandError(
             f"{str(final)!r} already exists; pass --overwrite to replace it, or give another --out folder."
         )
-    out.mkdir(parents=True, exist_ok=True)
-    env = _make_training_env(args.seed, feedback=not args.no_feedback, n_envs=args.n_envs)
     constraints = _constraints(args.constraints)
     if args.constraints_from:  # the person's own flights: their top-1 and top-2 actions, beside the others
         from sb3_hrlpc.constraints.demonstration import demonstration_constraints
@@ -402,6 +400,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             constraints += demonstration_constraints(args.constraints_from, seed=args.seed)
         except (FileNotFoundError, ValueError) as e:
             raise CommandError(f"--constraints-from: {_first_line(e)}") from None
+    out.mkdir(parents=True, exist_ok=True)  # after the checks: a refused command leaves nothing behind
+    env = _make_training_env(args.seed, feedback=not args.no_feedback, n_envs=args.n_envs)
     model = HRLPC(
         "MlpPolicy",
         env,
@@ -713,8 +713,10 @@ def cmd_play(args: argparse.Namespace) -> int:
         else:
             learned.save(args.save_decoder)
             print(f"The decoder learned from your landings is in {args.save_decoder} (fly with it: --decoder FILE)")
-    if args.record:
+    if args.record and any(row["steps"] > 0 for row in rows):
         print(f"Flights appended to {args.record} (learn from them: hrlpc train --constraints-from {args.record})")
+    elif args.record:
+        print(f"No flight was flown, so nothing was written to {args.record}.")
     return 0
 
 

@@ -261,6 +261,14 @@ def test_tune_on_a_storage_that_cannot_be_opened_exits_1_and_leaves_no_out_folde
     assert not (tmp_path / "out").exists()
 
 
+def test_train_with_a_flight_file_that_is_not_one_leaves_no_out_folder(tmp_path, capsys):
+    (tmp_path / "notes.jsonl").write_text("not a flight\n")
+    argv = ["train", "--constraints-from", str(tmp_path / "notes.jsonl"), "--timesteps", "10"]
+    line = one_line_error(capsys, 2, [*argv, "--out", str(tmp_path / "out")])
+    assert "--constraints-from" in line
+    assert not (tmp_path / "out").exists()
+
+
 def test_play_and_evaluate_without_a_model_say_when_no_copilot_is_shipped(monkeypatch, capsys):
     from sb3_hrlpc.shared_control import policy as policy_module
 

@@ -476,3 +476,77 @@ def test_graded_family_of_one_pilot_and_with_top_k():
     assert family[3].name == "all_pilots" and family[4].name.endswith("@top2")
     with pytest.raises(ValueError, match="at least one pilot"):
         graded_constraint_family([])
+
+
+# ---------------------------------------------------------------------------------- a user's own constraints
+def lunar_states(n=200, seed=0):
+    env = LunarLanderTarget()
+    obs, states, rng = env.reset(seed=seed)[0], [], np.random.default_rng(seed)
+    for _ in range(n):
+        states.append(obs)
+        obs, _, terminated, truncated, _ = env.step(int(rng.integers(4)))
+        if terminated or truncated:
+            obs = env.reset()[0]
+    return np.array(states, dtype=np.float32)
+
+
+def test_a_union_with_a_fallback_allows_where_its_rule_allows_nothing():
+    nothing_when_high = RuleConstraint(lambda o: np.tile(o[:, 1:2] < 0.5, (1, 4)), "nothing_when_high")
+    states = lunar_states()
+    with pytest.raises(EmptyMaskError):
+        nothing_when_high.mask(states)
+    union = UnionConstraint([nothing_when_high, Unconstrained(4)])
+    assert union.mask(states).all()  # the error message's advice works
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [
+        (lambda o: np.full((len(o), 4), 0.3), "values other than True/False"),  # probabilities
+        (lambda o: np.full((len(o), 4), np.nan), "values other than True/False"),
+        (lambda o: np.ones((1, 4), dtype=bool), r"mask of shape \(1, 4\), expected \(16, 4\)"),  # ignores the batch
+        (lambda o: np.zeros((len(o), 4), dtype=bool), "allows no action in any of 16 probe observations"),
+    ],
+)
+def test_a_broken_rule_is_refused_when_the_model_is_built(rule, message):
+    from sb3_hrlpc import HRLPC
+
+    with pytest.raises(ValueError, match=message):
+        HRLPC("MlpPolicy", LunarLanderTarget(), [Unconstrained(4), RuleConstraint(rule, "mine")], compile_loss=False)
+
+
+def test_a_rule_that_fails_in_some_states_is_named_in_the_error():
+    def legs(o):
+        if (o[:, 6] > 0).any():
+            raise KeyError("legs!")
+        return np.ones((len(o), 4), dtype=bool)
+
+    states = np.zeros((3, 9), dtype=np.float32)
+    states[1, 6] = 1.0
+    with pytest.raises(RuntimeError, match="Constraint 'legs' failed on a batch of 3 observations.*KeyError"):
+        RuleConstraint(legs, "legs").mask(states)
+    assert RuleConstraint(lambda o: np.ones((len(o), 4), dtype=np.int64), "ints").mask(states).dtype == bool
+
+
+def test_tolerance_one_accepts_every_action():
+    scores = np.array([[0.05, 0.0399, 0.1649, -0.0399]])  # best - 1 * (best - worst) rounds above worst
+    assert acceptable_actions(scores, tolerance=1.0).all()
+    expert_states = lunar_states()
+    assert PilotSetConstraint([HeuristicPilot("expert")], tolerance=1.0).mask(expert_states).all()
+
+
+class NoLeftExpert(HeuristicPilot):
+    """A user's pilot: the expert, but it never fires the left engine."""
+
+    def _intended_actions(self, obs):
+        actions = np.asarray(super()._intended_actions(obs))
+        return np.where(actions == 1, 0, actions)
+
+
+def test_a_constraint_from_a_users_pilot_subclass_follows_that_pilots_own_knowledge():
+    states = lunar_states()
+    pilot = NoLeftExpert("no_left")
+    mask = PilotConstraint([pilot]).mask(states)
+    intended = np.asarray(pilot.intended_action(states))
+    np.testing.assert_array_equal(mask.argmax(1), intended)
+    assert not mask[:, 1].any()

@@ -144,3 +144,26 @@ def test_a_class_path_finds_the_class_again():
 def test_a_bad_class_path_is_a_clear_error(path, message):
     with pytest.raises(ValueError, match=message):
         import_class(path, base=HRLPC if "Maskable" in path else None)
+
+
+def test_a_model_whose_rules_module_cannot_be_imported_says_which_and_what_to_do(tmp_path, monkeypatch):
+    import sys
+
+    from sb3_hrlpc.constraints.base import RuleConstraint
+    from sb3_hrlpc.envs import LunarLanderTarget
+
+    (tmp_path / "my_rules_for_the_test.py").write_text(
+        "import numpy as np\n\n\ndef no_main(o):\n    m = np.ones((len(o), 4), dtype=bool)\n    m[:, 2] = False\n"
+        "    return m\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import my_rules_for_the_test
+
+    rule = RuleConstraint(my_rules_for_the_test.no_main, "no_main")
+    model = HRLPC("MlpPolicy", LunarLanderTarget(), [Unconstrained(4), rule], compile_loss=False, n_quantiles=5,
+                  policy_kwargs=dict(net_arch=[16]))  # fmt: skip
+    model.save(tmp_path / "model")
+    monkeypatch.undo()  # the module's folder leaves sys.path
+    del sys.modules["my_rules_for_the_test"]
+    with pytest.raises(ValueError, match="module 'my_rules_for_the_test', which cannot be imported here"):
+        HRLPC.load(tmp_path / "model.zip")

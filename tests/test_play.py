@@ -98,6 +98,16 @@ def test_hrlpc_play_command_runs_headless_and_records_flights(tmp_path, copilot,
     empty = tmp_path / "empty.jsonl"
     assert main(["play", "--solo", "--episodes", "0", "--record", str(empty)]) == 0
     assert not empty.exists() and "nothing written" in capsys.readouterr().out
+    # a window closed before the first step flies nothing either: no "Flights appended" for a file never written
+    import sb3_hrlpc.shared_control.play as play_module
+
+    quit_row = {"episode": 0, "outcome": "quit", "steps": 0, "return": 0.0}
+    monkeypatch.setattr(play_module, "play", lambda *args, **kwargs: [quit_row])
+    never = tmp_path / "never.jsonl"
+    assert main(["play", "--solo", "--episodes", "2", "--record", str(never), "--log", str(log)]) == 0
+    printed = capsys.readouterr().out
+    assert "No flight was flown, so nothing was written" in printed and "Flights appended" not in printed
+    monkeypatch.undo()
     # without --model the shipped copilot flies; where none is shipped, that is said in one line
     monkeypatch.setattr(SharedControlPolicy, "pretrained", classmethod(lambda cls, **kw: copilot))
     assert main(["play", *common]) == 0

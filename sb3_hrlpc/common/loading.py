@@ -9,12 +9,13 @@ object (one way to name classes in saved files).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import io
 import json
 import pathlib
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import torch as th
@@ -95,6 +96,23 @@ def check_model_file(
             f"{shown!r} holds a model of another algorithm, not {algorithm}: its saved settings lack "
             f"{', '.join(absent)}. Load it with the class that saved it{' (' + hint + ')' if hint else ''}."
         )
+
+
+@contextlib.contextmanager
+def explain_missing_module(path: Any) -> Iterator[None]:
+    """Turn a ``ModuleNotFoundError`` while SB3 unpickles a model into a ``ValueError`` that says what to do.
+
+    A model file pickles its constraints and pilots (and the functions of rule constraints) by reference to the
+    module that defined them; that module must be importable where the model is loaded.
+    """
+    try:
+        yield
+    except ModuleNotFoundError as e:
+        raise ValueError(
+            f"{path} holds constraints, pilots or rules defined in the module {e.name!r}, which cannot be imported "
+            "here. Make that module importable (install it, or add its folder to PYTHONPATH) and load again; "
+            "functions defined in a script's __main__ load only from a script that defines them too."
+        ) from None
 
 
 def class_path(cls: type) -> str:

@@ -17,6 +17,10 @@ class EmptyMaskError(ValueError):
     """A constraint allowed no action in some state: it cannot be followed there."""
 
 
+#: How many observations :meth:`PolicyConstraint.check_observation_space` probes a constraint with.
+PROBE_STATES = 16
+
+
 class PolicyConstraint(ABC):
     """A policy constraint ``C_k(s)``: which of the ``n_actions`` discrete actions are allowed in ``s``.
 
@@ -49,6 +53,27 @@ class PolicyConstraint(ABC):
         :return: ``(n_actions,)`` or ``(B, n_actions)`` boolean mask
         :raises EmptyMaskError: when some state allows no action
         """
+        masks, batch, single = self._checked_masks(obs)
+        empty = ~masks.any(axis=1)
+        if empty.any():
+            i = int(np.flatnonzero(empty)[0])
+            raise EmptyMaskError(
+                f"Constraint '{self.name}' allows no action for observation {np.array2string(batch[i], precision=4)} "
+                f"({int(empty.sum())} of {len(batch)} states in this batch). A constraint must allow at least one "
+                "action in every state: widen the rule, or combine it with a fallback such as Unconstrained "
+                "(UnionConstraint([constraint, Unconstrained(n_actions)]))."
+            )
+        return masks[0] if single else masks
+
+    def mask_or_empty(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`mask` without the check that every state allows an action: for a part of a union, whose other
+        parts may allow what this one does not."""
+        masks, _, single = self._checked_masks(obs)
+        return masks[0] if single else masks
+
+    def _checked_masks(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``(masks (B, A) bool, batch (B, obs_dim), single)``: :meth:`_batch_mask` on the batch, its shape and its
+        values checked, and an error in it named with this constraint."""
         obs = np.asarray(obs, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
@@ -57,25 +82,30 @@ class PolicyConstraint(ABC):
                 f"Constraint '{self.name}' expects an observation of shape (obs_dim,) or (B, obs_dim), "
                 f"got shape {obs.shape}."
             )
-        masks = np.asarray(self._batch_mask(batch), dtype=bool)
-        if masks.shape != (batch.shape[0], self.n_actions):
+        try:
+            raw = np.asarray(self._batch_mask(batch))
+        except Exception as e:
+            raise RuntimeError(
+                f"Constraint '{self.name}' failed on a batch of {len(batch)} observations (the first: "
+                f"{np.array2string(batch[0], precision=4)}): {type(e).__name__}: {e}"
+            ) from e
+        if raw.shape != (batch.shape[0], self.n_actions):
             raise ValueError(
-                f"Constraint '{self.name}' returned a mask of shape {masks.shape}, "
+                f"Constraint '{self.name}' returned a mask of shape {raw.shape}, "
                 f"expected {(batch.shape[0], self.n_actions)}."
             )
-        empty = ~masks.any(axis=1)
-        if empty.any():
-            i = int(np.flatnonzero(empty)[0])
-            raise EmptyMaskError(
-                f"Constraint '{self.name}' allows no action for observation {np.array2string(batch[i], precision=4)} "
-                f"({int(empty.sum())} of {len(batch)} states in this batch). A constraint must allow at least one "
-                "action in every state: widen the rule, or combine it with a fallback such as Unconstrained."
+        if raw.dtype != bool and not np.isin(raw, (0, 1)).all():  # probabilities, NaN, counts: not a mask
+            odd = raw[~np.isin(raw, (0, 1))].ravel()[:3]
+            raise ValueError(
+                f"Constraint '{self.name}' returned a mask with values other than True/False (0/1), e.g. {odd}: "
+                "return a boolean mask (True = allowed), for example probabilities >= a threshold."
             )
-        return masks[0] if single else masks
+        return raw.astype(bool, copy=False), batch, single
 
     def check_observation_space(self, observation_space: Any) -> None:
         """Raise a ValueError, before any training, unless this constraint can read the observations of
-        ``observation_space`` (a 1-D Box): its declared :attr:`obs_dim`, then one mask of a zero observation.
+        ``observation_space`` (a 1-D Box): its declared :attr:`obs_dim`, then the masks of a few probe observations
+        (a zero observation and random ones): of the right shape for the batch, and not empty in every one.
 
         :param observation_space: the env's observation space
         """
@@ -90,15 +120,25 @@ class PolicyConstraint(ABC):
                 f"Constraint '{self.name}' reads observations of {self.obs_dim} values, but the env's have shape "
                 f"{shape}. {hint}"
             )
+        probes = np.zeros((PROBE_STATES, *shape), dtype=np.float32)
+        probes[1:] = np.random.default_rng(0).normal(scale=0.5, size=(PROBE_STATES - 1, *shape))
+        low, high = getattr(observation_space, "low", None), getattr(observation_space, "high", None)
+        if low is not None and high is not None:
+            probes = np.clip(probes, low, high).astype(np.float32)
         try:
-            self.mask(np.zeros((1, *shape), dtype=np.float32))
-        except EmptyMaskError:  # it reads the observation; that it allows nothing in this one state is no misfit
-            pass
+            masks = self.mask_or_empty(probes)
         except Exception as e:
+            cause = e.__cause__ if isinstance(e, RuntimeError) and e.__cause__ is not None else e
             raise ValueError(
                 f"Constraint '{self.name}' cannot read the env's observations of shape {shape} "
-                f"({type(e).__name__}: {e}). {hint}"
+                f"({type(cause).__name__}: {cause}). {hint}"
             ) from e
+        if not masks.any(axis=1).any():  # one empty state may be a rare one; all of them is a broken rule
+            raise EmptyMaskError(
+                f"Constraint '{self.name}' allows no action in any of {PROBE_STATES} probe observations (a zero "
+                "observation and random ones): a constraint must allow at least one action in every state. Check "
+                "its rule, or combine it with a fallback: UnionConstraint([constraint, Unconstrained(n_actions)])."
+            )
 
     def mean_allowed_actions(self, observations: np.ndarray) -> float:
         """Mean number of actions the constraint allows on a sample of states (1.0: a fixed policy there).

@@ -70,8 +70,8 @@ class UnionConstraint(PolicyConstraint):
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         allowed = np.zeros((len(observations), self.n_actions), dtype=bool)
-        for part in self.parts:
-            allowed |= part.mask(observations)
+        for part in self.parts:  # a part may allow nothing where another part allows something
+            allowed |= part.mask_or_empty(observations)
         return allowed
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:

@@ -158,9 +158,12 @@ def acceptable_actions(scores: np.ndarray, top_k: int = 1, tolerance: float = 0.
         ranks = np.empty_like(order)
         np.put_along_axis(ranks, order, np.broadcast_to(np.arange(n_actions), scores.shape).copy(), axis=1)
         accepted = ranks < top_k
-    if tolerance > 0.0:
+    if tolerance >= 1.0:
+        accepted[:] = True
+    elif tolerance > 0.0:
         best, worst = scores.max(axis=1, keepdims=True), scores.min(axis=1, keepdims=True)
-        accepted |= scores >= best - tolerance * (best - worst)
+        spread = best - worst
+        accepted |= scores >= best - tolerance * spread - 1e-9 * spread  # rounding must not drop a boundary action
     return accepted
 
 

@@ -17,7 +17,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 
-from sb3_hrlpc.common.loading import check_model_file
+from sb3_hrlpc.common.loading import check_model_file, explain_missing_module
 from sb3_hrlpc.common.masking import as_mask_batch
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks, loss
@@ -475,7 +475,8 @@ class HRLPC(EpisodicEnsembleAlgorithm):
                 "return_range cannot be changed on load: the bandit's running return range is part of its state; "
                 "train a new model with it."
             )
-        model = super().load(path, *args, **kwargs)
+        with explain_missing_module(path):
+            model = super().load(path, *args, **kwargs)
         model._apply_loaded_settings(kwargs)
         return model
 

@@ -230,11 +230,20 @@ class HeuristicBank:
 
     @staticmethod
     def _resolve(model: Any) -> dict[str, float] | None:
+        """The gains that reproduce ``model``'s intended actions, or ``None`` when only the model itself can tell.
+
+        Only the package's own classes are resolved (exact types): a subclass may change what the pilot knows
+        (an overridden ``_intended_actions``, ``_transform_obs``, ...), so it is asked itself.
+        """
+        from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, NoisyPilot
+
         shift = 0.0
         while isinstance(model, PilotWrapper):
+            if type(model) not in (NoisyPilot, LaggyPilot, FatiguePilot, BiasedPilot):
+                return None
             shift += float(getattr(model, "bias", 0.0))  # BiasedPilot shows the inner pilot target + bias
             model = model.pilot
-        if not isinstance(model, HeuristicPilot):
+        if type(model) is not HeuristicPilot:
             return None
         gains = model.gains
         gains["aim_offset"] += shift

@@ -22,7 +22,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_hrlpc.common.loading import check_model_file
+from sb3_hrlpc.common.loading import check_model_file, explain_missing_module
 from sb3_hrlpc.common.masking import as_mask_batch, masked_argmax, sample_allowed
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.qrdqn_mask.mask_sources import (
@@ -477,7 +477,8 @@ class MaskableQRDQN(QRDQN):
         ``QRDQN``, an ``HRLPC``), is a :class:`ValueError` that says what is wrong, and nothing is loaded.
         """
         check_model_file(path, cls.__name__, ("_uses_constraint",), hint="e.g. QRDQN.load or HRLPC.load")
-        return super().load(path, *args, **kwargs)
+        with explain_missing_module(path):
+            return super().load(path, *args, **kwargs)
 
     def learn(
         self: SelfMaskableQRDQN,
