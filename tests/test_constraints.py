@@ -550,3 +550,18 @@ def test_a_constraint_from_a_users_pilot_subclass_follows_that_pilots_own_knowle
     intended = np.asarray(pilot.intended_action(states))
     np.testing.assert_array_equal(mask.argmax(1), intended)
     assert not mask[:, 1].any()
+
+
+def test_a_registered_rule_keeps_its_name_when_its_function_comes_back_as_a_copy():
+    def no_main(o):
+        m = np.ones((len(o), 4), dtype=bool)
+        m[:, 2] = False
+        return m
+
+    register_rule("test_kept_name_no_main", no_main)
+    constraint = RuleConstraint("test_kept_name_no_main")
+    import cloudpickle
+
+    loaded = cloudpickle.loads(cloudpickle.dumps(constraint))  # as SB3 saves and loads the model's constraints
+    loaded.rule = lambda o: no_main(o)  # in another process the unpickled function is another object
+    assert loaded.get_config()["rule"] == "test_kept_name_no_main"

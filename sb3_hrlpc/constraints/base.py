@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.constraints.registry import Rule, get_rule, register_constraint, rule_name
+from sb3_hrlpc.constraints.registry import Rule, get_rule, register_constraint, registered_rules, rule_name
 
 
 class EmptyMaskError(ValueError):
@@ -248,12 +248,18 @@ class RuleConstraint(PolicyConstraint):
                 raise ValueError("RuleConstraint with an unregistered function needs a name=...")
         super().__init__(name, n_actions)
         self.rule = rule
+        #: the rule's registered name when the constraint was built: a model file pickles the function itself, so
+        #: after loading it (in a process that registers the rule again) the name still finds the rule
+        self.rule_registered_as = rule_name(rule)
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         return self.rule(observations)
 
     def get_config(self) -> dict[str, Any]:
         registered = rule_name(self.rule)
+        earlier = getattr(self, "rule_registered_as", None)  # absent in constraints pickled before it existed
+        if registered is None and earlier is not None and earlier in registered_rules():
+            registered = earlier
         if registered is None:
             raise ValueError(
                 f"Rule constraint '{self.name}' uses the function {self.rule!r}, which is not registered, so it "
