@@ -167,3 +167,9 @@ def test_a_model_whose_rules_module_cannot_be_imported_says_which_and_what_to_do
     del sys.modules["my_rules_for_the_test"]
     with pytest.raises(ValueError, match="module 'my_rules_for_the_test', which cannot be imported here"):
         HRLPC.load(tmp_path / "model.zip")
+
+
+def test_a_model_saved_without_its_constraints_says_so_not_another_algorithm(tmp_path):
+    make(HRLPC).save(tmp_path / "model", exclude=["constraints"])
+    with pytest.raises(ValueError, match="this HRLPC model was saved without constraints"):
+        HRLPC.load(tmp_path / "model.zip")

@@ -91,6 +91,11 @@ def check_model_file(
             f"{shown!r} is damaged: its saved settings ('data') are not valid JSON ({e}). {_REPAIR}"
         ) from None
     absent = [key for key in marker_keys if key not in data]
+    if absent and len(absent) < len(marker_keys):  # a model of this class, saved with save(path, exclude=[...])
+        raise ValueError(
+            f"{shown!r}: this {algorithm} model was saved without {', '.join(absent)} (save(path, exclude=[...])?), "
+            f"which {algorithm} needs to load: save the model again without excluding them."
+        )
     if absent:
         raise ValueError(
             f"{shown!r} holds a model of another algorithm, not {algorithm}: its saved settings lack "
