@@ -563,5 +563,23 @@ def test_a_registered_rule_keeps_its_name_when_its_function_comes_back_as_a_copy
     import cloudpickle
 
     loaded = cloudpickle.loads(cloudpickle.dumps(constraint))  # as SB3 saves and loads the model's constraints
-    loaded.rule = lambda o: no_main(o)  # in another process the unpickled function is another object
+    assert loaded.rule is not no_main  # a local function is pickled by value: the loaded one is a copy
     assert loaded.get_config()["rule"] == "test_kept_name_no_main"
+    loaded.rule = lambda o: np.ones((len(o), 4), dtype=bool)  # another rule under that name is not shipped as it
+    with pytest.raises(ValueError, match="not registered"):
+        loaded.get_config()
+
+
+def test_a_constraint_built_on_another_keeps_its_empty_mask_error_and_is_built_when_few_probes_are_empty():
+    from sb3_hrlpc import HRLPC
+
+    far_left = RuleConstraint(lambda o: np.tile(o[:, :1] > -1.0, (1, 4)), "far_left")  # empty only where x <= -1
+
+    class OnTopOf(PolicyConstraint):
+        def _batch_mask(self, observations):
+            return far_left.mask(observations)
+
+    on_top = OnTopOf("on_top", 4)
+    with pytest.raises(EmptyMaskError, match="far_left"):
+        on_top.mask(np.full((2, 9), -2.0, dtype=np.float32))
+    HRLPC("MlpPolicy", LunarLanderTarget(), [Unconstrained(4), on_top], compile_loss=False)  # not refused

@@ -398,8 +398,10 @@ def test_a_decoder_grid_beyond_the_pad_or_of_a_fractional_size_is_refused():
     from sb3_hrlpc.pilots import pilot_population
     from sb3_hrlpc.shared_control.intent import BayesianIntentDecoder
 
-    with pytest.raises(ValueError, match=r"reaches beyond where the env can put the pad"):
-        PriorMeanDecoder(target_range=(0.6, 0.9))
+    with pytest.warns(UserWarning, match=r"reaches beyond where the env can put the pad"):
+        wide = PriorMeanDecoder(target_range=(-1.0, 1.0))  # a warning: decoder files saved with such a range load
+    with pytest.warns(UserWarning, match=r"reaches beyond"):
+        assert PriorMeanDecoder.from_dict(wide.to_dict()).target_range == (-1.0, 1.0)
     with pytest.raises(ValueError, match="n_candidates must be a whole number >= 2, got 2.7"):
         BayesianIntentDecoder(pilot_population()[:1], n_candidates=2.7)
 

@@ -138,6 +138,15 @@ def test_a_study_run_with_plain_optuna_ships_the_set_up_it_was_tuned_with(model,
         study.optimize(other, n_trials=1)  # refused, not mixed in
 
 
+def test_a_decoder_factory_that_builds_a_fresh_network_each_time_tunes(model, pilots, monkeypatch):
+    from sb3_hrlpc.shared_control.intent import TrajectoryIntentDecoder
+
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
+    fast = {**FAST, "intent_factory": lambda: TrajectoryIntentDecoder()}  # random weights at each call
+    study = tune_alpha_beta(model, pilots, 3, storage="memory", pruner="none", **fast)
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 3
+
+
 def test_every_trial_flies_the_same_episodes_so_equal_thresholds_score_equally(model, pilots):
     study = create_study("paired", storage="memory", pruner="none")
     for _ in range(2):

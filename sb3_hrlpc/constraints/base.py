@@ -21,6 +21,14 @@ class EmptyMaskError(ValueError):
 PROBE_STATES = 16
 
 
+def _same_code(a: Any, b: Any) -> bool:
+    """Whether two functions have the same code and constants (one unpickled from the other, say)."""
+    code_a, code_b = getattr(a, "__code__", None), getattr(b, "__code__", None)
+    if code_a is None or code_b is None:
+        return False
+    return code_a.co_code == code_b.co_code and repr(code_a.co_consts) == repr(code_b.co_consts)
+
+
 class PolicyConstraint(ABC):
     """A policy constraint ``C_k(s)``: which of the ``n_actions`` discrete actions are allowed in ``s``.
 
@@ -52,6 +60,8 @@ class PolicyConstraint(ABC):
         :param obs: one observation ``(obs_dim,)`` or a batch ``(B, obs_dim)``
         :return: ``(n_actions,)`` or ``(B, n_actions)`` boolean mask
         :raises EmptyMaskError: when some state allows no action
+        :raises ValueError: for a mask of the wrong shape or values, or a rule that raised a ValueError
+        :raises RuntimeError: for a rule that raised anything else (the message names the constraint)
         """
         masks, batch, single = self._checked_masks(obs)
         empty = ~masks.any(axis=1)
@@ -84,8 +94,11 @@ class PolicyConstraint(ABC):
             )
         try:
             raw = np.asarray(self._batch_mask(batch))
-        except Exception as e:
-            raise RuntimeError(
+        except EmptyMaskError:  # a constraint built on another one's mask: that one's message says it all
+            raise
+        except Exception as e:  # named with this constraint, in the same family (ValueError stays a ValueError)
+            kind = ValueError if isinstance(e, ValueError) else RuntimeError
+            raise kind(
                 f"Constraint '{self.name}' failed on a batch of {len(batch)} observations (the first: "
                 f"{np.array2string(batch[0], precision=4)}): {type(e).__name__}: {e}"
             ) from e
@@ -127,8 +140,10 @@ class PolicyConstraint(ABC):
             probes = np.clip(probes, low, high).astype(np.float32)
         try:
             masks = self.mask_or_empty(probes)
+        except EmptyMaskError:  # raised by a constraint it is built on: one empty probe state may be a rare one
+            return
         except Exception as e:
-            cause = e.__cause__ if isinstance(e, RuntimeError) and e.__cause__ is not None else e
+            cause = e.__cause__ if e.__cause__ is not None else e
             raise ValueError(
                 f"Constraint '{self.name}' cannot read the env's observations of shape {shape} "
                 f"({type(cause).__name__}: {cause}). {hint}"
@@ -258,8 +273,8 @@ class RuleConstraint(PolicyConstraint):
     def get_config(self) -> dict[str, Any]:
         registered = rule_name(self.rule)
         earlier = getattr(self, "rule_registered_as", None)  # absent in constraints pickled before it existed
-        if registered is None and earlier is not None and earlier in registered_rules():
-            registered = earlier
+        if registered is None and earlier in registered_rules() and _same_code(registered_rules()[earlier], self.rule):
+            registered = earlier  # the registered function is this one, unpickled: same name, same code
         if registered is None:
             raise ValueError(
                 f"Rule constraint '{self.name}' uses the function {self.rule!r}, which is not registered, so it "

@@ -211,6 +211,13 @@ class SharedControlObjective:
             trust=None if self.trust is None else OutcomeTrust.from_dict(self.trust),
         )
 
+    def study_config(self) -> dict[str, Any]:
+        """:meth:`config`, computed once: a decoder factory may build a freshly initialised network at each call,
+        whose weights (part of the record) differ every time."""
+        if getattr(self, "_study_config", None) is None:
+            self._study_config = self.config()
+        return self._study_config
+
     def config(self) -> dict[str, Any]:
         """What must agree between workers of one study for their scores to be comparable (JSON-ready)."""
         config = {
@@ -233,7 +240,7 @@ class SharedControlObjective:
 
     def __call__(self, trial: optuna.Trial) -> float:
         """Evaluate one trial, pilot by pilot, reporting the running score and pruning when told to."""
-        check_study_config(trial.study, self.config())
+        check_study_config(trial.study, self.study_config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         wins: dict[str, float] = {}
@@ -330,7 +337,7 @@ class TradeOffObjective(SharedControlObjective):
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:  # type: ignore[override]
         """Evaluate one trial with every pilot and return its objective values."""
-        check_study_config(trial.study, self.config())
+        check_study_config(trial.study, self.study_config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         results = evaluate_shared_control(

@@ -198,7 +198,7 @@ def _optimize(
         heartbeat_interval=heartbeat_interval,
         grace_period=grace_period,
     )
-    check_study_config(study, objective.config())
+    check_study_config(study, objective.study_config())
     if sampler_seed is None and seed is not None and study.trials and not isinstance(sampler, BaseSampler):
         # the same command run again: a sampler seeded as the first run's would draw the first run's points again
         study.sampler = make_sampler(sampler, seed=seed + len(study.trials), constraints_func=constraints_func)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import io
 import os
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
@@ -44,18 +45,20 @@ DecoderState = tuple[np.ndarray, ...]
 def check_target_range(target_range: Sequence[float]) -> tuple[float, float]:
     """Return ``target_range`` as ``(low, high)`` floats.
 
-    :raises ValueError: unless it is a pair with ``-TARGET_LIMIT <= low < high <= TARGET_LIMIT`` (where
-        :class:`~sb3_hrlpc.envs.LunarLanderTarget` can put the pad)
+    :raises ValueError: unless it is a pair with ``low < high``; a range beyond ``|x| <= TARGET_LIMIT`` (where
+        :class:`~sb3_hrlpc.envs.LunarLanderTarget` can put the pad) is a warning
     """
     if len(target_range) != 2:
         raise ValueError(f"target_range must be (low, high), got {target_range!r}.")
     low, high = float(target_range[0]), float(target_range[1])
     if not low < high:
         raise ValueError(f"target_range must satisfy low < high, got {target_range!r}.")
-    if not -TARGET_LIMIT <= low < high <= TARGET_LIMIT:
-        raise ValueError(
+    if not -TARGET_LIMIT <= low < high <= TARGET_LIMIT:  # a warning: decoders saved with such a range still load
+        warnings.warn(
             f"target_range {target_range!r} reaches beyond where the env can put the pad (|x| <= {TARGET_LIMIT}, "
-            f"observation units); the env's default draws targets from {DEFAULT_TARGET_RANGE}."
+            f"observation units): candidates there are never the target. The env's default draws targets from "
+            f"{DEFAULT_TARGET_RANGE}.",
+            stacklevel=3,
         )
     return low, high
 
