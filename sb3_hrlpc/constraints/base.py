@@ -107,8 +107,9 @@ class PolicyConstraint(ABC):
                 f"Constraint '{self.name}' returned a mask of shape {raw.shape}, "
                 f"expected {(batch.shape[0], self.n_actions)}."
             )
-        if raw.dtype != bool and not np.isin(raw, (0, 1)).all():  # probabilities, NaN, counts: not a mask
-            odd = raw[~np.isin(raw, (0, 1))].ravel()[:3]
+        binary = raw.dtype == bool or np.isin(raw, (0, 1))  # probabilities, NaN, counts: not a mask
+        if not np.all(binary):
+            odd = raw[~binary].ravel()[:3]
             raise ValueError(
                 f"Constraint '{self.name}' returned a mask with values other than True/False (0/1), e.g. {odd}: "
                 "return a boolean mask (True = allowed), for example probabilities >= a threshold."

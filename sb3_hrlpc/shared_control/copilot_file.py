@@ -344,24 +344,6 @@ def decoder_to_json(decoder: Any, tensors: dict[str, th.Tensor]) -> dict[str, An
     }
 
 
-def check_decoder_class(path: str | pathlib.Path, config: dict[str, Any], replaced: bool) -> None:
-    """Refuse, with what to do, a copilot file whose decoder class this process has not defined (a user's decoder
-    whose module is not imported yet); nothing to check when the decoder is ``replaced`` on load.
-
-    :raises CopilotFileError: naming the class
-    """
-    from sb3_hrlpc.shared_control.intent import IntentDecoder
-
-    name = config.get("decoder", {}).get("class") if isinstance(config.get("decoder"), dict) else None
-    if replaced or not isinstance(name, str) or name in IntentDecoder._registry:
-        return
-    raise CopilotFileError(
-        f"{path}: its intent decoder is a {name}, a class this process has not defined. Decoders register "
-        "themselves when their class is defined: import the module that defines it before loading, or pass "
-        "intent=... to SharedControlPolicy.load."
-    )
-
-
 def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor]) -> Any:
     """Rebuild the intent decoder saved by :func:`decoder_to_json` (its class from the decoders' registry)."""
     from sb3_hrlpc.shared_control.intent import IntentDecoder

@@ -23,6 +23,7 @@ from sb3_hrlpc.shared_control.arbitration import (
     get_arbitration_rule,
 )
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
+from sb3_hrlpc.shared_control.intent.base import UnknownDecoderClassError
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 from sb3_hrlpc.shared_control.trust import OutcomeTrust, check_outcome
 
@@ -511,7 +512,6 @@ class SharedControlPolicy:
                 "SharedControlPolicy(model, alpha, beta, arbitration_actions=...)."
             )
         config, tensors = copilot_file.read_copilot(path)
-        copilot_file.check_decoder_class(path, config, "intent" in overrides)
         try:
             network = copilot_file.network_from_json(config["network"], tensors)
             constraint = copilot_file.constraint_from_json(config["constraint"])
@@ -536,6 +536,12 @@ class SharedControlPolicy:
                 kwargs["intent"] = copilot_file.decoder_from_json(config["decoder"], tensors)
         except copilot_file.CopilotFileError as e:
             raise copilot_file.CopilotFileError(f"{path}: {e}") from e
+        except UnknownDecoderClassError as e:  # not damaged: the user's decoder module is not imported yet
+            raise copilot_file.CopilotFileError(
+                f"{path}: its intent decoder is a {e.name}, a class this process has not defined. Decoders register "
+                "themselves when their class is defined: import the module that defines it before loading, or pass "
+                "intent=... to SharedControlPolicy.load."
+            ) from None
         except (KeyError, TypeError, ValueError) as e:
             raise copilot_file.CopilotFileError(
                 f"{path} is a damaged copilot file: its configuration is incomplete or wrong ({type(e).__name__}: "

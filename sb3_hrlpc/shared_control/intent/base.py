@@ -63,11 +63,25 @@ def check_target_range(target_range: Sequence[float]) -> tuple[float, float]:
     return low, high
 
 
+class UnknownDecoderClassError(ValueError):
+    """A saved decoder names a class this process has not defined (decoders register when their class is defined).
+
+    :param name: the class name in the saved decoder
+    :param known: the registered class names
+    """
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        super().__init__(
+            f"Unknown intent decoder class {name!r}; known: {known}. Decoders register themselves when their class "
+            "is defined: import the module that defines it first."
+        )
+        self.name = name
+
+
 def check_n_candidates(n_candidates: Any) -> int:
     """Return the number of candidate targets ``G`` as an int; raise unless it is a whole number >= 2."""
-    if isinstance(n_candidates, bool) or not isinstance(n_candidates, (int, float, np.integer)):
-        raise ValueError(f"n_candidates must be a whole number >= 2, got {n_candidates!r}.")
-    if int(n_candidates) != n_candidates or n_candidates < 2:
+    number = isinstance(n_candidates, (int, float, np.integer)) and not isinstance(n_candidates, bool)
+    if not number or int(n_candidates) != n_candidates or n_candidates < 2:
         raise ValueError(f"n_candidates must be a whole number >= 2, got {n_candidates!r}.")
     return int(n_candidates)
 
@@ -213,7 +227,7 @@ class IntentDecoder(ABC):
                 f"understands ({FORMAT_VERSION}); upgrade sb3_hrlpc."
             )
         if name not in IntentDecoder._registry:
-            raise ValueError(f"Unknown intent decoder class {name!r}; known: {sorted(IntentDecoder._registry)}.")
+            raise UnknownDecoderClassError(name, sorted(IntentDecoder._registry))
         decoder_cls = IntentDecoder._registry[name]
         if not issubclass(decoder_cls, cls):
             raise TypeError(f"The data holds a {name}, not a {cls.__name__}; load it with IntentDecoder.from_dict.")
@@ -328,6 +342,7 @@ __all__ = [
     "DecoderState",
     "IntentDecoder",
     "PriorMeanDecoder",
+    "UnknownDecoderClassError",
     "check_n_candidates",
     "check_target_range",
 ]
