@@ -61,7 +61,9 @@ def cli_numbers(work: Path) -> dict[str, Any]:
         "train_members": [
             [m.name, bool(m.active), int(m.n_episodes), round(float(m.mean_return), 9)] for m in model.members
         ],
-        "train_q_digest": _digest(np.stack([model.q_values(_probe_states(), member=k) for k in range(len(model.members))])),
+        "train_q_digest": _digest(
+            np.stack([model.q_values(_probe_states(), member=k) for k in range(len(model.members))])
+        ),
     }
     _hrlpc("evaluate", "--model", str(train / "hrlpc_model.zip"), "--episodes", "2", "--out", str(work / "eval"))
     numbers["evaluate_model"] = _rows(work / "eval" / "shared_control.csv")
@@ -71,8 +73,9 @@ def cli_numbers(work: Path) -> dict[str, Any]:
         "tune", "--model", str(train / "hrlpc_model.zip"), "--trials", "4", "--episodes", "1",
         "--storage", f"sqlite:///{work / 'tune.db'}", "--out", str(work / "tune"),
     )  # fmt: skip
+    varying = ("datetime", "duration", "user_attrs_worker")  # wall-clock times and the worker's pid
     numbers["tune_trials"] = [
-        {k: row[k] for k in row if not k.startswith(("datetime", "duration", "user_attrs_worker"))} for row in _rows(work / "tune" / "trials.csv")
+        {k: v for k, v in row.items() if not k.startswith(varying)} for row in _rows(work / "tune" / "trials.csv")
     ]
     return numbers
 
