@@ -7,7 +7,7 @@ win rate, crash rate and fidelity (the share of steps on which the volunteer's o
 ``alpha_beta.{md,csv,png}`` (heat maps) and ``alpha_beta_pareto.png`` (win rate against fidelity, each
 volunteer's Pareto front marked) under ``--out``.
 
-    python benchmarks/alpha_beta.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
+    python -m benchmarks.alpha_beta --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
 """
 
 from __future__ import annotations

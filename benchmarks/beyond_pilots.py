@@ -18,8 +18,8 @@ per-episode return and TD error ``delta_tau^k``, to study the elimination rule o
 ``beyond_pilots.png`` under ``--out``; while a run goes on, ``<name>.seed<N>.partial.json`` holds its checkpoints
 so far.
 
-    python benchmarks/beyond_pilots.py --timesteps 150000 --seeds 0 1 2 --workers 2
-    python benchmarks/beyond_pilots.py --quick   # smoke run, a few minutes
+    python -m benchmarks.beyond_pilots --timesteps 150000 --seeds 0 1 2 --workers 2
+    python -m benchmarks.beyond_pilots --quick   # smoke run, a few minutes
 """
 
 from __future__ import annotations
@@ -39,14 +39,14 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch as th
-from learning import bootstrap_ci, evaluate_greedy, interquartile_mean  # benchmarks/learning.py
 from sb3_contrib import QRDQN
-from settings import N_QUANTILES, NET_ARCH, PEER_KWARGS  # benchmarks/settings.py
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_hrlpc  # noqa: F401  (registers the env)
+from benchmarks.learning import bootstrap_ci, evaluate_greedy, interquartile_mean
+from benchmarks.settings import N_QUANTILES, NET_ARCH, PEER_KWARGS
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.constraints import graded_constraint_family
@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.quick:
         args.timesteps, args.seeds, args.episodes = 6000, [0], 5
     eval_every = args.eval_every or max(args.timesteps // 6, 1000)
-    command = "python benchmarks/beyond_pilots.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m benchmarks.beyond_pilots " + shlex.join(sys.argv[1:] if argv is None else argv)
     levers = (
         ("min_explore_share", args.min_explore_share),
         ("bootstrap", args.bootstrap),

@@ -12,7 +12,7 @@ reach; no member is built from the expert). It writes ``<out>.md`` and ``<out>.c
 
 Usage::
 
-    python benchmarks/constraints.py --episodes 20
+    python -m benchmarks.constraints --episodes 20
 """
 
 from __future__ import annotations

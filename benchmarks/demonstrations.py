@@ -16,7 +16,7 @@ and the spread (min-max). Writes ``<out>.csv`` and ``<out>.md`` with the command
 
 Usage::
 
-    python benchmarks/demonstrations.py --flights 1 5 20 50 --repeats 2
+    python -m benchmarks.demonstrations --flights 1 5 20 50 --repeats 2
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "demonstrations")
     args = parser.parse_args()
     th.set_num_threads(1)
-    command = "python " + " ".join(shlex.quote(a) for a in ["benchmarks/demonstrations.py", *sys.argv[1:]])
+    command = " ".join(["python", "-m", "benchmarks.demonstrations", *(shlex.quote(a) for a in sys.argv[1:])])
     rows, start = [], time.perf_counter()
     for pilot in args.pilots:
         for n in args.flights:

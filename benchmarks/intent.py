@@ -8,7 +8,7 @@ Two groups of pilots fly alone in ``SharedAutonomyEnv`` for N seeded episodes ea
   Gymnasium's own LunarLander heuristic (``gymnasium.envs.box2d.lunar_lander.heuristic``) steered to the target by
   shifting x, and the literature's surrogates built on it: laggy (repeat the previous action w.p. 0.85, as Yoneda
   et al. 2023, and 0.8, as Reddy et al. 2018) and noisy (a uniformly random action w.p. 0.3 and 0.15);
-- ``held_out_2``: a second design written fresh in this file and used for nothing but this evaluation:
+- ``held_out_2``: a second design written fresh for this benchmark and used for nothing but evaluation:
   ``GlideSlopePilot`` (a square-root braking profile for the horizontal speed, a predictive bang-bang attitude
   loop, a descent-speed schedule and attitude-first priorities; it lands on target in 20 of 20 episodes) and its
   laggy 0.8 and noisy 0.15 / 0.3 variants.
@@ -35,13 +35,13 @@ still running, then over the pilots of a group. Decoders:
 
 Writes ``benchmarks/results/intent.csv``, ``intent.md`` and ``intent.png`` (and ``lstm_decoder.pt``)::
 
-    python benchmarks/intent.py --model MODEL.zip --member unconstrained --temperature 0.05 0.1 0.3
+    python -m benchmarks.intent --model MODEL.zip --member unconstrained --temperature 0.05 0.1 0.3
 
 ``--model shipped`` uses the copilot shipped in the package (``SharedControlPolicy.pretrained()``).
 
 A quick check that it runs (about 3 minutes on one core; the numbers mean little)::
 
-    python benchmarks/intent.py --train-episodes 40 --epochs 2 --episodes 2 --out /tmp/intent_check
+    python -m benchmarks.intent --train-episodes 40 --epochs 2 --episodes 2 --out /tmp/intent_check
 """
 
 from __future__ import annotations
@@ -51,19 +51,16 @@ import csv
 import shlex
 import sys
 import time
-import types
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from gymnasium.envs.box2d.lunar_lander import heuristic
 
+from benchmarks.outside_pilots import held_out_pilots, held_out_pilots_2
 from sb3_hrlpc import HRLPC
-from sb3_hrlpc.common.layout import PAD_HALF_WIDTH_OBS, STATE_DIM, TARGET_INDEX
+from sb3_hrlpc.common.layout import PAD_HALF_WIDTH_OBS
 from sb3_hrlpc.pilots import (
     HeuristicPilot,
-    LaggyPilot,
-    NoisyPilot,
     flawed_pilot_population,
     pilot_population,
     volunteer_population,
@@ -82,103 +79,6 @@ from sb3_hrlpc.shared_control.intent import (
 
 REPORT_STEPS = (0, 10, 25, 50, 100, 200)
 RESULTS = Path(__file__).resolve().parent / "results"
-_DISCRETE_LANDER = types.SimpleNamespace(unwrapped=types.SimpleNamespace(continuous=False))
-
-
-class OutsideExpert:
-    """Gymnasium's LunarLander heuristic flying to the target: an expert of another design than ``HeuristicPilot``.
-
-    Gymnasium's heuristic lands at x = 0; it is given the state with x measured from the target instead.
-    Deterministic (``reset`` ignores its seed).
-    """
-
-    def __init__(self, name: str = "outside_expert") -> None:
-        self.name = name
-
-    def reset(self, seed: int | None = None) -> None:
-        pass
-
-    def act(self, obs: np.ndarray) -> int:
-        state = np.array(obs[:STATE_DIM], dtype=np.float64)
-        state[0] -= obs[TARGET_INDEX]
-        return int(heuristic(_DISCRETE_LANDER, state))
-
-
-def held_out_pilots() -> list:
-    """The outside expert and its laggy and noisy surrogates (the literature's settings)."""
-    return [
-        OutsideExpert("outside_expert"),
-        LaggyPilot(OutsideExpert(), 0.85, name="outside_laggy_0.85"),
-        LaggyPilot(OutsideExpert(), 0.8, name="outside_laggy_0.80"),
-        NoisyPilot(OutsideExpert(), 0.3, name="outside_noisy_0.30"),
-        NoisyPilot(OutsideExpert(), 0.15, name="outside_noisy_0.15"),
-    ]
-
-
-class GlideSlopePilot:
-    """A second outside design, written for this benchmark only (no decoder is built, trained or tuned on it).
-
-    Horizontal: the wanted speed toward the target follows a square-root braking profile,
-    ``v* = sign(e) min(sqrt(2 accel |e|), max_speed)`` with ``e = target - x``; the wanted lean is
-    ``clip(-lean_gain (v* - vx), +-max_lean)``. Attitude: bang-bang on the angle predicted ``lead`` seconds ahead
-    (``angle + lead * angular velocity``) with a dead band. Vertical: a descent-speed schedule
-    ``vy* = -(sink_base + sink_per_height * y)``, three times slower while farther than ``far`` from the target.
-    Priorities: a large attitude error first, then the main engine when falling faster than the schedule, then a
-    small attitude error, else noop. With a leg down: brake a fast fall, else noop. Deterministic.
-    """
-
-    def __init__(
-        self,
-        name: str = "glide_slope",
-        accel: float = 0.25,
-        max_speed: float = 0.35,
-        lean_gain: float = 2.0,
-        max_lean: float = 0.3,
-        lead: float = 0.6,
-        deadband: float = 0.06,
-        sink_base: float = 0.08,
-        sink_per_height: float = 0.35,
-        far: float = 0.25,
-    ) -> None:
-        self.name = name
-        self.accel, self.max_speed, self.lean_gain, self.max_lean = accel, max_speed, lean_gain, max_lean
-        self.lead, self.deadband, self.sink_base, self.sink_per_height, self.far = (
-            lead, deadband, sink_base, sink_per_height, far,
-        )  # fmt: skip
-
-    def reset(self, seed: int | None = None) -> None:
-        pass
-
-    def act(self, obs: np.ndarray) -> int:
-        x, y, vx, vy, angle, spin, left, right, target = (float(v) for v in obs[:9])
-        if left > 0.5 or right > 0.5:
-            return 2 if vy < -0.15 else 0
-        error = target - x
-        wanted_speed = np.sign(error) * min(np.sqrt(2 * self.accel * abs(error)), self.max_speed)
-        lean = float(np.clip(-self.lean_gain * (wanted_speed - vx), -self.max_lean, self.max_lean))
-        attitude_error = angle + self.lead * spin - lean
-        wanted_sink = -(self.sink_base + self.sink_per_height * max(y, 0.0))
-        if abs(error) > self.far:
-            wanted_sink *= 0.3
-        if abs(attitude_error) > 2.5 * self.deadband:
-            return 3 if attitude_error > 0 else 1
-        if vy < wanted_sink:
-            return 2
-        if attitude_error > self.deadband:
-            return 3
-        if attitude_error < -self.deadband:
-            return 1
-        return 0
-
-
-def held_out_pilots_2() -> list:
-    """The second outside design and its laggy and noisy variants."""
-    return [
-        GlideSlopePilot("glide_slope"),
-        LaggyPilot(GlideSlopePilot(), 0.8, name="glide_laggy_0.80"),
-        NoisyPilot(GlideSlopePilot(), 0.15, name="glide_noisy_0.15"),
-        NoisyPilot(GlideSlopePilot(), 0.3, name="glide_noisy_0.30"),
-    ]
 
 
 def per_pilot_curves(errors: np.ndarray, names: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -214,7 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(["python", "-m", "benchmarks.intent", *(sys.argv[1:] if argv is None else argv)])
     horizon = max(REPORT_STEPS) + 1
     start = time.perf_counter()
 

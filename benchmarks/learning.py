@@ -18,8 +18,8 @@ Runs go to ``--workers`` processes (one torch thread each); writes ``learning.md
 algorithm and seed), ``learning.episodes.csv`` (every training episode), ``learning.members.csv`` (HRLPC's members
 per seed) and ``learning.png`` under ``--out``.
 
-    python benchmarks/learning.py --timesteps 25000 --seeds 0 1 2 --episodes 30
-    python benchmarks/learning.py --quick   # smoke run, about a minute
+    python -m benchmarks.learning --timesteps 25000 --seeds 0 1 2 --episodes 30
+    python -m benchmarks.learning --quick   # smoke run, about a minute
 """
 
 from __future__ import annotations
@@ -41,12 +41,12 @@ import numpy as np
 import pandas as pd
 import torch as th
 from sb3_contrib import QRDQN
-from settings import N_QUANTILES, NET_ARCH, PEER_KWARGS  # benchmarks/settings.py
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_hrlpc  # noqa: F401  (registers the env)
+from benchmarks.settings import N_QUANTILES, NET_ARCH, PEER_KWARGS
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.constraints import pilot_constraint_family
@@ -503,7 +503,7 @@ def main(argv: list[str] | None = None) -> None:
             diffs = rng.choice(h, (args.resamples, len(h))).mean(1) - rng.choice(q, (args.resamples, len(q))).mean(1)
             low, high = np.percentile(diffs, [2.5, 97.5])
             differences.append(f"{column}: {h.mean() - q.mean():+.3f} [{low:+.3f}, {high:+.3f}]")
-    command = "python benchmarks/learning.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    command = "python -m benchmarks.learning " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     per_seed_columns = [
         "algorithm",
         "seed",

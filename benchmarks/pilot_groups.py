@@ -2,9 +2,9 @@
 
 - ``knowledge``: the 10 knowledge pilots of ``pilot_population()`` (the tuning pilots of the arbitration benchmarks);
 - ``volunteers`` and ``surrogates``: the 12 volunteers and the literature's 4 surrogates (the test pilots);
-- ``held_out`` .. ``held_out_5``: outside designs and their laggy / noisy variants (``intent.py``'s Gymnasium
-  heuristic and glide-slope pilot, ``outside_pilots_3.py``'s planner, ``outside_pilots_4.py``'s phase pilot and
-  ``outside_pilots_5.py``'s design), each written without reading the decoders.
+- ``held_out`` .. ``held_out_5``: the outside designs of ``benchmarks/outside_pilots.py`` (Gymnasium's heuristic,
+  the glide-slope pilot, the planner, the phase pilot and the gaze pilot) and their laggy / noisy variants, each
+  written without reading the decoders.
 
 Every call builds fresh pilots.
 """
@@ -13,65 +13,36 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-
-def _held_out() -> list:
-    from intent import held_out_pilots  # benchmarks/intent.py
-
-    return held_out_pilots()
-
-
-def _held_out_2() -> list:
-    from intent import held_out_pilots_2  # benchmarks/intent.py
-
-    return held_out_pilots_2()
+from benchmarks.outside_pilots import (
+    held_out_pilots,
+    held_out_pilots_2,
+    held_out_pilots_3,
+    held_out_pilots_4,
+    held_out_pilots_5,
+)
+from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, pilot_population, volunteer_population
 
 
-def _held_out_3() -> list:
-    from outside_pilots_3 import held_out_pilots_3  # benchmarks/outside_pilots_3.py
-
-    return held_out_pilots_3()
-
-
-def _held_out_4() -> list:
-    from outside_pilots_4 import held_out_pilots_4  # benchmarks/outside_pilots_4.py
-
-    return held_out_pilots_4()
-
-
-def _held_out_5() -> list:
-    from outside_pilots_5 import held_out_pilots_5  # benchmarks/outside_pilots_5.py
-
-    return held_out_pilots_5()
-
-
-def _knowledge() -> list:
-    from sb3_hrlpc.pilots import pilot_population
-
-    return pilot_population()
-
-
-def _volunteers() -> list:
-    from sb3_hrlpc.pilots import volunteer_population
-
-    return volunteer_population()
-
-
-def _surrogates() -> list:
-    from shared_control import surrogate_pilots  # benchmarks/shared_control.py
-
-    return surrogate_pilots()
+def surrogate_pilots() -> list:
+    """The literature's surrogate pilots, built on the default expert."""
+    return [
+        LaggyPilot(HeuristicPilot("x"), 0.85, name="surrogate_laggy_0.85 (Yoneda)"),
+        LaggyPilot(HeuristicPilot("x"), 0.8, name="surrogate_laggy_0.8 (Reddy)"),
+        NoisyPilot(HeuristicPilot("x"), 0.3, name="surrogate_noisy_0.3 (Yoneda)"),
+        NoisyPilot(HeuristicPilot("x"), 0.15, name="surrogate_noisy_0.15 (Reddy)"),
+    ]
 
 
 #: Builders of the groups, by name.
 PILOT_GROUPS: dict[str, Callable[[], list]] = {
-    "knowledge": _knowledge,
-    "volunteers": _volunteers,
-    "surrogates": _surrogates,
-    "held_out": _held_out,
-    "held_out_2": _held_out_2,
-    "held_out_3": _held_out_3,
-    "held_out_4": _held_out_4,
-    "held_out_5": _held_out_5,
+    "knowledge": pilot_population,
+    "volunteers": volunteer_population,
+    "surrogates": surrogate_pilots,
+    "held_out": held_out_pilots,
+    "held_out_2": held_out_pilots_2,
+    "held_out_3": held_out_pilots_3,
+    "held_out_4": held_out_pilots_4,
+    "held_out_5": held_out_pilots_5,
 }
 
 
@@ -80,7 +51,10 @@ DECODING_GROUPS = ("volunteers", "held_out", "held_out_2", "held_out_3", "held_o
 
 
 def pilots_of(groups: list[str]) -> list:
-    """Fresh pilots of the named groups, in order."""
+    """Fresh pilots of the named groups, in order.
+
+    :param groups: names of :data:`PILOT_GROUPS`
+    """
     unknown = [g for g in groups if g not in PILOT_GROUPS]
     if unknown:
         raise ValueError(f"Unknown pilot groups {unknown}; choose from {sorted(PILOT_GROUPS)}.")

@@ -8,8 +8,8 @@ command line.
 
 Usage::
 
-    python benchmarks/pilots.py --episodes 200 --workers 2
-    python benchmarks/pilots.py --episodes 200 --workers 2 --populations flawed --out benchmarks/results/pilots_flawed
+    python -m benchmarks.pilots --episodes 200 --workers 2
+    python -m benchmarks.pilots --episodes 200 --workers 2 --populations flawed --out benchmarks/results/pilots_flawed
 """
 
 from __future__ import annotations

@@ -9,10 +9,12 @@ It runs the user paths end to end on small, seeded work and writes every number 
 
 Run it before and after the change and compare the two files (``--compare``)::
 
-    python benchmarks/reference_numbers.py --out /tmp/before.json        # on the old commit
-    python benchmarks/reference_numbers.py --out /tmp/after.json --compare /tmp/before.json
+    python -m benchmarks.reference_numbers --out /tmp/before.json        # on the old commit
+    python -m benchmarks.reference_numbers --out /tmp/after.json --compare /tmp/before.json
 
-It takes about two minutes on one core. Numbers are compared exactly, not within a tolerance.
+It imports nothing from the other benchmarks, so ``python benchmarks/reference_numbers.py ...`` runs too (on a commit
+older than the benchmarks package, for one). It takes about two minutes on one core. Numbers are compared exactly,
+not within a tolerance.
 """
 
 from __future__ import annotations
@@ -61,7 +63,9 @@ def cli_numbers(work: Path) -> dict[str, Any]:
         "train_members": [
             [m.name, bool(m.active), int(m.n_episodes), round(float(m.mean_return), 9)] for m in model.members
         ],
-        "train_q_digest": _digest(np.stack([model.q_values(_probe_states(), member=k) for k in range(len(model.members))])),
+        "train_q_digest": _digest(
+            np.stack([model.q_values(_probe_states(), member=k) for k in range(len(model.members))])
+        ),
     }
     _hrlpc("evaluate", "--model", str(train / "hrlpc_model.zip"), "--episodes", "2", "--out", str(work / "eval"))
     numbers["evaluate_model"] = _rows(work / "eval" / "shared_control.csv")
@@ -72,7 +76,8 @@ def cli_numbers(work: Path) -> dict[str, Any]:
         "--storage", f"sqlite:///{work / 'tune.db'}", "--out", str(work / "tune"),
     )  # fmt: skip
     numbers["tune_trials"] = [
-        {k: row[k] for k in row if not k.startswith(("datetime", "duration", "user_attrs_worker"))} for row in _rows(work / "tune" / "trials.csv")
+        {k: row[k] for k in row if not k.startswith(("datetime", "duration", "user_attrs_worker"))}
+        for row in _rows(work / "tune" / "trials.csv")
     ]
     return numbers
 

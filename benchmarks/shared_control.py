@@ -13,12 +13,12 @@ the expert: laggy (repeats its previous action) with probability 0.85 (Yoneda et
 2018), noisy (a uniformly random action) with probability 0.3 (Yoneda) and 0.15 (Reddy). Success is the env's
 ``landed`` outcome: at rest or both legs down inside the pad (Yoneda's definition is close; Reddy counted a timeout
 over the pad, which is not counted here). Fidelity is the share of steps on which the pilot's own action is
-executed; every table shows it beside win and crash rates, and the issue's targets are checked per pilot.
+executed; every table shows it beside win and crash rates, and the project's targets are checked per pilot.
 
 Writes ``shared_control.{md,csv,png}`` under ``--out`` with the command that made them.
 
-    python benchmarks/shared_control.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
-    python benchmarks/shared_control.py --alpha 0.6 --beta 0.6 --min-q-range 0 5   # the shipped copilot
+    python -m benchmarks.shared_control --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
+    python -m benchmarks.shared_control --alpha 0.6 --beta 0.6 --min-q-range 0 5   # the shipped copilot
 """
 
 from __future__ import annotations
@@ -33,9 +33,10 @@ import torch as th
 from tqdm import tqdm
 
 import sb3_hrlpc  # noqa: F401
+from benchmarks.pilot_groups import PILOT_GROUPS, surrogate_pilots
 from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
-from sb3_hrlpc.pilots import HeuristicPilot, LaggyPilot, NoisyPilot, volunteer_population
+from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control import default_intent_decoder, evaluate_shared_control
 from sb3_hrlpc.shared_control.copilot_file import is_copilot_file
 from sb3_hrlpc.shared_control.evaluation import plot_rates
@@ -44,7 +45,8 @@ from sb3_hrlpc.shared_control.intent import remembering_pilots
 
 def shipped_arbitration(**overrides) -> SharedControlPolicy:
     """The shipped copilot's network, member and arbitration without what it learns from outcomes (no trust, the
-    default decoder): the copilot every benchmark before session 9 ran with, ``results/copilot_no_trust.zip``. The
+    default decoder): the copilot the benchmarks ran with before the shipped copilot learned from outcomes,
+    ``benchmarks/results/copilot_no_trust.zip``. The
     benchmarks that measure arbitration and trust options start from it, so their commands give their committed
     numbers.
 
@@ -55,7 +57,7 @@ def shipped_arbitration(**overrides) -> SharedControlPolicy:
 
 def shipped_with_default_decoder(**overrides) -> SharedControlPolicy:
     """The shipped copilot with its decoder pinned: ``default_intent_decoder()`` remembering pilots, what
-    ``sb3_hrlpc/data/copilot.zip`` holds since session 9. The benchmarks that compare a decoder with "the shipped
+    ``sb3_hrlpc/data/copilot.zip`` holds since it learns from outcomes. The benchmarks that compare a decoder with "the shipped
     decoder" start from it, so that their commands keep giving their committed numbers if the shipped file's decoder
     ever changes.
 
@@ -64,18 +66,8 @@ def shipped_with_default_decoder(**overrides) -> SharedControlPolicy:
     return SharedControlPolicy.pretrained(**{"intent": remembering_pilots(default_intent_decoder()), **overrides})
 
 
-def surrogate_pilots() -> list:
-    """The literature's surrogate pilots, built on the default expert."""
-    return [
-        LaggyPilot(HeuristicPilot("x"), 0.85, name="surrogate_laggy_0.85 (Yoneda)"),
-        LaggyPilot(HeuristicPilot("x"), 0.8, name="surrogate_laggy_0.8 (Reddy)"),
-        NoisyPilot(HeuristicPilot("x"), 0.3, name="surrogate_noisy_0.3 (Yoneda)"),
-        NoisyPilot(HeuristicPilot("x"), 0.15, name="surrogate_noisy_0.15 (Reddy)"),
-    ]
-
-
 def target_checks(rows: pd.DataFrame, setting: str) -> pd.DataFrame:
-    """The issue's shared-control targets, per pilot, for one setting."""
+    """The project's shared-control targets, per pilot, for one setting."""
     alone = rows[rows["setting"] == "pilot alone"].set_index("pilot")
     shared = rows[rows["setting"] == setting].set_index("pilot")
     checks = []
@@ -167,8 +159,6 @@ def add_tuning_test_arguments(parser: argparse.ArgumentParser, episodes: int, na
     :param episodes: the default of ``--episodes`` (per tuning pilot and setting)
     :param name: the default of ``--name`` (the result files' name)
     """
-    from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py (which imports this module lazily)
-
     parser.add_argument("--model", default=None, help="a copilot file (default: the shipped copilot)")
     parser.add_argument("--episodes", type=int, default=episodes, help="episodes per tuning pilot and setting")
     parser.add_argument("--test-episodes", type=int, default=20, help="episodes per test pilot and setting")

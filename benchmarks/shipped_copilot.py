@@ -6,8 +6,8 @@ arbitration_actions="all")`` with the default intent decoder, saves it in the pi
 evaluates the loaded copilot with the 12 volunteers and the literature's surrogates: each pilot alone, the agent
 alone and shared control, with win, crash and fidelity. Writes ``shipped_copilot.md``/``.csv`` under ``--out``.
 
-    python benchmarks/shipped_copilot.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 15
-    python benchmarks/shipped_copilot.py --from-copilot sb3_hrlpc/data/copilot.zip --min-q-range 8 --cost-memory 0.5
+    python -m benchmarks.shipped_copilot --model benchmarks/results/models/copilot_hrlpc.zip --episodes 15
+    python -m benchmarks.shipped_copilot --from-copilot sb3_hrlpc/data/copilot.zip --min-q-range 8 --cost-memory 0.5
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import sys
 import time
 
 import torch as th
-from shared_control import surrogate_pilots  # benchmarks/shared_control.py
 
+from benchmarks.pilot_groups import surrogate_pilots
 from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import volunteer_population
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/shipped_copilot.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m benchmarks.shipped_copilot " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
     if args.from_copilot is not None:  # the same network, new settings (no retraining)
         source = SharedControlPolicy.load(args.from_copilot)

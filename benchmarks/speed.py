@@ -16,7 +16,7 @@ ensemble does.
 
 Usage::
 
-    python benchmarks/speed.py --steps 1500 --rounds 5 --threads 1 2
+    python -m benchmarks.speed --steps 1500 --rounds 5 --threads 1 2
 
 writes ``benchmarks/results/speed.csv`` and ``benchmarks/results/speed.md``.
 """
@@ -36,9 +36,9 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from sb3_contrib import QRDQN
-from settings import PEER_KWARGS  # benchmarks/settings.py
 
 import sb3_hrlpc  # noqa: F401  (registers the envs)
+from benchmarks.settings import PEER_KWARGS
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC
 
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
             f"best ({q_best} thread(s), {np.median(runs[('QRDQN', q_best)]):.1f}): "
             f"**{paired_ratio((name, t), ('QRDQN', q_best)):.2f}x**"
         )
-    command = "python benchmarks/speed.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    command = "python -m benchmarks.speed " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     RESULTS.mkdir(parents=True, exist_ok=True)
     with open(RESULTS / f"{args.out}.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))

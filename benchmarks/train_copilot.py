@@ -6,7 +6,7 @@ wobbly, aims-left and aims-right pilots: each pilot's acceptable actions, their 
 term; then every member flies ``--episodes`` greedy episodes. Saves the SB3 model under ``--out`` and writes
 ``train_copilot.md`` with the command, the members table and each member's greedy rates.
 
-    python benchmarks/train_copilot.py --timesteps 80000 --seed 0
+    python -m benchmarks.train_copilot --timesteps 80000 --seed 0
 """
 
 from __future__ import annotations
@@ -21,11 +21,11 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch as th
-from learning import evaluate_greedy  # benchmarks/learning.py
-from settings import N_QUANTILES, NET_ARCH, PEER_KWARGS  # benchmarks/settings.py
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_hrlpc  # noqa: F401
+from benchmarks.learning import evaluate_greedy
+from benchmarks.settings import N_QUANTILES, NET_ARCH, PEER_KWARGS
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.constraints import graded_constraint_family
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/train_copilot.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m benchmarks.train_copilot " + shlex.join(sys.argv[1:] if argv is None else argv)
     env = make_vec_env(lambda: HumanFeedback(gym.make("sb3_hrlpc/LunarLanderTarget-v0")), n_envs=1, seed=args.seed)
     model = HRLPC(
         "MlpPolicy",

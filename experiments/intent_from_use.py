@@ -23,7 +23,7 @@ of which the decoder's settings were chosen on except by the scratch check descr
 
 Writes ``intent_from_use.{md,csv,png}`` (and ``.pilots.csv``, ``.shared.csv``) under ``--out``.
 
-    python benchmarks/intent_from_use.py --use-episodes 50 --k 10 20 30 40 --episodes 15 --workers 2
+    python -m experiments.intent_from_use --use-episodes 50 --k 10 20 30 40 --episodes 15 --workers 2
 """
 
 from __future__ import annotations
@@ -38,10 +38,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import per_pilot_curves  # benchmarks/intent.py
-from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
-from shared_control import shipped_with_default_decoder  # benchmarks/shared_control.py
 
+from benchmarks.intent import per_pilot_curves
+from benchmarks.pilot_groups import DECODING_GROUPS, PILOT_GROUPS
+from benchmarks.shared_control import shipped_with_default_decoder
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.envs import LunarLanderTarget
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent_from_use.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(["python", "-m", "experiments.intent_from_use", *(sys.argv[1:] if argv is None else argv)])
     started = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         results = list(pool.map(run_group, args.groups, [args] * len(args.groups)))

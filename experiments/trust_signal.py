@@ -12,7 +12,7 @@ seed order (each pilot told its outcomes), over the steps of every cautious epis
 If skilled and weak pilots score alike, no per-step rule can forgive the one and not the other. Nothing is chosen.
 Writes ``trust_signal.{md,csv}`` under ``--out``::
 
-    python benchmarks/trust_signal.py --episodes 20
+    python -m experiments.trust_signal --episodes 20
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import time
 import numpy as np
 import pandas as pd
 import torch as th
-from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
 
+from benchmarks.pilot_groups import PILOT_GROUPS, pilots_of
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.layout import STATE_DIM
 from sb3_hrlpc.common.reporting import markdown_table
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/trust_signal.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.trust_signal " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     copilot = SignalRecorder.load(pretrained_copilot_path())

@@ -23,7 +23,7 @@ decoders step by step on ``--memory-episodes`` full solo episodes per pilot (``i
 
 Writes ``intent_library_checks.{md,csv}`` under ``--out``::
 
-    python benchmarks/intent_library_checks.py --episodes 8 --memory-episodes 15 --workers 2
+    python -m experiments.intent_library_checks --episodes 8 --memory-episodes 15 --workers 2
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
 
+from benchmarks.pilot_groups import DECODING_GROUPS, PILOT_GROUPS
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, OBS_DIM, STATE_DIM, TARGET_INDEX
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
@@ -207,7 +207,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent_library_checks.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(
+        ["python", "-m", "experiments.intent_library_checks", *(sys.argv[1:] if argv is None else argv)]
+    )
     started = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(offline_checks, g, s, args.episodes) for s in args.test_seeds for g in DECODING_GROUPS]

@@ -26,7 +26,7 @@ For each decoder, on the 16 test pilots (12 volunteers, 4 surrogates), ``--episo
 
 Nothing is chosen here. Writes ``closed_loop_decoding.{md,csv}`` under ``--out``.
 
-    python benchmarks/closed_loop_decoding.py --episodes 20 --open-loop-episodes 15
+    python -m experiments.closed_loop_decoding --episodes 20 --open-loop-episodes 15
 """
 
 from __future__ import annotations
@@ -40,10 +40,10 @@ import time
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import per_pilot_curves  # benchmarks/intent.py
-from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
-from shared_control import shipped_arbitration  # benchmarks/shared_control.py
 
+from benchmarks.intent import per_pilot_curves
+from benchmarks.pilot_groups import PILOT_GROUPS, pilots_of
+from benchmarks.shared_control import shipped_arbitration
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import pilot_population
 from sb3_hrlpc.shared_control import evaluate_shared_control
@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/closed_loop_decoding.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.closed_loop_decoding " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     closed = closed_loop(args.episodes, args.seed)

@@ -8,11 +8,12 @@ the shipped copilot as it is: the issue's per-pilot targets per seed set and on 
 Wilson 95% intervals. Nothing is chosen here.
 
 "The copilot as shipped" is ``shared_control.shipped_arbitration()``: the shipped network and arbitration without
-what the shipped copilot learns from outcomes (the shipped file before session 9, ``results/copilot_no_trust.zip``).
+what the shipped copilot learns from outcomes (the shipped file before it learned from outcomes,
+``benchmarks/results/copilot_no_trust.zip``).
 
 Writes ``--name``.{md,csv} under ``--out``.
 
-    python benchmarks/trust_check.py --beta-c 0.8 --m-c 3 --patience never --lambda-c 0.5 --trusting-cost-memory none
+    python -m experiments.trust_check --beta-c 0.8 --m-c 3 --patience never --lambda-c 0.5 --trusting-cost-memory none
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ import time
 
 import pandas as pd
 import torch as th
-from pilot_groups import PILOT_GROUPS, pilots_of  # benchmarks/pilot_groups.py
-from shared_control import shipped_arbitration, summarise_settings  # benchmarks/shared_control.py
-from trust import REMEMBERING, TrustSetting, _memory, _patience, remembering, with_trust  # benchmarks/trust.py
 
+from benchmarks.pilot_groups import PILOT_GROUPS, pilots_of
+from benchmarks.shared_control import shipped_arbitration, summarise_settings
+from experiments.trust import REMEMBERING, TrustSetting, _memory, _patience, remembering, with_trust
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import evaluate_shared_control
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/trust_check.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.trust_check " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     shipped = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()

@@ -17,7 +17,7 @@ test episodes, for a small grid of its two settings (``spread``, ``epsilon``):
 
 Writes ``intent_gain_tolerant.{md,csv,png}`` and ``intent_gain_tolerant.shared.csv`` under ``--out``::
 
-    python benchmarks/intent_gain_tolerant.py --episodes 15 --shared-episodes 20 --workers 2
+    python -m experiments.intent_gain_tolerant --episodes 15 --shared-episodes 20 --workers 2
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
-from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
-from shared_control import shipped_with_default_decoder  # benchmarks/shared_control.py
 
+from benchmarks.intent import REPORT_STEPS, per_pilot_curves
+from benchmarks.pilot_groups import DECODING_GROUPS, PILOT_GROUPS
+from benchmarks.shared_control import shipped_with_default_decoder
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import evaluate_shared_control
@@ -159,7 +159,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent_gain_tolerant.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(
+        ["python", "-m", "experiments.intent_gain_tolerant", *(sys.argv[1:] if argv is None else argv)]
+    )
     started = time.perf_counter()
     first, second = args.test_seeds
     if args.episodes < 0 or args.shared_episodes < 0 or args.episodes + args.shared_episodes == 0:

@@ -9,7 +9,7 @@ greedy policy flies 20 episodes, and the last quarter of its TD errors is shown 
 the return range (``high - low`` of the episode returns), the episode's mean ``|Q|`` and the range of the one-step
 rewards in the buffer. Writes ``td_scale.md`` and ``td_scale.csv`` (every TD error) under ``--out``.
 
-    python benchmarks/td_scale.py --timesteps 40000
+    python -m experiments.td_scale --timesteps 40000
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/td_scale.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.td_scale " + shlex.join(sys.argv[1:] if argv is None else argv)
     family = pilot_constraint_family(pilot_population()[:3], unions=[(0, 1), (0, 1, 2)])
     family.append(PilotSetConstraint([HeuristicPilot("expert")], top_k=2, name="expert_top2"))
     env = HumanFeedback(gym.make("sb3_hrlpc/LunarLanderTarget-v0"))

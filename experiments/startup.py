@@ -5,7 +5,7 @@ that the command line answers ``--help`` and argument errors without loading tor
 script times, in fresh interpreters, ``hrlpc --help`` as installed and the same with the algorithms imported first
 (what every call cost before), ``--runs`` times each, and reports the median. Writes ``startup.md``::
 
-    python benchmarks/startup.py --runs 5
+    python -m experiments.startup --runs 5
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--runs", type=int, default=5, help="fresh interpreters per case")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
-    command = shlex.join(["python", "benchmarks/startup.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(["python", "-m", "experiments.startup", *(sys.argv[1:] if argv is None else argv)])
     rows = []
     for name, code in CASES.items():
         times = [wall_time(code) for _ in range(args.runs)]

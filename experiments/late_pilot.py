@@ -16,7 +16,7 @@ Two diagnostics behind ``arbitration_options.py`` (the reading: ``docs/results.m
 
 Writes ``late_pilot.{md,csv}`` under ``--out``.
 
-    python benchmarks/late_pilot.py --episodes 20 --member-episodes 80
+    python -m experiments.late_pilot --episodes 20 --member-episodes 80
 """
 
 from __future__ import annotations
@@ -31,8 +31,9 @@ import time
 import numpy as np
 import pandas as pd
 import torch as th
-from shared_control import shipped_arbitration, surrogate_pilots  # benchmarks/shared_control.py
 
+from benchmarks.pilot_groups import surrogate_pilots
+from benchmarks.shared_control import shipped_arbitration
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.layout import STATE_DIM
 from sb3_hrlpc.common.reporting import markdown_table
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/late_pilot.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.late_pilot " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     late = next(p for p in volunteer_population() if p.name == "volunteer_11_late_noisy")

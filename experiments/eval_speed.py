@@ -6,7 +6,7 @@ with an HRLPC model of the paper's 15-member constraint family (untrained: infer
 intent decoder, ``n_envs`` environments stepped together with one batched policy call per step. Target: the shared
 mode at >= 0.5x the raw rate. Rounds are interleaved and medians reported.
 
-    python benchmarks/eval_speed.py --episodes 16 --rounds 3
+    python -m experiments.eval_speed --episodes 16 --rounds 3
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n-envs", type=int, default=32)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--raw-steps", type=int, default=20_000)
-    parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--out", default="experiments/results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     model = HRLPC("MlpPolicy", LunarLanderTarget(), constraints=pilot_constraint_family(pilot_population()), seed=0)

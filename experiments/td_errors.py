@@ -9,9 +9,9 @@ It writes ``<out>.md`` and ``<out>.csv`` with the command line.
 
 Usage::
 
-    python benchmarks/td_errors.py --timesteps 30000 --pilots 4
-    python benchmarks/td_errors.py --timesteps 30000 --pilots 4 --stable-episodes 10 \
-        --out benchmarks/results/td_errors_tn10
+    python -m experiments.td_errors --timesteps 30000 --pilots 4
+    python -m experiments.td_errors --timesteps 30000 --pilots 4 --stable-episodes 10 \
+        --out experiments/results/td_errors_tn10
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     seconds = time.perf_counter() - start
 
     frame = pd.DataFrame(member_rows(model, args.last))
-    command = "python benchmarks/td_errors.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.td_errors " + shlex.join(sys.argv[1:] if argv is None else argv)
     out = pathlib.Path(args.out)
     frame.assign(command=command).to_csv(out.with_suffix(".csv"), index=False)
     below = int(frame["below_T_l"].sum())

@@ -17,7 +17,7 @@ compared with the episode's true target. Decoders (each remembering pilots, as t
 Reported per group: the mean error at steps 0-200 (over the episodes still running, then over the group's pilots),
 win, crash and fidelity. Writes ``closed_loop_error.{md,csv}`` under ``--out``::
 
-    python benchmarks/closed_loop_error.py --episodes 20 --workers 2
+    python -m experiments.closed_loop_error --episodes 20 --workers 2
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import REPORT_STEPS  # benchmarks/intent.py
-from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
-from shared_control import shipped_with_default_decoder  # benchmarks/shared_control.py
 
+from benchmarks.intent import REPORT_STEPS
+from benchmarks.pilot_groups import DECODING_GROUPS, PILOT_GROUPS
+from benchmarks.shared_control import shipped_with_default_decoder
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/closed_loop_error.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(["python", "-m", "experiments.closed_loop_error", *(sys.argv[1:] if argv is None else argv)])
     started = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         jobs = [pool.submit(fly_group, g, d, args) for g in args.groups for d in DECODERS]

@@ -19,7 +19,7 @@ Three options of :class:`~sb3_hrlpc.SharedControlPolicy` change how it shares co
 
 Writes ``arbitration_options.{md,csv,png}`` under ``--out``.
 
-    python benchmarks/arbitration_options.py --episodes 12 --test-episodes 20
+    python -m experiments.arbitration_options --episodes 12 --test-episodes 20
 """
 
 from __future__ import annotations
@@ -34,15 +34,15 @@ from typing import NamedTuple
 
 import pandas as pd
 import torch as th
-from pilot_groups import pilots_of  # benchmarks/pilot_groups.py
-from shared_control import (  # benchmarks/shared_control.py
+
+from benchmarks.pilot_groups import pilots_of
+from benchmarks.shared_control import (
     add_tuning_test_arguments,
     evaluate_settings,
     shipped_arbitration,
     summarise_settings,
     target_sections,
 )
-
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cost-memories", type=_memory, nargs="+", default=[None, 0.5, 0.8, 0.9, 0.95])
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/arbitration_options.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.arbitration_options " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     base = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()

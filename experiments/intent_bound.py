@@ -21,7 +21,7 @@ if they do not, the first 100 steps of these pilots do not carry the target to t
 
 Writes ``intent_bound.{md,csv}`` under ``--out``.
 
-    python benchmarks/intent_bound.py --episodes 15 --train-episodes 600
+    python -m experiments.intent_bound --episodes 15 --train-episodes 600
 """
 
 from __future__ import annotations
@@ -37,8 +37,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import REPORT_STEPS, GlideSlopePilot, OutsideExpert, held_out_pilots, held_out_pilots_2, per_pilot_curves
 
+from benchmarks.intent import REPORT_STEPS, per_pilot_curves
+from benchmarks.outside_pilots import GlideSlopePilot, OutsideExpert, held_out_pilots, held_out_pilots_2
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import HeuristicPilot, pilot_population, volunteer_population
 from sb3_hrlpc.shared_control.intent import (
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent_bound.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(["python", "-m", "experiments.intent_bound", *(sys.argv[1:] if argv is None else argv)])
     started = time.perf_counter()
     horizon = max(REPORT_STEPS) + 1
 

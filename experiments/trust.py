@@ -20,12 +20,13 @@ flown trusting, and they count.
    and with the chosen trust, targets per pilot.
 
 "The copilot as shipped" is the shipped network and arbitration without what the shipped copilot learns from
-outcomes (``shared_control.shipped_arbitration``, the shipped file before session 9: ``results/copilot_no_trust.zip``),
-so that every trust here is measured against, and on top of, the same copilot.
+outcomes (``benchmarks.shared_control.shipped_arbitration``, the shipped file before it learned from outcomes:
+``benchmarks/results/copilot_no_trust.zip``), so that every trust here is measured against, and on top of, the same
+copilot.
 
 Writes ``trust.{md,csv,png}`` under ``--out``.
 
-    python benchmarks/trust.py --episodes 20 --test-episodes 20
+    python -m experiments.trust --episodes 20 --test-episodes 20
 """
 
 from __future__ import annotations
@@ -40,16 +41,16 @@ from typing import Any, NamedTuple
 
 import pandas as pd
 import torch as th
-from arbitration_options import choose  # benchmarks/arbitration_options.py: the stated rule
-from pilot_groups import pilots_of  # benchmarks/pilot_groups.py
-from shared_control import (  # benchmarks/shared_control.py
+
+from benchmarks.pilot_groups import pilots_of
+from benchmarks.shared_control import (
     add_tuning_test_arguments,
     evaluate_settings,
     shipped_arbitration,
     summarise_settings,
     target_sections,
 )
-
+from experiments.arbitration_options import choose
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import OutcomeTrust
@@ -194,7 +195,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/trust.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.trust " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     shipped = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()

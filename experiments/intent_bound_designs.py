@@ -32,7 +32,7 @@ Episodes are those of ``intent.py`` (``--episodes`` per pilot, seeds ``--test-se
 ``intent_bound_designs.{md,csv}`` (per group) and ``intent_bound_designs.pilots.csv`` (per pilot, step 100) under
 ``--out``::
 
-    python benchmarks/intent_bound_designs.py --episodes 15
+    python -m experiments.intent_bound_designs --episodes 15
 """
 
 from __future__ import annotations
@@ -47,13 +47,11 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from intent import REPORT_STEPS, GlideSlopePilot, OutsideExpert, per_pilot_curves  # benchmarks/intent.py
-from outside_pilots_3 import PlannerPilot  # benchmarks/outside_pilots_3.py
-from outside_pilots_4 import PhasePilot  # benchmarks/outside_pilots_4.py
-from outside_pilots_5 import GazePilot  # benchmarks/outside_pilots_5.py
-from pilot_groups import PILOT_GROUPS  # benchmarks/pilot_groups.py
 from tqdm import tqdm
 
+from benchmarks.intent import REPORT_STEPS, per_pilot_curves
+from benchmarks.outside_pilots import GazePilot, GlideSlopePilot, OutsideExpert, PhasePilot, PlannerPilot
+from benchmarks.pilot_groups import PILOT_GROUPS
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import pilot_population
@@ -156,7 +154,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent_bound_designs.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(
+        ["python", "-m", "experiments.intent_bound_designs", *(sys.argv[1:] if argv is None else argv)]
+    )
     started = time.perf_counter()
     horizon = max(REPORT_STEPS) + 1
 

@@ -11,7 +11,7 @@ Reads ``<name>.histories.csv`` (or a ``.partial.json`` of a run still going) and
 (eliminations that fired); writes ``<name>.elimination.md``. For each elimination that fired it also weighs the
 evidence behind condition (b): the difference of the two mean returns in standard errors, ``z``.
 
-    python benchmarks/elimination_state.py benchmarks/results/bp300_s0.histories.csv
+    python -m experiments.elimination_state benchmarks/results/bp300_s0.histories.csv
 """
 
 from __future__ import annotations
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
             lines = [
                 f"# Elimination at the end of the run: `{path.name}`, seed {seed}",
                 "",
-                f"Command: `python benchmarks/elimination_state.py {path}"
+                f"Command: `python -m experiments.elimination_state {path}"
                 + (f" --margin {rule.margin:g}`" if rule.margin else "`"),
                 "",
                 f"T_n = {rule.stable_episodes}, T_l = {rule.stability_threshold:g} (TD errors as the run normalised "

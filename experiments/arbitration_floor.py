@@ -14,7 +14,7 @@ apply to ``max(Q(a*) - Q(a'), m)``.
 
 Writes ``arbitration_floor.{md,csv,png}`` under ``--out``.
 
-    python benchmarks/arbitration_floor.py --episodes 12 --test-episodes 20
+    python -m experiments.arbitration_floor --episodes 12 --test-episodes 20
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ import time
 
 import pandas as pd
 import torch as th
-from shared_control import shipped_arbitration, surrogate_pilots, target_sections  # benchmarks/shared_control.py
 
+from benchmarks.pilot_groups import surrogate_pilots
+from benchmarks.shared_control import shipped_arbitration, target_sections
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import pilot_population, volunteer_population
@@ -105,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(__file__).parent / "results")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    command = "python benchmarks/arbitration_floor.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m experiments.arbitration_floor " + shlex.join(sys.argv[1:] if argv is None else argv)
     started = time.time()
 
     base = SharedControlPolicy.load(args.model) if args.model else shipped_arbitration()

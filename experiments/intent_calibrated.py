@@ -8,11 +8,11 @@ ones); :class:`~sb3_hrlpc.shared_control.intent.CalibratedIntentDecoder` learns 
 episode i of a group flown by its pilot i mod n with seed ``--test-seed`` + i) beside the default decoder.
 
 Groups: the 12 ``volunteers``; ``held_out`` (Gymnasium's heuristic and its surrogates) and ``held_out_2``
-(``GlideSlopePilot`` and its variants) from ``intent.py``; and ``held_out_3``, the planner of
-``outside_pilots_3.py``, written by another engineer who did not read the decoders; the calibrated decoder first
-saw it *after* its settings were fixed on the other groups (its held-out check); and ``held_out_4``, the phase-based
-pilot of ``outside_pilots_4.py``, and ``held_out_5``, the perceptual pilot of ``outside_pilots_5.py`` (bearing and time
-to contact), both written the same way later, which no decoder met before this benchmark ran.
+(``GlideSlopePilot`` and its variants); and ``held_out_3``, the planner, written by another engineer who did not
+read the decoders; the calibrated decoder first saw it *after* its settings were fixed on the other groups (its
+held-out check); and ``held_out_4``, the phase-based pilot, and ``held_out_5``, the perceptual pilot (bearing and
+time to contact), both written the same way later, which no decoder met before this benchmark ran. All five outside
+designs are in ``benchmarks/outside_pilots.py``.
 
 Part 2 (``--shared-episodes`` > 0): shared control with the shipped copilot (``SharedControlPolicy.pretrained()``,
 its settings), its saved decoder against a decoder calibrated to each pilot (``K`` = ``--shared-k``), on the
@@ -20,7 +20,7 @@ held-out groups: win, crash and fidelity per pilot, paired episodes.
 
 Writes ``intent_calibrated.{md,csv,png}`` under ``--out``.
 
-    python benchmarks/intent_calibrated.py --episodes 15 --k 5 10 20 30 --shared-episodes 20
+    python -m experiments.intent_calibrated --episodes 15 --k 5 10 20 30 --shared-episodes 20
 """
 
 from __future__ import annotations
@@ -35,11 +35,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch as th
-from intent import REPORT_STEPS, per_pilot_curves  # benchmarks/intent.py
-from pilot_groups import DECODING_GROUPS, PILOT_GROUPS  # benchmarks/pilot_groups.py
-from shared_control import shipped_arbitration  # benchmarks/shared_control.py
 from tqdm import tqdm
 
+from benchmarks.intent import REPORT_STEPS, per_pilot_curves
+from benchmarks.pilot_groups import DECODING_GROUPS, PILOT_GROUPS
+from benchmarks.shared_control import shipped_arbitration
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.shared_control import evaluate_shared_control
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    command = shlex.join(["python", "benchmarks/intent_calibrated.py", *(sys.argv[1:] if argv is None else argv)])
+    command = shlex.join(["python", "-m", "experiments.intent_calibrated", *(sys.argv[1:] if argv is None else argv)])
     started = time.perf_counter()
     ks = sorted(set(args.k) | ({args.shared_k} if args.shared_episodes > 0 else set()))
 
@@ -201,10 +201,11 @@ def main(argv: list[str] | None = None) -> None:
         "posterior (prior 0.5 each side), its repeat probability rho fitted with it (both since session 10). "
         "`calibrated K, alone`: the calibrated model alone (`population_weight=0`), rho fitted; `calibrated K, rho "
         "0.5 fixed, alone`: the decoder before session 10 (the model fitted alone by cross-entropy, rho 0.5). "
-        "`held_out_3` (`outside_pilots_3.py`, a model-predictive planner written by another engineer without "
+        "`held_out_3` (`benchmarks/outside_pilots.py`, a model-predictive planner written by another engineer without "
         "reading the decoders) met the calibrated decoder only after its settings were fixed on the other groups; "
-        "`held_out_4` (`outside_pilots_4.py`, a phase-based pilot with pulsed engines) and `held_out_5` "
-        "(`outside_pilots_5.py`, a perceptual pilot steering by the pad's bearing and braking by time to contact), "
+        "`held_out_4` (`benchmarks/outside_pilots.py`, a phase-based pilot with pulsed engines) and `held_out_5` "
+        "(`benchmarks/outside_pilots.py`, a perceptual pilot steering by the pad's bearing and braking by time to "
+        "contact), "
         "written the same way later, were added after those settings were fixed. The fitted rho (session 10) was "
         "chosen after every group had been seen; run with another `--test-seed` for episodes it was not chosen on.",
         "",
