@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     fig.savefig(out / f"{stem}_pareto.png", dpi=110)
     plt.close(fig)
 
-    command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python", "-m", "benchmarks.alpha_beta", *(argv if argv is not None else sys.argv[1:])])
     member = args.member or model.best_member().name
     lines = [
         "# alpha and beta: measured effect on three kinds of volunteer",

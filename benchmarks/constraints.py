@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
-    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
+    command = " ".join(["python", "-m", "benchmarks.constraints", *(shlex.quote(a) for a in (argv or sys.argv[1:]))])
     start = time.perf_counter()
 
     flawed = flawed_pilot_population()

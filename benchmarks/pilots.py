@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
-    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
+    command = " ".join(["python", "-m", "benchmarks.pilots", *(shlex.quote(a) for a in (argv or sys.argv[1:]))])
 
     tasks = [(pop, i, args.episodes, args.seed) for pop in args.populations for i in range(len(POPULATIONS[pop]))]
     start = time.perf_counter()

@@ -57,9 +57,9 @@ def shipped_arbitration(**overrides) -> SharedControlPolicy:
 
 def shipped_with_default_decoder(**overrides) -> SharedControlPolicy:
     """The shipped copilot with its decoder pinned: ``default_intent_decoder()`` remembering pilots, what
-    ``sb3_hrlpc/data/copilot.zip`` holds since it learns from outcomes. The benchmarks that compare a decoder with "the shipped
-    decoder" start from it, so that their commands keep giving their committed numbers if the shipped file's decoder
-    ever changes.
+    ``sb3_hrlpc/data/copilot.zip`` holds since it learns from outcomes. The benchmarks that compare a decoder with
+    "the shipped decoder" start from it, so that their commands keep giving their committed numbers if the shipped
+    file's decoder ever changes.
 
     :param overrides: settings of :meth:`SharedControlPolicy.load` to replace
     """
@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     per_pilot = rows.pivot_table(index="pilot", columns="setting", values="win_rate", sort=False)
     fidelity = rows.pivot_table(index="pilot", columns="setting", values="fidelity", sort=False)
-    command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python", "-m", "benchmarks.shared_control", *(argv if argv is not None else sys.argv[1:])])
     allowed = members.mean_allowed_actions() if members is not None else None
     lines = [
         "# Shared control with the 12 volunteers and the literature's surrogate pilots",

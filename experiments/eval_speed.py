@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
             for name, values in rates.items()
         ]
     )
-    command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python", "-m", "experiments.eval_speed", *(argv if argv is not None else sys.argv[1:])])
     text = "\n".join(
         [
             "# Evaluation speed beside raw env.step",
