@@ -7,7 +7,7 @@ win rate, crash rate and fidelity (the share of steps on which the volunteer's o
 ``alpha_beta.{md,csv,png}`` (heat maps) and ``alpha_beta_pareto.png`` (win rate against fidelity, each
 volunteer's Pareto front marked) under ``--out``.
 
-    python benchmarks/alpha_beta.py --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
+    python -m benchmarks.alpha_beta --model benchmarks/results/models/copilot_hrlpc.zip --episodes 20
 """
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     fig.savefig(out / f"{stem}_pareto.png", dpi=110)
     plt.close(fig)
 
-    command = "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["python", "-m", "benchmarks.alpha_beta", *(argv if argv is not None else sys.argv[1:])])
     member = args.member or model.best_member().name
     lines = [
         "# alpha and beta: measured effect on three kinds of volunteer",

@@ -9,10 +9,12 @@ It runs the user paths end to end on small, seeded work and writes every number 
 
 Run it before and after the change and compare the two files (``--compare``)::
 
-    python benchmarks/reference_numbers.py --out /tmp/before.json        # on the old commit
-    python benchmarks/reference_numbers.py --out /tmp/after.json --compare /tmp/before.json
+    python -m benchmarks.reference_numbers --out /tmp/before.json        # on the old commit
+    python -m benchmarks.reference_numbers --out /tmp/after.json --compare /tmp/before.json
 
-It takes about two minutes on one core. Numbers are compared exactly, not within a tolerance.
+It imports nothing from the other benchmarks, so ``python benchmarks/reference_numbers.py ...`` runs too (on a commit
+older than the benchmarks package, for one). It takes about two minutes on one core. Numbers are compared exactly,
+not within a tolerance.
 """
 
 from __future__ import annotations
