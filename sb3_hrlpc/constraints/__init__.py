@@ -6,7 +6,13 @@ From tight to loose: a pilot's top-1 action (:class:`PilotConstraint`), a pilot'
 ``get_config()`` and is rebuilt with :func:`constraint_from_config`.
 """
 
-from sb3_hrlpc.constraints.base import EmptyMaskError, PolicyConstraint, RuleConstraint, Unconstrained
+from sb3_hrlpc.constraints.base import (
+    EmptyMaskError,
+    PolicyConstraint,
+    RuleConstraint,
+    Unconstrained,
+    constraint_from_config,
+)
 from sb3_hrlpc.constraints.combine import UnionConstraint, declared_contains
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
 from sb3_hrlpc.constraints.family import graded_constraint_family
@@ -17,7 +23,6 @@ from sb3_hrlpc.constraints.pilot import (
     pilot_constraint_family,
 )
 from sb3_hrlpc.constraints.registry import (
-    constraint_from_config,
     get_rule,
     register_constraint,
     register_rule,

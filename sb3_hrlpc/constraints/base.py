@@ -10,7 +10,14 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.constraints.registry import Rule, get_rule, register_constraint, registered_rules, rule_name
+from sb3_hrlpc.constraints.registry import (
+    Rule,
+    get_rule,
+    register_constraint,
+    registered_constraint_types,
+    registered_rules,
+    rule_name,
+)
 
 
 class EmptyMaskError(ValueError):
@@ -218,6 +225,26 @@ class PolicyConstraint(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, n_actions={self.n_actions})"
+
+
+def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
+    """Rebuild a constraint from the ``dict`` its ``get_config()`` returned (for example after ``json.loads``).
+
+    :param config: a mapping with a ``"type"`` key naming a class registered with :func:`register_constraint`
+    :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
+    :raises KeyError: when the type is not registered
+    """
+    if not isinstance(config, dict) or "type" not in config:
+        raise ValueError(f"A constraint config is a dict with a 'type' key (from get_config()), got {config!r}.")
+    kind = config["type"]
+    types = registered_constraint_types()
+    cls = types.get(kind)
+    if cls is None:
+        raise KeyError(
+            f"No constraint type {kind!r} is registered (known: {sorted(types)}). Decorate the class "
+            "with @sb3_hrlpc.constraints.register_constraint and import its module before loading."
+        )
+    return cls.from_config(dict(config))
 
 
 @register_constraint

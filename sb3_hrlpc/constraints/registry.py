@@ -9,12 +9,9 @@ stored by the name it was registered under with :func:`register_rule`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from sb3_hrlpc.constraints.base import PolicyConstraint
 
 #: A rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed.
 Rule = Callable[[np.ndarray], np.ndarray]
@@ -47,25 +44,6 @@ def register_constraint(cls: T) -> T:
 def registered_constraint_types() -> dict[str, type]:
     """The registered constraint classes by type name (a copy)."""
     return dict(_CONSTRAINT_TYPES)
-
-
-def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
-    """Rebuild a constraint from the ``dict`` its ``get_config()`` returned (for example after ``json.loads``).
-
-    :param config: a mapping with a ``"type"`` key naming a class registered with :func:`register_constraint`
-    :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
-    :raises KeyError: when the type is not registered
-    """
-    if not isinstance(config, dict) or "type" not in config:
-        raise ValueError(f"A constraint config is a dict with a 'type' key (from get_config()), got {config!r}.")
-    kind = config["type"]
-    cls = _CONSTRAINT_TYPES.get(kind)
-    if cls is None:
-        raise KeyError(
-            f"No constraint type {kind!r} is registered (known: {sorted(_CONSTRAINT_TYPES)}). Decorate the class "
-            "with @sb3_hrlpc.constraints.register_constraint and import its module before loading."
-        )
-    return cls.from_config(dict(config))
 
 
 def register_rule(name: str, rule: Rule | None = None) -> Any:

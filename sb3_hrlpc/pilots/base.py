@@ -13,6 +13,7 @@ call it on batches at every gradient step, so it must be pure numpy, with no Pyt
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -297,3 +298,33 @@ def run_episode(pilot: Pilot, env: Any, seed: int | None = None, options: dict |
             break
     outcome = info.get("outcome", "timeout" if truncated else "unknown")
     return EpisodeResult(outcome=outcome, steps=len(actions), episode_return=total, actions=tuple(actions))
+
+
+def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
+    """The pilots as ``(name, pilot)`` pairs, in order: the one way pilots are named for evaluation and rollouts.
+
+    :param pilots: a mapping name -> pilot, or pilots that each have a ``name``
+    :return: the ``(name, pilot)`` pairs (names as ``str``)
+    :raises ValueError: when there is no pilot, or a pilot of a sequence has no ``name``
+    :raises TypeError: when a pilot lacks ``reset(seed)`` or ``act(obs)``
+    """
+    if isinstance(pilots, str) or hasattr(pilots, "act"):
+        raise TypeError(
+            f"pilots must be a list of pilots (or a mapping name -> pilot), got {pilots!r}; for one pilot pass "
+            "[pilot], and for a pilot by name [sb3_hrlpc.pilots.make_pilot(name)]."
+        )
+    if isinstance(pilots, Mapping):
+        named = [(str(name), pilot) for name, pilot in pilots.items()]
+    else:
+        named = []
+        for pilot in pilots:
+            refuse_a_name(pilot)
+            if not hasattr(pilot, "name"):
+                raise ValueError(f"Pilot {pilot!r} has no `name`; pass a mapping name -> pilot instead.")
+            named.append((str(pilot.name), pilot))
+    if not named:
+        raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
+    for name, pilot in named:
+        if not (callable(getattr(pilot, "act", None)) and callable(getattr(pilot, "reset", None))):
+            raise TypeError(f"Pilot {name!r} must have reset(seed) and act(obs) -> int, got {pilot!r}.")
+    return named

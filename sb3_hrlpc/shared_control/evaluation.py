@@ -15,7 +15,8 @@ from tqdm.auto import tqdm
 from sb3_hrlpc.common.masking import masked_argmax_np
 from sb3_hrlpc.envs.lunar_lander_target import LunarLanderTarget
 from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
-from sb3_hrlpc.pilots.base import refuse_a_name
+from sb3_hrlpc.pilots.base import named_pilots
+from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
 #: The three ways of flying an episode.
 MODES = ("pilot", "agent", "shared")
@@ -191,36 +192,6 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
     return path
 
 
-def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
-    """The pilots as ``(name, pilot)`` pairs, in order: the one way pilots are named for evaluation and rollouts.
-
-    :param pilots: a mapping name -> pilot, or pilots that each have a ``name``
-    :return: the ``(name, pilot)`` pairs (names as ``str``)
-    :raises ValueError: when there is no pilot, or a pilot of a sequence has no ``name``
-    :raises TypeError: when a pilot lacks ``reset(seed)`` or ``act(obs)``
-    """
-    if isinstance(pilots, str) or hasattr(pilots, "act"):
-        raise TypeError(
-            f"pilots must be a list of pilots (or a mapping name -> pilot), got {pilots!r}; for one pilot pass "
-            "[pilot], and for a pilot by name [sb3_hrlpc.pilots.make_pilot(name)]."
-        )
-    if isinstance(pilots, Mapping):
-        named = [(str(name), pilot) for name, pilot in pilots.items()]
-    else:
-        named = []
-        for pilot in pilots:
-            refuse_a_name(pilot)
-            if not hasattr(pilot, "name"):
-                raise ValueError(f"Pilot {pilot!r} has no `name`; pass a mapping name -> pilot instead.")
-            named.append((str(pilot.name), pilot))
-    if not named:
-        raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
-    for name, pilot in named:
-        if not (callable(getattr(pilot, "act", None)) and callable(getattr(pilot, "reset", None))):
-            raise TypeError(f"Pilot {name!r} must have reset(seed) and act(obs) -> int, got {pilot!r}.")
-    return named
-
-
 def check_copyable(named: list[tuple[str, Any]]) -> None:
     """Refuse a pilot that cannot be copied: every episode flies a fresh copy (pilots keep state, lag or fatigue,
     between steps), so that episodes do not depend on one another.
@@ -364,8 +335,6 @@ def evaluate_shared_control(
     unknown = [m for m in modes if m not in MODES]
     if unknown:
         raise ValueError(f"Unknown modes {unknown}; choose from {MODES}.")
-    from sb3_hrlpc.shared_control.policy import SharedControlPolicy  # here: its decoders import this module
-
     if set(modes) & {"agent", "shared"} and not isinstance(policy, SharedControlPolicy):  # "pilot" needs none
         raise TypeError(
             f"evaluate_shared_control flies a copilot, got {type(policy).__name__}: wrap a trained model as "

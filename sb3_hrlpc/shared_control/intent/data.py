@@ -12,7 +12,7 @@ from tqdm.auto import tqdm
 
 from sb3_hrlpc.common.layout import N_ACTIONS, STATE_DIM
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
-from sb3_hrlpc.shared_control.evaluation import named_pilots
+from sb3_hrlpc.pilots.base import named_pilots
 from sb3_hrlpc.shared_control.intent.base import IntentDecoder
 
 
