@@ -134,6 +134,48 @@ class EliminationRule:
         return decisions
 
 
+#: The elimination rule's settings that :class:`EliminationSettings` reads and sets on the rule.
+RULE_SETTINGS = ("stable_episodes", "stability_threshold", "elimination_margin")
+
+
+class EliminationSettings:
+    """The elimination rule's settings as properties of the algorithm that owns it (``self.elimination_rule``, an
+    :class:`EliminationRule`, saved with the model): setting one replaces the rule, from the next elimination check.
+    """
+
+    elimination_rule: EliminationRule
+
+    @property
+    def stable_episodes(self) -> int:
+        """``T_n`` of the elimination rule; settable."""
+        return self.elimination_rule.stable_episodes
+
+    @stable_episodes.setter
+    def stable_episodes(self, value: int) -> None:
+        rule = self.elimination_rule
+        self.elimination_rule = EliminationRule(value, rule.stability_threshold, rule.margin)
+
+    @property
+    def stability_threshold(self) -> float:
+        """``T_l`` of the elimination rule; settable."""
+        return self.elimination_rule.stability_threshold
+
+    @stability_threshold.setter
+    def stability_threshold(self, value: float) -> None:
+        rule = self.elimination_rule
+        self.elimination_rule = EliminationRule(rule.stable_episodes, value, rule.margin)
+
+    @property
+    def elimination_margin(self) -> float:
+        """``z`` of the elimination rule, in standard errors; settable."""
+        return self.elimination_rule.margin
+
+    @elimination_margin.setter
+    def elimination_margin(self, value: float) -> None:
+        rule = self.elimination_rule
+        self.elimination_rule = EliminationRule(rule.stable_episodes, rule.stability_threshold, value)
+
+
 def sample_observations(replay_buffer: ReplayBuffer | None, n: int, rng: np.random.Generator) -> np.ndarray | None:
     """Up to ``n`` distinct raw replay observations (``None`` for an empty buffer), for the looser-than check."""
     if replay_buffer is None or replay_buffer.size() == 0:

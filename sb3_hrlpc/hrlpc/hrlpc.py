@@ -22,10 +22,11 @@ from sb3_hrlpc.common.masking import as_mask_batch
 from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.hrlpc import checks, loss
 from sb3_hrlpc.hrlpc.base import EpisodicEnsembleAlgorithm
-from sb3_hrlpc.hrlpc.elimination import EliminationRule, eliminate_members
+from sb3_hrlpc.hrlpc.elimination import RULE_SETTINGS, EliminationRule, EliminationSettings, eliminate_members
+from sb3_hrlpc.hrlpc.loss import LossMixin
 from sb3_hrlpc.hrlpc.members import MemberRecord, learning_members
 from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, check_min_share, check_return_range, check_ucb_c
+from sb3_hrlpc.hrlpc.scheduler import BANDIT_SETTINGS, BanditSettings, UCBScheduler
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
 
@@ -34,17 +35,10 @@ logger = logging.getLogger(__name__)
 __all__ = ["HRLPC"]
 
 #: The model's settings that live in its bandit and its elimination rule (properties of :class:`HRLPC`).
-BANDIT_AND_RULE_SETTINGS = (
-    "ucb_c",
-    "min_explore_share",
-    "return_range",
-    "stable_episodes",
-    "stability_threshold",
-    "elimination_margin",
-)
+BANDIT_AND_RULE_SETTINGS = (*BANDIT_SETTINGS, *RULE_SETTINGS)
 
 
-class HRLPC(EpisodicEnsembleAlgorithm):
+class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgorithm):
     """Human-in-the-loop RL with policy constraints (Li, Kang, Zhao, Zhu, You).
 
     One *member* per policy constraint ``C_k``: a QR-DQN quantile network with its own target network that only
@@ -166,15 +160,12 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         env = maybe_make_env(env, verbose)  # as SB3 makes a gym id, but here: its spaces are checked first
         checks.check_action_space(env)
         self.update_members = checks.check_choice("update_members", update_members, checks.UPDATE_MEMBERS)
-        # the bandit's settings until _setup_model creates it; then the properties below read the bandit's own
-        self._ucb_c = check_ucb_c(ucb_c)
-        self._return_range = check_return_range(return_range)
+        self._init_bandit_settings(ucb_c, return_range, min_explore_share)  # held until the bandit exists
         self.n_quantiles = checks.check_positive_int("n_quantiles", n_quantiles)
         checks.check_positive_int("n_steps", n_steps)
         self.target_update_interval = checks.check_positive_int("target_update_interval", target_update_interval)
         self.elimination_rule = EliminationRule(stable_episodes, stability_threshold, elimination_margin)
         self.td_error_scale = checks.check_choice("td_error_scale", td_error_scale, checks.TD_ERROR_SCALES)
-        self._min_explore_share = check_min_share(min_explore_share)
         self.bootstrap = checks.check_choice("bootstrap", bootstrap, checks.BOOTSTRAPS)
         self.conservative_weight = checks.check_conservative_weight(conservative_weight)
         super().__init__(
@@ -340,61 +331,7 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         if losses:  # per learning member, as QR-DQN's loss of one network: its scale does not move with eliminations
             self.logger.record("train/loss", th.stack(losses).mean().item() / len(learners))
 
-    def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
-        """``(L, B, A)`` bool: the actions each learning member bootstraps over in each sampled next observation
-        (``bootstrap``; :func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`, on the raw observations)."""
-        next_raw = self._raw(next_observations.cpu().numpy())
-        active = np.flatnonzero(self.active_mask())
-        masks = loss.bootstrap_masks([m.constraint for m in self.members], next_raw, learners, active, self.bootstrap)
-        return th.as_tensor(masks, device=self.device)
-
-    def _target_quantiles(
-        self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
-    ) -> th.Tensor:
-        """Bootstrap targets ``(L, B, N)`` of the learning members (:func:`~sb3_hrlpc.hrlpc.loss.target_quantiles`;
-        ``masks`` default to :meth:`bootstrap_masks`)."""
-        if masks is None:
-            masks = self.bootstrap_masks(data.next_observations, learners)
-        rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
-        chooser = self.quantile_net if self.double_q else None
-        return loss.target_quantiles(data, self.quantile_net_target, rows, masks, self.gamma, chooser)
-
-    def _online_loss(
-        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
-    ) -> th.Tensor:
-        """The summed loss of the learning members on one batch (:func:`~sb3_hrlpc.hrlpc.loss.online_loss`)."""
-        args = (self.quantile_net, observations, actions, target, rows, self.conservative_weight)
-        # compile_loss turns False for good after a failed torch.compile (and is saved so)
-        summed, self.compile_loss = loss.online_loss(*args, compiled=self.compile_loss)
-        return summed
-
     # TD errors and elimination
-    def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
-        """``delta_tau^k`` of one episode: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') -
-        Q^k(s, a)|`` divided by the scale ``td_error_scale`` names (:func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`).
-
-        :param member: the member ``k``
-        :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
-        """
-        return self._episode_td_error_terms(member, episode)[0]
-
-    def reward_scale(self) -> float:
-        """``max r - min r`` of the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
-        ``td_error_scale="reward"``."""
-        return loss.reward_scale(self.replay_buffer)
-
-    def _episode_td_error_terms(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float, float]:
-        """``(delta_tau^k, mean |delta|, mean |Q(s, a)|)`` of one episode (:func:`~.loss.episode_td_error`)."""
-        assert self.scheduler is not None
-        k = self.member_index(member)
-        normalize = None if self._vec_normalize_env is None else self._vec_normalize_env.normalize_obs
-        self.policy.set_training_mode(False)  # after an update: BatchNorm must not learn from this forward pass
-        # the paper's delta: over C_k(s') whatever ``bootstrap`` is, with the online net, one step
-        next_masks = self.members[k].constraint.mask(episode["next_obs"])
-        raw, value_scale = loss.episode_td_error(self.quantile_net, k, episode, next_masks, self.gamma, normalize)
-        scale = loss.td_error_scale(self.td_error_scale, value_scale, self.replay_buffer, self.scheduler.scale)
-        return float(raw / scale), raw, value_scale
-
     def _process_finished_episodes(self) -> None:
         """TD errors of the episodes finished before the latest update, then the elimination check."""
         finished = self.episodes.pop_finished()
@@ -492,71 +429,3 @@ class HRLPC(EpisodicEnsembleAlgorithm):
         for name in BANDIT_AND_RULE_SETTINGS:
             if name in settings:
                 setattr(self, name, settings[name])
-
-    # The bandit's and the elimination rule's settings. They live in the bandit (scheduler) and the rule
-    # (elimination_rule), which are saved with the model; these properties read and set them there, so that
-    # ``model.ucb_c = 2.0`` changes the next ``learn`` as the constructor's argument would.
-    @property
-    def ucb_c(self) -> float:
-        """``c``, the bandit's UCB exploration coefficient (>= 0); settable."""
-        return self._ucb_c if self.scheduler is None else self.scheduler.c
-
-    @ucb_c.setter
-    def ucb_c(self, value: float) -> None:
-        self._ucb_c = check_ucb_c(value)
-        if self.scheduler is not None:
-            self.scheduler.c = self._ucb_c
-
-    @property
-    def min_explore_share(self) -> float:
-        """The bandit's exploration floor in [0, 1] (:class:`.UCBScheduler`'s ``min_share``); settable."""
-        return self._min_explore_share if self.scheduler is None else self.scheduler.min_share
-
-    @min_explore_share.setter
-    def min_explore_share(self, value: float) -> None:
-        self._min_explore_share = check_min_share(value)
-        if self.scheduler is not None:
-            self.scheduler.min_share = self._min_explore_share
-
-    @property
-    def return_range(self) -> tuple[float, float] | None:
-        """The bandit's fixed return normalisation ``(low, high)``, ``None`` for the running min/max; fixed at
-        construction."""
-        return self._return_range if self.scheduler is None else self.scheduler.return_range
-
-    @return_range.setter
-    def return_range(self, value: tuple[float, float] | None) -> None:
-        raise AttributeError(
-            "return_range cannot be changed on a model: the bandit's normalised returns depend on it from the first "
-            "episode; train a new model with it."
-        )
-
-    @property
-    def stable_episodes(self) -> int:
-        """``T_n`` of the elimination rule; settable."""
-        return self.elimination_rule.stable_episodes
-
-    @stable_episodes.setter
-    def stable_episodes(self, value: int) -> None:
-        rule = self.elimination_rule
-        self.elimination_rule = EliminationRule(value, rule.stability_threshold, rule.margin)
-
-    @property
-    def stability_threshold(self) -> float:
-        """``T_l`` of the elimination rule; settable."""
-        return self.elimination_rule.stability_threshold
-
-    @stability_threshold.setter
-    def stability_threshold(self, value: float) -> None:
-        rule = self.elimination_rule
-        self.elimination_rule = EliminationRule(rule.stable_episodes, value, rule.margin)
-
-    @property
-    def elimination_margin(self) -> float:
-        """``z`` of the elimination rule, in standard errors; settable."""
-        return self.elimination_rule.margin
-
-    @elimination_margin.setter
-    def elimination_margin(self, value: float) -> None:
-        rule = self.elimination_rule
-        self.elimination_rule = EliminationRule(rule.stable_episodes, rule.stability_threshold, value)

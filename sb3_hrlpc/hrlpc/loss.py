@@ -293,3 +293,63 @@ def td_error_scale(kind: str, value_scale: float, replay_buffer: ReplayBuffer | 
     else:
         scale = return_scale
     return max(scale, 1e-8)
+
+
+class LossMixin:
+    """This module's functions as methods of the algorithm that owns the members (HRLPC: its ``members``,
+    ``quantile_net`` and ``quantile_net_target``, ``replay_buffer``, ``scheduler`` and settings): the bootstrap
+    masks and targets, the summed loss, and the TD error of a member's episode, ``delta_tau^k``."""
+
+    def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
+        """``(L, B, A)`` bool: the actions each learning member bootstraps over in each sampled next observation
+        (``bootstrap``; :func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`, on the raw observations)."""
+        next_raw = self._raw(next_observations.cpu().numpy())
+        active = np.flatnonzero(self.active_mask())
+        masks = bootstrap_masks([m.constraint for m in self.members], next_raw, learners, active, self.bootstrap)
+        return th.as_tensor(masks, device=self.device)
+
+    def _target_quantiles(
+        self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
+    ) -> th.Tensor:
+        """Bootstrap targets ``(L, B, N)`` of the learning members (:func:`~sb3_hrlpc.hrlpc.loss.target_quantiles`;
+        ``masks`` default to :meth:`bootstrap_masks`)."""
+        if masks is None:
+            masks = self.bootstrap_masks(data.next_observations, learners)
+        rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
+        chooser = self.quantile_net if self.double_q else None
+        return target_quantiles(data, self.quantile_net_target, rows, masks, self.gamma, chooser)
+
+    def _online_loss(
+        self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
+    ) -> th.Tensor:
+        """The summed loss of the learning members on one batch (:func:`~sb3_hrlpc.hrlpc.loss.online_loss`)."""
+        args = (self.quantile_net, observations, actions, target, rows, self.conservative_weight)
+        # compile_loss turns False for good after a failed torch.compile (and is saved so)
+        summed, self.compile_loss = online_loss(*args, compiled=self.compile_loss)
+        return summed
+
+    def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
+        """``delta_tau^k`` of one episode: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') -
+        Q^k(s, a)|`` divided by the scale ``td_error_scale`` names (:func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`).
+
+        :param member: the member ``k``
+        :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
+        """
+        return self._episode_td_error_terms(member, episode)[0]
+
+    def reward_scale(self) -> float:
+        """``max r - min r`` of the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
+        ``td_error_scale="reward"``."""
+        return reward_scale(self.replay_buffer)
+
+    def _episode_td_error_terms(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float, float]:
+        """``(delta_tau^k, mean |delta|, mean |Q(s, a)|)`` of one episode (:func:`episode_td_error`)."""
+        assert self.scheduler is not None
+        k = self.member_index(member)
+        normalize = None if self._vec_normalize_env is None else self._vec_normalize_env.normalize_obs
+        self.policy.set_training_mode(False)  # after an update: BatchNorm must not learn from this forward pass
+        # the paper's delta: over C_k(s') whatever ``bootstrap`` is, with the online net, one step
+        next_masks = self.members[k].constraint.mask(episode["next_obs"])
+        raw, value_scale = episode_td_error(self.quantile_net, k, episode, next_masks, self.gamma, normalize)
+        scale = td_error_scale(self.td_error_scale, value_scale, self.replay_buffer, self.scheduler.scale)
+        return float(raw / scale), raw, value_scale

@@ -205,6 +205,66 @@ class UCBScheduler:
         }
 
 
+#: The bandit's settings that :class:`BanditSettings` reads and sets on the bandit.
+BANDIT_SETTINGS = ("ucb_c", "min_explore_share", "return_range")
+
+
+class BanditSettings:
+    """The bandit's settings as properties of the algorithm that owns it (``self.scheduler``, a
+    :class:`UCBScheduler` or ``None`` before the model is set up, when ``_ucb_c``, ``_min_explore_share`` and
+    ``_return_range`` hold them): ``model.ucb_c = 2.0`` changes the next ``learn`` as the constructor's argument
+    would. The bandit is saved with the model, so these are too.
+    """
+
+    scheduler: UCBScheduler | None
+    _ucb_c: float
+    _min_explore_share: float
+    _return_range: tuple[float, float] | None
+
+    def _init_bandit_settings(
+        self, ucb_c: float, return_range: tuple[float, float] | None, min_explore_share: float
+    ) -> None:
+        """Check and hold the settings until the bandit is created (then the properties read the bandit's own)."""
+        self._ucb_c = check_ucb_c(ucb_c)
+        self._return_range = check_return_range(return_range)
+        self._min_explore_share = check_min_share(min_explore_share)
+
+    @property
+    def ucb_c(self) -> float:
+        """``c``, the bandit's UCB exploration coefficient (>= 0); settable."""
+        return self._ucb_c if self.scheduler is None else self.scheduler.c
+
+    @ucb_c.setter
+    def ucb_c(self, value: float) -> None:
+        self._ucb_c = check_ucb_c(value)
+        if self.scheduler is not None:
+            self.scheduler.c = self._ucb_c
+
+    @property
+    def min_explore_share(self) -> float:
+        """The bandit's exploration floor in [0, 1] (:class:`.UCBScheduler`'s ``min_share``); settable."""
+        return self._min_explore_share if self.scheduler is None else self.scheduler.min_share
+
+    @min_explore_share.setter
+    def min_explore_share(self, value: float) -> None:
+        self._min_explore_share = check_min_share(value)
+        if self.scheduler is not None:
+            self.scheduler.min_share = self._min_explore_share
+
+    @property
+    def return_range(self) -> tuple[float, float] | None:
+        """The bandit's fixed return normalisation ``(low, high)``, ``None`` for the running min/max; fixed at
+        construction."""
+        return self._return_range if self.scheduler is None else self.scheduler.return_range
+
+    @return_range.setter
+    def return_range(self, value: tuple[float, float] | None) -> None:
+        raise AttributeError(
+            "return_range cannot be changed on a model: the bandit's normalised returns depend on it from the first "
+            "episode; train a new model with it."
+        )
+
+
 class UCBSchedulerCallback(BaseCallback):
     """The SB3 hook that runs HRLPC's bandit during rollouts: at each episode end it credits the return and
     picks the member that explores the env's next episode.
