@@ -8,14 +8,8 @@ import numpy as np
 import pytest
 
 from sb3_hrlpc.common import layout
-from sb3_hrlpc.shared_control import (
-    ARBITRATION_RULES,
-    CostBudget,
-    arbitrate,
-    get_arbitration_rule,
-    lunar_lander_similarity,
-    reddy_arbitrate,
-)
+from sb3_hrlpc.shared_control import arbitrate, lunar_lander_similarity
+from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, CostBudget, get_arbitration_rule, reddy_arbitrate
 
 NOOP, LEFT, MAIN, RIGHT = layout.NOOP, layout.FIRE_LEFT, layout.FIRE_MAIN, layout.FIRE_RIGHT
 

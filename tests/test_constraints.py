@@ -17,16 +17,18 @@ from sb3_hrlpc.constraints import (
     SafetyConstraint,
     Unconstrained,
     UnionConstraint,
-    acceptable_actions,
     constraint_from_config,
-    declared_contains,
     graded_constraint_family,
-    no_main_cut_falling_fast_near_ground,
-    no_side_engine_with_leg_down,
-    no_steering_into_large_tilt,
     pilot_constraint_family,
     register_constraint,
     register_rule,
+)
+from sb3_hrlpc.constraints.combine import declared_contains
+from sb3_hrlpc.constraints.pilot import acceptable_actions
+from sb3_hrlpc.constraints.rules import (
+    no_main_cut_falling_fast_near_ground,
+    no_side_engine_with_leg_down,
+    no_steering_into_large_tilt,
 )
 from sb3_hrlpc.envs import ConstraintActionMask, LunarLanderTarget
 from sb3_hrlpc.pilots import (

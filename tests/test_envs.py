@@ -5,8 +5,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_hrlpc  # noqa: F401  (registers the environments)
-from sb3_hrlpc.envs import HumanFeedback, LunarLanderTarget, SharedAutonomyEnv, obs_to_world_x
-from sb3_hrlpc.envs.lunar_lander_target import PAD_HALF_WIDTH, PAD_Y, SCALE
+from sb3_hrlpc.envs import HumanFeedback, LunarLanderTarget, SharedAutonomyEnv
+from sb3_hrlpc.envs.lunar_lander_target import PAD_HALF_WIDTH, PAD_Y, SCALE, obs_to_world_x
 
 ENV_ID = "sb3_hrlpc/LunarLanderTarget-v0"
 
@@ -317,8 +317,8 @@ def test_wrappers_pass_the_gymnasium_checker_including_its_render_mode_check():
 
 def test_the_layout_constants_describe_the_env():
     from sb3_hrlpc.common import layout
-    from sb3_hrlpc.envs import OUTCOMES, PAD_HALF_WIDTH
-    from sb3_hrlpc.envs.lunar_lander_target import WORLD_W
+    from sb3_hrlpc.envs import OUTCOMES
+    from sb3_hrlpc.envs.lunar_lander_target import PAD_HALF_WIDTH, WORLD_W
 
     env = LunarLanderTarget()
     obs, _ = env.reset(seed=0, options={"target_x": 0.3})

@@ -18,8 +18,10 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_hrlpc.constraints.base import PolicyConstraint, RuleConstraint, Unconstrained
-from sb3_hrlpc.hrlpc import HRLPC, EliminationRule, EnsembleLinear
+from sb3_hrlpc.hrlpc import HRLPC
+from sb3_hrlpc.hrlpc.elimination import EliminationRule
 from sb3_hrlpc.hrlpc.loss import member_losses
+from sb3_hrlpc.hrlpc.policies import EnsembleLinear
 
 FAST = dict(compile_loss=False, seed=0, device="cpu")
 

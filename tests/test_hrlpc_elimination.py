@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
-from sb3_hrlpc.hrlpc import EliminationRule
+from sb3_hrlpc.hrlpc.elimination import EliminationRule
 
 T_N, T_L = 5, 0.1
 STABLE = [0.5] * 3 + [0.05] * T_N

@@ -7,8 +7,9 @@ import torch as th
 from test_hrlpc import TwoStepEnv, no_action_1_in_b  # the two-step task pays 10 for action 1 at the end
 
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
-from sb3_hrlpc.hrlpc import HRLPC, UCBScheduler
+from sb3_hrlpc.hrlpc import HRLPC
 from sb3_hrlpc.hrlpc.loss import member_losses
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler
 
 FAST = dict(compile_loss=False, seed=0, device="cpu", learning_starts=50, buffer_size=2000, batch_size=16)
 

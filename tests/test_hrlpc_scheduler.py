@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sb3_hrlpc.hrlpc import UCBScheduler
+from sb3_hrlpc.hrlpc.scheduler import UCBScheduler
 
 
 def run_episode(s: UCBScheduler, returns: dict[int, float], active=None) -> int:

@@ -16,8 +16,6 @@ from sb3_hrlpc.shared_control.intent import (
     IntentDecoder,
     LSTMIntentDecoder,
     PriorMeanDecoder,
-    QValueIntentDecoder,
-    TrajectoryIntentDecoder,
     collect_pilot_rollouts,
     mean_target_error,
     remembering_pilots,
@@ -52,45 +50,16 @@ def rollouts() -> IntentDataset:
     return collect_pilot_rollouts(pilots, n_episodes=40, seed=0, max_steps=120)
 
 
-#: How far each action moves the lander in the synthetic world of :func:`target_q`: 0 and 2 stay, 1 left, 3 right.
-STEER = np.array([0.0, -0.15, 0.0, 0.15])
-
-
-def target_q(obs: np.ndarray) -> np.ndarray:
-    """A synthetic target-conditioned Q-function whose best action is known: get closer to the target.
-
-    ``Q(s, a; g) = -|x + STEER[a] - g| - 0.05 [a = main engine]`` for full observations ``(N, 9)``.
-    """
-    obs = np.asarray(obs, dtype=np.float64)
-    q = -np.abs(obs[:, :1] + STEER[None, :] - obs[:, 8:9])
-    q[:, 2] -= 0.05
-    return q
-
-
-def boltzmann_sequence(target: float, steps: int, rng: np.random.Generator, temperature: float) -> np.ndarray:
-    """Random states with actions drawn from ``softmax(range-normalised target_q / T)`` for ``target``."""
-    states = np.zeros((steps, 8))
-    states[:, 0] = rng.uniform(-0.8, 0.8, steps)
-    states[:, 1] = rng.uniform(0.0, 1.4, steps)
-    q = target_q(np.column_stack([states, np.full(steps, target)]))
-    q = (q - q.min(axis=1, keepdims=True)) / (q.max(axis=1, keepdims=True) - q.min(axis=1, keepdims=True))
-    p = np.exp(q / temperature)
-    p /= p.sum(axis=1, keepdims=True)
-    actions = np.array([rng.choice(4, p=row) for row in p])
-    return np.column_stack([states, np.eye(4)[actions]]).astype(np.float32)
-
-
 def make_decoders() -> list[IntentDecoder]:
     th.manual_seed(0)
     return [
         PriorMeanDecoder(),
         LSTMIntentDecoder(hidden_size=8),
         BayesianIntentDecoder(TowardTargetPilot(), n_candidates=21, forgetting=0.9),
-        QValueIntentDecoder(target_q, n_candidates=21, forgetting=0.9, repeat_probability=0.3),
     ]
 
 
-ALL_DECODERS = {"argvalues": range(4), "ids": ["prior", "lstm", "bayes", "qvalue"]}
+ALL_DECODERS = {"argvalues": range(3), "ids": ["prior", "lstm", "bayes"]}
 
 
 def synthetic_sequence(
@@ -378,8 +347,6 @@ def test_the_intent_modules_import_at_module_level_only():
         PriorMeanDecoder,
         LSTMIntentDecoder,
         BayesianIntentDecoder,
-        QValueIntentDecoder,
-        TrajectoryIntentDecoder,
         CalibratedIntentDecoder,
     ],
 )
@@ -402,116 +369,6 @@ def test_the_shared_control_policy_uses_the_one_default_decoder():
         "MlpPolicy", LunarLanderTarget(), constraint=Unconstrained(4), policy_kwargs={"net_arch": [8], "n_quantiles": 3}
     )
     assert repr(SharedControlPolicy(model, 0.5, 0.5).intent) == repr(default_intent_decoder())
-
-
-# ---------------------------------------------------------------------------------------- Q-value decoder
-@pytest.mark.parametrize("target", [-0.42, -0.1, 0.07, 0.33])
-def test_qvalue_decoder_finds_the_target_of_a_boltzmann_rational_human(target):
-    rng = np.random.default_rng(int(1000 * (target + 1)))
-    decoder = QValueIntentDecoder(target_q, temperature=0.2)
-    sequence = boltzmann_sequence(target, 150, rng, temperature=0.2)
-    state = decoder.initial_state(1)
-    for t, obs in enumerate(sequence):
-        estimate, state = decoder.step(obs[None], state, np.array([t == 0]))
-    posterior = decoder.posterior(state)
-    np.testing.assert_allclose(posterior.sum(axis=1), 1.0)
-    assert abs(estimate[0] - target) < 0.05
-    assert abs(decoder.candidates[posterior[0].argmax()] - target) <= 0.05
-
-
-def test_qvalue_likelihood_is_the_documented_boltzmann_model_on_range_normalised_q():
-    decoder = QValueIntentDecoder(lambda o: np.tile([0.0, 1.0, 2.0, 4.0], (len(o), 1)), temperature=0.5, epsilon=0.2)
-    obs = np.zeros((1, 12), dtype=np.float32)
-    obs[0, 8 + 1] = 1.0  # the human fires the left engine
-    q = np.array([0.0, 0.25, 0.5, 1.0])  # range-normalised
-    boltzmann = np.exp(q / 0.5) / np.exp(q / 0.5).sum()
-    expected = 0.8 * boltzmann + 0.2 / 4
-    np.testing.assert_allclose(decoder.action_probabilities(obs)[0, 0], expected)
-    np.testing.assert_allclose(decoder.likelihood(obs)[0], expected[1])
-    lagged = QValueIntentDecoder(decoder.q_function, temperature=0.5, epsilon=0.2, repeat_probability=0.4)
-    np.testing.assert_allclose(lagged.likelihood(obs, np.array([1]))[0], 0.4 + 0.6 * expected[1])
-    np.testing.assert_allclose(lagged.likelihood(obs, np.array([3]))[0], 0.6 * expected[1])
-    np.testing.assert_allclose(lagged.likelihood(obs, np.array([-1]))[0], expected[1])  # first step: no repeat
-
-
-def test_qvalue_decoder_is_invariant_to_the_scale_of_q_and_learns_nothing_from_flat_q():
-    rng = np.random.default_rng(3)
-    sequence = boltzmann_sequence(0.2, 60, rng, temperature=0.1)[None]
-    plain = QValueIntentDecoder(target_q).decode_episodes(sequence)
-    scaled = QValueIntentDecoder(lambda o: 250.0 * target_q(o) - 30.0).decode_episodes(sequence)
-    np.testing.assert_allclose(scaled, plain, atol=1e-9)
-    flat = QValueIntentDecoder(lambda o: np.full((len(o), 4), 5.0)).decode_episodes(sequence)
-    np.testing.assert_allclose(flat, 0.0, atol=1e-12)  # every action equally good: the prior mean stays
-
-
-def test_qvalue_forgetting_lets_the_posterior_follow_a_changed_target():
-    rng = np.random.default_rng(4)
-    sequence = np.concatenate([boltzmann_sequence(-0.35, 80, rng, 0.2), boltzmann_sequence(0.35, 80, rng, 0.2)])
-    exact = QValueIntentDecoder(target_q, temperature=0.2).decode_episodes(sequence[None])[0]
-    forgetful = QValueIntentDecoder(target_q, temperature=0.2, forgetting=0.9).decode_episodes(sequence[None])[0]
-    assert abs(forgetful[-1] - 0.35) < 0.1
-    assert abs(forgetful[-1] - 0.35) < abs(exact[-1] - 0.35)
-
-
-def test_qvalue_decoder_saves_its_config_but_not_its_q_function(tmp_path):
-    decoder = QValueIntentDecoder(target_q, temperature=0.3, n_candidates=11, epsilon=0.1, member="loose")
-    sequence = boltzmann_sequence(0.1, 40, np.random.default_rng(5), 0.3)[None]
-    expected = decoder.decode_episodes(sequence)
-    path = tmp_path / "qvalue.pt"
-    decoder.save(path)
-    copies = [IntentDecoder.load(path), IntentDecoder.from_dict(decoder.to_dict()), pickle.loads(pickle.dumps(decoder))]
-    for copy in copies:
-        assert type(copy) is QValueIntentDecoder and copy.q_function is None and copy.member == "loose"
-        assert repr(copy) == repr(decoder)
-        with pytest.raises(RuntimeError, match="attach"):
-            copy.decode_episodes(sequence)
-        np.testing.assert_array_equal(copy.attach(target_q).decode_episodes(sequence), expected)
-    assert decoder.q_function is target_q  # pickling the decoder left the original alone
-
-
-def test_qvalue_decoder_attaches_to_the_q_values_of_a_trained_hrlpc_member():
-    from sb3_hrlpc import HRLPC
-    from sb3_hrlpc.constraints import RuleConstraint, Unconstrained
-    from sb3_hrlpc.envs import LunarLanderTarget
-
-    no_main = RuleConstraint(lambda o: np.tile([True, True, False, True], (len(o), 1)), "no_main")
-    model = HRLPC(
-        "MlpPolicy", LunarLanderTarget(), [no_main, Unconstrained(4)], policy_kwargs={"net_arch": [8]}, seed=0
-    )
-    decoder = QValueIntentDecoder.from_model(model, member="unconstrained", n_candidates=5)
-    full = np.zeros((5, 9), dtype=np.float32)
-    full[:, 8] = decoder.candidates
-    np.testing.assert_array_equal(decoder.q_function(full), model.q_values(full, member="unconstrained"))
-    obs = np.zeros((2, 12), dtype=np.float32)
-    obs[:, 8] = 1.0
-    estimate, _ = decoder.step(obs, None)
-    assert estimate.shape == (2,) and np.all(np.abs(estimate) <= 0.5)
-    copy = pickle.loads(pickle.dumps(decoder)).attach_model(model)  # the saved member is used again
-    np.testing.assert_array_equal(copy.step(obs, None)[0], estimate)
-
-
-def test_qvalue_decoder_rejects_bad_parameters_and_bad_q_functions():
-    for kwargs, message in (
-        ({"temperature": 0.0}, "temperature"),
-        ({"n_candidates": 1}, "n_candidates"),
-        ({"epsilon": 1.0}, "epsilon"),
-        ({"forgetting": 1.5}, "forgetting"),
-        ({"repeat_probability": -0.1}, "repeat_probability"),
-    ):
-        with pytest.raises(ValueError, match=message):
-            QValueIntentDecoder(target_q, **kwargs)
-    with pytest.raises(TypeError, match="callable"):
-        QValueIntentDecoder(q_function=3)
-    with pytest.raises(TypeError, match="q_values"):
-        QValueIntentDecoder().attach_model(object())
-    obs = np.zeros((2, 12), dtype=np.float32)
-    obs[:, 8] = 1.0
-    with pytest.raises(ValueError, match=r"returned shape \(42, 3\)"):
-        QValueIntentDecoder(lambda o: np.zeros((len(o), 3)), n_candidates=21).step(obs, None)
-    with pytest.raises(ValueError, match="NaN or infinite"):
-        QValueIntentDecoder(lambda o: np.full((len(o), 4), np.nan)).step(obs, None)
-    with pytest.raises(ValueError, match="one-hot of the pilot's action"):
-        QValueIntentDecoder(target_q).step(np.zeros((1, 12)), None)
 
 
 def split_posterior(decoder: BayesianIntentDecoder, cells: list[tuple[int, float]]) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from sb3_hrlpc import HRLPC, MaskableQRDQN
 from sb3_hrlpc.cli import main
 from sb3_hrlpc.common.loading import class_path, import_class
 from sb3_hrlpc.constraints.base import Unconstrained
-from sb3_hrlpc.qrdqn_mask import MaskableReplayBuffer
+from sb3_hrlpc.qrdqn_mask.qrdqn_mask import MaskableReplayBuffer
 
 SMALL = dict(policy_kwargs=dict(net_arch=[8]), buffer_size=100, seed=0, device="cpu")
 

@@ -18,11 +18,9 @@ from sb3_hrlpc.pilots import (
     FatiguePilot,
     HeuristicPilot,
     KeyboardPilot,
-    KnowledgePilot,
     LaggyPilot,
     NoisyPilot,
     Pilot,
-    PreferencePilot,
     SensorPilot,
     flawed_pilot_population,
     make_pilot,
@@ -30,7 +28,16 @@ from sb3_hrlpc.pilots import (
     run_episode,
     volunteer_population,
 )
-from sb3_hrlpc.pilots.base import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, break_ties_toward, spawn_seeds
+from sb3_hrlpc.pilots.base import (
+    FIRE_LEFT,
+    FIRE_MAIN,
+    FIRE_RIGHT,
+    NOOP,
+    KnowledgePilot,
+    PreferencePilot,
+    break_ties_toward,
+    spawn_seeds,
+)
 from sb3_hrlpc.pilots.heuristic import heuristic_commands
 from sb3_hrlpc.pilots.mistakes import SWAP_SIDES
 from sb3_hrlpc.pilots.populations import ALL_SPECS

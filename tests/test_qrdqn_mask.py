@@ -18,7 +18,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
-from sb3_hrlpc.qrdqn_mask import ActionMaskInInfo, MaskableQRDQN, MaskableReplayBuffer
+from sb3_hrlpc.qrdqn_mask import ActionMaskInInfo, MaskableQRDQN
+from sb3_hrlpc.qrdqn_mask.qrdqn_mask import MaskableReplayBuffer
 
 N_ACTIONS = 4
 SMALL = dict(policy_kwargs=dict(n_quantiles=5, net_arch=[16]), batch_size=16, buffer_size=5_000, seed=0)

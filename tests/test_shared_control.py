@@ -298,17 +298,6 @@ def test_an_outcome_that_is_not_the_envs_is_refused_and_changes_nothing(model):
     assert copilot.observe_outcome("crashed") and copilot.trust.cautious[0]
 
 
-def test_a_qvalue_decoder_on_the_models_own_q_values_runs_the_policy(model):
-    from sb3_hrlpc.shared_control.intent import QValueIntentDecoder
-    from sb3_hrlpc.shared_control.policy import MemberView
-
-    decoder = QValueIntentDecoder(MemberView(model, None).q_values, n_candidates=11)
-    policy = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=decoder)
-    returns, lengths = evaluate_policy(policy, shared_env(2), n_eval_episodes=2, return_episode_rewards=True)
-    assert len(returns) == 2 and all(length > 0 for length in lengths)
-    assert np.all(np.abs(policy.last_info["target_estimate"]) <= 0.5)
-
-
 def _agent_agreement_by_replay(model, seed):
     """Fly one agent-alone episode by hand and count the steps where the agent did what the pilot proposed."""
     env = SharedAutonomyEnv(LunarLanderTarget(), TowardTargetPilot())

@@ -13,29 +13,12 @@ from sb3_hrlpc.constraints.base import (
     Unconstrained,
     constraint_from_config,
 )
-from sb3_hrlpc.constraints.combine import UnionConstraint, declared_contains
+from sb3_hrlpc.constraints.combine import UnionConstraint
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
 from sb3_hrlpc.constraints.family import graded_constraint_family
-from sb3_hrlpc.constraints.pilot import (
-    PilotConstraint,
-    PilotSetConstraint,
-    acceptable_actions,
-    pilot_constraint_family,
-)
-from sb3_hrlpc.constraints.registry import (
-    get_rule,
-    register_constraint,
-    register_rule,
-    registered_constraint_types,
-    registered_rules,
-)
-from sb3_hrlpc.constraints.rules import (
-    DEFAULT_SAFETY_RULES,
-    SafetyConstraint,
-    no_main_cut_falling_fast_near_ground,
-    no_side_engine_with_leg_down,
-    no_steering_into_large_tilt,
-)
+from sb3_hrlpc.constraints.pilot import PilotConstraint, PilotSetConstraint, pilot_constraint_family
+from sb3_hrlpc.constraints.registry import register_constraint, register_rule
+from sb3_hrlpc.constraints.rules import DEFAULT_SAFETY_RULES, SafetyConstraint
 
 __all__ = [
     "DEFAULT_SAFETY_RULES",
@@ -48,18 +31,10 @@ __all__ = [
     "SafetyConstraint",
     "Unconstrained",
     "UnionConstraint",
-    "acceptable_actions",
     "constraint_from_config",
-    "declared_contains",
     "demonstration_constraints",
-    "get_rule",
     "graded_constraint_family",
-    "no_main_cut_falling_fast_near_ground",
-    "no_side_engine_with_leg_down",
-    "no_steering_into_large_tilt",
     "pilot_constraint_family",
     "register_constraint",
     "register_rule",
-    "registered_constraint_types",
-    "registered_rules",
 ]

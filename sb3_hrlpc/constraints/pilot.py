@@ -173,7 +173,7 @@ class PilotSetConstraint(PilotConstraint):
 
     Each pilot accepts its ``top_k`` best-rated actions and every action it rates within ``tolerance`` of its
     best (a share of that state's spread of scores; see :func:`acceptable_actions`), rated by its vectorised
-    ``action_preferences`` (:class:`~sb3_hrlpc.pilots.PreferencePilot`). The pilot's intended action is always
+    ``action_preferences`` (:class:`~sb3_hrlpc.pilots.base.PreferencePilot`). The pilot's intended action is always
     accepted, so the mask is never empty; ``top_k=1, tolerance=0`` is :class:`PilotConstraint`.
 
     Declared hierarchy (:meth:`PilotConstraint.contains`): a superset of pilots, a larger ``top_k`` or a larger

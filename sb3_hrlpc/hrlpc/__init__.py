@@ -52,25 +52,9 @@ are computed from the constraints on each sampled batch (``loss.bootstrap_masks`
 looser-than relation are in ``sb3_hrlpc/constraints/``.
 """
 
-from sb3_hrlpc.hrlpc.elimination import Elimination, EliminationRule
-from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, FinishedEpisode
 from sb3_hrlpc.hrlpc.hrlpc import HRLPC
-from sb3_hrlpc.hrlpc.members import MemberRecord, members_table
-from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, QuantileEnsemble
-from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, UCBSchedulerCallback
+from sb3_hrlpc.hrlpc.members import MemberRecord
+from sb3_hrlpc.hrlpc.policies import HRLPCPolicy, MlpPolicy
+from sb3_hrlpc.hrlpc.scheduler import UCBSchedulerCallback
 
-__all__ = [
-    "HRLPC",
-    "Elimination",
-    "EliminationRule",
-    "EnsembleLinear",
-    "EpisodeTracker",
-    "FinishedEpisode",
-    "HRLPCPolicy",
-    "MemberRecord",
-    "MlpPolicy",
-    "QuantileEnsemble",
-    "UCBScheduler",
-    "UCBSchedulerCallback",
-    "members_table",
-]
+__all__ = ["HRLPC", "HRLPCPolicy", "MemberRecord", "MlpPolicy", "UCBSchedulerCallback"]

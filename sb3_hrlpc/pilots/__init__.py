@@ -5,41 +5,22 @@ Importing this package does not import pygame: :class:`KeyboardPilot` imports it
 
 from __future__ import annotations
 
-from sb3_hrlpc.pilots.base import (
-    DeterministicPilot,
-    EpisodeResult,
-    KnowledgePilot,
-    Pilot,
-    PilotWrapper,
-    PreferencePilot,
-    run_episode,
-)
+from sb3_hrlpc.pilots.base import DeterministicPilot, Pilot, run_episode
 from sb3_hrlpc.pilots.heuristic import HeuristicPilot, gain_variants
 from sb3_hrlpc.pilots.keyboard import KeyboardPilot
 from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, NoisyPilot, SensorPilot
-from sb3_hrlpc.pilots.populations import (
-    describe,
-    flawed_pilot_population,
-    make_pilot,
-    pilot_population,
-    volunteer_population,
-)
+from sb3_hrlpc.pilots.populations import flawed_pilot_population, make_pilot, pilot_population, volunteer_population
 
 __all__ = [
     "BiasedPilot",
     "DeterministicPilot",
-    "EpisodeResult",
     "FatiguePilot",
     "HeuristicPilot",
     "KeyboardPilot",
-    "KnowledgePilot",
     "LaggyPilot",
     "NoisyPilot",
     "Pilot",
-    "PilotWrapper",
-    "PreferencePilot",
     "SensorPilot",
-    "describe",
     "flawed_pilot_population",
     "gain_variants",
     "make_pilot",

@@ -1,22 +1,9 @@
-"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks from the env or from a policy constraint."""
+"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks from the env or from a policy constraint.
 
-from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MaskableCnnPolicy, MaskableQRDQNPolicy, MlpPolicy
-from sb3_hrlpc.qrdqn_mask.qrdqn_mask import (
-    ACTION_MASK_INFO_KEY,
-    ActionMaskInInfo,
-    MaskableQRDQN,
-    MaskableReplayBuffer,
-    MaskableReplayBufferSamples,
-)
+The replay buffer that stores the masks and the policy classes are in :mod:`.qrdqn_mask` and :mod:`.policies`.
+"""
 
-__all__ = [
-    "ACTION_MASK_INFO_KEY",
-    "ActionMaskInInfo",
-    "CnnPolicy",
-    "MaskableCnnPolicy",
-    "MaskableQRDQN",
-    "MaskableQRDQNPolicy",
-    "MaskableReplayBuffer",
-    "MaskableReplayBufferSamples",
-    "MlpPolicy",
-]
+from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MlpPolicy
+from sb3_hrlpc.qrdqn_mask.qrdqn_mask import ActionMaskInInfo, MaskableQRDQN
+
+__all__ = ["ActionMaskInInfo", "CnnPolicy", "MaskableQRDQN", "MlpPolicy"]

@@ -1,27 +1,18 @@
-"""Shared control at test time: intent inference, arbitration, the shared-control policy and its evaluation."""
+"""Shared control at test time: intent inference, arbitration, the shared-control policy and its evaluation.
 
-from sb3_hrlpc.shared_control.arbitration import (
-    ARBITRATION_RULES,
-    CostBudget,
-    arbitrate,
-    check_thresholds,
-    get_arbitration_rule,
-    reddy_arbitrate,
-)
+The names a user needs are here; the rest is importable from its module (``arbitration``, ``evaluation``,
+``intent``, ``policy``, ``trust``, ``similarity``, ``play``, ``copilot_file``).
+"""
+
+from sb3_hrlpc.shared_control.arbitration import arbitrate
 from sb3_hrlpc.shared_control.evaluation import EvaluationResults, evaluate_shared_control
 from sb3_hrlpc.shared_control.intent import (
+    AdaptiveIntentDecoder,
     BayesianIntentDecoder,
     CalibratedIntentDecoder,
-    IntentDataset,
     IntentDecoder,
     LSTMIntentDecoder,
-    PriorMeanDecoder,
-    QValueIntentDecoder,
-    TrainingHistory,
-    collect_pilot_rollouts,
     default_intent_decoder,
-    mean_target_error,
-    target_errors,
     train_lstm_decoder,
 )
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
@@ -29,28 +20,18 @@ from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
 __all__ = [
-    "ARBITRATION_RULES",
+    # the copilot's settings object (shared_control.config) is exported here too
+    "AdaptiveIntentDecoder",
     "BayesianIntentDecoder",
     "CalibratedIntentDecoder",
-    "CostBudget",
     "EvaluationResults",
-    "IntentDataset",
     "IntentDecoder",
     "LSTMIntentDecoder",
     "OutcomeTrust",
-    "PriorMeanDecoder",
-    "QValueIntentDecoder",
     "SharedControlPolicy",
-    "TrainingHistory",
-    "collect_pilot_rollouts",
+    "arbitrate",
     "default_intent_decoder",
     "evaluate_shared_control",
-    "mean_target_error",
-    "target_errors",
-    "train_lstm_decoder",
-    "arbitrate",
-    "check_thresholds",
-    "get_arbitration_rule",
     "lunar_lander_similarity",
-    "reddy_arbitrate",
+    "train_lstm_decoder",
 ]

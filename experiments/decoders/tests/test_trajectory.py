@@ -1,4 +1,5 @@
-"""The trajectory intent decoder: evidence accumulation, features, resets, fusion, training, saving, registry."""
+"""The trajectory intent decoder (:mod:`experiments.decoders.trajectory`): evidence accumulation, features,
+resets, fusion, training, saving, registry."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import io
 import numpy as np
 import pytest
 
+from experiments.decoders.trajectory import TrajectoryIntentDecoder, train_trajectory_decoder, trajectory_features
 from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
 from sb3_hrlpc.constraints import Unconstrained
 from sb3_hrlpc.envs import LunarLanderTarget
@@ -14,12 +16,9 @@ from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
     IntentDecoder,
     PriorMeanDecoder,
-    TrajectoryIntentDecoder,
     collect_pilot_rollouts,
     default_intent_decoder,
     target_errors,
-    train_trajectory_decoder,
-    trajectory_features,
 )
 
 

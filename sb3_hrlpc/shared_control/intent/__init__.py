@@ -11,16 +11,11 @@
   definition of the decoder that shared control uses by default; :func:`gain_tolerant_intent_decoder`, the
   default's models plus random gain variants of the expert (for pilots tuned otherwise); and
   :func:`remembering_pilots`, a copy of a decoder that remembers each environment's pilot;
-- :mod:`~sb3_hrlpc.shared_control.intent.qvalue`: :class:`QValueIntentDecoder`, inference with a
-  Boltzmann-rational human over the agent's own target-conditioned Q-values (no model of the pilot);
 - :mod:`~sb3_hrlpc.shared_control.intent.calibrated`: :class:`CalibratedIntentDecoder`, Bayesian inference with one
   pilot's own action model learned from a calibration session with the target shown, beside the default
   decoder's pilot models in one posterior, and :func:`calibrate_intent_decoder` (no model of the pilot's design);
 - :mod:`~sb3_hrlpc.shared_control.intent.adaptive`: :class:`AdaptiveIntentDecoder`, the default decoder that learns
   each pilot's action model from their landings in shared control (no target shown, no calibration session);
-- :mod:`~sb3_hrlpc.shared_control.intent.trajectory`: :class:`TrajectoryIntentDecoder`, inference from the
-  lander's state trajectory (no pilot model; optionally fused with an action-based posterior), and
-  :func:`train_trajectory_decoder`;
 - :mod:`~sb3_hrlpc.shared_control.intent.data`: :class:`IntentDataset`, :func:`collect_pilot_rollouts` and the
   error metrics :func:`target_errors`, :func:`mean_target_error`.
 """
@@ -39,11 +34,7 @@ from sb3_hrlpc.shared_control.intent.bayesian import (
     gain_tolerant_intent_decoder,
     remembering_pilots,
 )
-from sb3_hrlpc.shared_control.intent.calibrated import (
-    CalibratedIntentDecoder,
-    CalibrationHistory,
-    calibrate_intent_decoder,
-)
+from sb3_hrlpc.shared_control.intent.calibrated import CalibratedIntentDecoder, calibrate_intent_decoder
 from sb3_hrlpc.shared_control.intent.data import (
     IntentDataset,
     collect_pilot_rollouts,
@@ -51,13 +42,6 @@ from sb3_hrlpc.shared_control.intent.data import (
     target_errors,
 )
 from sb3_hrlpc.shared_control.intent.lstm import LSTMIntentDecoder, TrainingHistory, train_lstm_decoder
-from sb3_hrlpc.shared_control.intent.qvalue import QFunction, QValueIntentDecoder
-from sb3_hrlpc.shared_control.intent.trajectory import (
-    TrajectoryIntentDecoder,
-    TrajectoryTrainingHistory,
-    train_trajectory_decoder,
-    trajectory_features,
-)
 
 __all__ = [
     "DEFAULT_TARGET_RANGE",
@@ -67,17 +51,12 @@ __all__ = [
     "AdaptiveIntentDecoder",
     "BayesianIntentDecoder",
     "CalibratedIntentDecoder",
-    "CalibrationHistory",
     "DecoderState",
     "IntentDataset",
     "IntentDecoder",
     "LSTMIntentDecoder",
     "PriorMeanDecoder",
-    "QFunction",
-    "QValueIntentDecoder",
     "TrainingHistory",
-    "TrajectoryIntentDecoder",
-    "TrajectoryTrainingHistory",
     "calibrate_intent_decoder",
     "collect_pilot_rollouts",
     "default_intent_decoder",
@@ -86,6 +65,4 @@ __all__ = [
     "remembering_pilots",
     "target_errors",
     "train_lstm_decoder",
-    "train_trajectory_decoder",
-    "trajectory_features",
 ]
