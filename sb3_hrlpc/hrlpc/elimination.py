@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -134,46 +135,39 @@ class EliminationRule:
         return decisions
 
 
+class _RuleSetting:
+    """One setting of the owner's ``elimination_rule`` as an attribute of the owner: reading gives the rule's value,
+    setting it replaces the rule with one that differs in that setting only (checked as the constructor checks it).
+
+    :param name: the :class:`EliminationRule` argument (and attribute) it stands for
+    :param doc: the attribute's docstring
+    """
+
+    def __init__(self, name: str, doc: str) -> None:
+        self.name, self.__doc__ = name, doc
+
+    def __get__(self, owner: Any, owner_type: type | None = None) -> Any:
+        return self if owner is None else getattr(owner.elimination_rule, self.name)
+
+    def __set__(self, owner: Any, value: Any) -> None:
+        rule = owner.elimination_rule
+        settings = {name: getattr(rule, name) for name in ("stable_episodes", "stability_threshold", "margin")}
+        owner.elimination_rule = EliminationRule(**{**settings, self.name: value})
+
+
 #: The elimination rule's settings that :class:`EliminationSettings` reads and sets on the rule.
 RULE_SETTINGS = ("stable_episodes", "stability_threshold", "elimination_margin")
 
 
 class EliminationSettings:
-    """The elimination rule's settings as properties of the algorithm that owns it (``self.elimination_rule``, an
+    """The elimination rule's settings as attributes of the algorithm that owns it (``self.elimination_rule``, an
     :class:`EliminationRule`, saved with the model): setting one replaces the rule, from the next elimination check.
     """
 
     elimination_rule: EliminationRule
-
-    @property
-    def stable_episodes(self) -> int:
-        """``T_n`` of the elimination rule; settable."""
-        return self.elimination_rule.stable_episodes
-
-    @stable_episodes.setter
-    def stable_episodes(self, value: int) -> None:
-        rule = self.elimination_rule
-        self.elimination_rule = EliminationRule(value, rule.stability_threshold, rule.margin)
-
-    @property
-    def stability_threshold(self) -> float:
-        """``T_l`` of the elimination rule; settable."""
-        return self.elimination_rule.stability_threshold
-
-    @stability_threshold.setter
-    def stability_threshold(self, value: float) -> None:
-        rule = self.elimination_rule
-        self.elimination_rule = EliminationRule(rule.stable_episodes, value, rule.margin)
-
-    @property
-    def elimination_margin(self) -> float:
-        """``z`` of the elimination rule, in standard errors; settable."""
-        return self.elimination_rule.margin
-
-    @elimination_margin.setter
-    def elimination_margin(self, value: float) -> None:
-        rule = self.elimination_rule
-        self.elimination_rule = EliminationRule(rule.stable_episodes, rule.stability_threshold, value)
+    stable_episodes = _RuleSetting("stable_episodes", "``T_n`` of the elimination rule; settable.")
+    stability_threshold = _RuleSetting("stability_threshold", "``T_l`` of the elimination rule; settable.")
+    elimination_margin = _RuleSetting("margin", "``z`` of the elimination rule, in standard errors; settable.")
 
 
 def sample_observations(replay_buffer: ReplayBuffer | None, n: int, rng: np.random.Generator) -> np.ndarray | None:

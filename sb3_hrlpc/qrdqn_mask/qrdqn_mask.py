@@ -1,7 +1,5 @@
-"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks honoured wherever an action is chosen or maximised.
-
-Masks are boolean, ``True`` = allowed (sb3-contrib's convention).
-"""
+"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks (``True`` = allowed) wherever an action is chosen or
+maximised."""
 
 from __future__ import annotations
 

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import importlib.resources
-import os
 import pathlib
 from typing import Any, NamedTuple
 
 import numpy as np
-import torch as th
 from gymnasium import spaces
 
-from sb3_hrlpc.common.layout import OBS_DIM, STATE_DIM
+from sb3_hrlpc.common.layout import STATE_DIM
 from sb3_hrlpc.common.masking import masked_argmax_np
-from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
-from sb3_hrlpc.constraints.combine import UnionConstraint
+from sb3_hrlpc.constraints.base import PolicyConstraint
 from sb3_hrlpc.shared_control.arbitration import (
     CostBudget,
     check_cost_memory,
@@ -24,6 +21,12 @@ from sb3_hrlpc.shared_control.arbitration import (
 )
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.intent.base import UnknownDecoderClassError
+from sb3_hrlpc.shared_control.member_view import (
+    MemberView,
+    arbitration_constraint,
+    check_intent_decoder,
+    check_override_action,
+)
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 from sb3_hrlpc.shared_control.trust import OutcomeTrust, check_outcome
 
@@ -37,120 +40,6 @@ def pretrained_copilot_path() -> pathlib.Path | None:
     if not resource.is_file():
         return None
     return pathlib.Path(str(resource))
-
-
-#: Which actions the arbitration's ``Omega`` sets (and ``a*``, ``a'``) run over: ``"constraint"``, the assisting
-#: member's ``C_k(s)``; ``"supported"``, the union of the HRLPC model's active members' constraints (the actions some
-#: member would take, whose values the shared buffer supports); ``"all"``, every action (the paper's eq. 5-6).
-ARBITRATION_ACTIONS = ("constraint", "supported", "all")
-
-
-def arbitration_constraint(model: Any, member_constraint: PolicyConstraint, over: str) -> PolicyConstraint:
-    """The constraint whose allowed actions the arbitration weighs (see :data:`ARBITRATION_ACTIONS`).
-
-    :param model: the trained model (an HRLPC model's active members make the ``"supported"`` union)
-    :param member_constraint: the assisting member's constraint ``C_k``
-    :param over: ``"constraint"``, ``"supported"`` or ``"all"``
-    """
-    if over not in ARBITRATION_ACTIONS:
-        raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {over!r}.")
-    if over == "all":
-        return Unconstrained(member_constraint.n_actions)
-    if over == "supported" and hasattr(model, "members"):
-        active = [m.constraint for m in model.members if m.active]
-        if any(isinstance(c, Unconstrained) for c in active):
-            return Unconstrained(member_constraint.n_actions)
-        return active[0] if len(active) == 1 else UnionConstraint(active, name="active members")
-    return member_constraint
-
-
-class MemberView:
-    """The part of a trained model that shared control needs: Q-values and the constraint of one member.
-
-    Works with :class:`~sb3_hrlpc.HRLPC` (``q_values(obs, member=...)``, ``members`` and ``member_index``) and with
-    sb3-contrib's QR-DQN family (``MaskableQRDQN``, ``QRDQN``): their Q-values are the mean over quantiles of the
-    quantile net.
-
-    :param model: the trained model
-    :param member: the HRLPC member (index or name; ``None``: the best active member), resolved by the model's own
-        ``member_index`` (so an unknown member raises its ``KeyError`` / ``IndexError``); must be ``None`` for other
-        models
-    """
-
-    def __init__(self, model: Any, member: int | str | None) -> None:
-        if isinstance(model, SharedControlPolicy):
-            raise TypeError(
-                "Got a copilot (SharedControlPolicy) where its trained model is needed: pass copilot.model, or, to "
-                "tune a copilot, sb3_hrlpc.tuning.tune_copilot(copilot, ...)."
-            )
-        is_hrlpc = hasattr(model, "members") and hasattr(model, "q_values")
-        if not is_hrlpc and not hasattr(model, "action_space"):
-            hint = " (a path: load it first, HRLPC.load(path))" if isinstance(model, (str, os.PathLike)) else ""
-            raise TypeError(
-                f"model must be a trained HRLPC or sb3-contrib QR-DQN model, got {type(model).__name__}{hint}."
-            )
-        check_model_spaces(model)
-        self.model = model
-        if is_hrlpc:
-            record = model.members[model.member_index(member)]
-            self.member: int | str | None = record.name
-            self.constraint: PolicyConstraint = record.constraint
-        else:
-            if member is not None:
-                raise ValueError(
-                    f"member={member!r} is only meaningful for an HRLPC model, got {type(model).__name__}."
-                )
-            self.member = None
-            n_actions = int(model.action_space.n)
-            self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
-
-    def q_values(self, observations: np.ndarray) -> np.ndarray:
-        if hasattr(self.model, "members"):
-            return np.asarray(self.model.q_values(observations, member=self.member))
-        policy = self.model.policy
-        with th.no_grad():
-            obs_tensor, _ = policy.obs_to_tensor(observations)
-            return policy.quantile_net(obs_tensor).mean(dim=1).cpu().numpy()
-
-
-def check_model_spaces(model: Any) -> None:
-    """Refuse a model that does not act on the target-conditioned observation of
-    :class:`~sb3_hrlpc.envs.LunarLanderTarget` (``OBS_DIM`` = 9 floats: the state and the target's x) with
-    ``Discrete`` actions: the copilot rebuilds exactly that observation from the decoded target.
-
-    :raises ValueError: naming the model's spaces and what to train instead
-    """
-    space = getattr(model, "observation_space", None)  # every SB3 model has one; a stand-in may not
-    shape = None if space is None else space.shape
-    if not isinstance(getattr(model, "action_space", None), spaces.Discrete) or shape not in (None, (OBS_DIM,)):
-        raise ValueError(
-            f"The copilot's model must act on sb3_hrlpc/LunarLanderTarget-v0's observation ({OBS_DIM} floats: the "
-            f"8 state values and the target's x) with Discrete actions; this {type(model).__name__} has observations "
-            f"of shape {shape} and actions {getattr(model, 'action_space', None)}. Train it on "
-            "gym.make('sb3_hrlpc/LunarLanderTarget-v0') (hrlpc train, or the README's example)."
-        )
-
-
-def check_intent_decoder(intent: Any) -> Any:
-    """Check that ``intent`` is an intent decoder (it has ``initial_state`` and ``step``) and return it."""
-    if callable(getattr(intent, "initial_state", None)) and callable(getattr(intent, "step", None)):
-        return intent
-    hint = "Pass an IntentDecoder (for example default_intent_decoder()), or None for the default."
-    if isinstance(intent, tuple) and intent and callable(getattr(intent[0], "step", None)):
-        hint = "calibrate_intent_decoder returns (decoder, history): pass its first element."
-    what = type(intent).__name__
-    raise TypeError(f"intent must be an intent decoder with initial_state and step, got {what}. {hint}")
-
-
-#: What :class:`SharedControlPolicy` executes when it overrides the human (``override_action``).
-OVERRIDE_ACTIONS = ("best", "member")
-
-
-def check_override_action(value: Any) -> str:
-    """Validate ``override_action`` (one of :data:`OVERRIDE_ACTIONS`) and return it."""
-    if value not in OVERRIDE_ACTIONS:
-        raise ValueError(f"override_action must be one of {OVERRIDE_ACTIONS}, got {value!r}.")
-    return value
 
 
 class CopilotState(NamedTuple):
@@ -182,20 +71,17 @@ class SharedControlPolicy:
     :param member: which HRLPC member assists (index or name); ``None`` is the best active member at construction
     :param rule: ``"hrlpc"`` (the paper's two-threshold arbitration) or ``"reddy"`` (Reddy et al. 2018, where
         ``alpha`` has Reddy's meaning and ``beta`` is ignored)
-    :param arbitration_actions: the actions the ``Omega`` sets run over (:data:`ARBITRATION_ACTIONS`): ``"all"``
-        (the default, the paper's eq. 5-6), ``"constraint"`` (the member's own ``C_k(s)``) or ``"supported"`` (the
-        union of the active members' constraints). Measured (``docs/results.md``): over a member's constraint,
-        which allows 1-2 actions, alpha and beta change almost nothing and the copilot overrides most steps even of
-        a skilled pilot; over all actions the thresholds move the override share from 0 to about 0.8.
+    :param arbitration_actions: the actions the ``Omega`` sets run over
+        (:data:`~.member_view.ARBITRATION_ACTIONS`): ``"all"`` (the default, the paper's eq. 5-6), ``"constraint"``
+        (the member's own ``C_k(s)``) or ``"supported"`` (the union of the active members' constraints); why all
+        actions: ``docs/results.md``
     :param min_q_range: ``m`` >= 0, the Q-range floor of the arbitration, in return units (see
         :mod:`sb3_hrlpc.shared_control.arbitration`): the thresholds are fractions of ``max(Q(a*) - Q(a'), m)``, so
         a human action that costs at most ``(1 - beta) m`` of expected return is honoured. 0 (the default) is the
         paper's rule; the shipped copilot uses the measured value of ``docs/results.md``.
-    :param override_action: what is executed when the human's action is overridden (:data:`OVERRIDE_ACTIONS`):
-        ``"best"`` (the default, the paper's eq. 6: ``a*``, the best action over the ``Omega`` actions) or
-        ``"member"`` (the assisting member's own greedy action over its constraint ``C_k(s)``, the policy it was
-        trained to fly). Over all actions, ``a*`` may be an action the member's data barely covers: the member
-        greedy over all actions alone flies out of bounds in most episodes (``docs/results.md``).
+    :param override_action: what is executed when the human's action is overridden
+        (:data:`~.member_view.OVERRIDE_ACTIONS`): ``"best"`` (the default, the paper's eq. 6: ``a*``, the best action
+        over the ``Omega`` actions) or ``"member"`` (the assisting member's own greedy action over ``C_k(s)``)
     :param cost_memory: ``lambda`` in [0, 1) of a :class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`: the
         recent costs of the executed actions are taken off the tolerance for the human's next action, so that
         cheap mistakes that repeat are overridden; ``None`` (the default, the paper's rule) has no budget. With a
