@@ -57,6 +57,8 @@ import numpy as np
 import torch as th
 
 from benchmarks.outside_pilots import held_out_pilots, held_out_pilots_2
+from experiments.decoders.qvalue import QValueIntentDecoder
+from experiments.decoders.trajectory import train_trajectory_decoder
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.layout import PAD_HALF_WIDTH_OBS
 from sb3_hrlpc.pilots import (
@@ -69,12 +71,10 @@ from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
     IntentDecoder,
     PriorMeanDecoder,
-    QValueIntentDecoder,
     collect_pilot_rollouts,
     default_intent_decoder,
     target_errors,
     train_lstm_decoder,
-    train_trajectory_decoder,
 )
 
 REPORT_STEPS = (0, 10, 25, 50, 100, 200)

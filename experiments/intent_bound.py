@@ -40,6 +40,7 @@ import torch as th
 
 from benchmarks.intent import REPORT_STEPS, per_pilot_curves
 from benchmarks.outside_pilots import GlideSlopePilot, OutsideExpert, held_out_pilots, held_out_pilots_2
+from experiments.decoders.trajectory import train_trajectory_decoder
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.pilots import HeuristicPilot, pilot_population, volunteer_population
 from sb3_hrlpc.shared_control.intent import (
@@ -48,7 +49,6 @@ from sb3_hrlpc.shared_control.intent import (
     default_intent_decoder,
     target_errors,
 )
-from sb3_hrlpc.shared_control.intent.trajectory import train_trajectory_decoder
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -30,12 +30,12 @@ LOOSE_MEMBER_OPTIONS = dict(min_explore_share=0.5, bootstrap="supported", conser
 #: Exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
 EXIT_INTERRUPTED = 130
 #: The arbitration settings of the shipped copilot, chosen on the knowledge pilots
-#: (``benchmarks/results/arbitration_options.md``): the Q-range floor ``m`` and the cost budget's ``lambda``. The demo
+#: (``experiments/results/arbitration_options.md``): the Q-range floor ``m`` and the cost budget's ``lambda``. The demo
 #: shows them beside the paper's rule (``m = 0``, no budget).
 SHIPPED_MIN_Q_RANGE = 8.0
 SHIPPED_COST_MEMORY = 0.5
 #: The shipped copilot's trust, chosen on tuning pilots of four designs
-#: (``benchmarks/results/trust_remembering_budget.md``): after a failed episode the member flies (beta_c = 1) and
+#: (``experiments/results/trust_remembering_budget.md``): after a failed episode the member flies (beta_c = 1) and
 #: the pilot is honoured only where its action is the best; its decoder remembers each pilot's kind.
 SHIPPED_TRUST = {
     "beta": 1.0,
@@ -1057,7 +1057,7 @@ def build_parser() -> argparse.ArgumentParser:
             metavar="BETA_C",
             help="learn whom to trust: after an episode that does not land on the target, fly that pilot "
             "cautiously, with beta BETA_C and the member's own action on overrides; 'none': never (default: the "
-            "copilot's saved value, none for a .zip; benchmarks/results/trust.md)",
+            "copilot's saved value, none for a .zip; experiments/results/trust.md)",
         )
         p.add_argument(
             "--trust-patience",

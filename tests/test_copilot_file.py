@@ -216,7 +216,7 @@ def test_the_shipped_copilot_has_the_settings_the_demo_and_docs_name():
     copilot = SharedControlPolicy.pretrained()
     assert (copilot.min_q_range, copilot.cost_memory) == (cli.SHIPPED_MIN_Q_RANGE, cli.SHIPPED_COST_MEMORY)
     assert (copilot.alpha, copilot.beta, copilot.override_action) == (0.6, 0.6, "best")
-    # it learns from outcomes (benchmarks/results/trust_remembering_budget.md): cautious after a failed episode,
+    # it learns from outcomes (experiments/results/trust_remembering_budget.md): cautious after a failed episode,
     # and its decoder remembers which kind of pilot flies; told nothing, it acts as the settings above
     assert copilot.trust.to_dict() == cli.SHIPPED_TRUST
     assert copilot.intent.remember_pilots is True and copilot.learns_from_outcomes

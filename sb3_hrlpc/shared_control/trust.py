@@ -21,7 +21,7 @@ feedback signal during training).
   copilot trusts the pilot again; if not, it is cautious once more and waits twice as many episodes before the next
   trial. While cautious, the landings are mostly the copilot's doing (it flies wherever the human's action is not
   the best), and the human's proposals pass the trusting arbitration on 0.89-0.98 of the steps for weak and skilled
-  pilots alike (``benchmarks/results/trust_signal.md``), so only a trusted episode tells a skilled pilot's rare
+  pilots alike (``experiments/results/trust_signal.md``), so only a trusted episode tells a skilled pilot's rare
   failure from a weak pilot's habit; the doubling keeps the weak pilot's trials rare.
 
 A copilot that is never told an outcome (SB3's ``evaluate_policy`` does not tell it) flies every pilot with its own
@@ -32,7 +32,7 @@ settings, as it would without a trust.
     ... fly an episode with policy.predict ...
     policy.observe_outcome(info["outcome"])        # after each episode (env 0), or env=i for env i
 
-Measured in ``benchmarks/trust.py`` (``benchmarks/results/trust.md``).
+Measured in ``experiments/trust.py`` (``experiments/results/trust.md``).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ needs neither. It starts as the default decoder and learns while the person flie
 2. when an episode ends with a landing on the pad (``outcome == "landed"``), the pad lay within its half-width of
    where the lander came down, so the episode is kept with the landing x as its target label (the label's error is
    the landing's distance from the pad's centre: 0.06-0.07 on average for the project's volunteers, 0.01-0.11 for
-   the outside designs, ``benchmarks/results/intent_from_use.md``);
+   the outside designs, ``experiments/results/intent_from_use.md``);
 3. after ``min_landings`` such episodes, and again after every ``refit_every`` more, it fits a
    :class:`CalibratedIntentDecoder` on them (:meth:`CalibratedIntentDecoder.fit`: the pilot model ``p_phi(a | x - g,
    ...)`` and the repeat probability ``rho``);
@@ -39,7 +39,7 @@ environment's learned decoder, which saves and loads on its own (``hrlpc play --
     evaluate_shared_control(policy, pilots, n_episodes=50)     # learns each pilot over its 50 episodes
     policy.intent.calibrated_decoder(env=0).save("pilot_0.pt")
 
-Measured in ``benchmarks/intent_from_use.py`` (``benchmarks/results/intent_from_use.md``).
+Measured in ``experiments/intent_from_use.py`` (``experiments/results/intent_from_use.md``).
 """
 
 from __future__ import annotations

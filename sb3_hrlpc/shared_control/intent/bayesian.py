@@ -314,11 +314,11 @@ def gain_tolerant_intent_decoder(
 
     The default decoder knows 10 fixed tunings of one control law. A person of another design, or of the same
     law tuned otherwise, disagrees with all 10 near the decision boundaries, and the posterior then settles on a
-    wrong target with confidence (``benchmarks/results/intent_bound_designs.md``: the default errs *more* at
+    wrong target with confidence (``experiments/results/intent_bound_designs.md``: the default errs *more* at
     step 100 than at step 0 on three held-out designs). Many random tunings
     (:func:`~sb3_hrlpc.pilots.heuristic.gain_variants`) widen what the decoder can explain; the default's models
     keep prior weight ``population_weight`` so that the project's own pilots lose little. Measured in
-    ``benchmarks/intent_gain_tolerant.py`` (results in ``benchmarks/results/intent_gain_tolerant.md``); it is an
+    ``experiments/intent_gain_tolerant.py`` (results in ``experiments/results/intent_gain_tolerant.md``); it is an
     option, not the default, and it costs about ``(10 + n_variants) / 10`` times the default's decoding time.
 
     :param n_variants: number of random gain variants (>= 1)

@@ -35,7 +35,7 @@ model takes over where it predicts the human's actions better.
     decoder = CalibratedIntentDecoder.fit(recorded_dataset)             # a person's recorded episodes
     policy = SharedControlPolicy(model, intent=decoder)
 
-Measured in ``benchmarks/intent_calibrated.py`` (``benchmarks/results/intent_calibrated.md``).
+Measured in ``experiments/intent_calibrated.py`` (``experiments/results/intent_calibrated.md``).
 """
 
 from __future__ import annotations
