@@ -25,7 +25,7 @@ import torch as th
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.pilots import volunteer_population
-from sb3_hrlpc.tuning import all_trials_score_the_same, tune_copilot
+from sb3_hrlpc.tuning import StudySettings, TrialSettings, all_trials_score_the_same, tune_copilot
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -48,12 +48,10 @@ def main(argv: list[str] | None = None) -> None:
         copilot,
         volunteer_population()[: args.volunteers],
         n_trials=args.trials,
-        n_episodes=args.episodes,
-        storage=args.storage,
-        study_name=args.study_name,
-        seed=args.seed,
-        sampler_seed=args.sampler_seed,
-        env_kwargs={"max_episode_steps": args.max_steps},
+        trials=TrialSettings(
+            n_episodes=args.episodes, seed=args.seed, env_kwargs={"max_episode_steps": args.max_steps}
+        ),
+        study=StudySettings(name=args.study_name, storage=args.storage, sampler_seed=args.sampler_seed),
     )
     best = study.best_trial
     print(

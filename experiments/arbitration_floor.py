@@ -10,7 +10,7 @@ apply to ``max(Q(a*) - Q(a'), m)``.
    the others fixed (``--alpha``, ``--beta``), on the same seeded episodes. The rule, stated before looking: the
    ``m`` with the highest mean win rate; ties (within 0.01) go to the lower crash rate, then the higher fidelity.
 2. **Check** it on the *test* pilots, the 12 volunteers and the literature's 4 surrogates (``shared_control.py``),
-   beside ``m = 0`` (the paper's rule), with the issue's targets per pilot.
+   beside ``m = 0`` (the paper's rule), with the per-pilot targets.
 
 Writes ``arbitration_floor.{md,csv,png}`` under ``--out``.
 

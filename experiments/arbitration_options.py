@@ -11,7 +11,7 @@ Three options of :class:`~sb3_hrlpc.SharedControlPolicy` change how it shares co
 1. **Choose** on the *tuning* pilots (``--tuning-groups``, default the knowledge pilots of ``pilot_population()``;
    none is a test pilot): every
    combination of the grid, ``--alpha`` and ``--beta`` fixed, the same seeded episodes. The rule, stated before
-   looking: the most tuning pilots meeting the issue's per-pilot targets (``shared_control.target_checks``); then
+   looking: the most tuning pilots meeting the per-pilot targets (``shared_control.target_checks``); then
    the highest mean win rate; within 0.01 of it, the lowest crash rate, then the highest fidelity.
 2. **Check** on the *test* pilots (``--test-groups``, default the 12 volunteers and the literature's 4 surrogates),
    beside the copilot's own options, the paper's rule
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{len(tuning_pilots)} ({', '.join(args.tuning_groups)}; `benchmarks/pilot_groups.py`), {args.episodes} "
         f"episodes each (seeds {args.seed} + j). Test pilots: {len(test_pilots)} ({', '.join(args.test_groups)}), "
         f"{args.test_episodes} episodes each (seeds {args.test_seed} + j). Fidelity = share of steps executing the "
-        "pilot's own action. Targets per pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate "
+        "pilot's own action. Targets per pilot (the project's): a pilot who lands >= 0.9 alone keeps its win rate "
         "within 0.05 with <= 15% of its steps overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and "
         "<= 0.05 crashes. Wall time "
         f"{time.time() - started:.0f} s.",

@@ -61,7 +61,7 @@ COPILOTS = {
     "member alone": dict(alpha=1.0, beta=1.0, override_action="member", cost_memory=None, min_q_range=0.0),
     "shipped settings": {},
 }
-#: The step at which the open-loop error is read (the issue's target: <= 0.10 there).
+#: The step at which the open-loop error is read (the target: <= 0.10 there).
 STEP = 100
 
 

@@ -1,6 +1,6 @@
 """How precisely can *any* decoder know the target at step 100, for each held-out design? A reference per design.
 
-The issue asks the default decoder for a mean target error <= 0.10 at step 100 on pilots held out from its design.
+The target set for the default decoder was a mean target error <= 0.10 at step 100 on pilots held out from its design.
 ``intent_bound.py`` showed, for the first two held-out designs, that a decoder which knows the design reaches far
 below that, so their miss is one of generalisation. This script asks the same question of all five held-out
 designs, including the three whose pilots have a memory (``held_out_3``'s planner is memoryless, but
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> None:
         "`exact_design_noiseless`: the same with eps 0.01 and no repeats (exact for each group's base pilot). They "
         "know the pilots they are tested on and cannot be shipped: they show what the first steps of each design "
         "carry. `library_of_other_designs`: the default decoder's 10 models plus every other held-out design but the "
-        "planner (leave-one-design-out). The issue's target is <= 0.10 at step 100.",
+        "planner (leave-one-design-out). The target is <= 0.10 at step 100.",
         "",
         markdown_table(frame, index=False, floatfmt=".3f"),
         "",

@@ -58,7 +58,7 @@ GROUPS = DECODING_GROUPS
 
 
 #: The calibrated decoders measured: (variant, label, fit options). "joined" is ``calibrate_intent_decoder``'s
-#: (the default's models beside the calibrated one, rho fitted; session 10); the others are the decoders before it.
+#: (the default's models beside the calibrated one, rho fitted); the others are the decoders before it.
 VARIANTS = (
     ("joined", "calibrated K={k}", {}),
     ("alone", "calibrated K={k}, alone", {"population_weight": 0.0}),
@@ -78,7 +78,7 @@ def decode_group(pilots: list, ks: list[int], args: argparse.Namespace) -> tuple
         )
     for pilot in tqdm(pilots, desc="calibrating", leave=False):
         mine = test.subset(test.pilot_names == pilot.name)
-        for k in ks:  # what calibrate_intent_decoder does, and the decoders before session 10
+        for k in ks:  # what calibrate_intent_decoder does, and the decoders before it
             calibration = collect_pilot_rollouts([pilot], k, seed=args.calibration_seed, max_steps=300)
             for variant, label, options in VARIANTS:
                 decoder, history = CalibratedIntentDecoder.fit(
@@ -198,15 +198,15 @@ def main(argv: list[str] | None = None) -> None:
         "`calibrate_intent_decoder(pilot, n_episodes=K)`, one decoder per pilot, fitted on K episodes the pilot "
         f"flew alone with the target known (seeds {args.calibration_seed} + i; eps 0.1, 2 x 64 tanh, 40 epochs, lags "
         f"{tuple(args.lags) or 'none'}): the calibrated model joined to the default decoder's 10 pilot models in one "
-        "posterior (prior 0.5 each side), its repeat probability rho fitted with it (both since session 10). "
+        "posterior (prior 0.5 each side), its repeat probability rho fitted with it (both added later). "
         "`calibrated K, alone`: the calibrated model alone (`population_weight=0`), rho fitted; `calibrated K, rho "
-        "0.5 fixed, alone`: the decoder before session 10 (the model fitted alone by cross-entropy, rho 0.5). "
+        "0.5 fixed, alone`: the earlier decoder (the model fitted alone by cross-entropy, rho 0.5). "
         "`held_out_3` (`benchmarks/outside_pilots.py`, a model-predictive planner written by another engineer without "
         "reading the decoders) met the calibrated decoder only after its settings were fixed on the other groups; "
         "`held_out_4` (`benchmarks/outside_pilots.py`, a phase-based pilot with pulsed engines) and `held_out_5` "
         "(`benchmarks/outside_pilots.py`, a perceptual pilot steering by the pad's bearing and braking by time to "
         "contact), "
-        "written the same way later, were added after those settings were fixed. The fitted rho (session 10) was "
+        "written the same way later, were added after those settings were fixed. The fitted rho was "
         "chosen after every group had been seen; run with another `--test-seed` for episodes it was not chosen on.",
         "",
         markdown_table(table, index=False, floatfmt=".3f"),

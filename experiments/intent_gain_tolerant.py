@@ -217,7 +217,7 @@ def decoding_report(frame: pd.DataFrame, args: argparse.Namespace, name: str) ->
         "still running at that step, then over the group's pilots. `default`: `default_intent_decoder()`. "
         f"`gain_tolerant`: `gain_tolerant_intent_decoder(n_variants={args.variants}, spread, epsilon)`, the "
         "default's 10 models (prior weight 0.5) plus that many random gain variants of the expert (0.5), repeat "
-        "probability 0.5. `decode_s`: seconds to decode the group's episodes (one thread). The issue's target is "
+        "probability 0.5. `decode_s`: seconds to decode the group's episodes (one thread). The target is "
         "<= 0.10 at step 100 on the held-out designs; `intent_bound_designs.md` shows that `held_out_4` cannot "
         "meet it with any decoder.",
         "",

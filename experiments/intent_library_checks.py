@@ -1,4 +1,4 @@
-"""Four more ways to widen the gain-tolerant decoder's model library, measured at step 100 (session 13).
+"""Four more ways to widen the gain-tolerant decoder's model library, measured at step 100.
 
 ``gain_tolerant_intent_decoder()`` (the default decoder's 10 pilot models, prior 0.5, plus 150 random gain variants
 of the expert; eps 0.5, repeat probability rho 0.5) errs 0.12-0.26 at step 100 on the held-out designs
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> None:
         f"Command: `{command}` ({time.perf_counter() - started:.0f} s, {args.workers} processes, one CPU thread each)",
         "",
         "Mean absolute target error at step 100 (observation units; the pad's half-width is 0.2), over the episodes "
-        "still running, then over each group's pilots. The issue's target is <= 0.10 on the held-out designs. See "
+        "still running, then over each group's pilots. The target is <= 0.10 on the held-out designs. See "
         "the script's docstring for each row.",
         "",
     ]

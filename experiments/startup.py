@@ -1,6 +1,6 @@
 """How long ``hrlpc --help`` and a mistyped option take to answer: the lazy package import beside an eager one.
 
-``import sb3_hrlpc`` loads ``HRLPC``, ``MaskableQRDQN`` and ``SharedControlPolicy`` on first use (session 13), so
+``import sb3_hrlpc`` loads ``HRLPC``, ``MaskableQRDQN`` and ``SharedControlPolicy`` on first use, so
 that the command line answers ``--help`` and argument errors without loading torch and Stable-Baselines3. This
 script times, in fresh interpreters, ``hrlpc --help`` as installed and the same with the algorithms imported first
 (what every call cost before), ``--runs`` times each, and reports the median. Writes ``startup.md``::

@@ -14,7 +14,7 @@ flown trusting, and they count.
 
 1. **Choose** on the *tuning* pilots (the knowledge pilots of ``pilot_population()``; none is a test pilot): every
    ``(beta_c, m_c, patience)`` of the grid, and no trust (the shipped copilot as it is). The rule, stated before
-   looking (``arbitration_options.py``'s): the most tuning pilots meeting the issue's per-pilot targets; then the
+   looking (``arbitration_options.py``'s): the most tuning pilots meeting the per-pilot targets; then the
    highest mean win rate; within 0.01 of it, the lowest crash rate, then the highest fidelity.
 2. **Check** on the *test* pilots (the 12 volunteers and the literature's 4 surrogates): the shipped copilot without
    and with the chosen trust, targets per pilot.
@@ -260,7 +260,7 @@ def main(argv: list[str] | None = None) -> None:
         f"({', '.join(args.tuning_groups)}; `benchmarks/pilot_groups.py`), {args.episodes} episodes each (seeds "
         f"{args.seed} + j). Test pilots: {len(test_pilots)} ({', '.join(args.test_groups)}), {args.test_episodes} "
         f"episodes each (seeds {args.test_seed} + j). Fidelity = share of steps executing the pilot's own action. "
-        "Targets per pilot (the issue's): a pilot who lands >= 0.9 alone keeps its win rate within 0.05 with <= 15% "
+        "Targets per pilot (the project's): a pilot who lands >= 0.9 alone keeps its win rate within 0.05 with <= 15% "
         "of its steps overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and <= 0.05 crashes. Wall time "
         f"{time.time() - started:.0f} s.",
         "",

@@ -3,7 +3,7 @@
 ``trust.py`` chooses a trust on the tuning pilots and checks it on one seed set of the test pilots (20 episodes per
 pilot, where one episode moves a rate by 0.05). This script repeats that check on other seed sets (``--seeds``, each
 the first seed of ``--episodes`` paired episodes per pilot) for one trust setting, given on the command line, and
-the shipped copilot as it is: the issue's per-pilot targets per seed set and on the rates pooled over the seed sets
+the shipped copilot as it is: the per-pilot targets per seed set and on the rates pooled over the seed sets
 (each pilot classed as skilled or weak by its pooled rate alone), and per pilot the pooled win and crash rates with
 Wilson 95% intervals. Nothing is chosen here.
 
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
                 fidelity=group["fidelity"].mean(),
             )
         )
-    # The issue asks for >= 3 seeds: the targets once more on the pooled rates (mean over the seed sets, which have
+    # The check asks for >= 3 seeds: the targets once more on the pooled rates (mean over the seed sets, which have
     # equal episodes), so that which pilots count as skilled or weak no longer depends on one seed set's luck.
     rates = list(rows.select_dtypes("number").columns.drop("seed"))
     pooled_rates = rows.groupby(["pilot", "setting"], sort=False)[rates].mean().reset_index()
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> None:
         f"Copilot: {args.model or 'the shipped copilot'} ({base}); the trust: `{setting.label}`, trusting with "
         f"{trusting}. Pilots: {', '.join(args.groups)}; {args.episodes} paired episodes per pilot and seed set "
         f"(seeds s + j), seed sets {', '.join(map(str, args.seeds))}; with the trust each pilot flies its episodes "
-        "in order. Targets per pilot (the issue's), per seed set: a pilot who lands >= 0.9 alone keeps its win rate "
+        "in order. Targets per pilot (the project's), per seed set: a pilot who lands >= 0.9 alone keeps its win rate "
         "within 0.05 with <= 15% of its steps overridden; a pilot who lands <= 0.3 alone reaches >= 0.85 wins and "
         "<= 0.05 crashes (which pilots count as skilled or weak depends on the seed set). Nothing is chosen here.",
         "",

@@ -188,33 +188,33 @@ def test_a_damaged_copilot_file_says_so_in_one_line(trained, tmp_path, capsys):
 
 
 def test_trust_options_without_trust_change_the_trust_saved_in_the_copilot_file():
-    from sb3_hrlpc.cli import _load_copilot
+    from sb3_hrlpc.cli.copilot import load_copilot
 
     shipped = SharedControlPolicy.pretrained()
     args = build_parser().parse_args(["evaluate", "--trust-patience", "3", "--trust-probation", "4"])
-    trust = _load_copilot(args).trust.to_dict()
+    trust = load_copilot(args).trust.to_dict()
     assert trust == {**shipped.trust.to_dict(), "patience": 3, "probation": 4}  # its beta_c and the rest kept
     args = build_parser().parse_args(["evaluate", "--trust", "0.8", "--trust-patience", "3"])
-    assert _load_copilot(args).trust.to_dict() == OutcomeTrust(beta=0.8, patience=3).to_dict()  # a new trust
+    assert load_copilot(args).trust.to_dict() == OutcomeTrust(beta=0.8, patience=3).to_dict()  # a new trust
 
 
 def test_trust_options_can_turn_a_saved_setting_off():
-    from sb3_hrlpc.cli import _UNSET, _trust
+    from sb3_hrlpc.cli.copilot import UNSET, trust_from_args
 
     saved = OutcomeTrust(beta=0.9, patience=3, cost_memory=0.5, relax_budget=True, probation=2)
     argv = ["play", "--trust-patience", "never", "--trust-probation", "never", "--trust-cost-memory", "none"]
-    trust = _trust(build_parser().parse_args([*argv, "--no-trust-relax-budget"]), saved)
+    trust = trust_from_args(build_parser().parse_args([*argv, "--no-trust-relax-budget"]), saved)
     assert trust.to_dict() == OutcomeTrust(beta=0.9).to_dict()  # every setting off, beta_c kept
-    assert _trust(build_parser().parse_args(["play"]), saved) is _UNSET  # nothing given: the copilot's own
+    assert trust_from_args(build_parser().parse_args(["play"]), saved) is UNSET  # nothing given: the copilot's own
 
 
 def test_tune_builds_the_copilot_it_tunes_with_the_arbitrations_options(trained):
-    from sb3_hrlpc.cli import _load_copilot
+    from sb3_hrlpc.cli.copilot import load_copilot
 
     model_path, _ = trained
     argv = ["tune", "--model", str(model_path), "--min-q-range", "8", "--cost-memory", "0.5"]
     args = build_parser().parse_args([*argv, "--override-action", "member", "--trust", "0.9"])
-    copilot = _load_copilot(args)
+    copilot = load_copilot(args)
     assert (copilot.min_q_range, copilot.cost_memory, copilot.override_action) == (8.0, 0.5, "member")
     assert copilot.trust.beta == 0.9
     with pytest.raises(SystemExit):  # alpha and beta are what tune searches
@@ -222,7 +222,7 @@ def test_tune_builds_the_copilot_it_tunes_with_the_arbitrations_options(trained)
 
 
 def test_the_list_of_copilot_options_is_the_options_the_commands_build_the_copilot_with():
-    from sb3_hrlpc.cli import COPILOT_OPTION_DESTS
+    from sb3_hrlpc.cli.copilot import COPILOT_OPTION_DESTS
 
     def dests(command):
         parser = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]

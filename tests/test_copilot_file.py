@@ -9,13 +9,14 @@ import pytest
 import torch as th
 
 import sb3_hrlpc.shared_control.policy as policy_module
-from sb3_hrlpc import HRLPC, MaskableQRDQN, SharedControlPolicy, cli
+from sb3_hrlpc import HRLPC, MaskableQRDQN, SharedControlPolicy
 from sb3_hrlpc.constraints import PilotConstraint, Unconstrained
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint
 from sb3_hrlpc.demonstrations import record_flights
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot, pilot_population
-from sb3_hrlpc.shared_control import copilot_file
+from sb3_hrlpc.shared_control import OutcomeTrust, copilot_file
+from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.copilot_file import CopilotFileError, is_copilot_file, read_copilot
 from sb3_hrlpc.shared_control.intent import (
     BayesianIntentDecoder,
@@ -214,12 +215,41 @@ def test_the_shipped_copilot_is_found_inside_the_package_when_present():
 def test_the_shipped_copilot_has_the_settings_the_demo_and_docs_name():
     assert policy_module.pretrained_copilot_path() is not None  # this checkout ships sb3_hrlpc/data/copilot.zip
     copilot = SharedControlPolicy.pretrained()
-    assert (copilot.min_q_range, copilot.cost_memory) == (cli.SHIPPED_MIN_Q_RANGE, cli.SHIPPED_COST_MEMORY)
+    config = CopilotConfig.from_file()  # the file is the one record of the settings: the demo reads them from it
+    assert (copilot.min_q_range, copilot.cost_memory) == (config.min_q_range, config.cost_memory) == (8.0, 0.5)
     assert (copilot.alpha, copilot.beta, copilot.override_action) == (0.6, 0.6, "best")
     # it learns from outcomes (experiments/results/trust_remembering_budget.md): cautious after a failed episode,
     # and its decoder remembers which kind of pilot flies; told nothing, it acts as the settings above
-    assert copilot.trust.to_dict() == cli.SHIPPED_TRUST
+    shipped_trust = {"beta": 1.0, "min_q_range": 0.0, "patience": None, "cost_memory": None, "relax_budget": False}
+    assert copilot.trust.to_dict() == config.trust_settings() == {**shipped_trust, "probation": None}
     assert copilot.intent.remember_pilots is True and copilot.learns_from_outcomes
+
+
+def test_a_copilot_config_builds_the_copilot_it_reads_and_refuses_bad_settings(tmp_path, hrlpc_model):
+    trust = OutcomeTrust(beta=0.9, patience=3)
+    config = CopilotConfig(alpha=0.5, beta=0.4, min_q_range=2.0, cost_memory=0.5, trust=trust, decoder="prior")
+    copilot = config.build(hrlpc_model)
+    assert (copilot.alpha, copilot.beta, copilot.min_q_range, copilot.cost_memory) == (0.5, 0.4, 2.0, 0.5)
+    assert isinstance(copilot.intent, PriorMeanDecoder) and copilot.trust is not trust
+    assert copilot.trust.to_dict() == trust.to_dict()
+    read = CopilotConfig.from_file(copilot.save(tmp_path / "c.zip"))
+    assert (read.alpha, read.beta, read.min_q_range, read.cost_memory) == (0.5, 0.4, 2.0, 0.5)
+    assert read.trust_settings() == trust.to_dict() and read.member == copilot.member
+    assert_same_actions_along_an_episode(copilot, read.build(SharedControlPolicy.load(tmp_path / "c.zip").model))
+    for bad, message in [
+        ({"alpha": 1.5}, "alpha"),
+        ({"beta": -0.1}, "beta"),
+        ({"rule": "nobody"}, "Unknown arbitration rule"),
+        ({"min_q_range": -1.0}, "min_q_range"),
+        ({"override_action": "nobody"}, "override_action"),
+        ({"cost_memory": 1.0}, "cost_memory"),
+        ({"rule": "reddy", "trust": OutcomeTrust()}, "trust needs the 'hrlpc' rule"),
+        ({"arbitration_actions": "some"}, "arbitration_actions"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            CopilotConfig(**bad)
+    with pytest.raises(TypeError, match="OutcomeTrust"):
+        CopilotConfig(trust={"beta": 0.9})
 
 
 def test_decoder_pilot_models_are_saved_by_name_or_parameters_and_unknown_ones_refused(tmp_path, hrlpc_model):
@@ -250,7 +280,9 @@ def test_the_actions_arbitrated_over_survive_the_file(tmp_path, hrlpc_model, ove
 
 def test_the_shipped_copilot_told_no_outcome_acts_as_the_copilot_before_it_learned_from_outcomes():
     shipped = SharedControlPolicy.pretrained()
-    before = SharedControlPolicy.pretrained(trust=None, intent=default_intent_decoder())  # the file before session 9
+    before = SharedControlPolicy.pretrained(
+        trust=None, intent=default_intent_decoder()
+    )  # the file before the trust was added
     for _ in range(2):  # two episodes, and no outcome told between them
         assert_same_actions_along_an_episode(shipped, before)
     shipped.observe_outcome("crashed")  # told a failure, it flies this pilot cautiously: it overrides more

@@ -1,3 +1,4 @@
+import dataclasses
 import multiprocessing
 import pathlib
 import time
@@ -13,10 +14,13 @@ from sb3_hrlpc import MaskableQRDQN, SharedControlPolicy
 from sb3_hrlpc.constraints.base import Unconstrained
 from sb3_hrlpc.envs import LunarLanderTarget
 from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
+from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 from sb3_hrlpc.tuning import (
     FlatStudyWarning,
     SharedControlObjective,
+    StudySettings,
+    TrialSettings,
     all_trials_score_the_same,
     best_shared_control,
     create_study,
@@ -35,8 +39,16 @@ from sb3_hrlpc.tuning.storage import RetryStaleTrialCallback
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
-#: cheap evaluation: 2 episodes of at most 60 steps per pilot, a decoder that costs nothing
-FAST = {"n_episodes": 2, "n_envs": 2, "env_kwargs": {"max_episode_steps": 60}, "intent_factory": PriorMeanDecoder}
+#: cheap evaluation: 2 episodes of at most 60 steps per pilot
+TRIALS = TrialSettings(n_episodes=2, n_envs=2, env_kwargs={"max_episode_steps": 60})
+#: a copilot whose decoder costs nothing
+PRIOR = CopilotConfig(decoder=PriorMeanDecoder)
+FAST = {"copilot": PRIOR, "trials": TRIALS}
+
+
+def where(**settings):
+    """The StudySettings of ``settings``."""
+    return StudySettings(**settings)
 
 
 def make_model():
@@ -67,9 +79,8 @@ def pilots():
 
 def test_study_on_sqlite_runs_every_trial_and_keeps_the_best_thresholds_in_range(model, pilots, tmp_path):
     storage = f"sqlite:///{tmp_path / 'tuning.db'}"
-    study = tune_alpha_beta(
-        model, pilots, 4, storage=storage, alpha_range=(0.2, 0.8), beta_range=(0.1, 0.4), pruner="none", **FAST
-    )
+    ranges = dataclasses.replace(TRIALS, alpha_range=(0.2, 0.8), beta_range=(0.1, 0.4))
+    study = tune_alpha_beta(model, pilots, 4, PRIOR, ranges, StudySettings(storage=storage, pruner="none"))
     assert study.direction == optuna.study.StudyDirection.MAXIMIZE
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 4
     assert 0.2 <= study.best_params["alpha"] <= 0.8 and 0.1 <= study.best_params["beta"] <= 0.4
@@ -97,7 +108,7 @@ def test_default_storage_is_a_sqlite_file_in_the_given_folder(tmp_path):
 def test_journal_log_file_storage_keeps_the_trials(model, pilots, tmp_path):
     path = tmp_path / "tuning.log"
     assert isinstance(make_storage(path), JournalStorage)
-    tune_alpha_beta(model, pilots, 2, study_name="journal", storage=str(path), n_jobs=2, **FAST)  # 2 threads
+    tune_alpha_beta(model, pilots, 2, study=where(name="journal", storage=str(path), n_jobs=2), **FAST)  # 2 threads
     assert path.stat().st_size > 0
     reopened = create_study("journal", storage=str(path))
     assert len(reopened.trials) == 2 and all(t.state == TrialState.COMPLETE for t in reopened.trials)
@@ -105,14 +116,14 @@ def test_journal_log_file_storage_keeps_the_trials(model, pilots, tmp_path):
 
 def test_runs_with_the_same_study_name_and_storage_share_one_study(model, pilots, tmp_path):
     storage = f"sqlite:///{tmp_path / 'shared.db'}"
-    first = tune_alpha_beta(model, pilots, 2, study_name="shared", storage=storage, sampler_seed=1, **FAST)
-    second = tune_alpha_beta(model, pilots, 2, study_name="shared", storage=storage, sampler_seed=2, **FAST)
+    first = tune_alpha_beta(model, pilots, 2, study=where(name="shared", storage=storage, sampler_seed=1), **FAST)
+    second = tune_alpha_beta(model, pilots, 2, study=where(name="shared", storage=storage, sampler_seed=2), **FAST)
     assert first.study_name == second.study_name
     assert len(second.trials) == 4 and [t.number for t in second.trials] == [0, 1, 2, 3]
     # a worker that would score differently (other episodes) is refused rather than mixed in
-    other = {**FAST, "n_episodes": 3}
+    other = {**FAST, "trials": dataclasses.replace(TRIALS, n_episodes=3)}
     with pytest.raises(ValueError, match="another set-up.*n_episodes"):
-        tune_alpha_beta(model, pilots, 1, study_name="shared", storage=storage, **other)
+        tune_alpha_beta(model, pilots, 1, study=where(name="shared", storage=storage), **other)
     assert len(create_study("shared", storage=storage).trials) == 4
     with pytest.raises(ValueError, match="already exists.*load_if_exists=True"):
         create_study("shared", storage=storage, load_if_exists=False)
@@ -122,28 +133,29 @@ def test_running_the_same_tuning_again_draws_new_points(model, pilots, tmp_path,
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
     storage = f"sqlite:///{tmp_path / 'rerun.db'}"
     for _ in range(2):  # the same call twice, as the same `hrlpc tune` command run twice
-        study = tune_alpha_beta(model, pilots, 3, study_name="rerun", storage=storage, pruner="none", **FAST)
+        study = tune_alpha_beta(model, pilots, 3, study=where(name="rerun", storage=storage, pruner="none"), **FAST)
     points = [(t.params["alpha"], t.params["beta"]) for t in study.trials]
     assert len(points) == 6 and len(set(points)) == 6
 
 
 def test_a_study_run_with_plain_optuna_ships_the_set_up_it_was_tuned_with(model, pilots):
     study = optuna.create_study(direction="maximize")
-    objective = SharedControlObjective(model, pilots, rule="reddy", min_q_range=8.0, cost_memory=0.5, **FAST)
+    reddy = dataclasses.replace(PRIOR, rule="reddy", min_q_range=8.0, cost_memory=0.5)
+    objective = SharedControlObjective(model, pilots, reddy, TRIALS)
     study.optimize(objective, n_trials=1)
     tuned = best_shared_control(study, model, intent=PriorMeanDecoder())
     assert (tuned.rule, tuned.min_q_range, tuned.cost_memory) == ("reddy", 8.0, 0.5)
-    other = SharedControlObjective(model, pilots, rule="hrlpc", **FAST)
+    other = SharedControlObjective(model, pilots, PRIOR, TRIALS)
     with pytest.raises(ValueError, match="another set-up.*rule"):
         study.optimize(other, n_trials=1)  # refused, not mixed in
 
 
 def test_a_decoder_factory_that_builds_a_fresh_network_each_time_tunes(model, pilots, monkeypatch):
-    from sb3_hrlpc.shared_control.intent import TrajectoryIntentDecoder
+    from sb3_hrlpc.shared_control.intent import LSTMIntentDecoder
 
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
-    fast = {**FAST, "intent_factory": lambda: TrajectoryIntentDecoder()}  # random weights at each call
-    study = tune_alpha_beta(model, pilots, 3, storage="memory", pruner="none", **fast)
+    fresh = CopilotConfig(decoder=lambda: LSTMIntentDecoder())  # random weights at each call
+    study = tune_alpha_beta(model, pilots, 3, fresh, TRIALS, StudySettings(storage="memory", pruner="none"))
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 3
 
 
@@ -151,7 +163,7 @@ def test_every_trial_flies_the_same_episodes_so_equal_thresholds_score_equally(m
     study = create_study("paired", storage="memory", pruner="none")
     for _ in range(2):
         study.enqueue_trial({"alpha": 0.3, "beta": 0.6})
-    study.optimize(SharedControlObjective(model, pilots, seed=5, **FAST), n_trials=2)
+    study.optimize(SharedControlObjective(model, pilots, PRIOR, dataclasses.replace(TRIALS, seed=5)), n_trials=2)
     first, second = study.trials
     assert first.params == second.params
     assert first.value == second.value
@@ -228,7 +240,7 @@ def test_a_file_that_is_not_a_database_and_a_missing_driver_are_named(tmp_path):
 
 
 def test_reddy_rule_tunes_alpha_alone(model, pilots):
-    study = tune_alpha_beta(model, pilots, 2, storage="memory", rule="reddy", **FAST)
+    study = tune_alpha_beta(model, pilots, 2, dataclasses.replace(PRIOR, rule="reddy"), TRIALS, where(storage="memory"))
     assert all(set(t.params) == {"alpha"} for t in study.trials)
     policy = best_shared_control(study, model, intent=PriorMeanDecoder())
     assert policy.rule == "reddy" and policy.alpha == study.best_params["alpha"]
@@ -238,8 +250,9 @@ def test_a_trust_with_reddys_rule_is_refused_before_any_trial(model, pilots):
     from sb3_hrlpc.shared_control import OutcomeTrust
 
     storage = optuna.storages.InMemoryStorage()
-    with pytest.raises(ValueError, match="trust needs the 'hrlpc' rule .* or without a trust"):
-        tune_alpha_beta(model, pilots, 2, storage=storage, rule="reddy", trust=OutcomeTrust(), **FAST)
+    with pytest.raises(ValueError, match="trust needs the 'hrlpc' rule .* or go without a trust"):
+        copilot = dataclasses.replace(PRIOR, rule="reddy", trust=OutcomeTrust())
+        tune_alpha_beta(model, pilots, 2, copilot, TRIALS, where(storage=storage))
     assert optuna.get_all_study_summaries(storage) == []  # no study, no trial
 
 
@@ -247,8 +260,8 @@ def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, 
     # scripted scores that depend on alpha (the untrained model scores every trial alike, which is the flat case)
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
-    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
-    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    fast = {"trials": TRIALS, "study": where(storage="memory")}
+    study, tuned = tune_copilot(copilot, pilots, 2, **fast)
     assert (tuned.alpha, tuned.beta) == (study.best_params["alpha"], study.best_params["beta"])
     assert isinstance(tuned.intent, PriorMeanDecoder) and tuned.intent is not copilot.intent
     assert (copilot.alpha, copilot.beta) == (0.5, 0.5)
@@ -264,14 +277,14 @@ def test_a_copilots_override_action_and_cost_budget_are_tuned_with_and_shipped(m
     monkeypatch.setattr(objective_module, "evaluate_shared_control", record)
     options = dict(min_q_range=4.0, override_action="member", cost_memory=0.8)
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), **options)
-    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
-    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    fast = {"trials": TRIALS, "study": where(storage="memory")}
+    study, tuned = tune_copilot(copilot, pilots, 2, **fast)
     assert seen and set(seen) == {("member", 0.8)}  # every trial flew with the copilot's own options
     assert (tuned.override_action, tuned.cost_memory, tuned.min_q_range) == ("member", 0.8, 4.0)
     with pytest.raises(ValueError, match="override_action"):
-        SharedControlObjective(model, pilots, override_action="nobody")
+        SharedControlObjective(model, pilots, CopilotConfig(override_action="nobody"))
     with pytest.raises(ValueError, match="cost_memory"):
-        SharedControlObjective(model, pilots, cost_memory=1.5)
+        SharedControlObjective(model, pilots, CopilotConfig(cost_memory=1.5))
 
 
 def test_a_copilots_trust_is_tuned_with_fresh_for_every_trial_and_shipped(model, pilots, monkeypatch):
@@ -286,38 +299,39 @@ def test_a_copilots_trust_is_tuned_with_fresh_for_every_trial_and_shipped(model,
     monkeypatch.setattr(objective_module, "evaluate_shared_control", record)
     trust = OutcomeTrust(beta=0.85, min_q_range=2.0, patience=4)
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), trust=trust)
-    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
-    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    fast = {"trials": TRIALS, "study": where(storage="memory")}
+    study, tuned = tune_copilot(copilot, pilots, 2, **fast)
     assert seen and all(t.to_dict() == trust.to_dict() for t in seen)  # every trial flew with the copilot's trust
     trial_trusts = {id(t) for t in seen}
     assert len(trial_trusts) == 2 and id(trust) not in trial_trusts  # a fresh one per trial, never the copilot's
     assert tuned.trust.to_dict() == trust.to_dict() and tuned.trust is not trust
     with pytest.raises(TypeError, match="OutcomeTrust"):
-        SharedControlObjective(model, pilots, trust={"beta": 0.9})
+        SharedControlObjective(model, pilots, CopilotConfig(trust={"beta": 0.9}))
 
 
 def test_a_q_range_floor_range_is_tuned_and_shipped_and_a_fixed_floor_is_kept(model, pilots, monkeypatch):
     by_floor = scripted_evaluation(win=lambda p: p.min_q_range / 10)
     monkeypatch.setattr(objective_module, "evaluate_shared_control", by_floor)
-    study = tune_alpha_beta(model, pilots, 3, storage="memory", pruner="none", min_q_range=(1.0, 9.0), **FAST)
+    floors = dataclasses.replace(TRIALS, min_q_range=(1.0, 9.0))
+    study = tune_alpha_beta(model, pilots, 3, PRIOR, floors, StudySettings(storage="memory", pruner="none"))
     assert all(1.0 <= t.params["min_q_range"] <= 9.0 for t in study.trials)
     policy = best_shared_control(study, model, intent=PriorMeanDecoder())
     assert policy.min_q_range == study.best_params["min_q_range"] == max(t.params["min_q_range"] for t in study.trials)
     # a copilot's own floor is kept when only alpha and beta are tuned
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder(), min_q_range=4.0)
-    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
-    study, tuned = tune_copilot(copilot, pilots, 2, storage="memory", **fast)
+    fast = {"trials": TRIALS, "study": where(storage="memory")}
+    study, tuned = tune_copilot(copilot, pilots, 2, **fast)
     assert "min_q_range" not in study.best_params and tuned.min_q_range == 4.0
     with pytest.raises(ValueError, match="min_q_range"):
-        SharedControlObjective(model, pilots, min_q_range=(5.0, 1.0))
+        SharedControlObjective(model, pilots, PRIOR, TrialSettings(min_q_range=(5.0, 1.0)))
 
 
 def test_bad_settings_are_clear_errors(model, pilots):
     with pytest.raises(ValueError, match="no completed trial"):
         best_shared_control(create_study("empty", storage="memory"), model)
     with pytest.raises(ValueError, match="alpha_range"):
-        SharedControlObjective(model, pilots, alpha_range=(0.5, 1.5))
+        SharedControlObjective(model, pilots, PRIOR, TrialSettings(alpha_range=(0.5, 1.5)))
     with pytest.raises(ValueError, match="crash_weight"):
         SharedControlObjective(model, pilots, crash_weight=-1)
     with pytest.raises(ValueError, match="Unknown sampler"):
@@ -329,15 +343,15 @@ def test_tuning_with_the_default_decoder_ships_the_decoder_it_tuned(model, pilot
     # one definition of the default decoder: the objective's is the one SharedControlPolicy builds by default
     objective = SharedControlObjective(model, pilots)
     assert describe_decoder(objective.intent_factory()) == describe_decoder(SharedControlPolicy(model, 0.5, 0.5).intent)
-    fast = {**FAST, "n_episodes": 1, "intent_factory": None}
-    study = tune_alpha_beta(model, pilots, 1, storage="memory", pruner="none", **fast)
-    policy = best_shared_control(study, model)
-    assert describe_decoder(policy.intent) == study.user_attrs["objective"]["intent"]
-    assert study.user_attrs["objective"]["intent"]["config"]["repeat_probability"] == 0.5
+    fast = {"trials": dataclasses.replace(TRIALS, n_episodes=1), "study": where(storage="memory", pruner="none")}
+    tuned = tune_alpha_beta(model, pilots, 1, **fast)  # CopilotConfig(): the default decoder
+    policy = best_shared_control(tuned, model)
+    assert describe_decoder(policy.intent) == tuned.user_attrs["objective"]["intent"]
+    assert tuned.user_attrs["objective"]["intent"]["config"]["repeat_probability"] == 0.5
 
 
 def test_a_study_tuned_with_another_decoder_does_not_silently_ship_the_default(model, pilots):
-    study = tune_alpha_beta(model, pilots, 1, storage="memory", pruner="none", **FAST)  # PriorMeanDecoder
+    study = tune_alpha_beta(model, pilots, 1, study=where(storage="memory", pruner="none"), **FAST)  # PriorMeanDecoder
     with pytest.raises(ValueError, match="PriorMeanDecoder.*pass that decoder as intent"):
         best_shared_control(study, model)
     with pytest.warns(UserWarning, match="not the one the study"):
@@ -359,15 +373,14 @@ class ConstantIntent:
 def test_a_study_where_every_trial_scores_the_same_is_flagged_and_tunes_nothing(model, pilots, monkeypatch):
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation())  # the same rates always
     with pytest.warns(FlatStudyWarning, match="scored the same"):
-        study = tune_alpha_beta(model, pilots, 3, storage="memory", pruner="none", **FAST)
+        study = tune_alpha_beta(model, pilots, 3, study=where(storage="memory", pruner="none"), **FAST)
     assert all_trials_score_the_same(study)
     copilot = SharedControlPolicy(model, alpha=0.42, beta=0.17, intent=PriorMeanDecoder())
-    fast = {k: v for k, v in FAST.items() if k != "intent_factory"}
     with pytest.warns(FlatStudyWarning):
-        _, tuned = tune_copilot(copilot, pilots, 3, storage="memory", pruner="none", **fast)
+        _, tuned = tune_copilot(copilot, pilots, 3, trials=TRIALS, study=where(storage="memory", pruner="none"))
     assert (tuned.alpha, tuned.beta) == (0.42, 0.17)  # not a random draw presented as tuned
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
-    assert not all_trials_score_the_same(tune_alpha_beta(model, pilots, 3, storage="memory", **FAST))
+    assert not all_trials_score_the_same(tune_alpha_beta(model, pilots, 3, study=where(storage="memory"), **FAST))
     repeated = create_study("repeated", storage="memory", pruner="none")
     for _ in range(2):  # one point tried twice (a retried trial, a rerun): equal scores say nothing about alpha
         repeated.enqueue_trial({"alpha": 0.3, "beta": 0.6})
@@ -383,7 +396,7 @@ def test_trade_off_study_picks_the_most_faithful_trial_near_the_best_win_rate(mo
     study = create_study("trade", storage=storage, directions=["maximize", "maximize"])
     for alpha, beta in ((0.95, 0.9), (0.9, 0.1), (0.88, 0.2), (0.8, 0.0), (0.3, 0.0)):
         study.enqueue_trial({"alpha": alpha, "beta": beta})
-    study = tune_trade_off(model, pilots, 5, max_crash_rate=0.3, study_name="trade", storage=storage, **FAST)
+    study = tune_trade_off(model, pilots, 5, 0.3, study=where(name="trade", storage=storage), **FAST)
     assert [d.name for d in study.directions] == ["MAXIMIZE", "MAXIMIZE"]
     assert study.trials[0].user_attrs["constraint"] == [pytest.approx(0.9 - 0.3)]  # infeasible: crashes too often
     if hasattr(study.trials[0], "constraints"):  # optuna >= 5: the sampler reads the trial's own constraint
@@ -406,13 +419,13 @@ def test_without_a_crash_limit_the_crash_rate_is_a_third_objective(model, pilots
     study = create_study("three", storage=storage, directions=["maximize", "maximize", "minimize"])
     for alpha, beta in ((0.9, 0.5), (0.9, 0.1), (0.5, 0.0)):
         study.enqueue_trial({"alpha": alpha, "beta": beta})
-    study = tune_trade_off(model, pilots, 3, study_name="three", storage=storage, **FAST)
+    study = tune_trade_off(model, pilots, 3, study=where(name="three", storage=storage), **FAST)
     assert [d.name for d in study.directions] == ["MAXIMIZE", "MAXIMIZE", "MINIMIZE"]
     assert study.trials[1].values == [0.9, pytest.approx(0.1), 0.1]
     assert list(pareto_front(study)["number"]) == [1, 2]  # trial 0 crashes more than trial 1 for the same rest
     assert plot_pareto_front(study, tmp_path / "front.png").stat().st_size > 1000
     with pytest.raises(ValueError, match="one objective"):
-        pick_trade_off(tune_alpha_beta(model, pilots, 1, storage="memory", **FAST))
+        pick_trade_off(tune_alpha_beta(model, pilots, 1, study=where(storage="memory"), **FAST))
     with pytest.raises(ValueError, match="cannot share a name"):
         create_study("three", storage=storage)  # a score study under a trade-off study's name
 
@@ -426,7 +439,7 @@ def test_database_storages_get_a_heartbeat_that_retries_dead_workers_trials(mode
     with pytest.raises(ValueError, match="grace_period .* must be longer than heartbeat_interval"):
         make_storage(tmp_path / "beat.db", heartbeat_interval=10, grace_period=5)
     with pytest.raises(ValueError, match="total_trials"):
-        tune_alpha_beta(model, pilots, 1, storage="memory", total_trials=0, **FAST)
+        tune_alpha_beta(model, pilots, 1, study=where(storage="memory", total_trials=0), **FAST)
 
 
 def test_a_server_that_is_down_is_explained_without_a_source_checkout_script():
@@ -441,8 +454,9 @@ def _postgres_worker(model_path, storage, study_name, sampler_seed):
 
     torch.set_num_threads(1)
     model = MaskableQRDQN.load(model_path)
-    where = {"study_name": study_name, "storage": storage}
-    tune_alpha_beta(model, make_pilots(), 1, sampler_seed=sampler_seed, **where, **FAST)
+    tune_alpha_beta(
+        model, make_pilots(), 1, study=where(name=study_name, storage=storage, sampler_seed=sampler_seed), **FAST
+    )
 
 
 def test_worker_processes_on_a_postgres_server_fill_one_study(model, postgres_url, tmp_path):
@@ -464,7 +478,7 @@ def test_worker_processes_on_a_postgres_server_fill_one_study(model, postgres_ur
         assert len(study.trials) == 2 and all(t.state == TrialState.COMPLETE for t in study.trials)
         pids = {t.user_attrs["worker"].rsplit(":", 1)[1] for t in study.trials}
         assert pids == {str(w.pid) for w in workers}  # both processes' trials are in the one study
-        assert study.user_attrs["objective"]["n_episodes"] == FAST["n_episodes"]
+        assert study.user_attrs["objective"]["n_episodes"] == TRIALS.n_episodes
     finally:
         for worker in workers:
             if worker.is_alive():
@@ -485,7 +499,7 @@ def _worker_killed_mid_trial(model_path, storage, study_name, started_flag):
 
     objective_module.evaluate_shared_control = hang
     model = MaskableQRDQN.load(model_path)
-    tune_alpha_beta(model, make_pilots(), 1, study_name=study_name, storage=storage, **HEARTBEAT, **FAST)
+    tune_alpha_beta(model, make_pilots(), 1, study=where(name=study_name, storage=storage, **HEARTBEAT), **FAST)
 
 
 #: a fast heartbeat, so that a killed worker's trial is stale after 2 seconds
@@ -513,7 +527,9 @@ def test_a_killed_workers_trial_becomes_fail_and_is_retried_on_postgres(model, p
         (killed,) = create_study(study_name, storage=storage, **HEARTBEAT).trials
         assert killed.state == TrialState.RUNNING  # what a dead worker leaves behind without a heartbeat
         time.sleep(HEARTBEAT["grace_period"] + 1)  # let its heartbeat go stale
-        study = tune_alpha_beta(model, make_pilots(), 1, study_name=study_name, storage=storage, **HEARTBEAT, **FAST)
+        study = tune_alpha_beta(
+            model, make_pilots(), 1, study=where(name=study_name, storage=storage, **HEARTBEAT), **FAST
+        )
         failed, retried = study.trials
         assert failed.state == TrialState.FAIL and retried.state == TrialState.COMPLETE
         assert retried.params == killed.params

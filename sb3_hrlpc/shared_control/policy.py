@@ -348,12 +348,12 @@ class SharedControlPolicy:
         :raises CopilotFileError: when a part cannot be saved without pickle (a constraint that is not registered,
             a decoder whose pilot models are not named pilots of the populations, a non-MLP network)
         """
-        from sb3_hrlpc.shared_control import copilot_file
+        from sb3_hrlpc.shared_control import copilot_file, member_network
         from sb3_hrlpc.version import __version__
 
         check_thresholds(self.alpha, self.beta, self.rule)  # set after construction: never write a file load refuses
-        network = copilot_file.member_network(self.model, self.view.member)
-        tensors = copilot_file.network_tensors(network)
+        network = member_network.member_network(self.model, self.view.member)
+        tensors = member_network.network_tensors(network)
         config = {
             "sb3_hrlpc_version": __version__,
             "alpha": self.alpha,
@@ -389,7 +389,7 @@ class SharedControlPolicy:
         :raises FileNotFoundError: when the file does not exist
         :raises CopilotFileError: (a ``ValueError``) when it is not a copilot file, is damaged or is a pickle
         """
-        from sb3_hrlpc.shared_control import copilot_file
+        from sb3_hrlpc.shared_control import copilot_file, member_network
 
         if "arbitration_actions" in overrides:
             raise TypeError(
@@ -399,9 +399,9 @@ class SharedControlPolicy:
             )
         config, tensors = copilot_file.read_copilot(path)
         try:
-            network = copilot_file.network_from_json(config["network"], tensors)
+            network = member_network.network_from_json(config["network"], tensors)
             constraint = copilot_file.constraint_from_json(config["constraint"])
-            model = copilot_file.AssistingMember(
+            model = member_network.AssistingMember(
                 network,
                 constraint,
                 copilot_file.space_from_json(config["observation_space"]),

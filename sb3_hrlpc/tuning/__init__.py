@@ -7,6 +7,15 @@ from sb3_hrlpc.tuning.objective import (
     describe_decoder,
     shared_control_score,
 )
+from sb3_hrlpc.tuning.results import (
+    DEFAULT_WIN_TOLERANCE,
+    all_trials_score_the_same,
+    pareto_front,
+    pick_trade_off,
+    plot_pareto_front,
+    trial_counts,
+)
+from sb3_hrlpc.tuning.settings import StudySettings, TrialSettings
 from sb3_hrlpc.tuning.storage import (
     DEFAULT_HEARTBEAT_INTERVAL,
     DEFAULT_STORAGE_FILE,
@@ -16,19 +25,13 @@ from sb3_hrlpc.tuning.storage import (
 from sb3_hrlpc.tuning.study import (
     DEFAULT_STUDY_NAME,
     DEFAULT_TRADE_OFF_STUDY_NAME,
-    DEFAULT_WIN_TOLERANCE,
     PRUNERS,
     SAMPLERS,
     FlatStudyWarning,
-    all_trials_score_the_same,
     best_shared_control,
     create_study,
     make_pruner,
     make_sampler,
-    pareto_front,
-    pick_trade_off,
-    plot_pareto_front,
-    trial_counts,
     tune_alpha_beta,
     tune_copilot,
     tune_trade_off,
@@ -44,7 +47,9 @@ __all__ = [
     "SAMPLERS",
     "FlatStudyWarning",
     "SharedControlObjective",
+    "StudySettings",
     "TradeOffObjective",
+    "TrialSettings",
     "all_trials_score_the_same",
     "best_shared_control",
     "crash_constraint",

@@ -2,47 +2,25 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
-import numbers
 import os
 import socket
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import optuna
 
-from sb3_hrlpc.shared_control.arbitration import ARBITRATION_RULES, check_cost_memory, check_min_q_range
+from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
-from sb3_hrlpc.shared_control.intent import default_intent_decoder
-from sb3_hrlpc.shared_control.policy import MemberView, SharedControlPolicy, check_override_action
-from sb3_hrlpc.shared_control.trust import OutcomeTrust
+from sb3_hrlpc.shared_control.member_view import MemberView
+from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+from sb3_hrlpc.tuning.settings import TrialSettings
 
 #: The study's user attribute that records the objective's set-up (:func:`check_study_config`).
 CONFIG_ATTR = "objective"
-
-
-def _check_range(value: Sequence[float], name: str) -> tuple[float, float]:
-    try:
-        low, high = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair (low, high), got {value!r}.") from None
-    if not 0.0 <= low <= high <= 1.0:
-        raise ValueError(f"{name} must satisfy 0 <= low <= high <= 1 (thresholds are fractions), got {value!r}.")
-    return low, high
-
-
-def _check_floor_range(value: Sequence[float]) -> tuple[float, float]:
-    try:
-        low, high = (check_min_q_range(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"min_q_range must be a number >= 0 (fixed) or a (low, high) pair of them (tuned), got {value!r}."
-        ) from None
-    if low > high:
-        raise ValueError(f"min_q_range range must have low <= high, got {value!r}.")
-    return low, high
 
 
 def shared_control_score(win_rate: float, crash_rate: float, crash_weight: float) -> float:
@@ -97,98 +75,52 @@ class SharedControlObjective:
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
     :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
-    :param n_episodes: shared-control episodes per pilot and trial
-    :param seed: seed of the first episode (the same for every trial)
-    :param intent_factory: returns a fresh intent decoder for each trial; ``None``:
-        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, the decoder ``SharedControlPolicy`` uses by
-        default (one definition for both, so a tuned study ships the decoder it tuned)
-    :param member: which HRLPC member assists (index or name); ``None``: the best active member
+    :param copilot: the copilot's settings that every trial keeps (rule, member, Q-range floor, override action,
+        cost budget, trust, decoder); its ``alpha`` and ``beta`` are what the trials search. Each trial gets a fresh
+        decoder (:meth:`~sb3_hrlpc.shared_control.config.CopilotConfig.make_decoder`; ``None``: the decoder
+        ``SharedControlPolicy`` uses by default, so a tuned study ships the decoder it tuned) and a fresh trust.
+        ``None``: ``CopilotConfig()``
+    :param trials: how trials fly and what they search (:class:`~sb3_hrlpc.tuning.TrialSettings`); ``None``: its
+        defaults
     :param crash_weight: the cost of a crash in wins in the score (>= 0); 1 makes a crash count as much as a
         win, 0 scores the win rate alone
-    :param alpha_range: ``(low, high)`` search range of ``alpha``, the tolerance for suboptimal human actions
-    :param beta_range: ``(low, high)`` search range of ``beta``, the tolerance for dangerous human actions
-    :param rule: ``"hrlpc"`` (the paper's arbitration, tunes alpha and beta) or ``"reddy"`` (tunes alpha alone)
-    :param similarity: the action similarity ``rho`` (A x A); ``None``: the LunarLander default
-    :param min_q_range: the arbitration's Q-range floor ``m`` (return units, see
-        :mod:`sb3_hrlpc.shared_control.arbitration`): a number fixes it (0: the paper's rule), a ``(low, high)`` pair
-        tunes it as the trial parameter ``"min_q_range"``
-    :param override_action: what the copilot executes when it overrides (``SharedControlPolicy``), fixed
-    :param cost_memory: the cost budget's ``lambda`` (``SharedControlPolicy``; ``None``: none), fixed
-    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` whose settings every trial's copilot gets
-        (a fresh one per trial; ``None``: none), fixed
-    :param n_envs: environments stepped together in the evaluation
-    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``max_episode_steps``)
     """
 
     def __init__(
         self,
         model: Any,
         pilots: Mapping[str, Any] | Iterable[Any],
-        n_episodes: int = 10,
-        seed: int = 0,
-        intent_factory: Callable[[], Any] | None = None,
-        member: int | str | None = None,
+        copilot: CopilotConfig | None = None,
+        trials: TrialSettings | None = None,
         crash_weight: float = 1.0,
-        alpha_range: Sequence[float] = (0.0, 1.0),
-        beta_range: Sequence[float] = (0.0, 1.0),
-        rule: str = "hrlpc",
-        similarity: np.ndarray | None = None,
-        n_envs: int = 16,
-        env_kwargs: dict[str, Any] | None = None,
-        min_q_range: float | Sequence[float] = 0.0,
-        override_action: str = "best",
-        cost_memory: float | None = None,
-        trust: OutcomeTrust | None = None,
     ) -> None:
-        if int(n_episodes) < 1:
-            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}.")
+        copilot = CopilotConfig() if copilot is None else copilot
+        trials = TrialSettings() if trials is None else trials
         if not np.isfinite(crash_weight) or crash_weight < 0:
             raise ValueError(f"crash_weight must be a finite number >= 0 (a crash's cost in wins), got {crash_weight}.")
-        if rule not in ARBITRATION_RULES:
-            raise ValueError(f"Unknown arbitration rule {rule!r}; choose from {sorted(ARBITRATION_RULES)}.")
         self.model = model
         self.pilots = named_pilots(pilots)
         if not self.pilots:
             raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
-        self.n_episodes = int(n_episodes)
-        self.seed = int(seed)
-        self.intent_factory = intent_factory or default_intent_decoder
+        self.trials = trials
         self.crash_weight = float(crash_weight)
-        self.alpha_range = _check_range(alpha_range, "alpha_range")
-        self.beta_range = _check_range(beta_range, "beta_range")
-        self.rule = rule
-        self.similarity = similarity
-        if isinstance(min_q_range, numbers.Real):
-            self.min_q_range: float | tuple[float, float] = check_min_q_range(min_q_range)
-        else:
-            low, high = _check_floor_range(min_q_range)
-            self.min_q_range = (low, high)
-        self.override_action = check_override_action(override_action)
-        self.cost_memory = check_cost_memory(cost_memory)
-        if trust is not None and not isinstance(trust, OutcomeTrust):
-            raise TypeError(f"trust must be an OutcomeTrust or None, got {trust!r}.")
-        if trust is not None and rule != "hrlpc":  # every trial's copilot would refuse it: say so before the first
-            raise ValueError(
-                f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={rule!r}: tune with "
-                "rule='hrlpc', or without a trust (trust=None)."
-            )
-        #: the trust's settings (every trial's copilot gets a fresh trust with them), or None
-        self.trust = None if trust is None else trust.to_dict()
-        self.n_envs = int(n_envs)
-        self.env_kwargs = dict(env_kwargs or {})
         # resolve the member once (``None``: the best member now), so that every trial uses the same one
-        self.member = MemberView(model, member).member
+        self.copilot = dataclasses.replace(copilot, member=MemberView(model, copilot.member).member)
+        #: returns a fresh intent decoder for each trial
+        self.intent_factory = self.copilot.make_decoder
+        #: the floor: a number (fixed) or a ``(low, high)`` range (tuned)
+        self.min_q_range = copilot.min_q_range if trials.min_q_range is None else trials.min_q_range
 
     @property
     def tunes_beta(self) -> bool:
         """Whether ``beta`` is searched (not with Reddy's rule, which has none)."""
-        return self.rule != "reddy"
+        return self.copilot.rule != "reddy"
 
     def sample(self, trial: optuna.Trial) -> dict[str, float]:
         """Sample the trial's thresholds: ``{"alpha": ..., "beta": ..., "min_q_range": ...}`` (``beta`` is 0, unused,
         for Reddy's rule; ``min_q_range`` is sampled only when given a range)."""
-        alpha = trial.suggest_float("alpha", *self.alpha_range)
-        beta = trial.suggest_float("beta", *self.beta_range) if self.tunes_beta else 0.0
+        alpha = trial.suggest_float("alpha", *self.trials.alpha_range)
+        beta = trial.suggest_float("beta", *self.trials.beta_range) if self.tunes_beta else 0.0
         if isinstance(self.min_q_range, tuple):
             floor = trial.suggest_float("min_q_range", *self.min_q_range)
         else:
@@ -196,19 +128,10 @@ class SharedControlObjective:
         return {"alpha": alpha, "beta": beta, "min_q_range": floor}
 
     def make_policy(self, params: Mapping[str, float]) -> SharedControlPolicy:
-        """The shared-control policy with thresholds ``params`` and a fresh intent decoder."""
-        return SharedControlPolicy(
-            self.model,
-            alpha=params["alpha"],
-            beta=params.get("beta", 0.0),
-            intent=self.intent_factory(),
-            similarity=self.similarity,
-            member=self.member,
-            rule=self.rule,
-            min_q_range=params.get("min_q_range", 0.0),
-            override_action=self.override_action,
-            cost_memory=self.cost_memory,
-            trust=None if self.trust is None else OutcomeTrust.from_dict(self.trust),
+        """The shared-control policy with thresholds ``params``, a fresh intent decoder and a fresh trust."""
+        settings = {"alpha": params["alpha"], "beta": params.get("beta", 0.0)}
+        return dataclasses.replace(self.copilot, **settings, min_q_range=params.get("min_q_range", 0.0)).build(
+            self.model
         )
 
     def study_config(self) -> dict[str, Any]:
@@ -221,21 +144,23 @@ class SharedControlObjective:
     def config(self) -> dict[str, Any]:
         """What must agree between workers of one study for their scores to be comparable (JSON-ready)."""
         config = {
-            "rule": self.rule,
-            "member": self.member,
+            "rule": self.copilot.rule,
+            "member": self.copilot.member,
             "pilots": [name for name, _ in self.pilots],
-            "n_episodes": self.n_episodes,
-            "seed": self.seed,
+            "n_episodes": self.trials.n_episodes,
+            "seed": self.trials.seed,
             "crash_weight": self.crash_weight,
-            "alpha_range": list(self.alpha_range),
-            "beta_range": list(self.beta_range) if self.tunes_beta else None,
+            "alpha_range": list(self.trials.alpha_range),
+            "beta_range": list(self.trials.beta_range) if self.tunes_beta else None,
             "min_q_range": list(self.min_q_range) if isinstance(self.min_q_range, tuple) else self.min_q_range,
-            "override_action": self.override_action,
-            "cost_memory": self.cost_memory,
-            "trust": self.trust,
-            "env_kwargs": self.env_kwargs,
+            "override_action": self.copilot.override_action,
+            "cost_memory": self.copilot.cost_memory,
+            "trust": self.copilot.trust_settings(),
+            "env_kwargs": self.trials.env_kwargs,
             "intent": describe_decoder(self.intent_factory()),
         }
+        if self.copilot.arbitration_actions != "all":  # recorded only when not the paper's, as studies before it
+            config["arbitration_actions"] = self.copilot.arbitration_actions
         return json.loads(json.dumps(config, default=repr))
 
     def __call__(self, trial: optuna.Trial) -> float:
@@ -251,11 +176,11 @@ class SharedControlObjective:
             results = evaluate_shared_control(
                 policy,
                 {name: pilot},
-                self.n_episodes,
-                seed=self.seed,
+                self.trials.n_episodes,
+                seed=self.trials.seed,
                 modes=("shared",),
-                n_envs=self.n_envs,
-                env_kwargs=self.env_kwargs,
+                n_envs=self.trials.n_envs,
+                env_kwargs=self.trials.env_kwargs,
             )
             (row,) = results.rows
             wins[name], crashes[name] = float(row["win_rate"]), float(row["crash_rate"])
@@ -306,16 +231,22 @@ class TradeOffObjective(SharedControlObjective):
     :param pilots: the simulated humans
     :param max_crash_rate: the highest acceptable crash rate (mean over pilots) in [0, 1]; ``None``: minimise the
         crash rate as a third objective
-    :param kwargs: the other arguments of :class:`SharedControlObjective` (``crash_weight`` is unused)
+    :param copilot: the copilot's fixed settings, as :class:`SharedControlObjective`'s
+    :param trials: how trials fly and what they search, as :class:`SharedControlObjective`'s
     """
 
     #: The means over pilots that a trial records, and the user attribute of each one's per-pilot values.
     METRICS = {"win_rate": "pilot_win_rates", "fidelity": "pilot_fidelities", "crash_rate": "pilot_crash_rates"}
 
     def __init__(
-        self, model: Any, pilots: Mapping[str, Any] | Iterable[Any], max_crash_rate: float | None = None, **kwargs: Any
+        self,
+        model: Any,
+        pilots: Mapping[str, Any] | Iterable[Any],
+        max_crash_rate: float | None = None,
+        copilot: CopilotConfig | None = None,
+        trials: TrialSettings | None = None,
     ) -> None:
-        super().__init__(model, pilots, **kwargs)
+        super().__init__(model, pilots, copilot, trials)
         if max_crash_rate is not None and not 0.0 <= float(max_crash_rate) <= 1.0:
             raise ValueError(f"max_crash_rate must be None or a rate in [0, 1], got {max_crash_rate}.")
         self.max_crash_rate = None if max_crash_rate is None else float(max_crash_rate)
@@ -343,11 +274,11 @@ class TradeOffObjective(SharedControlObjective):
         results = evaluate_shared_control(
             policy,
             dict(self.pilots),
-            self.n_episodes,
-            seed=self.seed,
+            self.trials.n_episodes,
+            seed=self.trials.seed,
             modes=("shared",),
-            n_envs=self.n_envs,
-            env_kwargs=self.env_kwargs,
+            n_envs=self.trials.n_envs,
+            env_kwargs=self.trials.env_kwargs,
         )
         rows = {row["pilot"]: row for row in results.rows}
         per_pilot = {key: {name: float(rows[name][key]) for name, _ in self.pilots} for key in self.METRICS}

@@ -3,7 +3,7 @@ shared by several workers)."""
 
 from __future__ import annotations
 
-import copy
+import dataclasses
 import pathlib
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -11,12 +11,12 @@ from typing import Any
 
 import numpy as np
 import optuna
-import pandas as pd
 from optuna.pruners import BasePruner, MedianPruner, NopPruner, SuccessiveHalvingPruner
 from optuna.samplers import BaseSampler, RandomSampler, TPESampler
 from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
+from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
@@ -29,16 +29,14 @@ from sb3_hrlpc.tuning.objective import (
     crash_constraint,
     describe_decoder,
 )
+from sb3_hrlpc.tuning.results import DEFAULT_WIN_TOLERANCE, _is_trade_off, all_trials_score_the_same, pick_trade_off
+from sb3_hrlpc.tuning.settings import StudySettings, TrialSettings
 from sb3_hrlpc.tuning.storage import DEFAULT_HEARTBEAT_INTERVAL, make_storage
 
 #: Default name of the study that tunes alpha and beta.
 DEFAULT_STUDY_NAME = "hrlpc_alpha_beta"
 #: Default name of the multi-objective study of the win-rate / fidelity trade-off.
 DEFAULT_TRADE_OFF_STUDY_NAME = "hrlpc_trade_off"
-#: How much win rate the trade-off rule gives up for fidelity (see :func:`pick_trade_off`).
-DEFAULT_WIN_TOLERANCE = 0.05
-#: Study user attribute holding the objective's set-up (see :meth:`SharedControlObjective.config`).
-
 SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "halving", "none")
 
@@ -162,57 +160,45 @@ def create_study(
 
 
 def _optimize(
-    objective: SharedControlObjective,
-    n_trials: int,
-    study_name: str,
-    storage: str | pathlib.Path | BaseStorage | None,
-    sampler: str | BaseSampler,
-    pruner: str | BasePruner,
-    seed: int,
-    sampler_seed: int | None,
-    total_trials: int | None,
-    timeout: float | None,
-    n_jobs: int,
-    progress_bar: bool,
-    folder: str | pathlib.Path | None,
-    heartbeat_interval: int | None,
-    grace_period: int | None,
+    objective: SharedControlObjective, n_trials: int, settings: StudySettings | None, default_name: str
 ) -> optuna.Study:
     """Create or join the study, check that it scores as ``objective`` does, run the trials, flag a flat study."""
+    settings = StudySettings() if settings is None else settings
     if int(n_trials) < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}.")
-    if total_trials is not None and int(total_trials) < 1:
-        raise ValueError(f"total_trials must be None or >= 1, got {total_trials}.")
+    if settings.total_trials is not None and int(settings.total_trials) < 1:
+        raise ValueError(f"total_trials must be None or >= 1, got {settings.total_trials}.")
     trade_off = isinstance(objective, TradeOffObjective)
     limited = trade_off and objective.max_crash_rate is not None
     constraints_func = crash_constraint if limited and not TRIALS_TAKE_CONSTRAINTS else None
+    seed, sampler = objective.trials.seed, settings.sampler
     study = create_study(
-        study_name,
-        storage=storage,
+        default_name if settings.name is None else settings.name,
+        storage=settings.storage,
         sampler=sampler,
-        pruner=pruner,
-        seed=seed if sampler_seed is None else sampler_seed,
-        folder=folder,
+        pruner="none" if trade_off else settings.pruner,
+        seed=seed if settings.sampler_seed is None else settings.sampler_seed,
+        folder=settings.folder,
         directions=objective.directions if trade_off else ("maximize",),
         constraints_func=constraints_func,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
+        heartbeat_interval=settings.heartbeat_interval,
+        grace_period=settings.grace_period,
     )
     check_study_config(study, objective.study_config())
-    if sampler_seed is None and seed is not None and study.trials and not isinstance(sampler, BaseSampler):
+    if settings.sampler_seed is None and study.trials and not isinstance(sampler, BaseSampler):
         # the same command run again: a sampler seeded as the first run's would draw the first run's points again
         study.sampler = make_sampler(sampler, seed=seed + len(study.trials), constraints_func=constraints_func)
     callbacks = []
-    if total_trials is not None:
+    if settings.total_trials is not None:
         states = (TrialState.COMPLETE, TrialState.PRUNED)
-        callbacks.append(optuna.study.MaxTrialsCallback(int(total_trials), states=states))
+        callbacks.append(optuna.study.MaxTrialsCallback(int(settings.total_trials), states=states))
     study.optimize(
         objective,
         n_trials=int(n_trials),
-        timeout=timeout,
-        n_jobs=n_jobs,
+        timeout=settings.timeout,
+        n_jobs=settings.n_jobs,
         callbacks=callbacks,
-        show_progress_bar=progress_bar,
+        show_progress_bar=settings.progress_bar,
     )
     if all_trials_score_the_same(study):
         warnings.warn(
@@ -229,43 +215,20 @@ def tune_alpha_beta(
     model: Any,
     pilots: Mapping[str, Any] | Iterable[Any],
     n_trials: int,
-    study_name: str = DEFAULT_STUDY_NAME,
-    storage: str | pathlib.Path | BaseStorage | None = None,
-    n_episodes: int = 10,
-    seed: int = 0,
-    n_jobs: int = 1,
-    progress_bar: bool = False,
-    intent_factory: Callable[[], Any] | None = None,
-    member: int | str | None = None,
+    copilot: CopilotConfig | None = None,
+    trials: TrialSettings | None = None,
+    study: StudySettings | None = None,
     crash_weight: float = 1.0,
-    rule: str = "hrlpc",
-    alpha_range: Sequence[float] = (0.0, 1.0),
-    beta_range: Sequence[float] = (0.0, 1.0),
-    similarity: np.ndarray | None = None,
-    sampler: str | BaseSampler = "tpe",
-    pruner: str | BasePruner = "median",
-    sampler_seed: int | None = None,
-    total_trials: int | None = None,
-    timeout: float | None = None,
-    n_envs: int = 16,
-    env_kwargs: dict[str, Any] | None = None,
-    folder: str | pathlib.Path | None = None,
-    heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
-    grace_period: int | None = None,
-    min_q_range: float | Sequence[float] = 0.0,
-    override_action: str = "best",
-    cost_memory: float | None = None,
-    trust: OutcomeTrust | None = None,
 ) -> optuna.Study:
     """Tune the arbitration thresholds alpha and beta of shared control with Optuna.
 
-    Runs ``n_trials`` trials of :class:`~sb3_hrlpc.tuning.SharedControlObjective` in the study ``study_name``
+    Runs ``n_trials`` trials of :class:`~sb3_hrlpc.tuning.SharedControlObjective` in the study ``study.name``
     (created, or joined when it exists). Several processes, on one machine or many, that run this with the same
-    ``storage`` and ``study_name`` cooperate: each adds its trials to the one study. They must score alike (the
-    same pilots, ``n_episodes``, ``seed``, ``crash_weight``, ``rule``, ranges, member and decoder): a worker whose
-    set-up differs from the study's gets a :class:`ValueError`. Give each worker its own ``sampler_seed``. In a
-    database storage a worker that dies mid-trial (killed, its machine lost) leaves no trial RUNNING for ever: its
-    heartbeat stops, and the trial is failed and retried (see :func:`~sb3_hrlpc.tuning.storage.make_storage`).
+    storage and study name cooperate: each adds its trials to the one study. They must score alike (the same
+    pilots, ``trials``, ``crash_weight`` and ``copilot``): a worker whose set-up differs from the study's gets a
+    :class:`ValueError`. Give each worker its own ``sampler_seed``. In a database storage a worker that dies
+    mid-trial (killed, its machine lost) leaves no trial RUNNING for ever: its heartbeat stops, and the trial is
+    failed and retried (see :func:`~sb3_hrlpc.tuning.storage.make_storage`).
 
     When every completed trial scored the same, a :class:`FlatStudyWarning` says that the thresholds make no
     difference (:func:`all_trials_score_the_same` tells afterwards).
@@ -274,74 +237,16 @@ def tune_alpha_beta(
     :param pilots: the simulated humans (mapping name -> pilot or pilots with a ``name``), e.g.
         :func:`~sb3_hrlpc.pilots.volunteer_population`
     :param n_trials: trials this call runs (each worker runs its own ``n_trials``)
-    :param study_name: the study's name in the storage
-    :param storage: where the study lives (see :func:`create_study`); ``None``: ``hrlpc_tuning.db`` (SQLite)
-    :param n_episodes: shared-control episodes per pilot and trial
-    :param seed: seed of the first evaluation episode (the same for every trial: paired comparisons)
-    :param n_jobs: trials run in parallel threads of this process (Optuna's ``n_jobs``)
-    :param progress_bar: show Optuna's progress bar
-    :param intent_factory: returns a fresh intent decoder for each trial; ``None``:
-        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder` (as ``SharedControlPolicy``)
-    :param member: which HRLPC member assists; ``None``: the best active member
+    :param copilot: the copilot's settings every trial keeps (rule, member, decoder, Q-range floor, override
+        action, cost budget, trust); ``None``: ``CopilotConfig()``, the default decoder and the paper's rule
+    :param trials: episodes, seed, search ranges and environments of every trial (:class:`TrialSettings`)
+    :param study: the study's name, storage, sampler, pruner and this worker's threads and limits
+        (:class:`StudySettings`)
     :param crash_weight: cost of a crash in wins: score = mean win rate - crash_weight * mean crash rate
-    :param rule: ``"hrlpc"`` (alpha and beta) or ``"reddy"`` (alpha alone)
-    :param alpha_range: search range of alpha, the tolerance for suboptimal human actions
-    :param beta_range: search range of beta, the tolerance for dangerous human actions
-    :param similarity: the action similarity ``rho``; ``None``: the LunarLander default
-    :param sampler: ``"tpe"``, ``"random"`` or an Optuna sampler
-    :param pruner: ``"median"``, ``"halving"``, ``"none"`` or an Optuna pruner
-    :param sampler_seed: the sampler's seed; ``None``: ``seed`` plus the number of trials the study already holds,
-        so that running the same tuning again draws new points
-    :param total_trials: stop once the study holds this many finished (complete or pruned) trials from all workers
-    :param timeout: stop starting trials after this many seconds
-    :param n_envs: environments stepped together in each evaluation
-    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`
-    :param folder: folder of the default SQLite file
-    :param heartbeat_interval: seconds between heartbeats of a running trial (database storages); ``None``: none
-    :param grace_period: seconds without a heartbeat before a trial counts as dead; ``None``: twice the interval
-    :param min_q_range: the arbitration's Q-range floor ``m``: a number fixes it (0: the paper's rule), a
-        ``(low, high)`` pair tunes it too
-    :param override_action: what the copilot executes when it overrides (``SharedControlPolicy``), fixed
-    :param cost_memory: the cost budget's ``lambda`` (``SharedControlPolicy``; ``None``: none), fixed
-    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` every trial's copilot gets (``None``: none), fixed
     :return: the study; ``study.best_params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if tuned)
     """
-    objective = SharedControlObjective(
-        model,
-        pilots,
-        n_episodes=n_episodes,
-        seed=seed,
-        intent_factory=intent_factory,
-        member=member,
-        crash_weight=crash_weight,
-        alpha_range=alpha_range,
-        beta_range=beta_range,
-        rule=rule,
-        similarity=similarity,
-        n_envs=n_envs,
-        env_kwargs=env_kwargs,
-        min_q_range=min_q_range,
-        override_action=override_action,
-        cost_memory=cost_memory,
-        trust=trust,
-    )
-    return _optimize(
-        objective,
-        n_trials,
-        study_name,
-        storage,
-        sampler,
-        pruner,
-        seed,
-        sampler_seed,
-        total_trials,
-        timeout,
-        n_jobs,
-        progress_bar,
-        folder,
-        heartbeat_interval,
-        grace_period,
-    )
+    objective = SharedControlObjective(model, pilots, copilot, trials, crash_weight=crash_weight)
+    return _optimize(objective, n_trials, study, DEFAULT_STUDY_NAME)
 
 
 def tune_trade_off(
@@ -349,31 +254,9 @@ def tune_trade_off(
     pilots: Mapping[str, Any] | Iterable[Any],
     n_trials: int,
     max_crash_rate: float | None = None,
-    study_name: str = DEFAULT_TRADE_OFF_STUDY_NAME,
-    storage: str | pathlib.Path | BaseStorage | None = None,
-    n_episodes: int = 10,
-    seed: int = 0,
-    n_jobs: int = 1,
-    progress_bar: bool = False,
-    intent_factory: Callable[[], Any] | None = None,
-    member: int | str | None = None,
-    rule: str = "hrlpc",
-    alpha_range: Sequence[float] = (0.0, 1.0),
-    beta_range: Sequence[float] = (0.0, 1.0),
-    similarity: np.ndarray | None = None,
-    sampler: str | BaseSampler = "tpe",
-    sampler_seed: int | None = None,
-    total_trials: int | None = None,
-    timeout: float | None = None,
-    n_envs: int = 16,
-    env_kwargs: dict[str, Any] | None = None,
-    folder: str | pathlib.Path | None = None,
-    heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
-    grace_period: int | None = None,
-    min_q_range: float | Sequence[float] = 0.0,
-    override_action: str = "best",
-    cost_memory: float | None = None,
-    trust: OutcomeTrust | None = None,
+    copilot: CopilotConfig | None = None,
+    trials: TrialSettings | None = None,
+    study: StudySettings | None = None,
 ) -> optuna.Study:
     """Tune alpha and beta for the trade-off people care about: win rate against fidelity (multi-objective).
 
@@ -390,226 +273,8 @@ def tune_trade_off(
     :param max_crash_rate: the highest acceptable mean crash rate in [0, 1]; ``None``: minimise it as an objective
     :return: the study (directions: maximize win rate, maximize fidelity[, minimize crash rate])
     """
-    objective = TradeOffObjective(
-        model,
-        pilots,
-        max_crash_rate=max_crash_rate,
-        n_episodes=n_episodes,
-        seed=seed,
-        intent_factory=intent_factory,
-        member=member,
-        alpha_range=alpha_range,
-        beta_range=beta_range,
-        rule=rule,
-        similarity=similarity,
-        n_envs=n_envs,
-        env_kwargs=env_kwargs,
-        min_q_range=min_q_range,
-        override_action=override_action,
-        cost_memory=cost_memory,
-        trust=trust,
-    )
-    return _optimize(
-        objective,
-        n_trials,
-        study_name,
-        storage,
-        sampler,
-        "none",
-        seed,
-        sampler_seed,
-        total_trials,
-        timeout,
-        n_jobs,
-        progress_bar,
-        folder,
-        heartbeat_interval,
-        grace_period,
-    )
-
-
-# ---------------------------------------------------------------------------- reading a study
-def trial_counts(study: optuna.Study) -> dict[str, int]:
-    """How many trials of the study are in each state: ``{"complete": .., "pruned": .., "fail": .., "running": ..,
-    "waiting": ..}`` (a failed trial whose worker died is retried as a new, waiting trial)."""
-    states = [trial.state for trial in study.get_trials(deepcopy=False)]
-    order = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL, TrialState.RUNNING, TrialState.WAITING)
-    return {state.name.lower(): states.count(state) for state in order}
-
-
-def _completed(study: optuna.Study) -> list[FrozenTrial]:
-    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-
-
-def all_trials_score_the_same(study: optuna.Study) -> bool:
-    """Whether the study's completed trials tried at least two different settings and all scored the same (every
-    objective value equal).
-
-    Then its "best" thresholds are an arbitrary draw: alpha and beta make no difference with these pilots and
-    episodes (a copilot whose member never disagrees with them, too few episodes to see a difference).
-    """
-    completed = _completed(study)
-    values = {tuple(trial.values) for trial in completed}
-    points = {tuple(sorted(trial.params.items())) for trial in completed}
-    return len(points) >= 2 and len(values) == 1
-
-
-def _is_trade_off(study: optuna.Study) -> bool:
-    return len(study.directions) > 1
-
-
-def _trade_off_rows(study: optuna.Study) -> list[dict[str, Any]]:
-    """The completed trials of a trade-off study as rows, with whether each meets the crash limit."""
-    limit = study.user_attrs.get(CONFIG_ATTR, {}).get("max_crash_rate")
-    rows = []
-    for trial in _completed(study):
-        attrs = trial.user_attrs
-        rows.append(
-            {
-                "number": trial.number,
-                "alpha": trial.params["alpha"],
-                "beta": trial.params.get("beta", 0.0),
-                "win_rate": float(attrs["win_rate"]),
-                "fidelity": float(attrs["fidelity"]),
-                "crash_rate": float(attrs["crash_rate"]),
-                "feasible": limit is None or float(attrs["crash_rate"]) <= limit,
-            }
-        )
-    return rows
-
-
-def _require_trade_off(study: optuna.Study) -> None:
-    if not _is_trade_off(study):
-        raise ValueError(
-            f"The study {study.study_name!r} has one objective (the score); the Pareto front belongs to a trade-off "
-            "study (tune_trade_off, hrlpc tune --trade-off)."
-        )
-
-
-def pareto_front(study: optuna.Study) -> pd.DataFrame:
-    """The trade-off study's Pareto front: the feasible completed trials that no other feasible trial dominates.
-
-    A trial dominates another when it is at least as good in every objective (higher win rate and fidelity; lower
-    crash rate when the crash rate is an objective) and better in one. Infeasible trials (crash rate above the
-    study's ``max_crash_rate``) are left out.
-
-    :return: columns ``number``, ``alpha``, ``beta``, ``win_rate``, ``fidelity``, ``crash_rate``, best win rate first
-    """
-    _require_trade_off(study)
-    objectives = study.user_attrs.get(CONFIG_ATTR, {}).get("objectives", ["win_rate", "fidelity", "crash_rate"])
-    sign = {"win_rate": 1.0, "fidelity": 1.0, "crash_rate": -1.0}
-    rows = [r for r in _trade_off_rows(study) if r["feasible"]]
-    points = np.array([[sign[k] * r[k] for k in objectives] for r in rows]).reshape(len(rows), len(objectives))
-    front = [
-        row
-        for i, row in enumerate(rows)
-        if not any(np.all(points[j] >= points[i]) and np.any(points[j] > points[i]) for j in range(len(rows)))
-    ]
-    columns = ["number", "alpha", "beta", "win_rate", "fidelity", "crash_rate"]
-    frame = pd.DataFrame(front, columns=columns + ["feasible"])[columns]
-    return frame.sort_values(["win_rate", "fidelity"], ascending=False, ignore_index=True)
-
-
-def pick_trade_off(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> FrozenTrial:
-    """Pick one trial of a trade-off study by a stated rule: **the highest fidelity within ``win_tolerance`` of the
-    best win rate**.
-
-    Among the feasible completed trials (crash rate within the study's limit, if it has one), let ``W`` be the best
-    win rate; of the trials with win rate ``>= W - win_tolerance``, take the one with the highest fidelity; ties go
-    to the higher win rate, then the lower crash rate, then the earlier trial. The pick is on the Pareto front.
-
-    :param study: a study run by :func:`tune_trade_off`
-    :param win_tolerance: how much win rate (a fraction, in [0, 1]) may be given up for fidelity; 0 takes the
-        most faithful of the best-winning trials
-    :raises ValueError: for a single-objective study, or one without a feasible completed trial
-    """
-    _require_trade_off(study)
-    if not 0.0 <= float(win_tolerance) <= 1.0:
-        raise ValueError(f"win_tolerance must be a fraction in [0, 1], got {win_tolerance}.")
-    rows = [r for r in _trade_off_rows(study) if r["feasible"]]
-    if not rows:
-        counts = ", ".join(f"{n} {state}" for state, n in trial_counts(study).items() if n) or "none"
-        raise ValueError(
-            f"The study {study.study_name!r} has no completed trial within its crash limit (trials: {counts}); run "
-            "more trials, or allow a higher max_crash_rate."
-        )
-    best_win = max(r["win_rate"] for r in rows)
-    close = [r for r in rows if r["win_rate"] >= best_win - float(win_tolerance) - 1e-12]
-    chosen = max(close, key=lambda r: (r["fidelity"], r["win_rate"], -r["crash_rate"], -r["number"]))
-    return study.trials[chosen["number"]]
-
-
-def plot_pareto_front(
-    study: optuna.Study, path: str | pathlib.Path, win_tolerance: float = DEFAULT_WIN_TOLERANCE
-) -> pathlib.Path:
-    """Draw a trade-off study as a PNG: every trial's win rate against its fidelity (coloured by crash rate), the
-    Pareto front joined by a line, the band within ``win_tolerance`` of the best win rate and the picked trial.
-
-    :param study: a study run by :func:`tune_trade_off`
-    :param path: the PNG file to write
-    :param win_tolerance: the tolerance of :func:`pick_trade_off`
-    :return: the path
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    _require_trade_off(study)
-    rows = _trade_off_rows(study)
-    front = pareto_front(study)
-    fig, ax = plt.subplots(figsize=(7, 5))
-    feasible = [r for r in rows if r["feasible"]]
-    infeasible = [r for r in rows if not r["feasible"]]
-    if feasible:
-        points = ax.scatter(
-            [r["win_rate"] for r in feasible],
-            [r["fidelity"] for r in feasible],
-            c=[r["crash_rate"] for r in feasible],
-            cmap="viridis_r",
-            vmin=0.0,
-            vmax=max(0.01, max(r["crash_rate"] for r in rows)),
-            s=30,
-            label="trials",
-        )
-        fig.colorbar(points, ax=ax, label="crash rate")
-    if infeasible:
-        ax.scatter(
-            [r["win_rate"] for r in infeasible],
-            [r["fidelity"] for r in infeasible],
-            marker="x",
-            color="grey",
-            label="crash rate above the limit",
-        )
-    if len(front):
-        line = front.sort_values("win_rate")
-        ax.plot(line["win_rate"], line["fidelity"], "-o", color="tab:red", mfc="none", label="Pareto front")
-        picked = pick_trade_off(study, win_tolerance)
-        best_win = max(r["win_rate"] for r in feasible)
-        ax.axvspan(best_win - win_tolerance, best_win, color="tab:red", alpha=0.08, label=f"within {win_tolerance}")
-        ax.scatter(
-            [picked.user_attrs["win_rate"]],
-            [picked.user_attrs["fidelity"]],
-            marker="*",
-            s=250,
-            color="gold",
-            edgecolor="black",
-            zorder=5,
-            label=f"picked: trial {picked.number}",
-        )
-    ax.set_xlabel("win rate (mean over pilots)")
-    ax.set_ylabel("fidelity (share of steps with the human's own action)")
-    ax.set_title(f"{study.study_name}: {len(rows)} trials, {len(front)} on the Pareto front")
-    ax.set_xlim(-0.05, 1.05)
-    ax.set_ylim(-0.05, 1.05)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    objective = TradeOffObjective(model, pilots, max_crash_rate, copilot, trials)
+    return _optimize(objective, n_trials, study, DEFAULT_TRADE_OFF_STUDY_NAME)
 
 
 def best_shared_control(
@@ -663,19 +328,19 @@ def best_shared_control(
             stacklevel=2,
         )
     fixed_floor = config.get("min_q_range", 0.0)  # a list when it was tuned: then it is in the params
-    return SharedControlPolicy(
-        model,
+    settings = CopilotConfig(
         alpha=params["alpha"],
         beta=params.get("beta", 0.0),
-        intent=intent,
-        similarity=similarity,
-        member=config.get("member") if member is None else member,
         rule=rule or config.get("rule", "hrlpc"),
         min_q_range=params.get("min_q_range", 0.0 if isinstance(fixed_floor, list) else fixed_floor),
         override_action=config.get("override_action", "best"),
         cost_memory=config.get("cost_memory"),
         trust=None if config.get("trust") is None else OutcomeTrust.from_dict(config["trust"]),
+        member=config.get("member") if member is None else member,
+        arbitration_actions=config.get("arbitration_actions", "all"),
+        similarity=similarity,
     )
+    return settings.build(model, intent=intent)
 
 
 def tune_copilot(
@@ -683,11 +348,17 @@ def tune_copilot(
     pilots: Mapping[str, Any] | Iterable[Any],
     n_trials: int,
     trade_off: bool = False,
+    rule: str | None = None,
+    crash_weight: float = 1.0,
+    max_crash_rate: float | None = None,
     win_tolerance: float = DEFAULT_WIN_TOLERANCE,
-    **kwargs: Any,
+    trials: TrialSettings | None = None,
+    study: StudySettings | None = None,
 ) -> tuple[optuna.Study, SharedControlPolicy]:
-    """Tune the alpha and beta of an existing shared-control policy, keeping its model, member, decoder, rule,
-    override action, cost budget, trust and Q-range floor (unless ``min_q_range=(low, high)`` asks to tune it too).
+    """Tune the alpha and beta of an existing shared-control policy, keeping its other settings
+    (:meth:`CopilotConfig.from_policy <sb3_hrlpc.shared_control.config.CopilotConfig.from_policy>`: model, member,
+    decoder, override action, cost budget, trust and Q-range floor, unless ``trials.min_q_range`` asks to tune it
+    too).
 
     This is what ``hrlpc tune`` does with a saved copilot. When every trial scored the same
     (:func:`all_trials_score_the_same`), nothing was learnt: the returned policy keeps the copilot's own alpha and
@@ -698,37 +369,25 @@ def tune_copilot(
     :param n_trials: trials this call runs
     :param trade_off: tune the win-rate / fidelity trade-off (:func:`tune_trade_off`) instead of the score
         (:func:`tune_alpha_beta`)
+    :param rule: the arbitration rule to tune; ``None``: the copilot's
+    :param crash_weight: without ``trade_off``, the cost of a crash in wins in the score
+    :param max_crash_rate: with ``trade_off``, the highest acceptable crash rate (``None``: a third objective)
     :param win_tolerance: with ``trade_off``, the tolerance of :func:`pick_trade_off`
-    :param kwargs: further keyword arguments of :func:`tune_alpha_beta` or :func:`tune_trade_off` (``storage``,
-        ``study_name``, ``max_crash_rate``, ...)
+    :param trials: how trials fly and what they search (:class:`TrialSettings`)
+    :param study: where the study lives and how this worker runs it (:class:`StudySettings`)
     :return: the study and a new policy with the chosen alpha and beta
     """
-    kwargs.setdefault("rule", copilot.rule)
-    kwargs.setdefault("member", copilot.member)
-    kwargs.setdefault("similarity", copilot.similarity)
-    kwargs.setdefault("intent_factory", lambda: copy.deepcopy(copilot.intent))
-    kwargs.setdefault("min_q_range", copilot.min_q_range)
-    kwargs.setdefault("override_action", copilot.override_action)
-    kwargs.setdefault("cost_memory", copilot.cost_memory)
-    kwargs.setdefault("trust", copilot.trust)
-    study = (tune_trade_off if trade_off else tune_alpha_beta)(copilot.model, pilots, n_trials, **kwargs)
-    intent = copy.deepcopy(copilot.intent)
-    if all_trials_score_the_same(study):
-        tuned = SharedControlPolicy(
-            copilot.model,
-            alpha=copilot.alpha,
-            beta=copilot.beta,
-            intent=intent,
-            similarity=kwargs["similarity"],
-            member=kwargs["member"],
-            rule=kwargs["rule"],
-            min_q_range=copilot.min_q_range,
-            override_action=copilot.override_action,
-            cost_memory=copilot.cost_memory,
-            trust=copilot.trust,
-        )
-        return study, tuned
+    settings = CopilotConfig.from_policy(copilot)
+    if rule is not None:
+        settings = dataclasses.replace(settings, rule=rule)
+    if trade_off:
+        result = tune_trade_off(copilot.model, pilots, n_trials, max_crash_rate, settings, trials, study)
+    else:
+        result = tune_alpha_beta(copilot.model, pilots, n_trials, settings, trials, study, crash_weight)
+    intent = settings.make_decoder()
+    if all_trials_score_the_same(result):
+        return result, settings.build(copilot.model, intent=intent)
     tuned = best_shared_control(
-        study, copilot.model, intent=intent, similarity=kwargs["similarity"], win_tolerance=win_tolerance
+        result, copilot.model, intent=intent, similarity=copilot.similarity, win_tolerance=win_tolerance
     )
-    return study, tuned
+    return result, tuned

@@ -19,12 +19,12 @@ the robustness ``eps`` and the repeat probability ``rho`` as in
 :class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`. No model of the pilot's design is assumed.
 
 The calibration fits ``phi`` and ``rho`` together, by the likelihood the decoder itself uses,
-``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)`` (``learn_repeat``, the default since session 10). Fitting
+``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)`` (``learn_repeat``, the default). Fitting
 ``p_phi`` alone by cross-entropy teaches a laggy pilot's *blurred* policy (repeats included), on top of which the
 decoder's fixed ``rho`` then counts the repeats a second time; fitted together, ``rho`` absorbs the repeats and
 ``p_phi`` learns the pilot's policy from the steps it acted on (measured: ``docs/results.md``).
 
-**Joined with the default's models** (``population_weight``, 0.5 by default since session 10). The calibrated model
+**Joined with the default's models** (``population_weight``, 0.5 by default). The calibrated model
 is one more hypothesis beside the default decoder's 10 pilot models (:func:`~sb3_hrlpc.pilots.pilot_population`,
 eps 0.3, rho 0.5): one joint posterior over (model, target), the population's models sharing the prior
 ``population_weight`` and the calibrated model the rest. A short calibration whose model is not learned yet then
@@ -292,7 +292,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
 
     @classmethod
     def _from_config(cls, config: dict[str, Any], weights: Any) -> Any:
-        # a file written before the population joined (session 10) is the calibrated model alone
+        # a file written before the population joined is the calibrated model alone
         return super()._from_config({"population_weight": 0.0, **config}, weights)
 
     # ------------------------------------------------------------------ calibration

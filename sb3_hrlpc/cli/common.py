@@ -1,0 +1,275 @@
+"""What the ``hrlpc`` commands share: exit codes and folders, the error a command raises, the argument types, the
+parser's look, and the console and tables they print. Nothing here imports torch (``hrlpc --help`` stays fast)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+from typing import Any
+
+#: Folder under which the commands write by default.
+DEFAULT_OUT = "hrlpc_runs"
+#: File name of the model that ``hrlpc train`` writes in ``--out``.
+MODEL_FILE = "hrlpc_model.zip"
+#: HRLPC's options for loose members that ``hrlpc train`` and ``hrlpc demo`` use (``--paper-rule`` turns them off;
+#: the measurements behind them: docs/results.md).
+LOOSE_MEMBER_OPTIONS = dict(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
+#: Exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
+EXIT_INTERRUPTED = 130
+
+
+class CommandError(Exception):
+    """A mistake in what was asked (a bad option, a file that cannot be used): shown as one line, no traceback.
+
+    :param message: what was wrong and what to do
+    :param code: the exit code (2 for bad arguments or files, :data:`EXIT_INTERRUPTED` for Ctrl-C)
+    """
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+# ---------------------------------------------------------------------------- helpers
+def make_console() -> Any:
+    from rich.console import Console
+
+    # Long paths stay on one line (soft_wrap), so they can be copied. In a terminal (or with COLUMNS set) rich uses
+    # its width; when the output is not a terminal (a log, CI) a wide page keeps the tables readable.
+    width = None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 160
+    return Console(soft_wrap=True, width=width)
+
+
+def frame_table(frame: Any, title: str, headers: dict[str, str] | None = None, formats: dict | None = None) -> Any:
+    """A rich table of ``frame`` that never cuts a text cell (pilot names): text columns keep their full width.
+
+    :param frame: the DataFrame
+    :param title: the table's title
+    :param headers: column -> header (columns not named keep their name); ``None``: every column as it is
+    :param formats: column -> format spec of its numbers (default ``.3f`` for floats)
+    """
+    from pandas.api.types import is_numeric_dtype
+    from rich import box
+    from rich.table import Table
+
+    headers = headers or {str(c): str(c) for c in frame.columns}
+    formats = formats or {}
+    columns = [c for c in frame.columns if str(c) in headers]
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
+    for column in columns:
+        if not is_numeric_dtype(frame[column]):
+            longest = max([len(str(v)) for v in frame[column]] + [len(headers[str(column)])])
+            table.add_column(headers[str(column)], justify="left", no_wrap=True, min_width=longest)
+        else:
+            table.add_column(headers[str(column)], justify="right")
+    for row in frame[columns].itertuples(index=False):
+        cells = []
+        for column, value in zip(columns, row):
+            spec = formats.get(str(column), ".3f" if isinstance(value, float) else "")
+            cells.append(format(value, spec) if spec else str(value))
+        table.add_row(*cells)
+    return table
+
+
+#: Columns of the evaluation table (column -> header); the CSV holds every column.
+EVALUATION_COLUMNS = {
+    "pilot": "pilot",
+    "mode": "mode",
+    "win_rate": "win",
+    "crash_rate": "crash",
+    "timeout_rate": "timeout",
+    "off_target_rate": "off target",
+    "mean_steps": "steps",
+    "mean_return": "return",
+    "fidelity": "fidelity",
+    "n_episodes": "episodes",
+}
+SUMMARY_COLUMNS = {
+    "mode": "mode",
+    "win_rate_mean": "win (mean)",
+    "win_rate_median": "win (median)",
+    "crash_rate_mean": "crash (mean)",
+    "crash_rate_median": "crash (median)",
+    "timeout_rate_mean": "timeout (mean)",
+    "mean_steps_mean": "steps (mean)",
+    "fidelity_mean": "fidelity (mean)",
+}
+_NUMBER_FORMATS = {"mean_steps": ".0f", "mean_return": ".1f", "mean_steps_mean": ".0f"}
+
+
+def print_results(console: Any, results: Any, title: str) -> None:
+    """The evaluation table (one row per pilot and mode) and the per-mode summary, both fitted to the console."""
+    console.print(frame_table(results.to_frame(), title, EVALUATION_COLUMNS, _NUMBER_FORMATS))
+    console.print(frame_table(results.summary_frame(), "Over pilots, per mode", SUMMARY_COLUMNS, _NUMBER_FORMATS))
+    console.print(
+        "fidelity: share of steps on which the pilot's own action was executed (agent alone: its agreement with "
+        "the pilot)"
+    )
+
+
+def make_training_env(seed: int, feedback: bool = True, n_envs: int = 1) -> Any:
+    import gymnasium as gym
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import sb3_hrlpc  # noqa: F401  (registers the env)
+    from sb3_hrlpc.envs import HumanFeedback
+
+    def make() -> gym.Env:
+        env = gym.make("sb3_hrlpc/LunarLanderTarget-v0")
+        return HumanFeedback(env) if feedback else env
+
+    return make_vec_env(make, n_envs=n_envs, seed=seed)
+
+
+def first_line(error: BaseException) -> str:
+    text = error.args[0] if isinstance(error, KeyError) and error.args else error  # KeyError's str() adds quotes
+    lines = str(text).strip().splitlines()
+    return lines[0] if lines else type(error).__name__
+
+
+# ---------------------------------------------------------------------------- argument types
+def positive_int(text: str) -> int:
+    """An integer >= 1 (argparse type)."""
+    value = _int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """An integer >= 0 (argparse type)."""
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text}")
+    return value
+
+
+def fraction(text: str) -> float:
+    """A number in [0, 1], such as the thresholds alpha and beta (argparse type)."""
+    value = _float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (a fraction), got {text}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """A finite number >= 0 (argparse type)."""
+    value = _float(text)
+    if not value >= 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def trust_beta(text: str) -> float | None:
+    """``none`` (no trust) or ``beta_c`` in [0, 1], the cautious copilot's beta (argparse type)."""
+    return None if text.strip().lower() == "none" else fraction(text)
+
+
+def patience(text: str) -> int | None:
+    """``never`` or a positive number of episodes (argparse type)."""
+    return None if text.strip().lower() == "never" else positive_int(text)
+
+
+def cost_memory(text: str) -> float | None:
+    """``none`` (no cost budget) or a number in [0, 1), the budget's memory lambda (argparse type)."""
+    if text.strip().lower() == "none":
+        return None
+    value = _float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be 'none' or a number in [0, 1), got {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (argparse type)."""
+    value = non_negative_float(text)
+    if value == 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+
+
+def _file_in_the_way(path: pathlib.Path) -> pathlib.Path | None:
+    """The nearest existing folder above ``path``, when it is in fact a file (nothing can be made below it)."""
+    for parent in path.absolute().parents:
+        if parent.exists():
+            return None if parent.is_dir() else parent
+    return None
+
+
+def output_folder(text: str) -> str:
+    """A folder a command writes in, checked before any work starts: not a file, and not below one (argparse
+    type; a missing folder is created when the command writes)."""
+    path = pathlib.Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file; give a folder (it is created if missing)")
+    blocking = _file_in_the_way(path)
+    if blocking is not None:
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be made: {str(blocking)!r} is a file, not a folder")
+    return text
+
+
+def output_file(text: str) -> str:
+    """A file a command writes, checked before any work starts: not a folder, and not below a file (argparse
+    type; missing folders above it are created when the command writes)."""
+    path = pathlib.Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder; give a file's path")
+    blocking = _file_in_the_way(path)
+    if blocking is not None:
+        raise argparse.ArgumentTypeError(f"{text!r} cannot be written: {str(blocking)!r} is a file, not a folder")
+    return text
+
+
+# ---------------------------------------------------------------------------- parser
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the layout of descriptions and epilogs, and adds ``(default: ...)`` to every option that has one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default in (None, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        if isinstance(action, argparse._StoreTrueAction):  # a flag: off unless given
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line: ``hrlpc train: error: ... (see hrlpc train --help)``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def add_command(sub: Any, name: str, help_text: str, run: Any, epilog: str | None = None) -> argparse.ArgumentParser:
+    """Add the command ``name`` (run by ``run(args)``) to the subparsers ``sub``; ``--threads`` is accepted after it."""
+    threads = Parser(add_help=False)
+    threads.add_argument("--threads", type=positive_int, default=argparse.SUPPRESS, help="torch threads (default: 1)")
+    parser = sub.add_parser(
+        name, help=help_text, description=help_text, epilog=epilog, parents=[threads], formatter_class=HelpFormatter
+    )
+    parser.set_defaults(func=run)
+    return parser
+
+
+def write_through_partial(obj: Any, out: pathlib.Path) -> None:
+    """``obj.save`` to ``out`` through a temporary file, so that a crash while saving never leaves half a file."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    obj.save(partial)
+    os.replace(partial, out)

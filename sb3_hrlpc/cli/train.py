@@ -1,0 +1,149 @@
+"""``hrlpc train``: train HRLPC on LunarLanderTarget with the pilots' constraints."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+from typing import Any
+
+from sb3_hrlpc.cli.common import (
+    DEFAULT_OUT,
+    EXIT_INTERRUPTED,
+    LOOSE_MEMBER_OPTIONS,
+    MODEL_FILE,
+    CommandError,
+    add_command,
+    first_line,
+    make_console,
+    make_training_env,
+    non_negative_int,
+    output_folder,
+    positive_int,
+)
+
+
+def member_constraints(kind: str) -> list:
+    from sb3_hrlpc.constraints import Unconstrained, graded_constraint_family, pilot_constraint_family
+    from sb3_hrlpc.pilots import pilot_population
+
+    if kind == "graded":
+        return graded_constraint_family(pilot_population()[:5])
+    if kind == "family":
+        return pilot_constraint_family(pilot_population())
+    if kind == "singles":
+        return pilot_constraint_family(pilot_population(), unions=[])
+    return [Unconstrained(4)]
+
+
+def interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
+    """Save a partly trained model under a name that says so, beside (never over) the finished model."""
+    path = out / f"hrlpc_model.interrupted_at_{model.num_timesteps}_steps.zip"
+    model.save(path)
+    return path
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add ``hrlpc train`` and its options to the subparsers ``sub``."""
+    train = add_command(
+        sub,
+        "train",
+        "train HRLPC on LunarLanderTarget with the pilots' constraints",
+        run,
+        epilog=f"The model is written to OUT/{MODEL_FILE} when training ends, through a temporary file, so a crash\n"
+        "never leaves half a model. An existing model is never replaced unless --overwrite is given. A run stopped\n"
+        "by Ctrl-C or an error keeps its partly trained model as OUT/hrlpc_model.interrupted_at_<N>_steps.zip.",
+    )
+    train.add_argument("--timesteps", type=positive_int, default=200_000, help="training steps")
+    train.add_argument(
+        "--constraints",
+        choices=["graded", "family", "singles", "unconstrained"],
+        default="graded",
+        help="members' constraints: graded (each of the first five pilots' acceptable actions, their unions, the "
+        "safety rules and unconstrained), family (the paper's: each pilot's top-1 action and unions), singles (one "
+        "per pilot) or one unconstrained member",
+    )
+    train.add_argument(
+        "--paper-rule",
+        dest="loose_member_options",
+        action="store_false",
+        help="train with the paper's rule alone: no exploration floor, bootstrap over each member's constraint, no "
+        f"conservative term (default: {', '.join(f'{k}={v}' for k, v in LOOSE_MEMBER_OPTIONS.items())})",
+    )
+    train.add_argument("--n-envs", type=positive_int, default=1, help="environments stepped together")
+    train.add_argument(
+        "--learning-starts", type=non_negative_int, default=1000, help="steps of warm-up before gradient updates"
+    )
+    train.add_argument(
+        "--constraints-from",
+        nargs="+",
+        metavar="FLIGHTS",
+        help="flight files (hrlpc play --record): add members whose constraints are learned from them (the "
+        "person's top-1 and top-2 actions), beside the others (default: none)",
+    )
+    train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
+    train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")
+    train.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
+    train.add_argument("--progress-bar", action="store_true", help="show a progress bar")
+    train.add_argument(
+        "--out", type=output_folder, default=f"{DEFAULT_OUT}/train", help="folder for the model and TensorBoard logs"
+    )
+    train.add_argument("--overwrite", action="store_true", help=f"replace an existing OUT/{MODEL_FILE}")
+    return train
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train HRLPC; the model is written to ``--out``/hrlpc_model.zip only when training finishes."""
+    from sb3_hrlpc import HRLPC
+
+    console = make_console()
+    out = pathlib.Path(args.out)
+    final = out / MODEL_FILE
+    if final.exists() and not args.overwrite:
+        raise CommandError(
+            f"{str(final)!r} already exists; pass --overwrite to replace it, or give another --out folder."
+        )
+    constraints = member_constraints(args.constraints)
+    if args.constraints_from:  # the person's own flights: their top-1 and top-2 actions, beside the others
+        from sb3_hrlpc.constraints.demonstration import demonstration_constraints
+
+        try:
+            constraints += demonstration_constraints(args.constraints_from, seed=args.seed)
+        except (FileNotFoundError, ValueError) as e:
+            raise CommandError(f"--constraints-from: {first_line(e)}") from None
+    out.mkdir(parents=True, exist_ok=True)  # after the checks: a refused command leaves nothing behind
+    env = make_training_env(args.seed, feedback=not args.no_feedback, n_envs=args.n_envs)
+    model = HRLPC(
+        "MlpPolicy",
+        env,
+        constraints=constraints,
+        learning_starts=args.learning_starts,
+        tensorboard_log=str(out / "tensorboard"),
+        seed=args.seed,
+        verbose=args.verbose,
+        **(LOOSE_MEMBER_OPTIONS if args.loose_member_options else {}),
+    )
+    console.print(f"Training HRLPC with {len(model.members)} members for {args.timesteps} steps ...")
+    untouched = f" ({str(final)!r} is untouched)" if final.exists() else ""
+    try:
+        model.learn(args.timesteps, progress_bar=args.progress_bar, tb_log_name="hrlpc")
+    except KeyboardInterrupt:
+        checkpoint = interrupted_checkpoint(model, out)
+        raise CommandError(
+            f"interrupted after {model.num_timesteps} of {args.timesteps} steps; the partly trained model is kept as "
+            f"{str(checkpoint)!r}{untouched}.",
+            code=EXIT_INTERRUPTED,
+        ) from None
+    except Exception:
+        checkpoint = interrupted_checkpoint(model, out)
+        print(
+            f"hrlpc train: training failed; the partly trained model is kept as {str(checkpoint)!r}.", file=sys.stderr
+        )
+        raise
+    partial = out / "hrlpc_model.partial.zip"  # written whole, then renamed: a crash while saving loses nothing
+    model.save(partial)
+    os.replace(partial, final)
+    console.print(f"Model saved to {final}")
+    print(model.members_table())
+    return 0

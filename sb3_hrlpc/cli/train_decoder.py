@@ -1,0 +1,53 @@
+"""``hrlpc train-decoder``: train the LSTM intent decoder on pilot rollouts."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+from typing import Any
+
+from sb3_hrlpc.cli.common import (
+    DEFAULT_OUT,
+    CommandError,
+    add_command,
+    first_line,
+    make_console,
+    output_file,
+    positive_int,
+    write_through_partial,
+)
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add ``hrlpc train-decoder`` and its options to the subparsers ``sub``."""
+    decoder = add_command(sub, "train-decoder", "train the LSTM intent decoder on pilot rollouts", run)
+    decoder.add_argument("--episodes", type=positive_int, default=300, help="pilot episodes to train on")
+    decoder.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
+    decoder.add_argument("--seed", type=int, default=0, help="seed of the episodes and the network")
+    decoder.add_argument(
+        "--out", type=output_file, default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to"
+    )
+    decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    return decoder
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train the LSTM intent decoder; written to ``--out`` only when training finishes."""
+    from sb3_hrlpc.pilots import pilot_population
+    from sb3_hrlpc.shared_control.intent import train_lstm_decoder
+
+    out = pathlib.Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
+    try:
+        decoder, history = train_lstm_decoder(
+            pilot_population(), n_episodes=args.episodes, seed=args.seed, epochs=args.epochs, progress_bar=True
+        )
+    except ValueError as e:  # too few episodes to hold some out
+        raise CommandError(f"--episodes {args.episodes}: {first_line(e)}") from None
+    write_through_partial(decoder, out)
+    make_console().print(
+        f"LSTM intent decoder saved to {out}: held-out target error {history.initial_held_out_error:.3f} "
+        f"untrained -> {history.final_held_out_error:.3f} after {args.epochs} epochs"
+    )
+    return 0

@@ -1,0 +1,205 @@
+"""``hrlpc tune``: tune the arbitration thresholds alpha and beta with Optuna."""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import warnings
+from typing import Any
+
+from sb3_hrlpc.cli.common import (
+    DEFAULT_OUT,
+    CommandError,
+    add_command,
+    fraction,
+    frame_table,
+    make_console,
+    non_negative_float,
+    output_folder,
+    positive_int,
+)
+from sb3_hrlpc.cli.copilot import add_copilot_options, load_copilot
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    """Add ``hrlpc tune`` and its options to the subparsers ``sub``."""
+    tune = add_command(
+        sub,
+        "tune",
+        "tune the arbitration thresholds alpha and beta with Optuna",
+        run,
+        epilog="Watch a study live: optuna-dashboard sqlite:///OUT/hrlpc_tuning.db (see docs/tuning.md).",
+    )
+    add_copilot_options(tune, required=True, thresholds=False)
+    tune.add_argument("--trials", type=positive_int, default=50, help="trials this process runs")
+    tune.add_argument("--episodes", type=positive_int, default=10, help="episodes per volunteer and trial")
+    tune.add_argument(
+        "--storage",
+        help="Optuna storage: a .log journal file, sqlite:///file.db or postgresql+psycopg2://user@host:port/db "
+        "(default: hrlpc_tuning.db in --out)",
+    )
+    tune.add_argument(
+        "--study-name",
+        help="workers with the same study name and storage share trials (default: hrlpc_alpha_beta, "
+        "hrlpc_trade_off with --trade-off)",
+    )
+    tune.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (the same for all workers)")
+    tune.add_argument(
+        "--sampler-seed",
+        type=int,
+        help="sampler seed, one per worker (default: --seed + the trials in the study: a rerun draws new points)",
+    )
+    tune.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
+    tune.add_argument(
+        "--total-trials", type=positive_int, help="stop when the study has this many finished trials (default: none)"
+    )
+    tune.add_argument(
+        "--crash-weight", type=non_negative_float, default=1.0, help="W in score = win rate - W * crash rate"
+    )
+    tune.add_argument("--rule", choices=["hrlpc", "reddy"], help="arbitration rule (default: the copilot's)")
+    tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
+    tune.add_argument(
+        "--trade-off",
+        action="store_true",
+        help="tune win rate and fidelity together (two objectives), plot the Pareto front and pick the highest "
+        "fidelity within --win-tolerance of the best win rate",
+    )
+    tune.add_argument(
+        "--max-crash-rate",
+        type=fraction,
+        help="with --trade-off: a trial crashing more often is infeasible (default: none, the crash rate is a "
+        "third objective, minimised)",
+    )
+    tune.add_argument(
+        "--win-tolerance", type=fraction, default=0.05, help="with --trade-off: win rate given up for fidelity"
+    )
+    tune.add_argument(
+        "--heartbeat-interval",
+        type=positive_int,
+        default=60,
+        help="seconds between a running trial's heartbeats in a database storage; a trial whose worker died is "
+        "marked failed and retried",
+    )
+    tune.add_argument(
+        "--grace-period",
+        type=positive_int,
+        help="seconds without a heartbeat before a trial counts as dead (default: twice --heartbeat-interval)",
+    )
+    tune.add_argument(
+        "--out",
+        type=output_folder,
+        default=f"{DEFAULT_OUT}/tune",
+        help="folder for the study database, trials.csv, copilot",
+    )
+    return tune
+
+
+def run(args: argparse.Namespace) -> int:
+    """Tune alpha and beta with Optuna (one score, or the win-rate / fidelity trade-off with ``--trade-off``)."""
+    import optuna
+
+    from sb3_hrlpc.pilots import volunteer_population
+    from sb3_hrlpc.tuning import (
+        FlatStudyWarning,
+        StudySettings,
+        TrialSettings,
+        all_trials_score_the_same,
+        pareto_front,
+        pick_trade_off,
+        plot_pareto_front,
+        trial_counts,
+        tune_copilot,
+    )
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the progress bar shows the best trial so far
+    console = make_console()
+    out = pathlib.Path(args.out)
+    if args.max_crash_rate is not None and not args.trade_off:
+        raise CommandError("--max-crash-rate applies to the trade-off study: add --trade-off, or leave it out.")
+    if args.grace_period is not None and args.grace_period <= args.heartbeat_interval:
+        raise CommandError(
+            f"--grace-period ({args.grace_period} s) must be longer than --heartbeat-interval "
+            f"({args.heartbeat_interval} s), or a live trial would count as dead; leave it out for twice the interval."
+        )
+    if args.study_name is not None and not args.study_name.strip():
+        raise CommandError("--study-name is empty; give a name, or leave it out for the default.")
+    copilot = load_copilot(args)
+    if (args.rule or copilot.rule) != "hrlpc" and copilot.trust is not None:
+        raise CommandError(
+            f"--rule {args.rule or copilot.rule}: this copilot learns whom to trust ({copilot.trust!r}), and its trust "
+            "needs the 'hrlpc' rule; tune with --rule hrlpc, or add --trust none to tune the copilot without it."
+        )
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)  # after every check: a refused command leaves nothing behind
+    study_settings = StudySettings(
+        name=args.study_name,
+        storage=args.storage,
+        folder=out,
+        pruner=args.pruner,
+        sampler_seed=args.sampler_seed,
+        n_jobs=args.n_jobs,
+        total_trials=args.total_trials,
+        heartbeat_interval=args.heartbeat_interval,
+        grace_period=args.grace_period,
+        progress_bar=True,
+    )
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FlatStudyWarning)  # said below, in words that fit the command
+            study, tuned = tune_copilot(
+                copilot,
+                volunteer_population(),
+                args.trials,
+                trade_off=args.trade_off,
+                rule=args.rule,
+                crash_weight=args.crash_weight,
+                max_crash_rate=args.max_crash_rate,
+                win_tolerance=args.win_tolerance,
+                trials=TrialSettings(n_episodes=args.episodes, seed=args.seed),
+                study=study_settings,
+            )
+    except ValueError as e:  # a storage that cannot be opened, a worker whose set-up differs from the study's, ...
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise CommandError(str(e), code=1) from None
+    frame = study.trials_dataframe(attrs=("number", "values" if args.trade_off else "value", "params", "user_attrs"))
+    frame["state"] = [t.state.name for t in study.get_trials(deepcopy=False)]
+    trials_csv = out / "trials.csv"
+    frame.to_csv(trials_csv, index=False)
+    counts = trial_counts(study)
+    console.print(
+        f"Study {study.study_name!r}, trials: "
+        + ", ".join(f"{n} {'failed' if state == 'fail' else state}" for state, n in counts.items() if n)
+    )
+    if all_trials_score_the_same(study):
+        console.print(
+            f"Every one of the {counts['complete']} completed trials scored the same: alpha and beta make no "
+            "difference to this copilot with these pilots and episodes, so no setting is better than another and "
+            f"none is saved as tuned (the copilot keeps alpha = {copilot.alpha:.3f}, beta = {copilot.beta:.3f}). "
+            "Try more --episodes, or check that the copilot's member ever disagrees with the pilots."
+        )
+        console.print(f"trials: {trials_csv}")
+        return 0
+    if args.trade_off:
+        front = pareto_front(study)
+        front.to_csv(out / "pareto_front.csv", index=False)
+        plot = plot_pareto_front(study, out / "pareto_front.png", win_tolerance=args.win_tolerance)
+        picked = pick_trade_off(study, win_tolerance=args.win_tolerance)
+        console.print(frame_table(front, f"Pareto front ({len(front)} trials)"))
+        console.print(
+            f"Picked trial {picked.number} (the highest fidelity within {args.win_tolerance} of the best win rate): "
+            f"alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, win rate {picked.user_attrs['win_rate']:.3f}, "
+            f"fidelity {picked.user_attrs['fidelity']:.3f}, crash rate {picked.user_attrs['crash_rate']:.3f}"
+        )
+        console.print(f"Pareto front: {out / 'pareto_front.csv'}   plot: {plot}")
+    else:
+        best = study.best_trial
+        console.print(
+            f"Best trial {best.number}: alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, score = {best.value:.3f} "
+            f"(win rate {best.user_attrs['win_rate']:.3f}, crash rate {best.user_attrs['crash_rate']:.3f}, "
+            f"fidelity {best.user_attrs.get('fidelity', float('nan')):.3f})"
+        )
+    path = out / "copilot_tuned.zip"
+    tuned.save(path)
+    console.print(f"tuned copilot: {path}   trials: {trials_csv}   (check it: hrlpc evaluate --model {path})")
+    return 0

@@ -1,0 +1,225 @@
+"""A copilot's settings in one place: what a copilot file stores, the ``hrlpc`` commands set and tuning holds fixed."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import os
+import pathlib
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sb3_hrlpc.shared_control.arbitration import (
+    ARBITRATION_RULES,
+    check_cost_memory,
+    check_min_q_range,
+    check_thresholds,
+)
+from sb3_hrlpc.shared_control.trust import OutcomeTrust
+
+#: The decoders :attr:`CopilotConfig.decoder` names (``hrlpc ... --decoder NAME``).
+DECODER_NAMES = ("bayes", "gain-tolerant", "adaptive", "prior")
+_DECODER_CHOICES = (
+    "give 'bayes', 'gain-tolerant', 'adaptive', 'prior' or a decoder file written by `hrlpc train-decoder`, "
+    "`hrlpc calibrate` or `hrlpc play --save-decoder` (.pt)"
+)
+
+
+def _first_line(error: BaseException) -> str:
+    text = error.args[0] if isinstance(error, KeyError) and error.args else error  # KeyError's str() adds quotes
+    lines = str(text).strip().splitlines()
+    return lines[0] if lines else type(error).__name__
+
+
+def decoder_from_spec(spec: str | os.PathLike) -> Any:
+    """A fresh intent decoder from its name (:data:`DECODER_NAMES`) or the path of a saved decoder.
+
+    ``bayes`` is :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, ``gain-tolerant`` its variant for
+    pilots tuned otherwise, ``adaptive`` an :class:`~sb3_hrlpc.shared_control.intent.AdaptiveIntentDecoder` and
+    ``prior`` a :class:`~sb3_hrlpc.shared_control.intent.PriorMeanDecoder`; a path is read by ``IntentDecoder.load``.
+
+    :raises ValueError: for a folder, a missing file or a file that is not a saved decoder
+    """
+    from sb3_hrlpc.shared_control import intent
+
+    builders = {
+        "bayes": intent.default_intent_decoder,
+        "gain-tolerant": intent.gain_tolerant_intent_decoder,
+        "adaptive": intent.AdaptiveIntentDecoder,
+        "prior": intent.PriorMeanDecoder,
+    }
+    if spec in builders:
+        return builders[spec]()
+    path = pathlib.Path(spec)
+    if path.is_dir():
+        raise ValueError(f"decoder {str(spec)!r} is a folder; {_DECODER_CHOICES}.")
+    if not path.exists():
+        raise ValueError(f"decoder {str(spec)!r}: no such file; {_DECODER_CHOICES}.")
+    try:
+        return intent.IntentDecoder.load(path)
+    except Exception as e:  # torch's unpickler, a dict that is no decoder, ...: all mean "not a decoder file"
+        raise ValueError(
+            f"decoder {str(spec)!r} is not a saved intent decoder ({_first_line(e)}); {_DECODER_CHOICES}."
+        ) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class CopilotConfig:
+    """The settings of a :class:`~sb3_hrlpc.SharedControlPolicy`, apart from its trained model.
+
+    A copilot file stores them (:meth:`from_file`), ``hrlpc evaluate/tune/play`` change the ones given on the
+    command line, and tuning holds them fixed while it searches alpha and beta. Values are checked when the config
+    is made, with the copilot's own checks. :meth:`build` makes the copilot on a model, :meth:`from_policy` reads
+    an existing one. The defaults are those ``hrlpc`` gives a newly trained model (``hrlpc evaluate --model
+    model.zip``); change one with ``dataclasses.replace(config, alpha=0.5)``.
+
+    :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal human actions (``Omega_alpha``)
+    :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (``Omega_beta``; Reddy's rule ignores
+        it)
+    :param rule: the arbitration rule: ``"hrlpc"`` (the paper's two thresholds) or ``"reddy"`` (Reddy et al. 2018)
+    :param min_q_range: ``m`` >= 0, the arbitration's Q-range floor in return units: a human action costing at most
+        ``(1 - beta) m`` is kept (0: the paper's rule)
+    :param override_action: what is executed when the human is overridden: ``"best"`` (the paper's ``a*``) or
+        ``"member"`` (the assisting member's own greedy action)
+    :param cost_memory: ``lambda`` in [0, 1) of the cost budget that overrides cheap mistakes that repeat; ``None``:
+        no budget
+    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` whose settings (``beta_c``, ``m_c``,
+        patience, ...) the copilot gets, each copilot a fresh one; ``None``: no trust. Only with the ``"hrlpc"`` rule
+    :param decoder: the intent decoder: a name of :data:`DECODER_NAMES`, the path of a saved decoder, a decoder
+        (each copilot gets a copy) or a function returning a fresh one; ``None``: ``"bayes"``
+    :param remember_pilots: the (Bayesian) decoder learns from each episode's outcome which kind of pilot flies
+    :param member: the HRLPC member that assists, by index or name; ``None``: the best active member
+    :param arbitration_actions: the actions the ``Omega`` sets run over: ``"all"`` (the paper's), ``"constraint"``
+        (the member's ``C_k(s)``) or ``"supported"`` (the active members' union)
+    :param similarity: the action similarity ``rho`` (A x A rows); ``None``: the LunarLander default
+    """
+
+    alpha: float = 0.6
+    beta: float = 0.3
+    rule: str = "hrlpc"
+    min_q_range: float = 0.0
+    override_action: str = "best"
+    cost_memory: float | None = None
+    trust: OutcomeTrust | None = None
+    decoder: str | os.PathLike | Callable[[], Any] | Any | None = None
+    remember_pilots: bool = False
+    member: int | str | None = None
+    arbitration_actions: str = "all"
+    similarity: tuple[tuple[float, ...], ...] | None = None
+
+    def __post_init__(self) -> None:
+        from sb3_hrlpc.shared_control.member_view import ARBITRATION_ACTIONS, check_override_action
+
+        if self.rule not in ARBITRATION_RULES:
+            raise ValueError(f"Unknown arbitration rule {self.rule!r}; choose from {sorted(ARBITRATION_RULES)}.")
+        alpha, beta = check_thresholds(self.alpha, self.beta, self.rule)
+        if self.trust is not None and not isinstance(self.trust, OutcomeTrust):
+            raise TypeError(f"trust must be an OutcomeTrust or None, got {self.trust!r}.")
+        if self.trust is not None and self.rule != "hrlpc":
+            raise ValueError(
+                f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={self.rule!r}: use "
+                "rule='hrlpc', or go without a trust (trust=None)."
+            )
+        if self.arbitration_actions not in ARBITRATION_ACTIONS:
+            raise ValueError(
+                f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {self.arbitration_actions!r}."
+            )
+        checked = {
+            "alpha": alpha,
+            "beta": beta,
+            "min_q_range": check_min_q_range(self.min_q_range),
+            "override_action": check_override_action(self.override_action),
+            "cost_memory": check_cost_memory(self.cost_memory),
+            "remember_pilots": bool(self.remember_pilots),
+        }
+        if self.similarity is not None:
+            checked["similarity"] = tuple(tuple(row) for row in np.asarray(self.similarity, dtype=float).tolist())
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+
+    def make_decoder(self) -> Any:
+        """A fresh intent decoder of :attr:`decoder` (remembering pilots with :attr:`remember_pilots`).
+
+        :raises ValueError: for a decoder file that cannot be read
+        :raises TypeError: with :attr:`remember_pilots`, for a decoder that is not Bayesian
+        """
+        from sb3_hrlpc.shared_control.intent import default_intent_decoder, remembering_pilots
+
+        spec = self.decoder
+        if spec is None:
+            decoder = default_intent_decoder()
+        elif isinstance(spec, (str, os.PathLike)):
+            decoder = decoder_from_spec(spec)
+        elif callable(getattr(spec, "step", None)) and not isinstance(spec, type):
+            decoder = copy.deepcopy(spec)
+        elif callable(spec):
+            decoder = spec()
+        else:
+            raise TypeError(f"decoder must be a name, a path, an intent decoder or a function, got {spec!r}.")
+        return remembering_pilots(decoder) if self.remember_pilots else decoder
+
+    def make_trust(self) -> OutcomeTrust | None:
+        """A fresh :class:`~sb3_hrlpc.shared_control.OutcomeTrust` with :attr:`trust`'s settings, or ``None``."""
+        return None if self.trust is None else OutcomeTrust.from_dict(self.trust.to_dict())
+
+    def build(self, model: Any, intent: Any | None = None) -> Any:
+        """The :class:`~sb3_hrlpc.SharedControlPolicy` of these settings on ``model``.
+
+        :param model: a trained :class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``, or the model of a loaded
+            copilot (``copilot.model``)
+        :param intent: the intent decoder to use as it is; ``None``: :meth:`make_decoder`
+        """
+        from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+
+        return SharedControlPolicy(
+            model,
+            alpha=self.alpha,
+            beta=self.beta,
+            intent=self.make_decoder() if intent is None else intent,
+            similarity=None if self.similarity is None else np.asarray(self.similarity, dtype=float),
+            member=self.member,
+            rule=self.rule,
+            arbitration_actions=self.arbitration_actions,
+            min_q_range=self.min_q_range,
+            override_action=self.override_action,
+            cost_memory=self.cost_memory,
+            trust=self.make_trust(),
+        )
+
+    @classmethod
+    def from_policy(cls, policy: Any) -> CopilotConfig:
+        """The settings of an existing copilot (its decoder is copied by :meth:`make_decoder`, not shared)."""
+        return cls(
+            alpha=policy.alpha,
+            beta=policy.beta,
+            rule=policy.rule,
+            min_q_range=policy.min_q_range,
+            override_action=policy.override_action,
+            cost_memory=policy.cost_memory,
+            trust=policy.trust,
+            decoder=policy.intent,
+            member=policy.member,
+            arbitration_actions=policy.arbitration_actions,
+            similarity=policy.similarity,
+        )
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike | None = None) -> CopilotConfig:
+        """The settings stored in a copilot file (``SharedControlPolicy.save``); ``None``: the shipped copilot's.
+
+        :raises FileNotFoundError: when the file does not exist (or this installation ships no copilot)
+        :raises ValueError: when it is not a readable copilot file
+        """
+        from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+
+        policy = SharedControlPolicy.pretrained() if path is None else SharedControlPolicy.load(path)
+        return cls.from_policy(policy)
+
+    def trust_settings(self) -> dict[str, Any] | None:
+        """:attr:`trust`'s settings as plain values (``OutcomeTrust.to_dict``), or ``None``."""
+        return None if self.trust is None else self.trust.to_dict()
+
+
+__all__ = ["DECODER_NAMES", "CopilotConfig", "decoder_from_spec"]
