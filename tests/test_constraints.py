@@ -351,29 +351,34 @@ def test_union_allows_what_any_part_allows_and_is_declared_looser_than_its_parts
         UnionConstraint([safe])
 
 
-def test_graded_family_goes_from_unconstrained_to_single_pilots_with_declared_chains(flawed, flawed_states):
+def test_graded_family_goes_from_unconstrained_to_each_pilots_own_policy_with_declared_chains(flawed, flawed_states):
     family = graded_constraint_family(flawed)
     names = [c.name for c in family]
-    assert len(family) == 9 and len(set(names)) == 9
+    assert len(family) == 14 and len(set(names)) == 14
     assert names[:4] == ["unconstrained", "safe", "all_pilots~0.25", "all_pilots"]
-    assert names[4:] == [f"{p.name}~0.25" for p in flawed]
+    assert names[4:9] == [f"{p.name}~0.25" for p in flawed]
+    assert names[9:] == [p.name for p in flawed]  # each pilot's own top-1 policy, the paper's member
     by_name = dict(zip(names, family))
     for single in family[4:]:
         assert by_name["all_pilots~0.25"].is_looser_than(single)
+    for pilot in flawed:
+        assert by_name[f"{pilot.name}~0.25"].is_looser_than(by_name[pilot.name])
     assert by_name["all_pilots~0.25"].is_looser_than(by_name["all_pilots"])
     assert all(family[0].is_looser_than(c) for c in family[1:])
-    # every declared relation holds on real states, and every member is graded (not a fixed policy)
+    # every declared relation holds on real states; the graded members leave room, a pilot's own policy does not
     masks = {c.name: c.mask(flawed_states) for c in family}
     for a in family:
         for b in family:
             if a.declared_looser_than(b):
                 assert (masks[a.name] >= masks[b.name]).all(), (a.name, b.name)
     allowed = [c.mean_allowed_actions(flawed_states) for c in family]
-    assert all(n > 1.0 for n in allowed)
+    assert all(n > 1.0 for n in allowed[:9]) and all(n == 1.0 for n in allowed[9:])
     assert allowed[0] == 4.0 and max(allowed[1:]) < 4.0
+    assert len(graded_constraint_family(flawed, include_pilot_policies=False)) == 9
     with_union = graded_constraint_family(flawed, include_union_with_safety=True)
-    assert len(with_union) == 10 and with_union[1].is_looser_than(by_name["safe"])
-    assert len(graded_constraint_family(flawed, include_singles=False, include_safety=False)) == 3
+    assert len(with_union) == 15 and with_union[1].is_looser_than(by_name["safe"])
+    assert len(graded_constraint_family(flawed, include_singles=False, include_safety=False)) == 8
+    assert len(graded_constraint_family(flawed, tolerance=0.0)) == 8  # a top-1 set is the pilot's policy already
 
 
 def test_the_paper_family_still_has_its_15_members():
@@ -472,7 +477,7 @@ def test_new_constraints_survive_pickling_as_hrlpc_save_needs(flawed, flawed_sta
 def test_graded_family_of_one_pilot_and_with_top_k():
     pilot = flawed_pilot_population()[1]
     names = [c.name for c in graded_constraint_family([pilot])]
-    assert names == ["unconstrained", "safe", f"{pilot.name}~0.25"]
+    assert names == ["unconstrained", "safe", f"{pilot.name}~0.25", pilot.name]
     family = graded_constraint_family(flawed_pilot_population(), top_k=2, tolerance=0.0)
     assert [c.name for c in family][:3] == ["unconstrained", "safe", "all_pilots@top2"]
     assert family[3].name == "all_pilots" and family[4].name.endswith("@top2")
@@ -585,3 +590,29 @@ def test_a_constraint_built_on_another_keeps_its_empty_mask_error_and_is_built_w
     with pytest.raises(EmptyMaskError, match="far_left"):
         on_top.mask(np.full((2, 9), -2.0, dtype=np.float32))
     HRLPC("MlpPolicy", LunarLanderTarget(), [Unconstrained(4), on_top], compile_loss=False)  # not refused
+
+
+def test_a_calibrated_tolerance_allows_as_many_actions_whatever_the_scale_of_the_pilots_scores():
+    from sb3_hrlpc.constraints import calibrated_tolerance
+    from sb3_hrlpc.constraints.pilot import acceptable_actions, probe_observations
+
+    class Rescaled:  # the same ranking of actions, scores on another scale (a steep monotone transform)
+        def __init__(self, pilot):
+            self.pilot = pilot
+
+        def action_preferences(self, obs):
+            return np.exp(3.0 * np.asarray(self.pilot.action_preferences(obs), dtype=float))
+
+    pilots = flawed_pilot_population()
+    rescaled = [Rescaled(p) for p in pilots]
+    obs = probe_observations()
+
+    def mean_allowed(group, tolerance):
+        return np.mean([acceptable_actions(p.action_preferences(obs), 1, tolerance).sum(axis=1).mean() for p in group])
+
+    assert abs(mean_allowed(pilots, 0.25) - mean_allowed(rescaled, 0.25)) > 0.1  # a fixed share depends on the scale
+    for target in (1.5, 2.0):
+        for group in (pilots, rescaled):
+            assert mean_allowed(group, calibrated_tolerance(group, target)) == pytest.approx(target, abs=0.05)
+    with pytest.raises(ValueError, match="allowed_actions"):
+        calibrated_tolerance(pilots, 0.5)

@@ -601,6 +601,19 @@ def test_best_member_prefers_higher_mean_then_looser_then_earlier():
     assert model.best_member().name == "rule"
 
 
+def test_best_member_is_judged_by_its_recent_episodes_not_the_ones_before_it_learned():
+    from sb3_hrlpc.hrlpc.members import RECENT_EPISODES, best_member
+
+    model = small_model(constraints=[RuleConstraint(cartpole_rule, "rule", 2), Unconstrained(2)])
+    model.members[0].returns[:] = [10.0] * 50  # steady
+    model.members[1].returns[:] = [-100.0] * 50 + [20.0] * RECENT_EPISODES  # learned late, better now
+    assert model.members[1].mean_return < model.members[0].mean_return
+    assert model.best_member().name == "unconstrained"
+    assert best_member(model.members, window=None).name == "rule"  # the whole-history mean still says otherwise
+    with pytest.raises(ValueError, match="window"):
+        best_member(model.members, window=0)
+
+
 @pytest.mark.slow
 def test_hrlpc_improves_its_return_on_cartpole():
     model = HRLPC(

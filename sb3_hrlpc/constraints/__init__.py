@@ -15,7 +15,7 @@ from sb3_hrlpc.constraints.base import (
 )
 from sb3_hrlpc.constraints.combine import UnionConstraint
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
-from sb3_hrlpc.constraints.family import graded_constraint_family
+from sb3_hrlpc.constraints.family import calibrated_tolerance, graded_constraint_family
 from sb3_hrlpc.constraints.pilot import PilotConstraint, PilotSetConstraint, pilot_constraint_family
 from sb3_hrlpc.constraints.registry import register_constraint, register_rule
 from sb3_hrlpc.constraints.rules import DEFAULT_SAFETY_RULES, SafetyConstraint
@@ -33,6 +33,7 @@ __all__ = [
     "UnionConstraint",
     "constraint_from_config",
     "demonstration_constraints",
+    "calibrated_tolerance",
     "graded_constraint_family",
     "pilot_constraint_family",
     "register_constraint",

@@ -99,7 +99,8 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return self.best_member().index if member is None else find_member(self.members, member)
 
     def best_member(self) -> MemberRecord:
-        """The active member with the highest mean return (see :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
+        """The active member with the highest mean return over its latest episodes (see
+        :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
         return best_member(self.members)
 
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:

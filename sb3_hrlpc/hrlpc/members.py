@@ -58,6 +58,11 @@ class MemberRecord:
         its normalisation."""
         return float(np.mean(self.returns)) if self.returns else float("nan")
 
+    def recent_mean_return(self, window: int = 20) -> float:
+        """The mean return of its latest ``window`` episodes (``nan`` before its first episode): evidence about its
+        current policy, where :attr:`mean_return` still counts the episodes it flew before it learned."""
+        return float(np.mean(self.returns[-window:])) if self.returns else float("nan")
+
     @property
     def return_standard_error(self) -> float:
         """``se_k``: the standard error of :attr:`mean_return` (``nan`` before its second episode)."""
@@ -128,14 +133,31 @@ def find_member(members: Sequence[MemberRecord], member: int | str) -> int:
     raise TypeError(f"A member is given by its index (int) or name (str), got {type(member).__name__} {member!r}.")
 
 
-def best_member(members: Sequence[MemberRecord]) -> MemberRecord:
-    """The active member with the highest mean return.
+#: How many of a member's latest episodes :func:`best_member` judges it by.
+RECENT_EPISODES = 20
 
-    Members without episodes rank last. Ties go to a member no other tied member is declared looser than, then
-    to the earlier member.
+
+def best_member(members: Sequence[MemberRecord], window: int | None = RECENT_EPISODES) -> MemberRecord:
+    """The active member whose latest ``window`` episodes have the highest mean return.
+
+    A member's early episodes were flown before it learned; judging it by its recent ones picks the member whose
+    *current* policy does best (``window=None``: its whole history, :attr:`MemberRecord.mean_return`). Members
+    without episodes rank last. Ties go to a member no other tied member is declared looser than, then to the
+    earlier member.
+
+    :param members: the member records
+    :param window: how many of each member's latest episodes count (>= 1), or ``None`` for all of them
     """
+    if window is not None and int(window) < 1:
+        raise ValueError(f"window must be a positive number of episodes or None, got {window!r}.")
     active = [m for m in members if m.active]
-    means = np.array([m.mean_return if m.n_episodes else -np.inf for m in active])
+
+    def score(m: MemberRecord) -> float:
+        if not m.n_episodes:
+            return -np.inf
+        return m.mean_return if window is None else m.recent_mean_return(int(window))
+
+    means = np.array([score(m) for m in active])
     tied = [m for m, v in zip(active, means, strict=True) if v == means.max()]
     for m in tied:
         if not any(o is not m and o.constraint.declared_looser_than(m.constraint) for o in tied):
