@@ -532,3 +532,12 @@ def test_the_help_and_a_mistyped_option_answer_without_loading_torch():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.stdout.split() == ["False", "False"], done.stderr
+
+
+def test_train_and_demo_use_the_tuned_learner_unless_told_paper_settings():
+    from sb3_hrlpc.cli import build_parser
+
+    parser = build_parser()
+    for command in ("train", "demo"):
+        assert parser.parse_args([command]).paper_settings is False
+        assert parser.parse_args([command, "--paper-settings"]).paper_settings is True

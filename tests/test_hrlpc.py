@@ -681,3 +681,17 @@ def test_an_episodes_td_error_does_not_move_the_batch_norm_statistics():
     episode = dict(obs=obs, next_obs=obs, actions=np.ones(5, np.int64), rewards=np.ones(5, np.float32))
     model.episode_td_error(0, {**episode, "terminated": np.zeros(5, np.float32)})
     th.testing.assert_close(norm.running_mean, before)
+
+
+def test_named_learner_settings_are_fresh_hrlpc_keyword_arguments():
+    from sb3_hrlpc.hrlpc.learner_settings import learner_settings
+
+    tuned, paper = learner_settings("tuned"), learner_settings("paper")
+    assert paper["learning_rate"] == 1e-4 and paper["target_update_interval"] == 4
+    assert callable(tuned["learning_rate"]) and tuned["learning_rate"](1.0) > tuned["learning_rate"](0.5) > 0
+    tuned["policy_kwargs"]["net_arch"].append(7)  # a copy: the next caller is not affected
+    assert learner_settings("tuned")["policy_kwargs"]["net_arch"] == [128, 128]
+    model = small_model(**{k: v for k, v in learner_settings("tuned").items() if k != "policy_kwargs"})
+    assert model.gamma == 0.995 and model.batch_size == 64
+    with pytest.raises(ValueError, match="paper"):
+        learner_settings("zoo")

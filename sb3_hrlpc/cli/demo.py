@@ -40,6 +40,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         default=0.3,
         help="beta in [0, 1], the tolerance for dangerous human actions",
     )
+    demo.add_argument(
+        "--paper-settings",
+        action="store_true",
+        help="train with the paper's learner settings instead of the tuned ones (see hrlpc train --help)",
+    )
     demo.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
     demo.add_argument(
         "--out", type=output_folder, default=f"{DEFAULT_OUT}/demo", help="folder for logs, models, CSV and plots"
@@ -55,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from sb3_hrlpc import HRLPC, SharedControlPolicy
     from sb3_hrlpc.constraints import graded_constraint_family
     from sb3_hrlpc.envs import LunarLanderTarget
+    from sb3_hrlpc.hrlpc.learner_settings import learner_settings
     from sb3_hrlpc.pilots import pilot_population, run_episode, volunteer_population
     from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control
     from sb3_hrlpc.shared_control.intent import default_intent_decoder
@@ -91,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         tensorboard_log=str(out / "tensorboard"),
         seed=args.seed,
         **LOOSE_MEMBER_OPTIONS,
+        **learner_settings("paper" if args.paper_settings else "tuned"),
     )
     console.print(
         f"{len(constraints)} members, from loose to tight (graded_constraint_family of the first five pilots); "

@@ -71,6 +71,13 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="train with the paper's rule alone: no exploration floor, bootstrap over each member's constraint, no "
         f"conservative term (default: {', '.join(f'{k}={v}' for k, v in LOOSE_MEMBER_OPTIONS.items())})",
     )
+    train.add_argument(
+        "--paper-settings",
+        action="store_true",
+        help="the paper's learner settings (learning rate 1e-4, batch 64, 128x128, gamma 0.99, target every 4 steps) "
+        "instead of the tuned ones that learn this task (sb3_hrlpc.hrlpc.learner_settings: RL Zoo's rate, batch, "
+        "gamma, exploration and width, updates after each episode)",
+    )
     train.add_argument("--n-envs", type=positive_int, default=1, help="environments stepped together")
     train.add_argument(
         "--learning-starts", type=non_negative_int, default=1000, help="steps of warm-up before gradient updates"
@@ -96,6 +103,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Train HRLPC; the model is written to ``--out``/hrlpc_model.zip only when training finishes."""
     from sb3_hrlpc import HRLPC
+    from sb3_hrlpc.hrlpc.learner_settings import learner_settings
 
     console = make_console()
     out = pathlib.Path(args.out)
@@ -123,8 +131,12 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         verbose=args.verbose,
         **(LOOSE_MEMBER_OPTIONS if args.loose_member_options else {}),
+        **learner_settings("paper" if args.paper_settings else "tuned"),
     )
-    console.print(f"Training HRLPC with {len(model.members)} members for {args.timesteps} steps ...")
+    settings = "the paper's" if args.paper_settings else "tuned"
+    console.print(
+        f"Training HRLPC with {len(model.members)} members ({settings} learner settings) for {args.timesteps} steps ..."
+    )
     untouched = f" ({str(final)!r} is untouched)" if final.exists() else ""
     try:
         model.learn(args.timesteps, progress_bar=args.progress_bar, tb_log_name="hrlpc")
