@@ -101,13 +101,17 @@ def run(args: argparse.Namespace) -> int:
     from sb3_hrlpc.pilots import volunteer_population
     from sb3_hrlpc.tuning import (
         FlatStudyWarning,
+        NoiseWarning,
         StudySettings,
         TrialSettings,
         all_trials_score_the_same,
+        best_trial,
+        compare_with_baseline,
         pareto_front,
         pick_trade_off,
         plot_pareto_front,
         trial_counts,
+        trials_frame,
         tune_copilot,
     )
 
@@ -146,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FlatStudyWarning)  # said below, in words that fit the command
+            warnings.simplefilter("ignore", NoiseWarning)  # likewise
             study, tuned = tune_copilot(
                 copilot,
                 volunteer_population(),
@@ -162,10 +167,8 @@ def run(args: argparse.Namespace) -> int:
         if created and not any(out.iterdir()):
             out.rmdir()
         raise CommandError(str(e), code=1) from None
-    frame = study.trials_dataframe(attrs=("number", "values" if args.trade_off else "value", "params", "user_attrs"))
-    frame["state"] = [t.state.name for t in study.get_trials(deepcopy=False)]
     trials_csv = out / "trials.csv"
-    frame.to_csv(trials_csv, index=False)
+    trials_frame(study, win_tolerance=args.win_tolerance).to_csv(trials_csv, index=False)
     counts = trial_counts(study)
     console.print(
         f"Study {study.study_name!r}, trials: "
@@ -193,13 +196,57 @@ def run(args: argparse.Namespace) -> int:
         )
         console.print(f"Pareto front: {out / 'pareto_front.csv'}   plot: {plot}")
     else:
-        best = study.best_trial
-        console.print(
-            f"Best trial {best.number}: alpha = {tuned.alpha:.3f}, beta = {tuned.beta:.3f}, score = {best.value:.3f} "
-            f"(win rate {best.user_attrs['win_rate']:.3f}, crash rate {best.user_attrs['crash_rate']:.3f}, "
-            f"fidelity {best.user_attrs.get('fidelity', float('nan')):.3f})"
-        )
+        best = best_trial(study)
+        console.print(f"Best trial {best.number}: {_setting(best)}, score = {best.value:.3f} ({_rates(best)})")
+        comparison = compare_with_baseline(study)
+        own = f"the copilot keeps alpha = {copilot.alpha:.3f}, beta = {copilot.beta:.3f}"
+        if comparison is None:
+            console.print(
+                "No baseline trial (at the copilot's own alpha and beta) has completed in this study yet, so the best "
+                "trial is not compared with the copilot's own setting."
+            )
+        elif comparison.best_is_baseline:
+            console.print(
+                f"No trial scored better than the copilot's own setting (the baseline, trial {best.number}): {own} "
+                "and none is saved as tuned."
+            )
+            console.print(f"trials: {trials_csv}")
+            return 0
+        elif not comparison.distinguishable:
+            base = comparison.baseline
+            console.print(f"Baseline trial {base.number}: {_setting(base)}, score = {base.value:.3f} ({_rates(base)})")
+            more = f" Try --episodes {comparison.episodes_needed}." if comparison.episodes_needed else ""
+            console.print(f"{comparison.message()} None is saved as tuned ({own}).{more}")
+            console.print(f"trials: {trials_csv}")
+            return 0
+        else:
+            console.print(
+                f"Better than the copilot's own setting (baseline trial {comparison.baseline.number}, score "
+                f"{comparison.baseline.value:.3f}) by {comparison.difference:+.3f}, beyond noise "
+                f"({'paired ' if comparison.paired else ''}standard error {comparison.standard_error:.3f})."
+            )
     path = out / "copilot_tuned.zip"
     tuned.save(path)
     console.print(f"tuned copilot: {path}   trials: {trials_csv}   (check it: hrlpc evaluate --model {path})")
     return 0
+
+
+def _setting(trial: Any) -> str:
+    """A trial's alpha and beta (and floor, when tuned) as text."""
+    text = f"alpha = {trial.params['alpha']:.3f}, beta = {trial.params.get('beta', 0.0):.3f}"
+    if "min_q_range" in trial.params:
+        text += f", min_q_range = {trial.params['min_q_range']:.3f}"
+    return text
+
+
+def _rates(trial: Any) -> str:
+    """A trial's win rate with its 95% interval, crash rate and fidelity as text."""
+    attrs = trial.user_attrs
+    interval = ""
+    if "win_rate_ci_low" in attrs:
+        low, high = attrs["win_rate_ci_low"], attrs["win_rate_ci_high"]
+        interval = f" [95%: {low:.3f} to {high:.3f}, {attrs['n_episodes']} episodes]"
+    return (
+        f"win rate {attrs['win_rate']:.3f}{interval}, crash rate {attrs['crash_rate']:.3f}, "
+        f"fidelity {attrs.get('fidelity', float('nan')):.3f}"
+    )

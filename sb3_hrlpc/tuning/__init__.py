@@ -1,5 +1,13 @@
 """Optuna tuning of the shared-control arbitration thresholds alpha and beta (see ``docs/tuning.md``)."""
 
+from sb3_hrlpc.tuning.baseline import (
+    BASELINE_ATTR,
+    BaselineComparison,
+    NoiseWarning,
+    baseline_trial,
+    compare_with_baseline,
+    enqueue_baseline,
+)
 from sb3_hrlpc.tuning.objective import (
     SharedControlObjective,
     TradeOffObjective,
@@ -10,10 +18,12 @@ from sb3_hrlpc.tuning.objective import (
 from sb3_hrlpc.tuning.results import (
     DEFAULT_WIN_TOLERANCE,
     all_trials_score_the_same,
+    best_trial,
     pareto_front,
     pick_trade_off,
     plot_pareto_front,
     trial_counts,
+    trials_frame,
 )
 from sb3_hrlpc.tuning.settings import StudySettings, TrialSettings
 from sb3_hrlpc.tuning.storage import (
@@ -38,6 +48,7 @@ from sb3_hrlpc.tuning.study import (
 )
 
 __all__ = [
+    "BASELINE_ATTR",
     "DEFAULT_HEARTBEAT_INTERVAL",
     "DEFAULT_STORAGE_FILE",
     "DEFAULT_STUDY_NAME",
@@ -45,17 +56,23 @@ __all__ = [
     "DEFAULT_WIN_TOLERANCE",
     "PRUNERS",
     "SAMPLERS",
+    "BaselineComparison",
     "FlatStudyWarning",
+    "NoiseWarning",
     "SharedControlObjective",
     "StudySettings",
     "TradeOffObjective",
     "TrialSettings",
     "all_trials_score_the_same",
+    "baseline_trial",
     "best_shared_control",
+    "best_trial",
+    "compare_with_baseline",
     "crash_constraint",
     "create_study",
     "default_storage_url",
     "describe_decoder",
+    "enqueue_baseline",
     "make_pruner",
     "make_sampler",
     "make_storage",
@@ -64,6 +81,7 @@ __all__ = [
     "plot_pareto_front",
     "shared_control_score",
     "trial_counts",
+    "trials_frame",
     "tune_alpha_beta",
     "tune_copilot",
     "tune_trade_off",

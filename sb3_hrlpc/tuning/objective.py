@@ -17,6 +17,7 @@ from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.evaluation import evaluate_shared_control, named_pilots
 from sb3_hrlpc.shared_control.member_view import MemberView
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+from sb3_hrlpc.tuning.baseline import claim_baseline, interval_attrs
 from sb3_hrlpc.tuning.settings import TrialSettings
 
 #: The study's user attribute that records the objective's set-up (:func:`check_study_config`).
@@ -71,7 +72,12 @@ class SharedControlObjective:
     of every pilot has seed ``seed + j``, pilots in the same order), so trials are paired comparisons and the
     pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``, ``fidelity`` (the
     share of steps that execute the human's own action), ``pilot_win_rates``, ``pilot_crash_rates``,
-    ``pilot_fidelities``, ``pilots_done`` and ``worker`` (host:pid) as user attributes.
+    ``pilot_fidelities``, ``pilots_done``, ``worker`` (host:pid) and its uncertainty (``n_episodes``, the 95% Wilson
+    intervals ``win_rate_ci_low`` / ``win_rate_ci_high`` and ``crash_rate_ci_low`` / ``crash_rate_ci_high``,
+    ``score_se`` and ``episode_scores``; see :func:`~sb3_hrlpc.tuning.baseline.interval_attrs`) as user attributes.
+    The baseline trial (user attribute ``baseline``, at :meth:`baseline_params`, which
+    :func:`~sb3_hrlpc.tuning.tune_alpha_beta` enqueues first) is never pruned: the other trials are measured against
+    its score.
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
     :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
@@ -127,6 +133,19 @@ class SharedControlObjective:
             floor = self.min_q_range
         return {"alpha": alpha, "beta": beta, "min_q_range": floor}
 
+    def baseline_params(self) -> dict[str, float] | None:
+        """The copilot's own setting as trial parameters (``alpha``, ``beta`` unless Reddy's rule, ``min_q_range``
+        when it is tuned), or ``None`` when it lies outside the search ranges (then a study has no baseline)."""
+        params = {"alpha": float(self.copilot.alpha)}
+        ranges = {"alpha": self.trials.alpha_range}
+        if self.tunes_beta:
+            params["beta"], ranges["beta"] = float(self.copilot.beta), self.trials.beta_range
+        if isinstance(self.min_q_range, tuple):
+            params["min_q_range"], ranges["min_q_range"] = float(self.copilot.min_q_range), self.min_q_range
+        if any(not low <= params[name] <= high for name, (low, high) in ranges.items()):
+            return None
+        return params
+
     def make_policy(self, params: Mapping[str, float]) -> SharedControlPolicy:
         """The shared-control policy with thresholds ``params``, a fresh intent decoder and a fresh trust."""
         settings = {"alpha": params["alpha"], "beta": params.get("beta", 0.0)}
@@ -168,9 +187,11 @@ class SharedControlObjective:
         check_study_config(trial.study, self.study_config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        is_baseline = claim_baseline(trial)
         wins: dict[str, float] = {}
         crashes: dict[str, float] = {}
         fidelities: dict[str, float] = {}
+        episode_scores: list[float] | None = []
         score = float("nan")
         for step, (name, pilot) in enumerate(self.pilots):
             results = evaluate_shared_control(
@@ -185,8 +206,12 @@ class SharedControlObjective:
             (row,) = results.rows
             wins[name], crashes[name] = float(row["win_rate"]), float(row["crash_rate"])
             fidelities[name] = float(row.get("fidelity", float("nan")))
+            episode_scores = self._episode_scores(results, episode_scores)
             win_rate, crash_rate = float(np.mean(list(wins.values()))), float(np.mean(list(crashes.values())))
             score = shared_control_score(win_rate, crash_rate, self.crash_weight)
+            n_done = self.trials.n_episodes * (step + 1)
+            for key, value in interval_attrs(win_rate, crash_rate, n_done, episode_scores, self.crash_weight).items():
+                trial.set_user_attr(key, value)
             for key, value in (
                 ("win_rate", win_rate),
                 ("crash_rate", crash_rate),
@@ -198,9 +223,18 @@ class SharedControlObjective:
             ):
                 trial.set_user_attr(key, value)
             trial.report(score, step)
-            if trial.should_prune():
+            if not is_baseline and trial.should_prune():
                 raise optuna.TrialPruned(f"pruned after {step + 1}/{len(self.pilots)} pilots with score {score:.3f}")
         return score
+
+    def _episode_scores(self, results: Any, so_far: list[float] | None) -> list[float] | None:
+        """``so_far`` and the scores of ``results``' episodes (1 a win, ``-crash_weight`` a crash, else 0), or
+        ``None`` when an evaluation gave rates only."""
+        episodes = getattr(results, "episodes", None)
+        if so_far is None or episodes is None:
+            return None
+        outcomes = [e.outcome for e in episodes if getattr(e, "mode", "shared") == "shared"]
+        return so_far + [(o == "landed") - self.crash_weight * (o == "crashed") for o in outcomes]
 
 
 #: The user attribute of a trade-off trial that holds its constraint values (``<= 0``: feasible).
@@ -225,7 +259,7 @@ class TradeOffObjective(SharedControlObjective):
       Optuna's samplers read through :func:`crash_constraint`).
 
     Multi-objective trials cannot be pruned, so every trial flies all pilots. User attributes as
-    :class:`SharedControlObjective`'s.
+    :class:`SharedControlObjective`'s (``score_se`` that of ``win_rate - crash_rate``, no ``episode_scores``).
 
     :param model: the trained agent
     :param pilots: the simulated humans
@@ -271,6 +305,7 @@ class TradeOffObjective(SharedControlObjective):
         check_study_config(trial.study, self.study_config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        claim_baseline(trial)
         results = evaluate_shared_control(
             policy,
             dict(self.pilots),
@@ -287,6 +322,9 @@ class TradeOffObjective(SharedControlObjective):
             trial.set_user_attr(key, means[key])
             trial.set_user_attr(per_pilot_key, per_pilot[key])
         trial.set_user_attr("pilots_done", len(self.pilots))
+        n_episodes = self.trials.n_episodes * len(self.pilots)
+        for key, value in interval_attrs(means["win_rate"], means["crash_rate"], n_episodes, None, 1.0).items():
+            trial.set_user_attr(key, value)
         if self.max_crash_rate is not None:
             excess = means["crash_rate"] - self.max_crash_rate
             trial.set_user_attr(CONSTRAINT_ATTR, [excess])

@@ -11,6 +11,7 @@ import optuna
 import pandas as pd
 from optuna.trial import FrozenTrial, TrialState
 
+from sb3_hrlpc.tuning.baseline import BASELINE_ATTR, best_score_trial, ranked_trials
 from sb3_hrlpc.tuning.objective import CONFIG_ATTR
 
 #: How much win rate the trade-off rule gives up for fidelity (see :func:`pick_trade_off`).
@@ -44,6 +45,67 @@ def all_trials_score_the_same(study: optuna.Study) -> bool:
 
 def _is_trade_off(study: optuna.Study) -> bool:
     return len(study.directions) > 1
+
+
+def best_trial(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> FrozenTrial:
+    """The study's best trial, the one every part of the tuning uses (the tuned copilot, ``hrlpc tune``'s summary,
+    the ``best`` and ``rank`` columns of :func:`trials_frame`).
+
+    For a score study: the best score; among trials whose scores are equal (within
+    :data:`~sb3_hrlpc.tuning.baseline.SCORE_TIE`), the higher mean fidelity, then the earlier trial (Optuna's
+    ``study.best_trial`` takes the earlier one whatever its fidelity). For a trade-off study: :func:`pick_trade_off`.
+
+    :param study: a study of :func:`~sb3_hrlpc.tuning.tune_alpha_beta` or :func:`~sb3_hrlpc.tuning.tune_trade_off`
+    :param win_tolerance: a trade-off study's tolerance (see :func:`pick_trade_off`)
+    :raises ValueError: when the study has no completed (for a trade-off study: feasible) trial
+    """
+    return pick_trade_off(study, win_tolerance) if _is_trade_off(study) else best_score_trial(study)
+
+
+#: The interval columns of :func:`trials_frame`, from the trials' user attributes.
+INTERVAL_COLUMNS = (
+    "n_episodes",
+    "win_rate",
+    "win_rate_ci_low",
+    "win_rate_ci_high",
+    "crash_rate",
+    "crash_rate_ci_low",
+    "crash_rate_ci_high",
+    "fidelity",
+    "score_se",
+)
+
+
+def trials_frame(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> pd.DataFrame:
+    """Every trial of the study as a row (``hrlpc tune``'s ``trials.csv``), in trial order.
+
+    Optuna's columns (``number``, ``value`` or ``values_*``, ``params_*``, ``user_attrs_*`` but the long
+    ``user_attrs_episode_scores``), then ``state``, ``baseline`` (the trial at the copilot's own setting), ``best``
+    (:func:`best_trial`), ``rank`` (1 for the best completed trial of a score study, by the same rule, then the best
+    of the rest; empty otherwise) and the numbers of :data:`INTERVAL_COLUMNS`: each trial's ``n_episodes``, its win
+    and crash rates with their 95% Wilson intervals (``win_rate_ci_low`` <= ``win_rate`` <= ``win_rate_ci_high``),
+    its fidelity and ``score_se`` (empty where a trial has not recorded them).
+
+    :param study: the study
+    :param win_tolerance: a trade-off study's tolerance of :func:`pick_trade_off`, for ``best``
+    """
+    trials = study.get_trials(deepcopy=False)
+    value = "values" if _is_trade_off(study) else "value"
+    frame = study.trials_dataframe(attrs=("number", value, "params", "user_attrs"))
+    frame = frame.drop(columns=["user_attrs_episode_scores"], errors="ignore")
+    frame["state"] = [t.state.name for t in trials]
+    frame["baseline"] = [t.user_attrs.get(BASELINE_ATTR) is True for t in trials]
+    try:
+        best = best_trial(study, win_tolerance).number
+    except ValueError:  # no completed (feasible) trial
+        best = None
+    frame["best"] = [t.number == best for t in trials]
+    ranks = {} if _is_trade_off(study) else {t.number: i + 1 for i, t in enumerate(ranked_trials(study))}
+    frame["rank"] = pd.array([ranks.get(t.number) for t in trials], dtype="Int64")
+    for column in INTERVAL_COLUMNS:
+        frame[column] = [float(t.user_attrs.get(column, np.nan)) for t in trials]
+    frame["n_episodes"] = pd.array([None if np.isnan(n) else int(n) for n in frame["n_episodes"]], dtype="Int64")
+    return frame
 
 
 def _trade_off_rows(study: optuna.Study) -> list[dict[str, Any]]:

@@ -20,6 +20,7 @@ from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.intent import default_intent_decoder
 from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
+from sb3_hrlpc.tuning.baseline import NoiseWarning, compare_with_baseline, enqueue_baseline
 from sb3_hrlpc.tuning.objective import (
     CONFIG_ATTR,
     TRIALS_TAKE_CONSTRAINTS,
@@ -29,7 +30,7 @@ from sb3_hrlpc.tuning.objective import (
     crash_constraint,
     describe_decoder,
 )
-from sb3_hrlpc.tuning.results import DEFAULT_WIN_TOLERANCE, _is_trade_off, all_trials_score_the_same, pick_trade_off
+from sb3_hrlpc.tuning.results import DEFAULT_WIN_TOLERANCE, all_trials_score_the_same, best_trial
 from sb3_hrlpc.tuning.settings import StudySettings, TrialSettings
 from sb3_hrlpc.tuning.storage import DEFAULT_HEARTBEAT_INTERVAL, make_storage
 
@@ -188,6 +189,7 @@ def _optimize(
     if settings.sampler_seed is None and study.trials and not isinstance(sampler, BaseSampler):
         # the same command run again: a sampler seeded as the first run's would draw the first run's points again
         study.sampler = make_sampler(sampler, seed=seed + len(study.trials), constraints_func=constraints_func)
+    enqueue_baseline(study, objective.baseline_params())  # after the reseed: the first run keeps its seed
     callbacks = []
     if settings.total_trials is not None:
         states = (TrialState.COMPLETE, TrialState.PRUNED)
@@ -208,6 +210,10 @@ def _optimize(
             FlatStudyWarning,
             stacklevel=3,
         )
+    elif not trade_off:
+        comparison = compare_with_baseline(study)
+        if comparison is not None and not comparison.best_is_baseline and not comparison.distinguishable:
+            warnings.warn(comparison.message(), NoiseWarning, stacklevel=3)
     return study
 
 
@@ -230,8 +236,16 @@ def tune_alpha_beta(
     mid-trial (killed, its machine lost) leaves no trial RUNNING for ever: its heartbeat stops, and the trial is
     failed and retried (see :func:`~sb3_hrlpc.tuning.storage.make_storage`).
 
+    A new study's first trial is the **baseline**, at the copilot's own ``alpha`` and ``beta`` (and floor, when
+    ``trials.min_q_range`` tunes it), marked ``baseline`` in its user attributes and never pruned; a worker that joins
+    a study with a baseline adds none (:func:`~sb3_hrlpc.tuning.baseline.enqueue_baseline`). There is no baseline when
+    the copilot's own setting lies outside the search ranges.
+
     When every completed trial scored the same, a :class:`FlatStudyWarning` says that the thresholds make no
-    difference (:func:`all_trials_score_the_same` tells afterwards).
+    difference (:func:`all_trials_score_the_same` tells afterwards). When the best trial (:func:`best_trial`) scores
+    higher than the baseline but not distinguishably so with these episodes
+    (:func:`~sb3_hrlpc.tuning.baseline.compare_with_baseline`), a :class:`~sb3_hrlpc.tuning.baseline.NoiseWarning`
+    says so and how many episodes would tell.
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
     :param pilots: the simulated humans (mapping name -> pilot or pilots with a ``name``), e.g.
@@ -243,7 +257,8 @@ def tune_alpha_beta(
     :param study: the study's name, storage, sampler, pruner and this worker's threads and limits
         (:class:`StudySettings`)
     :param crash_weight: cost of a crash in wins: score = mean win rate - crash_weight * mean crash rate
-    :return: the study; ``study.best_params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if tuned)
+    :return: the study; ``best_trial(study).params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if
+        tuned)
     """
     objective = SharedControlObjective(model, pilots, copilot, trials, crash_weight=crash_weight)
     return _optimize(objective, n_trials, study, DEFAULT_STUDY_NAME)
@@ -288,8 +303,10 @@ def best_shared_control(
 ) -> SharedControlPolicy:
     """The shared-control policy with the study's best alpha and beta.
 
-    For a score study (:func:`tune_alpha_beta`) the best trial's; for a trade-off study (:func:`tune_trade_off`) the
-    trial that :func:`pick_trade_off` picks (the highest fidelity within ``win_tolerance`` of the best win rate).
+    For a score study (:func:`tune_alpha_beta`) the best trial's (:func:`best_trial`: score ties go to the higher
+    fidelity); for a trade-off study (:func:`tune_trade_off`) the trial that :func:`pick_trade_off` picks (the highest
+    fidelity within ``win_tolerance`` of the best win rate). It does not compare the best with the baseline:
+    :func:`tune_copilot` does, and keeps the copilot's own setting when the two cannot be told apart.
 
     The policy gets the intent decoder that the study tuned: ``intent=None`` builds
     :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, the objective's default, and the study's record
@@ -312,7 +329,7 @@ def best_shared_control(
             f"The study {study.study_name!r} has no completed trial (trials: {counts}); run tune_alpha_beta first."
         )
     config = study.user_attrs.get(CONFIG_ATTR, {})
-    params = pick_trade_off(study, win_tolerance).params if _is_trade_off(study) else study.best_params
+    params = best_trial(study, win_tolerance).params
     tuned = config.get("intent")
     if intent is None:
         intent = default_intent_decoder()
@@ -360,9 +377,17 @@ def tune_copilot(
     decoder, override action, cost budget, trust and Q-range floor, unless ``trials.min_q_range`` asks to tune it
     too).
 
-    This is what ``hrlpc tune`` does with a saved copilot. When every trial scored the same
-    (:func:`all_trials_score_the_same`), nothing was learnt: the returned policy keeps the copilot's own alpha and
-    beta (and a :class:`FlatStudyWarning` says so).
+    This is what ``hrlpc tune`` does with a saved copilot. The returned policy keeps the copilot's own alpha and
+    beta when nothing was learnt:
+
+    - every trial scored the same (:func:`all_trials_score_the_same`; a :class:`FlatStudyWarning` says so);
+    - the best trial is the baseline, the copilot's own setting;
+    - the best trial scores higher than the baseline but within noise
+      (:func:`~sb3_hrlpc.tuning.baseline.compare_with_baseline`; a :class:`~sb3_hrlpc.tuning.baseline.NoiseWarning`
+      says so and how many episodes would tell). A score study only: a trade-off study ships its pick.
+
+    Without a completed baseline (the copilot's setting outside the ranges, or another worker still flying it) the
+    best trial is shipped.
 
     :param copilot: the policy whose thresholds are tuned (left unchanged)
     :param pilots: the simulated humans
@@ -385,7 +410,8 @@ def tune_copilot(
     else:
         result = tune_alpha_beta(copilot.model, pilots, n_trials, settings, trials, study, crash_weight)
     intent = settings.make_decoder()
-    if all_trials_score_the_same(result):
+    comparison = None if trade_off else compare_with_baseline(result)
+    if all_trials_score_the_same(result) or (comparison is not None and not comparison.distinguishable):
         return result, settings.build(copilot.model, intent=intent)
     tuned = best_shared_control(
         result, copilot.model, intent=intent, similarity=copilot.similarity, win_tolerance=win_tolerance
