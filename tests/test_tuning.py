@@ -3,6 +3,7 @@ import multiprocessing
 import pathlib
 import time
 import uuid
+import warnings
 
 import optuna
 import pytest
@@ -17,12 +18,17 @@ from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
 from sb3_hrlpc.shared_control.config import CopilotConfig
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
 from sb3_hrlpc.tuning import (
+    BASELINE_ATTR,
     FlatStudyWarning,
+    NoiseWarning,
     SharedControlObjective,
     StudySettings,
     TrialSettings,
     all_trials_score_the_same,
+    baseline_trial,
     best_shared_control,
+    best_trial,
+    compare_with_baseline,
     create_study,
     describe_decoder,
     make_storage,
@@ -31,6 +37,7 @@ from sb3_hrlpc.tuning import (
     plot_pareto_front,
     shared_control_score,
     trial_counts,
+    trials_frame,
     tune_alpha_beta,
     tune_copilot,
     tune_trade_off,
@@ -94,7 +101,7 @@ def test_study_on_sqlite_runs_every_trial_and_keeps_the_best_thresholds_in_range
     assert len(optuna.load_study(study_name=study.study_name, storage=storage).trials) == 4
     policy = best_shared_control(study, model, intent=PriorMeanDecoder())
     assert isinstance(policy, SharedControlPolicy) and policy.rule == "hrlpc"
-    assert (policy.alpha, policy.beta) == (study.best_params["alpha"], study.best_params["beta"])
+    assert (policy.alpha, policy.beta) == (best_trial(study).params["alpha"], best_trial(study).params["beta"])
 
 
 def test_default_storage_is_a_sqlite_file_in_the_given_folder(tmp_path):
@@ -243,7 +250,7 @@ def test_reddy_rule_tunes_alpha_alone(model, pilots):
     study = tune_alpha_beta(model, pilots, 2, dataclasses.replace(PRIOR, rule="reddy"), TRIALS, where(storage="memory"))
     assert all(set(t.params) == {"alpha"} for t in study.trials)
     policy = best_shared_control(study, model, intent=PriorMeanDecoder())
-    assert policy.rule == "reddy" and policy.alpha == study.best_params["alpha"]
+    assert policy.rule == "reddy" and policy.alpha == best_trial(study).params["alpha"]
 
 
 def test_a_trust_with_reddys_rule_is_refused_before_any_trial(model, pilots):
@@ -260,9 +267,10 @@ def test_tune_copilot_keeps_the_copilots_decoder_and_leaves_it_unchanged(model, 
     # scripted scores that depend on alpha (the untrained model scores every trial alike, which is the flat case)
     monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
-    fast = {"trials": TRIALS, "study": where(storage="memory")}
+    # scripted rates do not depend on the episodes: many of them make any difference in alpha tell from noise
+    fast = {"trials": dataclasses.replace(TRIALS, n_episodes=10**6), "study": where(storage="memory")}
     study, tuned = tune_copilot(copilot, pilots, 2, **fast)
-    assert (tuned.alpha, tuned.beta) == (study.best_params["alpha"], study.best_params["beta"])
+    assert (tuned.alpha, tuned.beta) == (best_trial(study).params["alpha"], best_trial(study).params["beta"])
     assert isinstance(tuned.intent, PriorMeanDecoder) and tuned.intent is not copilot.intent
     assert (copilot.alpha, copilot.beta) == (0.5, 0.5)
 
@@ -446,6 +454,147 @@ def test_a_server_that_is_down_is_explained_without_a_source_checkout_script():
     with pytest.raises(ValueError, match="Connection refused") as error:
         create_study("down", storage="postgresql+psycopg2://postgres@127.0.0.1:1/hrlpc")
     assert ".ci/postgres.sh" not in str(error.value) and "start it" in str(error.value)
+
+
+# ---------------------------------------------------------------------------- the baseline, ties and noise
+def scripted_episodes(landed):
+    """A stand-in for evaluate_shared_control that returns episode records: episode ``j`` of every pilot lands when
+    ``landed(policy, j)``, else crashes (so trials are paired, episode by episode)."""
+    from sb3_hrlpc.shared_control.evaluation import EpisodeRecord, EvaluationResults
+
+    def evaluate(policy, pilots, n_episodes, seed=0, **kwargs):
+        names = list(pilots) if isinstance(pilots, dict) else [p.name for p in pilots]
+        outcome = {True: "landed", False: "crashed"}
+        return EvaluationResults(
+            [
+                EpisodeRecord(name, "shared", seed + j, outcome[bool(landed(policy, j))], 10, 0.0, 2, 8)
+                for name in names
+                for j in range(n_episodes)
+            ]
+        )
+
+    return evaluate
+
+
+def baselines(study):
+    return [t.number for t in study.trials if t.user_attrs.get(BASELINE_ATTR) is True]
+
+
+def test_a_new_study_flies_the_copilots_own_setting_first_and_once_even_when_runs_share_it(
+    model, pilots, tmp_path, monkeypatch
+):
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
+    storage = f"sqlite:///{tmp_path / 'baseline.db'}"
+    own = dataclasses.replace(PRIOR, alpha=0.42, beta=0.17)
+    for seed in (1, 2):  # a second run (another worker) joins the study: it finds the baseline and adds none
+        study = tune_alpha_beta(model, pilots, 2, own, TRIALS, where(name="b", storage=storage, sampler_seed=seed))
+    assert len(study.trials) == 4 and baselines(study) == [0]
+    assert study.trials[0].params == {"alpha": 0.42, "beta": 0.17} and baseline_trial(study).number == 0
+    # two workers that start together may both enqueue one: the later gives up its mark when it runs
+    racing = InMemoryStorage()
+    raced = create_study("raced", storage=racing)
+    for _ in range(2):
+        raced.enqueue_trial({"alpha": 0.42, "beta": 0.17}, user_attrs={BASELINE_ATTR: True})
+    raced = tune_alpha_beta(model, pilots, 3, own, TRIALS, where(name="raced", storage=racing))
+    assert [t.user_attrs.get(BASELINE_ATTR) for t in raced.trials] == [True, False, None]
+    # a tuned floor is part of the copilot's own setting; a setting outside the search ranges has no baseline
+    floors = dataclasses.replace(TRIALS, min_q_range=(1.0, 9.0))
+    study = tune_alpha_beta(
+        model, pilots, 2, dataclasses.replace(own, min_q_range=4.0), floors, where(storage="memory")
+    )
+    assert study.trials[0].params == {"alpha": 0.42, "beta": 0.17, "min_q_range": 4.0} and baselines(study) == [0]
+    narrow = dataclasses.replace(TRIALS, alpha_range=(0.5, 1.0))
+    study = tune_alpha_beta(model, pilots, 2, own, narrow, where(storage="memory"))
+    assert baselines(study) == [] and baseline_trial(study) is None and compare_with_baseline(study) is None
+
+
+def test_the_baseline_trial_is_never_pruned(model, pilots):
+    # any score (<= 1) is below this threshold: every trial is pruned at its first report, but the baseline
+    prune_all = optuna.pruners.ThresholdPruner(lower=2.0)
+    study = tune_alpha_beta(model, pilots, 3, study=where(storage="memory", pruner=prune_all), **FAST)
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] + [TrialState.PRUNED] * 2
+    assert baselines(study) == [0]
+
+
+def test_a_score_tie_goes_to_the_higher_fidelity_then_the_earlier_trial(model, pilots, monkeypatch):
+    # alpha 0.2, 0.3, 0.4 land as often (0.4 by 1e-12 more: a tie within round-off); fidelity 0.73, 0.83, 0.83
+    win = {0.2: 0.958, 0.3: 0.958, 0.4: 0.958 + 1e-12, 0.5: 0.5}
+    fidelity = {0.2: 0.73, 0.3: 0.83, 0.4: 0.83, 0.5: 0.9}
+    rates = scripted_evaluation(win=lambda p: win[p.alpha], fidelity=lambda p: fidelity[p.alpha])
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", rates)
+    study = create_study("ties", storage="memory", pruner="none")
+    for alpha in win:
+        study.enqueue_trial({"alpha": alpha, "beta": 0.5})
+    study.optimize(SharedControlObjective(model, pilots, **FAST), n_trials=4)
+    assert study.best_trial.number == 2  # Optuna's: the highest value, fidelity unseen
+    assert best_trial(study).number == 1  # tied with 0 and 2; more faithful than 0, earlier than 2
+    assert best_shared_control(study, model, intent=PriorMeanDecoder()).alpha == 0.3
+    frame = trials_frame(study)
+    assert list(frame["best"]) == [False, True, False, False]
+    assert list(frame["rank"]) == [3, 1, 2, 4]
+
+
+def test_each_trial_records_its_episodes_and_a_wilson_interval_around_its_rates(model, pilots, monkeypatch):
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_episodes(lambda p, j: j < 3))
+    trials = dataclasses.replace(TRIALS, n_episodes=5)
+    study = tune_alpha_beta(model, pilots, 2, PRIOR, trials, where(storage="memory", pruner="none"))
+    for trial in study.trials:
+        attrs = trial.user_attrs
+        assert attrs["n_episodes"] == 10 and attrs["win_rate"] == pytest.approx(0.6)
+        assert 0.0 <= attrs["win_rate_ci_low"] < 0.6 < attrs["win_rate_ci_high"] <= 1.0
+        assert attrs["crash_rate_ci_low"] < 0.4 < attrs["crash_rate_ci_high"]
+        assert attrs["episode_scores"] == [1.0, 1.0, 1.0, -1.0, -1.0] * 2 and attrs["score_se"] > 0
+    frame = trials_frame(study)
+    assert "user_attrs_episode_scores" not in frame  # the CSV stays readable
+    for column in ("win_rate_ci_low", "win_rate_ci_high", "crash_rate_ci_low", "score_se"):
+        assert frame[column].dtype.kind == "f"
+    assert list(frame["n_episodes"]) == [10, 10] and list(frame["baseline"]) == [True, False]
+
+
+def test_a_best_trial_within_noise_of_the_baseline_is_flagged_and_the_copilot_keeps_its_own(model, pilots, monkeypatch):
+    # the copilot's own alpha (0.5) lands episodes 0-4 of 10; any other alpha lands one more, episode 5
+    one_more = scripted_episodes(lambda p, j: j < (5 if p.alpha == 0.5 else 6))
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", one_more)
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    ten = {"trials": dataclasses.replace(TRIALS, n_episodes=10), "study": where(storage="memory", pruner="none")}
+    with pytest.warns(NoiseWarning, match="not distinguishable .* About \\d+ episodes per pilot") as caught:
+        study, tuned = tune_copilot(copilot, pilots, 3, **ten)
+    assert "instead of 10" in str(caught[0].message)
+    assert (tuned.alpha, tuned.beta) == (0.5, 0.5) and best_trial(study).number != 0  # the best is not shipped
+    comparison = compare_with_baseline(study)
+    assert comparison.paired and comparison.difference == pytest.approx(0.2) and not comparison.distinguishable
+    assert comparison.episodes_needed > 10
+    # four paired episodes that all went the same way: a standard error of 0, yet too few to tell
+    everything = scripted_episodes(lambda p, j: p.alpha != 0.5)
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", everything)
+    with pytest.warns(NoiseWarning):
+        own = dataclasses.replace(PRIOR, alpha=0.5, beta=0.5)
+        study = tune_alpha_beta(model, pilots, 2, own, TRIALS, where(storage="memory", pruner="none"))
+    assert compare_with_baseline(study).standard_error == 0.0 and compare_with_baseline(study).p_value > 0.05
+
+
+def test_a_clearly_better_trial_is_shipped_without_a_noise_warning(model, pilots, monkeypatch):
+    # the copilot's own alpha lands half of the episodes, any other alpha all of them
+    better = scripted_episodes(lambda p, j: p.alpha != 0.5 or j < 5)
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", better)
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    ten = {"trials": dataclasses.replace(TRIALS, n_episodes=10), "study": where(storage="memory", pruner="none")}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NoiseWarning)
+        study, tuned = tune_copilot(copilot, pilots, 3, **ten)
+    best = best_trial(study)
+    assert best.number == 1 and (tuned.alpha, tuned.beta) == (best.params["alpha"], best.params["beta"])
+    comparison = compare_with_baseline(study)
+    assert comparison.distinguishable and comparison.difference == pytest.approx(1.0)
+    assert comparison.episodes_needed is None
+    # rates only (no episodes): the standard errors of the two means; scripted rates do not depend on the episodes
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted_evaluation(win=lambda p: p.alpha))
+    many = {"trials": dataclasses.replace(TRIALS, n_episodes=10**6), "study": where(storage="memory")}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NoiseWarning)
+        study, tuned = tune_copilot(copilot, pilots, 3, **many)
+    comparison = compare_with_baseline(study)
+    assert not comparison.paired and comparison.distinguishable == (comparison.difference > 0)
 
 
 # ---------------------------------------------------------------------------- a real PostgreSQL server
