@@ -488,6 +488,45 @@ def test_tune_says_so_when_every_trial_scores_the_same(trained, tmp_path, capsys
     assert (tmp_path / "trials.csv").exists()
 
 
+def test_tune_keeps_the_copilots_own_setting_when_the_best_is_within_noise_and_writes_intervals(
+    trained, tmp_path, capsys, monkeypatch
+):
+    model_path, _ = trained
+
+    def scripted(win):
+        class Rates:
+            def __init__(self, policy, pilots):
+                self.rows = [{"pilot": n, "win_rate": win(policy), "crash_rate": 0.0, "fidelity": 0.5} for n in pilots]
+
+        return lambda policy, pilots, *a, **k: Rates(policy, pilots)
+
+    # a little better than the copilot's own alpha = 0.6: within noise over 2 episodes of 12 volunteers
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted(lambda p: 0.5 + 0.05 * (p.alpha != 0.6)))
+    argv = ["tune", "--model", str(model_path), "--trials", "3", "--episodes", "2", "--storage", "memory"]
+    assert main([*argv, "--pruner", "none", "--out", str(tmp_path / "near")]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "is not distinguishable from the copilot's own setting, baseline trial 0" in out
+    assert "None is saved as tuned (the copilot keeps alpha = 0.600, beta = 0.300)" in out
+    assert re.search(r"About (\d+) episodes per pilot \(instead of 2\) .* Try --episodes \1\.", out)
+    assert not (tmp_path / "near" / "copilot_tuned.zip").exists()
+    trials = pd.read_csv(tmp_path / "near" / "trials.csv")
+    for column in ("win_rate_ci_low", "win_rate_ci_high", "crash_rate_ci_low", "crash_rate_ci_high", "score_se"):
+        assert trials[column].dtype.kind == "f"
+    assert (trials["win_rate_ci_low"] <= trials["user_attrs_win_rate"]).all()
+    assert (trials["user_attrs_win_rate"] <= trials["win_rate_ci_high"]).all()
+    assert (trials["win_rate_ci_low"] < trials["win_rate_ci_high"]).all()
+    assert list(trials["n_episodes"]) == [2 * len(volunteer_population())] * 3
+    assert list(trials["baseline"]) == [True, False, False] and trials.loc[0, "params_alpha"] == 0.6
+    assert trials["best"].sum() == 1 and trials.loc[trials["best"], "rank"].tolist() == [1]
+    # clearly better: every other alpha wins every episode, the copilot's own none
+    monkeypatch.setattr(objective_module, "evaluate_shared_control", scripted(lambda p: float(p.alpha != 0.6)))
+    assert main([*argv, "--pruner", "none", "--out", str(tmp_path / "far")]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "Better than the copilot's own setting (baseline trial 0, score 0.000) by +1.000, beyond noise" in out
+    tuned = SharedControlPolicy.load(tmp_path / "far" / "copilot_tuned.zip")
+    assert tuned.alpha != 0.6 and f"alpha = {tuned.alpha:.3f}" in out
+
+
 def test_tune_trade_off_plots_the_pareto_front_and_ships_the_picked_trial(trained, tmp_path, capsys, monkeypatch):
     model_path, _ = trained
 

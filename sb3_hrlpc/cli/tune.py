@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
         elif not comparison.distinguishable:
             base = comparison.baseline
             console.print(f"Baseline trial {base.number}: {_setting(base)}, score = {base.value:.3f} ({_rates(base)})")
-            more = f" Try --episodes {comparison.episodes_needed}." if comparison.episodes_needed else ""
+            more = f" Try --episodes {comparison.episodes_needed}." if comparison.practical else ""
             console.print(f"{comparison.message()} None is saved as tuned ({own}).{more}")
             console.print(f"trials: {trials_csv}")
             return 0

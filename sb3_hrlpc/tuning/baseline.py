@@ -29,6 +29,8 @@ SCORE_TIE = 1e-9
 Z_95 = 1.959963984540054
 #: The two-sided level of :func:`compare_with_baseline`'s sign-flip test.
 LEVEL = 0.05
+#: More episodes than this many times those flown are not worth suggesting (:attr:`BaselineComparison.practical`).
+PRACTICAL_FACTOR = 50
 #: States in which a baseline trial still counts (a failed one is retried, or replaced by the next run).
 _LIVE = (TrialState.WAITING, TrialState.RUNNING, TrialState.COMPLETE, TrialState.PRUNED)
 
@@ -197,6 +199,12 @@ class BaselineComparison:
         """Whether no trial beat the copilot's own setting."""
         return self.best.number == self.baseline.number
 
+    @property
+    def practical(self) -> bool:
+        """Whether :attr:`episodes_needed` is at most :data:`PRACTICAL_FACTOR` times the episodes flown (a
+        difference that needs more makes no practical difference)."""
+        return self.episodes_needed is not None and self.episodes_needed <= PRACTICAL_FACTOR * self.episodes_per_pilot
+
     def message(self) -> str:
         """Why the best trial cannot be told from the baseline, and what would help (one paragraph)."""
         best, base = self.best, self.baseline
@@ -208,14 +216,19 @@ class BaselineComparison:
             + (f", sign-flip test p = {self.p_value:.2f}" if self.paired else "")
             + ")."
         )
-        if self.episodes_needed is not None:
+        if self.practical:
             text += (
                 f" About {self.episodes_needed} episodes per pilot (instead of {self.episodes_per_pilot}) would tell "
                 "a difference of this size from noise."
             )
+        elif self.episodes_needed is not None:
+            text += (
+                f" A difference this small would take about {self.episodes_needed} episodes per pilot to tell from "
+                "noise: it makes no practical difference."
+            )
         else:
             text += " Their scores are equal: more episodes would only show whether one wins more often."
-        return text + " The copilot keeps its own alpha and beta."
+        return text
 
 
 def _sign_flip_p_value(differences: np.ndarray, draws: int = 4000) -> float:

@@ -65,13 +65,10 @@ def best_trial(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE
 #: The interval columns of :func:`trials_frame`, from the trials' user attributes.
 INTERVAL_COLUMNS = (
     "n_episodes",
-    "win_rate",
     "win_rate_ci_low",
     "win_rate_ci_high",
-    "crash_rate",
     "crash_rate_ci_low",
     "crash_rate_ci_high",
-    "fidelity",
     "score_se",
 )
 
@@ -79,12 +76,14 @@ INTERVAL_COLUMNS = (
 def trials_frame(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> pd.DataFrame:
     """Every trial of the study as a row (``hrlpc tune``'s ``trials.csv``), in trial order.
 
-    Optuna's columns (``number``, ``value`` or ``values_*``, ``params_*``, ``user_attrs_*`` but the long
-    ``user_attrs_episode_scores``), then ``state``, ``baseline`` (the trial at the copilot's own setting), ``best``
-    (:func:`best_trial`), ``rank`` (1 for the best completed trial of a score study, by the same rule, then the best
-    of the rest; empty otherwise) and the numbers of :data:`INTERVAL_COLUMNS`: each trial's ``n_episodes``, its win
-    and crash rates with their 95% Wilson intervals (``win_rate_ci_low`` <= ``win_rate`` <= ``win_rate_ci_high``),
-    its fidelity and ``score_se`` (empty where a trial has not recorded them).
+    Optuna's columns (``number``, ``value`` or ``values_*``, ``params_*``, ``user_attrs_*``: ``user_attrs_win_rate``,
+    ``user_attrs_crash_rate``, ``user_attrs_fidelity``, ...), then ``state``, ``baseline`` (the trial at the
+    copilot's own setting), ``best`` (:func:`best_trial`), ``rank`` (1 for the best completed trial of a score study,
+    by the same rule, 2 for the best of the rest, ...; empty otherwise) and the numbers of
+    :data:`INTERVAL_COLUMNS`: each trial's ``n_episodes`` (all pilots), the 95% Wilson intervals of its win rate
+    (``win_rate_ci_low`` <= ``user_attrs_win_rate`` <= ``win_rate_ci_high``) and crash rate, and ``score_se``, the
+    standard error of its score (empty where a trial has not recorded them). These columns are not repeated as
+    ``user_attrs_*``, nor are the episodes' scores.
 
     :param study: the study
     :param win_tolerance: a trade-off study's tolerance of :func:`pick_trade_off`, for ``best``
@@ -92,7 +91,8 @@ def trials_frame(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERAN
     trials = study.get_trials(deepcopy=False)
     value = "values" if _is_trade_off(study) else "value"
     frame = study.trials_dataframe(attrs=("number", value, "params", "user_attrs"))
-    frame = frame.drop(columns=["user_attrs_episode_scores"], errors="ignore")
+    repeated = [f"user_attrs_{name}" for name in (*INTERVAL_COLUMNS, BASELINE_ATTR, "episode_scores")]
+    frame = frame.drop(columns=repeated, errors="ignore")
     frame["state"] = [t.state.name for t in trials]
     frame["baseline"] = [t.user_attrs.get(BASELINE_ATTR) is True for t in trials]
     try:

@@ -213,7 +213,8 @@ def _optimize(
     elif not trade_off:
         comparison = compare_with_baseline(study)
         if comparison is not None and not comparison.best_is_baseline and not comparison.distinguishable:
-            warnings.warn(comparison.message(), NoiseWarning, stacklevel=3)
+            keeps = " tune_copilot (and hrlpc tune) keep the copilot's own alpha and beta."
+            warnings.warn(comparison.message() + keeps, NoiseWarning, stacklevel=3)
     return study
 
 
