@@ -4,7 +4,9 @@ alpha is the tolerance for suboptimal human actions, beta the tolerance for dang
 ``Omega_alpha`` and ``Omega_beta``). Each trial flies the same seeded shared-control episodes with simulated
 volunteers and scores ``mean win rate - crash_weight * mean crash rate`` (TPE sampler, median pruner). The copilot
 tuned is the shipped one, or ``--copilot FILE`` (a file of ``SharedControlPolicy.save``); its model, member, decoder,
-floor, cost budget and trust are kept. Example, with the study in a SQLite file::
+floor, cost budget and trust are kept. The first trial is the baseline, at the copilot's own alpha and beta: when the
+best trial is not distinguishably better (the episodes are too few to tell), the copilot keeps its own. Example, with
+the study in a SQLite file::
 
     python examples/tune_alpha_beta.py --trials 30 --episodes 5 --storage tuning.db --out copilot_tuned.zip
 
@@ -25,7 +27,14 @@ import torch as th
 
 from sb3_hrlpc import SharedControlPolicy
 from sb3_hrlpc.pilots import volunteer_population
-from sb3_hrlpc.tuning import StudySettings, TrialSettings, all_trials_score_the_same, tune_copilot
+from sb3_hrlpc.tuning import (
+    StudySettings,
+    TrialSettings,
+    all_trials_score_the_same,
+    best_trial,
+    compare_with_baseline,
+    tune_copilot,
+)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,15 +62,19 @@ def main(argv: list[str] | None = None) -> None:
         ),
         study=StudySettings(name=args.study_name, storage=args.storage, sampler_seed=args.sampler_seed),
     )
-    best = study.best_trial
+    best = best_trial(study)  # score ties go to the higher fidelity
     print(
         f"{len(study.trials)} trials in study {args.study_name!r} ({args.storage}); best trial {best.number}: "
         f"alpha {best.params['alpha']:.3f}, beta {best.params['beta']:.3f}, score {best.value:.3f} "
         f"(win {best.user_attrs['win_rate']:.3f}, crash {best.user_attrs['crash_rate']:.3f}, "
         f"fidelity {best.user_attrs['fidelity']:.3f})"
     )
+    comparison = compare_with_baseline(study)  # the best against the baseline trial, the copilot's own setting
     if all_trials_score_the_same(study):
         print("every trial scored the same: nothing was learnt, the copilot keeps its own alpha and beta")
+    elif comparison is not None and not comparison.distinguishable:
+        print(comparison.message() if not comparison.best_is_baseline else "no trial beat the copilot's own setting")
+        print("the copilot keeps its own alpha and beta")
     tuned.save(args.out)
     print(f"tuned copilot (alpha {tuned.alpha:.3f}, beta {tuned.beta:.3f}) saved to {args.out}")
 
