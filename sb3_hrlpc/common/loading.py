@@ -25,6 +25,8 @@ from stable_baselines3.common.save_util import open_path
 REQUIRED_ARCHIVE_MEMBERS = ("data", "policy.pth")
 #: The part that marks a copilot file (``sb3_hrlpc.shared_control.copilot_file``), which is not an SB3 model.
 COPILOT_CONFIG = "copilot.json"
+#: The part that marks an intent decoder file (``sb3_hrlpc.shared_control.decoder_file``), which is not an SB3 model.
+DECODER_CONFIG = "decoder.json"
 
 _REPAIR = "Save the model again, or use another copy of the file."
 
@@ -60,6 +62,11 @@ def check_model_file(
                 raise ValueError(
                     f"{shown!r} is a copilot file (SharedControlPolicy.save), not an SB3 model: load it with "
                     "SharedControlPolicy.load(path); its trained model is then copilot.model."
+                )
+            if missing and DECODER_CONFIG in names:
+                raise ValueError(
+                    f"{shown!r} is an intent decoder file (IntentDecoder.save), not an SB3 model: give it as a "
+                    "decoder (hrlpc ... --decoder FILE) or load it with IntentDecoder.load(path)."
                 )
             if missing:
                 raise ValueError(

@@ -4,7 +4,9 @@
 the assisting member's quantile network (not the HRLPC ensemble, its target network or its replay buffer), its
 policy constraint, the intent decoder, ``alpha``, ``beta``, the arbitration rule and the similarity ``rho``.
 Loading rebuilds every part from registered names and parameters; no code is imported from names inside the file
-and nothing is unpickled, so a crafted file cannot run anything.
+and nothing is unpickled, so a crafted file cannot run anything. Intent decoder files
+(:mod:`~sb3_hrlpc.shared_control.decoder_file`) are the same kind of archive (:class:`SafeArchive`) and store their
+decoder the same way (:func:`decoder_to_json`).
 
 File format (``sb3_hrlpc.copilot``, version 1)
 -----------------------------------------------
@@ -31,17 +33,18 @@ Q-values are the mean over quantiles.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
 import zipfile
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_hrlpc.common.loading import COPILOT_CONFIG
+from sb3_hrlpc.common.loading import COPILOT_CONFIG, DECODER_CONFIG
 from sb3_hrlpc.constraints.base import PolicyConstraint
 
 FORMAT = "sb3_hrlpc.copilot"
@@ -156,11 +159,16 @@ def decoder_to_json(decoder: Any, tensors: dict[str, th.Tensor]) -> dict[str, An
     }
 
 
-def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor]) -> Any:
-    """Rebuild the intent decoder saved by :func:`decoder_to_json` (its class from the decoders' registry)."""
+def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor], base: type | None = None) -> Any:
+    """Rebuild the intent decoder saved by :func:`decoder_to_json` (its class from the decoders' registry).
+
+    :param data: what :func:`decoder_to_json` returned
+    :param tensors: the tensors it referred to
+    :param base: the decoder must be of this class or a subclass (``TypeError`` otherwise); ``None``: any decoder
+    """
     from sb3_hrlpc.shared_control.intent import IntentDecoder
 
-    return IntentDecoder.from_dict(
+    return (base or IntentDecoder).from_dict(
         {
             "class": data["class"],
             "format_version": data["format_version"],
@@ -191,32 +199,153 @@ def constraint_from_json(config: dict[str, Any]) -> PolicyConstraint:
 
 
 # ====================================================================== the archive
-def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict[str, th.Tensor]) -> pathlib.Path:
-    """Write ``copilot.json`` and ``weights.safetensors`` into a zip at ``path`` (atomically: a temporary file is
-    renamed once complete)."""
+@dataclasses.dataclass(frozen=True)
+class SafeArchive:
+    """One kind of safe file: a zip of a JSON configuration (``config_name``) and ``weights.safetensors``.
+
+    :param format: the ``format`` entry of the configuration (``"sb3_hrlpc.copilot"``)
+    :param format_version: the newest version of that format this sb3_hrlpc writes and reads
+    :param config_name: the archive member holding the JSON configuration
+    :param what: the kind of file in messages (``"copilot file"``)
+    :param suffix: the conventional file suffix, for messages
+    :param save_with: what writes such a file, for messages
+    :param error: the exception raised for a file that cannot be read
+    """
+
+    format: str
+    format_version: int
+    config_name: str
+    what: str
+    suffix: str
+    save_with: str
+    error: type[ValueError]
+
+
+#: The copilot file.
+COPILOT = SafeArchive(
+    FORMAT, FORMAT_VERSION, CONFIG_NAME, "copilot file", ".zip", "SharedControlPolicy.save()", CopilotFileError
+)
+
+#: What other safe or SB3 archives hold, to say what a file given in the wrong place is.
+_FOREIGN_ARCHIVES = {
+    COPILOT_CONFIG: "it is a copilot file: load it with SharedControlPolicy.load",
+    DECODER_CONFIG: "it is an intent decoder file: load it with IntentDecoder.load",
+    "data": "it looks like an SB3 model: load it with HRLPC.load",
+}
+
+
+def _shown(source: str | os.PathLike | BinaryIO) -> str:
+    return str(source) if isinstance(source, (str, os.PathLike)) else str(getattr(source, "name", "the file given"))
+
+
+def write_archive(
+    target: str | os.PathLike | BinaryIO, kind: SafeArchive, config: dict[str, Any], tensors: dict[str, th.Tensor]
+) -> pathlib.Path | None:
+    """Write ``kind.config_name`` (``config`` as JSON, with ``format`` and ``format_version``) and
+    ``weights.safetensors`` into a zip.
+
+    :param target: a path (written atomically: a temporary file is renamed once complete) or a binary file object
+    :param kind: the kind of file
+    :param config: the configuration (plain JSON values)
+    :param tensors: the tensors, by name
+    :return: the path written, or ``None`` for a file object
+    """
     from safetensors.torch import save
 
-    path = pathlib.Path(path)
+    def write(destination: str | os.PathLike | BinaryIO) -> None:
+        with zipfile.ZipFile(destination, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            header = {"format": kind.format, "format_version": kind.format_version}
+            archive.writestr(kind.config_name, json.dumps({**header, **config}))
+            archive.writestr(WEIGHTS_NAME, save({k: v.detach().cpu().contiguous() for k, v in tensors.items()}))
+
+    if not isinstance(target, (str, os.PathLike)):
+        write(target)
+        return None
+    path = pathlib.Path(target)
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(path.name + ".partial")
-    with zipfile.ZipFile(temporary, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        archive.writestr(CONFIG_NAME, json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, **config}))
-        archive.writestr(WEIGHTS_NAME, save({k: v.detach().cpu().contiguous() for k, v in tensors.items()}))
+    write(temporary)
     os.replace(temporary, path)
     return path
 
 
-def _describe_foreign(path: pathlib.Path, head: bytes) -> str:
+def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict[str, th.Tensor]) -> pathlib.Path:
+    """Write ``copilot.json`` and ``weights.safetensors`` into a zip at ``path`` (atomically: a temporary file is
+    renamed once complete)."""
+    written = write_archive(path, COPILOT, config, tensors)
+    assert written is not None
+    return written
+
+
+def _describe_foreign(shown: str, head: bytes, kind: SafeArchive) -> str:
     if head[:1] == b"\x80":  # the PROTO opcode that starts every pickle of protocol 2 or later
         return (
-            f"{path} is a Python pickle, not a copilot file. Unpickling can run any code, so sb3_hrlpc refuses to "
-            "load it (copilots saved by sb3_hrlpc before the safe format were pickles: save them again with "
-            "SharedControlPolicy.save from a trusted session)."
+            f"{shown} is a Python pickle, not a {kind.what}. Unpickling can run any code, so sb3_hrlpc refuses to "
+            f"load it (files saved by sb3_hrlpc before the safe format were pickles: save them again with "
+            f"{kind.save_with} from a trusted installation)."
         )
     return (
-        f"{path} is not a copilot file: not a zip archive (truncated, corrupt or another kind of file). Save one "
-        "with SharedControlPolicy.save()."
+        f"{shown} is not a {kind.what}: not a zip archive (truncated, corrupt or another kind of file). Save one "
+        f"with {kind.save_with}."
     )
+
+
+def read_archive(
+    source: str | os.PathLike | BinaryIO, kind: SafeArchive
+) -> tuple[dict[str, Any], dict[str, th.Tensor]]:
+    """Read a safe archive: its JSON configuration and its tensors. Nothing is unpickled or imported.
+
+    :param source: a path or a binary file object (read from its current position)
+    :param kind: the kind of file expected
+    :raises FileNotFoundError: when ``source`` is a path that does not exist
+    :raises ValueError: (``kind.error``) when it is a directory, a pickle, not a zip, another kind of file, or lacks
+        or corrupts a part
+    """
+    from safetensors.torch import load
+
+    shown = _shown(source)
+    if isinstance(source, (str, os.PathLike)):
+        source = pathlib.Path(source)
+        if not source.exists():
+            raise FileNotFoundError(f"No {kind.what} {shown}.")
+        if source.is_dir():
+            raise kind.error(f"{shown} is a directory; give the path of a {kind.what} ({kind.suffix}).")
+        with open(source, "rb") as file:
+            head = file.read(64)
+    else:
+        start = source.tell()
+        head = source.read(64)
+        source.seek(start)
+    if not zipfile.is_zipfile(source):
+        raise kind.error(_describe_foreign(shown, head, kind))
+    try:
+        with zipfile.ZipFile(source) as archive:
+            names = set(archive.namelist())
+            missing = {kind.config_name, WEIGHTS_NAME} - names
+            if missing:
+                hints = [hint for member, hint in _FOREIGN_ARCHIVES.items() if member in names]
+                hint = f" ({hints[0]})" if hints else ""
+                raise kind.error(f"{shown} is not a {kind.what}: it lacks {sorted(missing)}{hint}.")
+            for name in (kind.config_name, WEIGHTS_NAME):
+                if archive.getinfo(name).file_size > MAX_MEMBER_BYTES:
+                    raise kind.error(f"{shown}: {name} is larger than {MAX_MEMBER_BYTES} bytes; refused.")
+            config = json.loads(archive.read(kind.config_name).decode("utf-8"))
+            tensors = load(archive.read(WEIGHTS_NAME))
+    except kind.error:
+        raise
+    except Exception as e:  # a damaged zip, bad JSON, bad safetensors header
+        raise kind.error(
+            f"{shown} is a damaged {kind.what} ({type(e).__name__}: {e}); download or save it again."
+        ) from e
+    if not isinstance(config, dict) or config.get("format") != kind.format:
+        raise kind.error(f"{shown} is not a {kind.what} (its {kind.config_name} has no format {kind.format!r}).")
+    version = config.get("format_version", 0)
+    if not isinstance(version, int) or version > kind.format_version:
+        raise kind.error(
+            f"{shown} has {kind.what} format version {version!r}, newer than this sb3_hrlpc reads "
+            f"({kind.format_version}); upgrade sb3_hrlpc."
+        )
+    return config, tensors
 
 
 def read_copilot(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, th.Tensor]]:
@@ -225,43 +354,7 @@ def read_copilot(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, th.
     :raises FileNotFoundError: when ``path`` does not exist
     :raises CopilotFileError: when it is a directory, a pickle, not a zip, or lacks or corrupts a part
     """
-    from safetensors.torch import load
-
-    path = pathlib.Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"No copilot file {path}.")
-    if path.is_dir():
-        raise CopilotFileError(f"{path} is a directory; give the path of a copilot file (.zip).")
-    with open(path, "rb") as file:
-        head = file.read(64)
-    if not zipfile.is_zipfile(path):
-        raise CopilotFileError(_describe_foreign(path, head))
-    try:
-        with zipfile.ZipFile(path) as archive:
-            names = set(archive.namelist())
-            missing = {CONFIG_NAME, WEIGHTS_NAME} - names
-            if missing:
-                hint = " (it looks like an SB3 model: load it with HRLPC.load)" if "data" in names else ""
-                raise CopilotFileError(f"{path} is not a copilot file: it lacks {sorted(missing)}{hint}.")
-            for name in (CONFIG_NAME, WEIGHTS_NAME):
-                if archive.getinfo(name).file_size > MAX_MEMBER_BYTES:
-                    raise CopilotFileError(f"{path}: {name} is larger than {MAX_MEMBER_BYTES} bytes; refused.")
-            config = json.loads(archive.read(CONFIG_NAME).decode("utf-8"))
-            tensors = load(archive.read(WEIGHTS_NAME))
-    except CopilotFileError:
-        raise
-    except Exception as e:  # a damaged zip, bad JSON, bad safetensors header
-        raise CopilotFileError(
-            f"{path} is a damaged copilot file ({type(e).__name__}: {e}); download or save it again."
-        ) from e
-    if not isinstance(config, dict) or config.get("format") != FORMAT:
-        raise CopilotFileError(f"{path} is not a copilot file (its {CONFIG_NAME} has no format {FORMAT!r}).")
-    if int(config.get("format_version", 0)) > FORMAT_VERSION:
-        raise CopilotFileError(
-            f"{path} has copilot format version {config['format_version']}, newer than this sb3_hrlpc reads "
-            f"({FORMAT_VERSION}); upgrade sb3_hrlpc."
-        )
-    return config, tensors
+    return read_archive(path, COPILOT)
 
 
 def is_copilot_file(path: str | os.PathLike) -> bool:
@@ -292,8 +385,12 @@ def space_from_json(data: dict[str, Any]) -> spaces.Box:
 
 
 __all__ = [
+    "COPILOT",
     "CopilotFileError",
+    "SafeArchive",
     "is_copilot_file",
+    "read_archive",
     "read_copilot",
+    "write_archive",
     "write_copilot",
 ]

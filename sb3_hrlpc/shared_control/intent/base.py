@@ -14,11 +14,11 @@ recurrent policies)::
 
 Rows whose ``episode_start`` is True reset their state before consuming their observation.
 
-Every decoder saves to one file (:meth:`IntentDecoder.save`, :meth:`IntentDecoder.load`) and converts to and
-from a plain dict (:meth:`IntentDecoder.to_dict`, :meth:`IntentDecoder.from_dict`) so that a policy can store
-it inside its own file. Loading finds the class by name in one registry: every subclass of
-:class:`IntentDecoder` registers itself when it is defined (importing :mod:`sb3_hrlpc.shared_control.intent`
-defines them all).
+Every decoder saves to one safe file (:meth:`IntentDecoder.save`, :meth:`IntentDecoder.load`: JSON and
+safetensors, nothing pickled) and converts to and from a plain dict (:meth:`IntentDecoder.to_dict`,
+:meth:`IntentDecoder.from_dict`) so that a policy can store it inside its own file. Loading finds the class by name
+in one registry: every subclass of :class:`IntentDecoder` registers itself when it is defined (importing
+:mod:`sb3_hrlpc.shared_control.intent` defines them all); no module a saved decoder names is ever imported.
 """
 
 from __future__ import annotations
@@ -71,9 +71,16 @@ class UnknownDecoderClassError(ValueError):
     """
 
     def __init__(self, name: str, known: list[str]) -> None:
+        path = "." in name or ":" in name
         super().__init__(
-            f"Unknown intent decoder class {name!r}; known: {known}. Decoders register themselves when their class "
-            "is defined: import the module that defines it first."
+            f"Unknown intent decoder class {name!r}; known: {known}. "
+            + (
+                "Saved decoders name a registered class, never a module: sb3_hrlpc imports nothing a saved "
+                "decoder names. Import the module that defines the class yourself first."
+                if path
+                else "Decoders register themselves when their class is defined: import the module that defines it "
+                "first."
+            )
         )
         self.name = name
 
@@ -226,6 +233,8 @@ class IntentDecoder(ABC):
                 f"Intent decoder format {data['format_version']} is newer than this version of sb3_hrlpc "
                 f"understands ({FORMAT_VERSION}); upgrade sb3_hrlpc."
             )
+        if not isinstance(name, str):
+            raise ValueError(f"Not an intent decoder dict: its 'class' entry is {name!r}, not a class name.")
         if name not in IntentDecoder._registry:
             raise UnknownDecoderClassError(name, sorted(IntentDecoder._registry))
         decoder_cls = IntentDecoder._registry[name]
@@ -234,21 +243,37 @@ class IntentDecoder(ABC):
         return decoder_cls._from_config(dict(data["config"]), data.get("weights", {}))
 
     def save(self, path: str | os.PathLike | io.BufferedIOBase) -> None:
-        """Save the decoder (class, config, weights) to one file written with ``torch.save``."""
-        th.save(self.to_dict(), path)
+        """Save the decoder (class, config, weights) to one safe file: a zip of JSON and safetensors, nothing pickled
+        (:mod:`~sb3_hrlpc.shared_control.decoder_file`).
+
+        :param path: the file, written under exactly this name (conventionally ``*.decoder.zip``) and atomically,
+            or a binary file object
+        :raises ValueError: when a part cannot be saved without pickle (a Bayesian decoder whose pilot models are
+            not named pilots of the populations or plain ``HeuristicPilot``)
+        """
+        from sb3_hrlpc.shared_control.decoder_file import save_decoder
+
+        save_decoder(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike | io.BufferedIOBase, device: str | th.device = "cpu") -> IntentDecoder:
-        """Load a decoder written by :meth:`save`.
+        """Load a decoder written by :meth:`save`; nothing is unpickled and nothing the file names is imported (its
+        class must be registered: defined in this process).
 
-        The file may hold pickled Python objects (the Bayesian decoder's pilot models), so, as with any SB3
-        model, only load files you trust.
+        A decoder file of the format before (a torch pickle) is read with torch's safe loader
+        (``weights_only=True``) when it holds only tensors and plain values, with a ``FutureWarning`` to save it
+        again; otherwise it is refused.
 
-        :param path: the file
-        :param device: where torch weights go
+        :param path: the file, or a binary file object
+        :param device: where the tensors of an old-format file are mapped (decoders run on the CPU)
+        :raises FileNotFoundError: when the file does not exist
+        :raises ValueError: (``DecoderFileError``) when it is not a decoder file, is damaged, names an unregistered
+            class, or is a pickle that cannot be read safely
+        :raises TypeError: when called on a subclass and the file holds another decoder
         """
-        data = th.load(path, map_location=device, weights_only=False)
-        return cls.from_dict(data)
+        from sb3_hrlpc.shared_control.decoder_file import load_decoder
+
+        return load_decoder(path, cls, device)
 
     # ------------------------------------------------------------------ subclass hooks
     @abstractmethod

@@ -1,0 +1,197 @@
+"""An intent decoder in a file that is safe to download: JSON configuration and safetensors weights, nothing pickled.
+
+:meth:`IntentDecoder.save <sb3_hrlpc.shared_control.intent.IntentDecoder.save>` (``hrlpc train-decoder``,
+``hrlpc calibrate``, ``hrlpc play --save-decoder``) writes this format; :meth:`IntentDecoder.load
+<sb3_hrlpc.shared_control.intent.IntentDecoder.load>` (``hrlpc ... --decoder FILE``) reads it. The decoder's class
+is looked up by name in the decoders' registry (the classes this process has defined; nothing is imported from a
+name in the file) and nothing is unpickled, so a crafted file cannot run anything. The conventional suffix is
+:data:`SUFFIX` (``.decoder.zip``); any name is accepted.
+
+File format (``sb3_hrlpc.intent_decoder``, version 1)
+-----------------------------------------------------
+A zip archive with two members, like a copilot file (:mod:`~sb3_hrlpc.shared_control.copilot_file`):
+
+``decoder.json`` (UTF-8 JSON)
+    ``format`` (``"sb3_hrlpc.intent_decoder"``), ``format_version`` (1), ``sb3_hrlpc_version`` and ``decoder``: the
+    ``class``, ``format_version`` and ``config`` of the decoder and its ``weights``, exactly as a copilot file stores
+    its decoder (pilot models by name, tensors by their key in the weights).
+``weights.safetensors``
+    The decoder's tensors, under ``decoder.``.
+
+Older decoder files (before this format) are torch pickles. One is read with ``torch.load(weights_only=True)``,
+torch's loader that rebuilds only tensors and plain containers and runs nothing, when that can read it (the files
+of the LSTM, calibrated and adaptive decoders), with a ``FutureWarning`` to save it again; one holding other Python
+objects (the Bayesian decoders' pilot models) is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+import zipfile
+from collections.abc import Mapping
+from typing import Any, BinaryIO
+
+import torch as th
+
+from sb3_hrlpc.common.loading import DECODER_CONFIG
+from sb3_hrlpc.shared_control.copilot_file import (
+    CopilotFileError,
+    SafeArchive,
+    decoder_from_json,
+    decoder_to_json,
+    read_archive,
+    write_archive,
+)
+from sb3_hrlpc.shared_control.intent.base import IntentDecoder, UnknownDecoderClassError
+
+FORMAT = "sb3_hrlpc.intent_decoder"
+FORMAT_VERSION = 1
+#: The conventional suffix of a decoder file (``me.decoder.zip``).
+SUFFIX = ".decoder.zip"
+#: The oldest torch whose ``weights_only=True`` loading runs no code from a crafted file (CVE-2025-32434).
+SAFE_TORCH = (2, 6)
+
+
+class DecoderFileError(ValueError):
+    """A file that is not a readable intent decoder: missing parts, corrupt, foreign or unsafe (pickled)."""
+
+
+#: The intent decoder file.
+DECODER = SafeArchive(
+    FORMAT, FORMAT_VERSION, DECODER_CONFIG, "intent decoder file", SUFFIX, "decoder.save()", DecoderFileError
+)
+
+_RESAVE = f"decoder.save('name{SUFFIX}')"
+
+
+def save_decoder(decoder: IntentDecoder, target: str | os.PathLike | BinaryIO) -> None:
+    """Write ``decoder`` to ``target`` in the safe format.
+
+    :param decoder: the decoder
+    :param target: a path (written atomically, under exactly that name) or a binary file object
+    :raises DecoderFileError: when a part cannot be saved without pickle (a Bayesian decoder whose pilot models are
+        not named pilots of the populations or plain ``HeuristicPilot``)
+    """
+    from sb3_hrlpc.version import __version__
+
+    tensors: dict[str, th.Tensor] = {}
+    try:
+        config = {"sb3_hrlpc_version": __version__, "decoder": decoder_to_json(decoder, tensors)}
+    except CopilotFileError as e:
+        raise DecoderFileError(str(e)) from None
+    write_archive(target, DECODER, config, tensors)
+
+
+def load_decoder(
+    source: str | os.PathLike | BinaryIO, base: type[IntentDecoder] = IntentDecoder, device: str | th.device = "cpu"
+) -> IntentDecoder:
+    """Read a decoder written by :func:`save_decoder` (or, safely, an old torch-pickled one).
+
+    :param source: a path or a binary file object
+    :param base: the decoder must be of this class or a subclass
+    :param device: where the tensors of an old (torch) file are mapped
+    :raises FileNotFoundError: when ``source`` is a path that does not exist
+    :raises DecoderFileError: (a ``ValueError``) when it is not a decoder file, is damaged, names a class the
+        decoders' registry does not hold, or is a pickle that cannot be read safely
+    :raises TypeError: when it holds a decoder that is not a ``base``
+    """
+    shown = str(source) if isinstance(source, (str, os.PathLike)) else str(getattr(source, "name", "the file given"))
+    if _is_torch_file(source):
+        return _load_torch_file(source, shown, base, device)
+    config, tensors = read_archive(source, DECODER)
+    data = config.get("decoder")
+    _check_class(data, shown, base)
+    try:
+        return decoder_from_json(data, tensors, base)
+    except CopilotFileError as e:
+        raise DecoderFileError(f"{shown}: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise DecoderFileError(
+            f"{shown} is a damaged intent decoder file: its configuration is incomplete or wrong "
+            f"({type(e).__name__}: {e}); save it again with {_RESAVE}."
+        ) from None
+
+
+def _check_class(data: Any, shown: str, base: type[IntentDecoder]) -> None:
+    """Refuse a saved decoder whose class is not a registered ``base``, before anything is built."""
+    name = data.get("class") if isinstance(data, Mapping) else None
+    if not isinstance(name, str):
+        raise DecoderFileError(f"{shown} is a damaged intent decoder file: it names no decoder class.")
+    if name not in IntentDecoder._registry:
+        raise DecoderFileError(f"{shown}: {UnknownDecoderClassError(name, sorted(IntentDecoder._registry))}")
+    if not issubclass(IntentDecoder._registry[name], base):
+        raise TypeError(f"{shown} holds a {name}, not a {base.__name__}; load it with IntentDecoder.load.")
+
+
+# ====================================================================== files of the format before this one
+def _is_torch_file(source: str | os.PathLike | BinaryIO) -> bool:
+    """Whether ``source`` is what ``torch.save`` writes: a zip holding ``<name>/data.pkl``, or a bare pickle.
+
+    A file object is left at the position it had.
+    """
+    if isinstance(source, (str, os.PathLike)):
+        if not os.path.isfile(source):
+            return False
+        with open(source, "rb") as file:
+            return _holds_torch_file(file)
+    start = source.tell()
+    try:
+        return _holds_torch_file(source)
+    finally:
+        source.seek(start)
+
+
+def _holds_torch_file(file: BinaryIO) -> bool:
+    start = file.tell()
+    if file.read(1) == b"\x80":  # the PROTO opcode that starts a pickle (torch's format before its zip files)
+        return True
+    file.seek(start)
+    try:
+        if not zipfile.is_zipfile(file):
+            return False
+        file.seek(start)
+        with zipfile.ZipFile(file) as archive:
+            return any(name.endswith("/data.pkl") for name in archive.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
+def _load_torch_file(
+    source: str | os.PathLike | BinaryIO, shown: str, base: type[IntentDecoder], device: str | th.device
+) -> IntentDecoder:
+    version = tuple(int(part) for part in th.__version__.split("+")[0].split(".")[:2] if part.isdigit())
+    if version < SAFE_TORCH:
+        raise DecoderFileError(
+            f"{shown} is an intent decoder file of the old format (a torch pickle), which this torch "
+            f"({th.__version__}) cannot read safely; upgrade torch to 2.6 or later to read it, then save it again "
+            f"with {_RESAVE}."
+        )
+    try:
+        data = th.load(source, map_location=device, weights_only=True)
+    except Exception:  # torch's restricted unpickler met something other than tensors and plain values
+        raise DecoderFileError(
+            f"{shown} is a pickle that torch's safe loader cannot read (an old-format Bayesian decoder's pilot "
+            f"models, or not a decoder at all); unpickling it fully could run any code, so sb3_hrlpc refuses it. "
+            f"Rebuild the decoder in code and save it with {_RESAVE}, or, only if you trust the file, unpickle it "
+            "yourself with torch.load and pass the dict to IntentDecoder.from_dict."
+        ) from None
+    if not isinstance(data, Mapping) or "class" not in data:
+        raise DecoderFileError(f"{shown} is a torch file but not a saved intent decoder (it has no 'class' entry).")
+    _check_class(data, shown, base)
+    try:
+        decoder = base.from_dict(data)
+    except (KeyError, TypeError, ValueError) as e:
+        raise DecoderFileError(
+            f"{shown} is a damaged old-format intent decoder file ({type(e).__name__}: {e})."
+        ) from None
+    warnings.warn(
+        f"{shown} is an intent decoder file of the old format (a torch pickle, read with torch's safe loader); "
+        f"save it again in the safe format: IntentDecoder.load(old).save('name{SUFFIX}').",
+        FutureWarning,
+        stacklevel=4,  # IntentDecoder.load's caller
+    )
+    return decoder
+
+
+__all__ = ["DECODER", "FORMAT", "FORMAT_VERSION", "SUFFIX", "DecoderFileError", "load_decoder", "save_decoder"]
