@@ -22,18 +22,18 @@ units; the target range is [-0.5, 0.5], the pad's half-width 0.2) is averaged, a
 still running, then over the pilots of a group. Decoders:
 
 - ``prior_mean``: always 0, the centre of the range (the floor);
-- ``lstm``: the paper's LSTM, trained here on ``pilot_population()`` rollouts (saved to ``lstm_decoder.pt``);
+- ``lstm``: the paper's LSTM, trained here on ``pilot_population()`` rollouts (saved to ``lstm.decoder.zip``);
 - ``bayes_expert``: Bayesian inference with the default expert ``HeuristicPilot()`` as pilot model, eps 0.3;
 - ``bayes_population``: ``default_intent_decoder()``, the joint Bayesian inference over (pilot of
   ``pilot_population()``, target), eps 0.3, repeat probability 0.5;
 - ``trajectory``: ``TrajectoryIntentDecoder``, inference from the state trajectory only (no pilot model), its
   classifier trained here on ``pilot_population()`` and ``flawed_pilot_population()`` rollouts (saved to
-  ``trajectory_decoder.pt``);
+  ``trajectory.decoder.zip``);
 - ``trajectory+bayes``: the same fused with ``default_intent_decoder()``'s posterior (a product);
 - ``qvalue_T<T>`` (with ``--model``): ``QValueIntentDecoder`` on the Q-values of a trained HRLPC member (a
   Boltzmann-rational human; no pilot model), one per ``--temperature``.
 
-Writes ``benchmarks/results/intent.csv``, ``intent.md`` and ``intent.png`` (and ``lstm_decoder.pt``)::
+Writes ``benchmarks/results/intent.csv``, ``intent.md`` and ``intent.png`` (and ``lstm.decoder.zip``)::
 
     python -m benchmarks.intent --model MODEL.zip --member unconstrained --temperature 0.05 0.1 0.3
 
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> None:
         max_steps=300,
     )
     train_seconds = time.perf_counter() - start
-    lstm.save(args.out / "lstm_decoder.pt")
+    lstm.save(args.out / "lstm.decoder.zip")
     tic = time.perf_counter()
     trajectory, trajectory_history = train_trajectory_decoder(
         pilot_population() + flawed_pilot_population(),
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
         max_steps=300,
     )
     trajectory_seconds = time.perf_counter() - tic
-    trajectory.save(args.out / "trajectory_decoder.pt")
+    trajectory.save(args.out / "trajectory.decoder.zip")
 
     groups = {"volunteers": volunteer_population(), "held_out": held_out_pilots(), "held_out_2": held_out_pilots_2()}
     data = {
@@ -215,14 +215,14 @@ def main(argv: list[str] | None = None) -> None:
         f"LSTM: hidden {args.hidden_size}, trained on {args.train_episodes} `pilot_population()` rollouts (seeds "
         f"{args.train_seed} + i, truncated to 300 steps), {args.epochs} epochs, {history.n_held_out} held out: "
         f"held-out error {history.initial_held_out_error:.3f} untrained -> {history.final_held_out_error:.3f}. "
-        "Saved as `lstm_decoder.pt`.",
+        "Saved as `lstm.decoder.zip`.",
         "",
         f"Trajectory decoder: MLP 2 x {trajectory.hidden_size} over state features (no actions), trained on "
         f"{trajectory_history.n_episodes} rollouts of `pilot_population()` + `flawed_pilot_population()` (seeds "
         f"{args.train_seed} + i, 300 steps, {trajectory_history.n_steps} steps), {args.trajectory_epochs} epochs, "
         f"cross-entropy {trajectory_history.loss[0]:.3f} -> {trajectory_history.loss[-1]:.3f}; evidence weight "
         f"{trajectory.evidence_weight}. `trajectory+bayes`: its evidence times the posterior of "
-        "`default_intent_decoder()` (action weight 1). Saved as `trajectory_decoder.pt`.",
+        "`default_intent_decoder()` (action weight 1). Saved as `trajectory.decoder.zip`.",
         "",
         "Decoders: `prior_mean` (always 0), `lstm` (the paper's), `bayes_expert` (grid of 41 targets, "
         "`HeuristicPilot()` model, eps 0.3), `bayes_population` (`default_intent_decoder()`: joint posterior over "

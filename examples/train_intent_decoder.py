@@ -3,9 +3,9 @@
 Each pilot of ``pilot_population()`` flies alone in ``SharedAutonomyEnv``; the LSTM learns to predict the hidden
 target's x from the history of ``s* = [state; one-hot(pilot action)]``. Example::
 
-    python examples/train_intent_decoder.py --episodes 600 --epochs 40 --out lstm_decoder.pt
+    python examples/train_intent_decoder.py --episodes 600 --epochs 40 --out lstm.decoder.zip
 
-Load it back with ``LSTMIntentDecoder.load("lstm_decoder.pt")`` (or ``IntentDecoder.load``).
+Load it back with ``LSTMIntentDecoder.load("lstm.decoder.zip")`` (or ``IntentDecoder.load``).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--held-out", type=float, default=0.2, help="fraction of episodes held out")
     parser.add_argument("--seed", type=int, default=0, help="seeds rollouts (episode i: seed + i) and training")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    parser.add_argument("--out", default="lstm_decoder.pt", help="where to save the decoder")
+    parser.add_argument("--out", default="lstm.decoder.zip", help="where to save the decoder")
     args = parser.parse_args(argv)
 
     th.set_num_threads(args.threads)

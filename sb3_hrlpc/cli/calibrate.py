@@ -27,8 +27,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         run,
         epilog="A person first flies alone with the pad shown and records it:\n"
         "  hrlpc play --solo --episodes 30 --record me.jsonl\n"
-        "  hrlpc calibrate --flights me.jsonl --out me_decoder.pt\n"
-        "  hrlpc play --decoder me_decoder.pt\n"
+        "  hrlpc calibrate --flights me.jsonl --out me.decoder.zip\n"
+        "  hrlpc play --decoder me.decoder.zip\n"
         "30 episodes measured well (docs/results.md); with fewer than about 20 the default decoder is better for the\n"
         "project's own pilots.",
     )
@@ -74,7 +74,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     calibrate.add_argument("--check-seed", type=int, default=100_000, help="seed of the first check episode")
     calibrate.add_argument(
-        "--out", type=output_file, default=f"{DEFAULT_OUT}/calibrated_decoder.pt", help="file the decoder is saved to"
+        "--out",
+        type=output_file,
+        default=f"{DEFAULT_OUT}/calibrated.decoder.zip",
+        help="file the decoder is saved to (a safe decoder file: JSON and safetensors in a zip; the name is kept as "
+        "given)",
     )
     calibrate.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return calibrate

@@ -126,8 +126,9 @@ def add_copilot_options(p: argparse.ArgumentParser, required: bool, thresholds: 
         "--decoder",
         help="intent decoder: bayes; gain-tolerant (bayes plus 150 random gain variants of the expert, for pilots "
         "tuned otherwise); adaptive (bayes, then a model of each pilot learned from their landings on "
-        "the pad: AdaptiveIntentDecoder); prior; or a file from hrlpc train-decoder, hrlpc calibrate or hrlpc play "
-        "--save-decoder (default: the copilot's saved decoder, bayes for a .zip)",
+        "the pad: AdaptiveIntentDecoder); prior; or a decoder file (.decoder.zip, safe to load) from hrlpc "
+        "train-decoder, hrlpc calibrate or hrlpc play --save-decoder (default: the copilot's saved decoder, bayes for "
+        "an HRLPC model .zip)",
     )
     p.add_argument(
         "--member",

@@ -51,7 +51,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         type=output_file,
         metavar="FILE",
         help="with --decoder adaptive: save the decoder learned from your landings on the pad to FILE at the end "
-        "(it needs 10 landings), to fly with later: --decoder FILE",
+        "(it needs 10 landings; a safe decoder file, e.g. me.decoder.zip), to fly with later: --decoder FILE",
     )
     return play
 

@@ -25,7 +25,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     decoder.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
     decoder.add_argument("--seed", type=int, default=0, help="seed of the episodes and the network")
     decoder.add_argument(
-        "--out", type=output_file, default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to"
+        "--out",
+        type=output_file,
+        default=f"{DEFAULT_OUT}/lstm.decoder.zip",
+        help="file the decoder is saved to (a safe decoder file: JSON and safetensors in a zip; the name is kept as "
+        "given)",
     )
     decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return decoder

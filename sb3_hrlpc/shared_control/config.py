@@ -23,7 +23,7 @@ from sb3_hrlpc.shared_control.trust import OutcomeTrust
 DECODER_NAMES = ("bayes", "gain-tolerant", "adaptive", "prior")
 _DECODER_CHOICES = (
     "give 'bayes', 'gain-tolerant', 'adaptive', 'prior' or a decoder file written by `hrlpc train-decoder`, "
-    "`hrlpc calibrate` or `hrlpc play --save-decoder` (.pt)"
+    "`hrlpc calibrate` or `hrlpc play --save-decoder` (.decoder.zip)"
 )
 
 
@@ -38,9 +38,11 @@ def decoder_from_spec(spec: str | os.PathLike) -> Any:
 
     ``bayes`` is :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, ``gain-tolerant`` its variant for
     pilots tuned otherwise, ``adaptive`` an :class:`~sb3_hrlpc.shared_control.intent.AdaptiveIntentDecoder` and
-    ``prior`` a :class:`~sb3_hrlpc.shared_control.intent.PriorMeanDecoder`; a path is read by ``IntentDecoder.load``.
+    ``prior`` a :class:`~sb3_hrlpc.shared_control.intent.PriorMeanDecoder`; a path is read by ``IntentDecoder.load``
+    (a safe decoder file: nothing is unpickled; an old torch-pickled one only with torch's safe loader).
 
-    :raises ValueError: for a folder, a missing file or a file that is not a saved decoder
+    :raises ValueError: for a folder, a missing file or a file that is not a saved decoder (a pickle that cannot be
+        read safely included)
     """
     from sb3_hrlpc.shared_control import intent
 
@@ -59,7 +61,7 @@ def decoder_from_spec(spec: str | os.PathLike) -> Any:
         raise ValueError(f"decoder {str(spec)!r}: no such file; {_DECODER_CHOICES}.")
     try:
         return intent.IntentDecoder.load(path)
-    except Exception as e:  # torch's unpickler, a dict that is no decoder, ...: all mean "not a decoder file"
+    except Exception as e:  # a damaged or foreign file, an unregistered class, ...: all mean "not a decoder file"
         raise ValueError(
             f"decoder {str(spec)!r} is not a saved intent decoder ({_first_line(e)}); {_DECODER_CHOICES}."
         ) from None

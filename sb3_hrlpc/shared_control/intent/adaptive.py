@@ -33,11 +33,11 @@ Each environment of a batch is one pilot, as with ``BayesianIntentDecoder(rememb
 :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` then flies every pilot's episodes in order in its own
 environment. :meth:`forget_pilots` starts afresh; another number of environments means other pilots. What was
 learned is not part of the decoder's file (:meth:`save` keeps the settings); :meth:`calibrated_decoder` returns an
-environment's learned decoder, which saves and loads on its own (``hrlpc play --decoder learned.pt``).
+environment's learned decoder, which saves and loads on its own (``hrlpc play --decoder learned.decoder.zip``).
 
     policy = SharedControlPolicy.pretrained(intent=AdaptiveIntentDecoder())
     evaluate_shared_control(policy, pilots, n_episodes=50)     # learns each pilot over its 50 episodes
-    policy.intent.calibrated_decoder(env=0).save("pilot_0.pt")
+    policy.intent.calibrated_decoder(env=0).save("pilot_0.decoder.zip")
 
 Measured in ``experiments/intent_from_use.py`` (``experiments/results/intent_from_use.md``).
 """

@@ -154,7 +154,7 @@ def train_lstm_decoder(
     ``held_out_fraction`` of the episodes is kept aside to measure the mean absolute target error before
     training and after each epoch.
 
-    From the command line: ``python examples/train_intent_decoder.py --episodes 600 --out lstm_decoder.pt``.
+    From the command line: ``python examples/train_intent_decoder.py --episodes 600 --out lstm.decoder.zip``.
 
     :param pilots: the pilots that fly the rollouts (list or mapping name -> pilot); default
         ``pilot_population()``
