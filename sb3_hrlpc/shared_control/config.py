@@ -45,6 +45,7 @@ def decoder_from_spec(spec: str | os.PathLike) -> Any:
         read safely included)
     """
     from sb3_hrlpc.shared_control import intent
+    from sb3_hrlpc.shared_control.decoder_file import DecoderFileError
 
     builders = {
         "bayes": intent.default_intent_decoder,
@@ -61,6 +62,10 @@ def decoder_from_spec(spec: str | os.PathLike) -> Any:
         raise ValueError(f"decoder {str(spec)!r}: no such file; {_DECODER_CHOICES}.")
     try:
         return intent.IntentDecoder.load(path)
+    except DecoderFileError as e:  # it says what the file is and what to do
+        reason = _first_line(e)
+        reason = "it" + reason[len(str(path)) :] if reason.startswith(str(path)) else reason
+        raise ValueError(f"decoder {str(spec)!r} is not a saved intent decoder: {reason}") from None
     except Exception as e:  # a damaged or foreign file, an unregistered class, ...: all mean "not a decoder file"
         raise ValueError(
             f"decoder {str(spec)!r} is not a saved intent decoder ({_first_line(e)}); {_DECODER_CHOICES}."

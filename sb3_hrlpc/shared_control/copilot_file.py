@@ -220,6 +220,11 @@ class SafeArchive:
     save_with: str
     error: type[ValueError]
 
+    @property
+    def a_what(self) -> str:
+        """:attr:`what` with its article (``"a copilot file"``, ``"an intent decoder file"``)."""
+        return f"{'an' if self.what[:1] in 'aeiou' else 'a'} {self.what}"
+
 
 #: The copilot file.
 COPILOT = SafeArchive(
@@ -280,12 +285,12 @@ def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict
 def _describe_foreign(shown: str, head: bytes, kind: SafeArchive) -> str:
     if head[:1] == b"\x80":  # the PROTO opcode that starts every pickle of protocol 2 or later
         return (
-            f"{shown} is a Python pickle, not a {kind.what}. Unpickling can run any code, so sb3_hrlpc refuses to "
+            f"{shown} is a Python pickle, not {kind.a_what}. Unpickling can run any code, so sb3_hrlpc refuses to "
             f"load it (files saved by sb3_hrlpc before the safe format were pickles: save them again with "
             f"{kind.save_with} from a trusted installation)."
         )
     return (
-        f"{shown} is not a {kind.what}: not a zip archive (truncated, corrupt or another kind of file). Save one "
+        f"{shown} is not {kind.a_what}: not a zip archive (truncated, corrupt or another kind of file). Save one "
         f"with {kind.save_with}."
     )
 
@@ -309,7 +314,7 @@ def read_archive(
         if not source.exists():
             raise FileNotFoundError(f"No {kind.what} {shown}.")
         if source.is_dir():
-            raise kind.error(f"{shown} is a directory; give the path of a {kind.what} ({kind.suffix}).")
+            raise kind.error(f"{shown} is a directory; give the path of {kind.a_what} ({kind.suffix}).")
         with open(source, "rb") as file:
             head = file.read(64)
     else:
@@ -325,10 +330,10 @@ def read_archive(
             if missing:
                 hints = [hint for member, hint in _FOREIGN_ARCHIVES.items() if member in names]
                 hint = f" ({hints[0]})" if hints else ""
-                raise kind.error(f"{shown} is not a {kind.what}: it lacks {sorted(missing)}{hint}.")
+                raise kind.error(f"{shown} is not {kind.a_what}: it lacks {sorted(missing)}{hint}.")
             for name in (kind.config_name, WEIGHTS_NAME):
                 if archive.getinfo(name).file_size > MAX_MEMBER_BYTES:
-                    raise kind.error(f"{shown}: {name} is larger than {MAX_MEMBER_BYTES} bytes; refused.")
+                    raise kind.error(f"{shown} has a part {name} larger than {MAX_MEMBER_BYTES} bytes; refused.")
             config = json.loads(archive.read(kind.config_name).decode("utf-8"))
             tensors = load(archive.read(WEIGHTS_NAME))
     except kind.error:
@@ -338,7 +343,7 @@ def read_archive(
             f"{shown} is a damaged {kind.what} ({type(e).__name__}: {e}); download or save it again."
         ) from e
     if not isinstance(config, dict) or config.get("format") != kind.format:
-        raise kind.error(f"{shown} is not a {kind.what} (its {kind.config_name} has no format {kind.format!r}).")
+        raise kind.error(f"{shown} is not {kind.a_what} (its {kind.config_name} has no format {kind.format!r}).")
     version = config.get("format_version", 0)
     if not isinstance(version, int) or version > kind.format_version:
         raise kind.error(

@@ -105,7 +105,7 @@ def load_decoder(
     try:
         return decoder_from_json(data, tensors, base)
     except CopilotFileError as e:
-        raise DecoderFileError(f"{shown}: {e}") from None
+        raise DecoderFileError(f"{shown} holds a decoder that cannot be rebuilt: {e}") from None
     except (KeyError, TypeError, ValueError) as e:
         raise DecoderFileError(
             f"{shown} is a damaged intent decoder file: its configuration is incomplete or wrong "
@@ -119,7 +119,10 @@ def _check_class(data: Any, shown: str, base: type[IntentDecoder]) -> None:
     if not isinstance(name, str):
         raise DecoderFileError(f"{shown} is a damaged intent decoder file: it names no decoder class.")
     if name not in IntentDecoder._registry:
-        raise DecoderFileError(f"{shown}: {UnknownDecoderClassError(name, sorted(IntentDecoder._registry))}")
+        known = sorted(IntentDecoder._registry)
+        raise DecoderFileError(
+            f"{shown} names a class no decoder is registered as. {UnknownDecoderClassError(name, known)}"
+        )
     if not issubclass(IntentDecoder._registry[name], base):
         raise TypeError(f"{shown} holds a {name}, not a {base.__name__}; load it with IntentDecoder.load.")
 
@@ -168,13 +171,15 @@ def _load_torch_file(
             f"with {_RESAVE}."
         )
     try:
-        data = th.load(source, map_location=device, weights_only=True)
+        with warnings.catch_warnings():  # torch's notes on what it met add nothing to the error below
+            warnings.simplefilter("ignore")
+            data = th.load(source, map_location=device, weights_only=True)
     except Exception:  # torch's restricted unpickler met something other than tensors and plain values
         raise DecoderFileError(
-            f"{shown} is a pickle that torch's safe loader cannot read (an old-format Bayesian decoder's pilot "
-            f"models, or not a decoder at all); unpickling it fully could run any code, so sb3_hrlpc refuses it. "
-            f"Rebuild the decoder in code and save it with {_RESAVE}, or, only if you trust the file, unpickle it "
-            "yourself with torch.load and pass the dict to IntentDecoder.from_dict."
+            f"{shown} is a pickle that torch's safe loader cannot read (an old-format Bayesian decoder, or not a "
+            "decoder at all), and a full unpickle could run any code: sb3_hrlpc refuses it. Rebuild the decoder in "
+            f"code and save it with {_RESAVE}, or, only if you trust the file, unpickle it yourself with torch.load "
+            "and pass the dict to IntentDecoder.from_dict."
         ) from None
     if not isinstance(data, Mapping) or "class" not in data:
         raise DecoderFileError(f"{shown} is a torch file but not a saved intent decoder (it has no 'class' entry).")
