@@ -252,21 +252,30 @@ def test_bayesian_decoder_uses_the_heuristic_pilot_by_default():
 @pytest.mark.parametrize("index", range(3), ids=["prior", "lstm", "bayes"])
 def test_save_load_and_dict_round_trips_give_identical_estimates(rollouts, tmp_path, index):
     decoder = make_decoders()[index]
-    expected = decoder.decode_episodes(rollouts.observations[:4], rollouts.lengths[:4])
-    path = tmp_path / "decoder.pt"
-    decoder.save(path)
+    copies = [IntentDecoder.from_dict(decoder.to_dict()), pickle.loads(pickle.dumps(decoder))]
+    saved = decoder
+    if index == 2:  # a decoder file names its pilot models: a pilot of the populations, or a HeuristicPilot's gains
+        with pytest.raises(ValueError, match="'toward_target' cannot be saved by name"):
+            decoder.save(tmp_path / "toward_target.decoder.zip")
+        assert not (tmp_path / "toward_target.decoder.zip").exists()
+        from sb3_hrlpc.pilots import HeuristicPilot
+
+        saved = BayesianIntentDecoder(HeuristicPilot(position_gain=0.8), n_candidates=21, forgetting=0.9)
+    path = tmp_path / "decoder.decoder.zip"
+    saved.save(path)
     buffer = io.BytesIO()
-    decoder.save(buffer)
+    saved.save(buffer)
     buffer.seek(0)
-    copies = [
-        IntentDecoder.load(path),
-        type(decoder).load(buffer),
-        IntentDecoder.from_dict(decoder.to_dict()),
-        pickle.loads(pickle.dumps(decoder)),
-    ]
-    for copy in copies:
-        assert type(copy) is type(decoder)
-        np.testing.assert_array_equal(copy.decode_episodes(rollouts.observations[:4], rollouts.lengths[:4]), expected)
+    for original, copy in [
+        *((decoder, copy) for copy in copies),
+        (saved, IntentDecoder.load(path)),
+        (saved, type(saved).load(buffer)),
+    ]:
+        assert type(copy) is type(original)
+        np.testing.assert_array_equal(
+            copy.decode_episodes(rollouts.observations[:4], rollouts.lengths[:4]),
+            original.decode_episodes(rollouts.observations[:4], rollouts.lengths[:4]),
+        )
 
 
 def test_loading_a_file_as_the_wrong_decoder_class_fails(tmp_path):

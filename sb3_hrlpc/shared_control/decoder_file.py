@@ -30,7 +30,7 @@ import os
 import warnings
 import zipfile
 from collections.abc import Mapping
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import torch as th
 
@@ -43,7 +43,9 @@ from sb3_hrlpc.shared_control.copilot_file import (
     read_archive,
     write_archive,
 )
-from sb3_hrlpc.shared_control.intent.base import IntentDecoder, UnknownDecoderClassError
+
+if TYPE_CHECKING:
+    from sb3_hrlpc.shared_control.intent.base import IntentDecoder
 
 FORMAT = "sb3_hrlpc.intent_decoder"
 FORMAT_VERSION = 1
@@ -84,18 +86,21 @@ def save_decoder(decoder: IntentDecoder, target: str | os.PathLike | BinaryIO) -
 
 
 def load_decoder(
-    source: str | os.PathLike | BinaryIO, base: type[IntentDecoder] = IntentDecoder, device: str | th.device = "cpu"
+    source: str | os.PathLike | BinaryIO, base: type[IntentDecoder] | None = None, device: str | th.device = "cpu"
 ) -> IntentDecoder:
     """Read a decoder written by :func:`save_decoder` (or, safely, an old torch-pickled one).
 
     :param source: a path or a binary file object
-    :param base: the decoder must be of this class or a subclass
+    :param base: the decoder must be of this class or a subclass; ``None``: any ``IntentDecoder``
     :param device: where the tensors of an old (torch) file are mapped
     :raises FileNotFoundError: when ``source`` is a path that does not exist
     :raises DecoderFileError: (a ``ValueError``) when it is not a decoder file, is damaged, names a class the
         decoders' registry does not hold, or is a pickle that cannot be read safely
     :raises TypeError: when it holds a decoder that is not a ``base``
     """
+    from sb3_hrlpc.shared_control.intent.base import IntentDecoder  # intent.base saves and loads through this module
+
+    base = IntentDecoder if base is None else base
     shown = str(source) if isinstance(source, (str, os.PathLike)) else str(getattr(source, "name", "the file given"))
     if _is_torch_file(source):
         return _load_torch_file(source, shown, base, device)
@@ -115,6 +120,8 @@ def load_decoder(
 
 def _check_class(data: Any, shown: str, base: type[IntentDecoder]) -> None:
     """Refuse a saved decoder whose class is not a registered ``base``, before anything is built."""
+    from sb3_hrlpc.shared_control.intent.base import IntentDecoder, UnknownDecoderClassError
+
     name = data.get("class") if isinstance(data, Mapping) else None
     if not isinstance(name, str):
         raise DecoderFileError(f"{shown} is a damaged intent decoder file: it names no decoder class.")

@@ -34,6 +34,7 @@ import numpy as np
 import torch as th
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM, TARGET_LIMIT
+from sb3_hrlpc.shared_control.decoder_file import load_decoder, save_decoder
 
 #: Version of the dict / file format written by :meth:`IntentDecoder.to_dict`.
 FORMAT_VERSION = 1
@@ -251,8 +252,6 @@ class IntentDecoder(ABC):
         :raises ValueError: when a part cannot be saved without pickle (a Bayesian decoder whose pilot models are
             not named pilots of the populations or plain ``HeuristicPilot``)
         """
-        from sb3_hrlpc.shared_control.decoder_file import save_decoder
-
         save_decoder(self, path)
 
     @classmethod
@@ -271,8 +270,6 @@ class IntentDecoder(ABC):
             class, or is a pickle that cannot be read safely
         :raises TypeError: when called on a subclass and the file holds another decoder
         """
-        from sb3_hrlpc.shared_control.decoder_file import load_decoder
-
         return load_decoder(path, cls, device)
 
     # ------------------------------------------------------------------ subclass hooks
