@@ -151,7 +151,7 @@ def one_line_error(capsys, code, argv):
         (["tune", "--model", "{zip}", "--out", "{zip}/sub"], "--out: .* cannot be made: .* is a file, not a folder"),
         (["train", "--out", "{zip}/sub"], "--out: .* cannot be made: .* is a file, not a folder"),
         (["demo", "--out", "{zip}"], "--out: .* is a file; give a folder"),
-        (["calibrate", "--out", "{zip}/c.pt"], "--out: .* cannot be written: .* is a file, not a folder"),
+        (["calibrate", "--out", "{zip}/c.decoder.zip"], "--out: .* cannot be written: .* is a file, not a folder"),
         (["train-decoder", "--out", "{dir}"], "--out: .* is a folder; give a file's path"),
         (["play", "--record", "{zip}/flights.jsonl"], "--record: .* cannot be written: .* is a file"),
         (["play", "--log", "{dir}"], "--log: .* is a folder; give a file's path"),
@@ -160,7 +160,7 @@ def one_line_error(capsys, code, argv):
         (["tune", "--model", "{zip}", "--study-name", " "], "--study-name is empty"),
         (["play", "--solo", "--alpha", "0", "--decoder", "adaptive"], "--solo .* --alpha, --decoder would do nothing"),
         (["play", "--solo", "--trust", "none", "--cost-memory", "none"], "--solo .* --cost-memory, --trust would do"),
-        (["train-decoder", "--episodes", "1", "--out", "{dir}/d.pt"], "--episodes 1: Too few episodes"),
+        (["train-decoder", "--episodes", "1", "--out", "{dir}/d.decoder.zip"], "--episodes 1: Too few episodes"),
     ],
 )
 def test_a_mistake_is_one_line_and_an_exit_code_not_a_traceback(trained, capsys, argv, message):

@@ -35,7 +35,7 @@ def test_train_hrlpc_example_prints_the_member_table_and_saves_a_loadable_model(
 
 def test_train_intent_decoder_example_saves_a_decoder_that_loads(tmp_path, capsys):
     example = load_example("train_intent_decoder")
-    out = tmp_path / "lstm.pt"
+    out = tmp_path / "lstm.decoder.zip"
     example.main(["--episodes", "10", "--epochs", "1", "--max-steps", "40", "--hidden-size", "8", "--out", str(out)])
     assert "held-out mean |target error|" in capsys.readouterr().out
     decoder = IntentDecoder.load(out)

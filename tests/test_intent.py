@@ -279,7 +279,7 @@ def test_save_load_and_dict_round_trips_give_identical_estimates(rollouts, tmp_p
 
 
 def test_loading_a_file_as_the_wrong_decoder_class_fails(tmp_path):
-    path = tmp_path / "prior.pt"
+    path = tmp_path / "prior.decoder.zip"
     PriorMeanDecoder().save(path)
     with pytest.raises(TypeError, match="PriorMeanDecoder, not a LSTMIntentDecoder"):
         LSTMIntentDecoder.load(path)

@@ -151,8 +151,8 @@ def test_a_copilot_with_it_learns_from_outcomes_and_it_saves_its_settings(tmp_pa
     decoder = AdaptiveIntentDecoder(min_landings=4, refit_every=3, lags=(3,), population_weight=0.3)
     policy = SharedControlPolicy.pretrained(intent=decoder, trust=None)
     assert policy.learns_from_outcomes
-    decoder.save(tmp_path / "adaptive.pt")
-    loaded = IntentDecoder.load(tmp_path / "adaptive.pt")
+    decoder.save(tmp_path / "adaptive.decoder.zip")
+    loaded = IntentDecoder.load(tmp_path / "adaptive.decoder.zip")
     assert isinstance(loaded, AdaptiveIntentDecoder) and loaded._config() == decoder._config()
 
 

@@ -282,8 +282,8 @@ def test_bad_calibration_data_and_parameters_raise_clear_errors():
 
 def test_the_cli_loads_a_saved_calibrated_decoder_for_play_and_evaluate(tmp_path, calibrated):
     decoder = calibrated[0]
-    decoder.save(tmp_path / "calibrated.pt")
-    loaded = _load_decoder(str(tmp_path / "calibrated.pt"))
+    decoder.save(tmp_path / "calibrated.decoder.zip")
+    loaded = _load_decoder(str(tmp_path / "calibrated.decoder.zip"))
     assert isinstance(loaded, CalibratedIntentDecoder) and repr(loaded) == repr(decoder)
 
 
@@ -304,7 +304,7 @@ def test_recorded_flights_become_the_same_episodes_as_rollouts_of_that_pilot():
 def test_hrlpc_calibrate_fits_recorded_flights_and_the_decoder_loads_for_play(tmp_path, capsys):
     flights = tmp_path / "me.jsonl"
     record_flights(BangBangPilot(), 4, path=flights, seed=0, max_steps=120)
-    out = tmp_path / "me_decoder.pt"
+    out = tmp_path / "me.decoder.zip"
     assert main(["calibrate", "--flights", str(flights), "--epochs", "5", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "4 recorded flights of bang_bang" in printed and "hrlpc play --decoder" in printed
@@ -317,7 +317,7 @@ def test_hrlpc_calibrate_fits_recorded_flights_and_the_decoder_loads_for_play(tm
 
 
 def test_hrlpc_calibrate_a_simulated_pilot_compares_with_the_default_decoder(tmp_path, capsys):
-    out = tmp_path / "late.pt"
+    out = tmp_path / "late.decoder.zip"
     args = ["calibrate", "--pilot", "volunteer_11_late_noisy", "--episodes", "3", "--epochs", "2", "--max-steps", "80"]
     assert main([*args, "--check-episodes", "2", "--lags", "3", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -327,7 +327,7 @@ def test_hrlpc_calibrate_a_simulated_pilot_compares_with_the_default_decoder(tmp
 
 
 def test_hrlpc_calibrate_rejects_a_missing_file_an_unknown_pilot_and_a_corrupt_flight_file(tmp_path, capsys):
-    out = str(tmp_path / "d.pt")
+    out = str(tmp_path / "d.decoder.zip")
     assert main(["calibrate", "--flights", str(tmp_path / "none.jsonl"), "--out", out]) == 2
     assert "no such file" in capsys.readouterr().err
     assert main(["calibrate", "--pilot", "nobody", "--out", out]) == 2
@@ -341,4 +341,4 @@ def test_hrlpc_calibrate_rejects_a_missing_file_an_unknown_pilot_and_a_corrupt_f
     short = ["calibrate", "--pilot", "volunteer_01_steady", "--episodes", "1", "--epochs", "1", "--max-steps", "20"]
     assert main([*short, "--population-weight", "1", "--out", out]) == 2
     assert "--population-weight: must be in [0, 1)" in capsys.readouterr().err
-    assert not (tmp_path / "d.pt").exists()
+    assert not (tmp_path / "d.decoder.zip").exists()

@@ -112,8 +112,8 @@ def test_gain_tolerant_decoder_finds_a_retuned_expert_better_than_the_default(re
 def test_a_weighted_decoder_round_trips_through_a_file_and_old_files_load_with_equal_weights(retuned_flights, tmp_path):
     decoder = gain_tolerant_intent_decoder(n_variants=5)
     episodes = (retuned_flights.observations[:3], retuned_flights.lengths[:3])
-    decoder.save(tmp_path / "decoder.pt")
-    loaded = IntentDecoder.load(tmp_path / "decoder.pt")
+    decoder.save(tmp_path / "decoder.decoder.zip")
+    loaded = IntentDecoder.load(tmp_path / "decoder.decoder.zip")
     np.testing.assert_array_equal(loaded.model_weights, decoder.model_weights)
     np.testing.assert_array_equal(loaded.decode_episodes(*episodes), decoder.decode_episodes(*episodes))
     old = default_intent_decoder().to_dict()

@@ -229,7 +229,7 @@ def test_a_copilot_with_a_trust_learns_each_played_episodes_outcome(tmp_path):
 
 def test_hrlpc_play_saves_only_a_decoder_that_learned_and_says_what_it_still_needs(tmp_path, copilot, capsys):
     path = copilot.save(tmp_path / "copilot.zip")
-    saved = tmp_path / "learned.pt"
+    saved = tmp_path / "learned.decoder.zip"
     common = ["--model", str(path), "--episodes", "1", "--max-steps", "10", "--log", str(tmp_path / "log.csv")]
     assert main(["play", *common, "--save-decoder", str(saved)]) == 2  # the copilot's decoder learns nothing
     assert "--save-decoder saves what the copilot's decoder learned" in capsys.readouterr().err

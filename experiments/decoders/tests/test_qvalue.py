@@ -193,7 +193,7 @@ def test_qvalue_decoder_saves_its_config_but_not_its_q_function(tmp_path):
     decoder = QValueIntentDecoder(target_q, temperature=0.3, n_candidates=11, epsilon=0.1, member="loose")
     sequence = boltzmann_sequence(0.1, 40, np.random.default_rng(5), 0.3)[None]
     expected = decoder.decode_episodes(sequence)
-    path = tmp_path / "qvalue.pt"
+    path = tmp_path / "qvalue.decoder.zip"
     decoder.save(path)
     copies = [IntentDecoder.load(path), IntentDecoder.from_dict(decoder.to_dict()), pickle.loads(pickle.dumps(decoder))]
     for copy in copies:
