@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_hrlpc.common.seeding import check_seed
 from sb3_hrlpc.pilots.base import N_ACTIONS, OBS_DIM, spawn_seeds
 
 FLIGHT_FORMAT = "sb3_hrlpc.flights/1"
@@ -321,6 +322,7 @@ def record_flights(
 
     if int(n_flights) != n_flights or n_flights < 0:
         raise ValueError(f"n_flights must be a non-negative integer, got {n_flights!r}.")
+    seed = check_seed(seed)
     name = str(getattr(pilot, "name", type(pilot).__name__))
     env = LunarLanderTarget(**(env_kwargs or {}))
     flights = []

@@ -10,10 +10,13 @@ from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
     CommandError,
     add_command,
+    check_writable,
     make_console,
     non_negative_int,
     output_file,
     positive_int,
+    random_seed,
+    refuse_to_replace,
     write_through_partial,
 )
 
@@ -47,7 +50,9 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     calibrate.add_argument("--episodes", type=positive_int, default=30, help="calibration episodes of --pilot")
     calibrate.add_argument("--epochs", type=positive_int, default=40, help="passes over the calibration steps")
     calibrate.add_argument("--max-steps", type=positive_int, default=300, help="steps of each episode used")
-    calibrate.add_argument("--seed", type=int, default=0, help="seed of the calibration episodes and of the fit")
+    calibrate.add_argument(
+        "--seed", type=random_seed, default=0, help="seed of the calibration episodes and of the fit"
+    )
     calibrate.add_argument(
         "--lags",
         type=positive_int,
@@ -72,7 +77,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="with --pilot: other episodes on which the default and the calibrated decoder are compared; 0 for none "
         "(default: %(default)s)",
     )
-    calibrate.add_argument("--check-seed", type=int, default=100_000, help="seed of the first check episode")
+    calibrate.add_argument("--check-seed", type=random_seed, default=100_000, help="seed of the first check episode")
     calibrate.add_argument(
         "--out", type=output_file, default=f"{DEFAULT_OUT}/calibrated_decoder.pt", help="file the decoder is saved to"
     )
@@ -100,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
             f"calibrated model alone), got {args.population_weight}."
         )
     out = pathlib.Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
+    refuse_to_replace([out], args.overwrite)
+    check_writable(out, folder=False)
     console = make_console()
     pilot = None
     if args.flights:

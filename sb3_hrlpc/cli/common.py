@@ -7,7 +7,11 @@ import argparse
 import os
 import pathlib
 import sys
+import tempfile
+from collections.abc import Sequence
 from typing import Any
+
+from sb3_hrlpc.common.seeding import MAX_SEED
 
 #: Folder under which the commands write by default.
 DEFAULT_OUT = "hrlpc_runs"
@@ -182,6 +186,14 @@ def cost_memory(text: str) -> float | None:
     return value
 
 
+def random_seed(text: str) -> int:
+    """A random seed: a whole number in [0, 2**32 - 1], what gymnasium, numpy and Optuna accept (argparse type)."""
+    value = _int(text)
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be a whole number between 0 and {MAX_SEED}, got {text}")
+    return value
+
+
 def positive_float(text: str) -> float:
     """A finite number > 0 (argparse type)."""
     value = non_negative_float(text)
@@ -267,9 +279,72 @@ def add_command(sub: Any, name: str, help_text: str, run: Any, epilog: str | Non
     return parser
 
 
+# ---------------------------------------------------------------------------- outputs
+def check_writable(path: str | os.PathLike, flag: str = "--out", folder: bool = True) -> None:
+    """Refuse, before any work starts, an output that cannot be written: a probe file is made (and removed at once)
+    in the folder that will hold it, or in the nearest existing folder above it when that is still missing, so that
+    a command never works for an hour and then fails to save. Nothing is created or left behind.
+
+    :param path: the output: a folder (``folder=True``) or a file
+    :param flag: the option that named it, for the message
+    :param folder: whether ``path`` is a folder the command writes in, or a file it writes
+    :raises CommandError: naming the option, the path and the reason
+    """
+    path = pathlib.Path(path)
+    if not folder and path.is_file() and not os.access(path, os.W_OK):
+        raise CommandError(f"{flag} {str(path)!r}: the file cannot be written (no permission); give another path.")
+    existing = (path if folder else path.parent).absolute()
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    try:
+        handle, probe = tempfile.mkstemp(prefix=".hrlpc_write_probe_", dir=existing)
+    except OSError as e:
+        raise CommandError(
+            f"{flag} {str(path)!r} cannot be written: {str(existing)!r} does not take new files "
+            f"({e.strerror or type(e).__name__}); give a folder you can write to."
+        ) from None
+    os.close(handle)
+    os.unlink(probe)
+
+
+def refuse_to_replace(paths: Sequence[str | os.PathLike], overwrite: bool, flag: str = "--out") -> None:
+    """The rule of every command that writes results: an existing output is never replaced unless ``--overwrite``
+    is given, and the check comes before any work.
+
+    :param paths: the files the command will write (those that exist are named in the message)
+    :param overwrite: whether ``--overwrite`` was given
+    :param flag: the option that names the outputs (``--out``)
+    :raises CommandError: when one of ``paths`` exists and ``overwrite`` is false
+    """
+    existing = [str(p) for p in map(pathlib.Path, paths) if p.exists()]
+    if not existing or overwrite:
+        return
+    one = len(existing) == 1
+    listing = repr(existing[0]) if one else f"{existing[0]!r} and {len(existing) - 1} more of its outputs"
+    raise CommandError(
+        f"{listing} already exist{'s' if one else ''}; pass --overwrite to replace {'it' if one else 'them'}, or "
+        f"give another {flag}."
+    )
+
+
+def add_overwrite_option(parser: argparse.ArgumentParser, what: str) -> None:
+    """The ``--overwrite`` flag of a command that refuses to replace its outputs (:func:`refuse_to_replace`).
+
+    :param parser: the command's parser
+    :param what: what it replaces, for the help (``"an existing --out file"``)
+    """
+    parser.add_argument("--overwrite", action="store_true", help=f"replace {what}")
+
+
 def write_through_partial(obj: Any, out: pathlib.Path) -> None:
-    """``obj.save`` to ``out`` through a temporary file, so that a crash while saving never leaves half a file."""
+    """``obj.save`` to ``out`` through a temporary file, so that a crash while saving never leaves half a file (nor
+    the temporary file)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial")
-    obj.save(partial)
-    os.replace(partial, out)
+    try:
+        obj.save(partial)
+        os.replace(partial, out)
+    except BaseException:
+        if partial.is_file():
+            partial.unlink()
+        raise

@@ -12,6 +12,8 @@ from sb3_hrlpc.cli.common import (
     LOOSE_MEMBER_OPTIONS,
     MODEL_FILE,
     add_command,
+    add_overwrite_option,
+    check_writable,
     fraction,
     frame_table,
     make_console,
@@ -19,7 +21,12 @@ from sb3_hrlpc.cli.common import (
     output_folder,
     positive_int,
     print_results,
+    random_seed,
+    refuse_to_replace,
 )
+
+#: What ``hrlpc demo`` writes in ``--out`` (beside its TensorBoard logs, which add a run each time).
+OUTPUTS = ("pilots.csv", MODEL_FILE, "copilot.zip", "shared_control.csv", "shared_control.png", "trade_off.csv")
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -40,10 +47,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         default=0.3,
         help="beta in [0, 1], the tolerance for dangerous human actions",
     )
-    demo.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation episodes")
+    demo.add_argument("--seed", type=random_seed, default=0, help="seed of training and of the evaluation episodes")
     demo.add_argument(
         "--out", type=output_folder, default=f"{DEFAULT_OUT}/demo", help="folder for logs, models, CSV and plots"
     )
+    add_overwrite_option(demo, "the outputs of an earlier demo in OUT (its tables, model, copilot and plot)")
     return demo
 
 
@@ -61,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
 
     console = make_console()
     out = pathlib.Path(args.out)
+    refuse_to_replace([out / name for name in OUTPUTS], args.overwrite, "--out folder")
+    check_writable(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
 

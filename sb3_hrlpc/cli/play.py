@@ -9,9 +9,11 @@ from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
     CommandError,
     add_command,
+    check_writable,
     non_negative_int,
     output_file,
     positive_int,
+    random_seed,
 )
 from sb3_hrlpc.cli.copilot import add_copilot_options, copilot_options_given, load_copilot
 
@@ -34,7 +36,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     add_copilot_options(play, required=False)
     play.add_argument("--solo", action="store_true", help="fly alone, without the copilot")
     play.add_argument("--episodes", type=non_negative_int, default=3, help="episodes to fly")
-    play.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    play.add_argument("--seed", type=random_seed, default=0, help="seed of the first episode")
     play.add_argument("--max-steps", type=positive_int, help="end an episode after this many steps (default: none)")
     play.add_argument(
         "--log", type=output_file, default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to"
@@ -71,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
             them = "it" if len(ignored) == 1 else "them"
             options = ", ".join(ignored)
             raise CommandError(f"--solo flies without the copilot, so {options} would do nothing: drop {them}.")
+    for flag, path in (("--log", args.log), ("--record", args.record), ("--save-decoder", args.save_decoder)):
+        if path:  # before any flight is flown, so that none is lost
+            check_writable(path, flag, folder=False)
     if args.record:  # before any flight is flown, so that none is lost
         from sb3_hrlpc.demonstrations import check_flight_file
 

@@ -15,12 +15,15 @@ from sb3_hrlpc.cli.common import (
     MODEL_FILE,
     CommandError,
     add_command,
+    check_writable,
     first_line,
     make_console,
     make_training_env,
     non_negative_int,
     output_folder,
     positive_int,
+    random_seed,
+    refuse_to_replace,
 )
 
 
@@ -83,7 +86,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "person's top-1 and top-2 actions), beside the others (default: none)",
     )
     train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
-    train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")
+    train.add_argument("--seed", type=random_seed, default=0, help="seed of the model and the environments")
     train.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
     train.add_argument("--progress-bar", action="store_true", help="show a progress bar")
     train.add_argument(
@@ -100,10 +103,8 @@ def run(args: argparse.Namespace) -> int:
     console = make_console()
     out = pathlib.Path(args.out)
     final = out / MODEL_FILE
-    if final.exists() and not args.overwrite:
-        raise CommandError(
-            f"{str(final)!r} already exists; pass --overwrite to replace it, or give another --out folder."
-        )
+    refuse_to_replace([final], args.overwrite, "--out folder")
+    check_writable(out)
     constraints = member_constraints(args.constraints)
     if args.constraints_from:  # the person's own flights: their top-1 and top-2 actions, beside the others
         from sb3_hrlpc.constraints.demonstration import demonstration_constraints
@@ -142,8 +143,12 @@ def run(args: argparse.Namespace) -> int:
         )
         raise
     partial = out / "hrlpc_model.partial.zip"  # written whole, then renamed: a crash while saving loses nothing
-    model.save(partial)
-    os.replace(partial, final)
+    try:
+        model.save(partial)
+        os.replace(partial, final)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     console.print(f"Model saved to {final}")
     print(model.members_table())
     return 0

@@ -10,10 +10,13 @@ from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
     CommandError,
     add_command,
+    check_writable,
     first_line,
     make_console,
     output_file,
     positive_int,
+    random_seed,
+    refuse_to_replace,
     write_through_partial,
 )
 
@@ -23,7 +26,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     decoder = add_command(sub, "train-decoder", "train the LSTM intent decoder on pilot rollouts", run)
     decoder.add_argument("--episodes", type=positive_int, default=300, help="pilot episodes to train on")
     decoder.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
-    decoder.add_argument("--seed", type=int, default=0, help="seed of the episodes and the network")
+    decoder.add_argument("--seed", type=random_seed, default=0, help="seed of the episodes and the network")
     decoder.add_argument(
         "--out", type=output_file, default=f"{DEFAULT_OUT}/lstm_decoder.pt", help="file the decoder is saved to"
     )
@@ -37,8 +40,8 @@ def run(args: argparse.Namespace) -> int:
     from sb3_hrlpc.shared_control.intent import train_lstm_decoder
 
     out = pathlib.Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise CommandError(f"{args.out!r} already exists; pass --overwrite to replace it, or give another --out.")
+    refuse_to_replace([out], args.overwrite)
+    check_writable(out, folder=False)
     try:
         decoder, history = train_lstm_decoder(
             pilot_population(), n_episodes=args.episodes, seed=args.seed, epochs=args.epochs, progress_bar=True

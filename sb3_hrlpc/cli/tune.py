@@ -9,14 +9,19 @@ from typing import Any
 
 from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
+    EXIT_INTERRUPTED,
     CommandError,
     add_command,
+    add_overwrite_option,
+    check_writable,
     fraction,
     frame_table,
     make_console,
     non_negative_float,
     output_folder,
     positive_int,
+    random_seed,
+    refuse_to_replace,
 )
 from sb3_hrlpc.cli.copilot import add_copilot_options, load_copilot
 
@@ -43,10 +48,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="workers with the same study name and storage share trials (default: hrlpc_alpha_beta, "
         "hrlpc_trade_off with --trade-off)",
     )
-    tune.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (the same for all workers)")
+    tune.add_argument(
+        "--seed", type=random_seed, default=0, help="seed of the evaluation episodes (the same for all workers)"
+    )
     tune.add_argument(
         "--sampler-seed",
-        type=int,
+        type=random_seed,
         help="sampler seed, one per worker (default: --seed + the trials in the study: a rerun draws new points)",
     )
     tune.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
@@ -91,7 +98,44 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         default=f"{DEFAULT_OUT}/tune",
         help="folder for the study database, trials.csv, copilot",
     )
+    add_overwrite_option(
+        tune, "an earlier run's trials.csv, copilot_tuned.zip and Pareto front in OUT (the study itself is continued)"
+    )
     return tune
+
+
+#: What ``hrlpc tune`` writes in ``--out`` beside the study's database, which a rerun continues.
+OUTPUTS = ("trials.csv", "copilot_tuned.zip", "pareto_front.csv", "pareto_front.png")
+
+
+def write_trials(study: Any, out: pathlib.Path, trade_off: bool) -> pathlib.Path:
+    """Write every trial of ``study`` (number, value(s), parameters, attributes and state) to ``out``/trials.csv."""
+    frame = study.trials_dataframe(attrs=("number", "values" if trade_off else "value", "params", "user_attrs"))
+    frame["state"] = [t.state.name for t in study.get_trials(deepcopy=False)]
+    trials_csv = out / "trials.csv"
+    frame.to_csv(trials_csv, index=False)
+    return trials_csv
+
+
+def interrupted_report(interrupt: Any, out: pathlib.Path, trade_off: bool) -> str:
+    """Write what an interrupted study finished (trials.csv, and the tuned copilot when a trial completed) and say
+    where, in one line."""
+    from sb3_hrlpc.tuning import trial_counts
+
+    study = interrupt.study
+    if not study.get_trials(deepcopy=False):
+        return "interrupted (Ctrl-C) before any trial finished; nothing written."
+    trials_csv = write_trials(study, out, trade_off)
+    counts = trial_counts(study)
+    written = f"trials in {str(trials_csv)!r}"
+    if interrupt.tuned is not None:
+        path = interrupt.tuned.save(out / "copilot_tuned.zip")
+        written += f", the best of them as {str(path)!r}"
+    elif counts["complete"] == 0:
+        written += " (no trial completed, so no tuned copilot)"
+    else:
+        written += " (every completed trial scored the same, so no tuned copilot)"
+    return f"interrupted (Ctrl-C) after {counts['complete']} completed trials; kept the {written}."
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         FlatStudyWarning,
         StudySettings,
         TrialSettings,
+        TuningInterrupted,
         all_trials_score_the_same,
         pareto_front,
         pick_trade_off,
@@ -123,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.study_name is not None and not args.study_name.strip():
         raise CommandError("--study-name is empty; give a name, or leave it out for the default.")
+    refuse_to_replace([out / name for name in OUTPUTS], args.overwrite, "--out folder")
+    check_writable(out)
     copilot = load_copilot(args)
     if (args.rule or copilot.rule) != "hrlpc" and copilot.trust is not None:
         raise CommandError(
@@ -162,10 +209,9 @@ def run(args: argparse.Namespace) -> int:
         if created and not any(out.iterdir()):
             out.rmdir()
         raise CommandError(str(e), code=1) from None
-    frame = study.trials_dataframe(attrs=("number", "values" if args.trade_off else "value", "params", "user_attrs"))
-    frame["state"] = [t.state.name for t in study.get_trials(deepcopy=False)]
-    trials_csv = out / "trials.csv"
-    frame.to_csv(trials_csv, index=False)
+    except TuningInterrupted as interrupt:  # Ctrl-C: keep what finished
+        raise CommandError(interrupted_report(interrupt, out, args.trade_off), code=EXIT_INTERRUPTED) from None
+    trials_csv = write_trials(study, out, args.trade_off)
     counts = trial_counts(study)
     console.print(
         f"Study {study.study_name!r}, trials: "

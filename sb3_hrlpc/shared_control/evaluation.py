@@ -13,6 +13,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from sb3_hrlpc.common.masking import masked_argmax_np
+from sb3_hrlpc.common.seeding import check_seed
 from sb3_hrlpc.envs.lunar_lander_target import LunarLanderTarget
 from sb3_hrlpc.envs.wrappers import SharedAutonomyEnv
 from sb3_hrlpc.pilots.base import named_pilots
@@ -340,6 +341,7 @@ def evaluate_shared_control(
             f"evaluate_shared_control flies a copilot, got {type(policy).__name__}: wrap a trained model as "
             "SharedControlPolicy(model, alpha=..., beta=...), or use SharedControlPolicy.pretrained()."
         )
+    seed = check_seed(seed, allow_none=False)  # before any episode: gymnasium refuses a negative one
     named = named_pilots(pilots)
     check_copyable(named)
     seeds = [seed + j for j in range(n_episodes)]

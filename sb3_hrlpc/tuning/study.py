@@ -3,6 +3,7 @@ shared by several workers)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import pathlib
 import warnings
@@ -43,6 +44,24 @@ PRUNERS = ("median", "halving", "none")
 
 class FlatStudyWarning(UserWarning):
     """Every completed trial of a study scored the same: its "best" thresholds are an arbitrary draw."""
+
+
+class TuningInterrupted(KeyboardInterrupt):
+    """Ctrl-C (a :class:`KeyboardInterrupt`) stopped a study; it carries what finished, so that nothing is lost.
+
+    It is a ``KeyboardInterrupt``, so code that catches Ctrl-C catches it as before.
+
+    :param study: the study, holding every trial that finished before the interruption (the trial that was running
+        is marked failed by Optuna)
+    :param tuned: the copilot of the finished trials (:func:`tune_copilot` sets it when a trial completed and the
+        trials do not all score the same), else ``None``
+    """
+
+    def __init__(self, study: optuna.Study, tuned: SharedControlPolicy | None = None) -> None:
+        complete = sum(t.state == TrialState.COMPLETE for t in study.get_trials(deepcopy=False))
+        super().__init__(f"tuning of the study {study.study_name!r} interrupted after {complete} completed trials")
+        self.study = study
+        self.tuned = tuned
 
 
 def make_sampler(
@@ -192,14 +211,19 @@ def _optimize(
     if settings.total_trials is not None:
         states = (TrialState.COMPLETE, TrialState.PRUNED)
         callbacks.append(optuna.study.MaxTrialsCallback(int(settings.total_trials), states=states))
-    study.optimize(
-        objective,
-        n_trials=int(n_trials),
-        timeout=settings.timeout,
-        n_jobs=settings.n_jobs,
-        callbacks=callbacks,
-        show_progress_bar=settings.progress_bar,
-    )
+    try:
+        study.optimize(
+            objective,
+            n_trials=int(n_trials),
+            timeout=settings.timeout,
+            n_jobs=settings.n_jobs,
+            callbacks=callbacks,
+            show_progress_bar=settings.progress_bar,
+        )
+    except KeyboardInterrupt as interrupt:  # Ctrl-C: hand the finished trials on
+        if isinstance(interrupt, TuningInterrupted):
+            raise
+        raise TuningInterrupted(study) from interrupt
     if all_trials_score_the_same(study):
         warnings.warn(
             f"Every completed trial of the study {study.study_name!r} scored the same ({study.trials[0].values}): "
@@ -376,14 +400,29 @@ def tune_copilot(
     :param trials: how trials fly and what they search (:class:`TrialSettings`)
     :param study: where the study lives and how this worker runs it (:class:`StudySettings`)
     :return: the study and a new policy with the chosen alpha and beta
+    :raises TuningInterrupted: on Ctrl-C, carrying the study and, when a trial completed, the copilot of the trials
+        that finished
     """
     settings = CopilotConfig.from_policy(copilot)
     if rule is not None:
         settings = dataclasses.replace(settings, rule=rule)
-    if trade_off:
-        result = tune_trade_off(copilot.model, pilots, n_trials, max_crash_rate, settings, trials, study)
-    else:
-        result = tune_alpha_beta(copilot.model, pilots, n_trials, settings, trials, study, crash_weight)
+    try:
+        if trade_off:
+            result = tune_trade_off(copilot.model, pilots, n_trials, max_crash_rate, settings, trials, study)
+        else:
+            result = tune_alpha_beta(copilot.model, pilots, n_trials, settings, trials, study, crash_weight)
+    except TuningInterrupted as interrupt:
+        completed = any(t.state == TrialState.COMPLETE for t in interrupt.study.get_trials(deepcopy=False))
+        if completed and not all_trials_score_the_same(interrupt.study):
+            with contextlib.suppress(ValueError):  # no trial the rule can pick (none meets a crash limit): no copilot
+                interrupt.tuned = best_shared_control(
+                    interrupt.study,
+                    copilot.model,
+                    intent=settings.make_decoder(),
+                    similarity=copilot.similarity,
+                    win_tolerance=win_tolerance,
+                )
+        raise
     intent = settings.make_decoder()
     if all_trials_score_the_same(result):
         return result, settings.build(copilot.model, intent=intent)

@@ -11,6 +11,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sb3_hrlpc.common.layout import N_ACTIONS, STATE_DIM
+from sb3_hrlpc.common.seeding import check_seed
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
 from sb3_hrlpc.pilots.base import named_pilots
 from sb3_hrlpc.shared_control.intent.base import IntentDecoder
@@ -114,6 +115,7 @@ def collect_pilot_rollouts(
     if int(n_episodes) < 1 or int(max_steps) < 1:
         raise ValueError(f"n_episodes and max_steps must be >= 1, got {n_episodes} and {max_steps}.")
     n_episodes, max_steps = int(n_episodes), int(max_steps)
+    seed = check_seed(seed, allow_none=False)
     envs = [SharedAutonomyEnv(LunarLanderTarget(**(env_kwargs or {})), pilot) for _, pilot in items]
     obs_dim = envs[0].observation_space.shape[0]
     observations = np.zeros((n_episodes, max_steps, obs_dim), dtype=np.float32)
