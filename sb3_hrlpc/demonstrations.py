@@ -106,6 +106,12 @@ class Flight:
         for label, values in (("actions", actions), ("applied", applied)):
             if len(values) and (values.min() < 0 or values.max() >= N_ACTIONS):
                 raise ValueError(f"Flight {label} must lie in [0, {N_ACTIONS}), got values {np.unique(values)}.")
+        if not np.isfinite(float(self.target_x)):
+            raise ValueError(f"Flight target_x must be a finite number, got {self.target_x}.")
+        finite = np.isfinite(obs).all(axis=1)
+        if not finite.all():
+            step = int(np.argmin(finite))
+            raise ValueError(f"Flight observations must be finite numbers, got {obs[step].tolist()} at step {step}.")
         if self.mode not in ("solo", "shared"):
             raise ValueError(f"Flight mode must be 'solo' or 'shared', got {self.mode!r}.")
         object.__setattr__(self, "observations", obs)
@@ -267,7 +273,8 @@ def read_flights(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list
 
     :param paths: one file or a sequence of files
     :raises FileNotFoundError: when a file does not exist
-    :raises ValueError: when a line is not a flight of this format (the message names the file and line)
+    :raises ValueError: when a line is not a flight of this format, or a flight holds a non-finite number or an
+        action out of range (the message names the file, the line and the episode)
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -276,13 +283,17 @@ def read_flights(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list
         if not path.is_file():
             raise FileNotFoundError(f"No flight file {path} (record one with `hrlpc play --record {path}`).")
         with open(path, encoding="utf-8") as file:
+            episode = 0
             for number, line in enumerate(file, start=1):
                 if not line.strip():
                     continue
+                episode += 1
                 try:
                     flights.append(Flight.from_json(json.loads(line)))
                 except (ValueError, TypeError, KeyError) as e:
-                    raise ValueError(f"{path}, line {number}: not a recorded flight ({e}).") from e
+                    raise ValueError(
+                        f"{path}, line {number}: not a recorded flight (episode {episode} of the file: {e})."
+                    ) from e
     return flights
 
 

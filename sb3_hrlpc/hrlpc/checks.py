@@ -36,6 +36,65 @@ def check_positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def _whole_number(name: str, value: Any, lowest: int, meaning: str = "") -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lowest:
+        raise ValueError(f"{name} must be a whole number >= {lowest}{meaning}, got {value!r}.")
+
+
+def _number_in(name: str, value: Any, low: float, high: float, low_open: bool = False) -> None:
+    ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool) and low <= value <= high
+    if not ok or (low_open and value == low):
+        raise ValueError(f"{name} must be a number in {'(' if low_open else '['}{low}, {high}], got {value!r}.")
+
+
+def check_training_numbers(
+    buffer_size: Any,
+    learning_starts: Any,
+    batch_size: Any,
+    gradient_steps: Any,
+    tau: Any,
+    gamma: Any,
+    exploration: tuple[Any, Any, Any],
+    max_grad_norm: Any,
+    stats_window_size: Any,
+    looser_check_observations: Any,
+    seed: Any,
+) -> None:
+    """Refuse, when HRLPC is built, numbers that would fail later (``batch_size=0`` divides by zero in the
+    optimiser's settings, a negative seed fails in gymnasium's reset), each with a :class:`ValueError` naming it.
+
+    :param buffer_size: replay buffer capacity, >= 1
+    :param learning_starts: warm-up steps before learning, >= 0
+    :param batch_size: minibatch size, >= 1
+    :param gradient_steps: gradient steps per rollout, >= 0, or -1 (as many as env steps)
+    :param tau: soft update coefficient, in [0, 1]
+    :param gamma: discount factor, in [0, 1]
+    :param exploration: ``(exploration_fraction, exploration_initial_eps, exploration_final_eps)``: the fraction in
+        (0, 1], the rates in [0, 1]
+    :param max_grad_norm: ``None`` or a number > 0
+    :param stats_window_size: episodes of SB3's rollout statistics, >= 1
+    :param looser_check_observations: replay observations of the looser-than check, >= 1
+    :param seed: ``None`` or a whole number in [0, 2**32 - 1]
+    """
+    from sb3_hrlpc.common.seeding import check_seed
+
+    _whole_number("buffer_size", buffer_size, 1)
+    _whole_number("learning_starts", learning_starts, 0)
+    _whole_number("batch_size", batch_size, 1)
+    _whole_number("gradient_steps", gradient_steps, -1, " (-1: as many as the env steps collected)")
+    _number_in("tau", tau, 0.0, 1.0)
+    _number_in("gamma", gamma, 0.0, 1.0)
+    fraction, initial_eps, final_eps = exploration
+    _number_in("exploration_fraction", fraction, 0.0, 1.0, low_open=True)
+    _number_in("exploration_initial_eps", initial_eps, 0.0, 1.0)
+    _number_in("exploration_final_eps", final_eps, 0.0, 1.0)
+    if max_grad_norm is not None:
+        _number_in("max_grad_norm", max_grad_norm, 0.0, float("inf"), low_open=True)
+    _whole_number("stats_window_size", stats_window_size, 1)
+    _whole_number("looser_check_observations", looser_check_observations, 1)
+    check_seed(seed)
+
+
 def check_conservative_weight(conservative_weight: float) -> float:
     """Return ``conservative_weight`` as a float; raise unless it is ``>= 0``."""
     if not float(conservative_weight) >= 0:

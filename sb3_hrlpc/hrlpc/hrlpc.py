@@ -159,6 +159,11 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     ) -> None:
         env = maybe_make_env(env, verbose)  # as SB3 makes a gym id, but here: its spaces are checked first
         checks.check_action_space(env)
+        exploration = (exploration_fraction, exploration_initial_eps, exploration_final_eps)
+        checks.check_training_numbers(
+            *(buffer_size, learning_starts, batch_size, gradient_steps, tau, gamma, exploration, max_grad_norm),
+            *(stats_window_size, looser_check_observations, seed),
+        )
         self.update_members = checks.check_choice("update_members", update_members, checks.UPDATE_MEMBERS)
         self._init_bandit_settings(ucb_c, return_range, min_explore_share)  # held until the bandit exists
         self.n_quantiles = checks.check_positive_int("n_quantiles", n_quantiles)

@@ -193,16 +193,29 @@ def constraint_from_json(config: dict[str, Any]) -> PolicyConstraint:
 # ====================================================================== the archive
 def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict[str, th.Tensor]) -> pathlib.Path:
     """Write ``copilot.json`` and ``weights.safetensors`` into a zip at ``path`` (atomically: a temporary file is
-    renamed once complete)."""
+    renamed once complete; whatever fails, no temporary file is left behind).
+
+    :raises IsADirectoryError: when ``path`` is a folder (or becomes one while the file is written)
+    """
     from safetensors.torch import save
 
     path = pathlib.Path(path)
+    if path.is_dir():
+        example = path / "copilot.zip"
+        raise IsADirectoryError(f"{path} is a folder; give the copilot file's path, for example {example}.")
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(path.name + ".partial")
-    with zipfile.ZipFile(temporary, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        archive.writestr(CONFIG_NAME, json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, **config}))
-        archive.writestr(WEIGHTS_NAME, save({k: v.detach().cpu().contiguous() for k, v in tensors.items()}))
-    os.replace(temporary, path)
+    try:
+        with zipfile.ZipFile(temporary, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr(CONFIG_NAME, json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, **config}))
+            archive.writestr(WEIGHTS_NAME, save({k: v.detach().cpu().contiguous() for k, v in tensors.items()}))
+        os.replace(temporary, path)
+    except BaseException as error:
+        if temporary.is_file():
+            temporary.unlink()
+        if isinstance(error, OSError) and path.is_dir():  # made a folder while the file was written
+            raise IsADirectoryError(f"{path} is a folder; give the copilot file's path.") from error
+        raise
     return path
 
 

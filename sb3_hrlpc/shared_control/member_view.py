@@ -59,11 +59,9 @@ class MemberView:
                 "tune a copilot, sb3_hrlpc.tuning.tune_copilot(copilot, ...)."
             )
         is_hrlpc = hasattr(model, "members") and hasattr(model, "q_values")
-        if not is_hrlpc and not hasattr(model, "action_space"):
-            hint = " (a path: load it first, HRLPC.load(path))" if isinstance(model, (str, os.PathLike)) else ""
-            raise TypeError(
-                f"model must be a trained HRLPC or sb3-contrib QR-DQN model, got {type(model).__name__}{hint}."
-            )
+        is_qrdqn = hasattr(getattr(model, "policy", None), "quantile_net") and hasattr(model, "action_space")
+        if not (is_hrlpc or is_qrdqn):
+            raise TypeError(wrong_model_message(model))
         check_model_spaces(model)
         self.model = model
         if is_hrlpc:
@@ -86,6 +84,20 @@ class MemberView:
         with th.no_grad():
             obs_tensor, _ = policy.obs_to_tensor(observations)
             return policy.quantile_net(obs_tensor).mean(dim=1).cpu().numpy()
+
+
+def wrong_model_message(model: Any) -> str:
+    """What to say when ``model`` is not a trained model a copilot can use (an env, a path, a policy, ...)."""
+    if isinstance(model, (str, os.PathLike)):
+        hint = " (a path: load it first, HRLPC.load(path))"
+    elif callable(getattr(model, "step", None)) and callable(getattr(model, "reset", None)):
+        hint = " (an environment: pass the model trained on it, for example HRLPC('MlpPolicy', env, ...).learn(...))"
+    else:
+        hint = ""
+    return (
+        f"model must be a trained HRLPC, MaskableQRDQN or QRDQN model (for example HRLPC.load(path)), got "
+        f"{type(model).__name__}{hint}."
+    )
 
 
 def check_model_spaces(model: Any) -> None:

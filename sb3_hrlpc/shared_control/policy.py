@@ -109,6 +109,8 @@ class SharedControlPolicy:
         cost_memory: float | None = None,
         trust: OutcomeTrust | None = None,
     ) -> None:
+        if intent is not None:  # before the model: a decoder passed wrongly says so whatever the model
+            check_intent_decoder(intent)
         self.override_action = check_override_action(override_action)
         self.arbitration_actions = arbitration_actions
         self.min_q_range = check_min_q_range(min_q_range)

@@ -325,7 +325,8 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         :param learn_repeat: fit the repeat probability ``rho`` with the pilot model (see above)
         :param decoder_kwargs: the decoder's parameters (``n_candidates``, ``hidden_size``, ``epsilon``, ...)
         :return: the calibrated decoder and its training history
-        :raises ValueError: on an empty dataset, or observations that are not shared-autonomy ones
+        :raises ValueError: on an empty dataset, observations that are not shared-autonomy ones, a target or
+            observation that is not a finite number, or a fit whose result is not finite
         """
         decoder = cls(**decoder_kwargs)
         observations = np.asarray(dataset.observations)
@@ -336,6 +337,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         mask = dataset.mask
         if len(dataset) == 0 or not mask.any():
             raise ValueError("The calibration dataset has no steps; fly at least one calibration episode.")
+        dataset.check_finite()
         targets = np.broadcast_to(np.asarray(dataset.targets, dtype=np.float32)[:, None], mask.shape)[mask]
         rows = observations[mask]
         actions = decoder._pilot_actions(rows.astype(np.float32))
@@ -384,6 +386,13 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         if learn_repeat:  # below 1, as the decoder requires
             decoder.repeat_probability = min(float(th.sigmoid(repeat_logit.detach())), 0.99)
         history.repeat_probability = decoder.repeat_probability
+        weights = th.cat([p.detach().reshape(-1) for p in decoder.network.parameters()])
+        if not (np.isfinite([*history.loss, decoder.repeat_probability]).all() and bool(weights.isfinite().all())):
+            raise ValueError(
+                f"The calibration diverged: its loss, weights or repeat probability (rho = "
+                f"{decoder.repeat_probability}) are not finite numbers, so no decoder is made. Try a smaller "
+                f"learning_rate (got {learning_rate}) or fewer epochs."
+            )
         with th.no_grad():
             history.accuracy = float((decoder.network(features).argmax(dim=1) == labels).float().mean())
         return decoder, history

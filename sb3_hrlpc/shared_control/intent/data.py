@@ -42,6 +42,20 @@ class IntentDataset:
         """``(N, T)`` True where a step is part of its episode."""
         return np.arange(self.observations.shape[1])[None, :] < self.lengths[:, None]
 
+    def check_finite(self) -> None:
+        """Raise a :class:`ValueError` naming the first episode (index, pilot and seed) whose target or whose
+        observations within its length hold a non-finite number (NaN or inf): nothing can be learnt from it."""
+        targets = np.asarray(self.targets, dtype=np.float64)
+        steps = np.where(self.mask[:, :, None], np.asarray(self.observations, dtype=np.float64), 0.0)
+        bad = ~np.isfinite(targets) | ~np.isfinite(steps).all(axis=(1, 2))
+        if bad.any():
+            i = int(np.argmax(bad))
+            what = f"target {targets[i]}" if not np.isfinite(targets[i]) else "a non-finite observation"
+            raise ValueError(
+                f"Episode {i} of the dataset (pilot {self.pilot_names[i]}, seed {self.seeds[i]}) has {what}; every "
+                "target and observation must be a finite number. Leave that episode out, or record it again."
+            )
+
     @classmethod
     def from_flights(cls, flights: Sequence[Any], max_steps: int | None = None) -> IntentDataset:
         """Recorded flights (:mod:`sb3_hrlpc.demonstrations`, e.g. ``hrlpc play --solo --record``) as episodes.
