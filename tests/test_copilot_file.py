@@ -1,6 +1,7 @@
 """The copilot file: JSON configuration and safetensors weights in a zip; nothing unpickled, nothing imported."""
 
 import json
+import pathlib
 import pickle
 import zipfile
 
@@ -292,3 +293,31 @@ def test_the_shipped_copilot_told_no_outcome_acts_as_the_copilot_before_it_learn
             action, states[i] = copilot.predict(obs[t : t + 1], state=states[i], episode_start=np.array([t == 0]))
             overridden[i] += int(action[0] != obs[t, 8:].argmax())
     assert overridden[0] > overridden[1]
+
+
+def test_saving_to_a_folder_or_failing_midway_leaves_no_temporary_file(tmp_path, hrlpc_model, monkeypatch):
+    copilot = SharedControlPolicy(hrlpc_model, alpha=0.5, beta=0.5, intent=PriorMeanDecoder())
+    folder = tmp_path / "copilots"
+    folder.mkdir()
+    with pytest.raises(IsADirectoryError, match="is a folder; give the copilot file's path"):
+        copilot.save(folder)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["copilots"]  # no copilots.partial
+    assert list(folder.iterdir()) == []
+
+    def a_folder_appears(source, target):  # the path becomes a folder while the file is written
+        pathlib.Path(target).mkdir()
+        raise IsADirectoryError(21, "Is a directory", str(target))
+
+    monkeypatch.setattr(copilot_file.os, "replace", a_folder_appears)
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        copilot.save(tmp_path / "late.zip")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["copilots", "late.zip"]  # late.zip: the folder
+    monkeypatch.undo()
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(copilot_file.zipfile.ZipFile, "writestr", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        copilot.save(tmp_path / "full.zip")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["copilots", "late.zip"]

@@ -221,3 +221,22 @@ def test_a_flight_file_that_starts_with_a_blank_line_still_takes_flights(tmp_pat
     path.write_text("\n" + path.read_text())  # read_flights skips blank lines, so appending must accept it too
     append_flights(path, expert_flights[1:2])
     assert len(read_flights(path)) == 2
+
+
+def test_a_flight_with_a_non_finite_target_or_state_is_refused_naming_the_file_line_and_episode(
+    tmp_path, expert_flights
+):
+    with pytest.raises(ValueError, match="target_x must be a finite number, got nan"):
+        Flight(np.zeros((2, 9)), np.zeros(2), np.zeros(2), float("nan"), "crashed", 0.0, "p")
+    states = np.zeros((3, 9))
+    states[1, 4] = np.inf
+    with pytest.raises(ValueError, match="observations must be finite numbers, .* at step 1"):
+        Flight(states, np.zeros(3), np.zeros(3), 0.0, "crashed", 0.0, "p")
+    path = tmp_path / "nan_target.jsonl"
+    append_flights(path, expert_flights[:2])
+    lines = path.read_text().splitlines()
+    lines[1] = lines[1].replace(f'"target_x":{expert_flights[1].target_x!r}', '"target_x":NaN')
+    assert "NaN" in lines[1]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"nan_target.jsonl, line 2: not a recorded flight \(episode 2 of the file"):
+        read_flights(path)

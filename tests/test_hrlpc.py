@@ -161,6 +161,29 @@ def test_bad_hyperparameters_are_rejected(kwargs, match):
         HRLPC("MlpPolicy", "CartPole-v1", cartpole_constraints(), **FAST, **kwargs)
 
 
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(batch_size=0), r"batch_size must be a whole number >= 1, got 0"),  # was a ZeroDivisionError
+        (dict(batch_size=32.5), r"batch_size must be a whole number >= 1, got 32.5"),
+        (dict(buffer_size=0), r"buffer_size must be a whole number >= 1"),
+        (dict(learning_starts=-1), r"learning_starts must be a whole number >= 0"),
+        (dict(gradient_steps=-2), r"gradient_steps must be a whole number >= -1 \(-1: as many"),
+        (dict(tau=1.5), r"tau must be a number in \[0.0, 1.0\]"),
+        (dict(gamma=-0.1), r"gamma must be a number in \[0.0, 1.0\]"),
+        (dict(exploration_fraction=0.0), r"exploration_fraction must be a number in \(0.0, 1.0\]"),
+        (dict(exploration_final_eps=2.0), r"exploration_final_eps must be a number in \[0.0, 1.0\]"),
+        (dict(max_grad_norm=0.0), r"max_grad_norm must be a number in \(0.0, inf\]"),
+        (dict(stats_window_size=0), r"stats_window_size must be a whole number >= 1"),
+        (dict(looser_check_observations=0), r"looser_check_observations must be a whole number >= 1"),
+        (dict(seed=-1), r"seed must be a whole number between 0 and 4294967295, got -1"),
+    ],
+)
+def test_numeric_arguments_out_of_range_are_a_value_error_at_construction(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        HRLPC("MlpPolicy", "CartPole-v1", cartpole_constraints(), **{**FAST, **kwargs})
+
+
 def test_the_users_policy_kwargs_are_left_as_given_so_they_can_be_reused_for_a_peer():
     policy_kwargs = dict(net_arch=[16])
     small_model(policy_kwargs=policy_kwargs)

@@ -280,6 +280,37 @@ def test_bad_calibration_data_and_parameters_raise_clear_errors():
         CalibratedIntentDecoder().step(np.zeros((2, 9), np.float32), CalibratedIntentDecoder().initial_state(2))
 
 
+def test_calibration_refuses_non_finite_data_and_a_fit_that_is_not_finite(monkeypatch):
+    observations = np.zeros((2, 5, 12), np.float32)
+    observations[:, :, 8] = 1.0  # the pilot's action: one-hot
+    names, seeds = np.array(["a", "b"]), np.array([3, 4])
+    nan_target = IntentDataset(observations, np.array([0.1, np.nan]), np.full(2, 5), names, seeds)
+    with pytest.raises(ValueError, match=r"Episode 1 of the dataset \(pilot b, seed 4\) has target nan"):
+        CalibratedIntentDecoder.fit(nan_target, epochs=1)
+    bad_state = observations.copy()
+    bad_state[0, 2, 1] = np.inf
+    dataset = IntentDataset(bad_state, np.zeros(2), np.full(2, 5), names, seeds)
+    with pytest.raises(ValueError, match=r"Episode 0 .* has a non-finite observation"):
+        CalibratedIntentDecoder.fit(dataset, epochs=1)
+    past_the_end = bad_state.copy()
+    past_the_end[0, 2, 1] = 0.0
+    past_the_end[0, 4, 1] = np.nan  # beyond the episode's length: padding, not data
+    fitted, _ = CalibratedIntentDecoder.fit(
+        IntentDataset(past_the_end, np.zeros(2), np.array([4, 5]), names, seeds), epochs=1
+    )
+    assert np.isfinite(fitted.repeat_probability)
+    import sb3_hrlpc.shared_control.intent.calibrated as calibrated_module
+
+    class Diverging(calibrated_module.NormalisedMLP):  # a fit that blows up: every logit NaN
+        def forward(self, features):
+            return super().forward(features) * float("nan")
+
+    monkeypatch.setattr(calibrated_module, "NormalisedMLP", Diverging)
+    finite = IntentDataset(observations, np.zeros(2), np.full(2, 5), names, seeds)
+    with pytest.raises(ValueError, match="The calibration diverged"):
+        CalibratedIntentDecoder.fit(finite, epochs=1)
+
+
 def test_the_cli_loads_a_saved_calibrated_decoder_for_play_and_evaluate(tmp_path, calibrated):
     decoder = calibrated[0]
     decoder.save(tmp_path / "calibrated.pt")

@@ -448,3 +448,16 @@ def test_the_printed_table_shows_the_out_of_bounds_rate(model):
         None, [TowardTargetPilot()], 1, modes=("pilot",), env_kwargs={"max_episode_steps": 20}
     )
     assert "out_of_bounds_rate" in str(results)
+
+
+def test_an_env_or_other_non_model_as_the_model_is_a_type_error_at_construction_that_says_what_to_pass():
+    with pytest.raises(TypeError, match=r"trained HRLPC, MaskableQRDQN or QRDQN .*got LunarLanderTarget \(an environ"):
+        SharedControlPolicy(LunarLanderTarget(), 0.6, 0.3)  # it has Discrete actions and 9-float observations
+    with pytest.raises(TypeError, match=r"trained HRLPC, MaskableQRDQN or QRDQN .*got dict"):
+        SharedControlPolicy({"action_space": None}, 0.6, 0.3, intent=ConstantDecoder())
+
+
+def test_a_negative_seed_is_refused_before_any_episode_is_flown(model):
+    copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
+    with pytest.raises(ValueError, match="seed must be a whole number between 0 and 4294967295, got -1"):
+        evaluate_shared_control(copilot, [TowardTargetPilot("a")], n_episodes=1, seed=-1)

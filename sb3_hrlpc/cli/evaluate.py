@@ -45,9 +45,9 @@ def run(args: argparse.Namespace) -> int:
     console = make_console()
     out = pathlib.Path(args.out)
     outputs = [out / name for name in OUTPUTS]
+    copilot = load_copilot(args)
     refuse_to_replace(outputs, args.overwrite, "--out folder")  # before the evaluation, so none is lost
     check_writable(out)
-    copilot = load_copilot(args)
     results = evaluate_shared_control(copilot, volunteer_population(), args.episodes, seed=args.seed, progress_bar=True)
     print_results(console, results, f"{copilot}, {args.episodes} episodes per pilot and mode")
     csv_path, plot_path = results.to_csv(outputs[0]), results.plot(outputs[1])

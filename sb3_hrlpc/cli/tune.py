@@ -168,14 +168,14 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.study_name is not None and not args.study_name.strip():
         raise CommandError("--study-name is empty; give a name, or leave it out for the default.")
-    refuse_to_replace([out / name for name in OUTPUTS], args.overwrite, "--out folder")
-    check_writable(out)
     copilot = load_copilot(args)
     if (args.rule or copilot.rule) != "hrlpc" and copilot.trust is not None:
         raise CommandError(
             f"--rule {args.rule or copilot.rule}: this copilot learns whom to trust ({copilot.trust!r}), and its trust "
             "needs the 'hrlpc' rule; tune with --rule hrlpc, or add --trust none to tune the copilot without it."
         )
+    refuse_to_replace([out / name for name in OUTPUTS], args.overwrite, "--out folder")
+    check_writable(out)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)  # after every check: a refused command leaves nothing behind
     study_settings = StudySettings(
