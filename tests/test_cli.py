@@ -1,8 +1,11 @@
 import argparse
+import json
 import os
+import pathlib
 import re
 import subprocess
 import sys
+import tempfile
 import zipfile
 
 import pandas as pd
@@ -15,6 +18,15 @@ from sb3_hrlpc.cli import build_parser, main
 from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control import OutcomeTrust
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def in_a_fresh_working_folder(tmp_path_factory, monkeypatch):
+    """Commands given no --out write in a fresh working folder: never in the repository, and never refused because
+    an earlier run left its outputs there."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
 
 
 @pytest.mark.parametrize("command", ["demo", "train", "train-decoder", "calibrate", "evaluate", "tune", "play"])
@@ -514,12 +526,12 @@ def test_python_dash_m_gives_one_line_errors_with_threads_after_the_command(trai
     model_path, _ = trained
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     argv = [sys.executable, "-m", "sb3_hrlpc", "evaluate", "--threads", "1", "--model", str(model_path.parent)]
-    done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300)
+    done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300, cwd=REPO)
     assert done.returncode == 2
     assert "Traceback" not in done.stderr
     assert done.stderr.strip().splitlines() == [done.stderr.strip()] and "is a folder" in done.stderr
     argv = [sys.executable, "-m", "sb3_hrlpc", "--threads", "1", "train", "--n-envs", "0"]
-    done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300)
+    done = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=300, cwd=REPO)
     assert done.returncode == 2 and done.stderr.strip() == (
         "hrlpc train: error: argument --n-envs: must be a whole number >= 1, got 0 (see hrlpc train --help)"
     )
@@ -530,5 +542,140 @@ def test_the_help_and_a_mistyped_option_answer_without_loading_torch():
         "import sys; from sb3_hrlpc.cli import build_parser; build_parser(); import sb3_hrlpc; "
         "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert done.stdout.split() == ["False", "False"], done.stderr
+
+
+# ---------------------------------------------------------------------------- bad input is refused before any work
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--seed", "-1"],
+        ["evaluate", "--seed", "-1"],
+        ["demo", "--seed", "-1"],
+        ["play", "--seed", "-1"],
+        ["train-decoder", "--seed", "-1"],
+        ["calibrate", "--pilot", "pilot_01_expert", "--check-seed", "-1"],
+        ["tune", "--model", "m.zip", "--sampler-seed", "-1"],
+        ["tune", "--model", "m.zip", "--seed", str(2**32)],
+    ],
+)
+def test_a_seed_out_of_range_is_a_one_line_error_of_every_command(capsys, argv):
+    line = one_line_error(capsys, 2, argv)
+    assert re.search(r"seed: must be a whole number between 0 and 4294967295, got (-1|4294967296)", line), line
+
+
+def takes_new_files(folder):
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError:
+        return False
+    return True
+
+
+@pytest.fixture
+def unwritable(tmp_path):
+    """A folder no file can be written in: a read-only folder, or as root (who writes anywhere) /sys."""
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    folder.chmod(0o500)
+    candidates = [folder, pathlib.Path("/sys")]
+    yield next((c for c in candidates if c.is_dir() and not takes_new_files(c)), None)
+    folder.chmod(0o700)
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(trained, unwritable, capsys, monkeypatch):
+    if unwritable is None:
+        pytest.skip("no folder here refuses new files")
+    model_path, _ = trained
+
+    def never(*args, **kwargs):
+        raise AssertionError("the work started although its output cannot be written")
+
+    monkeypatch.setattr(evaluation_module, "evaluate_shared_control", never)
+    monkeypatch.setattr(HRLPC, "learn", never)
+    out = unwritable / "results"
+    for argv in (
+        ["evaluate", "--model", str(model_path), "--out", str(out)],
+        ["tune", "--model", str(model_path), "--storage", "memory", "--out", str(out)],
+        ["demo", "--out", str(out)],
+        ["train", *TINY_TRAIN, "--out", str(out)],
+        ["calibrate", "--pilot", "pilot_01_expert", "--out", str(out / "decoder.pt")],
+        ["train-decoder", "--out", str(out / "decoder.pt")],
+        ["play", "--log", str(out / "log.csv")],
+    ):
+        line = one_line_error(capsys, 2, argv)
+        assert re.search(r"cannot be written: .* does not take new files", line), line
+        assert not out.exists()
+
+
+def test_tune_interrupted_by_ctrl_c_keeps_the_finished_trials_and_the_best_copilot(
+    trained, tmp_path, capsys, monkeypatch
+):
+    model_path, _ = trained
+    calls = []
+
+    class Scripted:  # the score grows with alpha
+        def __init__(self, policy, pilots):
+            calls.append(policy.alpha)
+            if len(calls) > 3 * 12:  # three trials of twelve volunteers finished, then Ctrl-C in the fourth
+                raise KeyboardInterrupt
+            self.rows = [{"pilot": n, "win_rate": policy.alpha, "crash_rate": 0.0, "fidelity": 0.5} for n in pilots]
+
+    monkeypatch.setattr(
+        objective_module, "evaluate_shared_control", lambda policy, pilots, *a, **k: Scripted(policy, pilots)
+    )
+    argv = ["tune", "--model", str(model_path), "--trials", "10", "--pruner", "none", "--storage", "memory"]
+    assert main([*argv, "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    line = err.strip().splitlines()[-1]  # after the progress bar
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert line.startswith("hrlpc tune: interrupted (Ctrl-C) after 3 completed trials; kept the trials in")
+    trials = pd.read_csv(tmp_path / "trials.csv")
+    assert list(trials["state"]) == ["COMPLETE", "COMPLETE", "COMPLETE", "FAIL"]
+    tuned = SharedControlPolicy.load(tmp_path / "copilot_tuned.zip")
+    assert str(tmp_path / "copilot_tuned.zip") in line
+    assert tuned.alpha == pytest.approx(trials.loc[trials["state"] == "COMPLETE", "params_alpha"].max())
+
+
+def test_calibrate_refuses_a_flight_whose_target_is_not_a_number_naming_the_file_and_episode(tmp_path, capsys):
+    from sb3_hrlpc.demonstrations import append_flights, record_flights
+    from sb3_hrlpc.pilots import HeuristicPilot
+
+    path = tmp_path / "me.jsonl"
+    append_flights(path, record_flights(HeuristicPilot(), 2, seed=0, max_steps=20))
+    first, second = path.read_text().splitlines()
+    data = json.loads(second)
+    data["target_x"] = float("nan")
+    path.write_text(first + "\n" + json.dumps(data) + "\n")
+    out = tmp_path / "decoder.pt"
+    line = one_line_error(capsys, 2, ["calibrate", "--flights", str(path), "--out", str(out)])
+    assert "me.jsonl, line 2" in line and "episode 2 of the file" in line and "target_x must be a finite" in line
+    assert not out.exists()
+
+
+def test_demo_evaluate_and_tune_refuse_to_replace_earlier_outputs_unless_overwrite(
+    trained, tmp_path, capsys, monkeypatch
+):
+    model_path, _ = trained
+    evaluate = ["evaluate", "--model", str(model_path), "--episodes", "1", "--decoder", "prior", "--out", str(tmp_path)]
+    assert main(evaluate) == 0
+    capsys.readouterr()  # its tables and progress bar
+    first = (tmp_path / "shared_control.csv").read_bytes()
+    assert "already exist; pass --overwrite to replace them" in one_line_error(capsys, 2, evaluate)
+    assert (tmp_path / "shared_control.csv").read_bytes() == first
+    assert main([*evaluate, "--seed", "1", "--overwrite"]) == 0
+    capsys.readouterr()
+    assert (tmp_path / "shared_control.csv").read_bytes() != first  # --overwrite replaces them
+
+    monkeypatch.setattr(HRLPC, "learn", lambda *a, **k: pytest.fail("demo started although it would replace"))
+    (tmp_path / "demo").mkdir()
+    (tmp_path / "demo" / "trade_off.csv").write_text("earlier\n")
+    line = one_line_error(capsys, 2, ["demo", "--out", str(tmp_path / "demo")])
+    assert "trade_off.csv' already exists; pass --overwrite to replace it" in line
+    (tmp_path / "tune").mkdir()
+    (tmp_path / "tune" / "trials.csv").write_text("earlier\n")
+    line = one_line_error(capsys, 2, ["tune", "--model", str(model_path), "--out", str(tmp_path / "tune")])
+    assert "trials.csv' already exists; pass --overwrite" in line
+    assert (tmp_path / "tune" / "trials.csv").read_text() == "earlier\n"
+    assert sorted(p.name for p in (tmp_path / "tune").iterdir()) == ["trials.csv"]  # no study started
