@@ -9,14 +9,19 @@ from typing import Any
 
 from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
+    EXIT_INTERRUPTED,
     CommandError,
     add_command,
+    add_overwrite_option,
+    check_writable,
     fraction,
     frame_table,
     make_console,
     non_negative_float,
     output_folder,
     positive_int,
+    random_seed,
+    refuse_to_replace,
 )
 from sb3_hrlpc.cli.copilot import add_copilot_options, load_copilot
 
@@ -43,10 +48,12 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="workers with the same study name and storage share trials (default: hrlpc_alpha_beta, "
         "hrlpc_trade_off with --trade-off)",
     )
-    tune.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (the same for all workers)")
+    tune.add_argument(
+        "--seed", type=random_seed, default=0, help="seed of the evaluation episodes (the same for all workers)"
+    )
     tune.add_argument(
         "--sampler-seed",
-        type=int,
+        type=random_seed,
         help="sampler seed, one per worker (default: --seed + the trials in the study: a rerun draws new points)",
     )
     tune.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
@@ -91,7 +98,45 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         default=f"{DEFAULT_OUT}/tune",
         help="folder for the study database, trials.csv, copilot",
     )
+    add_overwrite_option(
+        tune, "an earlier run's trials.csv, copilot_tuned.zip and Pareto front in OUT (the study itself is continued)"
+    )
     return tune
+
+
+#: What ``hrlpc tune`` writes in ``--out`` beside the study's database, which a rerun continues.
+OUTPUTS = ("trials.csv", "copilot_tuned.zip", "pareto_front.csv", "pareto_front.png")
+
+
+def write_trials(study: Any, out: pathlib.Path, win_tolerance: float) -> pathlib.Path:
+    """Write every trial of ``study`` (``trials_frame``: values, parameters, intervals, baseline and best marks,
+    state) to ``out``/trials.csv."""
+    from sb3_hrlpc.tuning import trials_frame
+
+    trials_csv = out / "trials.csv"
+    trials_frame(study, win_tolerance=win_tolerance).to_csv(trials_csv, index=False)
+    return trials_csv
+
+
+def interrupted_report(interrupt: Any, out: pathlib.Path, win_tolerance: float) -> str:
+    """Write what an interrupted study finished (trials.csv, and the tuned copilot when a trial completed) and say
+    where, in one line."""
+    from sb3_hrlpc.tuning import trial_counts
+
+    study = interrupt.study
+    if not study.get_trials(deepcopy=False):
+        return "interrupted (Ctrl-C) before any trial finished; nothing written."
+    trials_csv = write_trials(study, out, win_tolerance)
+    counts = trial_counts(study)
+    written = f"trials in {str(trials_csv)!r}"
+    if interrupt.tuned is not None:
+        path = interrupt.tuned.save(out / "copilot_tuned.zip")
+        written += f", the best of them as {str(path)!r}"
+    elif counts["complete"] == 0:
+        written += " (no trial completed, so no tuned copilot)"
+    else:
+        written += " (every completed trial scored the same, so no tuned copilot)"
+    return f"interrupted (Ctrl-C) after {counts['complete']} completed trials; kept the {written}."
 
 
 def run(args: argparse.Namespace) -> int:
@@ -104,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         NoiseWarning,
         StudySettings,
         TrialSettings,
+        TuningInterrupted,
         all_trials_score_the_same,
         best_trial,
         compare_with_baseline,
@@ -111,7 +157,6 @@ def run(args: argparse.Namespace) -> int:
         pick_trade_off,
         plot_pareto_front,
         trial_counts,
-        trials_frame,
         tune_copilot,
     )
 
@@ -133,6 +178,8 @@ def run(args: argparse.Namespace) -> int:
             f"--rule {args.rule or copilot.rule}: this copilot learns whom to trust ({copilot.trust!r}), and its trust "
             "needs the 'hrlpc' rule; tune with --rule hrlpc, or add --trust none to tune the copilot without it."
         )
+    refuse_to_replace([out / name for name in OUTPUTS], args.overwrite, "--out folder")
+    check_writable(out)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)  # after every check: a refused command leaves nothing behind
     study_settings = StudySettings(
@@ -167,8 +214,9 @@ def run(args: argparse.Namespace) -> int:
         if created and not any(out.iterdir()):
             out.rmdir()
         raise CommandError(str(e), code=1) from None
-    trials_csv = out / "trials.csv"
-    trials_frame(study, win_tolerance=args.win_tolerance).to_csv(trials_csv, index=False)
+    except TuningInterrupted as interrupt:  # Ctrl-C: keep what finished
+        raise CommandError(interrupted_report(interrupt, out, args.win_tolerance), code=EXIT_INTERRUPTED) from None
+    trials_csv = write_trials(study, out, args.win_tolerance)
     counts = trial_counts(study)
     console.print(
         f"Study {study.study_name!r}, trials: "

@@ -267,16 +267,28 @@ def write_archive(
         write(target)
         return None
     path = pathlib.Path(target)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; give the {kind.what}'s path, for example {path / 'name.zip'}.")
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(path.name + ".partial")
-    write(temporary)
-    os.replace(temporary, path)
+    try:  # whatever fails, no temporary file is left behind
+        write(temporary)
+        os.replace(temporary, path)
+    except BaseException as error:
+        if temporary.is_file():
+            temporary.unlink()
+        if isinstance(error, OSError) and path.is_dir():  # made a folder while the file was written
+            raise IsADirectoryError(f"{path} is a folder; give the {kind.what}'s path.") from error
+        raise
     return path
 
 
 def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict[str, th.Tensor]) -> pathlib.Path:
     """Write ``copilot.json`` and ``weights.safetensors`` into a zip at ``path`` (atomically: a temporary file is
-    renamed once complete)."""
+    renamed once complete; whatever fails, no temporary file is left behind).
+
+    :raises IsADirectoryError: when ``path`` is a folder (or becomes one while the file is written)
+    """
     written = write_archive(path, COPILOT, config, tensors)
     assert written is not None
     return written

@@ -11,6 +11,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sb3_hrlpc.common.layout import N_ACTIONS, STATE_DIM
+from sb3_hrlpc.common.seeding import check_seed
 from sb3_hrlpc.envs import LunarLanderTarget, SharedAutonomyEnv
 from sb3_hrlpc.pilots.base import named_pilots
 from sb3_hrlpc.shared_control.intent.base import IntentDecoder
@@ -40,6 +41,20 @@ class IntentDataset:
     def mask(self) -> np.ndarray:
         """``(N, T)`` True where a step is part of its episode."""
         return np.arange(self.observations.shape[1])[None, :] < self.lengths[:, None]
+
+    def check_finite(self) -> None:
+        """Raise a :class:`ValueError` naming the first episode (index, pilot and seed) whose target or whose
+        observations within its length hold a non-finite number (NaN or inf): nothing can be learnt from it."""
+        targets = np.asarray(self.targets, dtype=np.float64)
+        steps = np.where(self.mask[:, :, None], np.asarray(self.observations, dtype=np.float64), 0.0)
+        bad = ~np.isfinite(targets) | ~np.isfinite(steps).all(axis=(1, 2))
+        if bad.any():
+            i = int(np.argmax(bad))
+            what = f"target {targets[i]}" if not np.isfinite(targets[i]) else "a non-finite observation"
+            raise ValueError(
+                f"Episode {i} of the dataset (pilot {self.pilot_names[i]}, seed {self.seeds[i]}) has {what}; every "
+                "target and observation must be a finite number. Leave that episode out, or record it again."
+            )
 
     @classmethod
     def from_flights(cls, flights: Sequence[Any], max_steps: int | None = None) -> IntentDataset:
@@ -114,6 +129,7 @@ def collect_pilot_rollouts(
     if int(n_episodes) < 1 or int(max_steps) < 1:
         raise ValueError(f"n_episodes and max_steps must be >= 1, got {n_episodes} and {max_steps}.")
     n_episodes, max_steps = int(n_episodes), int(max_steps)
+    seed = check_seed(seed, allow_none=False)
     envs = [SharedAutonomyEnv(LunarLanderTarget(**(env_kwargs or {})), pilot) for _, pilot in items]
     obs_dim = envs[0].observation_space.shape[0]
     observations = np.zeros((n_episodes, max_steps, obs_dim), dtype=np.float32)
