@@ -15,6 +15,7 @@ import sb3_hrlpc.shared_control.evaluation as evaluation_module
 import sb3_hrlpc.tuning.objective as objective_module
 from sb3_hrlpc import HRLPC, SharedControlPolicy
 from sb3_hrlpc.cli import build_parser, main
+from sb3_hrlpc.cli.common import CommandError
 from sb3_hrlpc.pilots import volunteer_population
 from sb3_hrlpc.shared_control import OutcomeTrust
 from sb3_hrlpc.shared_control.intent import PriorMeanDecoder
@@ -199,13 +200,16 @@ def test_a_damaged_copilot_file_says_so_in_one_line(trained, tmp_path, capsys):
     assert "truncated.pkl" in line and "BytesIO" not in line
 
 
-def test_trust_options_without_trust_change_the_trust_saved_in_the_copilot_file():
+def test_trust_options_without_trust_change_the_trust_saved_in_the_copilot_file(tmp_path):
     from sb3_hrlpc.cli.copilot import load_copilot
 
-    shipped = SharedControlPolicy.pretrained()
-    args = build_parser().parse_args(["evaluate", "--trust-patience", "3", "--trust-probation", "4"])
+    saved = SharedControlPolicy.pretrained(trust=OutcomeTrust(beta=0.9, min_q_range=2.0))
+    path = str(saved.save(tmp_path / "with_trust.zip"))
+    args = build_parser().parse_args(["evaluate", "--model", path, "--trust-patience", "3", "--trust-probation", "4"])
     trust = load_copilot(args).trust.to_dict()
-    assert trust == {**shipped.trust.to_dict(), "patience": 3, "probation": 4}  # its beta_c and the rest kept
+    assert trust == {**saved.trust.to_dict(), "patience": 3, "probation": 4}  # its beta_c and the rest kept
+    with pytest.raises(CommandError, match="has no trust of its own"):  # the shipped copilot has none
+        load_copilot(build_parser().parse_args(["evaluate", "--trust-patience", "3"]))
     args = build_parser().parse_args(["evaluate", "--trust", "0.8", "--trust-patience", "3"])
     assert load_copilot(args).trust.to_dict() == OutcomeTrust(beta=0.8, patience=3).to_dict()  # a new trust
 
@@ -251,11 +255,9 @@ def test_version_names_the_package_version(capsys):
     assert capsys.readouterr().out.strip() == f"hrlpc (sb3_hrlpc) {__version__}"
 
 
-def test_tune_with_reddys_rule_names_the_shipped_copilots_trust_and_runs_without_it(tmp_path, capsys):
-    from sb3_hrlpc.shared_control.policy import pretrained_copilot_path
-
-    shipped = str(pretrained_copilot_path())
-    argv = ["tune", "--model", shipped, "--rule", "reddy", "--trials", "1", "--episodes", "1", "--storage", "memory"]
+def test_tune_with_reddys_rule_names_the_copilots_trust_and_runs_without_it(tmp_path, capsys):
+    with_trust = str(SharedControlPolicy.pretrained(trust=OutcomeTrust(beta=1.0)).save(tmp_path / "trusting.zip"))
+    argv = ["tune", "--model", with_trust, "--rule", "reddy", "--trials", "1", "--episodes", "1", "--storage", "memory"]
     line = one_line_error(capsys, 2, [*argv, "--out", str(tmp_path / "a")])
     assert "learns whom to trust" in line and "--trust none" in line
     assert not (tmp_path / "a").exists()  # refused before any trial, and nothing left behind

@@ -219,10 +219,9 @@ def test_the_shipped_copilot_has_the_settings_the_demo_and_docs_name():
     config = CopilotConfig.from_file()  # the file is the one record of the settings: the demo reads them from it
     assert (copilot.min_q_range, copilot.cost_memory) == (config.min_q_range, config.cost_memory) == (8.0, 0.5)
     assert (copilot.alpha, copilot.beta, copilot.override_action) == (0.6, 0.6, "best")
-    # it learns from outcomes (experiments/results/trust_remembering_budget.md): cautious after a failed episode,
-    # and its decoder remembers which kind of pilot flies; told nothing, it acts as the settings above
-    shipped_trust = {"beta": 1.0, "min_q_range": 0.0, "patience": None, "cost_memory": None, "relax_budget": False}
-    assert copilot.trust.to_dict() == config.trust_settings() == {**shipped_trust, "probation": None}
+    # no trust (sb3_hrlpc/data/README.md, step 6: the earlier trust overrode a skilled pilot for good after one
+    # miss); its decoder remembers which kind of pilot flies
+    assert copilot.trust is None and config.trust_settings() is None
     assert copilot.intent.remember_pilots is True and copilot.learns_from_outcomes
 
 
@@ -286,10 +285,12 @@ def test_the_shipped_copilot_told_no_outcome_acts_as_the_copilot_before_it_learn
     )  # the file before the trust was added
     for _ in range(2):  # two episodes, and no outcome told between them
         assert_same_actions_along_an_episode(shipped, before)
-    shipped.observe_outcome("crashed")  # told a failure, it flies this pilot cautiously: it overrides more
+    assert shipped.trust is None  # told a failure, it never turns cautious; a copilot given a trust does:
+    trusting = SharedControlPolicy.pretrained(trust=OutcomeTrust(beta=1.0), intent=default_intent_decoder())
+    trusting.observe_outcome("crashed")  # told a failure, it flies this pilot cautiously: it overrides more
     obs, states, overridden = episode_observations(200), [None, None], [0, 0]
     for t in range(len(obs)):
-        for i, copilot in enumerate((shipped, before)):
+        for i, copilot in enumerate((trusting, before)):
             action, states[i] = copilot.predict(obs[t : t + 1], state=states[i], episode_start=np.array([t == 0]))
             overridden[i] += int(action[0] != obs[t, 8:].argmax())
     assert overridden[0] > overridden[1]
