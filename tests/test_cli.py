@@ -580,3 +580,23 @@ def test_train_and_demo_use_the_tuned_learner_unless_told_paper_settings():
     for command in ("train", "demo"):
         assert parser.parse_args([command]).paper_settings is False
         assert parser.parse_args([command, "--paper-settings"]).paper_settings is True
+
+
+def test_train_with_two_flight_files_gives_one_member_set_per_file(tmp_path, capsys):
+    from sb3_hrlpc.demonstrations import record_flights
+    from sb3_hrlpc.pilots import HeuristicPilot, NoisyPilot
+
+    first, second, same_pilot = tmp_path / "ann.jsonl", tmp_path / "bob.jsonl", tmp_path / "again.jsonl"
+    record_flights(HeuristicPilot("expert"), 1, path=first, seed=0, max_steps=40)
+    record_flights(NoisyPilot(HeuristicPilot(), 0.5, name="noisy"), 1, path=second, seed=1, max_steps=40)
+    out = tmp_path / "out"
+    assert main(["train", *TINY_TRAIN, "--constraints-from", str(first), str(second), "--out", str(out)]) == 0
+    names = [m.name for m in HRLPC.load(out / "hrlpc_model.zip").members]
+    assert names == ["unconstrained", "demo(expert,top1)", "demo(expert,top2)", "demo(noisy,top1)", "demo(noisy,top2)"]
+
+    # two files of the same pilot: the members are named after the files, so the names stay unique
+    record_flights(HeuristicPilot("expert"), 1, path=same_pilot, seed=2, max_steps=40)
+    out = tmp_path / "out2"
+    assert main(["train", *TINY_TRAIN, "--constraints-from", str(first), str(same_pilot), "--out", str(out)]) == 0
+    names = [m.name for m in HRLPC.load(out / "hrlpc_model.zip").members]
+    assert names == ["unconstrained", "demo(ann,top1)", "demo(ann,top2)", "demo(again,top1)", "demo(again,top2)"]

@@ -37,6 +37,36 @@ def member_constraints(kind: str) -> list:
     return [Unconstrained(4)]
 
 
+def flight_file_constraints(paths: list[str], seed: int = 0) -> list:
+    """One member set per flight file: a classifier fit to that file's flights, its top-1 and top-2 actions.
+
+    Each file is one person (or one pilot), so its members are named after who flew (the pilots' names in the
+    file); where two files would give the same name, every member is named after its file's stem instead (and a
+    number where stems repeat too), so the names stay unique.
+
+    :param paths: the flight files (``hrlpc play --record``)
+    :param seed: seeds each classifier's fit
+    :raises FileNotFoundError: when a file does not exist
+    :raises ValueError: naming the file, when one holds no flights or is not a flight file
+    """
+    from sb3_hrlpc.constraints.demonstration import demonstration_constraints
+    from sb3_hrlpc.demonstrations import read_flights
+
+    per_file = [read_flights(path) for path in paths]  # its errors name the file and line
+    sources = ["+".join(dict.fromkeys(f.pilot for f in flights)) for flights in per_file]
+    if len(set(sources)) < len(sources):
+        sources = [pathlib.Path(path).stem for path in paths]
+    if len(set(sources)) < len(sources):
+        sources = [f"{source}#{i + 1}" for i, source in enumerate(sources)]
+    constraints = []
+    for path, flights, source in zip(paths, per_file, sources):
+        try:
+            constraints += demonstration_constraints(flights, source=source, seed=seed)
+        except ValueError as e:
+            raise ValueError(f"{path}: {first_line(e)}") from None
+    return constraints
+
+
 def interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
     """Save a partly trained model under a name that says so, beside (never over) the finished model."""
     path = out / f"hrlpc_model.interrupted_at_{model.num_timesteps}_steps.zip"
@@ -86,8 +116,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "--constraints-from",
         nargs="+",
         metavar="FLIGHTS",
-        help="flight files (hrlpc play --record): add members whose constraints are learned from them (the "
-        "person's top-1 and top-2 actions), beside the others (default: none)",
+        help="flight files (hrlpc play --record): add, for each file, two members whose constraints are learned from "
+        "its flights (that person's top-1 and top-2 actions), beside the others (default: none)",
     )
     train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
     train.add_argument("--seed", type=int, default=0, help="seed of the model and the environments")
@@ -114,10 +144,8 @@ def run(args: argparse.Namespace) -> int:
         )
     constraints = member_constraints(args.constraints)
     if args.constraints_from:  # the person's own flights: their top-1 and top-2 actions, beside the others
-        from sb3_hrlpc.constraints.demonstration import demonstration_constraints
-
         try:
-            constraints += demonstration_constraints(args.constraints_from, seed=args.seed)
+            constraints += flight_file_constraints(args.constraints_from, seed=args.seed)
         except (FileNotFoundError, ValueError) as e:
             raise CommandError(f"--constraints-from: {first_line(e)}") from None
     out.mkdir(parents=True, exist_ok=True)  # after the checks: a refused command leaves nothing behind
