@@ -1,10 +1,11 @@
 """Learning benchmark: HRLPC beside its unconstrained peer ``sb3_contrib.QRDQN``, over several seeds.
 
 Both algorithms learn on ``HumanFeedback(gym.make("sb3_hrlpc/LunarLanderTarget-v0"))`` with identical
-hyperparameters: 128x128 networks, ``n_quantiles=25`` (the quantile Huber loss costs O(batch x N^2)), batch 64,
-lr 1e-4, gamma 0.99, ``train_freq=(1, "episode")`` with ``gradient_steps=-1`` (one gradient step per env step,
-done after each episode), ``target_update_interval=4``, ``learning_starts=1000``, buffer 100k and the same epsilon
-schedule (1.0 -> 0.05 over the first 10% of training). HRLPC has the 15 members of
+hyperparameters: ``benchmarks/settings.py``'s default learner settings (``learner_settings("tuned")``: 128x128
+networks, ``n_quantiles=25`` (the quantile Huber loss costs O(batch x N^2)), batch 64, RL Zoo's decaying rate,
+gamma and epsilon schedule; results made before the tuned settings used the paper's: lr 1e-4, gamma 0.99, target
+every 4 steps, epsilon 1.0 -> 0.05 over 10%), ``train_freq=(1, "episode")`` with ``gradient_steps=-1`` (one
+gradient step per env step, done after each episode), ``learning_starts=1000`` and buffer 100k. HRLPC has the 15 members of
 ``pilot_constraint_family(pilot_population())`` (unconstrained, 10 single pilots, 4 unions).
 
 During training every episode is recorded (env step at its end, ``is_success``, outcome, return with and without
@@ -46,7 +47,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_hrlpc  # noqa: F401  (registers the env)
-from benchmarks.settings import N_QUANTILES, NET_ARCH, PEER_KWARGS
+from benchmarks.settings import N_QUANTILES, NET_ARCH, PEER_KWARGS, describe
 from sb3_hrlpc import HRLPC
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.constraints import pilot_constraint_family
@@ -527,9 +528,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Env `HumanFeedback(gym.make('{ENV_ID}'))` for training (+100 at a landing on target, -100 otherwise, at "
         f"the episode's end); {args.timesteps} env steps per run; seeds {args.seeds}. Identical hyperparameters: "
-        f"{NET_ARCH[0]}x{NET_ARCH[1]}, n_quantiles={N_QUANTILES}, batch 64, lr 1e-4, gamma 0.99, "
-        f"train_freq=(1, 'episode'), gradient_steps=-1, target_update_interval=4, learning_starts="
-        f"{args.learning_starts}, buffer 100k, epsilon 1.0 -> 0.05 over the first 10% of training. HRLPC: the 15 "
+        f"{describe()}, learning_starts={args.learning_starts}, buffer 100k. HRLPC: the 15 "
         "members of `pilot_constraint_family(pilot_population())`, UCB c=1, T_n=40, T_l=0.0125 (defaults).",
         f"Evaluation: greedy policy on the plain env (no feedback), {args.episodes} episodes, episode j with seed "
         f"{args.eval_seed} + j for every model. HRLPC = `predict(obs, deterministic=True)` (its best active member); "

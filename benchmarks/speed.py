@@ -1,8 +1,9 @@
 """Env steps per second of HRLPC with K = 1, 4 and 11 members beside sb3_contrib.QRDQN, in one run.
 
-Identical hyperparameters for every algorithm: 128x128 networks, ``n_quantiles=25``, batch 64, learning rate 1e-4,
-``train_freq=(1, "episode")`` with ``gradient_steps=-1`` (HRLPC's default: one gradient step per env step, done
-after each episode), ``target_update_interval=4``, the same ``learning_starts`` and exploration schedule. HRLPC's
+Identical hyperparameters for every algorithm: ``benchmarks/settings.py``'s default learner settings (tuned:
+128x128 networks, ``n_quantiles=25``, batch 64; results made before them used the paper's, learning rate 1e-4,
+target every 4 steps), ``train_freq=(1, "episode")`` with ``gradient_steps=-1`` (HRLPC's default: one gradient
+step per env step, done after each episode), the same ``learning_starts`` and exploration schedule. HRLPC's
 members are ``Unconstrained`` plus nested rule constraints (cheap masks), so the numbers measure the algorithm,
 not the cost of a constraint. Warm-up (``learning_starts`` random steps) and one short update (which triggers
 ``torch.compile`` of the loss in HRLPC) are excluded from the timed part; the timed part is ``--steps`` env steps of
@@ -38,7 +39,7 @@ import torch as th
 from sb3_contrib import QRDQN
 
 import sb3_hrlpc  # noqa: F401  (registers the envs)
-from benchmarks.settings import PEER_KWARGS
+from benchmarks.settings import PEER_KWARGS, describe
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC
 
@@ -168,8 +169,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Env `{env_id}`; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"torch {th.__version__}. "
-        "Identical hyperparameters: 128x128, n_quantiles=25, batch 64, lr 1e-4, train_freq=(1, 'episode'), "
-        "gradient_steps=-1 (one gradient step per env step), target_update_interval=4, "
+        f"Identical hyperparameters: {describe()}, "
         f"learning_starts={args.learning_starts} (untimed). Timed: {args.steps} env steps of learning per run, "
         f"{args.rounds} interleaved rounds. HRLPC members: Unconstrained + nested rule constraints"
         + (
