@@ -5,8 +5,8 @@ hyperparameters: ``benchmarks/settings.py``'s default learner settings (``learne
 networks, ``n_quantiles=25`` (the quantile Huber loss costs O(batch x N^2)), batch 64, RL Zoo's decaying rate,
 gamma and epsilon schedule; results made before the tuned settings used the paper's: lr 1e-4, gamma 0.99, target
 every 4 steps, epsilon 1.0 -> 0.05 over 10%), ``train_freq=(1, "episode")`` with ``gradient_steps=-1`` (one
-gradient step per env step, done after each episode), ``learning_starts=1000`` and buffer 100k. HRLPC has the 15 members of
-``pilot_constraint_family(pilot_population())`` (unconstrained, 10 single pilots, 4 unions).
+gradient step per env step, done after each episode), ``learning_starts=1000`` and buffer 100k. HRLPC has the 15
+members of ``pilot_constraint_family(pilot_population())`` (unconstrained, 10 single pilots, 4 unions).
 
 During training every episode is recorded (env step at its end, ``is_success``, outcome, return with and without
 the feedback reward, and for HRLPC the member that explored it). After training each model's greedy policy
