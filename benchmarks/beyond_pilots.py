@@ -488,6 +488,12 @@ def main(argv: list[str] | None = None) -> None:
         + [peers.assign(population=p) for p in args.population],
         ignore_index=True,
     )
+    order = {a: i for i, a in enumerate(ALGORITHMS)}
+    curves = curves.sort_values(
+        ["algorithm", "seed", "timestep"], key=lambda c: c.map(order) if c.name == "algorithm" else c
+    )
+    curves = curves.sort_values("population", kind="stable", key=lambda c: c.map(args.population.index))
+    curves = curves.reset_index(drop=True)
     curves["timestep_bin"] = (curves["timestep"] / eval_every).round().astype(int) * eval_every
     curves["command"] = command
     curves.to_csv(args.out / f"{args.name}.csv", index=False)
@@ -538,6 +544,16 @@ def main(argv: list[str] | None = None) -> None:
         ]
         if not members.empty and (members["population"] == population).any():
             lines += members_section(members[members["population"] == population])
+        hrlpc = curves[(curves["population"] == population) & (curves["algorithm"] == "HRLPC")]
+        if not hrlpc.empty:
+            columns = ["seed", "timestep", "success", "active_members", "best_member", "best_allowed", "active_allowed"]
+            lines += [
+                "HRLPC over time (active members, the best member, the mean number of actions the best and the "
+                "active members allow on replay states):",
+                "",
+                markdown_table(hrlpc[columns], index=False),
+                "",
+            ]
         table = curves[curves["population"] == population].pivot_table(
             index=["algorithm", "seed"], columns="timestep_bin", values="success"
         )
