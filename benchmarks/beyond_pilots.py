@@ -46,14 +46,19 @@ Rainbow-style runs, which learn without the pilots and so are shared by the popu
     python -m benchmarks.beyond_pilots --population flawed outside demonstrations \\
         --algorithms HRLPC QRDQN Rainbow-style --seeds 0 1 2 --timesteps 300000 --workers 16
 
-Its cost, from the quick runs' train steps/s on a shared 2-core machine (one torch thread per run): HRLPC with
-14 members about STEPS_HRLPC steps/s, QRDQN about STEPS_QRDQN, Rainbow-style about STEPS_RAINBOW (the learning-
-start steps before updates are faster, so these are the slow part's rates). 300k steps then take about
-HOURS_HRLPC h per HRLPC run, HOURS_QRDQN h per QRDQN run and HOURS_RAINBOW h per Rainbow-style run, about TOTAL_H
-core-hours in all (plus the checkpoints' evaluations, 30 episodes 6 times per run): about TOTAL_16 h of wall time
-on 16 cores (``--workers 16``), more where a core is slower than one of these.
+Its cost, from 10k-step runs of each on this project's shared 2-core machine (one torch thread per run, the
+tuned settings, the checkpoints' evaluations left out): HRLPC learns at about 200 (flawed, 14 members), 255
+(outside, 14) and 290 (demonstrations, 12) env steps/s, QRDQN at about 850 and Rainbow-style at about 910. 300k
+steps then take about 0.3-0.4 h per HRLPC run and 0.1 h per peer run: about 3.7 core-hours of training for the 15
+runs. The evaluations come on top (6 checkpoints of 30 episodes, then 30 episodes of each HRLPC member), and
+earlier 300k-step runs here took longer than these rates say (``bp300_s0``: 4087 s for HRLPC, ``q300_s0``: 904 s
+for QRDQN, checkpoints included), so plan for 4-9 core-hours: with ``--workers 16`` (every run in parallel) the
+wall time is the longest run, about 0.5-1.2 h.
 
-    python -m benchmarks.beyond_pilots --quick --out /tmp/pop_quick   # smoke run of every population, minutes
+A smoke run of every population and learner (3000 steps each, a few minutes)::
+
+    python -m benchmarks.beyond_pilots --quick --population flawed outside demonstrations \\
+        --algorithms HRLPC QRDQN Rainbow-style --workers 1 --out /tmp/pop_quick
 """
 
 from __future__ import annotations

@@ -141,16 +141,26 @@ def main(argv: list[str] | None = None) -> None:
     for path in args.histories:
         histories = read_histories(path)
         members_file = path.with_name(path.name.replace(".histories.csv", ".members.csv"))
-        active: dict[str, bool] = {}
-        fired = pd.DataFrame()
+        members = pd.DataFrame()
         if members_file.exists() and members_file != path:
             members = pd.read_csv(members_file)
-            active = dict(zip(members["member"], members["active"].astype(bool)))
-            fired = members[~members["active"].astype(bool)]
-        for seed, group in histories.groupby("seed"):
+        # a run of several populations (beyond_pilots --population ...) has one set of members per population
+        keys = ["population", "seed"] if "population" in histories.columns else ["seed"]
+        for key, group in histories.groupby(keys):
+            population, seed = key if len(keys) == 2 else ("", key[0] if isinstance(key, tuple) else key)
+            run_members = members
+            if population and "population" in members.columns:
+                run_members = members[members["population"] == population]
+            active: dict[str, bool] = {}
+            fired = pd.DataFrame()
+            if not run_members.empty:
+                active = dict(zip(run_members["member"], run_members["active"].astype(bool)))
+                fired = run_members[~run_members["active"].astype(bool)]
             table = state_table(group, rule, active)
             lines = [
-                f"# Elimination at the end of the run: `{path.name}`, seed {seed}",
+                f"# Elimination at the end of the run: `{path.name}`, "
+                + (f"population {population}, " if population else "")
+                + f"seed {seed}",
                 "",
                 f"Command: `python -m experiments.elimination_state {path}"
                 + (f" --margin {rule.margin:g}`" if rule.margin else "`"),
@@ -176,7 +186,8 @@ def main(argv: list[str] | None = None) -> None:
                     markdown_table(evidence_table(group, fired, args.total_steps), index=False, floatfmt=".3g"),
                     "",
                 ]
-            out = path.with_name(path.name.split(".")[0] + f".seed{seed}.elimination.md")
+            stem = path.name.split(".")[0] + (f".{population}" if population else "")
+            out = path.with_name(stem + f".seed{seed}.elimination.md")
             out.write_text("\n".join(lines))
             print("\n".join(lines))
 
