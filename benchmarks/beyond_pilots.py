@@ -35,7 +35,8 @@ every member flies them too. Eliminations are recorded with their env step. Stat
 95% percentile bootstrap interval and the interquartile mean.
 
 Writes ``beyond_pilots.md``, ``beyond_pilots.csv`` (one row per population, algorithm, seed and checkpoint, with
-the run's train steps/s), ``beyond_pilots.members.csv`` (HRLPC's members per seed), ``beyond_pilots.histories.csv``
+the run's train steps/s; QRDQN's and Rainbow-style's rows repeat under each population, one run each),
+``beyond_pilots.members.csv`` (HRLPC's members per seed), ``beyond_pilots.histories.csv``
 (each member's per-episode return and TD error ``delta_tau^k``, to study the elimination rule offline) and
 ``beyond_pilots.png`` (one panel per population) under ``--out``; while a run goes on,
 ``<name>.<population>.<algorithm>.seed<N>.partial.json`` holds its checkpoints so far.
@@ -254,8 +255,8 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     started = time.perf_counter()
     model.learn(spec.timesteps, callback=checkpoints)
     train_s = time.perf_counter() - started - checkpoints.eval_s
-    if not checkpoints.rows or checkpoints.rows[-1]["timestep"] < model.num_timesteps:
-        checkpoints.evaluate()
+    if not checkpoints.rows or checkpoints.rows[-1]["timestep"] < spec.timesteps:
+        checkpoints.evaluate()  # (a checkpoint at the last episode's overshoot would share the last one's bin)
     rate = model.num_timesteps / max(train_s, 1e-9)
     head = dict(population=spec.population, algorithm=spec.algorithm, seed=spec.seed)
     rows = [dict(**head, train_s=round(train_s, 1), steps_per_s=round(rate, 1), **r) for r in checkpoints.rows]
@@ -312,8 +313,16 @@ def pilot_rates(population: str, n_episodes: int, seed: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def summary_table(final: pd.DataFrame, best_pilot: pd.Series, n_resamples: int = 10_000) -> pd.DataFrame:
-    """Mean [95% CI] over seeds of the final greedy rates, with the best pilot beside them."""
+def summary_table(
+    final: pd.DataFrame, best_pilot: pd.Series, n_resamples: int = 10_000, how: str = "intended policy"
+) -> pd.DataFrame:
+    """Mean [95% CI] over seeds of the final greedy rates, with the best pilot beside them.
+
+    :param final: one row per algorithm and seed, the last checkpoint's rates
+    :param best_pilot: the best pilot's ``pilot``, ``success`` and ``crash``
+    :param n_resamples: bootstrap resamples of the intervals
+    :param how: how the pilot flew, for its row's label
+    """
     rows = []
     for algorithm, group in final.groupby("algorithm", sort=False):
         row: dict[str, Any] = dict(algorithm=algorithm, seeds=len(group))
@@ -327,7 +336,7 @@ def summary_table(final: pd.DataFrame, best_pilot: pd.Series, n_resamples: int =
         rows.append(row)
     rows.append(
         {
-            "algorithm": f"best pilot ({best_pilot['pilot']}, intended policy)",
+            "algorithm": f"best pilot ({best_pilot['pilot']}, {how})",
             "seeds": "-",
             "success": f"{best_pilot['success']:.2f}",
             "crash": f"{best_pilot['crash']:.2f}",
@@ -362,7 +371,7 @@ def plot(curves: pd.DataFrame, best_rates: dict[str, float], path: pathlib.Path,
         ax.set_ylabel("greedy success (landed on target)")
         ax.set_ylim(-0.02, 1.02)
         ax.legend(loc="upper left")
-        ax.set_title(f"{population} pilots: mean over seeds, 95% bootstrap band")
+        ax.set_title(f"population {population!r}: mean over seeds, 95% bootstrap band")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -507,7 +516,7 @@ def main(argv: list[str] | None = None) -> None:
         members.to_csv(args.out / f"{args.name}.members.csv", index=False)
         histories = pd.DataFrame([h for result in results for h in result["histories"]])
         histories.to_csv(args.out / f"{args.name}.histories.csv", index=False)
-    final = curves.sort_values("timestep").groupby(["population", "algorithm", "seed"], sort=False).tail(1)
+    final = curves.groupby(["population", "algorithm", "seed"], sort=False).tail(1)  # sorted by timestep above
     best = {
         p: group.sort_values("success", ascending=False).iloc[0]
         for p, group in pilots.groupby("population", sort=False)
@@ -535,16 +544,21 @@ def main(argv: list[str] | None = None) -> None:
         "",
     ]
     for population in args.population:
+        how = "flying alone" if population == "demonstrations" else "intended policy"
         lines += [
             f"## Population `{population}`",
             "",
-            "The pilots' intended policies (their knowledge, no execution mistakes):",
+            "The pilots flying alone, as in their recorded flights (deterministic: their intended policies):"
+            if population == "demonstrations"
+            else "The pilots' intended policies (their knowledge, no execution mistakes):",
             "",
             markdown_table(pilots[pilots["population"] == population].drop(columns="population"), index=False),
             "",
             "Final greedy rates (mean over seeds [95% bootstrap CI]):",
             "",
-            markdown_table(summary_table(final[final["population"] == population], best[population]), index=False),
+            markdown_table(
+                summary_table(final[final["population"] == population], best[population], how=how), index=False
+            ),
             "",
         ]
         if not members.empty and (members["population"] == population).any():
