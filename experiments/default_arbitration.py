@@ -207,9 +207,9 @@ def main(argv: list[str] | None = None) -> None:
             index="candidate", columns="model", values=["shared_win", "crash", "fidelity"]
         )
         part.columns = [f"{value} ({model})" for value, model in part.columns]
-        alone_wins = summary[summary["group"] == group].groupby("model")["alone_win"].first()
+        alone_wins = summary[summary["group"] == group]["alone_win"]  # the pilots alone: the same for every model
         lines += [
-            f"## {group} (alone: " + ", ".join(f"{m} episodes {w:.3f}" for m, w in alone_wins.items()) + ")",
+            f"## {group} (mean win alone {alone_wins.iloc[0]:.3f}; shared below)",
             "",
             markdown_table(part.reset_index(), index=False, floatfmt=".3f"),
             "",
