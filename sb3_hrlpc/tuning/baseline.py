@@ -1,10 +1,5 @@
-"""Telling a tuned setting from noise: the baseline trial at the copilot's own setting, each trial's interval, the
-best trial (score ties broken by fidelity) and whether it is distinguishable from the baseline.
-
-Every trial of a study flies the same seeded episodes, so two trials are a paired comparison, episode by episode.
-The best trial replaces the copilot's own setting only when its score is distinguishably higher than the baseline's
-(:func:`compare_with_baseline`); otherwise a :class:`NoiseWarning` says so and the copilot keeps its own setting.
-"""
+"""Telling a tuned setting from noise: the baseline trial (the copilot's own setting), each trial's interval, the
+best trial (score ties broken by fidelity) and a paired comparison of the two (:func:`compare_with_baseline`)."""
 
 from __future__ import annotations
 
@@ -20,46 +15,35 @@ from optuna.trial import FrozenTrial, TrialState
 
 from sb3_hrlpc.shared_control.evaluation import wilson_interval
 
-#: The user attribute that marks the baseline trial, the one at the copilot's own setting (``True``). A second
-#: baseline enqueued by a worker racing another one gives its mark up (``False``) when it runs.
+#: User attribute marking the baseline trial (``True``; a racing duplicate sets it ``False`` when it runs).
 BASELINE_ATTR = "baseline"
-#: Scores closer than this are equal (round-off of means over episodes); the higher fidelity then wins.
+#: Scores closer than this are equal; the higher fidelity then wins.
 SCORE_TIE = 1e-9
-#: The two-sided 95% quantile of the standard normal distribution.
+#: Two-sided 95% normal quantile.
 Z_95 = 1.959963984540054
-#: The two-sided level of :func:`compare_with_baseline`'s sign-flip test.
+#: Two-sided level of the sign-flip test.
 LEVEL = 0.05
-#: More episodes than this many times those flown are not worth suggesting (:attr:`BaselineComparison.practical`).
+#: Episodes needed beyond this factor of those flown are not worth suggesting.
 PRACTICAL_FACTOR = 50
-#: States in which a baseline trial still counts (a failed one is retried, or replaced by the next run).
+#: States in which a baseline trial still counts.
 _LIVE = (TrialState.WAITING, TrialState.RUNNING, TrialState.COMPLETE, TrialState.PRUNED)
 
 
 class NoiseWarning(UserWarning):
-    """The best trial's score is not distinguishably higher than the baseline's (the copilot's own alpha and beta):
-    with these episodes the tuned setting cannot be told from the copilot's own, which it keeps."""
+    """The best trial is not distinguishably better than the baseline (the copilot's own alpha and beta)."""
 
 
-# ------------------------------------------------------------------------------------- a trial's own interval
 def interval_attrs(
     win_rate: float, crash_rate: float, n_episodes: int, episode_scores: Sequence[float] | None, crash_weight: float
 ) -> dict[str, Any]:
-    """The user attributes that give a trial's uncertainty, from the episodes it has flown so far.
+    """A trial's uncertainty as user attributes: ``n_episodes``, 95% Wilson intervals ``win_rate_ci_low/high`` and
+    ``crash_rate_ci_low/high``, ``score_se`` (``nan`` for one episode) and ``episode_scores`` when known.
 
-    - ``n_episodes``: episodes flown (all pilots together);
-    - ``win_rate_ci_low`` / ``win_rate_ci_high`` and ``crash_rate_ci_low`` / ``crash_rate_ci_high``: the 95% **Wilson
-      score interval** of the rate over those episodes (every pilot flies the same number of episodes, so the mean
-      over pilots is the rate over all episodes);
-    - ``score_se``: the standard error of the score, from the episodes' scores (sample standard deviation over
-      ``sqrt(n)``), or when they are not known from the rates (a win scores 1, a crash ``-crash_weight``); ``nan``
-      for a single episode;
-    - ``episode_scores``: each episode's score, pilot by pilot in seed order (when known), for paired comparisons.
-
-    :param win_rate: the mean over pilots of the win rate
-    :param crash_rate: the mean over pilots of the crash rate
+    :param win_rate: mean win rate over pilots
+    :param crash_rate: mean crash rate over pilots
     :param n_episodes: episodes flown, all pilots together
-    :param episode_scores: each episode's score, or ``None`` when the evaluation gave rates only
-    :param crash_weight: the cost of a crash in wins
+    :param episode_scores: each episode's score (pilot by pilot, seed order), or ``None`` (rates only)
+    :param crash_weight: a crash's cost in wins
     """
     n = int(n_episodes)
     win_low, win_high = wilson_interval(win_rate * n, n)
@@ -83,22 +67,16 @@ def interval_attrs(
     return attrs
 
 
-# ------------------------------------------------------------------------------------- the baseline trial
 def _live_baselines(trials: Sequence[FrozenTrial]) -> list[FrozenTrial]:
     return [t for t in trials if t.user_attrs.get(BASELINE_ATTR) is True and t.state in _LIVE]
 
 
 def enqueue_baseline(study: optuna.Study, params: Mapping[str, float] | None) -> bool:
-    """Enqueue the baseline trial at ``params`` (the copilot's own setting), unless the study already has one.
-
-    Workers that share a storage each call this before their trials; the study's trials are read first, so a worker
-    that joins a study finds the baseline another one enqueued (waiting, running or done) and adds none. Two workers
-    that start at the same instant may both enqueue one: the later trial then gives up its mark when it runs
-    (:func:`claim_baseline`), so the study has one baseline either way.
+    """Enqueue the baseline trial at ``params`` unless the study has a live one (a racing duplicate gives up its
+    mark in :func:`claim_baseline`).
 
     :param study: the study
-    :param params: the baseline's parameters; ``None``: no baseline (the copilot's own setting is outside the
-        search ranges)
+    :param params: the copilot's own setting; ``None``: no baseline (outside the search ranges)
     :return: whether a baseline trial was enqueued
     """
     if params is None or _live_baselines(study.get_trials(deepcopy=False)):
@@ -108,8 +86,7 @@ def enqueue_baseline(study: optuna.Study, params: Mapping[str, float] | None) ->
 
 
 def claim_baseline(trial: optuna.Trial) -> bool:
-    """Whether ``trial`` is the study's baseline: marked as one and no earlier live trial is (else its mark is
-    dropped, set to ``False``: a duplicate enqueued by a worker racing another one). Called by the objective."""
+    """Whether ``trial`` is the baseline: marked and no earlier live one is (else its mark is set ``False``)."""
     if trial.user_attrs.get(BASELINE_ATTR) is not True:
         return False
     earlier = [t for t in _live_baselines(trial.study.get_trials(deepcopy=False)) if t.number < trial.number]
@@ -120,27 +97,25 @@ def claim_baseline(trial: optuna.Trial) -> bool:
 
 
 def baseline_trial(study: optuna.Study) -> FrozenTrial | None:
-    """The study's completed baseline trial (the earliest marked one), or ``None`` when it has none (yet)."""
+    """The study's earliest completed baseline trial, or ``None``."""
     done = [t for t in _live_baselines(study.get_trials(deepcopy=False)) if t.state == TrialState.COMPLETE]
     return min(done, key=lambda t: t.number) if done else None
 
 
-# ------------------------------------------------------------------------------------- the best trial
 def _fidelity(trial: FrozenTrial) -> float:
     value = float(trial.user_attrs.get("fidelity", float("nan")))
     return value if np.isfinite(value) else -math.inf
 
 
 def _pick(trials: Sequence[FrozenTrial], sign: float) -> FrozenTrial:
-    """The best score; among scores within :data:`SCORE_TIE` of it, the higher fidelity, then the earlier trial."""
+    """Best score; ties (within :data:`SCORE_TIE`) go to the higher fidelity, then the earlier trial."""
     top = max(sign * t.value for t in trials)
     tied = [t for t in trials if sign * t.value >= top - SCORE_TIE]
     return max(tied, key=lambda t: (_fidelity(t), -t.number))
 
 
 def ranked_trials(study: optuna.Study) -> list[FrozenTrial]:
-    """The completed trials of a single-objective study, best first by the rule of :func:`best_score_trial` (the
-    second is the best of the rest, and so on)."""
+    """A score study's completed trials, best first by :func:`best_score_trial`'s rule."""
     sign = 1.0 if study.direction == optuna.study.StudyDirection.MAXIMIZE else -1.0
     remaining = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     ranked = []
@@ -152,9 +127,7 @@ def ranked_trials(study: optuna.Study) -> list[FrozenTrial]:
 
 
 def best_score_trial(study: optuna.Study) -> FrozenTrial:
-    """The best completed trial of a single-objective study: the best score; among trials whose scores are equal
-    (within :data:`SCORE_TIE`), the higher mean fidelity, then the earlier trial. Optuna's ``study.best_trial`` takes
-    the earlier trial whatever its fidelity.
+    """A score study's best completed trial: best score, ties to the higher fidelity, then the earlier trial.
 
     :raises ValueError: when the study has no completed trial
     """
@@ -165,23 +138,20 @@ def best_score_trial(study: optuna.Study) -> FrozenTrial:
     return _pick(completed, sign)
 
 
-# ------------------------------------------------------------------------------------- best against baseline
 @dataclasses.dataclass(frozen=True)
 class BaselineComparison:
-    """The best trial against the baseline (see :func:`compare_with_baseline`).
+    """The best trial against the baseline (:func:`compare_with_baseline`).
 
     :param best: the best trial (:func:`best_score_trial`)
-    :param baseline: the baseline trial, at the copilot's own setting
+    :param baseline: the baseline trial (the copilot's own setting)
     :param difference: best score - baseline score
-    :param standard_error: the standard error of ``difference``: paired (over the episodes both flew) when both
-        trials know their episodes' scores, else of two independent means
-    :param paired: whether ``standard_error`` (and the sign-flip test) is paired
-    :param p_value: the paired sign-flip test's two-sided p-value (``nan`` when not paired)
-    :param episodes_per_pilot: episodes per pilot that each trial flew
-    :param distinguishable: whether the best is distinguishably better than the baseline
-    :param episodes_needed: episodes per pilot with which a difference of this size would be distinguishable (a
-        normal approximation); ``None`` when distinguishable, when the best is the baseline, or when the scores are
-        equal (no number of episodes would separate them)
+    :param standard_error: standard error of ``difference`` (paired when both know their episodes' scores)
+    :param paired: whether the standard error and the sign-flip test are paired
+    :param p_value: two-sided sign-flip p-value (``nan`` when not paired)
+    :param episodes_per_pilot: episodes per pilot each trial flew
+    :param distinguishable: whether the best is distinguishably better
+    :param episodes_needed: episodes per pilot that would tell this difference from noise; ``None`` when
+        distinguishable, the best is the baseline, or the scores are equal
     """
 
     best: FrozenTrial
@@ -201,12 +171,11 @@ class BaselineComparison:
 
     @property
     def practical(self) -> bool:
-        """Whether :attr:`episodes_needed` is at most :data:`PRACTICAL_FACTOR` times the episodes flown (a
-        difference that needs more makes no practical difference)."""
+        """Whether :attr:`episodes_needed` is at most :data:`PRACTICAL_FACTOR` times the episodes flown."""
         return self.episodes_needed is not None and self.episodes_needed <= PRACTICAL_FACTOR * self.episodes_per_pilot
 
     def message(self) -> str:
-        """Why the best trial cannot be told from the baseline, and what would help (one paragraph)."""
+        """Why the best trial cannot be told from the baseline, and what would help."""
         best, base = self.best, self.baseline
         text = (
             f"The best trial {best.number} (score {best.value:.3f}) is not distinguishable from the copilot's own "
@@ -232,8 +201,7 @@ class BaselineComparison:
 
 
 def _sign_flip_p_value(differences: np.ndarray, draws: int = 4000) -> float:
-    """Two-sided p-value of the paired differences' sum under random signs (exact up to 14 non-zero differences,
-    else ``draws`` seeded random sign patterns)."""
+    """Two-sided sign-flip p-value of the differences' sum (exact up to 14 non-zero ones, else seeded draws)."""
     nonzero = differences[differences != 0.0]
     if not len(nonzero):
         return 1.0
@@ -250,19 +218,12 @@ def _sign_flip_p_value(differences: np.ndarray, draws: int = 4000) -> float:
 
 
 def compare_with_baseline(study: optuna.Study, z: float = Z_95) -> BaselineComparison | None:
-    """Whether the best trial's score is distinguishably higher than the baseline's.
+    """Whether the best trial scores distinguishably higher than the baseline: ``d > z * se`` and, when paired
+    episode by episode, a sign-flip test gives ``p < 0.05`` (method: docs/tuning.md).
 
-    With the episodes' scores of both trials (the objective stores them), the comparison is paired, episode by
-    episode: ``d`` is the mean of the differences and ``se`` their standard error; without them (rates only), ``se``
-    is that of two independent means (each trial's ``score_se``). The best is **distinguishable** when ``d > z *
-    se`` (95% with the default ``z``) and, when paired, a sign-flip test of the differences gives ``p < 0.05``: the
-    second guards small samples, where a few episodes that all moved the same way give a standard error near 0.
-    Scores equal within :data:`SCORE_TIE` (the best won on fidelity) are not distinguishable. ``episodes_needed`` is
-    ``ceil(n * (z * se / d) ** 2)`` episodes per pilot (``se`` shrinks as ``1 / sqrt(n)``).
-
-    :param study: a single-objective study (:func:`~sb3_hrlpc.tuning.tune_alpha_beta`)
+    :param study: a score study (:func:`~sb3_hrlpc.tuning.tune_alpha_beta`)
     :param z: the normal quantile of the test
-    :return: the comparison, or ``None`` when the study has no completed baseline trial
+    :return: the comparison, or ``None`` without a completed baseline trial
     """
     baseline = baseline_trial(study)
     if baseline is None:

@@ -1,5 +1,5 @@
-"""Reading a finished study: its trial counts, whether it tuned anything, and a trade-off study's Pareto front, pick
-and plot."""
+"""Reading a study: trial counts, whether it tuned anything, the trials table, a trade-off study's Pareto front,
+pick and plot."""
 
 from __future__ import annotations
 
@@ -19,8 +19,7 @@ DEFAULT_WIN_TOLERANCE = 0.05
 
 
 def trial_counts(study: optuna.Study) -> dict[str, int]:
-    """How many trials of the study are in each state: ``{"complete": .., "pruned": .., "fail": .., "running": ..,
-    "waiting": ..}`` (a failed trial whose worker died is retried as a new, waiting trial)."""
+    """Trials per state: ``{"complete", "pruned", "fail", "running", "waiting"}`` -> count."""
     states = [trial.state for trial in study.get_trials(deepcopy=False)]
     order = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL, TrialState.RUNNING, TrialState.WAITING)
     return {state.name.lower(): states.count(state) for state in order}
@@ -31,12 +30,7 @@ def _completed(study: optuna.Study) -> list[FrozenTrial]:
 
 
 def all_trials_score_the_same(study: optuna.Study) -> bool:
-    """Whether the study's completed trials tried at least two different settings and all scored the same (every
-    objective value equal).
-
-    Then its "best" thresholds are an arbitrary draw: alpha and beta make no difference with these pilots and
-    episodes (a copilot whose member never disagrees with them, too few episodes to see a difference).
-    """
+    """Whether the completed trials tried at least two settings and all scored the same (the "best" is arbitrary)."""
     completed = _completed(study)
     values = {tuple(trial.values) for trial in completed}
     points = {tuple(sorted(trial.params.items())) for trial in completed}
@@ -48,12 +42,9 @@ def _is_trade_off(study: optuna.Study) -> bool:
 
 
 def best_trial(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> FrozenTrial:
-    """The study's best trial, the one every part of the tuning uses (the tuned copilot, ``hrlpc tune``'s summary,
-    the ``best`` and ``rank`` columns of :func:`trials_frame`).
-
-    For a score study: the best score; among trials whose scores are equal (within
-    :data:`~sb3_hrlpc.tuning.baseline.SCORE_TIE`), the higher mean fidelity, then the earlier trial (Optuna's
-    ``study.best_trial`` takes the earlier one whatever its fidelity). For a trade-off study: :func:`pick_trade_off`.
+    """The study's best trial, used everywhere in the tuning: for a score study the best score with ties to the
+    higher fidelity, then the earlier trial (unlike Optuna's ``best_trial``); for a trade-off study
+    :func:`pick_trade_off`.
 
     :param study: a study of :func:`~sb3_hrlpc.tuning.tune_alpha_beta` or :func:`~sb3_hrlpc.tuning.tune_trade_off`
     :param win_tolerance: a trade-off study's tolerance (see :func:`pick_trade_off`)
@@ -74,16 +65,8 @@ INTERVAL_COLUMNS = (
 
 
 def trials_frame(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> pd.DataFrame:
-    """Every trial of the study as a row (``hrlpc tune``'s ``trials.csv``), in trial order.
-
-    Optuna's columns (``number``, ``value`` or ``values_*``, ``params_*``, ``user_attrs_*``: ``user_attrs_win_rate``,
-    ``user_attrs_crash_rate``, ``user_attrs_fidelity``, ...), then ``state``, ``baseline`` (the trial at the
-    copilot's own setting), ``best`` (:func:`best_trial`), ``rank`` (1 for the best completed trial of a score study,
-    by the same rule, 2 for the best of the rest, ...; empty otherwise) and the numbers of
-    :data:`INTERVAL_COLUMNS`: each trial's ``n_episodes`` (all pilots), the 95% Wilson intervals of its win rate
-    (``win_rate_ci_low`` <= ``user_attrs_win_rate`` <= ``win_rate_ci_high``) and crash rate, and ``score_se``, the
-    standard error of its score (empty where a trial has not recorded them). These columns are not repeated as
-    ``user_attrs_*``, nor are the episodes' scores.
+    """Every trial as a row, in trial order (``hrlpc tune``'s ``trials.csv``): Optuna's columns, then ``state``,
+    ``baseline``, ``best`` (:func:`best_trial`), ``rank`` (score studies) and :data:`INTERVAL_COLUMNS`.
 
     :param study: the study
     :param win_tolerance: a trade-off study's tolerance of :func:`pick_trade_off`, for ``best``
@@ -109,7 +92,7 @@ def trials_frame(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERAN
 
 
 def _trade_off_rows(study: optuna.Study) -> list[dict[str, Any]]:
-    """The completed trials of a trade-off study as rows, with whether each meets the crash limit."""
+    """A trade-off study's completed trials as rows, with whether each meets the crash limit."""
     limit = study.user_attrs.get(CONFIG_ATTR, {}).get("max_crash_rate")
     rows = []
     for trial in _completed(study):
@@ -137,13 +120,10 @@ def _require_trade_off(study: optuna.Study) -> None:
 
 
 def pareto_front(study: optuna.Study) -> pd.DataFrame:
-    """The trade-off study's Pareto front: the feasible completed trials that no other feasible trial dominates.
-
-    A trial dominates another when it is at least as good in every objective (higher win rate and fidelity; lower
-    crash rate when the crash rate is an objective) and better in one. Infeasible trials (crash rate above the
-    study's ``max_crash_rate``) are left out.
+    """A trade-off study's Pareto front: the feasible completed trials no other feasible trial dominates.
 
     :return: columns ``number``, ``alpha``, ``beta``, ``win_rate``, ``fidelity``, ``crash_rate``, best win rate first
+    :raises ValueError: for a single-objective study
     """
     _require_trade_off(study)
     objectives = study.user_attrs.get(CONFIG_ATTR, {}).get("objectives", ["win_rate", "fidelity", "crash_rate"])
@@ -161,16 +141,11 @@ def pareto_front(study: optuna.Study) -> pd.DataFrame:
 
 
 def pick_trade_off(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLERANCE) -> FrozenTrial:
-    """Pick one trial of a trade-off study by a stated rule: **the highest fidelity within ``win_tolerance`` of the
-    best win rate**.
-
-    Among the feasible completed trials (crash rate within the study's limit, if it has one), let ``W`` be the best
-    win rate; of the trials with win rate ``>= W - win_tolerance``, take the one with the highest fidelity; ties go
-    to the higher win rate, then the lower crash rate, then the earlier trial. The pick is on the Pareto front.
+    """A trade-off study's pick: among feasible trials, the highest fidelity within ``win_tolerance`` of the best
+    win rate (ties: higher win rate, lower crash rate, earlier trial).
 
     :param study: a study run by :func:`tune_trade_off`
-    :param win_tolerance: how much win rate (a fraction, in [0, 1]) may be given up for fidelity; 0 takes the
-        most faithful of the best-winning trials
+    :param win_tolerance: win rate that may be given up for fidelity, in [0, 1]
     :raises ValueError: for a single-objective study, or one without a feasible completed trial
     """
     _require_trade_off(study)
@@ -192,8 +167,7 @@ def pick_trade_off(study: optuna.Study, win_tolerance: float = DEFAULT_WIN_TOLER
 def plot_pareto_front(
     study: optuna.Study, path: str | pathlib.Path, win_tolerance: float = DEFAULT_WIN_TOLERANCE
 ) -> pathlib.Path:
-    """Draw a trade-off study as a PNG: every trial's win rate against its fidelity (coloured by crash rate), the
-    Pareto front joined by a line, the band within ``win_tolerance`` of the best win rate and the picked trial.
+    """Draw a trade-off study as a PNG: win rate against fidelity, the Pareto front and the picked trial.
 
     :param study: a study run by :func:`tune_trade_off`
     :param path: the PNG file to write

@@ -1,5 +1,5 @@
-"""The settings of a tuning study: how its trials fly and what they search (:class:`TrialSettings`, the same for every
-worker), and where the study lives and how one worker runs it (:class:`StudySettings`)."""
+"""A tuning study's settings: how trials fly (:class:`TrialSettings`, shared by all workers) and where the study
+lives and how one worker runs it (:class:`StudySettings`)."""
 
 from __future__ import annotations
 
@@ -34,19 +34,16 @@ def _check_floor_range(value: Sequence[float]) -> tuple[float, float]:
 
 @dataclasses.dataclass(frozen=True)
 class TrialSettings:
-    """How every trial of a study is flown and what it searches. The workers of one study must agree on these (the
-    study records them, with the copilot's settings, and refuses a worker whose set-up differs).
+    """How every trial flies and what it searches; all workers of a study must agree (the study records it).
 
     :param n_episodes: shared-control episodes per pilot and trial
-    :param seed: seed of the first evaluation episode; episode ``j`` of every pilot has seed ``seed + j`` in every
-        trial, so trials are paired comparisons
-    :param alpha_range: ``(low, high)`` search range of ``alpha``, the tolerance for suboptimal human actions
-    :param beta_range: ``(low, high)`` search range of ``beta``, the tolerance for dangerous human actions (not
-        searched with Reddy's rule)
-    :param min_q_range: ``(low, high)`` search range of the arbitration's Q-range floor ``m`` (the trial parameter
-        ``"min_q_range"``); ``None``: the copilot's own floor, fixed
+    :param seed: seed of episode 0; episode ``j`` has seed ``seed + j`` in every trial (paired comparisons)
+    :param alpha_range: ``(low, high)`` range of ``alpha`` (tolerance for suboptimal human actions), in [0, 1]
+    :param beta_range: ``(low, high)`` range of ``beta`` (tolerance for dangerous ones), in [0, 1]; unused by Reddy
+    :param min_q_range: ``(low, high)`` range of the Q-range floor ``m``; ``None``: the copilot's floor, fixed
     :param n_envs: environments stepped together in each evaluation
-    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``max_episode_steps``)
+    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`
+    :raises ValueError: for a range outside [0, 1] or ``n_episodes < 1``
     """
 
     n_episodes: int = 10
@@ -75,23 +72,18 @@ class TrialSettings:
 
 @dataclasses.dataclass(frozen=True)
 class StudySettings:
-    """Where a study lives and how this worker runs its trials; each worker may choose its own.
+    """Where a study lives and how this worker runs its trials (each worker may choose its own).
 
-    :param name: the study's name in the storage; ``None``: ``"hrlpc_alpha_beta"`` (``"hrlpc_trade_off"`` for a
-        trade-off study)
-    :param storage: ``None`` (SQLite file ``hrlpc_tuning.db`` in ``folder``), a ``.log`` journal file, a ``.db``
-        SQLite file, ``"memory"``, a database URL or an Optuna storage (see
-        :func:`~sb3_hrlpc.tuning.storage.make_storage`)
+    :param name: study name; ``None``: ``"hrlpc_alpha_beta"`` (``"hrlpc_trade_off"`` for a trade-off study)
+    :param storage: what :func:`~sb3_hrlpc.tuning.make_storage` opens; ``None``: ``hrlpc_tuning.db`` in ``folder``
     :param folder: folder of the default SQLite file
-    :param sampler: ``"tpe"``, ``"random"`` or an Optuna sampler (see :func:`~sb3_hrlpc.tuning.make_sampler`)
+    :param sampler: ``"tpe"``, ``"random"`` or an Optuna sampler
     :param pruner: ``"median"``, ``"halving"``, ``"none"`` or an Optuna pruner (trade-off trials are never pruned)
-    :param sampler_seed: the sampler's seed, one per worker; ``None``: the trials' ``seed`` plus the number of trials
-        the study already holds, so that running the same tuning again draws new points
-    :param n_jobs: trials run in parallel threads of this process (Optuna's ``n_jobs``)
-    :param total_trials: stop once the study holds this many finished (complete or pruned) trials from all workers
+    :param sampler_seed: one per worker; ``None``: ``seed`` + trials already in the study (a rerun draws new points)
+    :param n_jobs: trials in parallel threads of this process
+    :param total_trials: stop once the study holds this many complete or pruned trials (all workers)
     :param timeout: stop starting trials after this many seconds
-    :param heartbeat_interval: seconds between heartbeats of a running trial in a database storage, so that a dead
-        worker's trial is failed and retried; ``None``: none
+    :param heartbeat_interval: seconds between a running trial's heartbeats (database storages); ``None``: none
     :param grace_period: seconds without a heartbeat before a trial counts as dead; ``None``: twice the interval
     :param progress_bar: show Optuna's progress bar
     """

@@ -1,8 +1,5 @@
-"""Where an Optuna study lives: a SQLite file (default), a journal file, or a database server shared by many workers.
-
-:func:`make_storage` turns what a user types (``None``, a file path, a database URL) into an Optuna storage and
-turns every way that can fail into one :class:`ValueError` that says what was wrong and what to do.
-"""
+"""Where an Optuna study lives: a SQLite file (default), a journal file, or a database server shared by workers;
+:func:`make_storage` turns every failure into one :class:`ValueError` that says what to do."""
 
 from __future__ import annotations
 
@@ -17,8 +14,8 @@ import sqlalchemy.exc
 from optuna.storages import BaseStorage, InMemoryStorage, JournalStorage, RDBStorage
 from sqlalchemy.engine import URL, make_url
 
-#: Optuna's callback that queues a stale trial again: ``RetryHeartbeatStaleTrialCallback`` (optuna >= 4.9), else
-#: ``RetryFailedTrialCallback``. ``RetryStaleTrialCallback.retried_trial_number(trial)`` names the trial repeated.
+#: Optuna's callback that queues a stale trial again (``RetryHeartbeatStaleTrialCallback``, optuna >= 4.9, else
+#: ``RetryFailedTrialCallback``).
 RetryStaleTrialCallback = getattr(
     optuna.storages, "RetryHeartbeatStaleTrialCallback", getattr(optuna.storages, "RetryFailedTrialCallback", None)
 )
@@ -31,8 +28,7 @@ except ImportError:  # pragma: no cover (optuna 3.x)
 #: File name of the default SQLite storage (in the working directory or the given folder).
 DEFAULT_STORAGE_FILE = "hrlpc_tuning.db"
 
-#: Database backends accepted in a storage URL, with the Python drivers that can serve each (first found is used
-#: when the URL names no driver) and the package to install for the first.
+#: Backend -> ((driver, module), ...) tried in order when the URL names none, and the package to install.
 _BACKENDS: dict[str, tuple[tuple[tuple[str, str], ...], str]] = {
     "sqlite": ((("pysqlite", "sqlite3"),), "(part of Python)"),
     "postgresql": ((("psycopg2", "psycopg2"), ("psycopg", "psycopg")), "psycopg2-binary"),
@@ -45,17 +41,16 @@ _CHOICES = (
     "'memory' (in memory, not shared), or a database URL such as sqlite:///tuning.db or "
     "postgresql+psycopg2://user@host:5432/dbname."
 )
-#: Seconds between the heartbeats of a running trial in a database storage (Optuna's ``heartbeat_interval``).
+#: Seconds between the heartbeats of a running trial in a database storage.
 DEFAULT_HEARTBEAT_INTERVAL = 60
-#: How many times a trial whose worker died is retried (a new trial with the same parameters).
+#: How many times a trial whose worker died is retried.
 DEFAULT_MAX_RETRY = 3
 
 
 def default_storage_url(folder: str | pathlib.Path | None = None) -> str:
-    """Return the URL of the default SQLite storage, ``sqlite:///hrlpc_tuning.db`` in ``folder``.
+    """The URL of the default SQLite storage, ``sqlite:///<folder>/hrlpc_tuning.db``.
 
-    :param folder: folder of the database file (created if missing); ``None`` is the working directory
-    :return: an SQLAlchemy URL ``sqlite:///<folder>/hrlpc_tuning.db``
+    :param folder: folder of the database file (created if missing); ``None``: the working directory
     """
     if folder is None:
         return f"sqlite:///{DEFAULT_STORAGE_FILE}"
@@ -116,8 +111,7 @@ _SCHEMA_LOCK_KEY = 0x48524C5043  # "HRLPC"
 
 
 def _heartbeat_kwargs(heartbeat_interval: int | None, grace_period: int | None) -> dict:
-    """RDBStorage's heartbeat arguments: a trial whose worker stops beating for ``grace_period`` seconds becomes FAIL
-    (when any worker next starts a trial) and :data:`RetryStaleTrialCallback` queues it again."""
+    """RDBStorage's heartbeat arguments, with :data:`RetryStaleTrialCallback` to retry a dead worker's trial."""
     if heartbeat_interval is None:
         return {}
     if int(heartbeat_interval) < 1:
@@ -149,12 +143,7 @@ def _open_rdb(url: str, engine_kwargs: dict, heartbeat: dict) -> RDBStorage:
 
 
 def _postgres_storage(url: URL, engine_kwargs: dict, heartbeat: dict) -> RDBStorage:
-    """Open an RDBStorage on PostgreSQL, one worker at a time.
-
-    Optuna creates its tables when a storage is first opened. Workers that start together on an empty database
-    would race in ``CREATE TABLE`` and all but one fail (``duplicate key ... pg_type_typname_nsp_index``), so each
-    holds a session-level advisory lock while it opens the storage.
-    """
+    """Open an RDBStorage on PostgreSQL under an advisory lock (workers racing in ``CREATE TABLE`` would fail)."""
     text = url.render_as_string(hide_password=False)
     engine = sqlalchemy.create_engine(text, **engine_kwargs)
     try:
@@ -220,37 +209,19 @@ def make_storage(
     heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
     grace_period: int | None = None,
 ) -> BaseStorage:
-    """Open the storage of an Optuna study.
+    """Open the storage of an Optuna study (details: docs/tuning.md).
 
-    - ``None``: a SQLite file ``hrlpc_tuning.db`` in ``folder`` (or the working directory);
-    - a path ending in ``.log``: an Optuna journal file (:class:`optuna.storages.JournalStorage`), safe for several
-      processes on one machine or a shared file system, no database needed (as RL Baselines3 Zoo does);
-    - a path ending in ``.db``, ``.sqlite`` or ``.sqlite3``: that SQLite file;
-    - ``"memory"``: :class:`optuna.storages.InMemoryStorage` (one process, lost at exit);
-    - a database URL ``sqlite:///...``, ``postgresql+psycopg2://...``, ``mysql://...``:
-      :class:`optuna.storages.RDBStorage`; a URL without a driver (``postgresql://``) gets an installed one.
-      Write the driver (``postgresql+psycopg2://``, with ``pip install sb3_hrlpc[postgres]``) in a URL that plain
-      Optuna or ``optuna-dashboard`` also opens: SQLAlchemy's own choice for ``postgresql://`` may be a driver that
-      is not installed;
-    - an Optuna storage object: returned as it is.
+    Database storages get Optuna's heartbeat: a dead worker's trial is failed after ``grace_period`` and retried
+    (at most :data:`DEFAULT_MAX_RETRY` times); journal and in-memory storages have none.
 
-    Database storages (SQLite and servers) get Optuna's heartbeat: a running trial writes a heartbeat every
-    ``heartbeat_interval`` seconds; when a worker dies (killed, its machine lost) its trial stops beating, the next
-    worker to start a trial marks it FAIL after ``grace_period`` seconds, and
-    :data:`RetryStaleTrialCallback` (Optuna's ``RetryHeartbeatStaleTrialCallback``, formerly
-    ``RetryFailedTrialCallback``) queues a new trial with the same parameters (at most
-    :data:`DEFAULT_MAX_RETRY` times), so no trial stays RUNNING for ever. Journal and in-memory storages have no
-    heartbeat.
-
-    :param storage: what to open (see above)
+    :param storage: ``None`` (``hrlpc_tuning.db`` in ``folder``), a ``.log`` journal file, a ``.db`` / ``.sqlite`` /
+        ``.sqlite3`` file, ``"memory"``, a database URL (a driver is picked when it names none) or an Optuna storage
+        (returned as it is)
     :param folder: folder of the default SQLite file when ``storage`` is ``None``
-    :param heartbeat_interval: seconds between heartbeats of a running trial (database storages); ``None``: no
-        heartbeat (a dead worker's trial stays RUNNING)
-    :param grace_period: seconds without a heartbeat after which a trial is failed; ``None``: Optuna's default,
-        twice ``heartbeat_interval``
+    :param heartbeat_interval: seconds between heartbeats of a running trial; ``None``: no heartbeat
+    :param grace_period: seconds without a heartbeat before a trial is failed; ``None``: twice the interval
     :return: the Optuna storage
-    :raises ValueError: for an unknown scheme, a missing driver, a folder that does not exist or a server that
-        cannot be reached; the message says what was wrong and what to do
+    :raises ValueError: for an unknown scheme, a missing driver or folder, or a server that cannot be reached
     """
     if isinstance(storage, BaseStorage):
         return storage

@@ -1,5 +1,4 @@
-"""Optuna studies that tune alpha and beta, in the style of RL Baselines3 Zoo (TPE sampler, median pruner, storages
-shared by several workers)."""
+"""Optuna studies that tune alpha and beta, as RL Baselines3 Zoo does (TPE, median pruner, shared storages)."""
 
 from __future__ import annotations
 
@@ -35,9 +34,8 @@ from sb3_hrlpc.tuning.results import DEFAULT_WIN_TOLERANCE, all_trials_score_the
 from sb3_hrlpc.tuning.settings import StudySettings, TrialSettings
 from sb3_hrlpc.tuning.storage import DEFAULT_HEARTBEAT_INTERVAL, make_storage
 
-#: Default name of the study that tunes alpha and beta.
+#: Default names of the score study and of the win-rate / fidelity trade-off study.
 DEFAULT_STUDY_NAME = "hrlpc_alpha_beta"
-#: Default name of the multi-objective study of the win-rate / fidelity trade-off.
 DEFAULT_TRADE_OFF_STUDY_NAME = "hrlpc_trade_off"
 SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "halving", "none")
@@ -48,14 +46,10 @@ class FlatStudyWarning(UserWarning):
 
 
 class TuningInterrupted(KeyboardInterrupt):
-    """Ctrl-C (a :class:`KeyboardInterrupt`) stopped a study; it carries what finished, so that nothing is lost.
+    """Ctrl-C stopped a study (a :class:`KeyboardInterrupt` that carries what finished).
 
-    It is a ``KeyboardInterrupt``, so code that catches Ctrl-C catches it as before.
-
-    :param study: the study, holding every trial that finished before the interruption (the trial that was running
-        is marked failed by Optuna)
-    :param tuned: the copilot of the finished trials (:func:`tune_copilot` sets it when a trial completed and the
-        trials do not all score the same), else ``None``
+    :param study: the study with every trial finished before the interruption
+    :param tuned: the copilot of the finished trials (set by :func:`tune_copilot`), else ``None``
     """
 
     def __init__(self, study: optuna.Study, tuned: SharedControlPolicy | None = None) -> None:
@@ -73,12 +67,11 @@ def make_sampler(
 ) -> BaseSampler:
     """The Optuna sampler named ``sampler``.
 
-    :param sampler: ``"tpe"`` (multivariate TPE with the constant-liar heuristic, so that parallel workers do not
-        all try the same point; single- or multi-objective), ``"random"``, or a sampler object (returned as it is)
-    :param seed: the sampler's seed (``None``: unseeded); give each worker of a distributed study its own
-    :param n_startup_trials: random trials before TPE starts modelling (as RL Zoo's ``--n-startup-trials``)
-    :param constraints_func: TPE's constraints (values ``<= 0`` are feasible), e.g.
-        :func:`~sb3_hrlpc.tuning.objective.crash_constraint`
+    :param sampler: ``"tpe"`` (multivariate, constant liar), ``"random"``, or a sampler (returned as it is)
+    :param seed: the sampler's seed (``None``: unseeded); one per worker of a distributed study
+    :param n_startup_trials: random trials before TPE starts modelling
+    :param constraints_func: TPE's constraints (``<= 0``: feasible), e.g. :func:`~sb3_hrlpc.tuning.crash_constraint`
+    :raises ValueError: for an unknown name
     """
     if isinstance(sampler, BaseSampler):
         return sampler
@@ -98,9 +91,9 @@ def make_sampler(
 def make_pruner(pruner: str | BasePruner = "median", n_startup_trials: int = 5) -> BasePruner:
     """The Optuna pruner named ``pruner``.
 
-    :param pruner: ``"median"`` (stop a trial whose running score is below the median of earlier trials at the same
-        pilot), ``"halving"`` (successive halving), ``"none"``, or a pruner object (returned as it is)
+    :param pruner: ``"median"``, ``"halving"`` (successive halving), ``"none"``, or a pruner (returned as it is)
     :param n_startup_trials: trials that run to the end before the median pruner starts pruning
+    :raises ValueError: for an unknown name
     """
     if isinstance(pruner, BasePruner):
         return pruner
@@ -126,27 +119,18 @@ def create_study(
     heartbeat_interval: int | None = DEFAULT_HEARTBEAT_INTERVAL,
     grace_period: int | None = None,
 ) -> optuna.Study:
-    """Create (or join) a study that maximises the shared-control score (or, with ``directions``, several values).
-
-    With ``load_if_exists=True`` (the default) several processes that call this with the same ``study_name`` and
-    ``storage`` share one study: each one's trials are visible to the others' samplers (RL Zoo's distributed
-    search).
+    """Create or join (workers sharing ``study_name`` and ``storage``) a study of the shared-control score.
 
     :param study_name: the study's name in the storage
-    :param storage: ``None`` (SQLite file ``hrlpc_tuning.db`` in ``folder`` or the working directory), a ``.log``
-        journal file, a ``.db`` SQLite file, ``"memory"``, a database URL (``sqlite:///``,
-        ``postgresql+psycopg2://``, ``mysql://``) or an Optuna storage; see
-        :func:`~sb3_hrlpc.tuning.storage.make_storage`
-    :param sampler: ``"tpe"``, ``"random"`` or an Optuna sampler (see :func:`make_sampler`)
-    :param pruner: ``"median"``, ``"halving"``, ``"none"`` or an Optuna pruner (see :func:`make_pruner`)
+    :param storage: what :func:`~sb3_hrlpc.tuning.make_storage` opens
+    :param sampler: ``"tpe"``, ``"random"`` or an Optuna sampler (:func:`make_sampler`)
+    :param pruner: ``"median"``, ``"halving"``, ``"none"`` or an Optuna pruner (:func:`make_pruner`)
     :param seed: the sampler's seed
     :param load_if_exists: join the study if one of that name exists, instead of failing
     :param folder: folder of the default SQLite file
-    :param directions: one direction per objective value: ``("maximize",)`` for the score,
-        ``TradeOffObjective.directions`` for the trade-off
-    :param constraints_func: the sampler's constraints (see :func:`make_sampler`)
-    :param heartbeat_interval: seconds between heartbeats of a running trial in a database storage, so that a dead
-        worker's trial is failed and retried (see :func:`~sb3_hrlpc.tuning.storage.make_storage`); ``None``: none
+    :param directions: one per objective value (``TradeOffObjective.directions`` for the trade-off)
+    :param constraints_func: the sampler's constraints (:func:`make_sampler`)
+    :param heartbeat_interval: seconds between a running trial's heartbeats (database storages); ``None``: none
     :param grace_period: seconds without a heartbeat before a trial is failed; ``None``: twice the interval
     :return: the study
     :raises ValueError: for a storage that cannot be opened, or an existing study with other directions
@@ -251,39 +235,21 @@ def tune_alpha_beta(
     study: StudySettings | None = None,
     crash_weight: float = 1.0,
 ) -> optuna.Study:
-    """Tune the arbitration thresholds alpha and beta of shared control with Optuna.
+    """Tune the arbitration thresholds ``alpha`` and ``beta`` with Optuna (:class:`SharedControlObjective`).
 
-    Runs ``n_trials`` trials of :class:`~sb3_hrlpc.tuning.SharedControlObjective` in the study ``study.name``
-    (created, or joined when it exists). Several processes, on one machine or many, that run this with the same
-    storage and study name cooperate: each adds its trials to the one study. They must score alike (the same
-    pilots, ``trials``, ``crash_weight`` and ``copilot``): a worker whose set-up differs from the study's gets a
-    :class:`ValueError`. Give each worker its own ``sampler_seed``. In a database storage a worker that dies
-    mid-trial (killed, its machine lost) leaves no trial RUNNING for ever: its heartbeat stops, and the trial is
-    failed and retried (see :func:`~sb3_hrlpc.tuning.storage.make_storage`).
-
-    A new study's first trial is the **baseline**, at the copilot's own ``alpha`` and ``beta`` (and floor, when
-    ``trials.min_q_range`` tunes it), marked ``baseline`` in its user attributes and never pruned; a worker that joins
-    a study with a baseline adds none (:func:`~sb3_hrlpc.tuning.baseline.enqueue_baseline`). There is no baseline when
-    the copilot's own setting lies outside the search ranges.
-
-    When every completed trial scored the same, a :class:`FlatStudyWarning` says that the thresholds make no
-    difference (:func:`all_trials_score_the_same` tells afterwards). When the best trial (:func:`best_trial`) scores
-    higher than the baseline but not distinguishably so with these episodes
-    (:func:`~sb3_hrlpc.tuning.baseline.compare_with_baseline`), a :class:`~sb3_hrlpc.tuning.baseline.NoiseWarning`
-    says so and how many episodes would tell.
+    Workers with the same storage and study name share the study and must score alike. A new study's first trial
+    is the baseline at the copilot's own setting. A :class:`FlatStudyWarning` says when every trial scored the same,
+    a :class:`NoiseWarning` when the best is not distinguishable from the baseline (docs/tuning.md).
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
-    :param pilots: the simulated humans (mapping name -> pilot or pilots with a ``name``), e.g.
-        :func:`~sb3_hrlpc.pilots.volunteer_population`
-    :param n_trials: trials this call runs (each worker runs its own ``n_trials``)
-    :param copilot: the copilot's settings every trial keeps (rule, member, decoder, Q-range floor, override
-        action, cost budget, trust); ``None``: ``CopilotConfig()``, the default decoder and the paper's rule
-    :param trials: episodes, seed, search ranges and environments of every trial (:class:`TrialSettings`)
-    :param study: the study's name, storage, sampler, pruner and this worker's threads and limits
-        (:class:`StudySettings`)
-    :param crash_weight: cost of a crash in wins: score = mean win rate - crash_weight * mean crash rate
-    :return: the study; ``best_trial(study).params`` holds the best ``alpha`` and ``beta`` (and ``min_q_range`` if
-        tuned)
+    :param pilots: the simulated humans (mapping name -> pilot or pilots with a ``name``)
+    :param n_trials: trials this call runs (>= 1)
+    :param copilot: the settings every trial keeps; ``None``: ``CopilotConfig()``
+    :param trials: episodes, seed and search ranges (:class:`TrialSettings`)
+    :param study: name, storage, sampler, pruner and this worker's limits (:class:`StudySettings`)
+    :param crash_weight: a crash's cost in wins: score = mean win rate - crash_weight * mean crash rate
+    :return: the study; ``best_trial(study).params`` holds the best ``alpha`` and ``beta``
+    :raises ValueError: for bad settings, a storage that cannot be opened, or a study tuned with another set-up
     """
     objective = SharedControlObjective(model, pilots, copilot, trials, crash_weight=crash_weight)
     return _optimize(objective, n_trials, study, DEFAULT_STUDY_NAME)
@@ -298,20 +264,11 @@ def tune_trade_off(
     trials: TrialSettings | None = None,
     study: StudySettings | None = None,
 ) -> optuna.Study:
-    """Tune alpha and beta for the trade-off people care about: win rate against fidelity (multi-objective).
+    """Tune ``alpha`` and ``beta`` for win rate against fidelity (multi-objective, :class:`TradeOffObjective`);
+    other arguments as :func:`tune_alpha_beta`'s, default study name ``"hrlpc_trade_off"``.
 
-    A multi-objective study (:class:`~sb3_hrlpc.tuning.objective.TradeOffObjective`) maximises the win rate and the
-    fidelity, the share of steps on which the human's own action is executed; crashes are a constraint (a trial
-    whose mean crash rate exceeds ``max_crash_rate`` is infeasible) or, with ``max_crash_rate=None``, a third
-    objective to minimise. Trials are not pruned. :func:`pareto_front` lists the non-dominated trials,
-    :func:`plot_pareto_front` draws them, :func:`pick_trade_off` picks one by the stated rule (the highest fidelity
-    within ``win_tolerance`` of the best win rate) and :func:`best_shared_control` builds that copilot.
-
-    The other arguments are :func:`tune_alpha_beta`'s (workers share a study the same way); the default study name
-    is ``"hrlpc_trade_off"``.
-
-    :param max_crash_rate: the highest acceptable mean crash rate in [0, 1]; ``None``: minimise it as an objective
-    :return: the study (directions: maximize win rate, maximize fidelity[, minimize crash rate])
+    :param max_crash_rate: highest acceptable mean crash rate in [0, 1]; ``None``: minimise it as an objective
+    :return: the study (maximize win rate, maximize fidelity[, minimize crash rate])
     """
     objective = TradeOffObjective(model, pilots, max_crash_rate, copilot, trials)
     return _optimize(objective, n_trials, study, DEFAULT_TRADE_OFF_STUDY_NAME)
@@ -326,26 +283,17 @@ def best_shared_control(
     rule: str | None = None,
     win_tolerance: float = DEFAULT_WIN_TOLERANCE,
 ) -> SharedControlPolicy:
-    """The shared-control policy with the study's best alpha and beta.
-
-    For a score study (:func:`tune_alpha_beta`) the best trial's (:func:`best_trial`: score ties go to the higher
-    fidelity); for a trade-off study (:func:`tune_trade_off`) the trial that :func:`pick_trade_off` picks (the highest
-    fidelity within ``win_tolerance`` of the best win rate). It does not compare the best with the baseline:
-    :func:`tune_copilot` does, and keeps the copilot's own setting when the two cannot be told apart.
-
-    The policy gets the intent decoder that the study tuned: ``intent=None`` builds
-    :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, the objective's default, and the study's record
-    of its decoder (:func:`~sb3_hrlpc.tuning.objective.describe_decoder`) is checked against it.
+    """The shared-control policy at the study's :func:`best_trial`, with the copilot settings the study recorded
+    (no comparison with the baseline: :func:`tune_copilot` does that).
 
     :param study: a study run by :func:`tune_alpha_beta` or :func:`tune_trade_off`
     :param model: the agent that was tuned
-    :param intent: the intent decoder; ``None``: the default decoder, which must be the one the study tuned (a study
-        tuned with another ``intent_factory`` needs that decoder here)
+    :param intent: the intent decoder; ``None``: the default decoder, which must be the one the study tuned
     :param member: the assisting HRLPC member; ``None``: the one the study tuned
     :param similarity: the action similarity ``rho``; ``None``: the LunarLander default
     :param rule: the arbitration rule; ``None``: the one the study tuned
     :param win_tolerance: a trade-off study's tolerance (see :func:`pick_trade_off`)
-    :raises ValueError: when the study has no completed trial
+    :raises ValueError: when the study has no completed trial, or ``intent=None`` but it tuned another decoder
     """
     states = [trial.state for trial in study.get_trials(deepcopy=False)]
     if TrialState.COMPLETE not in states:
@@ -397,22 +345,10 @@ def tune_copilot(
     trials: TrialSettings | None = None,
     study: StudySettings | None = None,
 ) -> tuple[optuna.Study, SharedControlPolicy]:
-    """Tune the alpha and beta of an existing shared-control policy, keeping its other settings
-    (:meth:`CopilotConfig.from_policy <sb3_hrlpc.shared_control.config.CopilotConfig.from_policy>`: model, member,
-    decoder, override action, cost budget, trust and Q-range floor, unless ``trials.min_q_range`` asks to tune it
-    too).
+    """Tune the ``alpha`` and ``beta`` of a shared-control policy, keeping its other settings (``hrlpc tune``).
 
-    This is what ``hrlpc tune`` does with a saved copilot. The returned policy keeps the copilot's own alpha and
-    beta when nothing was learnt:
-
-    - every trial scored the same (:func:`all_trials_score_the_same`; a :class:`FlatStudyWarning` says so);
-    - the best trial is the baseline, the copilot's own setting;
-    - the best trial scores higher than the baseline but within noise
-      (:func:`~sb3_hrlpc.tuning.baseline.compare_with_baseline`; a :class:`~sb3_hrlpc.tuning.baseline.NoiseWarning`
-      says so and how many episodes would tell). A score study only: a trade-off study ships its pick.
-
-    Without a completed baseline (the copilot's setting outside the ranges, or another worker still flying it) the
-    best trial is shipped.
+    The copilot's own setting is kept when all trials scored the same or (score studies) the best is the baseline
+    or within noise of it; without a completed baseline the best trial is shipped.
 
     :param copilot: the policy whose thresholds are tuned (left unchanged)
     :param pilots: the simulated humans
@@ -426,8 +362,7 @@ def tune_copilot(
     :param trials: how trials fly and what they search (:class:`TrialSettings`)
     :param study: where the study lives and how this worker runs it (:class:`StudySettings`)
     :return: the study and a new policy with the chosen alpha and beta
-    :raises TuningInterrupted: on Ctrl-C, carrying the study and, when a trial completed, the copilot of the trials
-        that finished
+    :raises TuningInterrupted: on Ctrl-C, with the study and, when a trial completed, the finished trials' copilot
     """
     settings = CopilotConfig.from_policy(copilot)
     if rule is not None:
