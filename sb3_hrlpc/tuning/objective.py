@@ -20,26 +20,22 @@ from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 from sb3_hrlpc.tuning.baseline import claim_baseline, interval_attrs
 from sb3_hrlpc.tuning.settings import TrialSettings
 
-#: The study's user attribute that records the objective's set-up (:func:`check_study_config`).
+#: The study's user attribute that records the objective's set-up.
 CONFIG_ATTR = "objective"
 
 
 def shared_control_score(win_rate: float, crash_rate: float, crash_weight: float) -> float:
-    """The tuning score: ``win_rate - crash_weight * crash_rate`` (higher is better).
+    """The tuning score ``win_rate - crash_weight * crash_rate`` (higher is better).
 
-    :param win_rate: fraction of episodes that landed on the target (mean over pilots)
-    :param crash_rate: fraction of episodes that crashed (mean over pilots)
-    :param crash_weight: how much a crash costs, in wins
+    :param win_rate: share of episodes landed on the target (mean over pilots)
+    :param crash_rate: share of episodes crashed (mean over pilots)
+    :param crash_weight: a crash's cost in wins
     """
     return float(win_rate) - float(crash_weight) * float(crash_rate)
 
 
 def check_study_config(study: optuna.Study, config: dict[str, Any]) -> None:
-    """Record the objective's set-up in the study, or check that it is the one recorded there.
-
-    Every worker of a study must score trials the same way (same pilots, seeds, episodes, weights), and
-    :func:`~sb3_hrlpc.tuning.best_shared_control` builds the copilot from this record (rule, member, floor, trust).
-    The objectives call it at each trial, so a study run with plain ``study.optimize(objective)`` has it too.
+    """Record the objective's set-up in the study, or check it against the recorded one (called at each trial).
 
     :raises ValueError: when the study records another set-up
     """
@@ -57,39 +53,20 @@ def check_study_config(study: optuna.Study, config: dict[str, Any]) -> None:
 
 
 class SharedControlObjective:
-    """Optuna objective: shared control's score with sampled arbitration thresholds alpha and beta.
+    """Optuna objective: the shared-control score with sampled thresholds ``alpha`` and ``beta`` (``alpha`` alone
+    with Reddy's rule), ``mean win_rate - crash_weight * mean crash_rate`` over the pilots.
 
-    A trial samples ``alpha`` in ``alpha_range`` and ``beta`` in ``beta_range`` (``trial.suggest_float``; with
-    ``rule="reddy"`` only ``alpha``, as Reddy's rule has no ``beta``), builds a
-    :class:`~sb3_hrlpc.SharedControlPolicy` on ``model`` and flies ``n_episodes`` shared-control episodes with each
-    pilot in turn (:func:`~sb3_hrlpc.shared_control.evaluation.evaluate_shared_control`, mode ``"shared"``). The
-    score is::
-
-        score = mean over pilots of win_rate - crash_weight * mean over pilots of crash_rate
-
-    After each pilot the score over the pilots so far is reported (``trial.report(score, step)``, step = pilots
-    done - 1) and the trial stops early when the pruner says so. Every trial flies the same episodes (episode ``j``
-    of every pilot has seed ``seed + j``, pilots in the same order), so trials are paired comparisons and the
-    pruner compares like with like at each step. Each trial stores ``win_rate``, ``crash_rate``, ``fidelity`` (the
-    share of steps that execute the human's own action), ``pilot_win_rates``, ``pilot_crash_rates``,
-    ``pilot_fidelities``, ``pilots_done``, ``worker`` (host:pid) and its uncertainty (``n_episodes``, the 95% Wilson
-    intervals ``win_rate_ci_low`` / ``win_rate_ci_high`` and ``crash_rate_ci_low`` / ``crash_rate_ci_high``,
-    ``score_se`` and ``episode_scores``; see :func:`~sb3_hrlpc.tuning.baseline.interval_attrs`) as user attributes.
-    The baseline trial (user attribute ``baseline``, at :meth:`baseline_params`, which
-    :func:`~sb3_hrlpc.tuning.tune_alpha_beta` enqueues first) is never pruned: the other trials are measured against
-    its score.
+    Pilots fly in turn on the same seeds in every trial; the running score is reported after each pilot for the
+    pruner (the baseline trial is never pruned). Rates, fidelity, per-pilot values and intervals
+    (:func:`~sb3_hrlpc.tuning.baseline.interval_attrs`) are stored as user attributes (list: docs/tuning.md).
 
     :param model: the trained agent (:class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``)
     :param pilots: the simulated humans: a mapping name -> pilot or a list of pilots with a ``name``
-    :param copilot: the copilot's settings that every trial keeps (rule, member, Q-range floor, override action,
-        cost budget, trust, decoder); its ``alpha`` and ``beta`` are what the trials search. Each trial gets a fresh
-        decoder (:meth:`~sb3_hrlpc.shared_control.config.CopilotConfig.make_decoder`; ``None``: the decoder
-        ``SharedControlPolicy`` uses by default, so a tuned study ships the decoder it tuned) and a fresh trust.
-        ``None``: ``CopilotConfig()``
-    :param trials: how trials fly and what they search (:class:`~sb3_hrlpc.tuning.TrialSettings`); ``None``: its
-        defaults
-    :param crash_weight: the cost of a crash in wins in the score (>= 0); 1 makes a crash count as much as a
-        win, 0 scores the win rate alone
+    :param copilot: the settings every trial keeps (its ``alpha`` and ``beta`` are searched); each trial gets a
+        fresh decoder and trust; ``None``: ``CopilotConfig()``
+    :param trials: how trials fly and what they search; ``None``: :class:`~sb3_hrlpc.tuning.TrialSettings` defaults
+    :param crash_weight: a crash's cost in wins (finite, >= 0)
+    :raises ValueError: for a bad ``crash_weight`` or no pilots
     """
 
     def __init__(
@@ -110,21 +87,19 @@ class SharedControlObjective:
             raise ValueError("No pilots given: pass a mapping name -> pilot or a list of pilots with a `name`.")
         self.trials = trials
         self.crash_weight = float(crash_weight)
-        # resolve the member once (``None``: the best member now), so that every trial uses the same one
+        # resolve the member once, so that every trial uses the same one
         self.copilot = dataclasses.replace(copilot, member=MemberView(model, copilot.member).member)
-        #: returns a fresh intent decoder for each trial
         self.intent_factory = self.copilot.make_decoder
-        #: the floor: a number (fixed) or a ``(low, high)`` range (tuned)
+        # a number (fixed) or a (low, high) range (tuned)
         self.min_q_range = copilot.min_q_range if trials.min_q_range is None else trials.min_q_range
 
     @property
     def tunes_beta(self) -> bool:
-        """Whether ``beta`` is searched (not with Reddy's rule, which has none)."""
+        """Whether ``beta`` is searched (not with Reddy's rule)."""
         return self.copilot.rule != "reddy"
 
     def sample(self, trial: optuna.Trial) -> dict[str, float]:
-        """Sample the trial's thresholds: ``{"alpha": ..., "beta": ..., "min_q_range": ...}`` (``beta`` is 0, unused,
-        for Reddy's rule; ``min_q_range`` is sampled only when given a range)."""
+        """The trial's ``{"alpha", "beta", "min_q_range"}`` (``beta`` 0 for Reddy; the floor sampled if a range)."""
         alpha = trial.suggest_float("alpha", *self.trials.alpha_range)
         beta = trial.suggest_float("beta", *self.trials.beta_range) if self.tunes_beta else 0.0
         if isinstance(self.min_q_range, tuple):
@@ -134,8 +109,7 @@ class SharedControlObjective:
         return {"alpha": alpha, "beta": beta, "min_q_range": floor}
 
     def baseline_params(self) -> dict[str, float] | None:
-        """The copilot's own setting as trial parameters (``alpha``, ``beta`` unless Reddy's rule, ``min_q_range``
-        when it is tuned), or ``None`` when it lies outside the search ranges (then a study has no baseline)."""
+        """The copilot's own setting as trial parameters, or ``None`` when outside the search ranges."""
         params = {"alpha": float(self.copilot.alpha)}
         ranges = {"alpha": self.trials.alpha_range}
         if self.tunes_beta:
@@ -147,15 +121,14 @@ class SharedControlObjective:
         return params
 
     def make_policy(self, params: Mapping[str, float]) -> SharedControlPolicy:
-        """The shared-control policy with thresholds ``params``, a fresh intent decoder and a fresh trust."""
+        """The policy with thresholds ``params``, a fresh decoder and a fresh trust."""
         settings = {"alpha": params["alpha"], "beta": params.get("beta", 0.0)}
         return dataclasses.replace(self.copilot, **settings, min_q_range=params.get("min_q_range", 0.0)).build(
             self.model
         )
 
     def study_config(self) -> dict[str, Any]:
-        """:meth:`config`, computed once: a decoder factory may build a freshly initialised network at each call,
-        whose weights (part of the record) differ every time."""
+        """:meth:`config`, computed once (a decoder factory may build new weights at each call)."""
         if getattr(self, "_study_config", None) is None:
             self._study_config = self.config()
         return self._study_config
@@ -182,11 +155,27 @@ class SharedControlObjective:
             config["arbitration_actions"] = self.copilot.arbitration_actions
         return json.loads(json.dumps(config, default=repr))
 
-    def __call__(self, trial: optuna.Trial) -> float:
-        """Evaluate one trial, pilot by pilot, reporting the running score and pruning when told to."""
+    def _start(self, trial: optuna.Trial) -> SharedControlPolicy:
+        """Check the study's set-up, sample the trial's policy and record its worker."""
         check_study_config(trial.study, self.study_config())
         policy = self.make_policy(self.sample(trial))
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        return policy
+
+    def _evaluate(self, policy: SharedControlPolicy, pilots: Mapping[str, Any]) -> Any:
+        return evaluate_shared_control(
+            policy,
+            pilots,
+            self.trials.n_episodes,
+            seed=self.trials.seed,
+            modes=("shared",),
+            n_envs=self.trials.n_envs,
+            env_kwargs=self.trials.env_kwargs,
+        )
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        """Evaluate one trial, pilot by pilot, reporting the running score and pruning when told to."""
+        policy = self._start(trial)
         is_baseline = claim_baseline(trial)
         wins: dict[str, float] = {}
         crashes: dict[str, float] = {}
@@ -194,15 +183,7 @@ class SharedControlObjective:
         episode_scores: list[float] | None = []
         score = float("nan")
         for step, (name, pilot) in enumerate(self.pilots):
-            results = evaluate_shared_control(
-                policy,
-                {name: pilot},
-                self.trials.n_episodes,
-                seed=self.trials.seed,
-                modes=("shared",),
-                n_envs=self.trials.n_envs,
-                env_kwargs=self.trials.env_kwargs,
-            )
+            results = self._evaluate(policy, {name: pilot})
             (row,) = results.rows
             wins[name], crashes[name] = float(row["win_rate"]), float(row["crash_rate"])
             fidelities[name] = float(row.get("fidelity", float("nan")))
@@ -210,17 +191,10 @@ class SharedControlObjective:
             win_rate, crash_rate = float(np.mean(list(wins.values()))), float(np.mean(list(crashes.values())))
             score = shared_control_score(win_rate, crash_rate, self.crash_weight)
             n_done = self.trials.n_episodes * (step + 1)
-            for key, value in interval_attrs(win_rate, crash_rate, n_done, episode_scores, self.crash_weight).items():
-                trial.set_user_attr(key, value)
-            for key, value in (
-                ("win_rate", win_rate),
-                ("crash_rate", crash_rate),
-                ("fidelity", float(np.mean(list(fidelities.values())))),
-                ("pilot_win_rates", wins),
-                ("pilot_crash_rates", crashes),
-                ("pilot_fidelities", fidelities),
-                ("pilots_done", step + 1),
-            ):
+            attrs = interval_attrs(win_rate, crash_rate, n_done, episode_scores, self.crash_weight)
+            attrs.update(win_rate=win_rate, crash_rate=crash_rate, fidelity=float(np.mean(list(fidelities.values()))))
+            attrs.update(pilot_win_rates=wins, pilot_crash_rates=crashes, pilot_fidelities=fidelities)
+            for key, value in {**attrs, "pilots_done": step + 1}.items():
                 trial.set_user_attr(key, value)
             trial.report(score, step)
             if not is_baseline and trial.should_prune():
@@ -228,8 +202,7 @@ class SharedControlObjective:
         return score
 
     def _episode_scores(self, results: Any, so_far: list[float] | None) -> list[float] | None:
-        """``so_far`` and the scores of ``results``' episodes (1 a win, ``-crash_weight`` a crash, else 0), or
-        ``None`` when an evaluation gave rates only."""
+        """``so_far`` plus the episodes' scores (1 win, ``-crash_weight`` crash, else 0), or ``None`` (rates only)."""
         episodes = getattr(results, "episodes", None)
         if so_far is None or episodes is None:
             return None
@@ -239,37 +212,23 @@ class SharedControlObjective:
 
 #: The user attribute of a trade-off trial that holds its constraint values (``<= 0``: feasible).
 CONSTRAINT_ATTR = "constraint"
-#: Whether trials record their own constraints (``Trial.set_constraint``, optuna >= 5, which deprecates the
-#: samplers' ``constraints_func``).
+#: Whether trials record their own constraints (``Trial.set_constraint``, optuna >= 5).
 TRIALS_TAKE_CONSTRAINTS = hasattr(optuna.trial.Trial, "set_constraint")
 
 
 class TradeOffObjective(SharedControlObjective):
-    """Multi-objective Optuna objective: shared control's win rate and fidelity, with crashes as a constraint or a
-    third objective.
-
-    A trial samples alpha and beta as :class:`SharedControlObjective` does and flies ``n_episodes`` shared-control
-    episodes with every pilot (the same paired seeds in every trial). It returns the means over pilots of
-
-    - ``win_rate`` (maximised): episodes that landed on the target;
-    - ``fidelity`` (maximised): the share of steps on which the human's own action was executed;
-    - ``crash_rate`` (minimised), the third objective when ``max_crash_rate`` is ``None``. With a
-      ``max_crash_rate``, the crash rate is a constraint instead: a trial whose crash rate exceeds it is infeasible
-      (its user attribute ``constraint`` is ``[crash_rate - max_crash_rate]``, positive when violated, which
-      Optuna's samplers read through :func:`crash_constraint`).
-
-    Multi-objective trials cannot be pruned, so every trial flies all pilots. User attributes as
-    :class:`SharedControlObjective`'s (``score_se`` that of ``win_rate - crash_rate``, no ``episode_scores``).
+    """Multi-objective Optuna objective: maximise mean win rate and fidelity; the crash rate is a constraint
+    (``constraint`` attribute ``[crash_rate - max_crash_rate]``) or a third objective, minimised. Never pruned.
 
     :param model: the trained agent
     :param pilots: the simulated humans
-    :param max_crash_rate: the highest acceptable crash rate (mean over pilots) in [0, 1]; ``None``: minimise the
-        crash rate as a third objective
+    :param max_crash_rate: highest acceptable mean crash rate in [0, 1]; ``None``: a third objective
     :param copilot: the copilot's fixed settings, as :class:`SharedControlObjective`'s
     :param trials: how trials fly and what they search, as :class:`SharedControlObjective`'s
+    :raises ValueError: for a ``max_crash_rate`` outside [0, 1]
     """
 
-    #: The means over pilots that a trial records, and the user attribute of each one's per-pilot values.
+    #: The means a trial records -> the user attribute of their per-pilot values.
     METRICS = {"win_rate": "pilot_win_rates", "fidelity": "pilot_fidelities", "crash_rate": "pilot_crash_rates"}
 
     def __init__(
@@ -287,7 +246,7 @@ class TradeOffObjective(SharedControlObjective):
 
     @property
     def objective_names(self) -> tuple[str, ...]:
-        """The returned values, in order: ``("win_rate", "fidelity")`` and ``"crash_rate"`` without a crash limit."""
+        """The returned values: ``win_rate``, ``fidelity`` and, without a crash limit, ``crash_rate``."""
         return ("win_rate", "fidelity") if self.max_crash_rate is not None else ("win_rate", "fidelity", "crash_rate")
 
     @property
@@ -302,19 +261,9 @@ class TradeOffObjective(SharedControlObjective):
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:  # type: ignore[override]
         """Evaluate one trial with every pilot and return its objective values."""
-        check_study_config(trial.study, self.study_config())
-        policy = self.make_policy(self.sample(trial))
-        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        policy = self._start(trial)
         claim_baseline(trial)
-        results = evaluate_shared_control(
-            policy,
-            dict(self.pilots),
-            self.trials.n_episodes,
-            seed=self.trials.seed,
-            modes=("shared",),
-            n_envs=self.trials.n_envs,
-            env_kwargs=self.trials.env_kwargs,
-        )
+        results = self._evaluate(policy, dict(self.pilots))
         rows = {row["pilot"]: row for row in results.rows}
         per_pilot = {key: {name: float(rows[name][key]) for name, _ in self.pilots} for key in self.METRICS}
         means = {key: float(np.mean(list(values.values()))) for key, values in per_pilot.items()}
@@ -334,20 +283,12 @@ class TradeOffObjective(SharedControlObjective):
 
 
 def crash_constraint(trial: optuna.trial.FrozenTrial) -> Sequence[float]:
-    """Optuna ``constraints_func`` of a trade-off study (before optuna 5, whose trials take their constraint through
-    ``Trial.set_constraint``): the trial's ``constraint`` attribute (``<= 0``: feasible).
-
-    A trial that failed before recording it counts as infeasible.
-    """
+    """Optuna ``constraints_func`` of a trade-off study (optuna < 5): the ``constraint`` attribute, else infeasible."""
     return trial.user_attrs.get(CONSTRAINT_ATTR, [1.0])
 
 
 def describe_decoder(decoder: Any) -> dict[str, Any]:
-    """A JSON description of an intent decoder that is equal for equal decoders: its class, its configuration
-    (pilot models by name) and a digest of its weights (an LSTM decoder's trained parameters).
-
-    The study records it, so :func:`~sb3_hrlpc.tuning.best_shared_control` can check that the decoder it ships is
-    the one that was tuned.
+    """A JSON description of an intent decoder, equal for equal decoders: class, configuration, weights digest.
 
     :param decoder: an :class:`~sb3_hrlpc.shared_control.intent.IntentDecoder` or any object with ``step``
     """
