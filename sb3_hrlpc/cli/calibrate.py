@@ -10,20 +10,19 @@ from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
     CommandError,
     add_command,
-    check_writable,
+    add_decoder_out,
+    checked_out_file,
     make_console,
     non_negative_int,
-    output_file,
     positive_int,
     random_seed,
-    refuse_to_replace,
     write_through_partial,
 )
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Add ``hrlpc calibrate`` and its options to the subparsers ``sub``."""
-    calibrate = add_command(
+    p = add_command(
         sub,
         "calibrate",
         "calibrate an intent decoder to one pilot (a person's recorded flights, or a simulated pilot)",
@@ -32,61 +31,41 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "  hrlpc play --solo --episodes 30 --record me.jsonl\n"
         "  hrlpc calibrate --flights me.jsonl --out me.decoder.zip\n"
         "  hrlpc play --decoder me.decoder.zip\n"
-        "30 episodes measured well (docs/results.md); with fewer than about 20 the default decoder is better for the\n"
-        "project's own pilots.",
+        "30 episodes measured well; with fewer than about 20 the default decoder is better (docs/results.md).",
     )
-    who = calibrate.add_mutually_exclusive_group(required=True)
-    who.add_argument(
-        "--flights",
-        nargs="+",
-        metavar="FILE",
-        help="flight files recorded by hrlpc play --record (this or --pilot; no default)",
-    )
-    who.add_argument(
-        "--pilot",
-        help="a simulated pilot by name (e.g. volunteer_11_late_noisy) that flies --episodes (this or --flights; no "
-        "default)",
-    )
-    calibrate.add_argument("--episodes", type=positive_int, default=30, help="calibration episodes of --pilot")
-    calibrate.add_argument("--epochs", type=positive_int, default=40, help="passes over the calibration steps")
-    calibrate.add_argument("--max-steps", type=positive_int, default=300, help="steps of each episode used")
-    calibrate.add_argument(
-        "--seed", type=random_seed, default=0, help="seed of the calibration episodes and of the fit"
-    )
-    calibrate.add_argument(
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--flights", nargs="+", metavar="FILE", help="flight files of hrlpc play --record (no default)")
+    who.add_argument("--pilot", help="a simulated pilot by name, e.g. volunteer_11_late_noisy (no default)")
+    p.add_argument("--episodes", type=positive_int, default=30, help="calibration episodes of --pilot")
+    p.add_argument("--epochs", type=positive_int, default=40, help="passes over the calibration steps")
+    p.add_argument("--max-steps", type=positive_int, default=300, help="steps of each episode used")
+    p.add_argument("--seed", type=random_seed, default=0, help="seed of the calibration episodes and of the fit")
+    p.add_argument(
         "--lags",
         type=positive_int,
         nargs="+",
         default=(),
         metavar="STEPS",
-        help="also give the pilot model the states these many steps before (a reaction delay; 50 steps per second; "
+        help="also give the pilot model the states these many steps before (reaction delays, 50 steps per second; "
         "default: none)",
     )
-    calibrate.add_argument(
+    p.add_argument(
         "--population-weight",
         type=float,
         default=0.5,
         metavar="W",
-        help="prior probability in [0, 1) that the pilot is one of the default decoder's pilot models rather than "
-        "the calibrated one; 0: the calibrated model alone (default: 0.5)",
+        help="prior in [0, 1) that the pilot is one of the default decoder's pilot models; 0: the calibrated model "
+        "alone (default: 0.5)",
     )
-    calibrate.add_argument(
+    p.add_argument(
         "--check-episodes",
         type=non_negative_int,
         default=10,
-        help="with --pilot: other episodes on which the default and the calibrated decoder are compared; 0 for none "
-        "(default: %(default)s)",
+        help="with --pilot: episodes comparing the default and the calibrated decoder; 0: none (default: %(default)s)",
     )
-    calibrate.add_argument("--check-seed", type=random_seed, default=100_000, help="seed of the first check episode")
-    calibrate.add_argument(
-        "--out",
-        type=output_file,
-        default=f"{DEFAULT_OUT}/calibrated.decoder.zip",
-        help="file the decoder is saved to (a safe decoder file: JSON and safetensors in a zip; the name is kept as "
-        "given)",
-    )
-    calibrate.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
-    return calibrate
+    p.add_argument("--check-seed", type=random_seed, default=100_000, help="seed of the first check episode")
+    add_decoder_out(p, f"{DEFAULT_OUT}/calibrated.decoder.zip")
+    return p
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,9 +87,7 @@ def run(args: argparse.Namespace) -> int:
             f"--population-weight: must be in [0, 1) (the prior of the default decoder's pilot models; 0: the "
             f"calibrated model alone), got {args.population_weight}."
         )
-    out = pathlib.Path(args.out)
-    refuse_to_replace([out], args.overwrite)
-    check_writable(out, folder=False)
+    out = checked_out_file(args)
     console = make_console()
     pilot = None
     if args.flights:

@@ -25,10 +25,10 @@ EXIT_INTERRUPTED = 130
 
 
 class CommandError(Exception):
-    """A mistake in what was asked (a bad option, a file that cannot be used): shown as one line, no traceback.
+    """A mistake in what was asked (a bad option, an unusable file): one line on stderr, no traceback.
 
     :param message: what was wrong and what to do
-    :param code: the exit code (2 for bad arguments or files, :data:`EXIT_INTERRUPTED` for Ctrl-C)
+    :param code: the exit code (2: bad arguments or files, :data:`EXIT_INTERRUPTED`: Ctrl-C)
     """
 
     def __init__(self, message: str, code: int = 2) -> None:
@@ -36,22 +36,20 @@ class CommandError(Exception):
         self.code = code
 
 
-# ---------------------------------------------------------------------------- helpers
 def make_console() -> Any:
     from rich.console import Console
 
-    # Long paths stay on one line (soft_wrap), so they can be copied. In a terminal (or with COLUMNS set) rich uses
-    # its width; when the output is not a terminal (a log, CI) a wide page keeps the tables readable.
+    # long paths stay whole (soft_wrap); outside a terminal (a log, CI) a wide page keeps the tables readable
     width = None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 160
     return Console(soft_wrap=True, width=width)
 
 
 def frame_table(frame: Any, title: str, headers: dict[str, str] | None = None, formats: dict | None = None) -> Any:
-    """A rich table of ``frame`` that never cuts a text cell (pilot names): text columns keep their full width.
+    """A rich table of ``frame`` whose text cells (pilot names) are never cut.
 
     :param frame: the DataFrame
     :param title: the table's title
-    :param headers: column -> header (columns not named keep their name); ``None``: every column as it is
+    :param headers: column -> header of the columns shown; ``None``: every column as it is
     :param formats: column -> format spec of its numbers (default ``.3f`` for floats)
     """
     from pandas.api.types import is_numeric_dtype
@@ -104,7 +102,7 @@ _NUMBER_FORMATS = {"mean_steps": ".0f", "mean_return": ".1f", "mean_steps_mean":
 
 
 def print_results(console: Any, results: Any, title: str) -> None:
-    """The evaluation table (one row per pilot and mode) and the per-mode summary, both fitted to the console."""
+    """The evaluation table (a row per pilot and mode) and the per-mode summary."""
     console.print(frame_table(results.to_frame(), title, EVALUATION_COLUMNS, _NUMBER_FORMATS))
     console.print(frame_table(results.summary_frame(), "Over pilots, per mode", SUMMARY_COLUMNS, _NUMBER_FORMATS))
     console.print(
@@ -133,7 +131,6 @@ def first_line(error: BaseException) -> str:
     return lines[0] if lines else type(error).__name__
 
 
-# ---------------------------------------------------------------------------- argument types
 def positive_int(text: str) -> int:
     """An integer >= 1 (argparse type)."""
     value = _int(text)
@@ -194,14 +191,6 @@ def random_seed(text: str) -> int:
     return value
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0 (argparse type)."""
-    value = non_negative_float(text)
-    if value == 0.0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
 def _int(text: str) -> int:
     try:
         return int(text.replace("_", ""))
@@ -217,7 +206,7 @@ def _float(text: str) -> float:
 
 
 def _file_in_the_way(path: pathlib.Path) -> pathlib.Path | None:
-    """The nearest existing folder above ``path``, when it is in fact a file (nothing can be made below it)."""
+    """The nearest existing parent of ``path`` when it is a file, else ``None``."""
     for parent in path.absolute().parents:
         if parent.exists():
             return None if parent.is_dir() else parent
@@ -225,8 +214,7 @@ def _file_in_the_way(path: pathlib.Path) -> pathlib.Path | None:
 
 
 def output_folder(text: str) -> str:
-    """A folder a command writes in, checked before any work starts: not a file, and not below one (argparse
-    type; a missing folder is created when the command writes)."""
+    """A folder a command writes in: not a file, nor below one (argparse type; created when written)."""
     path = pathlib.Path(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a file; give a folder (it is created if missing)")
@@ -237,8 +225,7 @@ def output_folder(text: str) -> str:
 
 
 def output_file(text: str) -> str:
-    """A file a command writes, checked before any work starts: not a folder, and not below a file (argparse
-    type; missing folders above it are created when the command writes)."""
+    """A file a command writes: not a folder, nor below a file (argparse type)."""
     path = pathlib.Path(text)
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a folder; give a file's path")
@@ -248,9 +235,8 @@ def output_file(text: str) -> str:
     return text
 
 
-# ---------------------------------------------------------------------------- parser
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
-    """Keeps the layout of descriptions and epilogs, and adds ``(default: ...)`` to every option that has one."""
+    """Keeps the layout of descriptions and epilogs; adds ``(default: ...)`` to every option that has one."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
@@ -279,11 +265,8 @@ def add_command(sub: Any, name: str, help_text: str, run: Any, epilog: str | Non
     return parser
 
 
-# ---------------------------------------------------------------------------- outputs
 def check_writable(path: str | os.PathLike, flag: str = "--out", folder: bool = True) -> None:
-    """Refuse, before any work starts, an output that cannot be written: a probe file is made (and removed at once)
-    in the folder that will hold it, or in the nearest existing folder above it when that is still missing, so that
-    a command never works for an hour and then fails to save. Nothing is created or left behind.
+    """Refuse, before any work, an output that cannot be written (a probe file in the nearest existing folder).
 
     :param path: the output: a folder (``folder=True``) or a file
     :param flag: the option that named it, for the message
@@ -308,12 +291,11 @@ def check_writable(path: str | os.PathLike, flag: str = "--out", folder: bool = 
 
 
 def refuse_to_replace(paths: Sequence[str | os.PathLike], overwrite: bool, flag: str = "--out") -> None:
-    """The rule of every command that writes results: an existing output is never replaced unless ``--overwrite``
-    is given, and the check comes before any work.
+    """Refuse, before any work, to replace an existing output unless ``--overwrite`` was given.
 
-    :param paths: the files the command will write (those that exist are named in the message)
+    :param paths: the files the command will write
     :param overwrite: whether ``--overwrite`` was given
-    :param flag: the option that names the outputs (``--out``)
+    :param flag: the option that names the outputs, for the message
     :raises CommandError: when one of ``paths`` exists and ``overwrite`` is false
     """
     existing = [str(p) for p in map(pathlib.Path, paths) if p.exists()]
@@ -328,17 +310,12 @@ def refuse_to_replace(paths: Sequence[str | os.PathLike], overwrite: bool, flag:
 
 
 def add_overwrite_option(parser: argparse.ArgumentParser, what: str) -> None:
-    """The ``--overwrite`` flag of a command that refuses to replace its outputs (:func:`refuse_to_replace`).
-
-    :param parser: the command's parser
-    :param what: what it replaces, for the help (``"an existing --out file"``)
-    """
+    """The ``--overwrite`` flag (:func:`refuse_to_replace`); ``what`` it replaces goes in the help."""
     parser.add_argument("--overwrite", action="store_true", help=f"replace {what}")
 
 
 def write_through_partial(obj: Any, out: pathlib.Path) -> None:
-    """``obj.save`` to ``out`` through a temporary file, so that a crash while saving never leaves half a file (nor
-    the temporary file)."""
+    """``obj.save`` to ``out`` through a temporary file, so a crash never leaves half a file."""
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial")
     try:
@@ -348,3 +325,23 @@ def write_through_partial(obj: Any, out: pathlib.Path) -> None:
         if partial.is_file():
             partial.unlink()
         raise
+
+
+def add_decoder_out(parser: argparse.ArgumentParser, default: str) -> None:
+    """The ``--out`` decoder file and ``--overwrite`` of a command that saves an intent decoder."""
+    parser.add_argument(
+        "--out",
+        type=output_file,
+        default=default,
+        help="file the decoder is saved to (a safe decoder file: JSON and safetensors in a zip; the name is kept as "
+        "given)",
+    )
+    add_overwrite_option(parser, "an existing --out file")
+
+
+def checked_out_file(args: argparse.Namespace) -> pathlib.Path:
+    """``--out`` as a path, refused (before any work) when it exists without ``--overwrite`` or cannot be written."""
+    out = pathlib.Path(args.out)
+    refuse_to_replace([out], args.overwrite)
+    check_writable(out, folder=False)
+    return out

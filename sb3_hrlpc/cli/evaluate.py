@@ -26,15 +26,15 @@ OUTPUTS = ("shared_control.csv", "shared_control.png")
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Add ``hrlpc evaluate`` and its options to the subparsers ``sub``."""
-    evaluate = add_command(sub, "evaluate", "evaluate shared control with the 12 simulated volunteers", run)
-    add_copilot_options(evaluate, required=False)
-    evaluate.add_argument("--episodes", type=positive_int, default=20, help="episodes per volunteer and mode")
-    evaluate.add_argument("--seed", type=random_seed, default=0, help="seed of the first episode")
-    evaluate.add_argument(
+    p = add_command(sub, "evaluate", "evaluate shared control with the 12 simulated volunteers", run)
+    add_copilot_options(p, required=False)
+    p.add_argument("--episodes", type=positive_int, default=20, help="episodes per volunteer and mode")
+    p.add_argument("--seed", type=random_seed, default=0, help="seed of the first episode")
+    p.add_argument(
         "--out", type=output_folder, default=f"{DEFAULT_OUT}/evaluate", help="folder for the CSV and the plot"
     )
-    add_overwrite_option(evaluate, f"an existing {' or '.join(f'OUT/{name}' for name in OUTPUTS)}")
-    return evaluate
+    add_overwrite_option(p, f"an existing {' or '.join(f'OUT/{name}' for name in OUTPUTS)}")
+    return p
 
 
 def run(args: argparse.Namespace) -> int:

@@ -30,32 +30,32 @@ action applied and who is in control."""
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Add ``hrlpc play`` and its options to the subparsers ``sub``."""
-    play = add_command(
+    p = add_command(
         sub, "play", "fly the lander yourself with the arrow keys, with the copilot or alone", run, epilog=KEYS_HELP
     )
-    add_copilot_options(play, required=False)
-    play.add_argument("--solo", action="store_true", help="fly alone, without the copilot")
-    play.add_argument("--episodes", type=non_negative_int, default=3, help="episodes to fly")
-    play.add_argument("--seed", type=random_seed, default=0, help="seed of the first episode")
-    play.add_argument("--max-steps", type=positive_int, help="end an episode after this many steps (default: none)")
-    play.add_argument(
+    add_copilot_options(p, required=False)
+    p.add_argument("--solo", action="store_true", help="fly alone, without the copilot")
+    p.add_argument("--episodes", type=non_negative_int, default=3, help="episodes to fly")
+    p.add_argument("--seed", type=random_seed, default=0, help="seed of the first episode")
+    p.add_argument("--max-steps", type=positive_int, help="end an episode after this many steps (default: none)")
+    p.add_argument(
         "--log", type=output_file, default=f"{DEFAULT_OUT}/play_log.csv", help="CSV log the episodes are appended to"
     )
-    play.add_argument(
+    p.add_argument(
         "--record",
         type=output_file,
         metavar="FILE",
         help="append each flight (observations, your actions, target, outcome) to FILE, JSON lines "
         "(sb3_hrlpc.demonstrations); train on them with hrlpc train --constraints-from FILE",
     )
-    play.add_argument(
+    p.add_argument(
         "--save-decoder",
         type=output_file,
         metavar="FILE",
         help="with --decoder adaptive: save the decoder learned from your landings on the pad to FILE at the end "
         "(it needs 10 landings; a safe decoder file, e.g. me.decoder.zip), to fly with later: --decoder FILE",
     )
-    return play
+    return p
 
 
 def run(args: argparse.Namespace) -> int:

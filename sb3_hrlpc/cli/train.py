@@ -41,11 +41,8 @@ def member_constraints(kind: str) -> list:
 
 
 def flight_file_constraints(paths: list[str], seed: int = 0) -> list:
-    """One member set per flight file: a classifier fit to that file's flights, its top-1 and top-2 actions.
-
-    Each file is one person (or one pilot), so its members are named after who flew (the pilots' names in the
-    file); where two files would give the same name, every member is named after its file's stem instead (and a
-    number where stems repeat too), so the names stay unique.
+    """One member set per flight file (its flights' top-1 and top-2 actions), named after who flew, else after the
+    file's stem (numbered where stems repeat too).
 
     :param paths: the flight files (``hrlpc play --record``)
     :param seed: seeds each classifier's fit
@@ -71,7 +68,7 @@ def flight_file_constraints(paths: list[str], seed: int = 0) -> list:
 
 
 def interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
-    """Save a partly trained model under a name that says so, beside (never over) the finished model."""
+    """Save a partly trained model beside (never over) the finished one."""
     path = out / f"hrlpc_model.interrupted_at_{model.num_timesteps}_steps.zip"
     model.save(path)
     return path
@@ -79,7 +76,7 @@ def interrupted_checkpoint(model: Any, out: pathlib.Path) -> pathlib.Path:
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Add ``hrlpc train`` and its options to the subparsers ``sub``."""
-    train = add_command(
+    p = add_command(
         sub,
         "train",
         "train HRLPC on LunarLanderTarget with the pilots' constraints",
@@ -88,8 +85,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "never leaves half a model. An existing model is never replaced unless --overwrite is given. A run stopped\n"
         "by Ctrl-C or an error keeps its partly trained model as OUT/hrlpc_model.interrupted_at_<N>_steps.zip.",
     )
-    train.add_argument("--timesteps", type=positive_int, default=200_000, help="training steps")
-    train.add_argument(
+    p.add_argument("--timesteps", type=positive_int, default=200_000, help="training steps")
+    p.add_argument(
         "--constraints",
         choices=["graded", "family", "singles", "unconstrained"],
         default="graded",
@@ -97,40 +94,40 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "safety rules and unconstrained), family (the paper's: each pilot's top-1 action and unions), singles (one "
         "per pilot) or one unconstrained member",
     )
-    train.add_argument(
+    p.add_argument(
         "--paper-rule",
         dest="loose_member_options",
         action="store_false",
         help="train with the paper's rule alone: no exploration floor, bootstrap over each member's constraint, no "
         f"conservative term (default: {', '.join(f'{k}={v}' for k, v in LOOSE_MEMBER_OPTIONS.items())})",
     )
-    train.add_argument(
+    p.add_argument(
         "--paper-settings",
         action="store_true",
         help="the paper's learner settings (learning rate 1e-4, batch 64, 128x128, gamma 0.99, target every 4 steps) "
         "instead of the tuned ones that learn this task (sb3_hrlpc.hrlpc.learner_settings: RL Zoo's rate, batch, "
         "gamma, exploration and width, updates after each episode)",
     )
-    train.add_argument("--n-envs", type=positive_int, default=1, help="environments stepped together")
-    train.add_argument(
+    p.add_argument("--n-envs", type=positive_int, default=1, help="environments stepped together")
+    p.add_argument(
         "--learning-starts", type=non_negative_int, default=1000, help="steps of warm-up before gradient updates"
     )
-    train.add_argument(
+    p.add_argument(
         "--constraints-from",
         nargs="+",
         metavar="FLIGHTS",
         help="flight files (hrlpc play --record): add, for each file, two members whose constraints are learned from "
         "its flights (that person's top-1 and top-2 actions), beside the others (default: none)",
     )
-    train.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
-    train.add_argument("--seed", type=random_seed, default=0, help="seed of the model and the environments")
-    train.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
-    train.add_argument("--progress-bar", action="store_true", help="show a progress bar")
-    train.add_argument(
+    p.add_argument("--no-feedback", action="store_true", help="train on R_task alone (no HumanFeedback)")
+    p.add_argument("--seed", type=random_seed, default=0, help="seed of the model and the environments")
+    p.add_argument("--verbose", type=int, choices=[0, 1, 2], default=1, help="SB3 verbosity")
+    p.add_argument("--progress-bar", action="store_true", help="show a progress bar")
+    p.add_argument(
         "--out", type=output_folder, default=f"{DEFAULT_OUT}/train", help="folder for the model and TensorBoard logs"
     )
-    train.add_argument("--overwrite", action="store_true", help=f"replace an existing OUT/{MODEL_FILE}")
-    return train
+    p.add_argument("--overwrite", action="store_true", help=f"replace an existing OUT/{MODEL_FILE}")
+    return p
 
 
 def run(args: argparse.Namespace) -> int:

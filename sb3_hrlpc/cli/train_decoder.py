@@ -3,39 +3,30 @@
 from __future__ import annotations
 
 import argparse
-import pathlib
 from typing import Any
 
 from sb3_hrlpc.cli.common import (
     DEFAULT_OUT,
     CommandError,
     add_command,
-    check_writable,
+    add_decoder_out,
+    checked_out_file,
     first_line,
     make_console,
-    output_file,
     positive_int,
     random_seed,
-    refuse_to_replace,
     write_through_partial,
 )
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Add ``hrlpc train-decoder`` and its options to the subparsers ``sub``."""
-    decoder = add_command(sub, "train-decoder", "train the LSTM intent decoder on pilot rollouts", run)
-    decoder.add_argument("--episodes", type=positive_int, default=300, help="pilot episodes to train on")
-    decoder.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
-    decoder.add_argument("--seed", type=random_seed, default=0, help="seed of the episodes and the network")
-    decoder.add_argument(
-        "--out",
-        type=output_file,
-        default=f"{DEFAULT_OUT}/lstm.decoder.zip",
-        help="file the decoder is saved to (a safe decoder file: JSON and safetensors in a zip; the name is kept as "
-        "given)",
-    )
-    decoder.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
-    return decoder
+    p = add_command(sub, "train-decoder", "train the LSTM intent decoder on pilot rollouts", run)
+    p.add_argument("--episodes", type=positive_int, default=300, help="pilot episodes to train on")
+    p.add_argument("--epochs", type=positive_int, default=20, help="training epochs")
+    p.add_argument("--seed", type=random_seed, default=0, help="seed of the episodes and the network")
+    add_decoder_out(p, f"{DEFAULT_OUT}/lstm.decoder.zip")
+    return p
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,9 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from sb3_hrlpc.pilots import pilot_population
     from sb3_hrlpc.shared_control.intent import train_lstm_decoder
 
-    out = pathlib.Path(args.out)
-    refuse_to_replace([out], args.overwrite)
-    check_writable(out, folder=False)
+    out = checked_out_file(args)
     try:
         decoder, history = train_lstm_decoder(
             pilot_population(), n_episodes=args.episodes, seed=args.seed, epochs=args.epochs, progress_bar=True

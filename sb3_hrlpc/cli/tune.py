@@ -28,80 +28,70 @@ from sb3_hrlpc.cli.copilot import add_copilot_options, load_copilot
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     """Add ``hrlpc tune`` and its options to the subparsers ``sub``."""
-    tune = add_command(
+    p = add_command(
         sub,
         "tune",
         "tune the arbitration thresholds alpha and beta with Optuna",
         run,
         epilog="Watch a study live: optuna-dashboard sqlite:///OUT/hrlpc_tuning.db (see docs/tuning.md).",
     )
-    add_copilot_options(tune, required=True, thresholds=False)
-    tune.add_argument("--trials", type=positive_int, default=50, help="trials this process runs")
-    tune.add_argument("--episodes", type=positive_int, default=10, help="episodes per volunteer and trial")
-    tune.add_argument(
+    add_copilot_options(p, required=True, thresholds=False)
+    p.add_argument("--trials", type=positive_int, default=50, help="trials this process runs")
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per volunteer and trial")
+    p.add_argument(
         "--storage",
         help="Optuna storage: a .log journal file, sqlite:///file.db or postgresql+psycopg2://user@host:port/db "
         "(default: hrlpc_tuning.db in --out)",
     )
-    tune.add_argument(
+    p.add_argument(
         "--study-name",
         help="workers with the same study name and storage share trials (default: hrlpc_alpha_beta, "
         "hrlpc_trade_off with --trade-off)",
     )
-    tune.add_argument(
-        "--seed", type=random_seed, default=0, help="seed of the evaluation episodes (the same for all workers)"
-    )
-    tune.add_argument(
+    p.add_argument("--seed", type=random_seed, default=0, help="seed of the evaluation episodes (same for all workers)")
+    p.add_argument(
         "--sampler-seed",
         type=random_seed,
         help="sampler seed, one per worker (default: --seed + the trials in the study: a rerun draws new points)",
     )
-    tune.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
-    tune.add_argument(
-        "--total-trials", type=positive_int, help="stop when the study has this many finished trials (default: none)"
-    )
-    tune.add_argument(
+    p.add_argument("--n-jobs", type=positive_int, default=1, help="trials run in parallel threads of this process")
+    p.add_argument("--total-trials", type=positive_int, help="stop at this many finished trials (default: none)")
+    p.add_argument(
         "--crash-weight", type=non_negative_float, default=1.0, help="W in score = win rate - W * crash rate"
     )
-    tune.add_argument("--rule", choices=["hrlpc", "reddy"], help="arbitration rule (default: the copilot's)")
-    tune.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
-    tune.add_argument(
+    p.add_argument("--rule", choices=["hrlpc", "reddy"], help="arbitration rule (default: the copilot's)")
+    p.add_argument("--pruner", choices=["median", "halving", "none"], default="median", help="Optuna pruner")
+    p.add_argument(
         "--trade-off",
         action="store_true",
         help="tune win rate and fidelity together (two objectives), plot the Pareto front and pick the highest "
         "fidelity within --win-tolerance of the best win rate",
     )
-    tune.add_argument(
+    p.add_argument(
         "--max-crash-rate",
         type=fraction,
         help="with --trade-off: a trial crashing more often is infeasible (default: none, the crash rate is a "
         "third objective, minimised)",
     )
-    tune.add_argument(
+    p.add_argument(
         "--win-tolerance", type=fraction, default=0.05, help="with --trade-off: win rate given up for fidelity"
     )
-    tune.add_argument(
+    p.add_argument(
         "--heartbeat-interval",
         type=positive_int,
         default=60,
-        help="seconds between a running trial's heartbeats in a database storage; a trial whose worker died is "
-        "marked failed and retried",
+        help="seconds between a running trial's heartbeats in a database storage (a dead worker's trial is retried)",
     )
-    tune.add_argument(
+    p.add_argument(
         "--grace-period",
         type=positive_int,
         help="seconds without a heartbeat before a trial counts as dead (default: twice --heartbeat-interval)",
     )
-    tune.add_argument(
-        "--out",
-        type=output_folder,
-        default=f"{DEFAULT_OUT}/tune",
-        help="folder for the study database, trials.csv, copilot",
-    )
+    p.add_argument("--out", type=output_folder, default=f"{DEFAULT_OUT}/tune", help="folder for the study and results")
     add_overwrite_option(
-        tune, "an earlier run's trials.csv, copilot_tuned.zip and Pareto front in OUT (the study itself is continued)"
+        p, "an earlier run's trials.csv, copilot_tuned.zip and Pareto front in OUT (the study itself is continued)"
     )
-    return tune
+    return p
 
 
 #: What ``hrlpc tune`` writes in ``--out`` beside the study's database, which a rerun continues.
@@ -109,8 +99,7 @@ OUTPUTS = ("trials.csv", "copilot_tuned.zip", "pareto_front.csv", "pareto_front.
 
 
 def write_trials(study: Any, out: pathlib.Path, win_tolerance: float) -> pathlib.Path:
-    """Write every trial of ``study`` (``trials_frame``: values, parameters, intervals, baseline and best marks,
-    state) to ``out``/trials.csv."""
+    """Write every trial of ``study`` (:func:`~sb3_hrlpc.tuning.trials_frame`) to ``out``/trials.csv."""
     from sb3_hrlpc.tuning import trials_frame
 
     trials_csv = out / "trials.csv"
@@ -119,8 +108,7 @@ def write_trials(study: Any, out: pathlib.Path, win_tolerance: float) -> pathlib
 
 
 def interrupted_report(interrupt: Any, out: pathlib.Path, win_tolerance: float) -> str:
-    """Write what an interrupted study finished (trials.csv, and the tuned copilot when a trial completed) and say
-    where, in one line."""
+    """Write what an interrupted study finished (trials.csv, the tuned copilot) and say where, in one line."""
     from sb3_hrlpc.tuning import trial_counts
 
     study = interrupt.study
@@ -280,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _setting(trial: Any) -> str:
-    """A trial's alpha and beta (and floor, when tuned) as text."""
+    """A trial's alpha, beta (and floor) as text."""
     text = f"alpha = {trial.params['alpha']:.3f}, beta = {trial.params.get('beta', 0.0):.3f}"
     if "min_q_range" in trial.params:
         text += f", min_q_range = {trial.params['min_q_range']:.3f}"
