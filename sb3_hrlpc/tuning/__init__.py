@@ -26,12 +26,7 @@ from sb3_hrlpc.tuning.results import (
     trials_frame,
 )
 from sb3_hrlpc.tuning.settings import StudySettings, TrialSettings
-from sb3_hrlpc.tuning.storage import (
-    DEFAULT_HEARTBEAT_INTERVAL,
-    DEFAULT_STORAGE_FILE,
-    default_storage_url,
-    make_storage,
-)
+from sb3_hrlpc.tuning.storage import DEFAULT_HEARTBEAT_INTERVAL, DEFAULT_STORAGE_FILE, default_storage_url, make_storage
 from sb3_hrlpc.tuning.study import (
     DEFAULT_STUDY_NAME,
     DEFAULT_TRADE_OFF_STUDY_NAME,
