@@ -1,12 +1,6 @@
-"""The ``hrlpc`` command line: ``demo``, ``train``, ``train-decoder``, ``calibrate``, ``evaluate``, ``tune``, ``play``.
-
-Run ``hrlpc <command> --help`` for each command's options. Layout: one module per command, each with its
-``add_parser(sub)`` (the command's options) and ``run(args)``; :mod:`~sb3_hrlpc.cli.copilot` holds the options that
-build a copilot, which ``evaluate``, ``tune`` and ``play`` share, and :mod:`~sb3_hrlpc.cli.common` the argument
-types and what the commands print. :func:`main` turns a mistake in the arguments, a file that cannot be used or
-Ctrl-C into one line on stderr and an exit code (2: bad arguments or files, 1: a run that failed, 130: interrupted)
-instead of a traceback. Nothing is imported from torch until a command runs, so ``hrlpc --help`` is fast.
-"""
+"""The ``hrlpc`` command line: one module per command (``add_parser(sub)`` and ``run(args)``). :func:`main` turns bad
+arguments or files, failures and Ctrl-C into one line on stderr and an exit code; torch loads only when a command
+runs, so ``hrlpc --help`` is fast."""
 
 from __future__ import annotations
 
@@ -39,11 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``hrlpc`` with ``argv`` (default: ``sys.argv[1:]``) and return the exit code.
-
-    Bad arguments and files are one line on stderr (exit 2), a tuning storage that cannot be used exit 1, Ctrl-C
-    exit 130; ``--help`` prints the help (exit 0).
-    """
+    """Run ``hrlpc`` with ``argv`` (default: ``sys.argv[1:]``); exit code 2: bad arguments or files, 1: a failed run
+    (e.g. an unusable tuning storage), 130: Ctrl-C."""
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # --help, or a bad argument that argparse has already reported
@@ -51,7 +42,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         import torch
 
-        # One thread: small networks and batched envs run faster without intra-op threading on few cores.
         torch.set_num_threads(args.threads)
         return int(args.func(args) or 0)
     except CommandError as e:

@@ -133,18 +133,12 @@ def first_line(error: BaseException) -> str:
 
 def positive_int(text: str) -> int:
     """An integer >= 1 (argparse type)."""
-    value = _int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text}")
-    return value
+    return _int(text, 1)
 
 
 def non_negative_int(text: str) -> int:
     """An integer >= 0 (argparse type)."""
-    value = _int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text}")
-    return value
+    return _int(text, 0)
 
 
 def fraction(text: str) -> float:
@@ -191,11 +185,14 @@ def random_seed(text: str) -> int:
     return value
 
 
-def _int(text: str) -> int:
+def _int(text: str, low: int | None = None) -> int:
     try:
-        return int(text.replace("_", ""))
+        value = int(text.replace("_", ""))
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if low is not None and value < low:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= {low}, got {text}")
+    return value
 
 
 def _float(text: str) -> float:

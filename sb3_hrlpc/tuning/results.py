@@ -185,42 +185,27 @@ def plot_pareto_front(
     fig, ax = plt.subplots(figsize=(7, 5))
     feasible = [r for r in rows if r["feasible"]]
     infeasible = [r for r in rows if not r["feasible"]]
+
+    def xy(points: list[dict[str, Any]]) -> tuple[list[float], list[float]]:
+        return [r["win_rate"] for r in points], [r["fidelity"] for r in points]
+
     if feasible:
-        points = ax.scatter(
-            [r["win_rate"] for r in feasible],
-            [r["fidelity"] for r in feasible],
-            c=[r["crash_rate"] for r in feasible],
-            cmap="viridis_r",
-            vmin=0.0,
-            vmax=max(0.01, max(r["crash_rate"] for r in rows)),
-            s=30,
-            label="trials",
-        )
+        crashes = [r["crash_rate"] for r in feasible]
+        vmax = max(0.01, max(r["crash_rate"] for r in rows))
+        points = ax.scatter(*xy(feasible), c=crashes, cmap="viridis_r", vmin=0.0, vmax=vmax, s=30, label="trials")
         fig.colorbar(points, ax=ax, label="crash rate")
     if infeasible:
-        ax.scatter(
-            [r["win_rate"] for r in infeasible],
-            [r["fidelity"] for r in infeasible],
-            marker="x",
-            color="grey",
-            label="crash rate above the limit",
-        )
+        ax.scatter(*xy(infeasible), marker="x", color="grey", label="crash rate above the limit")
     if len(front):
         line = front.sort_values("win_rate")
         ax.plot(line["win_rate"], line["fidelity"], "-o", color="tab:red", mfc="none", label="Pareto front")
         picked = pick_trade_off(study, win_tolerance)
         best_win = max(r["win_rate"] for r in feasible)
         ax.axvspan(best_win - win_tolerance, best_win, color="tab:red", alpha=0.08, label=f"within {win_tolerance}")
-        ax.scatter(
-            [picked.user_attrs["win_rate"]],
-            [picked.user_attrs["fidelity"]],
-            marker="*",
-            s=250,
-            color="gold",
-            edgecolor="black",
-            zorder=5,
-            label=f"picked: trial {picked.number}",
+        star = dict(
+            marker="*", s=250, color="gold", edgecolor="black", zorder=5, label=f"picked: trial {picked.number}"
         )
+        ax.scatter(*xy([picked.user_attrs]), **star)
     ax.set_xlabel("win rate (mean over pilots)")
     ax.set_ylabel("fidelity (share of steps with the human's own action)")
     ax.set_title(f"{study.study_name}: {len(rows)} trials, {len(front)} on the Pareto front")
