@@ -45,13 +45,8 @@ def make_console() -> Any:
 
 
 def frame_table(frame: Any, title: str, headers: dict[str, str] | None = None, formats: dict | None = None) -> Any:
-    """A rich table of ``frame`` whose text cells (pilot names) are never cut.
-
-    :param frame: the DataFrame
-    :param title: the table's title
-    :param headers: column -> header of the columns shown; ``None``: every column as it is
-    :param formats: column -> format spec of its numbers (default ``.3f`` for floats)
-    """
+    """A rich table of ``frame``'s columns named in ``headers`` (default: all) whose text cells are never cut;
+    ``formats``: column -> format spec (default ``.3f`` for floats)."""
     from pandas.api.types import is_numeric_dtype
     from rich import box
     from rich.table import Table
@@ -202,12 +197,14 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
 
 
-def _file_in_the_way(path: pathlib.Path) -> pathlib.Path | None:
-    """The nearest existing parent of ``path`` when it is a file, else ``None``."""
-    for parent in path.absolute().parents:
+def _no_file_above(text: str, made: str) -> str:
+    """``text``, refused when its nearest existing parent is a file (nothing can be ``made`` below it)."""
+    for parent in pathlib.Path(text).absolute().parents:
         if parent.exists():
-            return None if parent.is_dir() else parent
-    return None
+            if not parent.is_dir():
+                raise argparse.ArgumentTypeError(f"{text!r} cannot be {made}: {str(parent)!r} is a file, not a folder")
+            break
+    return text
 
 
 def output_folder(text: str) -> str:
@@ -215,21 +212,14 @@ def output_folder(text: str) -> str:
     path = pathlib.Path(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a file; give a folder (it is created if missing)")
-    blocking = _file_in_the_way(path)
-    if blocking is not None:
-        raise argparse.ArgumentTypeError(f"{text!r} cannot be made: {str(blocking)!r} is a file, not a folder")
-    return text
+    return _no_file_above(text, "made")
 
 
 def output_file(text: str) -> str:
     """A file a command writes: not a folder, nor below a file (argparse type)."""
-    path = pathlib.Path(text)
-    if path.is_dir():
+    if pathlib.Path(text).is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a folder; give a file's path")
-    blocking = _file_in_the_way(path)
-    if blocking is not None:
-        raise argparse.ArgumentTypeError(f"{text!r} cannot be written: {str(blocking)!r} is a file, not a folder")
-    return text
+    return _no_file_above(text, "written")
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -263,13 +253,8 @@ def add_command(sub: Any, name: str, help_text: str, run: Any, epilog: str | Non
 
 
 def check_writable(path: str | os.PathLike, flag: str = "--out", folder: bool = True) -> None:
-    """Refuse, before any work, an output that cannot be written (a probe file in the nearest existing folder).
-
-    :param path: the output: a folder (``folder=True``) or a file
-    :param flag: the option that named it, for the message
-    :param folder: whether ``path`` is a folder the command writes in, or a file it writes
-    :raises CommandError: naming the option, the path and the reason
-    """
+    """Refuse, before any work, an output folder (or file) ``flag`` names that cannot be written: a
+    :class:`CommandError` (a probe file tests the nearest existing folder)."""
     path = pathlib.Path(path)
     if not folder and path.is_file() and not os.access(path, os.W_OK):
         raise CommandError(f"{flag} {str(path)!r}: the file cannot be written (no permission); give another path.")
@@ -288,13 +273,7 @@ def check_writable(path: str | os.PathLike, flag: str = "--out", folder: bool = 
 
 
 def refuse_to_replace(paths: Sequence[str | os.PathLike], overwrite: bool, flag: str = "--out") -> None:
-    """Refuse, before any work, to replace an existing output unless ``--overwrite`` was given.
-
-    :param paths: the files the command will write
-    :param overwrite: whether ``--overwrite`` was given
-    :param flag: the option that names the outputs, for the message
-    :raises CommandError: when one of ``paths`` exists and ``overwrite`` is false
-    """
+    """Refuse, before any work, to replace one of ``paths`` unless ``overwrite`` (a :class:`CommandError`)."""
     existing = [str(p) for p in map(pathlib.Path, paths) if p.exists()]
     if not existing or overwrite:
         return
@@ -311,10 +290,10 @@ def add_overwrite_option(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument("--overwrite", action="store_true", help=f"replace {what}")
 
 
-def write_through_partial(obj: Any, out: pathlib.Path) -> None:
-    """``obj.save`` to ``out`` through a temporary file, so a crash never leaves half a file."""
+def write_through_partial(obj: Any, out: pathlib.Path, partial: pathlib.Path | None = None) -> None:
+    """``obj.save`` to ``out`` through a temporary file (default ``out`` + ``.partial``): never half a file."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.name + ".partial")
+    partial = out.with_name(out.name + ".partial") if partial is None else partial
     try:
         obj.save(partial)
         os.replace(partial, out)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import sys
 from typing import Any
@@ -24,6 +23,7 @@ from sb3_hrlpc.cli.common import (
     positive_int,
     random_seed,
     refuse_to_replace,
+    write_through_partial,
 )
 
 
@@ -41,11 +41,9 @@ def member_constraints(kind: str) -> list:
 
 
 def flight_file_constraints(paths: list[str], seed: int = 0) -> list:
-    """One member set per flight file (its flights' top-1 and top-2 actions), named after who flew, else after the
-    file's stem (numbered where stems repeat too).
+    """One member set per flight file (its flights' top-1 and top-2 actions, fit with ``seed``), named after who
+    flew, else after the file's stem (numbered where stems repeat too).
 
-    :param paths: the flight files (``hrlpc play --record``)
-    :param seed: seeds each classifier's fit
     :raises FileNotFoundError: when a file does not exist
     :raises ValueError: naming the file, when one holds no flights or is not a flight file
     """
@@ -179,13 +177,7 @@ def run(args: argparse.Namespace) -> int:
             f"hrlpc train: training failed; the partly trained model is kept as {str(checkpoint)!r}.", file=sys.stderr
         )
         raise
-    partial = out / "hrlpc_model.partial.zip"  # written whole, then renamed: a crash while saving loses nothing
-    try:
-        model.save(partial)
-        os.replace(partial, final)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    write_through_partial(model, final, partial=out / "hrlpc_model.partial.zip")  # SB3 keeps a .zip suffix
     console.print(f"Model saved to {final}")
     print(model.members_table())
     return 0

@@ -36,15 +36,9 @@ class NoiseWarning(UserWarning):
 def interval_attrs(
     win_rate: float, crash_rate: float, n_episodes: int, episode_scores: Sequence[float] | None, crash_weight: float
 ) -> dict[str, Any]:
-    """A trial's uncertainty as user attributes: ``n_episodes``, 95% Wilson intervals ``win_rate_ci_low/high`` and
-    ``crash_rate_ci_low/high``, ``score_se`` (``nan`` for one episode) and ``episode_scores`` when known.
-
-    :param win_rate: mean win rate over pilots
-    :param crash_rate: mean crash rate over pilots
-    :param n_episodes: episodes flown, all pilots together
-    :param episode_scores: each episode's score (pilot by pilot, seed order), or ``None`` (rates only)
-    :param crash_weight: a crash's cost in wins
-    """
+    """A trial's uncertainty after ``n_episodes`` (all pilots): 95% Wilson intervals ``win_rate_ci_low/high`` and
+    ``crash_rate_ci_low/high``, ``score_se`` (from ``episode_scores`` when given, else from the rates) and
+    ``episode_scores``."""
     n = int(n_episodes)
     win_low, win_high = wilson_interval(win_rate * n, n)
     crash_low, crash_high = wilson_interval(crash_rate * n, n)

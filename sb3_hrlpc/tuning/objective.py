@@ -25,12 +25,8 @@ CONFIG_ATTR = "objective"
 
 
 def shared_control_score(win_rate: float, crash_rate: float, crash_weight: float) -> float:
-    """The tuning score ``win_rate - crash_weight * crash_rate`` (higher is better).
-
-    :param win_rate: share of episodes landed on the target (mean over pilots)
-    :param crash_rate: share of episodes crashed (mean over pilots)
-    :param crash_weight: a crash's cost in wins
-    """
+    """The tuning score ``win_rate - crash_weight * crash_rate`` (mean rates over pilots; a crash costs
+    ``crash_weight`` wins)."""
     return float(win_rate) - float(crash_weight) * float(crash_rate)
 
 

@@ -48,10 +48,7 @@ DEFAULT_MAX_RETRY = 3
 
 
 def default_storage_url(folder: str | pathlib.Path | None = None) -> str:
-    """The URL of the default SQLite storage, ``sqlite:///<folder>/hrlpc_tuning.db``.
-
-    :param folder: folder of the database file (created if missing); ``None``: the working directory
-    """
+    """``sqlite:///<folder>/hrlpc_tuning.db`` (``folder`` created if missing; ``None``: the working directory)."""
     if folder is None:
         return f"sqlite:///{DEFAULT_STORAGE_FILE}"
     folder = pathlib.Path(folder)
