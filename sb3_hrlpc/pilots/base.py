@@ -1,13 +1,8 @@
-"""What a pilot is, the base class of deterministic pilots and of mistake wrappers, and pilot rollouts.
+"""What a pilot is, the base classes of deterministic pilots and of mistake wrappers, and pilot rollouts.
 
-A *pilot* is whoever flies the lander without help: a scripted expert, a simulated human with mistakes, or a
-person at the keyboard. Every pilot sees the full 9-float observation of
-:class:`~sb3_hrlpc.envs.LunarLanderTarget` (``x, y, vx, vy, angle, angular velocity, left leg, right leg,
-target x``): the human knows the target.
-
-Pilots whose behaviour has a deterministic core (their *knowledge*) also expose
-``intended_action(obs)``, vectorised over a batch of observations. Policy constraints are built from it and
-call it on batches at every gradient step, so it must be pure numpy, with no Python loop over rows.
+Every pilot sees the full 9-float :class:`~sb3_hrlpc.envs.LunarLanderTarget` observation (the target included).
+Pilots with a deterministic core also expose a vectorised, pure-numpy ``intended_action(obs)`` (constraints call it
+on batches at every gradient step).
 """
 
 from __future__ import annotations
@@ -19,7 +14,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-# The observation's layout and the action ids; the pilots' modules import them from here.
 from sb3_hrlpc.common.layout import (  # noqa: F401  (re-exported)
     FIRE_LEFT,
     FIRE_MAIN,
@@ -33,12 +27,8 @@ from sb3_hrlpc.common.layout import (  # noqa: F401  (re-exported)
 
 @runtime_checkable
 class Pilot(Protocol):
-    """Anything that flies the lander: ``reset`` at the start of an episode, then ``act`` at every step.
-
-    ``obs`` is the full 9-float observation (the pilot sees the target at index 8). ``act`` returns an action
-    in ``{0, 1, 2, 3}`` and may be stochastic (its randomness comes from the generator seeded in ``reset``)
-    and stateful (for example it may remember its previous action).
-    """
+    """Anything that flies the lander: ``reset`` at the start of an episode, then ``act`` (an action in 0-3, maybe
+    random from the generator seeded in ``reset``) on the full 9-float observation at every step."""
 
     name: str
 
@@ -55,11 +45,8 @@ class Pilot(Protocol):
 class KnowledgePilot(Protocol):
     """A pilot with a deterministic, vectorised ``intended_action``: what it means to do, mistakes aside.
 
-    ``intended_action(obs)`` takes one observation ``(9,)`` and returns an integer scalar (``np.int64``), or a
-    batch ``(B, 9)`` and returns an ``int64`` array ``(B,)``. It is a pure function of the observation: it
-    never draws random numbers and never changes the pilot's state. Mistake wrappers expose their inner
-    pilot's ``intended_action`` only when the inner pilot has one, so ``isinstance(pilot, KnowledgePilot)``
-    tells whether a pilot can be used to build a constraint.
+    ``(9,) -> np.int64``, ``(B, 9) -> (B,)`` int64; a pure function (no random draws, no state change).
+    ``isinstance(pilot, KnowledgePilot)`` tells whether a pilot can build a constraint.
     """
 
     name: str
@@ -71,13 +58,9 @@ class KnowledgePilot(Protocol):
 
 @runtime_checkable
 class PreferencePilot(KnowledgePilot, Protocol):
-    """A knowledge pilot that also rates every action: ``action_preferences(obs) -> (B, n_actions)`` floats.
+    """A knowledge pilot that also rates every action: ``(9,) -> (A,)``, ``(B, 9) -> (B, A)`` floats.
 
-    Higher is preferred, and ``argmax`` over the last axis (first index on ties, as ``np.argmax``) is exactly
-    ``intended_action(obs)``. The scores are on the pilot's own command scale, so only comparisons *within* a
-    state are meaningful (constraints that keep "every action rated close to the best" measure closeness
-    relative to the spread of that state's scores). Pure numpy, deterministic, vectorised like
-    ``intended_action``: ``(9,) -> (n_actions,)``, ``(B, 9) -> (B, n_actions)``.
+    Higher is preferred and ``argmax`` is exactly ``intended_action(obs)``; scores compare only within a state.
     """
 
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
@@ -92,10 +75,7 @@ def refuse_a_name(pilot: Any) -> None:
 
 
 def break_ties_toward(scores: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """Make ``actions`` the strict first argmax of ``scores`` where it ties with another action.
-
-    Where the intended action's score equals the best other score, it is raised by one floating-point step
-    (``np.nextafter``), so ``argmax(scores) == actions`` holds exactly; other scores are unchanged.
+    """Raise each tied score of ``actions`` by one float step (``np.nextafter``) so ``argmax(scores) == actions``.
 
     :param scores: ``(B, n_actions)`` float scores (modified in place and returned)
     :param actions: ``(B,)`` the actions that must be the argmax
@@ -129,9 +109,7 @@ def as_observation_batch(obs: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 class DeterministicPilot(ABC):
-    """Base class of pilots that act by a deterministic, vectorised rule: ``act(obs) = intended_action(obs)``.
-
-    Subclasses implement :meth:`_intended_actions` on a ``(B, 9)`` batch with numpy only.
+    """Base class of pilots that act by a deterministic, vectorised rule (subclasses: :meth:`_intended_actions`).
 
     :param name: the pilot's name (unique within a population)
     """
@@ -157,11 +135,7 @@ class DeterministicPilot(ABC):
         """Return the integer actions ``(B,)`` for a float batch ``obs`` of shape ``(B, 9)``."""
 
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
-        """Return the pilot's scores of the actions: ``(9,) -> (4,)``, ``(B, 9) -> (B, 4)`` float64.
-
-        Higher is preferred; ``argmax`` is exactly :meth:`intended_action` (ties are broken toward it with
-        :func:`break_ties_toward`). Subclasses with graded knowledge override :meth:`_action_preferences`.
-        """
+        """Return the scores of the actions, ``(9,) -> (4,)``, ``(B, 9) -> (B, 4)``; argmax is the intended action."""
         batch, single = as_observation_batch(obs)
         scores = np.array(self._action_preferences(batch), dtype=np.float64)
         actions = self._intended_actions(batch).astype(np.int64, copy=False)
@@ -169,11 +143,7 @@ class DeterministicPilot(ABC):
         return scores[0] if single else scores
 
     def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
-        """Scores ``(B, 4)`` for a float batch ``(B, 9)``.
-
-        The default knows only its choice: 1 for the intended action, 0 for the others (so a tolerance-based
-        set of such a pilot is its top-1 action).
-        """
+        """Scores ``(B, 4)``: by default 1 for the intended action, 0 for the others."""
         scores = np.zeros((len(obs), N_ACTIONS), dtype=np.float64)
         scores[np.arange(len(obs)), self._intended_actions(obs)] = 1.0
         return scores
@@ -183,11 +153,7 @@ class DeterministicPilot(ABC):
 
 
 def spawn_seeds(seed: int | None, n: int) -> list[int | None]:
-    """Derive ``n`` independent integer seeds from ``seed`` (all ``None`` when ``seed`` is ``None``).
-
-    Nested pilots each get their own stream, so two wrappers reset with the same seed never draw the same
-    numbers.
-    """
+    """Derive ``n`` independent integer seeds from ``seed`` (all ``None`` when ``seed`` is ``None``)."""
     if seed is None:
         return [None] * n
     return [int(child.generate_state(1)[0]) for child in np.random.SeedSequence(seed).spawn(n)]
@@ -196,11 +162,8 @@ def spawn_seeds(seed: int | None, n: int) -> list[int | None]:
 class PilotWrapper:
     """Base class of mistake models: a pilot that wraps another one and changes what it does.
 
-    The wrapper owns a random generator seeded in :meth:`reset` (the inner pilot gets an independent seed
-    derived from the same one). When the inner pilot has a deterministic ``intended_action``, the wrapper
-    exposes it (transformed by :meth:`_transform_obs`, which is the identity except for pilots whose
-    *knowledge* differs, such as :class:`~sb3_hrlpc.pilots.BiasedPilot`); otherwise ``intended_action`` is
-    absent (``hasattr`` is False).
+    It owns a generator seeded in :meth:`reset`; it exposes the inner pilot's ``intended_action`` and
+    ``action_preferences`` (on :meth:`_transform_obs`'s observation) only where the inner pilot has them.
 
     :param pilot: the pilot to wrap (any :class:`Pilot`)
     :param name: the wrapper's name; default ``"<kind>(<inner name>)"``
@@ -217,18 +180,20 @@ class PilotWrapper:
         self.name = name if name is not None else f"{self.kind}({pilot.name})"
         self.rng = np.random.default_rng()
         if hasattr(pilot, "intended_action"):
-            # An instance attribute (not a class one), so that ``isinstance(w, KnowledgePilot)`` is False when
-            # the inner pilot has no intended action, also where protocols are checked with
-            # ``inspect.getattr_static``.
+            # an instance attribute, so the protocols see it only when the inner pilot has one
             self.intended_action = self._intended_action
         if hasattr(pilot, "action_preferences"):
             self.action_preferences = self._action_preferences
 
     def reset(self, seed: int | None = None) -> None:
-        """Reseed the wrapper's generator; reset the inner pilot with an independent seed from ``seed``."""
+        """Reseed the wrapper's generator, reset the inner pilot (an independent seed) and the wrapper's memory."""
         own, inner = spawn_seeds(seed, 2)
         self.rng = np.random.default_rng(own)
         self.pilot.reset(seed=inner)
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        """Forget the episode (subclasses with memory)."""
 
     def act(self, obs: np.ndarray) -> int:
         """Return the inner pilot's action (subclasses add their mistakes)."""
@@ -254,8 +219,7 @@ class PilotWrapper:
 class EpisodeResult:
     """What happened in one pilot episode.
 
-    :param outcome: ``info["outcome"]`` at the end (landed, landed_off_target, crashed, out_of_bounds,
-        timeout), or ``"quit"`` when the pilot asked to stop
+    :param outcome: ``info["outcome"]`` at the end, or ``"quit"`` when the pilot asked to stop
     :param steps: number of steps taken
     :param episode_return: sum of the env's rewards (R_task)
     :param actions: the actions taken, in order
@@ -277,15 +241,12 @@ def run_episode(pilot: Pilot, env: Any, seed: int | None = None, options: dict |
 
     :param pilot: the pilot
     :param env: a gymnasium env with the 9-float LunarLanderTarget observation
-    :param seed: seeds both the env (``reset(seed=seed)``) and the pilot (an independent stream derived from
-        it)
+    :param seed: seeds the env and (an independent stream derived from it) the pilot
     :param options: passed to ``env.reset`` (e.g. ``{"target_x": 0.3}``)
-    :return: the episode's outcome, length, return and actions; the outcome is ``"quit"`` when the pilot sets
-        ``quit_requested`` (see :class:`~sb3_hrlpc.pilots.KeyboardPilot`), and the episode stops there
+    :return: outcome, length, return and actions; ``"quit"`` when the pilot sets ``quit_requested``
     """
-    env_seed, pilot_seed = (seed, None) if seed is None else (seed, spawn_seeds(seed, 1)[0])
-    obs, info = env.reset(seed=env_seed, options=options)
-    pilot.reset(seed=pilot_seed)
+    obs, info = env.reset(seed=seed, options=options)
+    pilot.reset(seed=spawn_seeds(seed, 1)[0])
     total, actions = 0.0, []
     while True:
         action = int(pilot.act(obs))
@@ -301,7 +262,7 @@ def run_episode(pilot: Pilot, env: Any, seed: int | None = None, options: dict |
 
 
 def named_pilots(pilots: Mapping[str, Any] | Iterable[Any]) -> list[tuple[str, Any]]:
-    """The pilots as ``(name, pilot)`` pairs, in order: the one way pilots are named for evaluation and rollouts.
+    """The pilots as ``(name, pilot)`` pairs, in order (how evaluation and rollouts name pilots).
 
     :param pilots: a mapping name -> pilot, or pilots that each have a ``name``
     :return: the ``(name, pilot)`` pairs (names as ``str``)

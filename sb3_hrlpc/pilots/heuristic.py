@@ -34,18 +34,12 @@ GAIN_NAMES = (
 
 
 def heuristic_commands(obs: np.ndarray, **gains: Any) -> tuple[np.ndarray, np.ndarray]:
-    """The :class:`HeuristicPilot`'s two commands on a batch ``obs (N, 9)``: ``(turn, lift)``.
-
-    ``turn > 0`` asks to turn counter-clockwise (left engine), ``turn < 0`` clockwise (right engine), ``lift > 0``
-    for thrust. Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case both commands
-    are ``(M, N)``.
-    """
+    """The :class:`HeuristicPilot`'s ``(turn, lift)`` commands on ``obs (N, 9)``; ``(M, 1)`` gains give ``(M, N)``."""
     g = gains
     x, y, vx, vy, angle, spin = (obs[:, i] for i in range(6))
     touching = (obs[:, 6] > 0.5) | (obs[:, 7] > 0.5)
     error = x - (obs[:, TARGET_INDEX] + g["aim_offset"])
-    # np.minimum/np.maximum and boolean assignment rather than np.clip/np.select: the same values with far less
-    # per-call overhead, which matters because decoders and constraints call this at every step.
+    # np.minimum/np.maximum rather than np.clip: the same values, far less per-call overhead
     wanted_speed = -np.minimum(np.maximum(g["position_gain"] * error, -g["max_speed"]), g["max_speed"])
     wanted_angle = np.minimum(np.maximum(g["velocity_gain"] * (vx - wanted_speed), -g["max_tilt"]), g["max_tilt"])
     turn = g["angle_gain"] * (wanted_angle - angle) - g["spin_gain"] * spin
@@ -56,16 +50,13 @@ def heuristic_commands(obs: np.ndarray, **gains: Any) -> tuple[np.ndarray, np.nd
 
 
 def heuristic_actions(obs: np.ndarray, **gains: Any) -> np.ndarray:
-    """The :class:`HeuristicPilot` control law on a batch ``obs (N, 9)``.
-
-    Each gain is a scalar, or an ``(M, 1)`` array for M pilots at once, in which case the result is ``(M, N)``.
-    """
+    """The :class:`HeuristicPilot` control law on ``obs (N, 9)``; ``(M, 1)`` gains give ``(M, N)``."""
     turn, lift = heuristic_commands(obs, **gains)
     return _choose(turn, lift, gains["threshold"])
 
 
 def _choose(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
-    """The choice rule: main engine, else left or right engine, else noop (step 6 of :class:`HeuristicPilot`)."""
+    """The choice rule (step 6 of :class:`HeuristicPilot`)."""
     actions = np.full(np.broadcast_shapes(turn.shape, lift.shape), NOOP, dtype=np.int64)
     threshold = np.broadcast_to(threshold, actions.shape)
     actions[turn < -threshold] = FIRE_RIGHT
@@ -75,14 +66,10 @@ def _choose(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
 
 
 def heuristic_preferences(obs: np.ndarray, **gains: Any) -> np.ndarray:
-    """The :class:`HeuristicPilot`'s scores of the 4 actions on a batch ``obs (N, 9)``: ``(N, 4)``.
+    """The :class:`HeuristicPilot`'s action scores on ``obs (N, 9)``: ``(N, 4)`` (``(M, N, 4)`` for ``(M, 1)`` gains).
 
-    Each action scores the command that would make the pilot choose it: noop the reaction ``threshold`` (what a
-    command must beat), the left engine ``turn``, the main engine ``lift`` and the right engine ``-turn``. The
-    choice rule of :func:`heuristic_actions` is "the largest of these", so the argmax is the intended action (up
-    to exact ties, which :meth:`HeuristicPilot.action_preferences` breaks toward it), and an action whose score
-    is close to the best one is an action the pilot nearly chose. With ``(M, 1)`` gains the result is
-    ``(M, N, 4)``.
+    Noop scores ``threshold``, left ``turn``, main ``lift``, right ``-turn``: the argmax is the intended action
+    (up to exact ties).
     """
     return _scores(*heuristic_commands(obs, **gains), gains["threshold"])
 
@@ -98,25 +85,17 @@ def _scores(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
 
 
 class HeuristicPilot(DeterministicPilot):
-    """Scripted expert that lands on the target at observation index 8.
+    """Scripted expert that lands on the target at observation index 8: a cascaded PD controller, batched.
 
-    The controller is a cascade, evaluated on a whole batch at once:
+    1. ``e = x - (target_x + aim_offset)``; wanted speed ``v* = -clip(position_gain * e, +-max_speed)``.
+    2. Wanted lean ``angle* = clip(velocity_gain * (vx - v*), +-max_tilt)``.
+    3. ``turn = angle_gain * (angle* - angle) - spin_gain * angular_velocity`` (> 0: left engine, 1).
+    4. ``lift = altitude_gain * (hover_gain * |e| - y) - sink_gain * vy``.
+    5. A leg down: no turning, ``lift = -sink_gain * vy``.
+    6. Main engine (2) if ``lift > |turn|`` and ``lift > threshold``; else left (1) if ``turn > threshold``,
+       right (3) if ``turn < -threshold``; else noop (0).
 
-    1. **Where to go.** With the horizontal error ``e = x - (target_x + aim_offset)``, the wanted horizontal
-       speed is ``v* = -clip(position_gain * e, -max_speed, max_speed)``.
-    2. **How to lean.** Leaning (positive angle is counter-clockwise) turns the main engine's thrust to the
-       left, so the wanted angle is ``angle* = clip(velocity_gain * (vx - v*), -max_tilt, max_tilt)``.
-    3. **Turning.** A PD law on the angle gives the turn command
-       ``turn = angle_gain * (angle* - angle) - spin_gain * angular_velocity`` (positive: turn
-       counter-clockwise, which the left engine, action 1, does; negative: the right engine, action 3).
-    4. **Height.** The lander hovers while far from the target: the wanted height is ``hover_gain * |e|`` and
-       a PD law gives ``lift = altitude_gain * (height* - y) - sink_gain * vy``.
-    5. Once a leg touches the ground, it stops turning and only brakes its fall (``lift = -sink_gain * vy``).
-    6. **Choice.** The main engine (2) if ``lift`` exceeds both ``|turn|`` and ``threshold``; otherwise the
-       left engine (1) if ``turn > threshold``, the right engine (3) if ``turn < -threshold``; else noop (0).
-
-    Every gain is a parameter, so worse pilots are made by detuning them: a larger ``threshold`` reacts late,
-    a non-zero ``aim_offset`` lands beside the pad, small ``sink_gain`` lands hard, and so on.
+    Worse pilots are detuned gains (``docs/pilots.md``).
 
     :param name: the pilot's name
     :param aim_offset: added to the target's x (observation units; the pad's half-width is 0.2)
@@ -152,17 +131,9 @@ class HeuristicPilot(DeterministicPilot):
             raise ValueError(f"max_speed and max_tilt must be > 0, got {max_speed} and {max_tilt}.")
         if threshold < 0:
             raise ValueError(f"threshold must be >= 0, got {threshold}.")
-        self.aim_offset = float(aim_offset)
-        self.position_gain = float(position_gain)
-        self.max_speed = float(max_speed)
-        self.velocity_gain = float(velocity_gain)
-        self.max_tilt = float(max_tilt)
-        self.angle_gain = float(angle_gain)
-        self.spin_gain = float(spin_gain)
-        self.hover_gain = float(hover_gain)
-        self.altitude_gain = float(altitude_gain)
-        self.sink_gain = float(sink_gain)
-        self.threshold = float(threshold)
+        given = locals()
+        for key in GAIN_NAMES:
+            setattr(self, key, float(given[key]))
 
     @property
     def gains(self) -> dict[str, float]:
@@ -181,12 +152,8 @@ class HeuristicPilot(DeterministicPilot):
 
 
 def gain_variants(n: int, spread: float, seed: int = 0, base: HeuristicPilot | None = None) -> list[HeuristicPilot]:
-    """``n`` random :class:`HeuristicPilot` s around ``base``: every gain but ``aim_offset`` scaled by its own
-    log-uniform factor ``exp(U(-spread, spread))``.
-
-    A decoder that is not sure how a person's gains are tuned can keep many such variants as hypotheses
-    (:func:`~sb3_hrlpc.shared_control.intent.gain_tolerant_intent_decoder`). ``aim_offset`` stays the base's: the
-    target is what the decoder infers, so the variants must not move it.
+    """``n`` random :class:`HeuristicPilot` s around ``base``: every gain but ``aim_offset`` (the target stays put)
+    scaled by its own log-uniform factor ``exp(U(-spread, spread))``.
 
     :param n: number of variants (>= 1)
     :param spread: half-width of the log-scale factor (> 0; 0.7 scales each gain by 0.5-2)
@@ -209,11 +176,7 @@ def gain_variants(n: int, spread: float, seed: int = 0, base: HeuristicPilot | N
 
 
 class HeuristicBank:
-    r"""Several heuristic pilots' intended actions computed together: ``(N, 9) -> (M, N)`` in one pass.
-
-    Built from pilot models that are :class:`HeuristicPilot`\ s, possibly inside mistake wrappers (which keep the
-    inner pilot's knowledge) and :class:`~sb3_hrlpc.pilots.BiasedPilot`\ s (which shift the target they aim at).
-    Intent decoders that query every model of a population at every step use it to replace M calls by one.
+    """Several (wrapped) heuristic pilots' intended actions computed together: ``(N, 9) -> (M, N)`` in one pass.
 
     :param models: the pilot models, in order
     :raises TypeError: when a model is not a (wrapped) HeuristicPilot; see :meth:`from_models`
@@ -230,11 +193,7 @@ class HeuristicBank:
 
     @staticmethod
     def _resolve(model: Any) -> dict[str, float] | None:
-        """The gains that reproduce ``model``'s intended actions, or ``None`` when only the model itself can tell.
-
-        Only the package's own classes are resolved (exact types): a subclass may change what the pilot knows
-        (an overridden ``_intended_actions``, ``_transform_obs``, ...), so it is asked itself.
-        """
+        """The gains that reproduce ``model``'s intended actions; ``None`` unless its classes are exactly ours."""
         from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, NoisyPilot
 
         shift = 0.0
@@ -261,10 +220,7 @@ class HeuristicBank:
         return heuristic_actions(np.asarray(obs, dtype=np.float64), **self.gains)
 
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
-        """The M models' action preferences on ``obs (N, 9)``: ``(M, N, 4)`` float64.
-
-        Equal to each model's ``action_preferences`` (ties broken toward its intended action), in one pass.
-        """
+        """The M models' ``action_preferences`` on ``obs (N, 9)``: ``(M, N, 4)`` float64."""
         turn, lift = heuristic_commands(np.asarray(obs, dtype=np.float64), **self.gains)
         scores = _scores(turn, lift, self.gains["threshold"])
         actions = _choose(turn, lift, self.gains["threshold"])

@@ -27,12 +27,7 @@ class NoDisplayError(RuntimeError):
 
 
 def check_display() -> None:
-    """Refuse to open a window that nobody could see.
-
-    On Linux and the BSDs a window needs an X11 (``DISPLAY``) or Wayland (``WAYLAND_DISPLAY``) display; without
-    either, SDL would fall back to an offscreen driver and the game would run invisibly. Setting
-    ``SDL_VIDEODRIVER`` (for example ``dummy`` for headless tests) is taken as a deliberate choice. macOS and
-    Windows always have a display.
+    """Refuse to open a window nobody could see (Linux/BSD without ``DISPLAY`` or ``WAYLAND_DISPLAY``).
 
     :raises NoDisplayError: when no display is available and ``SDL_VIDEODRIVER`` is not set
     """
@@ -48,34 +43,13 @@ def check_display() -> None:
 
 
 class KeyboardPilot:
-    """A human at the keyboard: the arrow keys fire the engines.
-
-    =========  ======  ===========================================================================
-    key        action  effect
-    =========  ======  ===========================================================================
-    UP         2       main engine
-    LEFT       1       left orientation engine: pushes the lander **left** and turns it
-                       counter-clockwise (its main engine then also pushes left)
-    RIGHT      3       right orientation engine: pushes the lander **right**, turns it clockwise
-    (none)     0       noop
-    =========  ======  ===========================================================================
-
-    The directions were measured on the env (``tests/test_pilots.py`` checks them): firing action 1 lowers the
-    horizontal speed and raises the angle compared with noop, action 3 the reverse. So LEFT moves the lander
-    left.
-
-    When several arrow keys are held, the one pressed last wins (hold UP and tap LEFT: left engine while LEFT
-    is held, then main engine again). ``act`` reads the pygame event queue (KEYDOWN / KEYUP, which also works
-    under ``SDL_VIDEODRIVER=dummy``) and sets ``quit_requested`` on a window close or ESC; after that it
-    returns noop.
-
-    pygame is imported when the pilot is created, not when :mod:`sb3_hrlpc.pilots` is imported.
+    """A human at the keyboard: UP main engine (2), LEFT left engine (1, pushes left), RIGHT right engine (3),
+    no key noop (0); of several keys held, the one pressed last wins. ESC or closing the window sets
+    ``quit_requested`` (then noop). pygame is imported when the pilot is created.
 
     :param name: the pilot's name
-    :param open_window: open a small pygame window at ``reset`` when none is open, so that key presses have a
-        window to go to (an env with ``render_mode="human"`` opens its own, which serves as well); it shows the
-        keys (:data:`KEY_HELP`). Without a display this raises :class:`NoDisplayError` (see
-        :func:`check_display`)
+    :param open_window: open a small window showing :data:`KEY_HELP` at ``reset`` when none is open (raises
+        :class:`NoDisplayError` without a display)
     """
 
     def __init__(self, name: str = "keyboard", open_window: bool = True) -> None:
@@ -92,7 +66,7 @@ class KeyboardPilot:
         self._held: list[int] = []  # arrow keys held down, oldest first
 
     def reset(self, seed: int | None = None) -> None:
-        """Start an episode: bring pygame's display up and forget the keys held (``seed`` is unused).
+        """Bring pygame's display up and forget the keys held (``seed`` is unused).
 
         :raises NoDisplayError: when a window must be opened and there is no display (see :func:`check_display`)
         """
@@ -109,7 +83,7 @@ class KeyboardPilot:
         self.quit_requested = False
 
     def _draw_key_help(self) -> None:
-        """Write the keys into the small window this pilot opened (so it is never a blank window)."""
+        """Write the keys into the window this pilot opened."""
         pygame = self._pygame
         surface = pygame.display.get_surface()
         surface.fill((20, 20, 30))

@@ -1,10 +1,8 @@
 """Mistake models: wrappers that make any pilot err like a person does, and Reddy's sensor pilot.
 
-Each wrapper is itself a :class:`~sb3_hrlpc.pilots.Pilot` with its own random generator, seeded in
-``reset(seed)``. Wrappers always call the inner pilot's ``act`` (so a stateful inner pilot sees every step)
-and then change its action. When the inner pilot has a deterministic ``intended_action``, the wrapper exposes
-it unchanged: mistakes are not knowledge. The exception is :class:`BiasedPilot`, whose bias is part of what it
-believes, so its intended action aims at the shifted target.
+Wrappers always call the inner pilot's ``act`` (a stateful inner pilot sees every step), then change its action.
+Mistakes are not knowledge: ``intended_action`` is the inner pilot's, except :class:`BiasedPilot`'s (its bias is
+a belief).
 """
 
 from __future__ import annotations
@@ -34,10 +32,7 @@ def _check_probability(value: float, what: str) -> float:
 
 
 class NoisyPilot(PilotWrapper):
-    """Takes a uniformly random action with probability ``epsilon``, else the inner pilot's action.
-
-    Since the random action equals the inner one a quarter of the time, the fraction of changed actions is
-    ``epsilon * 3 / 4``. Reddy et al.'s noisy pilot uses ``epsilon = 0.15``.
+    """Takes a uniformly random action with probability ``epsilon`` (Reddy et al.: 0.15), else the inner one's.
 
     :param pilot: the pilot to wrap
     :param epsilon: probability of replacing the action by a uniformly random one
@@ -59,10 +54,7 @@ class NoisyPilot(PilotWrapper):
 
 
 class LaggyPilot(PilotWrapper):
-    """Repeats its previous action with probability ``p_repeat``, else takes the inner pilot's action.
-
-    The first action of an episode is always the inner pilot's. Reddy et al.'s laggy pilot uses
-    ``p_repeat = 0.8``.
+    """Repeats its previous action with probability ``p_repeat`` (Reddy et al.: 0.8), else the inner one's.
 
     :param pilot: the pilot to wrap
     :param p_repeat: probability of repeating the previous action (the lag)
@@ -74,12 +66,10 @@ class LaggyPilot(PilotWrapper):
     def __init__(self, pilot: Pilot, p_repeat: float = 0.8, name: str | None = None) -> None:
         super().__init__(pilot, name)
         self.p_repeat = _check_probability(p_repeat, "p_repeat")
-        self.last_action: int | None = None
+        self._reset_state()
 
-    def reset(self, seed: int | None = None) -> None:
-        """Reseed, reset the inner pilot and forget the previous action."""
-        super().reset(seed)
-        self.last_action = None
+    def _reset_state(self) -> None:
+        self.last_action: int | None = None
 
     def act(self, obs: np.ndarray) -> int:
         """Return the previous action with probability ``p_repeat``, else the inner pilot's action."""
@@ -91,24 +81,15 @@ class LaggyPilot(PilotWrapper):
 
 
 class FatiguePilot(PilotWrapper):
-    """A tiring pilot: bursts of wrong steering that come more often as the episode goes on.
-
-    Outside a burst, each step starts a burst with probability ``burst_rate * (1 + fatigue_growth * t)``
-    (``t``: steps since ``reset``, capped at 1). A burst lasts a number of steps drawn uniformly from
-    ``burst_length`` (inclusive), during which the pilot steers the wrong way:
-
-    - ``mode="swap"``: the side engines are swapped (left for right), as when pressing the wrong key;
-    - ``mode="mirror"``: the inner pilot is shown the target mirrored about the lander's x, so it flies away
-      from the pad.
-
-    ``in_burst`` tells whether the last action was taken in a burst, ``n_bursts`` how many bursts began this
-    episode.
+    """A tiring pilot: bursts of wrong steering, starting w.p. ``min(1, burst_rate * (1 + fatigue_growth * t))``
+    per step (``t``: steps since ``reset``). ``in_burst``: the last action was in one; ``n_bursts``: bursts so far.
 
     :param pilot: the pilot to wrap
     :param burst_rate: probability per step of starting a burst at the start of an episode
-    :param burst_length: ``(min, max)`` number of steps of a burst
+    :param burst_length: ``(min, max)`` steps of a burst, drawn uniformly (inclusive)
     :param fatigue_growth: relative growth of the burst rate per step (0: constant rate)
-    :param mode: ``"swap"`` or ``"mirror"`` (see above)
+    :param mode: ``"swap"`` (left and right engines swapped) or ``"mirror"`` (shown the target mirrored about
+        the lander's x)
     :param name: the pilot's name; default ``"fatigue(<inner name>)"``
     """
 
@@ -139,15 +120,7 @@ class FatiguePilot(PilotWrapper):
         self._reset_state()
 
     def _reset_state(self) -> None:
-        self.t = 0
-        self.burst_left = 0
-        self.in_burst = False
-        self.n_bursts = 0
-
-    def reset(self, seed: int | None = None) -> None:
-        """Reseed, reset the inner pilot and start rested (no burst, rate back to ``burst_rate``)."""
-        super().reset(seed)
-        self._reset_state()
+        self.t, self.burst_left, self.in_burst, self.n_bursts = 0, 0, False, 0
 
     def current_rate(self) -> float:
         """Probability that a burst starts at the current step (when none is under way)."""
@@ -172,10 +145,7 @@ class FatiguePilot(PilotWrapper):
 
 
 class BiasedPilot(PilotWrapper):
-    """Aims systematically beside the target: the inner pilot sees ``target_x + bias``.
-
-    The bias is the pilot's belief, so it is part of its deterministic knowledge: ``intended_action(obs)``
-    equals the inner pilot's intended action at ``obs`` with index 8 shifted by ``bias``.
+    """Aims systematically beside the target: the inner pilot sees (and intends for) ``target_x + bias``.
 
     :param pilot: the pilot to wrap
     :param bias: shift of the target's x, in observation units (the pad's half-width is 0.2)
@@ -195,11 +165,7 @@ class BiasedPilot(PilotWrapper):
 
 
 class SensorPilot(DeterministicPilot):
-    """Reddy et al.'s sensor pilot: pushes toward the target with the side engines, never the main one.
-
-    If the target is to the right of the lander by more than ``deadband`` it fires the right engine (action 3,
-    which pushes the lander right), if to the left the left engine (action 1); else noop. With no main engine
-    it mostly crashes: it knows where to go, not how to fly.
+    """Reddy et al.'s sensor pilot: the side engine toward the target beyond ``deadband``, else noop; no main one.
 
     :param name: the pilot's name
     :param deadband: horizontal distance (observation units) within which it does nothing
@@ -216,8 +182,7 @@ class SensorPilot(DeterministicPilot):
         return np.select([to_target > self.deadband, to_target < -self.deadband], [FIRE_RIGHT, FIRE_LEFT], NOOP)
 
     def _action_preferences(self, obs: np.ndarray) -> np.ndarray:
-        """Right engine ``d - deadband``, left ``-d - deadband`` (``d``: distance to the target), noop 0, and the
-        main engine, which it never uses, below all of them."""
+        """Right ``d - deadband``, left ``-d - deadband`` (``d``: distance to the target), noop 0, main below all."""
         to_target = obs[:, TARGET_INDEX] - obs[:, 0]
         scores = np.zeros((len(obs), N_ACTIONS), dtype=np.float64)
         scores[:, FIRE_RIGHT] = to_target - self.deadband

@@ -1,17 +1,7 @@
 """The populations of simulated humans: 10 pilots of graded skill, 5 flawed pilots and 12 test-time volunteers.
 
-- :func:`pilot_population`: the 10 pilots whose deterministic knowledge (``intended_action``) builds the
-  policy constraints (the paper's "10 policies with different performance levels"). Each has different gains
-  or biases, so constraints built from different pilots differ.
-- :func:`flawed_pilot_population`: 5 pilots with *no expert among them*: each one's intended policy is itself
-  flawed (an over-corrected attitude loop, weak braking, a wide aim, a late reaction, a timid descent), so a
-  constraint built from them never hands the learner a policy that lands well.
-- :func:`volunteer_population`: the 12 simulated humans that fly with the copilot at test time (the paper's 12
-  volunteers), mixtures of noisy, laggy, fatigue and biased mistakes on detuned experts.
-
-All return fresh pilots on every call, in a fixed order (best to worst for the pilot populations, as measured
-by ``benchmarks/pilots.py``; see ``docs/pilots.md`` for the tables). :func:`make_pilot` builds any member by
-name (constraint configs store pilots by name).
+Each call returns fresh pilots in a fixed order (best first; measured: ``docs/pilots.md``); :func:`make_pilot`
+builds any member by name.
 """
 
 from __future__ import annotations
@@ -37,7 +27,6 @@ class PilotSpec(NamedTuple):
     build: Callable[[str], Pilot]
 
 
-# Detuned experts shared by the specs below (each call builds a fresh one).
 def _sluggish(name: str) -> HeuristicPilot:
     return HeuristicPilot(name, angle_gain=0.3, spin_gain=0.5, sink_gain=0.4)
 
@@ -165,29 +154,19 @@ FLAWED_PILOT_SPECS: tuple[PilotSpec, ...] = (
 
 
 def pilot_population() -> list[Pilot]:
-    """Return the 10 pilots of graded skill whose knowledge builds the constraints (best first).
-
-    Every pilot has a distinct ``name`` and a deterministic ``intended_action`` (the noisy and laggy ones
-    expose their detuned inner expert's, the biased ones include their bias). Measured rates:
-    ``docs/pilots.md``.
-    """
+    """Return the 10 pilots of graded skill whose ``intended_action`` builds the constraints (the paper's 10
+    policies), best first."""
     return [spec.build(spec.name) for spec in PILOT_SPECS]
 
 
 def flawed_pilot_population() -> list[Pilot]:
-    """Return the 5 pilots whose intended policies are all flawed: a constraint population with no expert.
-
-    Unlike the noisy and laggy members of :func:`pilot_population` (whose *intended* action is a good expert's),
-    each flaw here is in the knowledge itself, so ``intended_action`` lands badly too: the best of them lands on
-    target in about half of the episodes, the worst never (measured in ``docs/pilots.md``). Their flaws differ
-    (attitude, braking, aim, reaction, descent), so together they know more than any one of them. Every pilot
-    is a :class:`~sb3_hrlpc.pilots.HeuristicPilot` with ``action_preferences``.
-    """
+    """Return the 5 :class:`~sb3_hrlpc.pilots.HeuristicPilot` s whose intended policies are each flawed
+    differently: a constraint population with no expert."""
     return [spec.build(spec.name) for spec in FLAWED_PILOT_SPECS]
 
 
 def volunteer_population() -> list[Pilot]:
-    """Return the 12 simulated test-time humans, of varied skill and mistakes (see ``docs/pilots.md``)."""
+    """Return the 12 simulated test-time humans (the paper's 12 volunteers), of varied skill and mistakes."""
     return [spec.build(spec.name) for spec in VOLUNTEER_SPECS]
 
 
@@ -195,30 +174,15 @@ def volunteer_population() -> list[Pilot]:
 ALL_SPECS: tuple[PilotSpec, ...] = PILOT_SPECS + FLAWED_PILOT_SPECS + VOLUNTEER_SPECS
 
 
-def _spec(name: str) -> PilotSpec:
+def make_pilot(name: str) -> Pilot:
+    """Build a fresh pilot of any named population by its name (e.g. ``"pilot_04_aims_left"``).
+
+    :raises KeyError: if no population member has that name (the message lists the known names)
+    """
     for spec in ALL_SPECS:
         if spec.name == name:
-            return spec
+            return spec.build(spec.name)
     raise KeyError(
         f"No pilot named {name!r} in pilot_population(), flawed_pilot_population() or volunteer_population(); "
         f"known names: {', '.join(spec.name for spec in ALL_SPECS)}."
     )
-
-
-def make_pilot(name: str) -> Pilot:
-    """Build a fresh pilot of any named population by its name (e.g. ``"pilot_04_aims_left"``).
-
-    Constraint configs store pilots by name and rebuild them with this function.
-
-    :raises KeyError: if no population member has that name (the message lists the known names)
-    """
-    spec = _spec(name)
-    return spec.build(spec.name)
-
-
-def describe(name: str) -> str:
-    """Return the short description of a member of the populations, by name.
-
-    :raises KeyError: if no population member has that name
-    """
-    return _spec(name).description
