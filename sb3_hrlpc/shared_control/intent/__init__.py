@@ -1,23 +1,9 @@
 """Intent decoders: estimate the hidden landing target from the history of shared-autonomy observations.
 
-- :mod:`~sb3_hrlpc.shared_control.intent.base`: the decoder API (:class:`IntentDecoder`: batched recurrent
-  ``step``, ``decode_episodes``, the class registry, saving) and :class:`PriorMeanDecoder`, always the centre of
-  the target range (a floor for benchmarks);
-- :mod:`~sb3_hrlpc.shared_control.intent.lstm`: :class:`LSTMIntentDecoder`, the paper's LSTM over the ``s*``
-  history, and :func:`train_lstm_decoder`, which trains it on rollouts of a pilot population
-  (``examples/train_intent_decoder.py``);
-- :mod:`~sb3_hrlpc.shared_control.intent.bayesian`: :class:`BayesianIntentDecoder`, recursive Bayesian inference
-  over a grid of candidate targets with a model of how pilots act; :func:`default_intent_decoder`, the one
-  definition of the decoder that shared control uses by default; :func:`gain_tolerant_intent_decoder`, the
-  default's models plus random gain variants of the expert (for pilots tuned otherwise); and
-  :func:`remembering_pilots`, a copy of a decoder that remembers each environment's pilot;
-- :mod:`~sb3_hrlpc.shared_control.intent.calibrated`: :class:`CalibratedIntentDecoder`, Bayesian inference with one
-  pilot's own action model learned from a calibration session with the target shown, beside the default
-  decoder's pilot models in one posterior, and :func:`calibrate_intent_decoder` (no model of the pilot's design);
-- :mod:`~sb3_hrlpc.shared_control.intent.adaptive`: :class:`AdaptiveIntentDecoder`, the default decoder that learns
-  each pilot's action model from their landings in shared control (no target shown, no calibration session);
-- :mod:`~sb3_hrlpc.shared_control.intent.data`: :class:`IntentDataset`, :func:`collect_pilot_rollouts` and the
-  error metrics :func:`target_errors`, :func:`mean_target_error`.
+:mod:`.base` (the API, :class:`PriorMeanDecoder`), :mod:`.lstm` (the paper's LSTM and its trainer),
+:mod:`.bayesian` (Bayesian inference with pilot models; the default decoder), :mod:`.calibrated` (a pilot's own
+model learned with the target shown), :mod:`.adaptive` (learned from landings in shared control), :mod:`.data`
+(rollouts, error metrics).
 """
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM

@@ -1,45 +1,15 @@
 """A decoder that learns each pilot from their landings: the default decoder first, then a model of this pilot.
 
-The default decoder (:func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`) assumes the project's pilot
-population and is confidently wrong on pilots of another design; :class:`CalibratedIntentDecoder` learns a pilot's
-own action model, but from a calibration session in which the target is shown. :class:`AdaptiveIntentDecoder`
-needs neither. It starts as the default decoder and learns while the person flies with the copilot:
-
-1. every step it records the environment's observations ``s*`` (the state and the human's own action ``a_h``);
-2. when an episode ends with a landing on the pad (``outcome == "landed"``), the pad lay within its half-width of
-   where the lander came down, so the episode is kept with the landing x as its target label (the label's error is
-   the landing's distance from the pad's centre: 0.06-0.07 on average for the project's volunteers, 0.01-0.11 for
-   the outside designs, ``experiments/results/intent_from_use.md``);
-3. after ``min_landings`` such episodes, and again after every ``refit_every`` more, it fits a
-   :class:`CalibratedIntentDecoder` on them (:meth:`CalibratedIntentDecoder.fit`: the pilot model ``p_phi(a | x - g,
-   ...)`` and the repeat probability ``rho``);
-4. from then on each step's likelihood is the joint posterior of the calibrated decoder: the default's 10 pilot
-   models sharing the prior ``population_weight``, the learned model the rest.
-
-Beside this it remembers, as ``BayesianIntentDecoder(remember_pilots=True)`` does, which of the default's 10 models
-the pilot flies like (``remember_kinds``, on by default): each episode's outcome weighs the models' posterior, which
-becomes the population's share of the next episode's prior.
-
-Crashes, timeouts and landings beside the pad teach nothing (they do not say where the pad was). The model learns
-the *human's* actions ``a_h`` in the states shared control visits, which is what decoding in shared control needs.
-But a shared-control landing is the copilot's as much as the human's: where the copilot flew most of the episode,
-the landing x is where it aimed, the decoded target, and the labels then teach the model the decoder's own errors
-(measured: Gymnasium's heuristic and its surrogates land less often with this decoder than with the shipped one).
-``min_human_share`` keeps only the landings the human flew; it took back about half of that loss, and half of the
-gain on other designs. So this decoder is an option, not the default (``docs/results.md``).
-
-Each environment of a batch is one pilot, as with ``BayesianIntentDecoder(remember_pilots=True)``:
-:class:`~sb3_hrlpc.SharedControlPolicy` passes each episode's outcome on (:meth:`observe_outcome`), and
-:func:`~sb3_hrlpc.shared_control.evaluate_shared_control` then flies every pilot's episodes in order in its own
-environment. :meth:`forget_pilots` starts afresh; another number of environments means other pilots. What was
-learned is not part of the decoder's file (:meth:`save` keeps the settings); :meth:`calibrated_decoder` returns an
-environment's learned decoder, which saves and loads on its own (``hrlpc play --decoder learned.decoder.zip``).
+:class:`AdaptiveIntentDecoder` records each environment's ``s*``; an episode that lands on the pad is kept with
+the landing x as its target label, and after ``min_landings`` such episodes (then every ``refit_every``) a
+:class:`~sb3_hrlpc.shared_control.intent.CalibratedIntentDecoder` is fitted on them and joins the default's
+models in the posterior. It also remembers which default model the pilot flies like (``remember_kinds``). Each
+environment is one pilot; learned models are not saved with the decoder (:meth:`calibrated_decoder` returns one
+to save). An option, not the default: measured in ``docs/results.md``, ``experiments/results/intent_from_use.md``.
 
     policy = SharedControlPolicy.pretrained(intent=AdaptiveIntentDecoder())
     evaluate_shared_control(policy, pilots, n_episodes=50)     # learns each pilot over its 50 episodes
     policy.intent.calibrated_decoder(env=0).save("pilot_0.decoder.zip")
-
-Measured in ``experiments/intent_from_use.py`` (``experiments/results/intent_from_use.md``).
 """
 
 from __future__ import annotations
@@ -52,13 +22,8 @@ import numpy as np
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
-from sb3_hrlpc.shared_control.intent.bayesian import default_intent_decoder
-from sb3_hrlpc.shared_control.intent.calibrated import (
-    CalibratedIntentDecoder,
-    bayes_update,
-    earlier_states,
-    shift_history,
-)
+from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder, bayes_update, default_intent_decoder
+from sb3_hrlpc.shared_control.intent.calibrated import CalibratedIntentDecoder, earlier_states, shift_history
 from sb3_hrlpc.shared_control.intent.data import IntentDataset
 
 
@@ -69,8 +34,7 @@ class PilotMemory:
     :param landings: the kept episodes, ``(observations (T, 8 + A), landing x)``, oldest first
     :param decoder: the decoder fitted on them (``None`` before ``min_landings``)
     :param fitted_on: the value of ``n_landings`` at the last fit
-    :param n_landings: landings kept so far (on the pad, and flown enough by the human: ``min_human_share``), also
-        those since dropped for ``max_landings``
+    :param n_landings: landings kept so far, also those since dropped for ``max_landings``
     :param recording: the current episode's observations
     """
 
@@ -84,9 +48,8 @@ class PilotMemory:
 class AdaptiveIntentDecoder(IntentDecoder):
     """The default decoder, joined by a model of each pilot learned from their landings in shared control.
 
-    See the module docstring. The state is that of :class:`CalibratedIntentDecoder`: ``(log joint posterior (B, M +
-    1, G) over the default's M models and the environment's learned model (last; probability 0 before it is
-    fitted), previous action (B,), the last max(lags) states (B, max(lags), 8))``.
+    See the module docstring. The state is :class:`CalibratedIntentDecoder`'s (the learned model has probability
+    0 before it is fitted).
 
     :param min_landings: landings on the pad before the first fit (>= 1)
     :param refit_every: landings between fits (>= 1)
@@ -99,10 +62,9 @@ class AdaptiveIntentDecoder(IntentDecoder):
     :param epochs: passes over the kept landings in each fit
     :param seed: seed of each fit
     :param min_human_share: keep a landing only if at least this share of its steps executed the human's own
-        action (0: every landing). Where the copilot flew most of an episode, its landing x is where the copilot
-        aimed, the decoded target, not the human's aim
-    :param remember_kinds: also carry the posterior over the default's models across a pilot's episodes, weighed by
-        each outcome (:meth:`BayesianIntentDecoder.observe_outcome`)
+        action, in [0, 1] (0: every landing)
+    :param remember_kinds: also carry the posterior over the default's models across a pilot's episodes
+        (:meth:`BayesianIntentDecoder.observe_outcome`)
     :param n_candidates: number G of candidate targets
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units)
@@ -169,11 +131,9 @@ class AdaptiveIntentDecoder(IntentDecoder):
     # ------------------------------------------------------------------ what is learned
     def forget_pilots(self, n_envs: int = 1) -> None:
         """Forget the pilots of ``n_envs`` environments (new people): the default decoder again for each."""
-        if int(n_envs) < 1:
-            raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
+        self.population.forget_pilots(n_envs)
         #: what is known about each environment's pilot
         self.pilots = [PilotMemory() for _ in range(int(n_envs))]
-        self.population.forget_pilots(int(n_envs))
 
     def observe_outcome(
         self, state: DecoderState, env: int, outcome: str, landing_x: float, human_share: float = float("nan")
@@ -191,8 +151,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
         if not 0 <= int(env) < len(memory):
             raise IndexError(f"env {env} is outside the {len(memory)} environments of the decoder's state.")
         pilot = memory[int(env)]
-        # the population's part of the posterior, shifted so that its largest entry is 0 (the learned model may hold
-        # nearly all the mass), weighed by the outcome: which of the default's models the pilot flies like
+        # the population's part of the posterior (shifted: the learned model may hold nearly all the mass)
         population = state[0][:, : len(self.population.pilot_models)]
         population = population - population.max(axis=(1, 2), keepdims=True)
         self.population.observe_outcome((population, state[1]), int(env), outcome, landing_x)
@@ -270,16 +229,15 @@ class AdaptiveIntentDecoder(IntentDecoder):
                 )[0]
         likelihood = np.concatenate([self.population.likelihood(obs, state[1]), learned], axis=1)
         log_post = bayes_update(state[0], likelihood, lambda rows: self._initial_rows(len(obs))[0][rows])
-        estimate = np.exp(log_post).sum(axis=1) @ self.candidates
-        return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
+        return self.posterior((log_post,)) @ self.candidates, (
+            log_post,
+            self._pilot_actions(obs),
+            shift_history(history, obs),
+        )
 
-    def posterior(self, state: DecoderState) -> np.ndarray:
-        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state`` (summed over the models)."""
-        return np.exp(state[0]).sum(axis=1)
-
-    def learned_share(self, state: DecoderState) -> np.ndarray:
-        """``(B,)`` the posterior probability that the learned model, not one of the default's, is the human's."""
-        return np.exp(state[0][:, -1]).sum(axis=1)
+    posterior = BayesianIntentDecoder.posterior
+    #: ``(B,)`` the posterior probability that the learned model, not one of the default's, is the human's
+    learned_share = CalibratedIntentDecoder.calibrated_share
 
     # ------------------------------------------------------------------ saving
     def _config(self) -> dict[str, Any]:
@@ -303,7 +261,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
 
 
 def landings_dataset(landings: Sequence[tuple[np.ndarray, float]]) -> IntentDataset:
-    """Kept landings ``(observations (T_i, 8 + A), landing x)`` as padded episodes labelled with their landing x."""
+    """Kept landings ``(observations (T_i, 8 + A), landing x)`` as padded episodes labelled with the landing x."""
     horizon = max(len(observations) for observations, _ in landings)
     width = landings[0][0].shape[1]
     observations = np.zeros((len(landings), horizon, width), dtype=np.float32)

@@ -1,24 +1,13 @@
 """The intent decoders' API: batched recurrent steps, the class registry, saving, and the prior-mean floor.
 
-In shared control the agent sees ``s* = [8 state values; one-hot(a_h)]``
-(:class:`~sb3_hrlpc.envs.SharedAutonomyEnv`) and not the target. An :class:`IntentDecoder` turns the history
-of ``s*`` into an estimate of the target's x (in observation units, the same as index 0 of the state), which
-the shared-control policy puts back at index 8 of the observation before asking the agent's Q-network.
-
-Decoders run on batches of parallel envs, one step at a time, with an explicit recurrent state (like SB3's
-recurrent policies)::
+A decoder turns the history of ``s* = [8 state values; one-hot(a_h)]`` into an estimate of the target's x
+(observation units), one batched step at a time with an explicit state (like SB3's recurrent policies)::
 
     state = decoder.initial_state(n_envs)
-    # obs_star (B, 12) float, episode_start (B,) bool
-    estimate, state = decoder.step(obs_star, state, episode_start)
+    estimate, state = decoder.step(obs_star, state, episode_start)  # (B, 12) float, (B,) bool
 
-Rows whose ``episode_start`` is True reset their state before consuming their observation.
-
-Every decoder saves to one safe file (:meth:`IntentDecoder.save`, :meth:`IntentDecoder.load`: JSON and
-safetensors, nothing pickled) and converts to and from a plain dict (:meth:`IntentDecoder.to_dict`,
-:meth:`IntentDecoder.from_dict`) so that a policy can store it inside its own file. Loading finds the class by name
-in one registry: every subclass of :class:`IntentDecoder` registers itself when it is defined (importing
-:mod:`sb3_hrlpc.shared_control.intent` defines them all); no module a saved decoder names is ever imported.
+Decoders save to one safe file (JSON and safetensors, nothing pickled) and load by class name from a registry
+every subclass joins when defined; no module a saved decoder names is ever imported.
 """
 
 from __future__ import annotations
@@ -65,7 +54,7 @@ def check_target_range(target_range: Sequence[float]) -> tuple[float, float]:
 
 
 class UnknownDecoderClassError(ValueError):
-    """A saved decoder names a class this process has not defined (decoders register when their class is defined).
+    """A saved decoder names a class this process has not defined.
 
     :param name: the class name in the saved decoder
     :param known: the registered class names
@@ -97,9 +86,8 @@ def check_n_candidates(n_candidates: Any) -> int:
 class IntentDecoder(ABC):
     """Base class of intent decoders: a recurrent map from the ``s*`` history to a target estimate.
 
-    The state is a tuple of numpy arrays whose first dimension is the number of envs, so that it can travel in
-    the ``state`` of an SB3 ``predict`` call. Subclasses implement :meth:`_initial_rows` (the state of fresh
-    episodes), :meth:`_step` (one batched update) and :meth:`_config` / :meth:`_weights` for saving.
+    The state is a tuple of arrays of first dimension B (it travels in SB3's ``predict`` state). Subclasses
+    implement :meth:`_initial_rows`, :meth:`_step`, and :meth:`_config` / :meth:`_weights` for saving.
 
     :param n_actions: number of discrete actions A; observations have ``8 + A`` values
     :param target_range: ``(low, high)`` range of the target's x (observation units); estimates lie inside it
@@ -135,11 +123,7 @@ class IntentDecoder(ABC):
 
     # ------------------------------------------------------------------ public API
     def initial_state(self, n_envs: int) -> DecoderState:
-        """Return the state of ``n_envs`` envs at the start of an episode.
-
-        :param n_envs: number of parallel envs B
-        :return: a tuple of arrays, each of first dimension B
-        """
+        """Return the state of ``n_envs`` (B >= 1) envs at the start of an episode."""
         if int(n_envs) < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
         return self._initial_rows(int(n_envs))
@@ -153,10 +137,8 @@ class IntentDecoder(ABC):
         """Consume one observation per env and return the target estimates.
 
         :param obs_star: ``(B, 8 + A)`` shared-autonomy observations ``s* = [state; one-hot(a_h)]``
-        :param state: the state returned by the previous call (or :meth:`initial_state`); ``None`` starts
-            afresh
-        :param episode_start: ``(B,)`` bool, True where the observation is the first of an episode (that row's
-            state is reset first); ``None`` means no row starts an episode
+        :param state: the state returned by the previous call; ``None`` starts afresh
+        :param episode_start: ``(B,)`` bool, True where a row's state is reset first; ``None``: no row
         :return: ``(estimates (B,) float64 in observation units, new_state)``
         """
         obs = self._check_obs(obs_star)
@@ -184,8 +166,7 @@ class IntentDecoder(ABC):
         """Run the decoder over whole episodes at once (one batched :meth:`step` per time step).
 
         :param observations: ``(N, T, 8 + A)`` observations of N episodes
-        :param lengths: ``(N,)`` valid steps of each episode; past its end an episode's estimates are NaN (its
-            last valid observation is fed again, so padding never reaches the decoder). ``None``: all T valid
+        :param lengths: ``(N,)`` valid steps of each episode (estimates past it are NaN); ``None``: all T
         :return: ``(N, T)`` estimate after each step
         """
         observations = np.asarray(observations, dtype=np.float32)
@@ -218,11 +199,7 @@ class IntentDecoder(ABC):
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> IntentDecoder:
-        """Rebuild a decoder from :meth:`to_dict`'s output.
-
-        Called on :class:`IntentDecoder` it returns whichever decoder class ``data`` names; called on a
-        subclass it also checks that the class matches.
-        """
+        """Rebuild a decoder from :meth:`to_dict`'s output (of the class it names, checked against ``cls``)."""
         try:
             name = data["class"]
         except (KeyError, TypeError) as e:
@@ -244,27 +221,22 @@ class IntentDecoder(ABC):
         return decoder_cls._from_config(dict(data["config"]), data.get("weights", {}))
 
     def save(self, path: str | os.PathLike | io.BufferedIOBase) -> None:
-        """Save the decoder (class, config, weights) to one safe file: a zip of JSON and safetensors, nothing pickled
-        (:mod:`~sb3_hrlpc.shared_control.decoder_file`).
+        """Save the decoder to one safe file: a zip of JSON and safetensors, nothing pickled.
 
-        :param path: the file, written under exactly this name (conventionally ``*.decoder.zip``) and atomically,
-            or a binary file object
-        :raises ValueError: when a part cannot be saved without pickle (a Bayesian decoder whose pilot models are
-            not named pilots of the populations or plain ``HeuristicPilot``)
+        :param path: the file (conventionally ``*.decoder.zip``, written atomically), or a binary file object
+        :raises ValueError: when a part cannot be saved without pickle (pilot models that are not named
+            population members or plain ``HeuristicPilot``)
         """
         save_decoder(self, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike | io.BufferedIOBase, device: str | th.device = "cpu") -> IntentDecoder:
-        """Load a decoder written by :meth:`save`; nothing is unpickled and nothing the file names is imported (its
-        class must be registered: defined in this process).
+        """Load a decoder written by :meth:`save` (its class must be registered); nothing is unpickled or imported.
 
-        A decoder file of the format before (a torch pickle) is read with torch's safe loader
-        (``weights_only=True``) when it holds only tensors and plain values, with a ``FutureWarning`` to save it
-        again; otherwise it is refused.
+        An old-format file (a torch pickle) is read with ``weights_only=True`` and a ``FutureWarning``.
 
         :param path: the file, or a binary file object
-        :param device: where the tensors of an old-format file are mapped (decoders run on the CPU)
+        :param device: where the tensors of an old-format file are mapped
         :raises FileNotFoundError: when the file does not exist
         :raises ValueError: (``DecoderFileError``) when it is not a decoder file, is damaged, names an unregistered
             class, or is a pickle that cannot be read safely
@@ -278,8 +250,7 @@ class IntentDecoder(ABC):
         """State of ``n`` fresh episodes."""
 
     def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
-        """State of the episodes starting where ``starts`` (``(B,)`` bool) is True; a decoder that remembers each
-        environment's pilot across episodes starts them from what it remembers."""
+        """State of the episodes starting where ``starts`` (``(B,)`` bool) is True."""
         return self._initial_rows(int(starts.sum()))
 
     @abstractmethod
@@ -312,8 +283,7 @@ class IntentDecoder(ABC):
         reference = self._initial_rows(1)
         if not isinstance(state, tuple) or len(state) != len(reference):
             raise ValueError(
-                f"{type(self).__name__} state must be a tuple of {len(reference)} arrays "
-                "(from initial_state), "
+                f"{type(self).__name__} state must be a tuple of {len(reference)} arrays (from initial_state), "
                 f"got {type(state).__name__}."
             )
         for part, ref in zip(state, reference, strict=True):
@@ -326,10 +296,7 @@ class IntentDecoder(ABC):
         return state
 
     def _pilot_actions(self, obs: np.ndarray) -> np.ndarray:
-        """The pilot's action ``a_h`` of each row: the argmax of the one-hot after the state.
-
-        :raises ValueError: when the last A values of a row are not a one-hot
-        """
+        """The pilot's action ``a_h`` of each row; a ValueError when the last A values are not a one-hot."""
         one_hot = obs[:, STATE_DIM:]
         if np.any(np.abs(one_hot.sum(axis=1) - 1.0) > 1e-4) or np.any((one_hot != 0) & (one_hot != 1)):
             raise ValueError(
@@ -344,9 +311,7 @@ class IntentDecoder(ABC):
 
 
 class PriorMeanDecoder(IntentDecoder):
-    """Always estimates the centre of the target range: the floor any decoder should beat.
-
-    Its state counts the steps of the current episode (unused by the estimate, kept so every decoder has one).
+    """Always estimates the centre of the target range: the floor any decoder should beat (state: a step count).
 
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -26,54 +26,80 @@ OUTCOME_SLACK = 0.02
 MEMORY_FLOOR = 1e-3
 
 
+def check_rates(epsilon: float, repeat_probability: float) -> None:
+    """Raise a ValueError unless ``eps`` is in [0, 1] and ``rho`` in [0, 1)."""
+    if not 0.0 <= float(epsilon) <= 1.0:
+        raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
+    if not 0.0 <= float(repeat_probability) < 1.0:
+        raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
+
+
+def with_repeats(likelihood: np.ndarray, human: np.ndarray, previous: np.ndarray | None, rho: float) -> np.ndarray:
+    """``rho [a_h == a_prev] + (1 - rho) P`` where a row has a previous action (>= 0), ``P`` elsewhere.
+
+    :param likelihood: ``(B, ...)`` the likelihoods ``P``
+    :param human: ``(B,)`` the human's actions
+    :param previous: ``(B,)`` their previous actions (-1: none); ``None``: ``P`` unchanged
+    :param rho: the repeat probability (0: ``P`` unchanged)
+    """
+    if rho <= 0 or previous is None:
+        return likelihood
+    shape = (-1,) + (1,) * (likelihood.ndim - 1)
+    previous = np.asarray(previous).reshape(shape)
+    mixed = rho * (previous == human.reshape(shape)) + (1.0 - rho) * likelihood
+    return np.where(previous >= 0, mixed, likelihood)
+
+
+def bayes_update(
+    log_joint: np.ndarray, likelihood: np.ndarray, restart: Callable[[np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """One step of recursive Bayes over (model, target): ``log p_t = log p_{t-1} + log P(a_h | ...) - log Z_t``.
+
+    :param log_joint: ``(B, M, G)`` the log joint posterior before the step
+    :param likelihood: ``(B, M, G)`` the step's likelihoods
+    :param restart: ``restart(rows)`` gives the ``(R, M, G)`` log prior of the rows (a ``(B,)`` mask) where every
+        hypothesis has likelihood 0 (possible only with ``eps`` 0); they restart from it
+    :return: ``(B, M, G)`` the normalised log joint posterior
+    """
+    n = len(log_joint)
+    with np.errstate(divide="ignore"):
+        log_post = (log_joint + np.log(likelihood)).reshape(n, -1)
+    top = log_post.max(axis=1, keepdims=True)
+    vanished = ~np.isfinite(top[:, 0])
+    if vanished.any():
+        log_post[vanished] = restart(vanished).reshape(int(vanished.sum()), -1)
+        top[vanished] = log_post[vanished].max(axis=1, keepdims=True)
+    log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
+    return log_post.reshape(log_joint.shape)
+
+
 class BayesianIntentDecoder(IntentDecoder):
-    """Recursive Bayesian inference of the target over a grid of candidates, with a model of how pilots act.
+    """Recursive Bayesian inference of the target over a grid of candidates, with models of how pilots act.
 
-    The candidates ``g_1..g_G`` cover the target range evenly. A pilot model is any object with a vectorised
-    ``intended_action(obs (N, 9)) -> (N,)`` (for example :class:`~sb3_hrlpc.pilots.HeuristicPilot`, or a
-    mistake wrapper of one): the action ``pi_m(s, g)`` that a pilot of kind ``m`` who aims at ``g`` means to take
-    in state ``s``. The likelihood of the human's action is::
-
-        P(a_h | s, g, m) = (1 - eps) * [a_h == pi_m(s, g)] + eps / A
-
-    with ``eps`` the probability that the human acts at random (robustness to noisy humans: one wrong action
-    multiplies a candidate's odds by ``eps / A / (1 - eps + eps / A)`` instead of ruling it out). Laggy humans
-    repeat their previous action; with ``repeat_probability`` ``rho > 0`` the likelihood of every step after the
-    first becomes ``rho * [a_h == a_prev] + (1 - rho) * P(a_h | s, g, m)``, so repeated actions count for less.
-
-    With several models the posterior is joint over (model, target), so the decoder also finds which kind of
-    pilot the human flies like (a biased model explains a biased human). It is updated in log space::
+    A pilot model ``m`` (vectorised ``intended_action(obs (N, 9)) -> (N,)``, e.g. a
+    :class:`~sb3_hrlpc.pilots.HeuristicPilot`) gives ``pi_m(s, g)``; the likelihood of the human's action is
+    ``P(a_h | s, g, m) = (1 - eps) [a_h == pi_m(s, g)] + eps / A``, after the first step mixed with repeats as
+    ``rho [a_h == a_prev] + (1 - rho) P``. The joint posterior over (model, target) is updated in log space::
 
         log p_t(m, g) = lambda * log p_{t-1}(m, g) + log P(a_h,t | s_t, g, m) - log Z_t
 
-    with the forgetting factor ``lambda`` in (0, 1] (1: exact Bayes; below 1 old evidence fades, so the
-    posterior can follow a human who changes their mind and recover from early mistakes, at the price of never
-    becoming fully certain). The estimate is the posterior mean of ``g``. One step makes one ``intended_action``
-    call per model on a ``(B * G, 9)`` batch. The state is ``(log posterior (B, M, G), previous action (B,))``.
+    and the estimate is the posterior mean of ``g``. State: ``(log posterior (B, M, G), previous action (B,))``.
 
-    **Remembering pilots** (``remember_pilots=True``). The target changes every episode; the kind of pilot does not.
-    With several models, "an expert aiming at ``g``" and "a pilot who aims beside the pad by ``b``, whose pad is at
-    ``g - b``" explain the same actions, so one episode cannot tell them apart and the estimate falls between them
-    (``docs/results.md``, the closed loop). The episode's outcome can: after a landing the pad lies within the pad's
-    half-width of where the lander stands, after a landing off the target it does not. :meth:`observe_outcome` takes
-    the episode's last posterior, weighs each target by that evidence (crashes, timeouts and leaving the screen say
-    nothing about the pad), and keeps the resulting posterior over the models as that environment's prior for its
-    next episode (:attr:`model_memory`), so the decoder learns over a pilot's episodes which kind of pilot it is.
-    :meth:`forget_pilots` starts afresh (a new person).
+    With ``remember_pilots``, :meth:`observe_outcome` weighs the episode's last posterior by its outcome (a landing
+    puts the pad near the lander) and keeps the posterior over the models as the environment's next prior
+    (:attr:`model_memory`); :meth:`forget_pilots` starts afresh. Measured: ``docs/results.md``.
 
     :param pilot_model: a model with vectorised ``intended_action``, or a sequence of M of them;
         default: ``HeuristicPilot()`` (the target-aware expert of :mod:`sb3_hrlpc.pilots`)
     :param n_candidates: number G of candidate targets
-    :param epsilon: probability ``eps`` in [0, 1] that the human's action is random (with 0, a row whose
-        action no candidate explains restarts from the uniform prior)
+    :param epsilon: probability ``eps`` in [0, 1] that the human's action is random
     :param forgetting: forgetting factor ``lambda`` in (0, 1]
     :param repeat_probability: probability ``rho`` in [0, 1) that the human repeats their previous action
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units); the grid spans it
-    :param remember_pilots: carry the posterior over the models across each environment's episodes, updated with
-        their outcomes (see above; needs the outcomes, which ``SharedControlPolicy.observe_outcome`` passes on)
+    :param remember_pilots: carry the posterior over the models across each environment's episodes (see above)
     :param model_weights: the prior ``p(m)`` of each of the M models (non-negative, normalised here); default:
-        every model equally likely
+        equal
     """
 
     def __init__(
@@ -101,12 +127,9 @@ class BayesianIntentDecoder(IntentDecoder):
                     f"HeuristicPilot, or a mistake wrapper around one), got {model!r}."
                 )
         n_candidates = check_n_candidates(n_candidates)
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
+        check_rates(epsilon, repeat_probability)
         if not 0.0 < float(forgetting) <= 1.0:
             raise ValueError(f"forgetting (lambda) must be in (0, 1], got {forgetting}.")
-        if not 0.0 <= float(repeat_probability) < 1.0:
-            raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
         if not isinstance(remember_pilots, (bool, np.bool_)):
             raise ValueError(f"remember_pilots must be True or False, got {remember_pilots!r}.")
         self.pilot_models = models
@@ -134,7 +157,7 @@ class BayesianIntentDecoder(IntentDecoder):
         return log_post, np.full(len(log_post), -1, dtype=np.int64)
 
     def _memory(self, n_envs: int) -> np.ndarray:
-        """:attr:`model_memory` for ``n_envs`` environments (another number of environments: other pilots)."""
+        """:attr:`model_memory` for ``n_envs`` environments (another number: other pilots)."""
         if len(self.model_memory) != n_envs:
             self.forget_pilots(n_envs)
         return self.model_memory
@@ -150,13 +173,11 @@ class BayesianIntentDecoder(IntentDecoder):
     def observe_outcome(
         self, state: DecoderState, env: int, outcome: str, landing_x: float, human_share: float = float("nan")
     ) -> None:
-        """Learn from how environment ``env``'s episode ended which kind of pilot flies there (``remember_pilots``;
-        without it this does nothing).
+        """Learn from how environment ``env``'s episode ended which kind of pilot flies there (``remember_pilots``).
 
         :param state: the decoder's state after the episode's last step (all environments)
         :param env: the environment's index (its row in ``state``)
-        :param outcome: the env's ``info["outcome"]``: ``"landed"`` puts the pad within the pad's half-width of
-            ``landing_x``, ``"landed_off_target"`` outside it; any other outcome says nothing about the pad
+        :param outcome: the env's ``info["outcome"]`` (``"landed"``, ``"landed_off_target"`` say where the pad is)
         :param landing_x: the lander's x (observation units) at the episode's end
         :param human_share: share of the episode's steps that executed the human's own action (not used here)
         """
@@ -197,14 +218,8 @@ class BayesianIntentDecoder(IntentDecoder):
             actions = self._bank.intended_actions(full).reshape(len(self.pilot_models), n, g).transpose(1, 0, 2)
         else:
             actions = np.stack([np.asarray(m.intended_action(full)).reshape(n, g) for m in self.pilot_models], axis=1)
-        agree = actions == human[:, None, None]
-        likelihood = (1.0 - self.epsilon) * agree + self.epsilon / self.n_actions
-        if self.repeat_probability > 0 and previous_actions is not None:
-            previous = np.asarray(previous_actions)[:, None, None]
-            rho = self.repeat_probability
-            mixed = rho * (previous == human[:, None, None]) + (1.0 - rho) * likelihood
-            likelihood = np.where(previous >= 0, mixed, likelihood)
-        return likelihood
+        likelihood = (1.0 - self.epsilon) * (actions == human[:, None, None]) + self.epsilon / self.n_actions
+        return with_repeats(likelihood, human, previous_actions, self.repeat_probability)
 
     def posterior(self, state: DecoderState) -> np.ndarray:
         """The posterior ``(B, G)`` over :attr:`candidates` held in ``state`` (summed over models)."""
@@ -215,18 +230,11 @@ class BayesianIntentDecoder(IntentDecoder):
         return np.exp(state[0]).sum(axis=2)
 
     def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
-        n = obs.shape[0]
-        with np.errstate(divide="ignore"):
-            log_post = (self.forgetting * state[0] + np.log(self.likelihood(obs, state[1]))).reshape(n, -1)
-        top = log_post.max(axis=1, keepdims=True)
-        vanished = ~np.isfinite(top[:, 0])  # only possible with epsilon = 0: no candidate explains the action
-        if vanished.any():
-            log_post[vanished] = self._log_prior.reshape(-1)
-            top[vanished] = self._log_prior.max()
-        log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
-        log_post = log_post.reshape(state[0].shape)
-        estimate = np.exp(log_post).sum(axis=1) @ self.candidates
-        return estimate, (log_post, self._pilot_actions(obs))
+        log_post = bayes_update(self.forgetting * state[0], self.likelihood(obs, state[1]), self._restart)
+        return self.posterior((log_post,)) @ self.candidates, (log_post, self._pilot_actions(obs))
+
+    def _restart(self, rows: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(self._log_prior, (int(rows.sum()), *self._log_prior.shape))
 
     def _config(self) -> dict[str, Any]:
         return {
@@ -288,15 +296,10 @@ def _check_grid(grid: dict[str, Any], caller: str) -> None:
 
 
 def default_intent_decoder(**grid: Any) -> BayesianIntentDecoder:
-    """The decoder that measured best in ``benchmarks/intent.py``: a joint posterior over the 10 pilots of
-    :func:`sb3_hrlpc.pilots.pilot_population` and 41 candidate targets (``epsilon=0.3``, ``repeat_probability=0.5``).
+    """The one definition of the default decoder (best in ``benchmarks/intent.py``): a joint posterior over the 10
+    pilots of :func:`~sb3_hrlpc.pilots.pilot_population` and 41 candidates (``epsilon=0.3``, ``rho=0.5``).
 
-    The one definition of the default decoder: :class:`~sb3_hrlpc.SharedControlPolicy` with ``intent=None`` builds
-    it here, and so must anything that tunes or evaluates "the default decoder" (or, like
-    :class:`~sb3_hrlpc.shared_control.intent.CalibratedIntentDecoder`, keeps its models as hypotheses).
-
-    :param grid: another candidate grid or action count for the same models (``n_candidates``, ``target_range``,
-        ``n_actions``); default: the default's
+    :param grid: another ``n_candidates``, ``target_range`` or ``n_actions`` for the same models
     """
     _check_grid(grid, "default_intent_decoder")
     return BayesianIntentDecoder(pilot_population(), epsilon=0.3, repeat_probability=0.5, **grid)
@@ -310,24 +313,17 @@ def gain_tolerant_intent_decoder(
     seed: int = 0,
     **grid: Any,
 ) -> BayesianIntentDecoder:
-    """The default decoder's 10 pilot models joined with ``n_variants`` random gain variants of the expert.
-
-    The default decoder knows 10 fixed tunings of one control law. A person of another design, or of the same
-    law tuned otherwise, disagrees with all 10 near the decision boundaries, and the posterior then settles on a
-    wrong target with confidence (``experiments/results/intent_bound_designs.md``: the default errs *more* at
-    step 100 than at step 0 on three held-out designs). Many random tunings
-    (:func:`~sb3_hrlpc.pilots.heuristic.gain_variants`) widen what the decoder can explain; the default's models
-    keep prior weight ``population_weight`` so that the project's own pilots lose little. Measured in
-    ``experiments/intent_gain_tolerant.py`` (results in ``experiments/results/intent_gain_tolerant.md``); it is an
-    option, not the default, and it costs about ``(10 + n_variants) / 10`` times the default's decoding time.
+    """The default decoder's 10 pilot models joined with ``n_variants`` random gain variants of the expert
+    (:func:`~sb3_hrlpc.pilots.gain_variants`), for pilots tuned otherwise; about ``(10 + n_variants) / 10`` times
+    the default's decoding time. Measured: ``experiments/results/intent_gain_tolerant.md``.
 
     :param n_variants: number of random gain variants (>= 1)
     :param spread: each gain is scaled by ``exp(U(-spread, spread))`` (0.7: by 0.5-2)
     :param population_weight: prior weight of the default's 10 models, together, in (0, 1); the variants share
         the rest equally
-    :param epsilon: probability ``eps`` that the human's action is random (0.5 here: a variant is only close)
+    :param epsilon: probability ``eps`` that the human's action is random
     :param seed: seed of the variants
-    :param grid: another candidate grid or action count (``n_candidates``, ``target_range``, ``n_actions``)
+    :param grid: another ``n_candidates``, ``target_range`` or ``n_actions``
     """
     _check_grid(grid, "gain_tolerant_intent_decoder")
     if not 0.0 < float(population_weight) < 1.0:

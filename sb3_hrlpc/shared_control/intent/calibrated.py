@@ -1,46 +1,21 @@
 """A decoder calibrated to one pilot: Bayesian inference with that pilot's own action model, learned from a short
 calibration session in which the target is shown.
 
-The default decoder (:func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`) assumes the project's pilot
-population; on pilots of another design its action model is confidently wrong (``docs/results.md``). Decoders for
-brain-computer interfaces solve the same problem the same way: a short calibration session per user. Here the
-human flies ``K`` episodes alone with the target known (shown on the screen, or recorded afterwards); a small
-network learns the human's action distribution in target-relative coordinates,
+A small network learns the human's action distribution in target-relative coordinates,
+``p_phi(a | s, g) = softmax(f_phi(x - g, y, vx, vy, angle, angular velocity, legs))``, and
+:class:`CalibratedIntentDecoder` runs recursive Bayesian inference over candidate targets with
+``P(a_h | s, g) = (1 - eps) p_phi(a_h | s, g) + eps / A``, mixed with repeats (``rho``) as in
+:class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`. The calibrated model is one more hypothesis beside
+the default decoder's 10 pilot models (prior ``population_weight`` for those). The fit learns ``phi`` and ``rho``
+together (``learn_repeat``). Measured: ``docs/results.md``, ``experiments/results/intent_calibrated.md``.
 
-    p_phi(a | s, g) = softmax(f_phi(x - g, y, vx, vy, angle, angular velocity, legs)),
-
-(the same control law for every target: the pilot's behaviour is assumed to depend on the target only through
-``x - g``), and :class:`CalibratedIntentDecoder` runs recursive Bayesian inference over candidate targets with it::
-
-    P(a_h | s, g) = (1 - eps) p_phi(a_h | s, g) + eps / A,
-    P_t(a_h | ...) = rho [a_h == a_prev] + (1 - rho) P(a_h | s, g)        (after the first step),
-
-the robustness ``eps`` and the repeat probability ``rho`` as in
-:class:`~sb3_hrlpc.shared_control.intent.BayesianIntentDecoder`. No model of the pilot's design is assumed.
-
-The calibration fits ``phi`` and ``rho`` together, by the likelihood the decoder itself uses,
-``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)`` (``learn_repeat``, the default). Fitting
-``p_phi`` alone by cross-entropy teaches a laggy pilot's *blurred* policy (repeats included), on top of which the
-decoder's fixed ``rho`` then counts the repeats a second time; fitted together, ``rho`` absorbs the repeats and
-``p_phi`` learns the pilot's policy from the steps it acted on (measured: ``docs/results.md``).
-
-**Joined with the default's models** (``population_weight``, 0.5 by default). The calibrated model
-is one more hypothesis beside the default decoder's 10 pilot models (:func:`~sb3_hrlpc.pilots.pilot_population`,
-eps 0.3, rho 0.5): one joint posterior over (model, target), the population's models sharing the prior
-``population_weight`` and the calibrated model the rest. A short calibration whose model is not learned yet then
-costs a pilot of the project's kinds little (the posterior follows the population's models), and a well-calibrated
-model takes over where it predicts the human's actions better.
-
-    decoder = calibrate_intent_decoder(pilot, n_episodes=30)          # simulated pilot
-    decoder = CalibratedIntentDecoder.fit(recorded_dataset)             # a person's recorded episodes
-    policy = SharedControlPolicy(model, intent=decoder)
-
-Measured in ``experiments/intent_calibrated.py`` (``experiments/results/intent_calibrated.md``).
+    decoder, _ = calibrate_intent_decoder(pilot, n_episodes=30)       # simulated pilot
+    decoder, _ = CalibratedIntentDecoder.fit(recorded_dataset)          # a person's recorded episodes
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,7 +25,13 @@ from torch import nn
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder, check_n_candidates
-from sb3_hrlpc.shared_control.intent.bayesian import default_intent_decoder
+from sb3_hrlpc.shared_control.intent.bayesian import (
+    BayesianIntentDecoder,
+    bayes_update,
+    check_rates,
+    default_intent_decoder,
+    with_repeats,
+)
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
 from sb3_hrlpc.shared_control.intent.networks import NetworkWeights, NormalisedMLP
 
@@ -67,42 +48,17 @@ def relative_states(states: np.ndarray, targets: np.ndarray) -> np.ndarray:
 
 
 def earlier_states(obs: np.ndarray, previous_actions: np.ndarray, history: np.ndarray) -> np.ndarray:
-    """The earlier states a step's pilot model reads: ``history``, or at an episode's first step (previous action
-    -1) the current state standing in for every step before it. ``(B, max_lag, 8)``."""
+    """``history`` ``(B, max_lag, 8)``, or at an episode's first step (previous action -1) the current state."""
     current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
     return np.where((previous_actions < 0)[:, None, None], current[:, None, :], history)
 
 
 def shift_history(history: np.ndarray, obs: np.ndarray) -> np.ndarray:
-    """``history`` with the current state appended and the oldest dropped (unchanged when it holds no state)."""
+    """``history`` with the current state appended and the oldest dropped."""
     if history.shape[1] == 0:
         return history
     current = np.asarray(obs[:, :STATE_DIM], dtype=np.float32)
     return np.concatenate([history[:, 1:], current[:, None, :]], axis=1)
-
-
-def bayes_update(
-    log_joint: np.ndarray, likelihood: np.ndarray, restart: Callable[[np.ndarray], np.ndarray]
-) -> np.ndarray:
-    """One step of recursive Bayes over (model, target): ``log p_t = log p_{t-1} + log P(a_h | ...) - log Z_t``.
-
-    :param log_joint: ``(B, M, G)`` the log joint posterior before the step
-    :param likelihood: ``(B, M, G)`` the step's likelihoods
-    :param restart: where a row's every hypothesis has likelihood 0 (possible only with ``eps`` 0 and models certain
-        of another action), that row restarts from its prior: ``restart(rows)`` gives the ``(R, M, G)`` log prior of
-        the rows where the boolean ``(B,)`` mask ``rows`` is True (called only then)
-    :return: ``(B, M, G)`` the normalised log joint posterior
-    """
-    n = len(log_joint)
-    with np.errstate(divide="ignore"):
-        log_post = (log_joint + np.log(likelihood)).reshape(n, -1)
-    top = log_post.max(axis=1, keepdims=True)
-    vanished = ~np.isfinite(top[:, 0])
-    if vanished.any():
-        log_post[vanished] = restart(vanished).reshape(int(vanished.sum()), -1)
-        top[vanished] = log_post[vanished].max(axis=1, keepdims=True)
-    log_post -= top + np.log(np.exp(log_post - top).sum(axis=1, keepdims=True))
-    return log_post.reshape(log_joint.shape)
 
 
 @dataclass
@@ -126,16 +82,9 @@ class CalibrationHistory:
 class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     """Recursive Bayesian inference of the target with an action model learned from one pilot's calibration.
 
-    See the module docstring for the model. The state is ``(log joint posterior (B, M + 1, G) over the population's
-    M models (none without ``population_weight``) and the calibrated model (last), previous action (B,), the last
-    max(lags) states (B, max(lags), 8))``. A fresh decoder has an untrained pilot model (near-uniform likelihoods, so
-    its estimate stays near the prior); fit it with :meth:`fit` or :func:`calibrate_intent_decoder`.
-
-    **Reaction delay** (``lags``). A person acts on what they saw a moment ago (a reaction time of 0.1-0.3 s is 5-15
-    steps at the env's 50 steps per second), which the current state alone cannot express. With ``lags`` the pilot
-    model also reads the (target-relative) state ``L`` steps before, for each ``L`` in ``lags``:
-    ``p_phi(a_t | s_t, s_{t-L1}, ..., g)``, the first state of the episode standing in for the steps before it.
-    Off by default (``docs/results.md``: the lags were measured on one delayed pilot).
+    See the module docstring. State: ``(log joint posterior (B, M + 1, G) over the population's M models and the
+    calibrated one (last), previous action (B,), the last max(lags) states (B, max(lags), 8))``. A fresh decoder
+    is untrained: fit it with :meth:`fit` or :func:`calibrate_intent_decoder`.
 
     :param n_candidates: number G of candidate targets, evenly spaced over ``target_range``
     :param hidden_size: units of each of the pilot model's two hidden layers
@@ -143,9 +92,9 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
     :param repeat_probability: probability ``rho`` in [0, 1) that the human repeats their previous action
     :param n_actions: number of discrete actions A
     :param target_range: ``(low, high)`` range of the target's x (observation units)
-    :param lags: the delays ``L`` (steps, 1-100) of the earlier states the pilot model also reads; ``()``: none
-    :param population_weight: prior probability in [0, 1) that the human is one of the default decoder's pilot
-        models rather than the calibrated one (module docstring); 0: the calibrated model alone
+    :param lags: the delays ``L`` (steps, 1-100) of earlier states the pilot model also reads (reaction delay)
+    :param population_weight: prior probability in [0, 1) of the default decoder's pilot models together; 0: the
+        calibrated model alone
     """
 
     def __init__(
@@ -163,10 +112,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         n_candidates = check_n_candidates(n_candidates)
         if int(hidden_size) < 1:
             raise ValueError(f"hidden_size must be >= 1, got {hidden_size}.")
-        if not 0.0 <= float(epsilon) <= 1.0:
-            raise ValueError(f"epsilon (probability of a random human action) must be in [0, 1], got {epsilon}.")
-        if not 0.0 <= float(repeat_probability) < 1.0:
-            raise ValueError(f"repeat_probability (rho) must be in [0, 1), got {repeat_probability}.")
+        check_rates(epsilon, repeat_probability)
         lags = list(lags)
         if any(isinstance(lag, bool) or int(lag) != lag or not 1 <= lag <= 100 for lag in lags):
             raise ValueError(f"lags must be whole numbers of steps in [1, 100], got {lags!r}.")
@@ -181,7 +127,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
                 f"{population_weight}; 0 uses the calibrated model alone."
             )
         self.population_weight = float(population_weight)
-        #: the default decoder's pilot models as one more set of hypotheses (``None`` with ``population_weight=0``)
+        #: the default decoder, whose models are hypotheses beside the calibrated one (``None`` with weight 0)
         self.population = None
         if self.population_weight > 0:
             self.population = default_intent_decoder(
@@ -209,8 +155,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         """The pilot model's input: the target-relative state and, for each lag ``L``, the one ``L`` steps before.
 
         :param states: ``(..., >= 8)`` the current states
-        :param history: ``(..., max_lag, 8)`` the earlier states, oldest first (``history[..., -1]`` is the
-            previous step's); ``None``: the current state stands in for every earlier one
+        :param history: ``(..., max_lag, 8)`` the earlier states, oldest first; ``None``: the current ones
         :param targets: target x of each row, broadcastable to ``states.shape[:-1]``
         :return: ``(..., n_features)`` float32
         """
@@ -256,15 +201,9 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
             logits = self.network(th.as_tensor(self.model_inputs(states, earlier, self.candidates[None, :])))
         probs = th.softmax(logits, dim=-1).numpy().astype(np.float64)[np.arange(n), :, human]
         likelihood = (1.0 - self.epsilon) * probs + self.epsilon / self.n_actions
-        if self.repeat_probability > 0 and previous_actions is not None:
-            previous = np.asarray(previous_actions)[:, None]
-            mixed = self.repeat_probability * (previous == human[:, None]) + (1 - self.repeat_probability) * likelihood
-            likelihood = np.where(previous >= 0, mixed, likelihood)
-        return likelihood
+        return with_repeats(likelihood, human, previous_actions, self.repeat_probability)
 
-    def posterior(self, state: DecoderState) -> np.ndarray:
-        """The posterior ``(B, G)`` over :attr:`candidates` held in ``state`` (summed over the models)."""
-        return np.exp(state[0]).sum(axis=1)
+    posterior = BayesianIntentDecoder.posterior
 
     def calibrated_share(self, state: DecoderState) -> np.ndarray:
         """``(B,)`` the posterior probability that the calibrated model, not one of the population's, is the human's."""
@@ -282,13 +221,14 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         likelihood = self.likelihood(obs, state[1], history if self.lags else None)[:, None, :]
         if self.population is not None:
             likelihood = np.concatenate([self.population.likelihood(obs, state[1]), likelihood], axis=1)
-        log_post = bayes_update(
-            state[0],
-            likelihood,
-            lambda rows: np.broadcast_to(self._log_prior, (int(rows.sum()), *self._log_prior.shape)),
+        log_post = bayes_update(state[0], likelihood, self._restart)
+        return self.posterior((log_post,)) @ self.candidates, (
+            log_post,
+            self._pilot_actions(obs),
+            shift_history(history, obs),
         )
-        estimate = np.exp(log_post).sum(axis=1) @ self.candidates
-        return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
+
+    _restart = BayesianIntentDecoder._restart
 
     @classmethod
     def _from_config(cls, config: dict[str, Any], weights: Any) -> Any:
@@ -307,22 +247,18 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         learn_repeat: bool = True,
         **decoder_kwargs: Any,
     ) -> tuple[CalibratedIntentDecoder, CalibrationHistory]:
-        """Learn the pilot model from calibration episodes whose targets are known.
+        """Learn the pilot model from calibration episodes whose targets are known (every valid step an example).
 
-        Every valid step is one example: the target-relative state and the pilot's action (the one-hot of the
-        observation). With ``learn_repeat`` the loss is the negative log of the decoder's own mixture,
-        ``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)`` (``p_phi`` alone at an episode's first step), and
-        ``rho`` is fitted with ``phi`` (it replaces ``repeat_probability``); without it, plain cross-entropy on
-        ``p_phi`` and the given ``repeat_probability``. Adam, shuffled minibatches; inputs standardised with the
-        calibration set's statistics (stored in the decoder).
+        With ``learn_repeat`` the loss is the negative log of ``rho [a_t == a_{t-1}] + (1 - rho) p_phi(a_t | s_t, g)``
+        and ``rho`` is fitted with ``phi``; without it, cross-entropy on ``p_phi``. Adam on shuffled minibatches,
+        inputs standardised with the calibration set's statistics.
 
-        :param dataset: the pilot's calibration episodes, with their targets (from
-            :func:`~sb3_hrlpc.shared_control.intent.collect_pilot_rollouts`, or recorded episodes of a person)
+        :param dataset: the pilot's calibration episodes, with their targets
         :param epochs: passes over the calibration steps
         :param batch_size: steps per minibatch
         :param learning_rate: Adam's learning rate
         :param seed: seed of the network's initialisation and of the shuffling
-        :param learn_repeat: fit the repeat probability ``rho`` with the pilot model (see above)
+        :param learn_repeat: fit the repeat probability ``rho`` with the pilot model
         :param decoder_kwargs: the decoder's parameters (``n_candidates``, ``hidden_size``, ``epsilon``, ...)
         :return: the calibrated decoder and its training history
         :raises ValueError: on an empty dataset, observations that are not shared-autonomy ones, a target or
@@ -421,7 +357,7 @@ def calibrate_intent_decoder(
     """Calibrate a decoder to one simulated pilot: it flies ``n_episodes`` alone, the targets known.
 
     :param pilot: the pilot (anything :func:`~sb3_hrlpc.shared_control.intent.collect_pilot_rollouts` flies)
-    :param n_episodes: calibration episodes ``K`` (30 measured well; see the module docstring)
+    :param n_episodes: calibration episodes ``K``
     :param seed: seed of the first calibration episode (episode ``i`` uses ``seed + i``) and of the fit
     :param max_steps: episodes are cut after this many steps
     :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`
