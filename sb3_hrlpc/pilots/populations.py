@@ -107,9 +107,7 @@ VOLUNTEER_SPECS: tuple[PilotSpec, ...] = (
         lambda n: LaggyPilot(BiasedPilot(HeuristicPilot(n), -0.22), 0.5, name=n),
     ),
     PilotSpec(
-        "volunteer_10_hasty_tiring",
-        "hasty, swapped-steering bursts",
-        lambda n: FatiguePilot(_hasty(n), 0.01, name=n),
+        "volunteer_10_hasty_tiring", "hasty, swapped-steering bursts", lambda n: FatiguePilot(_hasty(n), 0.01, name=n)
     ),
     PilotSpec(
         "volunteer_11_late_noisy",
@@ -131,20 +129,14 @@ FLAWED_PILOT_SPECS: tuple[PilotSpec, ...] = (
         lambda n: HeuristicPilot(n, angle_gain=2.5, spin_gain=0.3),
     ),
     PilotSpec(
-        "flawed_02_weak_brake",
-        "brakes its fall too weakly (sink gain 0.4)",
-        lambda n: HeuristicPilot(n, sink_gain=0.4),
+        "flawed_02_weak_brake", "brakes its fall too weakly (sink gain 0.4)", lambda n: HeuristicPilot(n, sink_gain=0.4)
     ),
     PilotSpec(
         "flawed_03_aims_wide",
         "believes the pad is 0.28 right of where it is",
         lambda n: HeuristicPilot(n, aim_offset=0.28),
     ),
-    PilotSpec(
-        "flawed_04_late",
-        "reacts late (threshold 0.2)",
-        lambda n: HeuristicPilot(n, threshold=0.2),
-    ),
+    PilotSpec("flawed_04_late", "reacts late (threshold 0.2)", lambda n: HeuristicPilot(n, threshold=0.2)),
     PilotSpec(
         "flawed_05_timid",
         "timid descent: brakes hard, hardly wants to go down",

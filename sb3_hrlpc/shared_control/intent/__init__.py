@@ -8,12 +8,7 @@ model learned with the target shown), :mod:`.adaptive` (learned from landings in
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.shared_control.intent.adaptive import AdaptiveIntentDecoder
-from sb3_hrlpc.shared_control.intent.base import (
-    FORMAT_VERSION,
-    DecoderState,
-    IntentDecoder,
-    PriorMeanDecoder,
-)
+from sb3_hrlpc.shared_control.intent.base import FORMAT_VERSION, DecoderState, IntentDecoder, PriorMeanDecoder
 from sb3_hrlpc.shared_control.intent.bayesian import (
     BayesianIntentDecoder,
     default_intent_decoder,
@@ -21,12 +16,7 @@ from sb3_hrlpc.shared_control.intent.bayesian import (
     remembering_pilots,
 )
 from sb3_hrlpc.shared_control.intent.calibrated import CalibratedIntentDecoder, calibrate_intent_decoder
-from sb3_hrlpc.shared_control.intent.data import (
-    IntentDataset,
-    collect_pilot_rollouts,
-    mean_target_error,
-    target_errors,
-)
+from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts, mean_target_error, target_errors
 from sb3_hrlpc.shared_control.intent.lstm import LSTMIntentDecoder, TrainingHistory, train_lstm_decoder
 
 __all__ = [

@@ -22,7 +22,12 @@ import numpy as np
 
 from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
-from sb3_hrlpc.shared_control.intent.bayesian import BayesianIntentDecoder, bayes_update, default_intent_decoder
+from sb3_hrlpc.shared_control.intent.bayesian import (
+    BayesianIntentDecoder,
+    bayes_update,
+    default_intent_decoder,
+    grid_prior,
+)
 from sb3_hrlpc.shared_control.intent.calibrated import CalibratedIntentDecoder, earlier_states, shift_history
 from sb3_hrlpc.shared_control.intent.data import IntentDataset
 
@@ -190,12 +195,11 @@ class AdaptiveIntentDecoder(IntentDecoder):
 
         :param kinds: ``(B, M)`` the log prior over the default's models (uniform, or what is remembered)
         """
-        g = len(self.candidates)
         learned = np.array([decoder is not None for decoder in decoders])
         share = np.where(learned, self.population_weight, 1.0)  # the population's prior; the learned model the rest
         with np.errstate(divide="ignore"):
             models = np.concatenate([kinds + np.log(share)[:, None], np.log(1.0 - share)[:, None]], axis=1)
-        return np.repeat(models[:, :, None], g, axis=2) - np.log(g)
+        return grid_prior(models, len(self.candidates))
 
     def _initial_rows(self, n: int) -> DecoderState:
         n_models = len(self.population.pilot_models)
@@ -241,23 +245,10 @@ class AdaptiveIntentDecoder(IntentDecoder):
 
     # ------------------------------------------------------------------ saving
     def _config(self) -> dict[str, Any]:
-        settings = dict(self.fit_settings)
-        return {
-            **super()._config(),
-            "min_landings": self.min_landings,
-            "refit_every": self.refit_every,
-            "max_landings": self.max_landings,
-            "max_steps": self.max_steps,
-            "population_weight": settings["population_weight"],
-            "epsilon": settings["epsilon"],
-            "hidden_size": settings["hidden_size"],
-            "lags": list(settings["lags"]),
-            "epochs": self.epochs,
-            "seed": self.seed,
-            "min_human_share": self.min_human_share,
-            "remember_kinds": self.remember_kinds,
-            "n_candidates": settings["n_candidates"],
-        }
+        values = {**vars(self), **self.fit_settings, "lags": list(self.fit_settings["lags"])}
+        names = ("min_landings", "refit_every", "max_landings", "max_steps", "population_weight", "epsilon")
+        names += ("hidden_size", "lags", "epochs", "seed", "min_human_share", "remember_kinds", "n_candidates")
+        return {**super()._config(), **{k: values[k] for k in names}}
 
 
 def landings_dataset(landings: Sequence[tuple[np.ndarray, float]]) -> IntentDataset:

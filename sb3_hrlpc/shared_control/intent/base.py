@@ -129,10 +129,7 @@ class IntentDecoder(ABC):
         return self._initial_rows(int(n_envs))
 
     def step(
-        self,
-        obs_star: np.ndarray,
-        state: DecoderState | None,
-        episode_start: np.ndarray | None = None,
+        self, obs_star: np.ndarray, state: DecoderState | None, episode_start: np.ndarray | None = None
     ) -> tuple[np.ndarray, DecoderState]:
         """Consume one observation per env and return the target estimates.
 

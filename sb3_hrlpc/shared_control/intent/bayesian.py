@@ -26,6 +26,11 @@ OUTCOME_SLACK = 0.02
 MEMORY_FLOOR = 1e-3
 
 
+def grid_prior(log_models: np.ndarray, n_candidates: int) -> np.ndarray:
+    """``(..., M)`` log ``p(m)`` as the ``(..., M, G)`` log prior over (model, target), the target uniform."""
+    return np.repeat(log_models[..., None] - np.log(n_candidates), n_candidates, axis=-1)
+
+
 def check_rates(epsilon: float, repeat_probability: float) -> None:
     """Raise a ValueError unless ``eps`` is in [0, 1] and ``rho`` in [0, 1)."""
     if not 0.0 <= float(epsilon) <= 1.0:
@@ -141,8 +146,7 @@ class BayesianIntentDecoder(IntentDecoder):
         self.repeat_probability = float(repeat_probability)
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
         with np.errstate(divide="ignore"):  # a model of weight 0 is never believed
-            self._log_prior = np.log(self.model_weights)[:, None] - np.log(self.n_candidates)
-        self._log_prior = np.repeat(self._log_prior, self.n_candidates, axis=1)
+            self._log_prior = grid_prior(np.log(self.model_weights), self.n_candidates)
         self.remember_pilots = bool(remember_pilots)
         self.forget_pilots()
 
@@ -152,8 +156,7 @@ class BayesianIntentDecoder(IntentDecoder):
     def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
         if not self.remember_pilots:
             return self._initial_rows(int(starts.sum()))
-        prior = self._memory(len(starts))[starts][:, :, None] - np.log(self.n_candidates)  # p(m) p(g), g uniform
-        log_post = np.repeat(prior, self.n_candidates, axis=2)
+        log_post = grid_prior(self._memory(len(starts))[starts], self.n_candidates)
         return log_post, np.full(len(log_post), -1, dtype=np.int64)
 
     def _memory(self, n_envs: int) -> np.ndarray:
@@ -237,16 +240,9 @@ class BayesianIntentDecoder(IntentDecoder):
         return np.broadcast_to(self._log_prior, (int(rows.sum()), *self._log_prior.shape))
 
     def _config(self) -> dict[str, Any]:
-        return {
-            **super()._config(),
-            "pilot_model": self.pilot_models,
-            "n_candidates": self.n_candidates,
-            "epsilon": self.epsilon,
-            "forgetting": self.forgetting,
-            "repeat_probability": self.repeat_probability,
-            "remember_pilots": self.remember_pilots,
-            "model_weights": self.model_weights.tolist(),
-        }
+        names = ("n_candidates", "epsilon", "forgetting", "repeat_probability", "remember_pilots")
+        config = {**super()._config(), "pilot_model": self.pilot_models, **{k: getattr(self, k) for k in names}}
+        return {**config, "model_weights": self.model_weights.tolist()}
 
     def __repr__(self) -> str:
         names = [getattr(m, "name", type(m).__name__) for m in self.pilot_models]

@@ -30,6 +30,7 @@ from sb3_hrlpc.shared_control.intent.bayesian import (
     bayes_update,
     check_rates,
     default_intent_decoder,
+    grid_prior,
     with_repeats,
 )
 from sb3_hrlpc.shared_control.intent.data import IntentDataset, collect_pilot_rollouts
@@ -136,8 +137,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         n_population = 0 if self.population is None else len(self.population.pilot_models)
         model_prior = [self.population_weight / max(n_population, 1)] * n_population + [1.0 - self.population_weight]
         #: ``(M + 1, G)`` the log prior over (model, target): the population's models, then the calibrated one
-        self._log_prior = np.log(np.asarray(model_prior))[:, None] - np.log(int(n_candidates))
-        self._log_prior = np.repeat(self._log_prior, int(n_candidates), axis=1)
+        self._log_prior = grid_prior(np.log(np.asarray(model_prior)), int(n_candidates))
         self.candidates = np.linspace(*self.target_range, self.n_candidates)
         self.network = NormalisedMLP(self.n_features, self.hidden_size, self.n_actions)
 
@@ -335,15 +335,8 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
 
     # ------------------------------------------------------------------ saving
     def _config(self) -> dict[str, Any]:
-        return {
-            **super()._config(),
-            "n_candidates": self.n_candidates,
-            "hidden_size": self.hidden_size,
-            "epsilon": self.epsilon,
-            "repeat_probability": self.repeat_probability,
-            "lags": list(self.lags),
-            "population_weight": self.population_weight,
-        }
+        config = {k: getattr(self, k) for k in ("n_candidates", "hidden_size", "epsilon", "repeat_probability")}
+        return {**super()._config(), **config, "lags": list(self.lags), "population_weight": self.population_weight}
 
 
 def calibrate_intent_decoder(

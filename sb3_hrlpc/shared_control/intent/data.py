@@ -43,8 +43,7 @@ class IntentDataset:
         return np.arange(self.observations.shape[1])[None, :] < self.lengths[:, None]
 
     def check_finite(self) -> None:
-        """Raise a :class:`ValueError` naming the first episode (index, pilot and seed) whose target or whose
-        observations within its length hold a non-finite number (NaN or inf): nothing can be learnt from it."""
+        """Raise a ValueError naming the first episode whose target or valid observations are not finite."""
         targets = np.asarray(self.targets, dtype=np.float64)
         steps = np.where(self.mask[:, :, None], np.asarray(self.observations, dtype=np.float64), 0.0)
         bad = ~np.isfinite(targets) | ~np.isfinite(steps).all(axis=(1, 2))
@@ -58,16 +57,12 @@ class IntentDataset:
 
     @classmethod
     def from_flights(cls, flights: Sequence[Any], max_steps: int | None = None) -> IntentDataset:
-        """Recorded flights (:mod:`sb3_hrlpc.demonstrations`, e.g. ``hrlpc play --solo --record``) as episodes.
-
-        Step ``t`` of a flight becomes ``s*_t = [its 8 state values; one-hot(the pilot's action)]``, the pairing of
-        :class:`~sb3_hrlpc.envs.SharedAutonomyEnv`; the target is the flight's ``target_x``. The pilot's own actions
-        are used, also in shared flights (where the copilot's ``applied`` actions moved the lander).
+        """Recorded flights (:mod:`sb3_hrlpc.demonstrations`) as episodes of ``s* = [state; one-hot(pilot's action)]``.
 
         :param flights: the recorded :class:`~sb3_hrlpc.demonstrations.Flight` objects
         :param max_steps: cut each flight after this many steps (default: the longest flight)
-        :return: the padded episodes, named after each flight's pilot and seeded with its seed (-1 when none)
-        :raises ValueError: when there is no flight, or no flight has a step
+        :return: the padded episodes (seed -1 where a flight has none)
+        :raises ValueError: when there is no flight, no flight has a step, or ``max_steps < 1``
         """
         if isinstance(flights, (str, os.PathLike)):
             raise TypeError(
@@ -113,12 +108,9 @@ def collect_pilot_rollouts(
 ) -> IntentDataset:
     """Let each pilot fly alone in :class:`~sb3_hrlpc.envs.SharedAutonomyEnv`; record ``s*`` and the target.
 
-    The applied action is the pilot's own action. Episode ``i`` is flown by pilot ``i mod len(pilots)`` and
-    reset with seed ``seed + i`` (which also seeds the pilot); it is cut after ``max_steps`` steps.
-
     :param pilots: the pilots (a list of pilots with a ``name``, or a mapping name -> pilot)
-    :param n_episodes: number of episodes N, spread evenly over the pilots
-    :param seed: seed of the first episode
+    :param n_episodes: number of episodes N; episode ``i`` is flown by pilot ``i mod len(pilots)``
+    :param seed: episode ``i`` is reset (env and pilot) with ``seed + i``
     :param max_steps: episodes are truncated (and padded) to this length T
     :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (e.g. ``target_range``)
     :param progress_bar: show a tqdm progress bar
@@ -156,10 +148,7 @@ def collect_pilot_rollouts(
 
 
 def target_errors(decoder: IntentDecoder, dataset: IntentDataset) -> np.ndarray:
-    """Absolute target error ``|estimate - target|`` of ``decoder`` at every step, NaN past episode ends.
-
-    :return: ``(N, T)`` errors
-    """
+    """``(N, T)`` absolute target errors ``|estimate - target|`` of ``decoder``, NaN past episode ends."""
     estimates = decoder.decode_episodes(dataset.observations, dataset.lengths)
     return np.abs(estimates - dataset.targets[:, None])
 

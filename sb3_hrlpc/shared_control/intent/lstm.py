@@ -38,11 +38,9 @@ class _LSTMNetwork(nn.Module):
 
 
 class LSTMIntentDecoder(NetworkWeights, IntentDecoder):
-    """The paper's decoder: an LSTM over the ``s*`` history that regresses the target's x at every step.
+    """The paper's decoder: an LSTM over the ``s*`` history regressing ``centre + half_width * tanh(linear(h_t))``.
 
-    The output ``centre + half_width * tanh(linear(h_t))`` lies inside the target range. Train it with
-    :func:`train_lstm_decoder`; an untrained decoder gives (small) random estimates. The state is ``(h, c)``,
-    each of shape ``(B, num_layers, hidden_size)``.
+    Train it with :func:`train_lstm_decoder`. State: ``(h, c)``, each ``(B, num_layers, hidden_size)``.
 
     :param n_actions: number of discrete actions A (inputs have ``8 + A`` values)
     :param target_range: ``(low, high)`` range of the target's x (observation units)
@@ -117,8 +115,7 @@ def _sequence_error(decoder: LSTMIntentDecoder, observations: th.Tensor, targets
 
 
 def _held_out_count(n_total: int, held_out_fraction: float) -> int:
-    """How many of ``n_total`` episodes are held out (at least one when the fraction is > 0); a ValueError when
-    none would be left to train on."""
+    """Held-out episodes of ``n_total`` (>= 1 for a fraction > 0); a ValueError when none is left to train on."""
     n_held_out = int(round(held_out_fraction * n_total))
     if held_out_fraction > 0:
         n_held_out = max(1, n_held_out)
@@ -146,21 +143,13 @@ def train_lstm_decoder(
     device: str | th.device = "cpu",
     progress_bar: bool = True,
 ) -> tuple[LSTMIntentDecoder, TrainingHistory]:
-    """Train the paper's LSTM intent decoder on rollouts of a pilot population.
-
-    Each pilot flies alone in :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` (:func:`collect_pilot_rollouts`); the
-    decoder regresses the target (known from ``info["target_x"]``) at every step of every episode (mean
-    squared error over valid steps, episodes truncated and padded to ``max_steps``), with Adam. A random
-    ``held_out_fraction`` of the episodes is kept aside to measure the mean absolute target error before
-    training and after each epoch.
-
-    From the command line: ``python examples/train_intent_decoder.py --episodes 600 --out lstm.decoder.zip``.
+    """Train the paper's LSTM intent decoder on rollouts of a pilot population (:func:`collect_pilot_rollouts`):
+    Adam on the mean squared target error over valid steps; held-out episodes measure the mean absolute error.
 
     :param pilots: the pilots that fly the rollouts (list or mapping name -> pilot); default
         ``pilot_population()``
     :param n_episodes: number of rollout episodes (ignored when ``dataset`` is given)
-    :param seed: seeds the rollouts (episode i uses ``seed + i``), the split, the initial weights and the
-        batches
+    :param seed: seeds the rollouts (episode i uses ``seed + i``), the split, the weights and the batches
     :param epochs: passes over the training episodes
     :param hidden_size: LSTM hidden units
     :param num_layers: stacked LSTM layers
@@ -168,8 +157,7 @@ def train_lstm_decoder(
     :param batch_size: episodes per gradient step
     :param learning_rate: Adam's learning rate
     :param held_out_fraction: fraction of episodes held out, in [0, 1) (at least one episode when > 0)
-    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`; its ``target_range``
-        is the decoder's output range
+    :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (``target_range``: the output's)
     :param dataset: pre-collected episodes to train on instead of new rollouts
     :param device: torch device
     :param progress_bar: show tqdm progress bars (rollouts and epochs)
@@ -186,12 +174,7 @@ def train_lstm_decoder(
         if pilots is None:
             pilots = pilot_population()
         dataset = collect_pilot_rollouts(
-            pilots,
-            n_episodes,
-            seed=seed,
-            max_steps=max_steps,
-            env_kwargs=env_kwargs,
-            progress_bar=progress_bar,
+            pilots, n_episodes, seed=seed, max_steps=max_steps, env_kwargs=env_kwargs, progress_bar=progress_bar
         )
     n_total = len(dataset)
     n_held_out = _held_out_count(n_total, held_out_fraction)
