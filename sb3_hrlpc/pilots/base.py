@@ -91,12 +91,7 @@ def break_ties_toward(scores: np.ndarray, actions: np.ndarray) -> np.ndarray:
 
 
 def as_observation_batch(obs: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Return ``obs`` as a float ``(B, 9)`` array and whether it was a single observation.
-
-    :param obs: one observation ``(9,)`` or a batch ``(B, 9)``
-    :return: ``(batch, single)``
-    :raises ValueError: if the last dimension is not 9 or the array has more than 2 dimensions
-    """
+    """``obs`` (``(9,)`` or ``(B, 9)``) as a float ``(B, 9)`` batch and whether it was one; a ValueError otherwise."""
     array = np.asarray(obs, dtype=np.float64)
     single = array.ndim == 1
     batch = array[None, :] if single else array

@@ -157,8 +157,8 @@ def gain_variants(n: int, spread: float, seed: int = 0, base: HeuristicPilot | N
 
     :param n: number of variants (>= 1)
     :param spread: half-width of the log-scale factor (> 0; 0.7 scales each gain by 0.5-2)
-    :param seed: seed of the factors (the same seed gives the same variants)
-    :param base: the pilot whose gains are varied; default ``HeuristicPilot()`` (the expert)
+    :param seed: seed of the factors
+    :param base: the pilot whose gains are varied; default ``HeuristicPilot()``
     :return: pilots named ``gain_variant_000``, ``gain_variant_001``, ...
     """
     if int(n) < 1:
@@ -183,12 +183,10 @@ class HeuristicBank:
     """
 
     def __init__(self, models: Sequence[Any]) -> None:
-        rows = []
-        for model in models:
-            resolved = self._resolve(model)
-            if resolved is None:
+        rows = [self._resolve(model) for model in models]
+        for model, row in zip(models, rows):
+            if row is None:
                 raise TypeError(f"{model!r} is not a HeuristicPilot or a mistake wrapper of one.")
-            rows.append(resolved)
         self.gains = {key: np.array([row[key] for row in rows], dtype=np.float64)[:, None] for key in GAIN_NAMES}
 
     @staticmethod

@@ -15,12 +15,7 @@ from sb3_hrlpc.pilots.mistakes import BiasedPilot, FatiguePilot, LaggyPilot, Noi
 
 
 class PilotSpec(NamedTuple):
-    """How to build one pilot of a population.
-
-    :param name: the pilot's name
-    :param description: what kind of pilot it is, in a few words
-    :param build: makes a fresh pilot named ``name``
-    """
+    """How to build one pilot of a population: its name, a few words on its kind, and ``build(name)``."""
 
     name: str
     description: str

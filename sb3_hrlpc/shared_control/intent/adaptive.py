@@ -133,7 +133,6 @@ class AdaptiveIntentDecoder(IntentDecoder):
         self.population.remember_pilots = self.remember_kinds
         self.forget_pilots()
 
-    # ------------------------------------------------------------------ what is learned
     def forget_pilots(self, n_envs: int = 1) -> None:
         """Forget the pilots of ``n_envs`` environments (new people): the default decoder again for each."""
         self.population.forget_pilots(n_envs)
@@ -189,7 +188,6 @@ class AdaptiveIntentDecoder(IntentDecoder):
             self.forget_pilots(n_envs)
         return self.pilots
 
-    # ------------------------------------------------------------------ decoding
     def _log_prior(self, decoders: list[CalibratedIntentDecoder | None], kinds: np.ndarray) -> np.ndarray:
         """``(B, M + 1, G)`` the log prior of each row: the population alone, or joined with the learned model.
 
@@ -233,17 +231,13 @@ class AdaptiveIntentDecoder(IntentDecoder):
                 )[0]
         likelihood = np.concatenate([self.population.likelihood(obs, state[1]), learned], axis=1)
         log_post = bayes_update(state[0], likelihood, lambda rows: self._initial_rows(len(obs))[0][rows])
-        return self.posterior((log_post,)) @ self.candidates, (
-            log_post,
-            self._pilot_actions(obs),
-            shift_history(history, obs),
-        )
+        estimate = self.posterior((log_post,)) @ self.candidates
+        return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
 
     posterior = BayesianIntentDecoder.posterior
     #: ``(B,)`` the posterior probability that the learned model, not one of the default's, is the human's
     learned_share = CalibratedIntentDecoder.calibrated_share
 
-    # ------------------------------------------------------------------ saving
     def _config(self) -> dict[str, Any]:
         values = {**vars(self), **self.fit_settings, "lags": list(self.fit_settings["lags"])}
         names = ("min_landings", "refit_every", "max_landings", "max_steps", "population_weight", "epsilon")

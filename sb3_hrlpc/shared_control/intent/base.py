@@ -121,7 +121,6 @@ class IntentDecoder(ABC):
         """Centre of the target range."""
         return 0.5 * (self.target_range[0] + self.target_range[1])
 
-    # ------------------------------------------------------------------ public API
     def initial_state(self, n_envs: int) -> DecoderState:
         """Return the state of ``n_envs`` (B >= 1) envs at the start of an episode."""
         if int(n_envs) < 1:
@@ -184,7 +183,6 @@ class IntentDecoder(ABC):
         estimates[np.arange(horizon)[None, :] >= lengths[:, None]] = np.nan
         return estimates
 
-    # ------------------------------------------------------------------ saving
     def to_dict(self) -> dict[str, Any]:
         """Return everything needed to rebuild the decoder: its class, config and weights (tensors)."""
         return {
@@ -241,7 +239,6 @@ class IntentDecoder(ABC):
         """
         return load_decoder(path, cls, device)
 
-    # ------------------------------------------------------------------ subclass hooks
     @abstractmethod
     def _initial_rows(self, n: int) -> DecoderState:
         """State of ``n`` fresh episodes."""
@@ -264,7 +261,6 @@ class IntentDecoder(ABC):
     def _from_config(cls, config: dict[str, Any], weights: Mapping[str, Any]) -> IntentDecoder:
         return cls(**config)
 
-    # ------------------------------------------------------------------ checks
     def _check_obs(self, obs_star: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs_star, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:

@@ -165,7 +165,6 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
             parts.append(relative_states(earlier, targets))
         return np.concatenate(parts, axis=-1)
 
-    # ------------------------------------------------------------------ the pilot model
     def action_probabilities(self, obs: np.ndarray, history: np.ndarray | None = None) -> np.ndarray:
         """The learned ``p_phi(a | s, g)`` on full observations ``(N, 9)`` (state and target): ``(N, A)``.
 
@@ -222,11 +221,8 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         if self.population is not None:
             likelihood = np.concatenate([self.population.likelihood(obs, state[1]), likelihood], axis=1)
         log_post = bayes_update(state[0], likelihood, self._restart)
-        return self.posterior((log_post,)) @ self.candidates, (
-            log_post,
-            self._pilot_actions(obs),
-            shift_history(history, obs),
-        )
+        estimate = self.posterior((log_post,)) @ self.candidates
+        return estimate, (log_post, self._pilot_actions(obs), shift_history(history, obs))
 
     _restart = BayesianIntentDecoder._restart
 
@@ -235,7 +231,6 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         # a file written before the population joined is the calibrated model alone
         return super()._from_config({"population_weight": 0.0, **config}, weights)
 
-    # ------------------------------------------------------------------ calibration
     @classmethod
     def fit(
         cls,
@@ -333,7 +328,6 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
             history.accuracy = float((decoder.network(features).argmax(dim=1) == labels).float().mean())
         return decoder, history
 
-    # ------------------------------------------------------------------ saving
     def _config(self) -> dict[str, Any]:
         config = {k: getattr(self, k) for k in ("n_candidates", "hidden_size", "epsilon", "repeat_probability")}
         return {**super()._config(), **config, "lags": list(self.lags), "population_weight": self.population_weight}
