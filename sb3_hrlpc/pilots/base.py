@@ -14,15 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from sb3_hrlpc.common.layout import (  # noqa: F401  (re-exported)
-    FIRE_LEFT,
-    FIRE_MAIN,
-    FIRE_RIGHT,
-    N_ACTIONS,
-    NOOP,
-    OBS_DIM,
-    TARGET_INDEX,
-)
+from sb3_hrlpc.common.layout import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, N_ACTIONS, NOOP, OBS_DIM, TARGET_INDEX  # noqa: F401
 
 
 @runtime_checkable

@@ -7,29 +7,13 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.pilots.base import (
-    FIRE_LEFT,
-    FIRE_MAIN,
-    FIRE_RIGHT,
-    NOOP,
-    TARGET_INDEX,
-    DeterministicPilot,
-    PilotWrapper,
-    break_ties_toward,
-)
+from sb3_hrlpc.common.layout import FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT, NOOP, TARGET_INDEX
+from sb3_hrlpc.pilots.base import DeterministicPilot, PilotWrapper, break_ties_toward
 
-GAIN_NAMES = (
-    "aim_offset",
-    "position_gain",
-    "max_speed",
-    "velocity_gain",
-    "max_tilt",
-    "angle_gain",
-    "spin_gain",
-    "hover_gain",
-    "altitude_gain",
-    "sink_gain",
-    "threshold",
+#: The :class:`HeuristicPilot`'s gains, in its signature's order.
+GAIN_NAMES = tuple(
+    "aim_offset position_gain max_speed velocity_gain max_tilt angle_gain spin_gain hover_gain altitude_gain sink_gain "
+    "threshold".split()
 )
 
 

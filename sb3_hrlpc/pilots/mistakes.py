@@ -9,16 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_hrlpc.pilots.base import (
-    FIRE_LEFT,
-    FIRE_RIGHT,
-    N_ACTIONS,
-    NOOP,
-    TARGET_INDEX,
-    DeterministicPilot,
-    Pilot,
-    PilotWrapper,
-)
+from sb3_hrlpc.common.layout import FIRE_LEFT, FIRE_RIGHT, N_ACTIONS, NOOP, TARGET_INDEX
+from sb3_hrlpc.pilots.base import DeterministicPilot, Pilot, PilotWrapper
 
 #: Swaps the two side engines: index with an action to get the mirrored one.
 SWAP_SIDES = np.array([NOOP, FIRE_RIGHT, 2, FIRE_LEFT], dtype=np.int64)
