@@ -26,11 +26,9 @@ class Pilot(Protocol):
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode; ``seed`` seeds the pilot's own random generator (``None``: fresh entropy)."""
-        ...
 
     def act(self, obs: np.ndarray) -> int:
         """Return the action for observation ``obs`` of shape ``(9,)``."""
-        ...
 
 
 @runtime_checkable
@@ -45,7 +43,6 @@ class KnowledgePilot(Protocol):
 
     def intended_action(self, obs: np.ndarray) -> np.ndarray | np.integer:
         """Return the deterministic action(s) for ``obs`` of shape ``(9,)`` or ``(B, 9)``."""
-        ...
 
 
 @runtime_checkable
@@ -57,7 +54,6 @@ class PreferencePilot(KnowledgePilot, Protocol):
 
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
         """Return the pilot's scores of every action for ``obs`` of shape ``(9,)`` or ``(B, 9)``."""
-        ...
 
 
 def refuse_a_name(pilot: Any) -> None:
@@ -125,8 +121,7 @@ class DeterministicPilot(ABC):
         """Return the scores of the actions, ``(9,) -> (4,)``, ``(B, 9) -> (B, 4)``; argmax is the intended action."""
         batch, single = as_observation_batch(obs)
         scores = np.array(self._action_preferences(batch), dtype=np.float64)
-        actions = self._intended_actions(batch).astype(np.int64, copy=False)
-        scores = break_ties_toward(scores, actions)
+        scores = break_ties_toward(scores, self._intended_actions(batch).astype(np.int64, copy=False))
         return scores[0] if single else scores
 
     def _action_preferences(self, obs: np.ndarray) -> np.ndarray:

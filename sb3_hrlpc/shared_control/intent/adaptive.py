@@ -148,8 +148,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
         :param env: the environment's index (its row in ``state``)
         :param outcome: the env's ``info["outcome"]``; only ``"landed"`` (on the pad) is kept
         :param landing_x: the lander's x (observation units) at the episode's end
-        :param human_share: share of the episode's steps that executed the human's own action (NaN: unknown); a
-            landing below ``min_human_share`` is not kept
+        :param human_share: share of the episode's steps that executed the human's own action (NaN: unknown)
         """
         memory = self._memory(len(state[0]))
         if not 0 <= int(env) < len(memory):

@@ -61,17 +61,11 @@ class UnknownDecoderClassError(ValueError):
     """
 
     def __init__(self, name: str, known: list[str]) -> None:
-        path = "." in name or ":" in name
-        super().__init__(
-            f"Unknown intent decoder class {name!r}; known: {known}. "
-            + (
-                "Saved decoders name a registered class, never a module: sb3_hrlpc imports nothing a saved "
-                "decoder names. Import the module that defines the class yourself first."
-                if path
-                else "Decoders register themselves when their class is defined: import the module that defines it "
-                "first."
-            )
-        )
+        hint = "Decoders register themselves when their class is defined: import the module that defines it first."
+        if "." in name or ":" in name:
+            hint = "Saved decoders name a registered class, never a module: sb3_hrlpc imports nothing a saved decoder "
+            hint += "names. Import the module that defines the class yourself first."
+        super().__init__(f"Unknown intent decoder class {name!r}; known: {known}. {hint}")
         self.name = name
 
 
