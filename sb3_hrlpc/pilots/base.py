@@ -33,11 +33,8 @@ class Pilot(Protocol):
 
 @runtime_checkable
 class KnowledgePilot(Protocol):
-    """A pilot with a deterministic, vectorised ``intended_action``: what it means to do, mistakes aside.
-
-    ``(9,) -> np.int64``, ``(B, 9) -> (B,)`` int64; a pure function (no random draws, no state change).
-    ``isinstance(pilot, KnowledgePilot)`` tells whether a pilot can build a constraint.
-    """
+    """A pilot with a pure, vectorised ``intended_action`` (``(9,) -> np.int64``, ``(B, 9) -> (B,)``): what it means
+    to do, mistakes aside; such a pilot can build a constraint."""
 
     name: str
 
@@ -47,10 +44,7 @@ class KnowledgePilot(Protocol):
 
 @runtime_checkable
 class PreferencePilot(KnowledgePilot, Protocol):
-    """A knowledge pilot that also rates every action: ``(9,) -> (A,)``, ``(B, 9) -> (B, A)`` floats.
-
-    Higher is preferred and ``argmax`` is exactly ``intended_action(obs)``; scores compare only within a state.
-    """
+    """A knowledge pilot that also rates every action, ``(9,) -> (A,)``, ``(B, 9) -> (B, A)``; argmax: the intended."""
 
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
         """Return the pilot's scores of every action for ``obs`` of shape ``(9,)`` or ``(B, 9)``."""

@@ -50,11 +50,8 @@ def _choose(turn: np.ndarray, lift: np.ndarray, threshold: Any) -> np.ndarray:
 
 
 def heuristic_preferences(obs: np.ndarray, **gains: Any) -> np.ndarray:
-    """The :class:`HeuristicPilot`'s action scores on ``obs (N, 9)``: ``(N, 4)`` (``(M, N, 4)`` for ``(M, 1)`` gains).
-
-    Noop scores ``threshold``, left ``turn``, main ``lift``, right ``-turn``: the argmax is the intended action
-    (up to exact ties).
-    """
+    """The :class:`HeuristicPilot`'s action scores on ``obs (N, 9)``, ``(N, 4)`` (``(M, N, 4)`` for ``(M, 1)`` gains):
+    noop ``threshold``, left ``turn``, main ``lift``, right ``-turn``."""
     return _scores(*heuristic_commands(obs, **gains), gains["threshold"])
 
 

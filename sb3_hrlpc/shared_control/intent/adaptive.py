@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS, STATE_DIM
+from sb3_hrlpc.common.layout import DEFAULT_TARGET_RANGE, N_ACTIONS
 from sb3_hrlpc.shared_control.intent.base import DecoderState, IntentDecoder
 from sb3_hrlpc.shared_control.intent.bayesian import (
     BayesianIntentDecoder,
@@ -28,7 +28,12 @@ from sb3_hrlpc.shared_control.intent.bayesian import (
     default_intent_decoder,
     grid_prior,
 )
-from sb3_hrlpc.shared_control.intent.calibrated import CalibratedIntentDecoder, earlier_states, shift_history
+from sb3_hrlpc.shared_control.intent.calibrated import (
+    CalibratedIntentDecoder,
+    earlier_states,
+    lagged_rows,
+    shift_history,
+)
 from sb3_hrlpc.shared_control.intent.data import IntentDataset
 
 
@@ -203,11 +208,7 @@ class AdaptiveIntentDecoder(IntentDecoder):
         known = len(self.pilots) == n and len(self.population.model_memory) == n
         decoders = [p.decoder for p in self.pilots] if known else [None] * n
         kinds = self.population.model_memory if known else np.full((n, n_models), -np.log(n_models))
-        return (
-            self._log_prior(decoders, kinds),
-            np.full(n, -1, dtype=np.int64),
-            np.zeros((n, self.max_lag, STATE_DIM), dtype=np.float32),
-        )
+        return lagged_rows(self._log_prior(decoders, kinds), self.max_lag)
 
     def _fresh_rows(self, starts: np.ndarray) -> DecoderState:
         memory = self._memory(len(starts))

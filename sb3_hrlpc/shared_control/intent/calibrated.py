@@ -54,6 +54,12 @@ def earlier_states(obs: np.ndarray, previous_actions: np.ndarray, history: np.nd
     return np.where((previous_actions < 0)[:, None, None], current[:, None, :], history)
 
 
+def lagged_rows(log_prior: np.ndarray, max_lag: int) -> DecoderState:
+    """Fresh rows ``(log prior (B, M, G), previous action -1 (B,), zero history (B, max_lag, 8))``."""
+    n = len(log_prior)
+    return log_prior, np.full(n, -1, dtype=np.int64), np.zeros((n, max_lag, STATE_DIM), dtype=np.float32)
+
+
 def shift_history(history: np.ndarray, obs: np.ndarray) -> np.ndarray:
     """``history`` with the current state appended and the oldest dropped."""
     if history.shape[1] == 0:
@@ -209,11 +215,7 @@ class CalibratedIntentDecoder(NetworkWeights, IntentDecoder):
         return np.exp(state[0][:, -1]).sum(axis=1)
 
     def _initial_rows(self, n: int) -> DecoderState:
-        return (
-            np.tile(self._log_prior, (n, 1, 1)),
-            np.full(n, -1, dtype=np.int64),
-            np.zeros((n, self.max_lag, STATE_DIM), dtype=np.float32),
-        )
+        return lagged_rows(np.tile(self._log_prior, (n, 1, 1)), self.max_lag)
 
     def _step(self, obs: np.ndarray, state: DecoderState) -> tuple[np.ndarray, DecoderState]:
         history = earlier_states(obs, state[1], state[2])
@@ -365,6 +367,7 @@ __all__ = [
     "bayes_update",
     "calibrate_intent_decoder",
     "earlier_states",
+    "lagged_rows",
     "relative_states",
     "shift_history",
 ]

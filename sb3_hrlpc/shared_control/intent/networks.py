@@ -36,11 +36,7 @@ class NormalisedMLP(nn.Module):
 
 
 class NetworkWeights:
-    """Saving for a decoder whose learned part is the torch module ``self.network``: its weights are the module's
-    state dict, and loading builds the decoder from its config and loads them back.
-
-    Mix in before :class:`~sb3_hrlpc.shared_control.intent.IntentDecoder`: ``class D(NetworkWeights, IntentDecoder)``.
-    """
+    """Saving (the state dict) of a decoder whose learned part is ``self.network``; mix in before ``IntentDecoder``."""
 
     network: nn.Module
 
