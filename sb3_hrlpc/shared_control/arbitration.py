@@ -1,6 +1,6 @@
-"""Arbitration between the human's action and the agent's Q-values (shared control at test time).
+"""Arbitration between the human's action and the agent's Q-values (the paper's eqs. 5 and 6), batched numpy.
 
-The HRLPC rule (the paper's equations 5 and 6), for one state ``s`` with human action ``a_h``::
+For one state ``s`` with human action ``a_h``::
 
     a*  = argmax_{a allowed} Q(s, a)          a' = argmin_{a allowed} Q(s, a)
     Omega_x = { a allowed : Q(s, a) - Q(s, a') >= x * (Q(s, a*) - Q(s, a')) }
@@ -8,26 +8,14 @@ The HRLPC rule (the paper's equations 5 and 6), for one state ``s`` with human a
     pi(s) = argmax_{a in Omega_alpha} rho(a, a_h)   if a_h in Omega_beta
             a*                                       otherwise
 
-``Omega_x`` shrinks as ``x`` grows: ``Omega_0`` is every allowed action, ``Omega_1`` the allowed actions of
-maximal Q. ``beta`` decides whether the human's action is safe enough to be honoured at all; ``alpha`` decides
-how far from optimal the action actually taken may be, and ``rho`` picks, among those, the one closest to what
-the human asked for.
+``Omega_0`` is every allowed action, ``Omega_1`` the allowed actions of maximal Q. ``beta``: whether the human's
+action is honoured at all; ``alpha``: how far from optimal the action taken may be; ``rho``: which of those is
+closest to ``a_h``.
 
-**The Q-range floor** ``min_q_range`` (``m``, in return units; 0, the default, is the paper's rule exactly). The
-thresholds are fractions of the range ``Q(a*) - Q(a')``. Where every action leads to about the same return (most
-of a calm descent), that range is small and the test magnifies differences the critic cannot resolve, so a
-skilled pilot is overridden on steps that do not matter. With a floor, the range the fractions apply to is
-``max(Q(a*) - Q(a'), m)``: an action is in ``Omega_x`` when ``Q(a*) - Q(a) <= (1 - x) max(Q(a*) - Q(a'), m)``.
-Where the range is at least ``m`` nothing changes; below it, a human action that costs at most ``(1 - beta) m``
-of expected return is always honoured. Measured in ``docs/results.md`` (shared control).
-
-**The cost budget** (:class:`CostBudget`, off by default): the tolerance above is spent by the recent costs of the
-executed actions (``spent``), so that cheap mistakes that repeat are not honoured step after step.
-
-The baseline of Reddy et al. (2018) keeps the human action when it is in ``Omega_{1 - alpha}`` and takes
-``a*`` otherwise (:func:`reddy_arbitrate`).
-
-Everything here is pure numpy and batched over rows (one row per state).
+**Q-range floor** ``min_q_range`` (``m``, return units; 0 is the paper's rule): the fractions apply to
+``max(Q(a*) - Q(a'), m)``, so a human action costing at most ``(1 - beta) m`` is always honoured.
+**Cost budget** (:class:`CostBudget`, off by default): the recent costs of the executed actions (``spent``) are
+taken off the tolerance. Reddy et al.'s (2018) baseline: :func:`reddy_arbitrate`. Measured: ``docs/results.md``.
 """
 
 from __future__ import annotations
@@ -40,9 +28,7 @@ import numpy as np
 
 from sb3_hrlpc.common.masking import masked_argmax_np
 
-#: Relative tolerance of the ``Omega_x`` test: an action is in ``Omega_x`` when
-#: ``Q(a) - Q(a') >= x * gap - RELATIVE_TOLERANCE * gap`` with ``gap = Q(a*) - Q(a')``. It absorbs rounding in
-#: ``x * gap`` (e.g. ``0.3 * 10 > 3`` in floating point), so thresholds that are met exactly count as met.
+#: Relative tolerance of the ``Omega_x`` test (``>= (x - tol) * gap``): thresholds met exactly count despite rounding.
 RELATIVE_TOLERANCE = 1e-9
 
 ArbitrationRule = Callable[..., Any]
@@ -61,13 +47,9 @@ def _check_fraction(value: Any, name: str, meaning: str) -> float:
 
 
 def check_thresholds(alpha: Any, beta: Any, rule: str | ArbitrationRule = "hrlpc") -> tuple[float, float]:
-    """Validate the arbitration thresholds of ``rule`` and return them as floats.
+    """Validate the thresholds of ``rule`` (a name of :data:`ARBITRATION_RULES` or a callable, checked as
+    ``"hrlpc"``) and return ``(alpha, beta)`` as floats; ``"reddy"`` ignores ``beta`` (any number).
 
-    :param alpha: alpha in [0, 1] (for ``"reddy"``, Reddy's alpha, also in [0, 1])
-    :param beta: beta in [0, 1]; the ``"reddy"`` rule ignores it, so there it only has to be a number
-    :param rule: the rule's name in :data:`ARBITRATION_RULES`, or a callable with their signature (checked as
-        ``"hrlpc"``)
-    :return: ``(alpha, beta)``
     :raises ValueError: when a threshold is not a real number in [0, 1]
     """
     if rule == "reddy":
@@ -155,6 +137,7 @@ def _prepare(
 
 
 def _prepare_similarity(similarity: Any, n_actions: int) -> np.ndarray:
+    """``rho`` as a checked ``(A, A)`` float array (identity for ``None``)."""
     if similarity is None:
         return np.eye(n_actions)
     rho = np.asarray(similarity, dtype=np.float64)
@@ -178,7 +161,7 @@ def check_min_q_range(value: Any) -> float:
 
 
 def _check_spent(value: Any, n_rows: int) -> float | np.ndarray:
-    """The spent tolerance ``C_{t-1}`` as the rules take it: a number for every row, or one per row."""
+    """Validate ``spent`` (``C_{t-1}``): a number for every row, or one per row."""
     spent = np.asarray(value, dtype=float)
     if spent.shape not in ((), (n_rows,)):
         raise ValueError(f"spent must be a number or one value per row, shape ({n_rows},), got {spent.shape}.")
@@ -200,15 +183,10 @@ def check_cost_memory(value: Any) -> float | None:
 
 
 class CostBudget:
-    """A budget of tolerated cost that the executed actions spend (``cost_memory``, ``lambda``).
+    """A budget of tolerated cost spent by the executed actions, so that cheap mistakes that repeat are overridden.
 
-    The rules judge the human's action one step at a time: it is honoured when it costs at most a tolerance
-    (``(1 - beta) max(Q(a*) - Q(a'), m)`` for HRLPC's rule), as if the copilot flew optimally from the next step
-    on. A pilot whose cheap mistakes repeat (one who reacts late, or drifts) compounds them while every single step
-    looks cheap. The budget keeps the discounted sum of what the executed actions cost,
-    ``C_t = lambda C_{t-1} + Q(s_t, a*) - Q(s_t, a_t)``, and the rules honour the human's action only when it costs at
-    most what is left of the tolerance, ``tolerance - C_{t-1}`` (their ``spent`` argument). Occasional costs are
-    forgiven at the rate ``lambda``; repeated ones are overridden until the pilot stops making them.
+    ``C_t = lambda C_{t-1} + Q(s_t, a*) - Q(s_t, a_t)``; the rules honour ``a_h`` only when it costs at most
+    ``tolerance - C_{t-1}`` (their ``spent`` argument).
 
     :param memory: ``lambda`` in [0, 1), how much of the past costs still counts each step (0.5: about two steps)
     """
@@ -219,21 +197,15 @@ class CostBudget:
             raise ValueError("cost_memory must be a number in [0, 1) for a CostBudget; None means no budget.")
 
     def spend(self, spent: np.ndarray, q_values: np.ndarray, best: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """The budget spent after this step: ``lambda C_{t-1} + Q(s, a*) - Q(s, a_t)`` per row.
-
-        :param spent: ``C_{t-1}``, shape ``(B,)``
-        :param q_values: the Q-values the arbitration used, shape ``(B, A)``
-        :param best: ``a*`` of each row (the arbitration's ``best_actions``)
-        :param actions: the executed actions
-        :return: ``C_t``, shape ``(B,)``
-        """
+        """``C_t`` per row from ``spent`` (``C_{t-1}``, ``(B,)``), the Q-values used ``(B, A)``, ``best`` (``a*``)
+        and the executed ``actions``."""
         rows = np.arange(len(q_values))
         cost = np.maximum(0.0, q_values[rows, best] - q_values[rows, actions])
         return self.memory * np.asarray(spent, dtype=float) + cost
 
 
 class _Omegas:
-    """The ingredients shared by both rules for a batch: ``a*`` and the ``Omega_x`` test."""
+    """What both rules share for a batch: ``a*`` and the ``Omega_x`` test."""
 
     def __init__(self, q: np.ndarray, allowed: np.ndarray, min_q_range: float = 0.0) -> None:
         self.q = np.where(allowed, q, 0.0)  # disallowed entries may hold anything; never read below
@@ -252,9 +224,7 @@ class _Omegas:
         self.advantage = self.q - worst_q[:, None]  # Q(s, a) - Q(s, a')
 
     def omega(self, x: float, spent: float | np.ndarray = 0.0) -> np.ndarray:
-        """Boolean ``(B, A)`` membership of ``Omega_x`` (always inside ``allowed``); with ``spent`` > 0, of the actions
-        whose cost ``Q(a*) - Q(a)`` is at most ``max(0, (1 - x) gap - spent)`` (:class:`CostBudget`: the optimal
-        actions stay in every ``Omega_x``)."""
+        """Boolean ``(B, A)`` membership of ``Omega_x``, its tolerance reduced by ``spent`` (optimal actions stay)."""
         threshold = np.minimum((x - RELATIVE_TOLERANCE) * self.gap + spent, (1 - RELATIVE_TOLERANCE) * self.gap)
         return self.allowed & (self.advantage >= threshold[:, None])
 
@@ -267,8 +237,7 @@ def _finish(
 ) -> Any:
     if single:
         actions = int(actions[0])
-        info = {key: value[0] for key, value in info.items()}
-        info = {key: (value.item() if value.ndim == 0 else value) for key, value in info.items()}
+        info = {key: (value[0].item() if value[0].ndim == 0 else value[0]) for key, value in info.items()}
     if return_info:
         return actions, info
     return actions
@@ -285,41 +254,25 @@ def arbitrate(
     min_q_range: float = 0.0,
     spent: float | np.ndarray = 0.0,
 ) -> Any:
-    """Combine the human's actions with the agent's Q-values by the HRLPC rule (the paper's eqs. 5 and 6).
+    """Combine the human's actions with the agent's Q-values by the HRLPC rule (module docstring).
 
-    For each row: ``a*`` and ``a'`` are the allowed actions of highest and lowest Q (lowest index among
-    ties), ``Omega_x`` the allowed actions with ``Q(a) - Q(a') >= x (Q(a*) - Q(a'))`` (with a relative
-    tolerance of :data:`RELATIVE_TOLERANCE`, so ``a*`` is always in ``Omega_1``). If the human action ``a_h``
-    is allowed and in ``Omega_beta``, the result is the action of ``Omega_alpha`` most similar to ``a_h``
-    (``argmax rho(a, a_h)``; ties broken by the highest Q, then the lowest index); otherwise it is ``a*``.
-    A disallowed action, the human's included, is never returned. When all allowed Q are equal, every allowed
-    action is in every ``Omega_x``, so an allowed human action is kept (with a similarity whose diagonal is
-    maximal).
+    ``a*`` and ``a'`` take the lowest index among ties; ``argmax rho`` ties go to the highest Q, then the lowest
+    index. A disallowed action, the human's included, is never returned.
 
-    :param q_values: the agent's Q(s, a), shape ``(B, A)`` (or ``(A,)`` for a single state).
-        Entries of disallowed actions are ignored (they may be anything, even ``-inf``).
-    :param human_actions: the human's action a_h per row, integers of shape ``(B,)`` (a scalar for one state).
-    :param alpha: alpha in [0, 1], the tolerance for suboptimal actions: the action taken must be in
-        ``Omega_alpha``. 0 lets any allowed action through, 1 only the optimal ones.
-    :param beta: beta in [0, 1], the tolerance for dangerous human actions: the human is listened to only when
-        ``a_h`` is in ``Omega_beta``. 0 always listens (to allowed actions), 1 only when ``a_h`` is optimal.
-    :param similarity: rho, an ``(A, A)`` matrix with ``similarity[a, a_h]`` the similarity of action ``a``
-        to the human's ``a_h``. ``None`` means the identity (the human action itself, else the best-Q action).
-    :param allowed: ``(B, A)`` boolean mask of the actions the member's constraint allows (True = allowed), or
-        ``None`` for all allowed. Every row needs at least one True.
-    :param min_q_range: ``m`` >= 0, the Q-range floor in return units (module docstring): the thresholds are
-        fractions of ``max(Q(a*) - Q(a'), m)``. 0 (the default) is the paper's rule.
-    :param spent: ``C_{t-1}`` >= 0 of a :class:`CostBudget` (a number, or one per row): ``a_h`` is in ``Omega_beta``
-        only when it costs at most ``(1 - beta) max(Q(a*) - Q(a'), m) - spent``. 0 (the default) is the paper's rule.
-    :param return_info: also return a dict of diagnostics (one entry per row): ``kept`` (the final action
-        is ``a_h``), ``replaced`` (``a_h`` in ``Omega_beta`` but a different, more similar near-optimal
-        action was taken), ``overridden`` (``a_h`` not in ``Omega_beta``, or disallowed: ``a*`` was taken),
-        ``best_actions`` (``a*``), ``omega_alpha`` and ``omega_beta`` (``(B, A)`` boolean memberships).
-        Exactly one of ``kept``, ``replaced`` and ``overridden`` is True in each row.
-    :return: the final actions, int64 of shape ``(B,)`` (a Python ``int`` for a single state), and the info
-        dict when ``return_info`` is True.
-    :raises ValueError: on alpha or beta outside [0, 1] or NaN, mismatching shapes, out-of-range human
-        actions, a row of ``allowed`` with no True, or NaN / infinite Q-values of allowed actions.
+    :param q_values: ``Q(s, a)``, shape ``(B, A)`` (``(A,)`` for one state); disallowed entries are ignored
+    :param human_actions: ``a_h`` per row, integers of shape ``(B,)`` (a scalar for one state)
+    :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal actions (0: any allowed, 1: optimal only)
+    :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (0: always listen, 1: only to optimal)
+    :param similarity: ``rho``, ``(A, A)`` with ``similarity[a, a_h]``; ``None``: the identity
+    :param allowed: ``(B, A)`` bool mask, True = allowed (at least one per row); ``None``: all allowed
+    :param return_info: also return per-row diagnostics: exactly one of ``kept`` (``a_h`` executed), ``replaced``
+        (a more similar near-optimal action) and ``overridden`` (``a*``), plus ``best_actions`` (``a*``),
+        ``omega_alpha`` and ``omega_beta`` (``(B, A)`` bool)
+    :param min_q_range: ``m`` >= 0, the Q-range floor in return units; 0 is the paper's rule
+    :param spent: ``C_{t-1}`` >= 0 of a :class:`CostBudget` (a number or one per row); 0 is the paper's rule
+    :return: int64 actions ``(B,)`` (an ``int`` for one state), and the info dict with ``return_info``
+    :raises ValueError: on thresholds outside [0, 1], mismatching shapes, out-of-range human actions, an empty
+        ``allowed`` row, or NaN / infinite Q-values of allowed actions
     """
     alpha, beta = check_thresholds(alpha, beta)
     min_q_range = check_min_q_range(min_q_range)
@@ -361,26 +314,14 @@ def reddy_arbitrate(
     min_q_range: float = 0.0,
     spent: float | np.ndarray = 0.0,
 ) -> Any:
-    """The baseline arbitration of Reddy, Dragan and Levine (2018), "Shared Autonomy via Deep RL".
+    """The baseline of Reddy, Dragan and Levine (2018): keep ``a_h`` when it is in ``Omega_{1 - alpha}``, else ``a*``.
 
-    Keep the human action when ``Q(a_h) - min Q >= (1 - alpha) (max Q - min Q)`` (max and min over allowed
-    actions), i.e. when ``a_h`` is in ``Omega_{1 - alpha}``; otherwise take ``a*``. It equals
-    ``arbitrate(..., alpha=a, beta=b)`` with the identity similarity whenever ``max(a, b) = 1 - alpha``
-    (e.g. ``a = 0, b = 1 - alpha``).
+    Equals :func:`arbitrate` with the identity similarity whenever ``max(alpha_h, beta_h) = 1 - alpha``. The other
+    parameters, the return value and the errors are those of :func:`arbitrate`.
 
-    :param q_values: the agent's Q(s, a), shape ``(B, A)`` (or ``(A,)``); disallowed entries are ignored.
-    :param human_actions: the human's action a_h per row, integers of shape ``(B,)`` (or a scalar).
-    :param alpha: Reddy's alpha in [0, 1], the tolerance for suboptimal human actions: 0 keeps only optimal
-        human actions, 1 keeps every allowed one (the opposite direction to HRLPC's alpha and beta).
-    :param allowed: ``(B, A)`` boolean mask of allowed actions (True = allowed) or ``None`` for all allowed.
-    :param min_q_range: the Q-range floor ``m`` of :func:`arbitrate` (0, the default, is Reddy's rule).
-    :param spent: ``C_{t-1}`` of a :class:`CostBudget`: ``a_h`` is kept only when it costs at most
-        ``alpha max(Q(a*) - Q(a'), m) - spent`` (0, the default, is Reddy's rule).
-    :param return_info: also return the diagnostics dict of :func:`arbitrate` (``replaced`` is always False,
-        ``omega_alpha`` and ``omega_beta`` both hold ``Omega_{1 - alpha}``).
-    :return: the final actions, int64 of shape ``(B,)`` (an ``int`` for one state), and the info dict when
-        ``return_info`` is True.
-    :raises ValueError: as :func:`arbitrate`.
+    :param alpha: Reddy's alpha in [0, 1] (0 keeps only optimal human actions, 1 every allowed one)
+    :param return_info: also return :func:`arbitrate`'s diagnostics (``replaced`` always False, both omegas
+        ``Omega_{1 - alpha}``)
     """
     alpha = _check_fraction(alpha, "alpha", "Reddy's tolerance for suboptimal human actions")
     min_q_range = check_min_q_range(min_q_range)
@@ -412,29 +353,20 @@ def _reddy_rule(
     min_q_range: float = 0.0,
     spent: float | np.ndarray = 0.0,
 ) -> Any:
-    """:func:`reddy_arbitrate` under the common signature of :data:`ARBITRATION_RULES` (beta and similarity
-    are not part of Reddy's rule and are ignored)."""
+    """:func:`reddy_arbitrate` under the common signature (``beta`` and ``similarity`` ignored)."""
     return reddy_arbitrate(
         q_values, human_actions, alpha, allowed=allowed, return_info=return_info, min_q_range=min_q_range, spent=spent
     )
 
 
-#: Arbitration rules by name, all callable as
-#: ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None, return_info=False,
-#: min_q_range=0.0)``, and with ``spent=`` when the copilot has a :class:`CostBudget`.
-#: ``"hrlpc"`` is :func:`arbitrate`; ``"reddy"`` is :func:`reddy_arbitrate` (it ignores beta and similarity,
-#: and its alpha is Reddy's: keep the human action when it is in ``Omega_{1 - alpha}``).
+#: Arbitration rules by name, all with :func:`arbitrate`'s signature (``"reddy"`` ignores beta and similarity).
 ARBITRATION_RULES: dict[str, ArbitrationRule] = {"hrlpc": arbitrate, "reddy": _reddy_rule}
 
 
 def get_arbitration_rule(rule: str | ArbitrationRule) -> ArbitrationRule:
-    """Return the arbitration function for ``rule``.
+    """The arbitration function for ``rule``: a name in :data:`ARBITRATION_RULES`, or a callable returned as is.
 
-    :param rule: a name in :data:`ARBITRATION_RULES` (``"hrlpc"`` or ``"reddy"``), or a callable with the same
-        signature, returned unchanged.
-    :return: a callable ``rule(q_values, human_actions, alpha, beta, similarity=None, allowed=None,
-        return_info=False)``.
-    :raises ValueError: when the name is unknown.
+    :raises ValueError: when the name is unknown
     """
     if callable(rule):
         return rule

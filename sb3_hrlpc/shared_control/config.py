@@ -36,13 +36,10 @@ def _first_line(error: BaseException) -> str:
 def decoder_from_spec(spec: str | os.PathLike) -> Any:
     """A fresh intent decoder from its name (:data:`DECODER_NAMES`) or the path of a saved decoder.
 
-    ``bayes`` is :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder`, ``gain-tolerant`` its variant for
-    pilots tuned otherwise, ``adaptive`` an :class:`~sb3_hrlpc.shared_control.intent.AdaptiveIntentDecoder` and
-    ``prior`` a :class:`~sb3_hrlpc.shared_control.intent.PriorMeanDecoder`; a path is read by ``IntentDecoder.load``
-    (a safe decoder file: nothing is unpickled; an old torch-pickled one only with torch's safe loader).
+    ``bayes``: ``default_intent_decoder()``; ``gain-tolerant``: ``gain_tolerant_intent_decoder()``; ``adaptive``:
+    ``AdaptiveIntentDecoder()``; ``prior``: ``PriorMeanDecoder()``; a path: ``IntentDecoder.load``.
 
-    :raises ValueError: for a folder, a missing file or a file that is not a saved decoder (a pickle that cannot be
-        read safely included)
+    :raises ValueError: for a folder, a missing file or a file that is not a saved decoder
     """
     from sb3_hrlpc.shared_control import intent
     from sb3_hrlpc.shared_control.decoder_file import DecoderFileError
@@ -74,33 +71,25 @@ def decoder_from_spec(spec: str | os.PathLike) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class CopilotConfig:
-    """The settings of a :class:`~sb3_hrlpc.SharedControlPolicy`, apart from its trained model.
+    """The settings of a :class:`~sb3_hrlpc.SharedControlPolicy` apart from its model, checked when made.
 
-    A copilot file stores them (:meth:`from_file`), ``hrlpc evaluate/tune/play`` change the ones given on the
-    command line, and tuning holds them fixed while it searches alpha and beta. Values are checked when the config
-    is made, with the copilot's own checks. :meth:`build` makes the copilot on a model, :meth:`from_policy` reads
-    an existing one. The defaults are those ``hrlpc`` gives a newly trained model (``hrlpc evaluate --model
-    model.zip``); change one with ``dataclasses.replace(config, alpha=0.5)``.
+    What a copilot file stores (:meth:`from_file`), ``hrlpc`` commands change and tuning holds fixed. The defaults
+    are those ``hrlpc`` gives a newly trained model; change one with ``dataclasses.replace(config, alpha=0.5)``.
+    Parameters as for :class:`~sb3_hrlpc.SharedControlPolicy`:
 
-    :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal human actions (``Omega_alpha``)
-    :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (``Omega_beta``; Reddy's rule ignores
-        it)
-    :param rule: the arbitration rule: ``"hrlpc"`` (the paper's two thresholds) or ``"reddy"`` (Reddy et al. 2018)
-    :param min_q_range: ``m`` >= 0, the arbitration's Q-range floor in return units: a human action costing at most
-        ``(1 - beta) m`` is kept (0: the paper's rule)
-    :param override_action: what is executed when the human is overridden: ``"best"`` (the paper's ``a*``) or
-        ``"member"`` (the assisting member's own greedy action)
-    :param cost_memory: ``lambda`` in [0, 1) of the cost budget that overrides cheap mistakes that repeat; ``None``:
-        no budget
-    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` whose settings (``beta_c``, ``m_c``,
-        patience, ...) the copilot gets, each copilot a fresh one; ``None``: no trust. Only with the ``"hrlpc"`` rule
-    :param decoder: the intent decoder: a name of :data:`DECODER_NAMES`, the path of a saved decoder, a decoder
-        (each copilot gets a copy) or a function returning a fresh one; ``None``: ``"bayes"``
-    :param remember_pilots: the (Bayesian) decoder learns from each episode's outcome which kind of pilot flies
-    :param member: the HRLPC member that assists, by index or name; ``None``: the best active member
-    :param arbitration_actions: the actions the ``Omega`` sets run over: ``"all"`` (the paper's), ``"constraint"``
-        (the member's ``C_k(s)``) or ``"supported"`` (the active members' union)
-    :param similarity: the action similarity ``rho`` (A x A rows); ``None``: the LunarLander default
+    :param alpha: ``alpha`` in [0, 1] (``Omega_alpha``)
+    :param beta: ``beta`` in [0, 1] (``Omega_beta``)
+    :param rule: ``"hrlpc"`` or ``"reddy"``
+    :param min_q_range: ``m`` >= 0, the Q-range floor in return units
+    :param override_action: ``"best"`` (``a*``) or ``"member"``
+    :param cost_memory: ``lambda`` in [0, 1) of the cost budget; ``None``: none
+    :param member: the assisting HRLPC member (index or name); ``None``: the best active one
+    :param arbitration_actions: ``"all"``, ``"constraint"`` or ``"supported"``
+    :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` whose settings each copilot gets afresh
+    :param decoder: a name of :data:`DECODER_NAMES`, a decoder file's path, a decoder (each copilot gets a copy) or
+        a function returning one; ``None``: ``"bayes"``
+    :param remember_pilots: the (Bayesian) decoder learns from each outcome which kind of pilot flies
+    :param similarity: ``rho`` (A x A rows); ``None``: the LunarLander default
     """
 
     alpha: float = 0.6
@@ -172,12 +161,8 @@ class CopilotConfig:
         return None if self.trust is None else OutcomeTrust.from_dict(self.trust.to_dict())
 
     def build(self, model: Any, intent: Any | None = None) -> Any:
-        """The :class:`~sb3_hrlpc.SharedControlPolicy` of these settings on ``model``.
-
-        :param model: a trained :class:`~sb3_hrlpc.HRLPC`, ``MaskableQRDQN`` or ``QRDQN``, or the model of a loaded
-            copilot (``copilot.model``)
-        :param intent: the intent decoder to use as it is; ``None``: :meth:`make_decoder`
-        """
+        """The :class:`~sb3_hrlpc.SharedControlPolicy` of these settings on ``model`` (a trained model or a loaded
+        copilot's ``copilot.model``), with ``intent`` as it is (``None``: :meth:`make_decoder`)."""
         from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 
         return SharedControlPolicy(
@@ -214,7 +199,7 @@ class CopilotConfig:
 
     @classmethod
     def from_file(cls, path: str | os.PathLike | None = None) -> CopilotConfig:
-        """The settings stored in a copilot file (``SharedControlPolicy.save``); ``None``: the shipped copilot's.
+        """The settings stored in a copilot file; ``None``: the shipped copilot's.
 
         :raises FileNotFoundError: when the file does not exist (or this installation ships no copilot)
         :raises ValueError: when it is not a readable copilot file

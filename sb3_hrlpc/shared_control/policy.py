@@ -43,55 +43,35 @@ def pretrained_copilot_path() -> pathlib.Path | None:
 
 
 class CopilotState(NamedTuple):
-    """``predict``'s state when the copilot has a cost budget: the intent decoder's state and the budget spent so
-    far in each env (``C_{t-1}`` of :class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`, shape ``(B,)``)."""
+    """``predict``'s state with a cost budget: the decoder's state and ``C_{t-1}`` per env, shape ``(B,)``."""
 
     decoder: Any
     spent: np.ndarray
 
 
 class SharedControlPolicy:
-    """Shared control at test time (the paper's Section "Testing"): the human flies, the agent assists.
+    """Shared control at test time: the human flies, the agent assists (the paper's Section "Testing").
 
-    Each step it takes a batch of :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` observations
-    ``s* = [8 state values; one-hot(a_h)]``, lets the intent decoder estimate the hidden target from the history of
-    ``s*``, rebuilds the agent's 9-float observation ``[state; target estimate]``, takes the member's Q-values over its
-    allowed actions ``C_k(s)`` and arbitrates between them and the human's action ``a_h``:
-    ``pi(s) = argmax_{a in Omega_alpha} rho(a, a_h)`` if ``a_h in Omega_beta`` else ``a*``.
-
-    ``predict`` has SB3's signature: the decoder's recurrent state travels in ``state`` and is reset where
-    ``episode_start`` is True, so :func:`stable_baselines3.common.evaluation.evaluate_policy` runs it unchanged.
+    Per step: the intent decoder estimates the target from the history of ``s* = [state; one-hot(a_h)]``
+    (:class:`~sb3_hrlpc.envs.SharedAutonomyEnv` observations), the member's Q-values on ``[state; estimate]`` are
+    arbitrated with ``a_h`` (:mod:`~sb3_hrlpc.shared_control.arbitration`). ``predict`` has SB3's signature (the
+    decoder's state travels in ``state``), so ``evaluate_policy`` runs it unchanged.
 
     :param model: a trained :class:`~sb3_hrlpc.HRLPC` (or ``MaskableQRDQN``/``QRDQN``) on the 9-float observation
     :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal human actions (``Omega_alpha``)
     :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (``Omega_beta``)
-    :param intent: an intent decoder (``initial_state``/``step``); ``None`` uses
-        :func:`~sb3_hrlpc.shared_control.intent.default_intent_decoder` (Bayesian, over the pilot population)
-    :param similarity: the action similarity ``rho`` (A x A); ``None`` uses the LunarLander default
-    :param member: which HRLPC member assists (index or name); ``None`` is the best active member at construction
-    :param rule: ``"hrlpc"`` (the paper's two-threshold arbitration) or ``"reddy"`` (Reddy et al. 2018, where
-        ``alpha`` has Reddy's meaning and ``beta`` is ignored)
-    :param arbitration_actions: the actions the ``Omega`` sets run over
-        (:data:`~.member_view.ARBITRATION_ACTIONS`): ``"all"`` (the default, the paper's eq. 5-6), ``"constraint"``
-        (the member's own ``C_k(s)``) or ``"supported"`` (the union of the active members' constraints); why all
-        actions: ``docs/results.md``
-    :param min_q_range: ``m`` >= 0, the Q-range floor of the arbitration, in return units (see
-        :mod:`sb3_hrlpc.shared_control.arbitration`): the thresholds are fractions of ``max(Q(a*) - Q(a'), m)``, so
-        a human action that costs at most ``(1 - beta) m`` of expected return is honoured. 0 (the default) is the
-        paper's rule; the shipped copilot uses the measured value of ``docs/results.md``.
-    :param override_action: what is executed when the human's action is overridden
-        (:data:`~.member_view.OVERRIDE_ACTIONS`): ``"best"`` (the default, the paper's eq. 6: ``a*``, the best action
-        over the ``Omega`` actions) or ``"member"`` (the assisting member's own greedy action over ``C_k(s)``)
-    :param cost_memory: ``lambda`` in [0, 1) of a :class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`: the
-        recent costs of the executed actions are taken off the tolerance for the human's next action, so that
-        cheap mistakes that repeat are overridden; ``None`` (the default, the paper's rule) has no budget. With a
-        budget, ``predict``'s ``state`` is a :class:`CopilotState` and the rule is called with ``spent=``.
-    :param trust: an :class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`: after an episode that did not end landed
-        on the target (reported with :meth:`observe_outcome`), the copilot flies that pilot cautiously (its
-        ``beta_c`` and ``m_c``, overriding with the member's own action) until it trusts the pilot again; with its
-        ``relax_budget``, a pilot whose last episode landed is flown without ``cost_memory``'s budget. ``None``
-        (the default, the paper's rule) arbitrates every episode alike. Only with the ``"hrlpc"`` rule. A copilot
-        never told an outcome flies with its own settings.
+    :param intent: an intent decoder (``initial_state``/``step``); ``None``: ``default_intent_decoder()``
+    :param similarity: ``rho`` (A x A); ``None``: :func:`~.similarity.lunar_lander_similarity`
+    :param member: the assisting HRLPC member (index or name); ``None``: the best active member at construction
+    :param rule: ``"hrlpc"`` or ``"reddy"`` (Reddy's alpha, ``beta`` ignored)
+    :param arbitration_actions: what the ``Omega`` sets run over (:data:`~.member_view.ARBITRATION_ACTIONS`)
+    :param min_q_range: ``m`` >= 0, the Q-range floor in return units; 0 is the paper's rule
+    :param override_action: executed on an override (:data:`~.member_view.OVERRIDE_ACTIONS`): ``"best"`` (``a*``)
+        or ``"member"`` (the member's greedy action over ``C_k(s)``)
+    :param cost_memory: ``lambda`` in [0, 1) of a :class:`~.arbitration.CostBudget`; ``None``: no budget. With a
+        budget (or the trust's), ``predict``'s ``state`` is a :class:`CopilotState`
+    :param trust: an :class:`~.trust.OutcomeTrust` fed by :meth:`observe_outcome` (``"hrlpc"`` rule only);
+        ``None``: every episode alike
     """
 
     def __init__(
@@ -144,13 +124,10 @@ class SharedControlPolicy:
                 f"The intent decoder reads a one-hot of {decoder_actions} pilot actions, the model has "
                 f"{self.n_actions} actions: build the decoder with n_actions={self.n_actions}."
             )
-        #: diagnostics of the latest :meth:`predict`, one entry per env: ``kept`` (the human's action was executed),
-        #: ``replaced`` (a similar action a' was), ``overridden`` (the copilot's action a* was, and it is not the
-        #: human's), ``best_actions`` (a*), ``omega_alpha``, ``omega_beta``, ``cautious`` (flown with the trust's
-        #: cautious settings), ``unbudgeted``, ``target_estimate``, ``human_actions`` and, with a cost budget,
-        #: ``spent``
+        #: diagnostics of the latest :meth:`predict` per env: the rule's info, ``cautious``, ``unbudgeted``,
+        #: ``target_estimate``, ``human_actions`` and, with a cost budget, ``spent``
         self.last_info: dict[str, np.ndarray] = {}
-        #: the decoder's state and the lander's x after the last ``predict``, for :meth:`observe_outcome`
+        #: for :meth:`observe_outcome`: the decoder's state and the lander's x after the last ``predict``
         self._last_decoder_state: Any = None
         self._last_x: np.ndarray | None = None
         #: per environment, the current episode's steps and those on which the human's own action was executed
@@ -189,8 +166,7 @@ class SharedControlPolicy:
         """Arbitrated actions for a batch of ``SharedAutonomyEnv`` observations.
 
         :param observation: ``(B, 8 + A)`` or ``(8 + A,)`` observations ``s*``
-        :param state: the state the previous call returned (``None`` starts fresh): the intent decoder's recurrent
-            state, or with a cost budget a :class:`CopilotState` of it and the spent budget
+        :param state: what the previous call returned (``None`` starts fresh)
         :param episode_start: ``(B,)`` True where an episode starts (the decoder forgets its history there)
         :param deterministic: kept for SB3 compatibility; arbitration is deterministic
         :return: the actions (``(B,)``, or a scalar-shaped array for one observation) and the new state
@@ -265,8 +241,7 @@ class SharedControlPolicy:
         spent: np.ndarray | None,
         cautious: bool,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The rule on ``rows``, with the copilot's settings or, ``cautious``, with its trust's (``spent``: those rows'
-        spent budget, ``None`` without one)."""
+        """The rule on ``rows`` with the copilot's settings (``cautious``: its trust's)."""
         if cautious:
             beta, floor, override = self.trust.beta, self.trust.min_q_range, "member"
         else:
@@ -292,17 +267,13 @@ class SharedControlPolicy:
         return actions, info
 
     def observe_outcome(self, outcome: str, env: int = 0) -> bool:
-        """Tell the copilot how the episode of environment ``env`` ended (``info["outcome"]``), right after it ended.
+        """Tell the copilot how the episode of environment ``env`` just ended (``info["outcome"]``).
 
-        With a :attr:`trust`, a failed episode makes the copilot cautious with that pilot. A decoder that remembers
-        pilots (``BayesianIntentDecoder(remember_pilots=True)``) learns from it which kind of pilot flies there, and
-        an :class:`~sb3_hrlpc.shared_control.intent.AdaptiveIntentDecoder` keeps a landing to learn the pilot from
-        (it is also told the share of the episode's steps that executed the human's own action). A decoder's
-        ``observe_outcome(state, env, outcome, landing_x, human_share)`` is called with the decoder's state after the
-        episode's last step, the lander's x then and that share. Otherwise this does nothing.
-        :func:`~sb3_hrlpc.shared_control.evaluate_shared_control` and ``hrlpc play`` call it.
+        The :attr:`trust` observes it, and a decoder with ``observe_outcome(state, env, outcome, landing_x,
+        human_share)`` is called with its state after the last step, the lander's x and the share of steps that
+        executed ``a_h``.
 
-        :param outcome: one of :data:`sb3_hrlpc.envs.OUTCOMES` (``"landed"``, ``"landed_off_target"``, ...)
+        :param outcome: one of :data:`sb3_hrlpc.envs.OUTCOMES`
         :param env: the environment's index
         :return: whether the copilot now flies environment ``env`` cautiously
         :raises ValueError: for anything but one of the env's outcomes
@@ -329,8 +300,7 @@ class SharedControlPolicy:
             self.intent.forget_pilots(n_envs)
 
     def initial_state(self, n_envs: int) -> Any:
-        """The state ``predict`` starts ``n_envs`` episodes from: the decoder's, with the spent budget when there is
-        one (a :class:`CopilotState`)."""
+        """The state ``predict`` starts ``n_envs`` episodes from (a :class:`CopilotState` with a budget)."""
         decoder_state = self.intent.initial_state(n_envs)
         if not self._tracks_budget:
             return decoder_state
@@ -338,17 +308,11 @@ class SharedControlPolicy:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | pathlib.Path) -> pathlib.Path:
-        """Save the copilot in the safe format of :mod:`sb3_hrlpc.shared_control.copilot_file` (a zip of JSON and
-        safetensors; nothing pickled).
-
-        Only what the copilot needs to act is kept: the assisting member's quantile network and constraint, the
-        intent decoder, ``alpha``, ``beta``, the rule and the similarity (a few hundred kB for the paper's
-        ``[128, 128]`` network). The file is written to a temporary name and renamed once complete.
+        """Save the copilot (atomically) in the safe format of :mod:`~sb3_hrlpc.shared_control.copilot_file`.
 
         :param path: the file to write (conventionally ``*.zip``)
         :return: the path written
-        :raises CopilotFileError: when a part cannot be saved without pickle (a constraint that is not registered,
-            a decoder whose pilot models are not named pilots of the populations, a non-MLP network)
+        :raises CopilotFileError: when a part cannot be saved without pickle
         """
         from sb3_hrlpc.shared_control import copilot_file, member_network
         from sb3_hrlpc.version import __version__
@@ -379,15 +343,11 @@ class SharedControlPolicy:
 
     @classmethod
     def load(cls, path: str | pathlib.Path, device: str = "auto", **overrides: Any) -> SharedControlPolicy:
-        """Load a copilot saved by :meth:`save`; keyword arguments (``alpha``, ``beta``, ``intent``, ``rule``,
-        ``similarity``, ``min_q_range``, ``override_action``, ``cost_memory``, ``trust``) override the saved values.
-
-        Nothing in the file is unpickled and no module it names is imported: the network, the constraint (from the
-        constraint registry) and the decoder (from the decoders' registry) are rebuilt from names and numbers. A
-        pickle (such as a copilot written by sb3_hrlpc before this format) is refused.
+        """Load a copilot saved by :meth:`save` (nothing unpickled or imported); keyword arguments of the
+        constructor other than ``model`` and ``arbitration_actions`` override the saved values.
 
         :param path: the copilot file
-        :param device: unused (the copilot's network is small and runs on the CPU); kept for SB3's signature
+        :param device: unused (the network runs on the CPU); kept for SB3's signature
         :raises FileNotFoundError: when the file does not exist
         :raises CopilotFileError: (a ``ValueError``) when it is not a copilot file, is damaged or is a pickle
         """
@@ -444,12 +404,9 @@ class SharedControlPolicy:
 
     @classmethod
     def pretrained(cls, **overrides: Any) -> SharedControlPolicy:
-        """The copilot shipped with sb3_hrlpc (``sb3_hrlpc/data/copilot.zip``), ready to fly with: no training.
+        """The copilot shipped with sb3_hrlpc (``sb3_hrlpc/data/copilot.zip``; how it was made:
+        ``sb3_hrlpc/data/README.md``); ``overrides`` as for :meth:`load`.
 
-        How it was trained and how it scores: ``sb3_hrlpc/data/README.md``.
-
-        :param overrides: ``alpha``, ``beta``, ``intent``, ``rule``, ``similarity``, ``min_q_range``,
-            ``override_action``, ``cost_memory`` or ``trust`` to use instead of the saved ones
         :raises FileNotFoundError: when this installation holds no shipped copilot
         """
         path = pretrained_copilot_path()

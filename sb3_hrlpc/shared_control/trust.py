@@ -1,38 +1,23 @@
 """The copilot's trust in its pilot, learned from how the pilot's episodes end.
 
-The arbitration judges the human one step at a time. Some pilots' mistakes only show over many steps: a pilot who
-reacts late keeps proposing actions that each cost little, and crashes (``docs/results.md``, the late pilot). No
-setting of the thresholds serves both kinds of pilot: the tolerance a skilled pilot needs lets the late pilot's
-mistakes through, and the caution the late pilot needs overrides the skilled pilot on most steps. What separates
-them is the outcome of their episodes, which the copilot sees at every episode's end (it is also HRLPC's human
-feedback signal during training).
+The arbitration judges the human one step at a time, but some pilots' mistakes only show over many steps (a pilot
+who reacts late crashes by many cheap mistakes); the outcome of their episodes tells them apart. Per environment
+(one person each), :class:`OutcomeTrust` is:
 
-:class:`OutcomeTrust` keeps, per environment (one person flies in each), whether the copilot trusts its pilot:
+- **trusting** (at the start): the copilot's own settings; with ``relax_budget``, a *proven* pilot (last episode
+  landed on the target) is flown without the copilot's cost budget;
+- **cautious** after an episode that did not land on the target: ``a_h`` is honoured only in ``Omega_beta_c``
+  (floor ``m_c``, budget ``lambda_c`` if given), and an override executes the member's own greedy action;
+- trusting again after ``patience`` landings in a row while cautious (``None``: never);
+- with ``probation`` ``k``: after ``k`` cautious episodes the next is a trusted *trial*; a failed trial doubles the
+  wait (only a trusted episode tells a skilled pilot's rare failure from a weak pilot's habit).
 
-- **trusting** (every pilot starts so): the copilot arbitrates with its own settings; with ``relax_budget``, a pilot
-  whose last episode landed on the target (a *proven* pilot) is flown without the copilot's cost budget, and a pilot
-  the copilot has heard nothing about yet keeps it;
-- **cautious**: after an episode that did not end landed on the target, the copilot listens to the human only when
-  ``a_h`` is in ``Omega_beta_c`` measured over the raw Q-range (floor ``m_c``, 0 by default: the paper's rule), with
-  a cost budget of memory ``lambda_c`` if one is given, and, when it overrides, executes the assisting member's own
-  greedy action (``override_action="member"``);
-- after ``patience`` landed episodes in a row while cautious it trusts again (``None``: it stays cautious);
-- with ``probation`` ``k``, after ``k`` cautious episodes the next episode is a trusted *trial*: if it lands, the
-  copilot trusts the pilot again; if not, it is cautious once more and waits twice as many episodes before the next
-  trial. While cautious, the landings are mostly the copilot's doing (it flies wherever the human's action is not
-  the best), and the human's proposals pass the trusting arbitration on 0.89-0.98 of the steps for weak and skilled
-  pilots alike (``experiments/results/trust_signal.md``), so only a trusted episode tells a skilled pilot's rare
-  failure from a weak pilot's habit; the doubling keeps the weak pilot's trials rare.
+A copilot never told an outcome (SB3's ``evaluate_policy``) flies as without a trust::
 
-A copilot that is never told an outcome (SB3's ``evaluate_policy`` does not tell it) flies every pilot with its own
-settings, as it would without a trust.
-
-    trust = OutcomeTrust(beta=0.9, patience=None)
-    policy = SharedControlPolicy(model, alpha=0.6, beta=0.6, trust=trust)
-    ... fly an episode with policy.predict ...
+    policy = SharedControlPolicy(model, alpha=0.6, beta=0.6, trust=OutcomeTrust(beta=0.9))
     policy.observe_outcome(info["outcome"])        # after each episode (env 0), or env=i for env i
 
-Measured in ``experiments/trust.py`` (``experiments/results/trust.md``).
+Measured: ``experiments/results/trust.md``, ``experiments/results/trust_signal.md``.
 """
 
 from __future__ import annotations
@@ -59,20 +44,21 @@ def check_outcome(outcome: Any) -> str:
     return outcome
 
 
+def _count_or_none(value: Any, name: str, meaning: str, none: str) -> int | None:
+    if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
+        raise ValueError(f"{name} must be a positive integer ({meaning}) or None ({none}), got {value!r}.")
+    return None if value is None else int(value)
+
+
 class OutcomeTrust:
     """Trusting or cautious, per environment, from the outcomes of the pilot's episodes (module docstring).
 
-    :param beta: ``beta_c`` in [0, 1], the copilot's ``beta`` while cautious (the human is listened to only when
-        ``a_h`` is in ``Omega_beta_c``)
+    :param beta: ``beta_c`` in [0, 1], the copilot's ``beta`` while cautious
     :param min_q_range: ``m_c`` >= 0, the Q-range floor while cautious (0: the paper's rule)
     :param patience: landed episodes in a row after which a cautious copilot trusts again; ``None``: never
-    :param probation: cautious episodes after which the next episode is a trusted trial (the wait doubles after
-        each failed trial); ``None``: no trials
-    :param cost_memory: ``lambda_c`` in [0, 1), the cost budget's memory while cautious
-        (:class:`~sb3_hrlpc.shared_control.arbitration.CostBudget`); ``None``: no budget while cautious
-    :param relax_budget: fly a proven pilot (its last episode landed) without the copilot's own cost budget. The
-        budget reads a skilled pilot of another style as repeated cheap mistakes (``docs/results.md``, pilots of
-        other designs); a landing is the evidence that the pilot does not need it. False: every trusted pilot keeps it
+    :param cost_memory: ``lambda_c`` in [0, 1), the cost budget's memory while cautious; ``None``: no budget
+    :param relax_budget: fly a proven pilot without the copilot's own cost budget (``docs/results.md``)
+    :param probation: cautious episodes before a trusted trial (doubled after each failed one); ``None``: no trials
     :param n_envs: number of environments (one pilot each) tracked from the start
     """
 
@@ -88,17 +74,8 @@ class OutcomeTrust:
     ) -> None:
         self.beta = _check_fraction(beta, "beta", "the cautious copilot's tolerance for dangerous human actions")
         self.min_q_range = check_min_q_range(min_q_range)
-        if patience is not None and (isinstance(patience, bool) or int(patience) != patience or patience < 1):
-            raise ValueError(
-                f"patience must be a positive integer (episodes) or None (never trust again), got {patience!r}."
-            )
-        self.patience = None if patience is None else int(patience)
-        if probation is not None and (isinstance(probation, bool) or int(probation) != probation or probation < 1):
-            raise ValueError(
-                f"probation must be a positive integer (cautious episodes before a trusted trial) or None (no "
-                f"trials), got {probation!r}."
-            )
-        self.probation = None if probation is None else int(probation)
+        self.patience = _count_or_none(patience, "patience", "episodes", "never trust again")
+        self.probation = _count_or_none(probation, "probation", "cautious episodes before a trusted trial", "no trials")
         self.cost_memory = check_cost_memory(cost_memory)
         if not isinstance(relax_budget, (bool, np.bool_)):
             raise ValueError(f"relax_budget must be True or False, got {relax_budget!r}.")
@@ -126,17 +103,12 @@ class OutcomeTrust:
         return self.cautious
 
     def unbudgeted_rows(self, n: int) -> np.ndarray:
-        """Which of ``n`` environments are flown without the copilot's own cost budget (``relax_budget``: the
-        proven pilots; none otherwise)."""
+        """Which of ``n`` environments are flown without the copilot's own budget (proven, with ``relax_budget``)."""
         self.rows(n)
         return self.proven & ~self.cautious if self.relax_budget else np.zeros(n, dtype=bool)
 
     def observe(self, outcome: str, env: int = 0) -> bool:
-        """Record how an episode of environment ``env`` ended; return whether the copilot is cautious now.
-
-        :param outcome: the env's ``info["outcome"]`` (``"landed"`` is a success, anything else a failure)
-        :param env: the environment's index
-        """
+        """Record how an episode of environment ``env`` ended (``info["outcome"]``); return whether now cautious."""
         if not 0 <= int(env) < len(self.cautious):
             raise IndexError(f"env {env} is outside the {len(self.cautious)} environments the trust tracks.")
         check_outcome(outcome)
