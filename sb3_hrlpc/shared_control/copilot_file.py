@@ -1,27 +1,22 @@
 """A copilot in a file that is safe to download: JSON configuration and safetensors weights, nothing pickled.
 
-:meth:`SharedControlPolicy.save <sb3_hrlpc.SharedControlPolicy.save>` keeps only what the copilot needs to act:
-the assisting member's quantile network (not the HRLPC ensemble, its target network or its replay buffer), its
-policy constraint, the intent decoder, ``alpha``, ``beta``, the arbitration rule and the similarity ``rho``.
-Loading rebuilds every part from registered names and parameters; no code is imported from names inside the file
-and nothing is unpickled, so a crafted file cannot run anything. Intent decoder files
-(:mod:`~sb3_hrlpc.shared_control.decoder_file`) are the same kind of archive (:class:`SafeArchive`) and store their
-decoder the same way (:func:`decoder_to_json`).
+:meth:`SharedControlPolicy.save <sb3_hrlpc.SharedControlPolicy.save>` keeps only what the copilot needs to act
+(the assisting member's network, not the ensemble or its buffer). Loading rebuilds every part from registered names
+and numbers: nothing is imported from names in the file and nothing is unpickled. Intent decoder files
+(:mod:`~sb3_hrlpc.shared_control.decoder_file`) are the same kind of archive (:class:`SafeArchive`).
 
 File format (``sb3_hrlpc.copilot``, version 1)
 -----------------------------------------------
 A zip archive with two members:
 
 ``copilot.json`` (UTF-8 JSON)
-    ``format`` (``"sb3_hrlpc.copilot"``), ``format_version`` (1), ``sb3_hrlpc_version``, ``alpha``, ``beta``,
-    ``rule`` (``"hrlpc"`` or ``"reddy"``), ``member`` (the assisting member's name), ``constraint`` (the member's
-    constraint as its registry config, ``{"type": ..., ...}``), ``arbitration_actions`` and
-    ``arbitration_constraint`` (what the ``Omega`` sets run over, as a registry config), ``decoder`` (``class``,
-    ``format_version`` and ``config`` of the intent decoder; pilot models are given by name, tensors by their key in
-    the weights),
-    ``similarity`` (A x A list of floats), ``observation_space`` (``low``, ``high``, ``shape``, ``dtype``),
-    ``action_space`` (``n``) and ``network`` (``sizes``: input, hidden..., ``activation``, ``n_quantiles``,
-    ``n_actions``, ``dueling``).
+    ``format`` (``"sb3_hrlpc.copilot"``), ``format_version`` (1), ``sb3_hrlpc_version``, the copilot's settings
+    (``alpha``, ``beta``, ``rule``, ``min_q_range``, ``override_action``, ``cost_memory``, ``trust``,
+    ``arbitration_actions``, ``similarity`` as A x A floats), ``member`` (name), ``constraint`` and
+    ``arbitration_constraint`` (registry configs, ``{"type": ..., ...}``), ``decoder`` (``class``,
+    ``format_version``, ``config``, ``weights``; pilot models by name, tensors by key), ``observation_space``
+    (``low``, ``high``, ``shape``, ``dtype``), ``action_space`` (``n``) and ``network`` (``sizes``: input,
+    hidden..., ``activation``, ``n_quantiles``, ``n_actions``, ``dueling``).
 ``weights.safetensors``
     The tensors: ``q.hidden.<i>.weight`` ``(in, out)``, ``q.hidden.<i>.bias`` ``(out,)``, ``q.head.weight``,
     ``q.head.bias`` (and ``q.value_head.*`` for a dueling net), then the decoder's tensors under ``decoder.``.
@@ -61,7 +56,7 @@ class CopilotFileError(ValueError):
 
 # ====================================================================== decoder and constraint configs
 def _pilot_by_name(name: str) -> Any:
-    """A fresh pilot of the named populations called ``name``, or ``None``."""
+    """A fresh pilot of the populations called ``name``, or ``None``."""
     from sb3_hrlpc.pilots.populations import make_pilot
 
     try:
@@ -71,6 +66,7 @@ def _pilot_by_name(name: str) -> Any:
 
 
 def _same_knowledge(a: Any, b: Any) -> bool:
+    """Whether two pilots intend the same actions on a fixed probe of states."""
     probe = np.random.default_rng(0).uniform(-1.0, 1.0, size=(256, 9))
     probe[:, 6:8] = probe[:, 6:8] > 0.5
     return bool(np.array_equal(np.asarray(a.intended_action(probe)), np.asarray(b.intended_action(probe))))
@@ -160,10 +156,8 @@ def decoder_to_json(decoder: Any, tensors: dict[str, th.Tensor]) -> dict[str, An
 
 
 def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor], base: type | None = None) -> Any:
-    """Rebuild the intent decoder saved by :func:`decoder_to_json` (its class from the decoders' registry).
+    """Rebuild the intent decoder saved by :func:`decoder_to_json` from ``tensors`` (its class from the registry).
 
-    :param data: what :func:`decoder_to_json` returned
-    :param tensors: the tensors it referred to
     :param base: the decoder must be of this class or a subclass (``TypeError`` otherwise); ``None``: any decoder
     """
     from sb3_hrlpc.shared_control.intent import IntentDecoder
@@ -203,12 +197,10 @@ def constraint_from_json(config: dict[str, Any]) -> PolicyConstraint:
 class SafeArchive:
     """One kind of safe file: a zip of a JSON configuration (``config_name``) and ``weights.safetensors``.
 
-    :param format: the ``format`` entry of the configuration (``"sb3_hrlpc.copilot"``)
+    :param format: the configuration's ``format`` entry (``"sb3_hrlpc.copilot"``)
     :param format_version: the newest version of that format this sb3_hrlpc writes and reads
     :param config_name: the archive member holding the JSON configuration
-    :param what: the kind of file in messages (``"copilot file"``)
-    :param suffix: the conventional file suffix, for messages
-    :param save_with: what writes such a file, for messages
+    :param what: the kind of file, ``suffix`` its conventional suffix, ``save_with`` what writes it (for messages)
     :param error: the exception raised for a file that cannot be read
     """
 
@@ -246,14 +238,11 @@ def _shown(source: str | os.PathLike | BinaryIO) -> str:
 def write_archive(
     target: str | os.PathLike | BinaryIO, kind: SafeArchive, config: dict[str, Any], tensors: dict[str, th.Tensor]
 ) -> pathlib.Path | None:
-    """Write ``kind.config_name`` (``config`` as JSON, with ``format`` and ``format_version``) and
-    ``weights.safetensors`` into a zip.
+    """Write ``config`` (plain JSON values, with ``kind``'s format header) and ``tensors`` as a ``kind`` archive.
 
     :param target: a path (written atomically: a temporary file is renamed once complete) or a binary file object
-    :param kind: the kind of file
-    :param config: the configuration (plain JSON values)
-    :param tensors: the tensors, by name
     :return: the path written, or ``None`` for a file object
+    :raises IsADirectoryError: when the path is a folder (or becomes one while the file is written)
     """
     from safetensors.torch import save
 
@@ -284,11 +273,7 @@ def write_archive(
 
 
 def write_copilot(path: str | os.PathLike, config: dict[str, Any], tensors: dict[str, th.Tensor]) -> pathlib.Path:
-    """Write ``copilot.json`` and ``weights.safetensors`` into a zip at ``path`` (atomically: a temporary file is
-    renamed once complete; whatever fails, no temporary file is left behind).
-
-    :raises IsADirectoryError: when ``path`` is a folder (or becomes one while the file is written)
-    """
+    """:func:`write_archive` of a copilot file at ``path``."""
     written = write_archive(path, COPILOT, config, tensors)
     assert written is not None
     return written
@@ -310,13 +295,12 @@ def _describe_foreign(shown: str, head: bytes, kind: SafeArchive) -> str:
 def read_archive(
     source: str | os.PathLike | BinaryIO, kind: SafeArchive
 ) -> tuple[dict[str, Any], dict[str, th.Tensor]]:
-    """Read a safe archive: its JSON configuration and its tensors. Nothing is unpickled or imported.
+    """Read a ``kind`` archive's JSON configuration and tensors (nothing unpickled or imported).
 
     :param source: a path or a binary file object (read from its current position)
-    :param kind: the kind of file expected
     :raises FileNotFoundError: when ``source`` is a path that does not exist
-    :raises ValueError: (``kind.error``) when it is a directory, a pickle, not a zip, another kind of file, or lacks
-        or corrupts a part
+    :raises ValueError: (``kind.error``) for a directory, a pickle, not a zip, another kind of file, or a missing or
+        corrupt part
     """
     from safetensors.torch import load
 
@@ -366,11 +350,7 @@ def read_archive(
 
 
 def read_copilot(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, th.Tensor]]:
-    """Read a copilot archive: its JSON configuration and its tensors. Nothing is unpickled or imported.
-
-    :raises FileNotFoundError: when ``path`` does not exist
-    :raises CopilotFileError: when it is a directory, a pickle, not a zip, or lacks or corrupts a part
-    """
+    """:func:`read_archive` of a copilot file (raises ``CopilotFileError``)."""
     return read_archive(path, COPILOT)
 
 

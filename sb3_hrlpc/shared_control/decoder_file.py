@@ -1,27 +1,21 @@
 """An intent decoder in a file that is safe to download: JSON configuration and safetensors weights, nothing pickled.
 
-:meth:`IntentDecoder.save <sb3_hrlpc.shared_control.intent.IntentDecoder.save>` (``hrlpc train-decoder``,
-``hrlpc calibrate``, ``hrlpc play --save-decoder``) writes this format; :meth:`IntentDecoder.load
-<sb3_hrlpc.shared_control.intent.IntentDecoder.load>` (``hrlpc ... --decoder FILE``) reads it. The decoder's class
-is looked up by name in the decoders' registry (the classes this process has defined; nothing is imported from a
-name in the file) and nothing is unpickled, so a crafted file cannot run anything. The conventional suffix is
-:data:`SUFFIX` (``.decoder.zip``); any name is accepted.
+:meth:`IntentDecoder.save <sb3_hrlpc.shared_control.intent.IntentDecoder.save>` writes this format and
+:meth:`IntentDecoder.load <sb3_hrlpc.shared_control.intent.IntentDecoder.load>` reads it; the class is looked up in
+the decoders' registry (nothing imported from the file, nothing unpickled). Conventional suffix: :data:`SUFFIX`.
 
 File format (``sb3_hrlpc.intent_decoder``, version 1)
 -----------------------------------------------------
 A zip archive with two members, like a copilot file (:mod:`~sb3_hrlpc.shared_control.copilot_file`):
 
 ``decoder.json`` (UTF-8 JSON)
-    ``format`` (``"sb3_hrlpc.intent_decoder"``), ``format_version`` (1), ``sb3_hrlpc_version`` and ``decoder``: the
-    ``class``, ``format_version`` and ``config`` of the decoder and its ``weights``, exactly as a copilot file stores
-    its decoder (pilot models by name, tensors by their key in the weights).
+    ``format`` (``"sb3_hrlpc.intent_decoder"``), ``format_version`` (1), ``sb3_hrlpc_version`` and ``decoder``,
+    exactly as a copilot file stores its decoder.
 ``weights.safetensors``
     The decoder's tensors, under ``decoder.``.
 
-Older decoder files (before this format) are torch pickles. One is read with ``torch.load(weights_only=True)``,
-torch's loader that rebuilds only tensors and plain containers and runs nothing, when that can read it (the files
-of the LSTM, calibrated and adaptive decoders), with a ``FutureWarning`` to save it again; one holding other Python
-objects (the Bayesian decoders' pilot models) is refused.
+Older decoder files are torch pickles: read with ``torch.load(weights_only=True)`` when that can (with a
+``FutureWarning`` to save it again), refused otherwise (the Bayesian decoders' pilot models).
 """
 
 from __future__ import annotations
@@ -38,6 +32,7 @@ from sb3_hrlpc.common.loading import DECODER_CONFIG
 from sb3_hrlpc.shared_control.copilot_file import (
     CopilotFileError,
     SafeArchive,
+    _shown,
     decoder_from_json,
     decoder_to_json,
     read_archive,
@@ -68,12 +63,10 @@ _RESAVE = f"decoder.save('name{SUFFIX}')"
 
 
 def save_decoder(decoder: IntentDecoder, target: str | os.PathLike | BinaryIO) -> None:
-    """Write ``decoder`` to ``target`` in the safe format.
+    """Write ``decoder`` to ``target`` (a path, written atomically under exactly that name, or a binary file).
 
-    :param decoder: the decoder
-    :param target: a path (written atomically, under exactly that name) or a binary file object
-    :raises DecoderFileError: when a part cannot be saved without pickle (a Bayesian decoder whose pilot models are
-        not named pilots of the populations or plain ``HeuristicPilot``)
+    :raises DecoderFileError: when a part cannot be saved without pickle (pilot models that are not named pilots of
+        the populations or plain ``HeuristicPilot``)
     """
     from sb3_hrlpc.version import __version__
 
@@ -94,14 +87,14 @@ def load_decoder(
     :param base: the decoder must be of this class or a subclass; ``None``: any ``IntentDecoder``
     :param device: where the tensors of an old (torch) file are mapped
     :raises FileNotFoundError: when ``source`` is a path that does not exist
-    :raises DecoderFileError: (a ``ValueError``) when it is not a decoder file, is damaged, names a class the
-        decoders' registry does not hold, or is a pickle that cannot be read safely
+    :raises DecoderFileError: (a ``ValueError``) for a file that is not a decoder file, is damaged, names an
+        unregistered class, or is a pickle that cannot be read safely
     :raises TypeError: when it holds a decoder that is not a ``base``
     """
     from sb3_hrlpc.shared_control.intent.base import IntentDecoder  # intent.base saves and loads through this module
 
     base = IntentDecoder if base is None else base
-    shown = str(source) if isinstance(source, (str, os.PathLike)) else str(getattr(source, "name", "the file given"))
+    shown = _shown(source)
     if _is_torch_file(source):
         return _load_torch_file(source, shown, base, device)
     config, tensors = read_archive(source, DECODER)
@@ -136,10 +129,7 @@ def _check_class(data: Any, shown: str, base: type[IntentDecoder]) -> None:
 
 # ====================================================================== files of the format before this one
 def _is_torch_file(source: str | os.PathLike | BinaryIO) -> bool:
-    """Whether ``source`` is what ``torch.save`` writes: a zip holding ``<name>/data.pkl``, or a bare pickle.
-
-    A file object is left at the position it had.
-    """
+    """Whether ``source`` is what ``torch.save`` writes (a zip holding ``<name>/data.pkl``, or a bare pickle)."""
     if isinstance(source, (str, os.PathLike)):
         if not os.path.isfile(source):
             return False

@@ -37,10 +37,9 @@ class EpisodeRecord:
     outcome: str
     steps: int
     episode_return: float
-    #: steps on which the copilot's arbitration replaced the human's proposal (shared control only; 0 otherwise)
+    #: steps on which the arbitration replaced the human's proposal (shared mode only; 0 otherwise)
     overridden_steps: int
-    #: steps on which the executed action was the pilot's own action (every step when the pilot flies alone; when
-    #: the agent flies alone, the steps on which it happened to do what the pilot proposed)
+    #: steps on which the executed action was the pilot's proposal
     pilot_action_steps: int = 0
 
     @property
@@ -62,23 +61,13 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 class EvaluationResults:
     """Rows of an evaluation (one per pilot and mode) and the episodes behind them.
 
-    ``rows`` is a list of dicts with ``pilot``, ``mode``, ``win_rate`` (with a 95% Wilson interval ``win_low`` /
-    ``win_high``), ``crash_rate``, ``timeout_rate``, ``off_target_rate``, ``out_of_bounds_rate``, ``mean_steps``,
-    ``mean_return``, ``override_rate``, ``fidelity`` and ``n_episodes``. ``str(results)`` is a table; :meth:`to_csv`
-    and :meth:`plot` write files.
+    ``rows``: dicts with ``pilot``, ``mode``, ``win_rate`` (95% Wilson interval ``win_low`` / ``win_high``),
+    ``crash_rate``, ``timeout_rate``, ``off_target_rate``, ``out_of_bounds_rate``, ``mean_steps``, ``mean_return``,
+    ``override_rate`` (shared mode only, 0 otherwise), ``fidelity`` and ``n_episodes``. ``str(results)`` is a table.
 
-    ``fidelity`` is the share of steps (over all the row's episodes) on which the executed action is the human's own
-    action, the pilot's proposal for that step. The pilot proposes at every step in every mode (the pilot of a
-    :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` acts on each observation, its proposal is ``env.pilot_action`` and the
-    one-hot at the end of the observation), so fidelity is defined in all three modes:
-
-    - ``"pilot"``: 1.0, the pilot's action is always executed;
-    - ``"shared"``: the share of steps on which the arbitration kept the human's action, ``1 - override_rate``;
-    - ``"agent"``: the share of steps on which the agent, flying alone, chose what the pilot proposed (its
-      agreement with the human; it is not shown the proposal).
-
-    ``override_rate`` counts the copilot's overrides, so it is 0 outside shared control: with the agent alone,
-    ``1 - fidelity`` is its disagreement with the pilot, not an override.
+    ``fidelity`` is the share of steps on which the executed action is the pilot's proposal (it proposes in every
+    mode): 1.0 for ``"pilot"``, ``1 - override_rate`` for ``"shared"``, the agent's agreement with the pilot for
+    ``"agent"``.
     """
 
     def __init__(self, episodes: Sequence[EpisodeRecord]) -> None:
@@ -135,10 +124,7 @@ class EvaluationResults:
         return path
 
     def summary(self) -> pd.DataFrame:
-        """Per mode: the mean and median over pilots of the win, crash and timeout rates, steps and fidelity.
-
-        The columns are a two-level index (metric, ``"mean"`` / ``"median"``); :meth:`summary_frame` flattens it.
-        """
+        """Per mode: mean and median over pilots of :data:`SUMMARY_METRICS` (columns: metric, mean/median)."""
         frame = self.to_frame()
         return frame.groupby("mode", sort=False)[list(SUMMARY_METRICS)].agg(["mean", "median"])
 
@@ -151,8 +137,7 @@ class EvaluationResults:
     def __str__(self) -> str:
         frame = self.to_frame()
         columns = ["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "off_target_rate", "out_of_bounds_rate"]
-        columns += ["mean_steps"]
-        columns += ["mean_return", "override_rate", "fidelity", "n_episodes"]
+        columns += ["mean_steps", "mean_return", "override_rate", "fidelity", "n_episodes"]
         return frame[columns].to_string(index=False, float_format=lambda x: f"{x:.3f}")
 
     def plot(self, path: str | pathlib.Path) -> pathlib.Path:
@@ -161,11 +146,7 @@ class EvaluationResults:
 
 
 def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode") -> pathlib.Path:
-    """Box plots over pilots of ``win_rate``, ``crash_rate`` and (when the frame has it) ``fidelity``, one box per
-    value of ``group``; returns the path.
-
-    Boxes are horizontal so that long group labels stay readable; each pilot is a dot.
-    """
+    """Horizontal box plots over pilots (a dot each) of :data:`PLOTTED_RATES` in ``frame``, one box per ``group``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,8 +175,7 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
 
 
 def check_copyable(named: list[tuple[str, Any]]) -> None:
-    """Refuse a pilot that cannot be copied: every episode flies a fresh copy (pilots keep state, lag or fatigue,
-    between steps), so that episodes do not depend on one another.
+    """Refuse a pilot that cannot be copied (every episode flies a fresh copy).
 
     :raises TypeError: naming the pilot, the reason and what to do instead
     """
@@ -219,14 +199,8 @@ def _run_episodes(
     env_kwargs: dict[str, Any],
     progress: tqdm | None,
 ) -> list[EpisodeRecord]:
-    """Fly the episodes ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together.
-
-    A slot that finishes an episode takes the next job (a fresh copy of its pilot, its seed), so the batch stays full
-    across pilots and the policy is called once per step for every running environment. A copilot that learns from
-    outcomes (a ``trust``, or a decoder that remembers pilots; shared mode) learns across a pilot's episodes: then
-    each pilot has its own slot and flies its episodes in seed order, and the copilot is told each outcome
-    (``observe_outcome``), as it would be by one person flying in turn.
-    """
+    """Fly ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together (a finished slot
+    takes the next job). A copilot that learns from outcomes gets one slot per pilot, told each outcome."""
     learns = mode == "shared" and getattr(policy, "learns_from_outcomes", False)
     if learns:
         by_pilot: dict[str, list[tuple[str, Any, int]]] = {}
@@ -304,31 +278,24 @@ def evaluate_shared_control(
     env_kwargs: dict[str, Any] | None = None,
     progress_bar: bool = False,
 ) -> EvaluationResults:
-    """Evaluate a :class:`~sb3_hrlpc.SharedControlPolicy` with each pilot, in three modes, on the same seeds.
+    """Evaluate a :class:`~sb3_hrlpc.SharedControlPolicy` with each pilot, in three modes, on paired seeds.
 
-    - ``"pilot"``: the pilot flies alone (its own action is applied);
-    - ``"agent"``: the agent flies alone and knows the target (greedy action of the policy's member over its
-      allowed actions, on the full 9-float observation);
-    - ``"shared"``: the pilot proposes, the shared-control policy (intent decoder + arbitration) decides.
+    Modes: ``"pilot"`` (the pilot alone), ``"agent"`` (the member's greedy action, target known) and ``"shared"``
+    (the pilot proposes, the copilot decides). Episode ``j`` uses seed ``seed + j`` in every pilot and mode. A copilot
+    that ``learns_from_outcomes`` starts knowing no pilot and, in shared mode, flies each pilot's episodes in seed
+    order in its own environment (``n_envs`` ignored).
 
-    Episode ``j`` of every pilot and mode uses seed ``seed + j`` (the same target and terrain), so modes are compared on
-    paired episodes; the same seed gives the same numbers. Each mode's episodes run in ``n_envs`` environments stepped
-    together (the episodes of all pilots share the batch) with one batched policy call per step. A copilot that learns
-    from each pilot's outcomes (``policy.learns_from_outcomes``: a ``trust``,
-    :class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`, or a decoder that remembers pilots): in shared mode every
-    pilot then flies its episodes in seed order in its own environment (``n_envs`` is ignored), and the copilot
-    starts knowing nothing of any pilot (``policy.reset_pilots``).
-
-    :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode); ``None``
-        will do when ``modes`` is only ``("pilot",)``
+    :param policy: the copilot (its member also flies ``"agent"``); ``None`` will do for ``modes=("pilot",)``
     :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``
     :param n_episodes: episodes per pilot and mode
     :param seed: the first episode's seed
-    :param modes: which of ``"pilot"``, ``"agent"``, ``"shared"`` to run
+    :param modes: which of :data:`MODES` to run
     :param n_envs: environments stepped together
     :param env_kwargs: keyword arguments for :class:`~sb3_hrlpc.envs.LunarLanderTarget`
     :param progress_bar: show a tqdm progress bar over episodes
     :return: the rows (pilot x mode) and the episodes
+    :raises ValueError: for ``n_episodes`` < 1, an unknown mode or a seed that is not a whole number >= 0
+    :raises TypeError: for a policy that is not a ``SharedControlPolicy``, or a pilot that cannot be copied
     """
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
         raise ValueError(f"n_episodes must be a whole number >= 1, got {n_episodes!r}.")

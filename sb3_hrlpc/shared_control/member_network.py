@@ -1,8 +1,7 @@
 """The assisting member's quantile network, standalone: what a copilot file stores of the trained model.
 
-:func:`member_network` copies one member's network out of a trained HRLPC (or QR-DQN) model;
-:class:`AssistingMember` is the small stand-in model a loaded copilot acts with. The format of the file that holds
-them is in :mod:`sb3_hrlpc.shared_control.copilot_file`.
+:func:`member_network` copies it out of a trained HRLPC (or QR-DQN) model; :class:`AssistingMember` is the
+stand-in model a loaded copilot acts with (file format: :mod:`sb3_hrlpc.shared_control.copilot_file`).
 """
 
 from __future__ import annotations
@@ -37,6 +36,7 @@ class QuantileMLP(nn.Module):
     :param n_quantiles: N
     :param activation: a key of :data:`ACTIVATIONS`
     :param dueling: a dueling head (``V + A - mean_a A`` per quantile)
+    :raises CopilotFileError: for an unknown activation
     """
 
     def __init__(
@@ -110,6 +110,7 @@ def member_network(model: Any, member: int | str | None) -> QuantileMLP:
     :param model: an :class:`~sb3_hrlpc.HRLPC`, a loaded :class:`AssistingMember`, or an sb3-contrib QR-DQN
         (``MaskableQRDQN``/``QRDQN``) with an ``MlpPolicy``
     :param member: the HRLPC member (index or name); ``None`` for the other models
+    :raises CopilotFileError: for another model, a non-MLP policy or an activation that cannot be saved
     """
     if isinstance(model, AssistingMember):
         return model.network
@@ -156,10 +157,8 @@ def member_network(model: Any, member: int | str | None) -> QuantileMLP:
 
 # ====================================================================== the loaded model
 class AssistingMember:
-    """What a loaded copilot acts with: one member's quantile network and its constraint.
-
-    It has the part of :class:`~sb3_hrlpc.HRLPC`'s interface that shared control uses (``members``,
-    ``q_values(obs, member)``, ``member_index``, ``best_member``, the spaces), with a single member.
+    """What a loaded copilot acts with: one member's network and constraint, behind the part of
+    :class:`~sb3_hrlpc.HRLPC`'s interface that shared control uses.
 
     :param network: the member's quantile network
     :param constraint: the member's policy constraint ``C_k``
@@ -183,11 +182,10 @@ class AssistingMember:
 
     def member_index(self, member: int | str | None = None) -> int:
         """0 for ``None``, ``0`` or the member's name; anything else is an error."""
-        if member is None or (isinstance(member, (int, np.integer)) and int(member) == 0):
+        name = self.members[0].name
+        if member is None or (isinstance(member, (int, np.integer)) and int(member) == 0) or member == name:
             return 0
-        if member == self.members[0].name:
-            return 0
-        raise KeyError(f"No member {member!r}: this copilot holds the single member {self.members[0].name!r}.")
+        raise KeyError(f"No member {member!r}: this copilot holds the single member {name!r}.")
 
     def best_member(self) -> Any:
         """The single member."""

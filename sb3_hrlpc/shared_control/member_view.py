@@ -14,18 +14,18 @@ from sb3_hrlpc.common.layout import OBS_DIM
 from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
 from sb3_hrlpc.constraints.combine import UnionConstraint
 
-#: Which actions the arbitration's ``Omega`` sets (and ``a*``, ``a'``) run over: ``"constraint"``, the assisting
-#: member's ``C_k(s)``; ``"supported"``, the union of the HRLPC model's active members' constraints (the actions some
-#: member would take, whose values the shared buffer supports); ``"all"``, every action (the paper's eq. 5-6).
+#: What the ``Omega`` sets (and ``a*``, ``a'``) run over: the member's ``C_k(s)``, the union of the active members'
+#: constraints, or every action (the paper's eqs. 5-6; why it is the default: ``docs/results.md``).
 ARBITRATION_ACTIONS = ("constraint", "supported", "all")
 
 
 def arbitration_constraint(model: Any, member_constraint: PolicyConstraint, over: str) -> PolicyConstraint:
-    """The constraint whose allowed actions the arbitration weighs (see :data:`ARBITRATION_ACTIONS`).
+    """The constraint whose actions the arbitration weighs.
 
     :param model: the trained model (an HRLPC model's active members make the ``"supported"`` union)
     :param member_constraint: the assisting member's constraint ``C_k``
-    :param over: ``"constraint"``, ``"supported"`` or ``"all"``
+    :param over: one of :data:`ARBITRATION_ACTIONS`
+    :raises ValueError: for anything else
     """
     if over not in ARBITRATION_ACTIONS:
         raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {over!r}.")
@@ -40,16 +40,14 @@ def arbitration_constraint(model: Any, member_constraint: PolicyConstraint, over
 
 
 class MemberView:
-    """The part of a trained model that shared control needs: Q-values and the constraint of one member.
-
-    Works with :class:`~sb3_hrlpc.HRLPC` (``q_values(obs, member=...)``, ``members`` and ``member_index``) and with
-    sb3-contrib's QR-DQN family (``MaskableQRDQN``, ``QRDQN``): their Q-values are the mean over quantiles of the
-    quantile net.
+    """One member's Q-values and constraint, of an :class:`~sb3_hrlpc.HRLPC` or an sb3-contrib QR-DQN model (Q-values:
+    the mean over quantiles).
 
     :param model: the trained model
-    :param member: the HRLPC member (index or name; ``None``: the best active member), resolved by the model's own
-        ``member_index`` (so an unknown member raises its ``KeyError`` / ``IndexError``); must be ``None`` for other
-        models
+    :param member: the HRLPC member (index or name; ``None``: the best active member, unknown: the model's
+        ``KeyError`` / ``IndexError``); must be ``None`` for other models
+    :raises TypeError: for something that is not such a model (a copilot included)
+    :raises ValueError: for a model of other spaces, or a member of a non-HRLPC model
     """
 
     def __init__(self, model: Any, member: int | str | None) -> None:
@@ -78,6 +76,7 @@ class MemberView:
             self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:
+        """The member's Q-values ``(B, A)``."""
         if hasattr(self.model, "members"):
             return np.asarray(self.model.q_values(observations, member=self.member))
         policy = self.model.policy
@@ -87,7 +86,7 @@ class MemberView:
 
 
 def wrong_model_message(model: Any) -> str:
-    """What to say when ``model`` is not a trained model a copilot can use (an env, a path, a policy, ...)."""
+    """What to say when ``model`` is not a trained model a copilot can use."""
     if isinstance(model, (str, os.PathLike)):
         hint = " (a path: load it first, HRLPC.load(path))"
     elif callable(getattr(model, "step", None)) and callable(getattr(model, "reset", None)):
@@ -101,9 +100,8 @@ def wrong_model_message(model: Any) -> str:
 
 
 def check_model_spaces(model: Any) -> None:
-    """Refuse a model that does not act on the target-conditioned observation of
-    :class:`~sb3_hrlpc.envs.LunarLanderTarget` (``OBS_DIM`` = 9 floats: the state and the target's x) with
-    ``Discrete`` actions: the copilot rebuilds exactly that observation from the decoded target.
+    """Refuse a model that does not act on :class:`~sb3_hrlpc.envs.LunarLanderTarget`'s ``OBS_DIM`` floats with
+    ``Discrete`` actions (the copilot rebuilds that observation from the decoded target).
 
     :raises ValueError: naming the model's spaces and what to train instead
     """
@@ -119,7 +117,7 @@ def check_model_spaces(model: Any) -> None:
 
 
 def check_intent_decoder(intent: Any) -> Any:
-    """Check that ``intent`` is an intent decoder (it has ``initial_state`` and ``step``) and return it."""
+    """Return ``intent`` if it has ``initial_state`` and ``step``; raise a ``TypeError`` otherwise."""
     if callable(getattr(intent, "initial_state", None)) and callable(getattr(intent, "step", None)):
         return intent
     hint = "Pass an IntentDecoder (for example default_intent_decoder()), or None for the default."

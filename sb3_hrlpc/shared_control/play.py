@@ -1,13 +1,8 @@
 """A real person in the loop: fly the lander with the arrow keys while the copilot arbitrates (``hrlpc play``).
 
-The window opens with the first frame already drawn and the keys written in its status bar: the copilot is
-warmed up (one ``predict`` on a throw-away observation, which pays for torch's lazy first-call set-up, seconds on
-a GPU) *before* the window is created, and only pygame's display and font modules are started (``pygame.init()``
-would also start the audio mixer, which can wait seconds for a sound server). Without a display it stops with a
-:class:`~sb3_hrlpc.pilots.keyboard.NoDisplayError` instead of running invisibly.
-
-With ``record_path`` every flight (observations, the person's actions, the applied actions, target, outcome, seed,
-pilot and time) is appended to a flight file in the format of :mod:`sb3_hrlpc.demonstrations`.
+The copilot is warmed up before the window opens, so the first frame is drawn at once. Without a display it stops
+with a :class:`~sb3_hrlpc.pilots.keyboard.NoDisplayError`. With ``record_path`` every flight is appended to a flight
+file of :mod:`sb3_hrlpc.demonstrations`.
 """
 
 from __future__ import annotations
@@ -31,12 +26,8 @@ STATUS_H = 92
 
 
 class PlaySession:
-    """One pygame window in which a person flies, alone or with a shared-control copilot.
-
-    The window shows the lander with the flags at the target, and a status bar: the person's action, the applied
-    action and who is in control on this step (``human`` when the person's action is kept, ``copilot`` when it is
-    replaced or overridden), the score so far, the keys and, at the end, the outcome. Every finished episode is
-    appended to the CSV log ``log_path``, and its flight to ``record_path`` when one is given.
+    """One pygame window in which a person flies, alone or with a copilot; a status bar shows the person's and the
+    applied action, who is in control, the score, the keys and the outcome. Finished episodes go to ``log_path``.
 
     :param policy: a :class:`~sb3_hrlpc.SharedControlPolicy`, or ``None`` to fly solo
     :param pilot: who flies; ``None`` opens a :class:`~sb3_hrlpc.pilots.KeyboardPilot` (arrow keys)
@@ -94,7 +85,7 @@ class PlaySession:
         self.trace: list[dict[str, Any]] = []
 
     def _warm_up(self, policy: Any) -> None:
-        """One throw-away ``predict``, so that torch's first-call set-up happens before the window opens."""
+        """One throw-away ``predict`` (torch's first-call set-up) before the window opens."""
         observation = np.zeros((1, self.env.observation_space.shape[0]), dtype=np.float32)
         observation[0, -self.env.n_actions] = 1.0  # a valid one-hot of the human's action (noop)
         policy.predict(observation, state=None, episode_start=np.ones(1, dtype=bool))

@@ -13,10 +13,7 @@ MAIN_SIDE_SIMILARITY = 0.25
 
 
 def lunar_lander_similarity() -> np.ndarray:
-    """The default similarity ``rho[a, a_h]`` between LunarLander's four discrete actions.
-
-    Actions: 0 no-op, 1 fire the left orientation engine, 2 fire the main engine, 3 fire the right orientation
-    engine. The matrix is symmetric with values in [0, 1]::
+    """The default similarity ``rho[a, a_h]`` between LunarLander's four actions (symmetric, in [0, 1])::
 
                   noop  left  main  right
         noop      1     0.5   0.5   0.5
@@ -24,20 +21,10 @@ def lunar_lander_similarity() -> np.ndarray:
         main      0.5   0.25  1     0.25
         right     0.5   0     0.25  1
 
-    Reasoning, for a human who asked for ``a_h`` but whose action is not good enough to be taken as is:
+    Coasting is the mildest departure from any engine; the side engines push in opposite directions (0); the main
+    engine shares firing with a side engine but acts along another axis (0.25).
 
-    - Each action is most similar to itself (unit diagonal), so a near-optimal human action is kept.
-    - The no-op is moderately similar (0.5) to every engine: coasting is the mildest departure from any
-      single firing, and doing nothing is the natural stand-in when the human's engine is not tolerated.
-    - The left and right orientation engines have mirror-image effects (opposite torque and opposite lateral
-      push), so they are opposite (0): replacing one by the other would fight the human's intent.
-    - The main engine shares with a side engine the fact of firing (slowing the fall, consuming fuel) but acts
-      along another axis, hence partly similar (0.25), less than the no-op.
-
-    So when a side engine is not allowed, the copilot prefers coasting, then the main engine, and takes the
-    opposite side engine only when nothing else is near-optimal.
-
-    :return: a new ``(4, 4)`` float64 array, ``rho[a, a_h]``.
+    :return: a new ``(4, 4)`` float64 array
     """
     rho = np.eye(N_ACTIONS)
     for engine in (FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT):
