@@ -17,7 +17,7 @@ from sb3_hrlpc.shared_control.arbitration import (
     check_min_q_range,
     check_thresholds,
 )
-from sb3_hrlpc.shared_control.trust import OutcomeTrust
+from sb3_hrlpc.shared_control.trust import OutcomeTrust, check_trust
 
 #: The decoders :attr:`CopilotConfig.decoder` names (``hrlpc ... --decoder NAME``).
 DECODER_NAMES = ("bayes", "gain-tolerant", "adaptive", "prior")
@@ -106,22 +106,13 @@ class CopilotConfig:
     similarity: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
-        from sb3_hrlpc.shared_control.member_view import ARBITRATION_ACTIONS, check_override_action
+        from sb3_hrlpc.shared_control.member_view import check_arbitration_actions, check_override_action
 
         if self.rule not in ARBITRATION_RULES:
             raise ValueError(f"Unknown arbitration rule {self.rule!r}; choose from {sorted(ARBITRATION_RULES)}.")
         alpha, beta = check_thresholds(self.alpha, self.beta, self.rule)
-        if self.trust is not None and not isinstance(self.trust, OutcomeTrust):
-            raise TypeError(f"trust must be an OutcomeTrust or None, got {self.trust!r}.")
-        if self.trust is not None and self.rule != "hrlpc":
-            raise ValueError(
-                f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={self.rule!r}: use "
-                "rule='hrlpc', or go without a trust (trust=None)."
-            )
-        if self.arbitration_actions not in ARBITRATION_ACTIONS:
-            raise ValueError(
-                f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {self.arbitration_actions!r}."
-            )
+        check_trust(self.trust, self.rule)
+        check_arbitration_actions(self.arbitration_actions)
         checked = {
             "alpha": alpha,
             "beta": beta,

@@ -19,6 +19,13 @@ from sb3_hrlpc.constraints.combine import UnionConstraint
 ARBITRATION_ACTIONS = ("constraint", "supported", "all")
 
 
+def check_arbitration_actions(value: Any) -> str:
+    """Validate ``arbitration_actions`` (one of :data:`ARBITRATION_ACTIONS`) and return it."""
+    if value not in ARBITRATION_ACTIONS:
+        raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {value!r}.")
+    return value
+
+
 def arbitration_constraint(model: Any, member_constraint: PolicyConstraint, over: str) -> PolicyConstraint:
     """The constraint whose actions the arbitration weighs.
 
@@ -27,9 +34,7 @@ def arbitration_constraint(model: Any, member_constraint: PolicyConstraint, over
     :param over: one of :data:`ARBITRATION_ACTIONS`
     :raises ValueError: for anything else
     """
-    if over not in ARBITRATION_ACTIONS:
-        raise ValueError(f"arbitration_actions must be one of {ARBITRATION_ACTIONS}, got {over!r}.")
-    if over == "all":
+    if check_arbitration_actions(over) == "all":
         return Unconstrained(member_constraint.n_actions)
     if over == "supported" and hasattr(model, "members"):
         active = [m.constraint for m in model.members if m.active]

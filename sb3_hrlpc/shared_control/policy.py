@@ -28,7 +28,7 @@ from sb3_hrlpc.shared_control.member_view import (
     check_override_action,
 )
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
-from sb3_hrlpc.shared_control.trust import OutcomeTrust, check_outcome
+from sb3_hrlpc.shared_control.trust import OutcomeTrust, check_outcome, check_trust
 
 #: Where the shipped copilot lies inside the package.
 PRETRAINED_COPILOT = "data/copilot.zip"
@@ -99,11 +99,7 @@ class SharedControlPolicy:
         self._rule = get_arbitration_rule(rule)
         self.rule = rule
         self.alpha, self.beta = check_thresholds(alpha, beta, rule)
-        if trust is not None and not isinstance(trust, OutcomeTrust):
-            raise TypeError(f"trust must be an OutcomeTrust or None, got {trust!r}.")
-        if trust is not None and rule != "hrlpc":
-            raise ValueError(f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={rule!r}.")
-        self.trust = trust
+        self.trust = check_trust(trust, rule)
         #: the cost budget of the cautious rows (the trust's ``cost_memory``), or None
         self.cautious_budget = None if trust is None or trust.cost_memory is None else CostBudget(trust.cost_memory)
         self.model = model

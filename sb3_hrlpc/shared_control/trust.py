@@ -44,6 +44,18 @@ def check_outcome(outcome: Any) -> str:
     return outcome
 
 
+def check_trust(trust: Any, rule: Any) -> Any:
+    """Return ``trust`` if it is ``None`` or an :class:`OutcomeTrust` under the ``"hrlpc"`` rule; raise otherwise."""
+    if trust is not None and not isinstance(trust, OutcomeTrust):
+        raise TypeError(f"trust must be an OutcomeTrust or None, got {trust!r}.")
+    if trust is not None and rule != "hrlpc":
+        raise ValueError(
+            f"trust needs the 'hrlpc' rule (its cautious beta is HRLPC's beta), got rule={rule!r}: use "
+            "rule='hrlpc', or go without a trust (trust=None)."
+        )
+    return trust
+
+
 def _count_or_none(value: Any, name: str, meaning: str, none: str) -> int | None:
     if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
         raise ValueError(f"{name} must be a positive integer ({meaning}) or None ({none}), got {value!r}.")
@@ -160,4 +172,4 @@ class OutcomeTrust:
         )
 
 
-__all__ = ["OutcomeTrust", "SUCCESS", "check_outcome"]
+__all__ = ["OutcomeTrust", "SUCCESS", "check_outcome", "check_trust"]
