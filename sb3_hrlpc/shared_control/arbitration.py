@@ -63,11 +63,7 @@ def check_thresholds(alpha: Any, beta: Any, rule: str | ArbitrationRule = "hrlpc
     )
 
 
-def _prepare(
-    q_values: Any,
-    human_actions: Any,
-    allowed: Any,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+def _prepare(q_values: Any, human_actions: Any, allowed: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Validate the inputs; return ``q (B, A) float64, human (B,) int64, allowed (B, A) bool, single``."""
     q = np.asarray(q_values)
     if q.dtype == bool or not (np.issubdtype(q.dtype, np.floating) or np.issubdtype(q.dtype, np.integer)):
@@ -229,12 +225,7 @@ class _Omegas:
         return self.allowed & (self.advantage >= threshold[:, None])
 
 
-def _finish(
-    actions: np.ndarray,
-    info: dict[str, np.ndarray],
-    single: bool,
-    return_info: bool,
-) -> Any:
+def _finish(actions: np.ndarray, info: dict[str, np.ndarray], single: bool, return_info: bool) -> Any:
     if single:
         actions = int(actions[0])
         info = {key: (value[0].item() if value[0].ndim == 0 else value[0]) for key, value in info.items()}

@@ -143,10 +143,7 @@ def member_network(model: Any, member: int | str | None) -> QuantileMLP:
     linears = [m for m in quantile_net.quantile_net if isinstance(m, nn.Linear)]
     sizes = [linears[0].in_features, *(layer.out_features for layer in linears[:-1])]
     net = QuantileMLP(
-        sizes,
-        int(model.action_space.n),
-        quantile_net.n_quantiles,
-        _activation_name(quantile_net.activation_fn),
+        sizes, int(model.action_space.n), quantile_net.n_quantiles, _activation_name(quantile_net.activation_fn)
     )
     with th.no_grad():
         for mine, theirs in zip([*net.hidden, net.head], linears, strict=True):
