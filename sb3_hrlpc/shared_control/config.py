@@ -69,6 +69,10 @@ def decoder_from_spec(spec: str | os.PathLike) -> Any:
         ) from None
 
 
+#: The settings a config and its copilot hold under the same name, as they are.
+_POLICY_SETTINGS = tuple("alpha beta rule min_q_range override_action cost_memory member arbitration_actions".split())
+
+
 @dataclasses.dataclass(frozen=True)
 class CopilotConfig:
     """The settings of a :class:`~sb3_hrlpc.SharedControlPolicy` apart from its model, checked when made.
@@ -158,35 +162,17 @@ class CopilotConfig:
 
         return SharedControlPolicy(
             model,
-            alpha=self.alpha,
-            beta=self.beta,
             intent=self.make_decoder() if intent is None else intent,
             similarity=None if self.similarity is None else np.asarray(self.similarity, dtype=float),
-            member=self.member,
-            rule=self.rule,
-            arbitration_actions=self.arbitration_actions,
-            min_q_range=self.min_q_range,
-            override_action=self.override_action,
-            cost_memory=self.cost_memory,
             trust=self.make_trust(),
+            **{name: getattr(self, name) for name in _POLICY_SETTINGS},
         )
 
     @classmethod
     def from_policy(cls, policy: Any) -> CopilotConfig:
         """The settings of an existing copilot (its decoder is copied by :meth:`make_decoder`, not shared)."""
-        return cls(
-            alpha=policy.alpha,
-            beta=policy.beta,
-            rule=policy.rule,
-            min_q_range=policy.min_q_range,
-            override_action=policy.override_action,
-            cost_memory=policy.cost_memory,
-            trust=policy.trust,
-            decoder=policy.intent,
-            member=policy.member,
-            arbitration_actions=policy.arbitration_actions,
-            similarity=policy.similarity,
-        )
+        settings = {name: getattr(policy, name) for name in _POLICY_SETTINGS}
+        return cls(trust=policy.trust, decoder=policy.intent, similarity=policy.similarity, **settings)
 
     @classmethod
     def from_file(cls, path: str | os.PathLike | None = None) -> CopilotConfig:

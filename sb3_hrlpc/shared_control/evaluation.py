@@ -23,6 +23,9 @@ from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 MODES = ("pilot", "agent", "shared")
 #: The per-pilot rates that :meth:`EvaluationResults.summary` averages per mode.
 SUMMARY_METRICS = ("win_rate", "crash_rate", "timeout_rate", "mean_steps", "fidelity")
+#: The outcome rates of a row besides the win rate (column prefix, outcome).
+_OUTCOME_RATES = (("crash", "crashed"), ("timeout", "timeout"), ("off_target", "landed_off_target"))
+_OUTCOME_RATES += (("out_of_bounds", "out_of_bounds"),)
 #: The rates :func:`plot_rates` draws (column, title).
 PLOTTED_RATES = (("win_rate", "Win rate"), ("crash_rate", "Crash rate"), ("fidelity", "Fidelity"))
 
@@ -86,26 +89,13 @@ class EvaluationResults:
             wins = int((outcomes == "landed").sum())
             low, high = wilson_interval(wins, n)
             steps = np.array([e.steps for e in group])
-            rows.append(
-                {
-                    "pilot": pilot,
-                    "mode": mode,
-                    "win_rate": wins / n,
-                    "win_low": low,
-                    "win_high": high,
-                    "crash_rate": float((outcomes == "crashed").mean()),
-                    "timeout_rate": float((outcomes == "timeout").mean()),
-                    "off_target_rate": float((outcomes == "landed_off_target").mean()),
-                    "out_of_bounds_rate": float((outcomes == "out_of_bounds").mean()),
-                    "mean_steps": float(steps.mean()),
-                    "mean_return": float(np.mean([e.episode_return for e in group])),
-                    "override_rate": float(sum(e.overridden_steps for e in group) / max(1, steps.sum())),
-                    "fidelity": float(sum(e.pilot_action_steps for e in group) / steps.sum())
-                    if steps.sum()
-                    else float("nan"),
-                    "n_episodes": n,
-                }
-            )
+            row = {"pilot": pilot, "mode": mode, "win_rate": wins / n, "win_low": low, "win_high": high}
+            row |= {f"{name}_rate": float((outcomes == outcome).mean()) for name, outcome in _OUTCOME_RATES}
+            row["mean_steps"] = float(steps.mean())
+            row["mean_return"] = float(np.mean([e.episode_return for e in group]))
+            row["override_rate"] = float(sum(e.overridden_steps for e in group) / max(1, steps.sum()))
+            fidelity = sum(e.pilot_action_steps for e in group) / steps.sum() if steps.sum() else np.nan
+            rows.append({**row, "fidelity": float(fidelity), "n_episodes": n})
         return rows
 
     def to_frame(self) -> pd.DataFrame:
