@@ -242,18 +242,10 @@ class SharedControlPolicy:
             beta, floor, override = self.trust.beta, self.trust.min_q_range, "member"
         else:
             beta, floor, override = self.beta, self.min_q_range, self.override_action
-        budget = {} if spent is None else {"spent": spent}
-        actions, info = self._rule(
-            q_values[rows],
-            human[rows],
-            self.alpha,
-            beta,
-            similarity=self.similarity,
-            allowed=allowed[rows],
-            return_info=True,
-            min_q_range=floor,
-            **budget,
-        )
+        kwargs = {"similarity": self.similarity, "allowed": allowed[rows], "return_info": True, "min_q_range": floor}
+        if spent is not None:
+            kwargs["spent"] = spent
+        actions, info = self._rule(q_values[rows], human[rows], self.alpha, beta, **kwargs)
         actions = np.asarray(actions, dtype=np.int64)
         if override == "member":
             actions = np.where(info["overridden"], own[rows], actions)
@@ -298,9 +290,7 @@ class SharedControlPolicy:
     def initial_state(self, n_envs: int) -> Any:
         """The state ``predict`` starts ``n_envs`` episodes from (a :class:`CopilotState` with a budget)."""
         decoder_state = self.intent.initial_state(n_envs)
-        if not self._tracks_budget:
-            return decoder_state
-        return CopilotState(decoder_state, np.zeros(n_envs))
+        return CopilotState(decoder_state, np.zeros(n_envs)) if self._tracks_budget else decoder_state
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | pathlib.Path) -> pathlib.Path:
@@ -359,12 +349,9 @@ class SharedControlPolicy:
         try:
             network = member_network.network_from_json(config["network"], tensors)
             constraint = copilot_file.constraint_from_json(config["constraint"])
-            model = member_network.AssistingMember(
-                network,
-                constraint,
-                copilot_file.space_from_json(config["observation_space"]),
-                spaces.Discrete(int(config["action_space"]["n"])),
-            )
+            observation_space = copilot_file.space_from_json(config["observation_space"])
+            action_space = spaces.Discrete(int(config["action_space"]["n"]))
+            model = member_network.AssistingMember(network, constraint, observation_space, action_space)
             kwargs: dict[str, Any] = {
                 "alpha": float(config["alpha"]),
                 "beta": float(config["beta"]),
