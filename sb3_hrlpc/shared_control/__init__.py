@@ -20,7 +20,6 @@ from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
 __all__ = [
-    # the copilot's settings object (shared_control.config) is exported here too
     "AdaptiveIntentDecoder",
     "BayesianIntentDecoder",
     "CalibratedIntentDecoder",

@@ -79,16 +79,9 @@ class CopilotConfig:
 
     What a copilot file stores (:meth:`from_file`), ``hrlpc`` commands change and tuning holds fixed. The defaults
     are those ``hrlpc`` gives a newly trained model; change one with ``dataclasses.replace(config, alpha=0.5)``.
-    Parameters as for :class:`~sb3_hrlpc.SharedControlPolicy`:
+    ``alpha``, ``beta`` (in [0, 1]), ``rule``, ``min_q_range`` (``m``), ``override_action``, ``cost_memory``
+    (``lambda``), ``member`` and ``arbitration_actions`` are those of :class:`~sb3_hrlpc.SharedControlPolicy`.
 
-    :param alpha: ``alpha`` in [0, 1] (``Omega_alpha``)
-    :param beta: ``beta`` in [0, 1] (``Omega_beta``)
-    :param rule: ``"hrlpc"`` or ``"reddy"``
-    :param min_q_range: ``m`` >= 0, the Q-range floor in return units
-    :param override_action: ``"best"`` (``a*``) or ``"member"``
-    :param cost_memory: ``lambda`` in [0, 1) of the cost budget; ``None``: none
-    :param member: the assisting HRLPC member (index or name); ``None``: the best active one
-    :param arbitration_actions: ``"all"``, ``"constraint"`` or ``"supported"``
     :param trust: an :class:`~sb3_hrlpc.shared_control.OutcomeTrust` whose settings each copilot gets afresh
     :param decoder: a name of :data:`DECODER_NAMES`, a decoder file's path, a decoder (each copilot gets a copy) or
         a function returning one; ``None``: ``"bayes"``

@@ -54,7 +54,6 @@ class CopilotFileError(ValueError):
     """A file that is not a readable copilot: missing parts, corrupt, foreign or unsafe (pickled)."""
 
 
-# ====================================================================== decoder and constraint configs
 def _pilot_by_name(name: str) -> Any:
     """A fresh pilot of the populations called ``name``, or ``None``."""
     from sb3_hrlpc.pilots.populations import make_pilot
@@ -192,7 +191,6 @@ def constraint_from_json(config: dict[str, Any]) -> PolicyConstraint:
         raise CopilotFileError(f"The copilot's constraint cannot be rebuilt: {e.args[0] if e.args else e}") from e
 
 
-# ====================================================================== the archive
 @dataclasses.dataclass(frozen=True)
 class SafeArchive:
     """One kind of safe file: a zip of a JSON configuration (``config_name``) and ``weights.safetensors``.

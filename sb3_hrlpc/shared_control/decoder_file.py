@@ -127,7 +127,6 @@ def _check_class(data: Any, shown: str, base: type[IntentDecoder]) -> None:
         raise TypeError(f"{shown} holds a {name}, not a {base.__name__}; load it with IntentDecoder.load.")
 
 
-# ====================================================================== files of the format before this one
 def _is_torch_file(source: str | os.PathLike | BinaryIO) -> bool:
     """Whether ``source`` is what ``torch.save`` writes (a zip holding ``<name>/data.pkl``, or a bare pickle)."""
     if isinstance(source, (str, os.PathLike)):

@@ -207,15 +207,14 @@ def _run_episodes(
     observations = np.zeros((n_envs, *envs[0].observation_space.shape), dtype=np.float32)
     active = np.zeros(n_envs, dtype=bool)
     episode_start = np.ones(n_envs, dtype=bool)
-    returns, steps, overridden = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
-    kept = np.zeros(n_envs, dtype=int)  # steps on which the executed action was the pilot's own
+    returns, steps, kept = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
 
     def start_next(i: int) -> None:
         name, pilot, seed = slot_job[i] = queues[i].pop(0)
         envs[i].pilot = copy.deepcopy(pilot)  # pilots keep state (laggy, fatigue): every episode gets its own copy
         observations[i] = envs[i].reset(seed=seed)[0]
         active[i], episode_start[i] = True, True
-        returns[i], steps[i], overridden[i], kept[i] = 0.0, 0, 0, 0
+        returns[i], steps[i], kept[i] = 0.0, 0, 0
 
     for i in range(n_envs):
         start_next(i)
@@ -235,12 +234,11 @@ def _run_episodes(
             obs, reward, terminated, truncated, info = envs[i].step(int(actions[i]))
             returns[i] += reward
             steps[i] += 1
-            overridden[i] += int(actions[i] != human[i])
-            kept[i] += int(actions[i] == human[i])
+            kept[i] += int(actions[i] == human[i])  # the executed action was the pilot's own
             observations[i] = obs
             if terminated or truncated:
                 name, _, seed = slot_job[i]
-                shared_overrides = int(overridden[i]) if mode == "shared" else 0
+                shared_overrides = int(steps[i] - kept[i]) if mode == "shared" else 0
                 record = EpisodeRecord(
                     name, mode, seed, info["outcome"], int(steps[i]), float(returns[i]), shared_overrides, int(kept[i])
                 )

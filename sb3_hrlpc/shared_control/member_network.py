@@ -27,7 +27,6 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
 }
 
 
-# ====================================================================== the member's network
 class QuantileMLP(nn.Module):
     """One member's QR-DQN quantile network, standalone: ``obs (B, obs_dim) -> quantiles (B, N, A)``.
 
@@ -152,7 +151,6 @@ def member_network(model: Any, member: int | str | None) -> QuantileMLP:
     return net
 
 
-# ====================================================================== the loaded model
 class AssistingMember:
     """What a loaded copilot acts with: one member's network and constraint, behind the part of
     :class:`~sb3_hrlpc.HRLPC`'s interface that shared control uses.

@@ -292,7 +292,6 @@ class SharedControlPolicy:
         decoder_state = self.intent.initial_state(n_envs)
         return CopilotState(decoder_state, np.zeros(n_envs)) if self._tracks_budget else decoder_state
 
-    # ------------------------------------------------------------------ persistence
     def save(self, path: str | pathlib.Path) -> pathlib.Path:
         """Save the copilot (atomically) in the safe format of :mod:`~sb3_hrlpc.shared_control.copilot_file`.
 
