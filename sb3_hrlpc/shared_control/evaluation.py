@@ -164,6 +164,9 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
     return path
 
 
+_Job = tuple[str, Any, int]  # an episode to fly: pilot name, pilot, seed
+
+
 def check_copyable(named: list[tuple[str, Any]]) -> None:
     """Refuse a pilot that cannot be copied (every episode flies a fresh copy).
 
@@ -182,18 +185,13 @@ def check_copyable(named: list[tuple[str, Any]]) -> None:
 
 
 def _run_episodes(
-    policy: Any,
-    jobs: Sequence[tuple[str, Any, int]],
-    mode: str,
-    n_envs: int,
-    env_kwargs: dict[str, Any],
-    progress: tqdm | None,
+    policy: Any, jobs: Sequence[_Job], mode: str, n_envs: int, env_kwargs: dict[str, Any], progress: tqdm
 ) -> list[EpisodeRecord]:
     """Fly ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together (a finished slot
     takes the next job). A copilot that learns from outcomes gets one slot per pilot, told each outcome."""
     learns = mode == "shared" and getattr(policy, "learns_from_outcomes", False)
     if learns:
-        by_pilot: dict[str, list[tuple[str, Any, int]]] = {}
+        by_pilot: dict[str, list[_Job]] = {}
         for job in jobs:
             by_pilot.setdefault(job[0], []).append(job)
         queues = list(by_pilot.values())
@@ -203,7 +201,7 @@ def _run_episodes(
         n_envs = max(1, min(n_envs, len(jobs)))
         queues = [list(jobs)] * n_envs  # one queue, shared by every slot
     envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(jobs[0][1])) for _ in range(n_envs)]
-    slot_job: list[tuple[str, Any, int]] = [jobs[0]] * n_envs
+    slot_job: list[_Job] = [jobs[0]] * n_envs
     observations = np.zeros((n_envs, *envs[0].observation_space.shape), dtype=np.float32)
     active = np.zeros(n_envs, dtype=bool)
     episode_start = np.ones(n_envs, dtype=bool)
@@ -245,8 +243,7 @@ def _run_episodes(
                 records.append(record)
                 if learns:
                     policy.observe_outcome(info["outcome"], env=i)
-                if progress is not None:
-                    progress.update(1)
+                progress.update(1)
                 if queues[i]:
                     start_next(i)
                 else:

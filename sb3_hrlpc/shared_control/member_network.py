@@ -117,13 +117,8 @@ def member_network(model: Any, member: int | str | None) -> QuantileMLP:
         ensemble = model.quantile_net
         _check_flatten(ensemble)
         k = model.member_index(member)
-        net = QuantileMLP(
-            [ensemble.features_dim, *ensemble.net_arch],
-            ensemble.n_actions,
-            ensemble.n_quantiles,
-            _activation_name(ensemble.activation_fn),
-            ensemble.dueling,
-        )
+        sizes, activation = [ensemble.features_dim, *ensemble.net_arch], _activation_name(ensemble.activation_fn)
+        net = QuantileMLP(sizes, ensemble.n_actions, ensemble.n_quantiles, activation, ensemble.dueling)
         layers = [*zip(net.hidden, ensemble.hidden, strict=True), (net.head, ensemble.head)]
         if ensemble.value_head is not None:
             layers.append((net.value_head, ensemble.value_head))
