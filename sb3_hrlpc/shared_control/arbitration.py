@@ -229,9 +229,7 @@ def _finish(actions: np.ndarray, info: dict[str, np.ndarray], single: bool, retu
     if single:
         actions = int(actions[0])
         info = {key: (value[0].item() if value[0].ndim == 0 else value[0]) for key, value in info.items()}
-    if return_info:
-        return actions, info
-    return actions
+    return (actions, info) if return_info else actions
 
 
 def arbitrate(

@@ -133,27 +133,22 @@ def _is_torch_file(source: str | os.PathLike | BinaryIO) -> bool:
         if not os.path.isfile(source):
             return False
         with open(source, "rb") as file:
-            return _holds_torch_file(file)
+            return _is_torch_file(file)
     start = source.tell()
     try:
-        return _holds_torch_file(source)
+        if source.read(1) == b"\x80":  # the PROTO opcode that starts a pickle (torch's format before its zip files)
+            return True
+        source.seek(start)
+        try:
+            if not zipfile.is_zipfile(source):
+                return False
+            source.seek(start)
+            with zipfile.ZipFile(source) as archive:
+                return any(name.endswith("/data.pkl") for name in archive.namelist())
+        except (OSError, zipfile.BadZipFile):
+            return False
     finally:
         source.seek(start)
-
-
-def _holds_torch_file(file: BinaryIO) -> bool:
-    start = file.tell()
-    if file.read(1) == b"\x80":  # the PROTO opcode that starts a pickle (torch's format before its zip files)
-        return True
-    file.seek(start)
-    try:
-        if not zipfile.is_zipfile(file):
-            return False
-        file.seek(start)
-        with zipfile.ZipFile(file) as archive:
-            return any(name.endswith("/data.pkl") for name in archive.namelist())
-    except (OSError, zipfile.BadZipFile):
-        return False
 
 
 def _load_torch_file(

@@ -77,8 +77,7 @@ class MemberView:
                     f"member={member!r} is only meaningful for an HRLPC model, got {type(model).__name__}."
                 )
             self.member = None
-            n_actions = int(model.action_space.n)
-            self.constraint = getattr(model, "constraint", None) or Unconstrained(n_actions)
+            self.constraint = getattr(model, "constraint", None) or Unconstrained(int(model.action_space.n))
 
     def q_values(self, observations: np.ndarray) -> np.ndarray:
         """The member's Q-values ``(B, A)``."""

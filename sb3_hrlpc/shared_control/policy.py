@@ -37,9 +37,7 @@ PRETRAINED_COPILOT = "data/copilot.zip"
 def pretrained_copilot_path() -> pathlib.Path | None:
     """The path of the copilot shipped in the package, or ``None`` when this installation has none."""
     resource = importlib.resources.files("sb3_hrlpc").joinpath(PRETRAINED_COPILOT)
-    if not resource.is_file():
-        return None
-    return pathlib.Path(str(resource))
+    return pathlib.Path(str(resource)) if resource.is_file() else None
 
 
 class CopilotState(NamedTuple):

@@ -56,6 +56,10 @@ def check_trust(trust: Any, rule: Any) -> Any:
     return trust
 
 
+#: The settings :meth:`OutcomeTrust.to_dict` stores, in this order.
+_SETTINGS = ("beta", "min_q_range", "patience", "cost_memory", "relax_budget", "probation")
+
+
 def _count_or_none(value: Any, name: str, meaning: str, none: str) -> int | None:
     if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
         raise ValueError(f"{name} must be a positive integer ({meaning}) or None ({none}), got {value!r}.")
@@ -144,14 +148,7 @@ class OutcomeTrust:
 
     def to_dict(self) -> dict[str, Any]:
         """The settings (not the per-pilot state) as plain JSON values."""
-        return {
-            "beta": self.beta,
-            "min_q_range": self.min_q_range,
-            "patience": self.patience,
-            "cost_memory": self.cost_memory,
-            "relax_budget": self.relax_budget,
-            "probation": self.probation,
-        }
+        return {name: getattr(self, name) for name in _SETTINGS}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> OutcomeTrust:
