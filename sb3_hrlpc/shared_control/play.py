@@ -205,14 +205,12 @@ def play(
 ) -> list[dict[str, Any]]:
     """Open a window and fly ``n_episodes`` episodes (see :class:`PlaySession`); returns the log rows.
 
-    :param policy: the copilot, or ``None`` to fly solo
+    ``policy``, ``log_path``, ``pilot``, ``fps`` and ``record_path`` are those of :class:`PlaySession`.
+
     :param n_episodes: how many episodes (the session ends earlier when the person quits)
     :param seed: episode ``i`` resets the env with ``seed + i`` (``None``: random episodes)
-    :param log_path: CSV file the episodes are appended to
-    :param pilot: who flies; ``None`` is the keyboard
-    :param fps: frames per second
     :param max_steps: cut each episode after this many steps
-    :param record_path: flight file each flight is appended to (:mod:`sb3_hrlpc.demonstrations`)
+    :raises ValueError: when ``n_episodes`` is not a positive integer
     """
     if int(n_episodes) != n_episodes or n_episodes < 1:
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}.")

@@ -303,14 +303,10 @@ class SharedControlPolicy:
         check_thresholds(self.alpha, self.beta, self.rule)  # set after construction: never write a file load refuses
         network = member_network.member_network(self.model, self.view.member)
         tensors = member_network.network_tensors(network)
+        settings = ("alpha", "beta", "rule", "min_q_range", "override_action", "cost_memory")
         config = {
             "sb3_hrlpc_version": __version__,
-            "alpha": self.alpha,
-            "beta": self.beta,
-            "rule": self.rule,
-            "min_q_range": self.min_q_range,
-            "override_action": self.override_action,
-            "cost_memory": self.cost_memory,
+            **{name: getattr(self, name) for name in settings},
             "trust": None if self.trust is None else self.trust.to_dict(),
             "member": self.constraint.name,
             "constraint": copilot_file.constraint_to_json(self.constraint),
