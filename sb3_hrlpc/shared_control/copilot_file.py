@@ -146,12 +146,9 @@ def decoder_to_json(decoder: Any, tensors: dict[str, th.Tensor]) -> dict[str, An
             "decoder and pass intent=... to SharedControlPolicy.load."
         )
     data = decoder.to_dict()
-    return {
-        "class": data["class"],
-        "format_version": data.get("format_version", 1),
-        "config": _encode(data["config"], tensors, "decoder.config"),
-        "weights": _encode(dict(data.get("weights", {})), tensors, "decoder.weights"),
-    }
+    head = {"class": data["class"], "format_version": data.get("format_version", 1)}
+    config = _encode(data["config"], tensors, "decoder.config")
+    return {**head, "config": config, "weights": _encode(dict(data.get("weights", {})), tensors, "decoder.weights")}
 
 
 def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor], base: type | None = None) -> Any:
@@ -161,14 +158,9 @@ def decoder_from_json(data: dict[str, Any], tensors: dict[str, th.Tensor], base:
     """
     from sb3_hrlpc.shared_control.intent import IntentDecoder
 
-    return (base or IntentDecoder).from_dict(
-        {
-            "class": data["class"],
-            "format_version": data["format_version"],
-            "config": _decode(data["config"], tensors),
-            "weights": _decode(data["weights"], tensors),
-        }
-    )
+    saved = {"class": data["class"], "format_version": data["format_version"]}
+    saved |= {"config": _decode(data["config"], tensors), "weights": _decode(data["weights"], tensors)}
+    return (base or IntentDecoder).from_dict(saved)
 
 
 def constraint_to_json(constraint: PolicyConstraint) -> dict[str, Any]:
