@@ -23,6 +23,9 @@ from sb3_hrlpc.shared_control.policy import SharedControlPolicy
 MODES = ("pilot", "agent", "shared")
 #: The per-pilot rates that :meth:`EvaluationResults.summary` averages per mode.
 SUMMARY_METRICS = ("win_rate", "crash_rate", "timeout_rate", "mean_steps", "fidelity")
+#: The outcome rates of a row besides the win rate (column prefix, outcome).
+_OUTCOME_RATES = (("crash", "crashed"), ("timeout", "timeout"), ("off_target", "landed_off_target"))
+_OUTCOME_RATES += (("out_of_bounds", "out_of_bounds"),)
 #: The rates :func:`plot_rates` draws (column, title).
 PLOTTED_RATES = (("win_rate", "Win rate"), ("crash_rate", "Crash rate"), ("fidelity", "Fidelity"))
 
@@ -37,10 +40,9 @@ class EpisodeRecord:
     outcome: str
     steps: int
     episode_return: float
-    #: steps on which the copilot's arbitration replaced the human's proposal (shared control only; 0 otherwise)
+    #: steps on which the arbitration replaced the human's proposal (shared mode only; 0 otherwise)
     overridden_steps: int
-    #: steps on which the executed action was the pilot's own action (every step when the pilot flies alone; when
-    #: the agent flies alone, the steps on which it happened to do what the pilot proposed)
+    #: steps on which the executed action was the pilot's proposal
     pilot_action_steps: int = 0
 
     @property
@@ -62,23 +64,13 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 class EvaluationResults:
     """Rows of an evaluation (one per pilot and mode) and the episodes behind them.
 
-    ``rows`` is a list of dicts with ``pilot``, ``mode``, ``win_rate`` (with a 95% Wilson interval ``win_low`` /
-    ``win_high``), ``crash_rate``, ``timeout_rate``, ``off_target_rate``, ``out_of_bounds_rate``, ``mean_steps``,
-    ``mean_return``, ``override_rate``, ``fidelity`` and ``n_episodes``. ``str(results)`` is a table; :meth:`to_csv`
-    and :meth:`plot` write files.
+    ``rows``: dicts with ``pilot``, ``mode``, ``win_rate`` (95% Wilson interval ``win_low`` / ``win_high``),
+    ``crash_rate``, ``timeout_rate``, ``off_target_rate``, ``out_of_bounds_rate``, ``mean_steps``, ``mean_return``,
+    ``override_rate`` (shared mode only, 0 otherwise), ``fidelity`` and ``n_episodes``. ``str(results)`` is a table.
 
-    ``fidelity`` is the share of steps (over all the row's episodes) on which the executed action is the human's own
-    action, the pilot's proposal for that step. The pilot proposes at every step in every mode (the pilot of a
-    :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` acts on each observation, its proposal is ``env.pilot_action`` and the
-    one-hot at the end of the observation), so fidelity is defined in all three modes:
-
-    - ``"pilot"``: 1.0, the pilot's action is always executed;
-    - ``"shared"``: the share of steps on which the arbitration kept the human's action, ``1 - override_rate``;
-    - ``"agent"``: the share of steps on which the agent, flying alone, chose what the pilot proposed (its
-      agreement with the human; it is not shown the proposal).
-
-    ``override_rate`` counts the copilot's overrides, so it is 0 outside shared control: with the agent alone,
-    ``1 - fidelity`` is its disagreement with the pilot, not an override.
+    ``fidelity`` is the share of steps on which the executed action is the pilot's proposal (it proposes in every
+    mode): 1.0 for ``"pilot"``, ``1 - override_rate`` for ``"shared"``, the agent's agreement with the pilot for
+    ``"agent"``.
     """
 
     def __init__(self, episodes: Sequence[EpisodeRecord]) -> None:
@@ -97,26 +89,13 @@ class EvaluationResults:
             wins = int((outcomes == "landed").sum())
             low, high = wilson_interval(wins, n)
             steps = np.array([e.steps for e in group])
-            rows.append(
-                {
-                    "pilot": pilot,
-                    "mode": mode,
-                    "win_rate": wins / n,
-                    "win_low": low,
-                    "win_high": high,
-                    "crash_rate": float((outcomes == "crashed").mean()),
-                    "timeout_rate": float((outcomes == "timeout").mean()),
-                    "off_target_rate": float((outcomes == "landed_off_target").mean()),
-                    "out_of_bounds_rate": float((outcomes == "out_of_bounds").mean()),
-                    "mean_steps": float(steps.mean()),
-                    "mean_return": float(np.mean([e.episode_return for e in group])),
-                    "override_rate": float(sum(e.overridden_steps for e in group) / max(1, steps.sum())),
-                    "fidelity": float(sum(e.pilot_action_steps for e in group) / steps.sum())
-                    if steps.sum()
-                    else float("nan"),
-                    "n_episodes": n,
-                }
-            )
+            row = {"pilot": pilot, "mode": mode, "win_rate": wins / n, "win_low": low, "win_high": high}
+            row |= {f"{name}_rate": float((outcomes == outcome).mean()) for name, outcome in _OUTCOME_RATES}
+            row["mean_steps"] = float(steps.mean())
+            row["mean_return"] = float(np.mean([e.episode_return for e in group]))
+            row["override_rate"] = float(sum(e.overridden_steps for e in group) / max(1, steps.sum()))
+            fidelity = sum(e.pilot_action_steps for e in group) / steps.sum() if steps.sum() else np.nan
+            rows.append({**row, "fidelity": float(fidelity), "n_episodes": n})
         return rows
 
     def to_frame(self) -> pd.DataFrame:
@@ -135,10 +114,7 @@ class EvaluationResults:
         return path
 
     def summary(self) -> pd.DataFrame:
-        """Per mode: the mean and median over pilots of the win, crash and timeout rates, steps and fidelity.
-
-        The columns are a two-level index (metric, ``"mean"`` / ``"median"``); :meth:`summary_frame` flattens it.
-        """
+        """Per mode: mean and median over pilots of :data:`SUMMARY_METRICS` (columns: metric, mean/median)."""
         frame = self.to_frame()
         return frame.groupby("mode", sort=False)[list(SUMMARY_METRICS)].agg(["mean", "median"])
 
@@ -151,8 +127,7 @@ class EvaluationResults:
     def __str__(self) -> str:
         frame = self.to_frame()
         columns = ["pilot", "mode", "win_rate", "crash_rate", "timeout_rate", "off_target_rate", "out_of_bounds_rate"]
-        columns += ["mean_steps"]
-        columns += ["mean_return", "override_rate", "fidelity", "n_episodes"]
+        columns += ["mean_steps", "mean_return", "override_rate", "fidelity", "n_episodes"]
         return frame[columns].to_string(index=False, float_format=lambda x: f"{x:.3f}")
 
     def plot(self, path: str | pathlib.Path) -> pathlib.Path:
@@ -161,11 +136,7 @@ class EvaluationResults:
 
 
 def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode") -> pathlib.Path:
-    """Box plots over pilots of ``win_rate``, ``crash_rate`` and (when the frame has it) ``fidelity``, one box per
-    value of ``group``; returns the path.
-
-    Boxes are horizontal so that long group labels stay readable; each pilot is a dot.
-    """
+    """Horizontal box plots over pilots (a dot each) of :data:`PLOTTED_RATES` in ``frame``, one box per ``group``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -193,9 +164,11 @@ def plot_rates(frame: pd.DataFrame, path: str | pathlib.Path, group: str = "mode
     return path
 
 
+_Job = tuple[str, Any, int]  # an episode to fly: pilot name, pilot, seed
+
+
 def check_copyable(named: list[tuple[str, Any]]) -> None:
-    """Refuse a pilot that cannot be copied: every episode flies a fresh copy (pilots keep state, lag or fatigue,
-    between steps), so that episodes do not depend on one another.
+    """Refuse a pilot that cannot be copied (every episode flies a fresh copy).
 
     :raises TypeError: naming the pilot, the reason and what to do instead
     """
@@ -212,24 +185,13 @@ def check_copyable(named: list[tuple[str, Any]]) -> None:
 
 
 def _run_episodes(
-    policy: Any,
-    jobs: Sequence[tuple[str, Any, int]],
-    mode: str,
-    n_envs: int,
-    env_kwargs: dict[str, Any],
-    progress: tqdm | None,
+    policy: Any, jobs: Sequence[_Job], mode: str, n_envs: int, env_kwargs: dict[str, Any], progress: tqdm
 ) -> list[EpisodeRecord]:
-    """Fly the episodes ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together.
-
-    A slot that finishes an episode takes the next job (a fresh copy of its pilot, its seed), so the batch stays full
-    across pilots and the policy is called once per step for every running environment. A copilot that learns from
-    outcomes (a ``trust``, or a decoder that remembers pilots; shared mode) learns across a pilot's episodes: then
-    each pilot has its own slot and flies its episodes in seed order, and the copilot is told each outcome
-    (``observe_outcome``), as it would be by one person flying in turn.
-    """
+    """Fly ``jobs`` = ``(pilot name, pilot, seed)`` in ``n_envs`` environments stepped together (a finished slot
+    takes the next job). A copilot that learns from outcomes gets one slot per pilot, told each outcome."""
     learns = mode == "shared" and getattr(policy, "learns_from_outcomes", False)
     if learns:
-        by_pilot: dict[str, list[tuple[str, Any, int]]] = {}
+        by_pilot: dict[str, list[_Job]] = {}
         for job in jobs:
             by_pilot.setdefault(job[0], []).append(job)
         queues = list(by_pilot.values())
@@ -239,19 +201,18 @@ def _run_episodes(
         n_envs = max(1, min(n_envs, len(jobs)))
         queues = [list(jobs)] * n_envs  # one queue, shared by every slot
     envs = [SharedAutonomyEnv(LunarLanderTarget(**env_kwargs), copy.deepcopy(jobs[0][1])) for _ in range(n_envs)]
-    slot_job: list[tuple[str, Any, int]] = [jobs[0]] * n_envs
+    slot_job: list[_Job] = [jobs[0]] * n_envs
     observations = np.zeros((n_envs, *envs[0].observation_space.shape), dtype=np.float32)
     active = np.zeros(n_envs, dtype=bool)
     episode_start = np.ones(n_envs, dtype=bool)
-    returns, steps, overridden = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
-    kept = np.zeros(n_envs, dtype=int)  # steps on which the executed action was the pilot's own
+    returns, steps, kept = np.zeros(n_envs), np.zeros(n_envs, dtype=int), np.zeros(n_envs, dtype=int)
 
     def start_next(i: int) -> None:
         name, pilot, seed = slot_job[i] = queues[i].pop(0)
         envs[i].pilot = copy.deepcopy(pilot)  # pilots keep state (laggy, fatigue): every episode gets its own copy
         observations[i] = envs[i].reset(seed=seed)[0]
         active[i], episode_start[i] = True, True
-        returns[i], steps[i], overridden[i], kept[i] = 0.0, 0, 0, 0
+        returns[i], steps[i], kept[i] = 0.0, 0, 0
 
     for i in range(n_envs):
         start_next(i)
@@ -271,20 +232,18 @@ def _run_episodes(
             obs, reward, terminated, truncated, info = envs[i].step(int(actions[i]))
             returns[i] += reward
             steps[i] += 1
-            overridden[i] += int(actions[i] != human[i])
-            kept[i] += int(actions[i] == human[i])
+            kept[i] += int(actions[i] == human[i])  # the executed action was the pilot's own
             observations[i] = obs
             if terminated or truncated:
                 name, _, seed = slot_job[i]
-                shared_overrides = int(overridden[i]) if mode == "shared" else 0
+                shared_overrides = int(steps[i] - kept[i]) if mode == "shared" else 0
                 record = EpisodeRecord(
                     name, mode, seed, info["outcome"], int(steps[i]), float(returns[i]), shared_overrides, int(kept[i])
                 )
                 records.append(record)
                 if learns:
                     policy.observe_outcome(info["outcome"], env=i)
-                if progress is not None:
-                    progress.update(1)
+                progress.update(1)
                 if queues[i]:
                     start_next(i)
                 else:
@@ -304,31 +263,24 @@ def evaluate_shared_control(
     env_kwargs: dict[str, Any] | None = None,
     progress_bar: bool = False,
 ) -> EvaluationResults:
-    """Evaluate a :class:`~sb3_hrlpc.SharedControlPolicy` with each pilot, in three modes, on the same seeds.
+    """Evaluate a :class:`~sb3_hrlpc.SharedControlPolicy` with each pilot, in three modes, on paired seeds.
 
-    - ``"pilot"``: the pilot flies alone (its own action is applied);
-    - ``"agent"``: the agent flies alone and knows the target (greedy action of the policy's member over its
-      allowed actions, on the full 9-float observation);
-    - ``"shared"``: the pilot proposes, the shared-control policy (intent decoder + arbitration) decides.
+    Modes: ``"pilot"`` (the pilot alone), ``"agent"`` (the member's greedy action, target known) and ``"shared"``
+    (the pilot proposes, the copilot decides). Episode ``j`` uses seed ``seed + j`` in every pilot and mode. A copilot
+    that ``learns_from_outcomes`` starts knowing no pilot and, in shared mode, flies each pilot's episodes in seed
+    order in its own environment (``n_envs`` ignored).
 
-    Episode ``j`` of every pilot and mode uses seed ``seed + j`` (the same target and terrain), so modes are compared on
-    paired episodes; the same seed gives the same numbers. Each mode's episodes run in ``n_envs`` environments stepped
-    together (the episodes of all pilots share the batch) with one batched policy call per step. A copilot that learns
-    from each pilot's outcomes (``policy.learns_from_outcomes``: a ``trust``,
-    :class:`~sb3_hrlpc.shared_control.trust.OutcomeTrust`, or a decoder that remembers pilots): in shared mode every
-    pilot then flies its episodes in seed order in its own environment (``n_envs`` is ignored), and the copilot
-    starts knowing nothing of any pilot (``policy.reset_pilots``).
-
-    :param policy: the shared-control policy (its model and member are also used for the ``"agent"`` mode); ``None``
-        will do when ``modes`` is only ``("pilot",)``
+    :param policy: the copilot (its member also flies ``"agent"``); ``None`` will do for ``modes=("pilot",)``
     :param pilots: a mapping name -> pilot, or a list of pilots with a ``name``
     :param n_episodes: episodes per pilot and mode
     :param seed: the first episode's seed
-    :param modes: which of ``"pilot"``, ``"agent"``, ``"shared"`` to run
+    :param modes: which of :data:`MODES` to run
     :param n_envs: environments stepped together
     :param env_kwargs: keyword arguments for :class:`~sb3_hrlpc.envs.LunarLanderTarget`
     :param progress_bar: show a tqdm progress bar over episodes
     :return: the rows (pilot x mode) and the episodes
+    :raises ValueError: for ``n_episodes`` < 1, an unknown mode or a seed that is not a whole number >= 0
+    :raises TypeError: for a policy that is not a ``SharedControlPolicy``, or a pilot that cannot be copied
     """
     if isinstance(n_episodes, bool) or int(n_episodes) != n_episodes or n_episodes < 1:
         raise ValueError(f"n_episodes must be a whole number >= 1, got {n_episodes!r}.")
