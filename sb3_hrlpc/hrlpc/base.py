@@ -1,8 +1,4 @@
-"""The base class of HRLPC: SB3's off-policy rollouts for an ensemble of members that explore whole episodes.
-
-:class:`EpisodicEnsembleAlgorithm` is to :class:`~sb3_hrlpc.hrlpc.HRLPC` what SB3's ``OffPolicyAlgorithm`` is to
-``DQN``: the collection loop and its bookkeeping, so that the algorithm's file holds the algorithm.
-"""
+"""The base class of HRLPC: SB3's off-policy rollouts for an ensemble of members that explore whole episodes."""
 
 from __future__ import annotations
 
@@ -37,29 +33,12 @@ __all__ = ["EpisodicEnsembleAlgorithm"]
 
 
 class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
-    """An off-policy algorithm over an ensemble of members in which one member explores each whole episode, and
-    the updates run after each episode (or on any SB3 ``train_freq``).
+    """An off-policy algorithm over an ensemble of members, one of which explores each whole episode.
 
-    Its one job is the ensemble's rollouts: who explores, how a member acts, what is stored and the episode
-    bookkeeping. The subclass (:class:`~sb3_hrlpc.hrlpc.HRLPC`) brings the networks, the updates (``train``,
-    ``_on_step``) and what is done with a finished episode (:meth:`_process_finished_episodes`). One episode:
-
-    - :meth:`start_episode`: the bandit (:attr:`scheduler`) picks the exploring member among the active ones;
-      :meth:`_setup_learn` does so for every env whenever SB3 resets the env, and
-      :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which :meth:`_init_callback` puts in front of the
-      user's callbacks, at each episode end, after crediting the return;
-    - :meth:`_sample_action`: each env's member acts epsilon-greedily among the actions its constraint allows
-      (random allowed actions before ``learning_starts``);
-    - :meth:`_store_transition`: what the replay buffer stored goes to :attr:`episodes`, which closes the episode
-      when it ends;
-    - :meth:`collect_rollouts` (before each rollout, so after the previous update) and :meth:`learn` (at its end)
-      hand the closed episodes to :meth:`_process_finished_episodes`.
-
-    It also holds the member queries (:meth:`member_index`, :meth:`best_member`, :meth:`q_values`,
-    :meth:`members_table`, ...) and the ensemble's own generator (:meth:`set_random_seed`). The subclass's
-    ``__init__`` calls :meth:`_init_episode_state` and sets ``exploration_rate`` (the epsilon of
-    :meth:`_sample_action`) and ``looser_check_observations`` (how many replay observations
-    :meth:`_sample_observations` draws); its ``_setup_model`` creates the :attr:`members` and the :attr:`scheduler`.
+    It holds the rollouts (who explores, acting, storing, episode bookkeeping) and the member queries; the
+    subclass brings the networks, ``train``, ``_on_step`` and :meth:`_process_finished_episodes`. Its ``__init__``
+    calls :meth:`_init_episode_state` and sets ``exploration_rate`` and ``looser_check_observations``; its
+    ``_setup_model`` creates :attr:`members` and :attr:`scheduler`.
     """
 
     policy: HRLPCPolicy
@@ -67,8 +46,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
     looser_check_observations: int
 
     def _init_episode_state(self) -> None:
-        """The members, the bandit, the episodes and the episode counters, all empty (``_setup_model`` creates the
-        members and the bandit, ``load`` restores everything)."""
+        """Empty members, bandit, episodes and counters (filled by ``_setup_model`` or ``load``)."""
         self.members: list[MemberRecord] = []
         self.scheduler: UCBScheduler | None = None
         self.episodes = EpisodeTracker()
@@ -99,8 +77,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return self.best_member().index if member is None else find_member(self.members, member)
 
     def best_member(self) -> MemberRecord:
-        """The active member with the highest mean return over its latest episodes (see
-        :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
+        """The active member with the highest recent mean return (:func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
         return best_member(self.members)
 
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
@@ -115,19 +92,17 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return self.policy.member_q_values(obs, np.full(len(obs), k))
 
     def members_table(self, observations: np.ndarray | None = None) -> str:
-        """A printable table of the members (:func:`~sb3_hrlpc.hrlpc.members.members_table`), with the mean number
-        of actions each allows on ``observations`` ``(B, obs_dim)`` (raw; default: a sample of the replay buffer)."""
+        """A printable members table with each one's mean allowed actions on raw ``observations`` (default: replay)."""
         return members_table(self.members, self.mean_allowed_actions(observations))
 
     def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
-        """``(K,)`` each member's mean number of allowed actions on ``observations`` (default: a sample of the
-        replay buffer; ``None`` when there is neither)."""
+        """``(K,)`` mean allowed actions per member on ``observations`` (default: replay sample; ``None`` if empty)."""
         if observations is None:
             observations = self._sample_observations()
         return None if observations is None else mean_allowed_actions(self.members, observations)
 
     def _sample_observations(self) -> np.ndarray | None:
-        """Raw replay observations (``looser_check_observations`` of them) for the looser-than check and tables."""
+        """``looser_check_observations`` raw replay observations (looser-than check, tables)."""
         return sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
 
     def _raw(self, obs: np.ndarray) -> np.ndarray:
@@ -136,8 +111,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
 
     # episodes
     def start_episode(self, env_idx: int) -> int:
-        """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
-        episode."""
+        """Pick (UCB, among active members) and return the member exploring env ``env_idx``'s next episode."""
         assert self.scheduler is not None
         active = self.active_mask()
         self._last_ucb = self.scheduler.ucb_values(active)
@@ -146,7 +120,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return k
 
     def record_member_logs(self) -> None:
-        """Record each member's scalars (mean return, UCB value, episodes, TD error, active) and the totals."""
+        """Record each member's scalars and the run's totals."""
         totals = dict(
             episodes=self.n_finished_episodes,
             successes=self.n_successes,
@@ -157,15 +131,12 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         record_member_logs(self.logger, self.members, self._last_ucb, totals)
 
     def _process_finished_episodes(self) -> None:
-        """The subclass's work on the episodes :attr:`episodes` closed since the previous call
-        (``episodes.pop_finished()``); called before each rollout, so after the previous update, and at the end of
-        :meth:`learn`."""
+        """Handle ``episodes.pop_finished()``; called before each rollout and at the end of :meth:`learn`."""
         raise NotImplementedError()
 
     # SB3 hooks
     def _setup_model(self) -> None:
-        """SB3's set-up (a replay buffer that stores next observations) and the ensemble's own generator (a loaded
-        model keeps the one it brings)."""
+        """SB3's set-up and the ensemble's own generator (a loaded model keeps its own)."""
         loaded_rng = self._np_rng
         super()._setup_model()
         if isinstance(self.replay_buffer, ReplayBuffer) and self.replay_buffer.optimize_memory_usage:
@@ -174,7 +145,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
 
     def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed SB3's generators and the ensemble's own (allowed-action sampling)."""
+        """Seed SB3's generators and the ensemble's own."""
         super().set_random_seed(seed)
         if seed is not None:
             self._np_rng = np.random.default_rng(seed)
@@ -210,7 +181,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Store the transition (SB3) and give what the buffer stored to :attr:`episodes`, for the TD error."""
+        """Store the transition (SB3) and hand what the buffer stored to :attr:`episodes`."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         step = last_stored_step(replay_buffer, self.n_envs)
         self.episodes.store(*step, dones, for_td_error=self.num_timesteps > self.learning_starts)
@@ -235,8 +206,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return out
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        """SB3's callback set-up with :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` in front of the
-        user's callbacks."""
+        """SB3's callback set-up with a :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` first."""
         return super()._init_callback(with_scheduler_callback(callback), progress_bar)
 
     def collect_rollouts(
@@ -264,21 +234,9 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfEpisodicEnsembleAlgorithm:
-        """SB3's ``learn``, then the episodes a callback cut off are closed and every closed episode processed.
-
-        The cut-off episodes are closed even when ``learn`` raises (an exception in a callback, Ctrl-C at an
-        episode's last step), so that the model saved afterwards has one TD error per episode and a later ``learn``
-        does not merge that episode's steps into the next one.
-        """
+        """SB3's ``learn``; then cut-off episodes are closed (even if it raises) and the closed ones processed."""
         try:
-            super().learn(
-                total_timesteps=total_timesteps,
-                callback=callback,
-                log_interval=log_interval,
-                tb_log_name=tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
+            super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
         finally:
             self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
         self._process_finished_episodes()

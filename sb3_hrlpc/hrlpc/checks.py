@@ -13,12 +13,9 @@ from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
 from sb3_hrlpc.constraints.base import PolicyConstraint
 
-#: The values of HRLPC's ``update_members``: all active members learn, or only those that explored.
+#: The values of HRLPC's ``update_members``, ``td_error_scale`` and ``bootstrap``.
 UPDATE_MEMBERS = ("active", "explorer")
-#: The values of HRLPC's ``td_error_scale``: the TD error relative to the reward range, the episode's values or the
-#: return range.
 TD_ERROR_SCALES = ("reward", "value", "return")
-#: The values of HRLPC's ``bootstrap``: over the member's constraint, or over its actions the others support.
 BOOTSTRAPS = ("constraint", "supported")
 
 
@@ -60,21 +57,12 @@ def check_training_numbers(
     looser_check_observations: Any,
     seed: Any,
 ) -> None:
-    """Refuse, when HRLPC is built, numbers that would fail later (``batch_size=0`` divides by zero in the
-    optimiser's settings, a negative seed fails in gymnasium's reset), each with a :class:`ValueError` naming it.
+    """Raise a :class:`ValueError` naming the first of HRLPC's numbers out of range (they would fail later).
 
-    :param buffer_size: replay buffer capacity, >= 1
-    :param learning_starts: warm-up steps before learning, >= 0
-    :param batch_size: minibatch size, >= 1
-    :param gradient_steps: gradient steps per rollout, >= 0, or -1 (as many as env steps)
-    :param tau: soft update coefficient, in [0, 1]
-    :param gamma: discount factor, in [0, 1]
-    :param exploration: ``(exploration_fraction, exploration_initial_eps, exploration_final_eps)``: the fraction in
-        (0, 1], the rates in [0, 1]
-    :param max_grad_norm: ``None`` or a number > 0
-    :param stats_window_size: episodes of SB3's rollout statistics, >= 1
-    :param looser_check_observations: replay observations of the looser-than check, >= 1
-    :param seed: ``None`` or a whole number in [0, 2**32 - 1]
+    Ranges: ``buffer_size``, ``batch_size``, ``stats_window_size``, ``looser_check_observations`` >= 1;
+    ``learning_starts`` >= 0; ``gradient_steps`` >= -1; ``tau``, ``gamma`` and the two epsilons of ``exploration``
+    (fraction, initial, final) in [0, 1], the fraction in (0, 1]; ``max_grad_norm`` ``None`` or > 0; ``seed``
+    ``None`` or in [0, 2**32 - 1].
     """
     from sb3_hrlpc.common.seeding import check_seed
 
@@ -123,7 +111,7 @@ def warn_target_update_interval(n_envs: int, target_update_interval: int) -> Non
 
 
 def check_action_space(env: Any) -> None:
-    """Raise unless ``env`` (an env, a VecEnv, or a gym id that SB3 makes later) has a Discrete action space."""
+    """Raise unless ``env`` (env, VecEnv, or an id, not checked) has a Discrete action space."""
     space = getattr(env, "action_space", None)
     if space is not None and not isinstance(space, spaces.Discrete):
         raise ValueError(
@@ -153,9 +141,8 @@ def constraint_list(constraints: Sequence[PolicyConstraint] | None) -> list[Poli
 def check_constraints(
     constraints: Sequence[PolicyConstraint], action_space: spaces.Discrete, observation_space: spaces.Box | None = None
 ) -> None:
-    """Raise unless there is at least one constraint, each a :class:`PolicyConstraint` over the action space's
-    actions, with unique names (one member each), and, given the observation space, each able to read its
-    observations (its declared ``obs_dim``, and one mask of a zero observation)."""
+    """Raise unless there are constraints, each a :class:`PolicyConstraint` over the action space's actions, with
+    unique names and (given ``observation_space``) able to read its observations."""
     if len(constraints) == 0:
         raise ValueError(
             "HRLPC needs at least one constraint (one member per constraint), got none; pass e.g. "
@@ -211,9 +198,8 @@ def check_observation(observation: np.ndarray, observation_space: spaces.Box, wh
 def hrlpc_policy_kwargs(
     policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool, batch_size: int, device: th.device
 ) -> dict[str, Any]:
-    """``policy_kwargs`` (checked by :func:`check_policy_kwargs`) with what HRLPC sets: ``n_members``,
-    ``n_quantiles``, ``dueling`` and, unless an optimizer is given, Adam with sb3_contrib.QRDQN's ``eps`` (the
-    fused kernel where available: the same maths, faster)."""
+    """Checked ``policy_kwargs`` with ``n_members``, ``n_quantiles``, ``dueling`` and, unless an optimizer is given,
+    (fused) Adam with sb3_contrib.QRDQN's ``eps``."""
     check_policy_kwargs(policy_kwargs, n_members, n_quantiles, dueling)
     kwargs = {**policy_kwargs, "n_members": n_members, "n_quantiles": n_quantiles, "dueling": dueling}
     if "optimizer_class" not in kwargs:

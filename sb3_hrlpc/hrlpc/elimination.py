@@ -1,5 +1,4 @@
-"""HRLPC's elimination rule, a pure function of the members' statistics (no networks, no env), and its application
-to the member records."""
+"""HRLPC's elimination rule (a pure function of the members' statistics) and its application to the records."""
 
 from __future__ import annotations
 
@@ -19,8 +18,8 @@ class Elimination:
     """One decision of :class:`EliminationRule`.
 
     :param index: the eliminated member
-    :param by: the active member with a strictly looser constraint and a higher mean return
-    :param reason: a human-readable reason, kept on the member's record and logged
+    :param by: the strictly looser active member with a higher mean return
+    :param reason: a human-readable reason (kept on the record, logged)
     """
 
     index: int
@@ -31,30 +30,16 @@ class Elimination:
 class EliminationRule:
     """Decides which active members to eliminate after an update.
 
-    An active member ``k`` is eliminated when both hold:
+    An active member ``k`` is eliminated when (a) it is stable: its last ``T_n`` TD errors ``delta_tau^k`` are
+    all strictly below ``T_l`` (``nan`` never is), and (b) another active member ``j`` has a strictly looser
+    constraint and ``mean_j - mean_k > z sqrt(se_j^2 + se_k^2)`` (raw mean returns, standard errors; ``z = 0``:
+    simply higher). All members are judged against the active set before the call, so a loosest member is never
+    eliminated. Margin measurements: ``docs/results.md``.
 
-    (a) **stable**: it has at least ``T_n`` TD errors and each of its last ``T_n`` per-episode TD errors
-        ``delta_tau^k`` is strictly below ``T_l`` (a ``nan`` TD error is never below);
-    (b) some other active member ``j`` has a strictly looser constraint
-        (``C_j.is_looser_than(C_k, observations)``) and a strictly higher raw mean return (``mean_j > mean_k``,
-        :attr:`MemberRecord.mean_return`; the bandit's ``mu`` is its affine normalisation, so either compares alike;
-        with a
-        ``margin`` ``z`` > 0, higher by more than ``z`` standard errors of the difference,
-        ``mean_j - mean_k > z sqrt(se_j^2 + se_k^2)``, where ``se`` is a member's standard deviation of episode returns
-        over the square root of its episodes).
-
-    A member that no other member is looser than (a loosest one, e.g. ``Unconstrained``) cannot satisfy (b)
-    and is never eliminated; at least one member therefore stays active. All members are judged against the
-    active set as it was before this call (simultaneous decisions); since "strictly looser" is a strict
-    partial order, the loosest members survive regardless.
-
-    :param stable_episodes: ``T_n``, the number of latest episodes over which the TD error must stay low (>=
-        1)
-    :param stability_threshold: ``T_l``, the threshold of the normalised TD error (normalised as HRLPC's
-        ``td_error_scale`` says; by default by the buffer's one-step reward range), in (0, 1]
-    :param margin: ``z`` >= 0, how many standard errors the looser member's mean return must be higher by in (b);
-        0 (the default) is the paper's rule. Measured on the recorded 300k runs, 5 of the 7 eliminations that fired
-        were decided by less than one standard error (``docs/results.md``).
+    :param stable_episodes: ``T_n`` >= 1
+    :param stability_threshold: ``T_l`` in (0, 1], on the normalised TD error (HRLPC's ``td_error_scale``)
+    :param margin: ``z`` >= 0 (0 = the paper's rule)
+    :raises ValueError: for a setting out of range
     """
 
     #: ``z``; a class default, so that rules pickled before the margin existed read as the paper's rule
@@ -93,17 +78,15 @@ class EliminationRule:
         observations: np.ndarray | None = None,
         return_errors: Sequence[float] | None = None,
     ) -> list[Elimination]:
-        """Return the eliminations to apply now (possibly none).
+        """The eliminations to apply now, one per eliminated member in member order (possibly none).
 
         :param constraints: ``C_k`` of every member
         :param active: whether each member is still active
-        :param mean_returns: each member's raw mean episode return ``mean_k`` (``nan`` if it has no episode)
+        :param mean_returns: raw mean returns ``mean_k`` (``nan`` without episodes)
         :param td_errors: each member's per-episode TD-error history
-        :param observations: ``(B, obs_dim)`` states on which the looser-than relation is checked where the
-            constraints do not declare it structurally
-        :param return_errors: each member's standard error of its mean return ``se_k`` (``nan`` with fewer than two
-            episodes); needed when ``margin`` > 0
-        :return: one :class:`Elimination` per eliminated member, in member order
+        :param observations: ``(B, obs_dim)`` states for the looser-than check where it is not declared
+        :param return_errors: standard errors ``se_k`` (``nan`` below two episodes); needed when ``margin`` > 0
+        :raises ValueError: when the lengths differ, or a margin lacks ``return_errors``
         """
         n = len(constraints)
         if not (len(active) == len(mean_returns) == len(td_errors) == n):
@@ -118,8 +101,7 @@ class EliminationRule:
             for j in range(n):
                 if j == k or not active[j]:
                     continue
-                # nan compares False, so a member without episodes (or, with a margin, fewer than two) never
-                # eliminates another
+                # nan compares False: a member without episodes (with a margin: two) never eliminates
                 required = 0.0 if self.margin == 0 else self.margin * np.hypot(return_errors[j], return_errors[k])
                 if not mean_returns[j] - mean_k > required:
                     continue
@@ -136,12 +118,7 @@ class EliminationRule:
 
 
 class _RuleSetting:
-    """One setting of the owner's ``elimination_rule`` as an attribute of the owner: reading gives the rule's value,
-    setting it replaces the rule with one that differs in that setting only (checked as the constructor checks it).
-
-    :param name: the :class:`EliminationRule` argument (and attribute) it stands for
-    :param doc: the attribute's docstring
-    """
+    """One setting of the owner's ``elimination_rule`` as an owner attribute; setting it replaces the rule."""
 
     def __init__(self, name: str, doc: str) -> None:
         self.name, self.__doc__ = name, doc
@@ -160,9 +137,7 @@ RULE_SETTINGS = ("stable_episodes", "stability_threshold", "elimination_margin")
 
 
 class EliminationSettings:
-    """The elimination rule's settings as attributes of the algorithm that owns it (``self.elimination_rule``, an
-    :class:`EliminationRule`, saved with the model): setting one replaces the rule, from the next elimination check.
-    """
+    """The settings of the owner's ``elimination_rule`` as settable attributes (effective from the next check)."""
 
     elimination_rule: EliminationRule
     stable_episodes = _RuleSetting("stable_episodes", "``T_n`` of the elimination rule; settable.")
@@ -187,13 +162,11 @@ def eliminate_members(
     at_episode: int,
     at_timestep: int,
 ) -> list[MemberRecord]:
-    """Apply ``rule`` to the members: deactivate the eliminated ones, with their reason, and return them.
+    """Apply ``rule``: deactivate the eliminated members in place, with their reason, and return them.
 
-    :param members: the member records (changed in place)
-    :param rule: the elimination rule (``T_n``, ``T_l``)
-    :param observations: gives the states the looser-than relation is checked on (called only when some active
-        member is stable, since drawing them costs random draws)
-    :param at_episode: the number of finished episodes, kept on the eliminated records
+    :param observations: gives the looser-than check's states (called only when an active member is stable: it
+        costs random draws)
+    :param at_episode: finished episodes, kept on the eliminated records
     :param at_timestep: ``num_timesteps``, kept on the eliminated records
     """
     if not any(m.active and rule.is_stable(m.td_errors) for m in members):

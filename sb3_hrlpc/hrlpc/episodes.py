@@ -1,5 +1,4 @@
-"""HRLPC's episode bookkeeping: which member explores each env's episode, its running return, its stored steps,
-and the finished episodes waiting for their TD error."""
+"""HRLPC's episode bookkeeping: each env's exploring member, running return and stored steps, until the TD error."""
 
 from __future__ import annotations
 
@@ -11,12 +10,12 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 @dataclass
 class FinishedEpisode:
-    """One finished episode, explored by one member, as the replay buffer stored it.
+    """One finished episode, as the replay buffer stored it.
 
-    :param member: the member ``k`` that explored (took every action of) the episode
-    :param steps: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``; ``None`` when no
-        step was stored (a one-step episode cut off by a callback)
-    :param for_td_error: whether its TD error means something (learning had started when it ended)
+    :param member: the member ``k`` that took its actions
+    :param steps: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``; ``None`` if no step
+        was stored
+    :param for_td_error: whether learning had started when it ended
     """
 
     member: int
@@ -27,16 +26,10 @@ class FinishedEpisode:
 class EpisodeTracker:
     """Per-env episodes of HRLPC from the member's pick to the TD error.
 
-    One episode's life: :meth:`start` (a member is picked for the env), :meth:`act` at every action (the member
-    that takes it), :meth:`add_rewards` at every step, :meth:`finish` when the env reports ``done`` (the return
-    is credited; the scheduler callback does this before SB3 stores the step), :meth:`store` when SB3 has
-    stored the step (the episode is then closed and queued), and :meth:`pop_finished` hands the queued
-    episodes out for their TD error. :meth:`close_cut_off` closes the episodes credited but never stored,
-    because a callback stopped training at their last step.
-
-    Read-only views: ``members`` ``(n_envs,)``, the member exploring each env's current (or next) episode;
-    ``acting_members``, the member that took each env's latest action (it differs from ``members`` between an
-    episode's end and its last step's storing); ``returns``, each env's running (original, un-normalised) return.
+    Life of an episode: :meth:`start`, :meth:`act` and :meth:`add_rewards` each step, :meth:`finish` at ``done``
+    (return credited, before SB3 stores the step), :meth:`store` (closed and queued), :meth:`pop_finished`.
+    Read-only: ``members`` (each env's current or next explorer), ``acting_members`` (who took the latest
+    action), ``returns`` (running original returns), all ``(n_envs,)``.
     """
 
     members: np.ndarray
@@ -77,10 +70,7 @@ class EpisodeTracker:
         self.returns += np.asarray(rewards, dtype=np.float64).reshape(-1)
 
     def finish(self, env_idx: int) -> tuple[int, float]:
-        """Credit env ``env_idx``'s finished episode: return ``(member, episode return)`` and reset the return.
-
-        The episode's last step is not stored yet: :meth:`store` closes it (or :meth:`close_cut_off`).
-        """
+        """Credit env ``env_idx``'s finished episode: return ``(member, return)``; :meth:`store` closes it."""
         episode_return = float(self.returns[env_idx])
         self.returns[env_idx] = 0.0
         self._credited_not_stored[env_idx] = True
@@ -96,37 +86,28 @@ class EpisodeTracker:
         dones: np.ndarray,
         for_td_error: bool,
     ) -> None:
-        """Keep one stored step of every env ``(n_envs, ...)``; close the episodes that ended (``dones``).
-
-        :param for_td_error: whether the episodes that end here get a TD error (learning has started)
-        """
+        """Keep one stored step of every env; close the episodes that ended (``dones``), with ``for_td_error``."""
         for i in range(self.n_envs):
             self._steps[i].append((obs[i].copy(), next_obs[i].copy(), actions[i], rewards[i], terminated[i]))
             if dones[i]:
                 self._close(i, for_td_error)
 
     def close_cut_off(self, for_td_error: bool) -> None:
-        """Close the episodes credited by :meth:`finish` whose last step was never stored.
-
-        When a callback's ``on_step`` returns ``False`` (``StopTrainingOnMaxEpisodes`` does so at an episode's
-        end), SB3 leaves ``collect_rollouts`` before it stores that step; the episode is queued without it, so
-        that a later ``learn(reset_num_timesteps=False)`` does not merge its steps into the next member's.
-        """
+        """Close the episodes credited by :meth:`finish` whose last step a stopping callback kept SB3 from storing."""
         for i in np.flatnonzero(self._credited_not_stored):
             self._close(int(i), for_td_error and bool(self._steps[i]))
 
     def new_feedback(self, env_idx: int, running_count: int) -> int:
-        """How many episodes got human feedback since env ``env_idx``'s previous report.
+        """Episodes that got feedback since env ``env_idx``'s previous report.
 
-        :param running_count: :class:`~sb3_hrlpc.envs.HumanFeedback`'s running count (``info["feedback_given"]``);
-            a smaller count than before means a new wrapper, whose count starts again
+        :param running_count: ``info["feedback_given"]`` of ``HumanFeedback`` (a drop means a new wrapper)
         """
         last = int(self._feedback_seen[env_idx])
         self._feedback_seen[env_idx] = running_count
         return running_count - last if running_count >= last else running_count
 
     def forget_feedback_counts(self, n_envs: int) -> None:
-        """Forget the feedback counts of the env's wrappers (a new env is set)."""
+        """Forget the feedback counts (a new env is set)."""
         self._feedback_seen = np.zeros(n_envs, dtype=np.int64)
 
     def pop_finished(self) -> list[FinishedEpisode]:
@@ -151,9 +132,7 @@ class EpisodeTracker:
 
 
 def last_stored_step(replay_buffer: ReplayBuffer, n_envs: int) -> tuple[np.ndarray, ...]:
-    """What the replay buffer stored at its latest step, every env's: ``(obs, next_obs, actions, rewards,
-    terminated)``, for :meth:`EpisodeTracker.store` (read back, so that the episodes hold exactly the buffer's data:
-    raw observations, the terminal observation, the timeout handling)."""
+    """``(obs, next_obs, actions, rewards, terminated)`` the buffer stored at its latest step, for every env."""
     idx = (replay_buffer.pos - 1) % replay_buffer.buffer_size
     return (
         replay_buffer.observations[idx],

@@ -41,14 +41,12 @@ BANDIT_AND_RULE_SETTINGS = (*BANDIT_SETTINGS, *RULE_SETTINGS)
 class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgorithm):
     """Human-in-the-loop RL with policy constraints (Li, Kang, Zhao, Zhu, You).
 
-    One *member* per policy constraint ``C_k``: a QR-DQN quantile network with its own target network that only
-    takes, and bootstraps over, the actions ``C_k`` allows. The members share one replay buffer and run as one
-    batched ensemble (:class:`~sb3_hrlpc.hrlpc.policies.QuantileEnsemble`); :mod:`sb3_hrlpc.hrlpc` describes the
-    algorithm step by step (rollouts, updates, TD errors and elimination).
+    One member per policy constraint ``C_k``: a QR-DQN quantile network (and target) that takes, and bootstraps
+    over, only the actions ``C_k`` allows; the members share one replay buffer (:mod:`sb3_hrlpc.hrlpc`).
 
     :param policy: ``"MlpPolicy"`` or a :class:`~sb3_hrlpc.hrlpc.policies.HRLPCPolicy` subclass
-    :param env: the environment (Gymnasium env, env id or VecEnv): 1-D ``Box`` observations, ``Discrete`` actions
-    :param constraints: ``C_1..C_K``, the members' policy constraints (one member each, names unique)
+    :param env: the environment (env, id or VecEnv): 1-D ``Box`` observations, ``Discrete`` actions
+    :param constraints: ``C_1..C_K``, one member each (unique names)
     :param learning_rate: learning rate (paper: 1e-4), or a schedule
     :param buffer_size: size of the shared replay buffer
     :param learning_starts: env steps of random allowed actions before learning starts
@@ -57,41 +55,32 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     :param gamma: discount factor
     :param train_freq: update every ``train_freq`` steps or ``(n, "episode")`` (default: after each episode)
     :param gradient_steps: gradient steps per update, ``-1`` = as many as env steps collected
-    :param replay_buffer_class: buffer class (default: ``ReplayBuffer``; ``NStepReplayBuffer`` when ``n_steps > 1``)
+    :param replay_buffer_class: buffer class (default ``ReplayBuffer``; ``NStepReplayBuffer`` when ``n_steps > 1``)
     :param replay_buffer_kwargs: its keyword arguments
-    :param n_steps: n-step returns for the bootstrap (Rainbow part, SB3's ``NStepReplayBuffer``); 1 = off
-    :param target_update_interval: env steps between target-network updates (paper: 4); with updates after each
-        episode the target networks change between post-episode updates and stay fixed within one
+    :param n_steps: n-step returns for the bootstrap (Rainbow part); 1 = off
+    :param target_update_interval: env steps between target-network updates (paper: 4)
     :param exploration_fraction: fraction of training over which epsilon decays
     :param exploration_initial_eps: initial epsilon
     :param exploration_final_eps: final epsilon
-    :param max_grad_norm: gradient clipping, per member (each member's gradient norm); ``None`` = off
-    :param n_quantiles: ``N``, quantiles per action (cost grows as ``batch * N^2``)
-    :param ucb_c: ``c``, the UCB exploration coefficient (>= 0) on normalised returns
-    :param return_range: ``(low, high)`` return normalisation; ``None`` = the running min/max of the episode returns
-    :param stable_episodes: ``T_n``, episodes over which a member's TD error must stay below ``T_l`` (paper: 40)
-    :param stability_threshold: ``T_l`` in (0, 1], the threshold of the normalised TD error (paper: 0.0125)
-    :param elimination_margin: ``z`` >= 0: a looser member eliminates only with a mean return higher by more than
-        ``z`` standard errors of the difference (0 = the paper's rule; :class:`.EliminationRule`)
-    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"`` (the buffer's one-step reward range),
-        ``"value"`` (the episode's mean ``|Q^k(s, a)|``) or ``"return"`` (the bandit's ``high - low``); why the
-        default: :func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`
-    :param min_explore_share: the bandit's exploration floor in [0, 1]: each active member explores at least this
-        share of ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule; :class:`.UCBScheduler`)
-    :param bootstrap: the actions member ``k`` bootstraps over in ``s'``: ``"constraint"`` (``C_k(s')``, the
-        paper's) or ``"supported"`` (only those another active member allows; :func:`.loss.bootstrap_masks`); the
-        TD error that elimination reads always takes ``C_k(s')``
-    :param conservative_weight: ``w`` of a conservative-Q term in every member's loss (0 = off;
-        :func:`~sb3_hrlpc.hrlpc.loss.member_losses`)
-    :param update_members: which members learn from each update: ``"active"`` (all active members, on the shared
-        batch) or ``"explorer"`` (only the members that explored since the previous update; all active members
-        when none of them did)
-    :param double_q: double-Q targets (Rainbow part): the online net chooses the next action, the target values it
+    :param max_grad_norm: gradient clipping per member; ``None`` = off
+    :param n_quantiles: ``N``, quantiles per action
+    :param ucb_c: ``c`` >= 0, the UCB coefficient on normalised returns
+    :param return_range: ``(low, high)`` return normalisation; ``None`` = running min/max of the returns
+    :param stable_episodes: ``T_n``, episodes over which the TD error must stay below ``T_l`` (paper: 40)
+    :param stability_threshold: ``T_l`` in (0, 1], threshold of the normalised TD error (paper: 0.0125)
+    :param elimination_margin: ``z`` >= 0, standard errors a looser member's mean return must win by (0 = paper)
+    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"``, ``"value"`` or ``"return"``
+        (:func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`)
+    :param min_explore_share: the bandit's exploration floor in [0, 1] (0 = pure UCB, the paper's)
+    :param bootstrap: ``"constraint"`` (over ``C_k(s')``, the paper's) or ``"supported"``
+        (:func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`); the TD error always takes ``C_k(s')``
+    :param conservative_weight: ``w`` >= 0 of a conservative-Q term in each member's loss (0 = off)
+    :param update_members: ``"active"`` (all active members learn) or ``"explorer"`` (those that explored since
+        the previous update, else all active)
+    :param double_q: double-Q targets (Rainbow part)
     :param dueling: dueling heads (Rainbow part)
-    :param looser_check_observations: how many replay observations the looser-than relation is checked on, where
-        the constraints do not declare it
-    :param compile_loss: the loss and its backward pass through ``torch.compile``, with an eager fallback (the same
-        values; :func:`~sb3_hrlpc.hrlpc.loss.compiled_member_losses`)
+    :param looser_check_observations: replay observations the looser-than relation is checked on, if not declared
+    :param compile_loss: run the loss through ``torch.compile`` (eager fallback, same values)
     :param stats_window_size: window of SB3's rollout statistics
     :param tensorboard_log: TensorBoard log folder (``None`` = off)
     :param policy_kwargs: keyword arguments of the policy (``net_arch`` defaults to ``[128, 128]``)
@@ -100,9 +89,8 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     :param device: torch device
     :param _init_setup_model: whether to build the networks now (``False`` when loading)
 
-    The bandit's and the elimination rule's settings (``ucb_c``, ``min_explore_share``, ``stable_episodes``,
-    ``stability_threshold``, ``elimination_margin``) can also be set on the model, or given to :meth:`load`; they
-    take effect from the next episode or elimination check. ``return_range`` is fixed at construction.
+    ``ucb_c``, ``min_explore_share``, ``stable_episodes``, ``stability_threshold`` and ``elimination_margin`` can
+    also be set on the model or given to :meth:`load` (effective from the next episode or check).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
@@ -253,19 +241,15 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
         member: int | str | None = None,
         action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """The member's greedy action among the actions its constraint allows (epsilon-greedy if not
-        deterministic).
+        """The member's greedy action among those its constraint allows (epsilon-greedy unless deterministic).
 
-        :param observation: one observation ``(obs_dim,)`` or a batch ``(B, obs_dim)``
-        :param state: unused (kept for SB3's interface)
-        :param episode_start: unused (kept for SB3's interface)
-        :param deterministic: greedy actions; otherwise a random allowed action with probability
-            ``exploration_rate``, as SB3's DQN does
+        :param observation: ``(obs_dim,)`` or ``(B, obs_dim)``, as the network sees it (VecNormalize applied)
+        :param state: unused (SB3's interface)
+        :param episode_start: unused (SB3's interface)
+        :param deterministic: greedy; else a random allowed action with probability ``exploration_rate``
         :param member: index or name of the member; ``None`` = the best active member
-        :param action_masks: masks ``(B, A)`` to use instead of the member's constraint (True = allowed); without
-            them the constraint is applied to the observation with the model's ``VecNormalize`` (if any) undone, as
-            in the rollouts, so ``observation`` is what the network sees (what SB3's ``evaluate_policy`` passes)
-        :return: the actions (shape ``()`` for one observation, ``(B,)`` for a batch) and ``state``
+        :param action_masks: ``(B, A)`` masks (True = allowed) instead of the member's constraint
+        :return: the actions (``()`` for one observation, ``(B,)`` for a batch) and ``state``
         """
         k = self.member_index(member)
         obs, single = checks.check_observation(observation, self.observation_space, "predict")  # type: ignore[arg-type]
@@ -280,8 +264,7 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
         return (np.asarray(actions[0]) if single else actions), state
 
     def _on_step(self) -> None:
-        """Target-network update every ``target_update_interval`` env steps and the epsilon schedule (as
-        QR-DQN)."""
+        """Target-network update every ``target_update_interval`` env steps and the epsilon schedule (QR-DQN's)."""
         self._n_calls += 1
         # each call to step() corresponds to n_envs transitions
         if self._n_calls % max(self.target_update_interval // self.n_envs, 1) == 0:
@@ -294,23 +277,15 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """Gradient steps on the learning members, all on the same sampled batches.
 
-        The target networks do not change within one call (they are refreshed between env steps, in
-        :meth:`_on_step`), so the bootstrap targets of up to ``STEPS_PER_DRAW`` gradient steps are computed
-        together from one replay draw of ``n * batch_size`` transitions (independent uniform draws, the same
-        distribution as ``n`` separate draws). With ``double_q`` the online net, which changes every step,
-        chooses the next action, so the targets are computed step by step.
-
-        SB3's ``learn`` calls it after each rollout: by default one episode (``train_freq=(1, "episode")``) and one
-        gradient step per env step collected (``gradient_steps=-1``). The TD errors and the elimination check of
-        those episodes run at the start of the next rollout (``collect_rollouts`` calls
-        :meth:`_process_finished_episodes`).
+        The targets of up to ``STEPS_PER_DRAW`` steps come from one replay draw (the target nets are fixed within
+        a call); with ``double_q`` they are computed step by step. TD errors and elimination run at the next
+        rollout's start.
         """
         assert self.replay_buffer is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         learners = learning_members(self.active_mask(), self._explorers_since_update, self.update_members)
-        # learners: the indices of the members that learn (numpy); rows: the same as a tensor, None for all (no
-        # index_select); frozen: the others, whose weights optimizer_step puts back after each step
+        # rows: learners as a tensor (None = all); frozen: the others, whose weights optimizer_step restores
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
         frozen = th.as_tensor(np.setdiff1d(np.arange(self.n_members), learners), device=self.device)
         optimizer, params = self.policy.optimizer, self._ensemble_params
@@ -344,8 +319,7 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
             if ep.for_td_error:
                 terms = self._episode_td_error_terms(ep.member, ep.steps)  # type: ignore[arg-type]
                 self.members[ep.member].add_td_error(*terms)
-            else:  # no TD error (it ended before learning started, or was cut off before a step was stored): nan keeps
-                # td_errors aligned with returns
+            else:  # no TD error (before learning, or no stored step): nan keeps td_errors aligned with returns
                 self.members[ep.member].td_errors.append(float("nan"))
         if any(ep.for_td_error for ep in finished):
             self._check_elimination()
@@ -379,14 +353,7 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
         :raises ValueError: when ``total_timesteps`` is not a positive integer
         """
         checks.check_positive_int("total_timesteps", total_timesteps)
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
 
     # save and load
     def _excluded_save_params(self) -> list[str]:
@@ -400,14 +367,11 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     def load(  # type: ignore[override]
         cls: type[SelfHRLPC], path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any
     ) -> SelfHRLPC:
-        """Load a model saved with :meth:`save` (SB3's ``load``: same arguments, ``env``, ``device``,
-        ``custom_objects``, ...), with the members, the bandit and the elimination state.
+        """Load a model saved with :meth:`save` (SB3's ``load`` arguments), with members, bandit and elimination state.
 
-        The file is checked first: a missing, truncated or damaged file, or a model of another algorithm (say
-        ``sb3_contrib.QRDQN``), is a :class:`ValueError` that says what is wrong, and nothing is loaded. The bandit's
-        and the elimination rule's settings given as keyword arguments (``ucb_c``, ``min_explore_share``,
-        ``stable_episodes``, ``stability_threshold``, ``elimination_margin``) change the loaded model's bandit and
-        rule, not only its attributes.
+        Bandit and rule settings given as keyword arguments (``ucb_c``, ``stable_episodes``, ...) apply to them.
+
+        :raises ValueError: for a missing, damaged or other algorithm's file (nothing is loaded), or ``return_range``
         """
         check_model_file(
             path, cls.__name__, ("constraints", "members", "scheduler"), hint="e.g. MaskableQRDQN.load or QRDQN.load"
@@ -423,14 +387,8 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
         return model
 
     def _apply_loaded_settings(self, settings: dict[str, Any]) -> None:
-        """Pass the bandit's and the elimination rule's settings given to :meth:`load` on to the bandit and the rule.
-
-        SB3's ``load`` writes its keyword arguments, and the saved attributes, into the model's ``__dict__``, where
-        the properties below never read them (files saved before they were properties hold them too): drop those
-        copies, then set the given settings through the properties.
-        """
+        """Drop the copies SB3's ``load`` wrote into ``__dict__`` and set the given settings through the properties."""
         for name in BANDIT_AND_RULE_SETTINGS:
-            self.__dict__.pop(name, None)
-        for name in BANDIT_AND_RULE_SETTINGS:
+            self.__dict__.pop(name, None)  # the properties are data descriptors: setattr never writes __dict__
             if name in settings:
                 setattr(self, name, settings[name])

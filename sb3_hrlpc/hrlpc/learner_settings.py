@@ -1,16 +1,8 @@
-"""Named settings of the members' learner: the paper's, and the ones that measured best on LunarLanderTarget.
+"""Named settings of the members' learner: ``"paper"`` (HRLPC's defaults, the paper's Table 1) and ``"tuned"``.
 
-:class:`~sb3_hrlpc.HRLPC`'s constructor defaults are the paper's (Table 1: learning rate 1e-4, batch 64, target
-copied every 4 steps, 128x128, 25 quantiles, updates after each episode). On this task that learner does not learn
-by itself (``benchmarks/results/learner.md``): ``sb3_contrib.QRDQN`` with them lands 0.00 after 100k steps in both
-seeds measured. ``"tuned"`` takes RL Zoo's tuned QR-DQN settings for LunarLander where they measured better
-(learning rate 1.5e-3 decaying linearly to 0, gamma 0.995, epsilon to 0.07 over 24% of the run, the target copied
-before each update) and keeps HRLPC's schedule (updates after each episode), the paper's width and batch (128x128,
-64: RL Zoo's 256x256 and 128 cost 3x the time and did not land more at 100k steps) and 25 quantiles (RL Zoo's 170
-cost about 40x per gradient step). ``hrlpc train``, ``hrlpc demo`` and the benchmarks use ``"tuned"``;
-``--paper-settings`` gives the paper's.
-
-Use them as keyword arguments::
+``"tuned"`` takes RL Zoo's tuned QR-DQN settings for LunarLander where they measured better and keeps HRLPC's
+schedule, width, batch and quantiles (measured: ``benchmarks/results/learner.md``). ``hrlpc train``, ``hrlpc demo``
+and the benchmarks use ``"tuned"``; ``--paper-settings`` gives the paper's::
 
     model = HRLPC("MlpPolicy", env, constraints=family, **learner_settings("tuned"))
 """

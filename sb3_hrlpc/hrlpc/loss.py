@@ -1,6 +1,4 @@
-"""HRLPC's learning maths: the actions each member bootstraps over, the members' bootstrap targets, their summed
-QR-DQN loss, the optimiser step with per-member gradient clipping and one episode's TD error and its scale (as
-sb3-contrib keeps ``quantile_huber_loss`` apart from its algorithms).
+"""HRLPC's learning maths: bootstrap masks and targets, the summed QR-DQN loss, the optimiser step, the TD error.
 
 Shapes: ``L`` learning members, ``B`` sampled transitions, ``N`` quantiles, ``A`` actions.
 """
@@ -27,16 +25,12 @@ def bootstrap_masks(
 ) -> np.ndarray:
     """``(L, B, A)`` bool: the actions each learning member ``k`` bootstraps over in each next observation ``s'``.
 
-    ``mode="constraint"``: ``C_k(s')``. ``mode="supported"``: ``C_k(s') & U_k(s')`` with ``U_k`` the union of the
-    *other* active members' constraints, in the rows where that leaves an action (else ``C_k(s')``): a loose member
-    then never bootstraps over an action that no other member would take in ``s'``, whose value only extrapolation
-    gives.
-
     :param constraints: ``C_k`` of every member
-    :param next_raw: ``(B, obs_dim)`` the next observations as the constraints see them (VecNormalize undone)
+    :param next_raw: ``(B, obs_dim)`` raw next observations (VecNormalize undone)
     :param learners: the ``L`` learning members' indices
     :param active: the active members' indices
-    :param mode: HRLPC's ``bootstrap``, ``"constraint"`` or ``"supported"``
+    :param mode: ``"constraint"``: ``C_k(s')``; ``"supported"``: ``C_k(s')`` and the union of the other active
+        members' constraints, where that leaves an action (else ``C_k(s')``)
     """
     if mode == "constraint":
         return np.stack([constraints[k].mask(next_raw) for k in learners])
@@ -60,17 +54,14 @@ def target_quantiles(
     gamma: float,
     chooser_net: QuantileEnsemble | None = None,
 ) -> th.Tensor:
-    """Bootstrap targets ``(L, B, N)``: ``r + gamma^n (1 - done) Z_target^k(s', a*)`` for each learning member.
+    """Bootstrap targets ``(L, B, N)``: ``r + gamma^n (1 - done) Z_target^k(s', a*)``, ``a*`` the masked argmax.
 
-    ``a* = argmax`` over the actions ``bootstrap_masks`` allows of the mean quantile of the target net (of
-    ``chooser_net``, the online net, for double-Q).
-
-    :param data: the sampled transitions (``discounts`` of an n-step buffer used where present)
+    :param data: the sampled transitions (an n-step buffer's ``discounts`` used where present)
     :param target_net: the target ensemble
     :param rows: the ``L`` learning members' indices, ``None`` = all members
     :param bootstrap_masks: ``(L, B, A)`` bool: the actions each learning member may bootstrap over in ``s'``
-    :param gamma: the discount factor (used when the buffer gives no ``discounts``)
-    :param chooser_net: the net that chooses ``a*`` (double-Q); ``None`` = the target net
+    :param gamma: the discount factor (without ``discounts``)
+    :param chooser_net: the net whose mean quantiles choose ``a*`` (double-Q); ``None`` = the target net
     """
     discounts: Any = data.discounts if data.discounts is not None else gamma
     b = data.observations.shape[0]
@@ -98,21 +89,14 @@ def member_losses(
     rows: th.Tensor | None,
     conservative_weight: float = 0.0,
 ) -> th.Tensor:
-    """The sum over the learning members of each member's QR-DQN loss on one batch.
-
-    With ``conservative_weight > 0`` each member's loss also gets the discrete conservative-Q term (CQL(H),
-    Kumar et al. 2020) on its mean-quantile values, ``w * (logsumexp_a Q^k(s, a) - Q^k(s, a_data))``: it pushes
-    down the values of actions the shared buffer does not show in ``s`` and up those it does, so a loose member
-    that learns mostly from its tighter peers' flights does not overvalue actions nobody took there.
+    """The sum over the learning members of each one's QR-DQN ``quantile_huber_loss`` on one batch.
 
     :param net: the online ensemble
     :param observations: ``(B, obs_dim)`` sampled observations (as the network sees them)
     :param actions: ``(B, 1)`` the actions taken
     :param target: ``(L, B, N)`` the learning members' bootstrap targets
     :param rows: the ``L`` learning members' indices, ``None`` = all
-    :param conservative_weight: ``w`` of the conservative term (0 = plain QR-DQN)
-    :return: sb3-contrib's ``quantile_huber_loss`` of ``Z^k(s, a)`` against the targets (plus the conservative
-        term), summed over members
+    :param conservative_weight: ``w`` of CQL(H)'s ``w * (logsumexp_a Q^k(s, a) - Q^k(s, a_data))`` (0 = off)
     """
     current = net(observations)
     if rows is not None:
@@ -120,8 +104,7 @@ def member_losses(
     n_learn, b, n_q = target.shape
     act_index = actions.long().view(1, b, 1, 1).expand(n_learn, b, n_q, 1)
     taken = current.gather(dim=3, index=act_index).squeeze(3)  # (L, B, N)
-    # (B, L, N) is sb3-contrib's TQC layout with L in place of n_critics and a target per member: each member's
-    # quantiles meet only its own target; the loss means over B and L, so times L it is the sum of the members' losses
+    # (B, L, N): TQC's layout, L in place of n_critics, one target per member; the loss means over L, so times L
     loss = quantile_huber_loss(taken.transpose(0, 1), target.transpose(0, 1), sum_over_quantiles=True) * n_learn
     if conservative_weight > 0:
         q_all = current.mean(dim=2)  # (L, B, A)
@@ -134,14 +117,7 @@ _COMPILED_MEMBER_LOSSES: Any = None
 
 
 def compiled_member_losses() -> Any:
-    """``torch.compile(member_losses)``, created once per process: the network is an argument, so new models of
-    the same architecture reuse the compiled graphs instead of compiling again.
-
-    HRLPC's ``compile_loss`` runs the loss (the ensemble's online forward pass, the gather of the taken actions and
-    sb3-contrib's ``quantile_huber_loss``) and its backward pass through it: fused kernels instead of a dozen
-    ``(B, K, N, N)`` intermediates and per-layer bias/activation passes. The first update pays a few seconds of
-    compilation; where compilation is unavailable HRLPC falls back to the eager function, with a warning. The values
-    are the same either way."""
+    """``torch.compile(member_losses)``, created once per process (new models reuse the compiled graphs)."""
     global _COMPILED_MEMBER_LOSSES
     if _COMPILED_MEMBER_LOSSES is None:
         _COMPILED_MEMBER_LOSSES = th.compile(member_losses)
@@ -157,12 +133,8 @@ def online_loss(
     conservative_weight: float,
     compiled: bool,
 ) -> tuple[th.Tensor, bool]:
-    """:func:`member_losses`, through :func:`compiled_member_losses` when ``compiled``.
-
-    :return: the summed loss and whether the compiled function is still to be used: where compilation fails (no
-        compiler, an unsupported platform) this warns and falls back to the eager function, which gives the same
-        values, for good
-    """
+    """:func:`member_losses`, compiled when ``compiled``; returns it and whether to keep compiling (a failed compile
+    warns and falls back to the eager function for good)."""
     args = (net, observations, actions, target, rows, conservative_weight)
     if compiled:
         try:
@@ -179,12 +151,10 @@ def optimizer_step(
     frozen: th.Tensor,
     max_grad_norm: float | None,
 ) -> th.Tensor:
-    """One optimiser step on the summed loss of the learning members; return the loss, detached.
+    """One optimiser step on the summed loss; return the loss, detached.
 
-    :param optimizer: the ensemble's optimiser
-    :param summed: the summed loss (:func:`member_losses`)
     :param params: the ensemble's stacked parameters (row ``k`` = member ``k``)
-    :param frozen: the non-learning members: their rows of ``params`` stay exactly as they were (no optimiser drift)
+    :param frozen: the non-learning members, whose rows of ``params`` are restored after the step
     :param max_grad_norm: :func:`clip_grad_per_member` first, unless ``None``
     """
     optimizer.zero_grad()
@@ -212,15 +182,13 @@ def clip_grad_per_member(params: list[th.nn.Parameter], max_norm: float) -> None
 def mean_abs_td_error(
     q: th.Tensor, next_q: th.Tensor, episode: dict[str, np.ndarray], next_masks: th.Tensor, gamma: float
 ) -> tuple[float, float]:
-    """``mean |r + gamma (1 - terminated) max_{a' allowed in s'} Q(s', a') - Q(s, a)|`` over one episode, and
-    the episode's value scale ``mean |Q(s, a)|`` (for the relative TD error).
+    """``(mean |r + gamma (1 - terminated) max_{a' allowed} Q(s', a') - Q(s, a)|, mean |Q(s, a)|)`` of one episode.
 
     :param q: ``(T, A)`` the member's mean-quantile Q-values of the episode's observations
     :param next_q: ``(T, A)`` the same of its next observations
     :param episode: arrays ``actions``, ``rewards``, ``terminated`` ``(T,)``
-    :param next_masks: ``(T, A)`` bool: the actions the member allows in each next observation
+    :param next_masks: ``(T, A)`` bool: the actions allowed in each next observation
     :param gamma: the discount factor
-    :return: ``(mean |delta|, mean |Q(s, a)|)``
     """
     device = q.device
     actions = th.as_tensor(episode["actions"], device=device).long().view(-1, 1)
@@ -240,15 +208,11 @@ def episode_td_error(
     gamma: float,
     normalize_obs: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[float, float]:
-    """:func:`mean_abs_td_error` of member ``k`` on one episode, from the online net's mean-quantile Q-values.
+    """:func:`mean_abs_td_error` of member ``k`` on one episode, from the online net (in eval mode).
 
-    :param net: the online ensemble (in eval mode: BatchNorm must not learn from this forward pass)
-    :param k: the member
     :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated`` (bool or 0/1)
     :param next_masks: ``(T, A)`` bool: the actions member ``k`` allows in each next observation
-    :param gamma: the discount factor
-    :param normalize_obs: how the network's input is normalised (VecNormalize), ``None`` = not at all
-    :return: ``(mean |delta|, mean |Q(s, a)|)``, unnormalised
+    :param normalize_obs: the network's input normalisation (VecNormalize), ``None`` = none
     """
     episode = {
         **episode,
@@ -273,18 +237,13 @@ def reward_scale(replay_buffer: ReplayBuffer | None) -> float:
 
 
 def td_error_scale(kind: str, value_scale: float, replay_buffer: ReplayBuffer | None, return_scale: float) -> float:
-    """What ``delta_tau^k`` is divided by (HRLPC's ``td_error_scale``), floored at 1e-8.
+    """What ``delta_tau^k`` is divided by (HRLPC's ``td_error_scale``), floored at 1e-8 (why the default:
+    ``docs/results.md``).
 
-    ``"reward"``: the range of the one-step rewards in the buffer (:func:`reward_scale`), so ``T_l = 0.0125`` reads
-    "a mean one-step TD error below 1.25% of the reward range"; ``"value"``: the episode's mean ``|Q^k(s, a)|`` (a
-    relative TD error); ``"return"``: the bandit's return scale ``high - low``. ``docs/results.md`` has the
-    measurement behind the default: with ``"return"`` every member, learning or not, stays below ``T_l``; with
-    ``"value"`` every member stays above.
-
-    :param kind: ``"reward"``, ``"value"`` or ``"return"``
-    :param value_scale: the episode's mean ``|Q^k(s, a)|`` (:func:`episode_td_error`)
+    :param kind: ``"reward"`` (:func:`reward_scale`), ``"value"`` (``value_scale``) or ``"return"`` (``return_scale``)
+    :param value_scale: the episode's mean ``|Q^k(s, a)|``
     :param replay_buffer: the shared replay buffer
-    :param return_scale: the bandit's return scale (:attr:`~sb3_hrlpc.hrlpc.scheduler.UCBScheduler.scale`)
+    :param return_scale: the bandit's return scale ``high - low``
     """
     if kind == "reward":
         scale = reward_scale(replay_buffer)
@@ -296,13 +255,10 @@ def td_error_scale(kind: str, value_scale: float, replay_buffer: ReplayBuffer | 
 
 
 class LossMixin:
-    """This module's functions as methods of the algorithm that owns the members (HRLPC: its ``members``,
-    ``quantile_net`` and ``quantile_net_target``, ``replay_buffer``, ``scheduler`` and settings): the bootstrap
-    masks and targets, the summed loss, and the TD error of a member's episode, ``delta_tau^k``."""
+    """This module's functions as methods of HRLPC (its members, networks, buffer, bandit and settings)."""
 
     def bootstrap_masks(self, next_observations: th.Tensor, learners: np.ndarray) -> th.Tensor:
-        """``(L, B, A)`` bool: the actions each learning member bootstraps over in each sampled next observation
-        (``bootstrap``; :func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`, on the raw observations)."""
+        """``(L, B, A)`` bool: :func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks` of the sampled next observations."""
         next_raw = self._raw(next_observations.cpu().numpy())
         active = np.flatnonzero(self.active_mask())
         masks = bootstrap_masks([m.constraint for m in self.members], next_raw, learners, active, self.bootstrap)
@@ -311,8 +267,7 @@ class LossMixin:
     def _target_quantiles(
         self, data: ReplayBufferSamples, learners: np.ndarray, masks: th.Tensor | None = None
     ) -> th.Tensor:
-        """Bootstrap targets ``(L, B, N)`` of the learning members (:func:`~sb3_hrlpc.hrlpc.loss.target_quantiles`;
-        ``masks`` default to :meth:`bootstrap_masks`)."""
+        """Bootstrap targets ``(L, B, N)`` (:func:`target_quantiles`; ``masks`` default to :meth:`bootstrap_masks`)."""
         if masks is None:
             masks = self.bootstrap_masks(data.next_observations, learners)
         rows = None if len(learners) == self.n_members else th.as_tensor(learners, device=self.device)
@@ -322,24 +277,22 @@ class LossMixin:
     def _online_loss(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
     ) -> th.Tensor:
-        """The summed loss of the learning members on one batch (:func:`~sb3_hrlpc.hrlpc.loss.online_loss`)."""
+        """The summed loss of the learning members on one batch (:func:`online_loss`)."""
         args = (self.quantile_net, observations, actions, target, rows, self.conservative_weight)
         # compile_loss turns False for good after a failed torch.compile (and is saved so)
         summed, self.compile_loss = online_loss(*args, compiled=self.compile_loss)
         return summed
 
     def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
-        """``delta_tau^k`` of one episode: ``mean |r + gamma (1 - terminated) max_{a' in C_k(s')} Q^k(s', a') -
-        Q^k(s, a)|`` divided by the scale ``td_error_scale`` names (:func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`).
+        """``delta_tau^k`` of one episode: ``mean |r + gamma max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)|`` / scale.
 
-        :param member: the member ``k``
+        :param member: the member ``k`` (index or name)
         :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``
         """
         return self._episode_td_error_terms(member, episode)[0]
 
     def reward_scale(self) -> float:
-        """``max r - min r`` of the one-step rewards in the replay buffer (1.0 while it is empty): the scale of
-        ``td_error_scale="reward"``."""
+        """``max r - min r`` of the buffer's one-step rewards (1.0 while empty): ``td_error_scale="reward"``."""
         return reward_scale(self.replay_buffer)
 
     def _episode_td_error_terms(self, member: int | str, episode: dict[str, np.ndarray]) -> tuple[float, float, float]:

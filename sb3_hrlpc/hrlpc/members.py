@@ -18,16 +18,14 @@ class MemberRecord:
 
     :param index: the member's row ``k`` in the stacked ensemble
     :param constraint: the member's policy constraint ``C_k(s)``
-    :param active: ``False`` once the member is eliminated (it then neither explores nor learns)
+    :param active: ``False`` once eliminated (it then neither explores nor learns)
     :param returns: the return of every episode this member explored, in order
-    :param td_errors: ``delta_tau^k`` of every episode this member explored (normalised as HRLPC's
-        ``td_error_scale`` says; ``nan`` for episodes that ended before learning started)
-    :param raw_td_errors: the same, unnormalised, for the episodes that have one (the finite entries of
-        ``td_errors``; not index-aligned with ``returns``)
+    :param td_errors: normalised ``delta_tau^k`` of each of those episodes (``nan`` before learning started)
+    :param raw_td_errors: the finite ones, unnormalised (not index-aligned with ``returns``)
     :param value_scales: each of those episodes' mean ``|Q^k(s, a)|``
-    :param eliminated_reason: why the member was eliminated (``None`` while active)
-    :param eliminated_at_episode: the total number of finished episodes (all members) when it was eliminated
-    :param eliminated_at_timestep: ``num_timesteps`` when it was eliminated
+    :param eliminated_reason: why it was eliminated (``None`` while active)
+    :param eliminated_at_episode: finished episodes (all members) at its elimination
+    :param eliminated_at_timestep: ``num_timesteps`` at its elimination
     """
 
     index: int
@@ -48,19 +46,16 @@ class MemberRecord:
 
     @property
     def n_episodes(self) -> int:
-        """The number of finished episodes this member explored (the bandit's ``n_k`` counts started ones:
-        ``UCBScheduler.n_started``)."""
+        """Finished episodes this member explored (the bandit's ``n_k`` counts started ones)."""
         return len(self.returns)
 
     @property
     def mean_return(self) -> float:
-        """``mean_k``: the raw mean return of its episodes (``nan`` before its first episode); the bandit's ``mu_k`` is
-        its normalisation."""
+        """``mean_k``, the raw mean return (``nan`` before its first episode; ``mu_k`` is its normalisation)."""
         return float(np.mean(self.returns)) if self.returns else float("nan")
 
     def recent_mean_return(self, window: int = 20) -> float:
-        """The mean return of its latest ``window`` episodes (``nan`` before its first episode): evidence about its
-        current policy, where :attr:`mean_return` still counts the episodes it flew before it learned."""
+        """The mean return of its latest ``window`` episodes (``nan`` before its first episode)."""
         return float(np.mean(self.returns[-window:])) if self.returns else float("nan")
 
     @property
@@ -71,8 +66,7 @@ class MemberRecord:
         return float(np.std(self.returns, ddof=1) / np.sqrt(len(self.returns)))
 
     def add_td_error(self, td_error: float, raw: float, value_scale: float) -> None:
-        """Record one episode's TD error: ``delta_tau^k`` (normalised), unnormalised, and the episode's mean
-        ``|Q^k(s, a)|``."""
+        """Record one episode's ``delta_tau^k`` (normalised and raw) and its mean ``|Q^k(s, a)|``."""
         self.td_errors.append(td_error)
         self.raw_td_errors.append(raw)
         self.value_scales.append(value_scale)
@@ -84,29 +78,19 @@ class MemberRecord:
 
 
 def members_table(members: list[MemberRecord], allowed: Sequence[float] | None = None) -> str:
-    """A printable table of the members: name, status, episodes, mean return, latest TD error, reason, and
-    (when given) the mean number of actions each member's constraint allows.
+    """A printable table of the members (name, allowed actions, status, episodes, mean return, TD error, reason).
 
     :param members: the member records
-    :param allowed: each member's mean number of allowed actions on a sample of states (``None``: no column)
-    :return: the table as a multi-line string
+    :param allowed: each member's mean number of allowed actions on sample states (``None``: shown as ``-``)
     """
     header = ("#", "member", "allowed", "status", "episodes", "mean_return", "last_td_error", "eliminated")
     rows = []
     for m in members:
         reason = "" if m.eliminated_reason is None else f"{m.eliminated_reason} (episode {m.eliminated_at_episode})"
-        rows.append(
-            (
-                str(m.index),
-                m.name,
-                "-" if allowed is None else f"{allowed[m.index]:.2f}",
-                "active" if m.active else "eliminated",
-                str(m.n_episodes),
-                f"{m.mean_return:.2f}",
-                f"{m.last_td_error:.4f}",
-                reason,
-            )
-        )
+        n_allowed = "-" if allowed is None else f"{allowed[m.index]:.2f}"
+        status = "active" if m.active else "eliminated"
+        q = (f"{m.mean_return:.2f}", f"{m.last_td_error:.4f}")
+        rows.append((str(m.index), m.name, n_allowed, status, str(m.n_episodes), *q, reason))
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=False))]
     lines.append("  ".join("-" * w for w in widths))
@@ -140,13 +124,12 @@ RECENT_EPISODES = 20
 def best_member(members: Sequence[MemberRecord], window: int | None = RECENT_EPISODES) -> MemberRecord:
     """The active member whose latest ``window`` episodes have the highest mean return.
 
-    A member's early episodes were flown before it learned; judging it by its recent ones picks the member whose
-    *current* policy does best (``window=None``: its whole history, :attr:`MemberRecord.mean_return`). Members
-    without episodes rank last. Ties go to a member no other tied member is declared looser than, then to the
-    earlier member.
+    Members without episodes rank last; ties go to one no other tied member is declared looser than, then the
+    earlier one.
 
     :param members: the member records
-    :param window: how many of each member's latest episodes count (>= 1), or ``None`` for all of them
+    :param window: how many latest episodes count (>= 1), ``None`` = all
+    :raises ValueError: for a window below 1
     """
     if window is not None and int(window) < 1:
         raise ValueError(f"window must be a positive number of episodes or None, got {window!r}.")
@@ -168,12 +151,9 @@ def best_member(members: Sequence[MemberRecord], window: int | None = RECENT_EPI
 def record_member_logs(
     logger: Logger, members: Sequence[MemberRecord], ucb: np.ndarray, totals: dict[str, Any]
 ) -> None:
-    """Record the per-member scalars (in every logger output except stdout) and the run's totals.
+    """Record the per-member scalars (not to stdout) and the ``hrlpc/<key>`` totals.
 
-    :param logger: the model's SB3 logger
-    :param members: the member records
-    :param ucb: ``(K,)`` each member's UCB value at the latest pick (non-finite ones are not recorded)
-    :param totals: ``hrlpc/<key>`` scalars (episodes, successes, ...)
+    :param ucb: ``(K,)`` UCB values at the latest pick (non-finite ones are not recorded)
     """
     for m in members:
         tag = f"members/{m.name}"
@@ -191,13 +171,7 @@ def record_member_logs(
 
 
 def member_masks(members: Sequence[MemberRecord], raw_obs: np.ndarray, rows: np.ndarray, n_actions: int) -> np.ndarray:
-    """Masks ``(B, A)`` where row ``i`` follows the constraint of member ``rows[i]``.
-
-    :param members: the member records
-    :param raw_obs: ``(B, obs_dim)`` observations as the constraints see them
-    :param rows: ``(B,)`` the member of each row
-    :param n_actions: ``A``
-    """
+    """Masks ``(B, A)`` where row ``i`` follows member ``rows[i]``'s constraint on the raw ``raw_obs``."""
     if len(rows) and np.all(rows == rows[0]):
         return members[int(rows[0])].constraint.mask(raw_obs)
     masks = np.zeros((len(raw_obs), n_actions), dtype=bool)
@@ -212,8 +186,7 @@ def learning_members(active: np.ndarray, explorers: set[int], update_members: st
 
     :param active: ``(K,)`` bool: the active members
     :param explorers: the members that explored since the previous update
-    :param update_members: ``"active"`` (every active member) or ``"explorer"`` (the active members among
-        ``explorers``, where there are any; else every active member)
+    :param update_members: ``"active"`` or ``"explorer"`` (the active explorers, else every active member)
     """
     if update_members == "explorer":
         explored = np.zeros_like(active)
@@ -224,5 +197,5 @@ def learning_members(active: np.ndarray, explorers: set[int], update_members: st
 
 
 def mean_allowed_actions(members: Sequence[MemberRecord], observations: np.ndarray) -> np.ndarray:
-    """``(K,)`` each member's mean number of allowed actions on ``observations`` ``(B, obs_dim)`` (raw states)."""
+    """``(K,)`` each member's mean number of allowed actions on raw ``observations``."""
     return np.array([m.constraint.mean_allowed_actions(observations) for m in members])

@@ -17,10 +17,7 @@ from sb3_hrlpc.common.masking import masked_argmax_np, sample_allowed
 
 
 class EnsembleLinear(nn.Module):
-    """``K`` independent linear layers stored as one weight ``(K, in, out)`` and bias ``(K, 1, out)``.
-
-    Input ``(B, in)`` (the same for all members) or ``(K, B, in)``; output ``(K, B, out)``. Each member's
-    slice is initialised as :class:`torch.nn.Linear` would be (uniform in ``+-1/sqrt(in)``).
+    """``K`` independent linear layers as one weight ``(K, in, out)`` and bias ``(K, 1, out)`` (``nn.Linear``'s init).
 
     :param n_members: ``K``
     :param in_features: input size
@@ -35,11 +32,7 @@ class EnsembleLinear(nn.Module):
         self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
 
     def forward(self, x: th.Tensor, members: th.Tensor | None = None) -> th.Tensor:
-        """``(B, in)`` or ``(M, B, in)`` -> ``(M, B, out)``.
-
-        :param x: the input, shared by the members (2-D) or one slice per member (3-D)
-        :param members: indices of the ``M`` members to compute (default: all ``K``); the others cost nothing
-        """
+        """``(B, in)`` (shared) or ``(M, B, in)`` -> ``(M, B, out)`` for the ``members`` indices (default: all)."""
         weight, bias = self.weight, self.bias
         if members is not None:
             weight, bias = weight.index_select(0, members), bias.index_select(0, members)
@@ -54,19 +47,17 @@ class EnsembleLinear(nn.Module):
 class QuantileEnsemble(BasePolicy):
     """``K`` QR-DQN quantile networks evaluated together: ``obs (B, ...) -> quantiles (K, B, N, A)``.
 
-    One forward and one backward pass serve all members. The features extractor is shared (for ``MlpPolicy``
-    it is a parameter-free flatten); every hidden and output layer is an :class:`EnsembleLinear`, so the
-    members' weights are independent.
+    The features extractor is shared; every layer after it is an :class:`EnsembleLinear` (independent weights).
 
     :param observation_space: observation space
     :param action_space: ``Discrete(A)`` action space
     :param features_extractor: the (shared) features extractor
     :param features_dim: its output size
     :param n_members: ``K``, one member per constraint
-    :param n_quantiles: ``N``, the number of quantiles per action
+    :param n_quantiles: ``N``, quantiles per action
     :param net_arch: hidden layer sizes of each member (default ``[128, 128]``, the paper's)
     :param activation_fn: activation between layers
-    :param dueling: a dueling head per member: ``Z(s, a) = V(s) + A(s, a) - mean_a A(s, a)`` per quantile
+    :param dueling: per-member dueling heads, ``Z(s, a) = V(s) + A(s, a) - mean_a A(s, a)`` per quantile
     :param normalize_images: whether to divide image observations by 255
     """
 
@@ -85,12 +76,8 @@ class QuantileEnsemble(BasePolicy):
         dueling: bool = False,
         normalize_images: bool = True,
     ) -> None:
-        super().__init__(
-            observation_space,
-            action_space,
-            features_extractor=features_extractor,
-            normalize_images=normalize_images,
-        )
+        extractor = dict(features_extractor=features_extractor, normalize_images=normalize_images)
+        super().__init__(observation_space, action_space, **extractor)
         self.net_arch = [128, 128] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.features_dim = features_dim
@@ -108,12 +95,7 @@ class QuantileEnsemble(BasePolicy):
         self.value_head = EnsembleLinear(self.n_members, last, self.n_quantiles) if self.dueling else None
 
     def forward(self, obs: PyTorchObs, members: th.Tensor | None = None) -> th.Tensor:
-        """Quantiles of all members, ``(K, B, n_quantiles, n_actions)``, or of the ``M`` given ones.
-
-        :param obs: a batch of ``B`` observations
-        :param members: indices of the members to compute (default: all); e.g. only the exploring member when
-            acting, so that acting costs one member's forward pass rather than ``K``
-        """
+        """Quantiles ``(K, B, N, A)`` of all members, or ``(M, B, N, A)`` of the ``members`` indices."""
         x = self.extract_features(obs, self.features_extractor)
         for layer in self.hidden:
             x = self.activation(layer(x, members))
@@ -132,32 +114,19 @@ class QuantileEnsemble(BasePolicy):
         return self(obs, members).mean(dim=2)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        # SB3's BasePolicy.predict: greedy, unmasked action of member 0 (HRLPC.predict handles members and
-        # masks)
+        # SB3's BasePolicy.predict: member 0's greedy unmasked action (HRLPC.predict handles members and masks)
         return self.q_values(observation)[0].argmax(dim=1).reshape(-1)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(
-            dict(
-                net_arch=self.net_arch,
-                features_dim=self.features_dim,
-                n_members=self.n_members,
-                n_quantiles=self.n_quantiles,
-                activation_fn=self.activation_fn,
-                dueling=self.dueling,
-                features_extractor=self.features_extractor,
-            )
-        )
+        data.update(net_arch=self.net_arch, features_dim=self.features_dim, n_members=self.n_members)
+        data.update(n_quantiles=self.n_quantiles, activation_fn=self.activation_fn, dueling=self.dueling)
+        data.update(features_extractor=self.features_extractor)
         return data
 
 
 class HRLPCPolicy(BasePolicy):
-    """Online and target :class:`QuantileEnsemble` of HRLPC's members, with one optimizer over the stacked
-    weights.
-
-    With an element-wise optimizer such as Adam the members' updates stay independent although they share one
-    optimizer (each member's weights are its own slices of the stacked tensors).
+    """Online and target :class:`QuantileEnsemble` of HRLPC's members, with one (element-wise) optimizer.
 
     :param observation_space: observation space
     :param action_space: ``Discrete(A)`` action space
@@ -207,16 +176,9 @@ class HRLPCPolicy(BasePolicy):
         self.net_arch = [128, 128] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.dueling = bool(dueling)
-        self.net_args = {
-            "observation_space": self.observation_space,
-            "action_space": self.action_space,
-            "n_members": self.n_members,
-            "n_quantiles": self.n_quantiles,
-            "net_arch": self.net_arch,
-            "activation_fn": self.activation_fn,
-            "dueling": self.dueling,
-            "normalize_images": normalize_images,
-        }
+        self.net_args = dict(observation_space=self.observation_space, action_space=self.action_space)
+        self.net_args.update(n_members=self.n_members, n_quantiles=self.n_quantiles, net_arch=self.net_arch)
+        self.net_args.update(activation_fn=self.activation_fn, dueling=self.dueling, normalize_images=normalize_images)
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -243,12 +205,7 @@ class HRLPCPolicy(BasePolicy):
         self.training = mode
 
     def member_q_values(self, obs: np.ndarray, members: np.ndarray) -> np.ndarray:
-        """``(B, A)`` mean-quantile Q-values where row ``i`` is member ``members[i]``'s, in eval mode (as SB3's
-        ``predict``). Only the members named are computed (one, when acting with one env).
-
-        :param obs: ``(B, obs_dim)`` observations as the network sees them
-        :param members: ``(B,)`` the member of each row
-        """
+        """``(B, A)`` mean-quantile Q-values (eval mode) where row ``i`` is member ``members[i]``'s."""
         self.set_training_mode(False)
         unique, rows = np.unique(members, return_inverse=True)
         with th.inference_mode():
@@ -259,15 +216,8 @@ class HRLPCPolicy(BasePolicy):
     def allowed_actions(
         self, obs: np.ndarray, members: np.ndarray, masks: np.ndarray, explore: np.ndarray, rng: np.random.Generator
     ) -> np.ndarray:
-        """``(B,)`` epsilon-greedy actions among the allowed ones: member ``members[i]``'s greedy allowed action
-        where not ``explore[i]``, a random allowed action (drawn from ``rng``) where ``explore[i]``.
-
-        :param obs: ``(B, obs_dim)`` observations as the network sees them
-        :param members: ``(B,)`` the member of each row
-        :param masks: ``(B, A)`` bool: the actions allowed in each row
-        :param explore: ``(B,)`` bool: the rows that take a random allowed action
-        :param rng: the generator of the random actions
-        """
+        """``(B,)`` actions: member ``members[i]``'s greedy allowed action, or where ``explore[i]`` a random allowed
+        one from ``rng`` (``masks`` ``(B, A)``, True = allowed)."""
         actions = np.zeros(len(obs), dtype=np.int64)
         if not explore.all():
             actions = masked_argmax_np(self.member_q_values(obs, members), masks)
@@ -277,20 +227,11 @@ class HRLPCPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(
-            dict(
-                n_members=self.n_members,
-                n_quantiles=self.n_quantiles,
-                net_arch=self.net_arch,
-                activation_fn=self.activation_fn,
-                dueling=self.dueling,
-                lr_schedule=self._dummy_schedule,
-                optimizer_class=self.optimizer_class,
-                optimizer_kwargs=self.optimizer_kwargs,
-                features_extractor_class=self.features_extractor_class,
-                features_extractor_kwargs=self.features_extractor_kwargs,
-            )
-        )
+        data.update(n_members=self.n_members, n_quantiles=self.n_quantiles, net_arch=self.net_arch)
+        data.update(activation_fn=self.activation_fn, dueling=self.dueling, lr_schedule=self._dummy_schedule)
+        data.update(optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs)
+        data.update(features_extractor_class=self.features_extractor_class)
+        data.update(features_extractor_kwargs=self.features_extractor_kwargs)
         return data
 
 

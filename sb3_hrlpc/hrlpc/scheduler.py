@@ -1,5 +1,4 @@
-"""The UCB bandit that picks, before each episode, which HRLPC member explores, and the SB3 callback that
-runs it during rollouts."""
+"""The UCB bandit that picks each episode's exploring HRLPC member, and the SB3 callback that runs it."""
 
 from __future__ import annotations
 
@@ -44,38 +43,20 @@ def check_min_share(min_share: float) -> float:
 class UCBScheduler:
     """Upper-confidence-bound choice of the exploring member.
 
-    Before an episode the member
+    Before an episode ``k* = argmax_k ( mu_k + c * sqrt(log t) / sqrt(n_k) )`` over the active members explores
+    (``t``: episodes started, all members; ``n_k``: started by ``k``); never-picked members go first, ties to the
+    earlier member. ``mu_k = (mean_k - low) / (high - low)`` with ``(low, high)`` the fixed ``return_range`` or the
+    running min/max of all returns (scale floored at ``eps``); a member started but unfinished gets ``mu_k = 1``.
+    Counting started episodes makes several envs work (one env: exactly the rule above). With ``min_share > 0``
+    the most starved active member below ``min_share * t / K_active`` episodes goes first (measured:
+    ``docs/results.md``).
 
-        k* = argmax_k ( mu_k + c * sqrt(log t) / sqrt(n_k) )
-
-    over the active members explores, where ``t`` is the number of episodes started so far (all members),
-    ``n_k`` the number of episodes started by member ``k`` and ``mu_k`` its normalised mean return. Every
-    active member that has never been picked is tried first, in member order. Ties go to the earlier member.
-
-    **Normalisation.** ``mu_k = (mean_k - low) / (high - low)`` where ``mean_k`` is the member's mean episode
-    return and ``(low, high)`` is either the fixed ``return_range`` or, when it is ``None``, the running
-    minimum and maximum of all episode returns observed so far (all members); ``high - low`` is floored at
-    ``eps``. With a running range ``mu_k`` lies in ``[0, 1]``, so ``c`` has a scale-free meaning (``c =
-    sqrt(2)`` is UCB1).
-
-    **Several envs.** Each env's episode gets its own pick. ``n_k`` and ``t`` count episodes *started*, so an
-    episode still running counts as a try (one env cannot pick a member that another env is already trying for
-    the first time); a member picked but with no finished episode yet gets the optimistic ``mu_k = 1``. With
-    one env a member is only picked after its previous episode finished, so this is exactly the rule above.
-
-    **Exploration floor** (``min_share > 0``, off in the paper). Before the UCB rule, an active member whose
-    share of the episodes started so far is below ``min_share / K_active`` explores (the most starved one; ties
-    to the earlier member). UCB alone gives a member whose first returns are poor only ``O(log t)`` episodes,
-    so a loose member that learns mostly off-policy from its tighter peers' data is never corrected by its own
-    flights; the floor guarantees every active member a share of the episodes (``min_share = 1`` is round
-    robin). Measured in ``docs/results.md``.
-
-    :param n_members: the number of members ``K``
-    :param c: the exploration coefficient ``c`` (>= 0)
-    :param return_range: ``(low, high)`` for the normalisation, or ``None`` for the running min/max
+    :param n_members: ``K`` >= 1
+    :param c: ``c`` >= 0 (``sqrt(2)`` is UCB1)
+    :param return_range: ``(low, high)`` with ``high > low``, or ``None`` for the running min/max
     :param eps: floor of the return scale ``high - low``
-    :param min_share: the exploration floor in [0, 1]: each active member explores at least this share of
-        ``1 / K_active`` of the episodes (0 = pure UCB, the paper's rule)
+    :param min_share: the exploration floor in [0, 1] (0 = pure UCB, the paper's; 1 = round robin)
+    :raises ValueError: for a setting out of range
     """
 
     def __init__(
@@ -88,11 +69,9 @@ class UCBScheduler:
     ) -> None:
         if n_members < 1:
             raise ValueError(f"UCBScheduler needs at least one member, got n_members={n_members}.")
-        check_ucb_c(c)
-        return_range = check_return_range(return_range)
         self.n_members = int(n_members)
-        self.c = float(c)
-        self.return_range = return_range
+        self.c = check_ucb_c(c)
+        self.return_range = check_return_range(return_range)
         self.eps = float(eps)
         self.min_share = check_min_share(min_share)
         self.n_started = np.zeros(self.n_members, dtype=np.int64)
@@ -118,8 +97,7 @@ class UCBScheduler:
 
     @property
     def scale(self) -> float:
-        """The return scale ``high - low`` (floored at ``eps``); also the TD-error scale with
-        ``td_error_scale="return"``."""
+        """The return scale ``high - low`` (floored at ``eps``)."""
         low, high = self.bounds
         return max(high - low, self.eps)
 
@@ -145,10 +123,7 @@ class UCBScheduler:
 
     # events
     def select(self, active: Sequence[bool] | None = None) -> int:
-        """The member that should explore the next episode (does not count it as started; see :meth:`start`).
-
-        :param active: which members may be picked (default: all)
-        """
+        """The member that should explore the next episode, among ``active`` (default: all); not yet started."""
         active = np.ones(self.n_members, dtype=bool) if active is None else np.asarray(active, dtype=bool)
         if active.shape != (self.n_members,) or not active.any():
             raise ValueError(f"select() needs a boolean vector of {self.n_members} entries with one True at least.")
@@ -188,8 +163,7 @@ class UCBScheduler:
         self.n_started[k] -= 1
 
     def abandon_running(self, members: Sequence[int]) -> None:
-        """:meth:`abandon` the running episodes of ``members`` (one entry per env, as
-        :attr:`~sb3_hrlpc.hrlpc.episodes.EpisodeTracker.members`), as far as they have one."""
+        """:meth:`abandon` the running episodes of ``members`` (one entry per env), where they have one."""
         for k in members:
             if self.n_started[k] > self.n_finished[k]:
                 self.abandon(int(k))
@@ -210,11 +184,8 @@ BANDIT_SETTINGS = ("ucb_c", "min_explore_share", "return_range")
 
 
 class BanditSettings:
-    """The bandit's settings as properties of the algorithm that owns it (``self.scheduler``, a
-    :class:`UCBScheduler` or ``None`` before the model is set up, when ``_ucb_c``, ``_min_explore_share`` and
-    ``_return_range`` hold them): ``model.ucb_c = 2.0`` changes the next ``learn`` as the constructor's argument
-    would. The bandit is saved with the model, so these are too.
-    """
+    """The settings of the owner's bandit (``self.scheduler``; held in ``_ucb_c``, ... until it exists) as
+    properties: ``model.ucb_c = 2.0`` changes the next ``learn``."""
 
     scheduler: UCBScheduler | None
     _ucb_c: float
@@ -224,7 +195,7 @@ class BanditSettings:
     def _init_bandit_settings(
         self, ucb_c: float, return_range: tuple[float, float] | None, min_explore_share: float
     ) -> None:
-        """Check and hold the settings until the bandit is created (then the properties read the bandit's own)."""
+        """Check and hold the settings until the bandit is created."""
         self._ucb_c = check_ucb_c(ucb_c)
         self._return_range = check_return_range(return_range)
         self._min_explore_share = check_min_share(min_explore_share)
@@ -253,8 +224,7 @@ class BanditSettings:
 
     @property
     def return_range(self) -> tuple[float, float] | None:
-        """The bandit's fixed return normalisation ``(low, high)``, ``None`` for the running min/max; fixed at
-        construction."""
+        """The fixed return normalisation ``(low, high)`` (``None``: running min/max); fixed at construction."""
         return self._return_range if self.scheduler is None else self.scheduler.return_range
 
     @return_range.setter
@@ -266,30 +236,13 @@ class BanditSettings:
 
 
 class UCBSchedulerCallback(BaseCallback):
-    """The SB3 hook that runs HRLPC's bandit during rollouts: at each episode end it credits the return and
-    picks the member that explores the env's next episode.
+    """The SB3 hook that runs HRLPC's bandit: at each episode end it credits the return and picks the env's next
+    explorer.
 
-    :class:`~sb3_hrlpc.hrlpc.HRLPC` puts one in front of the user's callbacks in every ``learn`` call (as SB3
-    adds its progress bar), so a user callback's ``on_step`` already sees the new pick. SB3 calls ``on_step``
-    right after ``env.step`` and before it stores the transition; the replay data are attributed to the member
-    that *took* each action (``model.episodes.act()`` when HRLPC samples the action), so picking here cannot move
-    an episode's last transition to the next member.
-
-    It touches the model only through its public interface: :attr:`HRLPC.episodes
-    <sb3_hrlpc.hrlpc.episodes.EpisodeTracker>` (``add_rewards``, ``finish``, ``new_feedback``), ``scheduler``,
-    ``members``, the episode counters, :meth:`HRLPC.start_episode` and :meth:`HRLPC.record_member_logs`.
-
-    At every step the (original, un-normalised) rewards are added to each env's running return. When an env's
-    episode ends (``done``), for the member ``k`` that explored it (``model.episodes.finish``):
-
-    - :meth:`UCBScheduler.record` gets the return (``n_finished[k]``, ``mu_k``, the running return range);
-    - the member's ``returns`` get it, and HRLPC's counters of episodes, successes (``info["is_success"]``),
-      crashes (``info["outcome"] == "crashed"``) and human feedback given (``info["feedback_given"]``, the
-      running count of :class:`~sb3_hrlpc.envs.HumanFeedback`);
-    - the episode's ``info`` gets ``info["hrlpc_explorer"]``, the name of that member, so that the user's
-      callbacks, which run after this one and already see the next pick, can tell who flew the episode;
-    - :meth:`HRLPC.start_episode` picks (:meth:`UCBScheduler.pick`, among the active members) the member of the
-      env's next episode, and the per-member TensorBoard scalars are recorded.
+    HRLPC puts one in front of the user's callbacks in every ``learn``, so they see the new pick and
+    ``info["hrlpc_explorer"]``, the name of the member that flew the finished episode. At each end it records the
+    return (bandit, member) and counts episodes, successes (``info["is_success"]``), crashes (``info["outcome"]``)
+    and feedback given (``info["feedback_given"]``). Transitions stay with the member that took the action.
     """
 
     #: Key of the finished episode's ``info`` that names the member that explored it.
@@ -324,8 +277,7 @@ class UCBSchedulerCallback(BaseCallback):
 
 
 def with_scheduler_callback(callback: MaybeCallback) -> list[BaseCallback]:
-    """A new :class:`UCBSchedulerCallback` in front of the user's callbacks (one callback, a list, a
-    ``CallbackList`` or a function, as SB3's ``learn`` takes them)."""
+    """A new :class:`UCBSchedulerCallback` in front of the user's callback(s), in any form SB3's ``learn`` takes."""
     if callback is None:
         callbacks: list[BaseCallback] = []
     elif isinstance(callback, list):
