@@ -1,7 +1,4 @@
-"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks from the env or from a policy constraint.
-
-The replay buffer that stores the masks and the policy classes are in :mod:`.qrdqn_mask` and :mod:`.policies`.
-"""
+"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks from the env or from a policy constraint."""
 
 from sb3_hrlpc.qrdqn_mask.policies import CnnPolicy, MlpPolicy
 from sb3_hrlpc.qrdqn_mask.qrdqn_mask import ActionMaskInInfo, MaskableQRDQN

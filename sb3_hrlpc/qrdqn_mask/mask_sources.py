@@ -1,5 +1,4 @@
-"""Where :class:`~sb3_hrlpc.qrdqn_mask.MaskableQRDQN` gets its action masks: the env's ``action_masks()`` or a
-policy constraint ``C(s)``. Each source answers the same four questions, so the algorithm has one code path."""
+"""Where :class:`~sb3_hrlpc.qrdqn_mask.MaskableQRDQN` gets its masks: the env's ``action_masks()`` or a constraint."""
 
 from __future__ import annotations
 
@@ -53,13 +52,8 @@ class MaskSource(ABC):
 
 
 class EnvActionMasks(MaskSource):
-    """Masks from the env's ``action_masks()`` (sb3-contrib's convention), stored with each transition.
-
-    A VecEnv resets a finished env inside ``step``, so the terminal state's mask is read from
-    ``info["action_mask"]`` (see ``ActionMaskInInfo``); where it is missing an all-true mask is stored. That is
-    harmless for terminations (the bootstrap is multiplied by ``1 - done``) but not for time-limit truncations: a
-    warning says so once.
-    """
+    """Masks from the env's ``action_masks()``, stored with each transition (a terminal state's from
+    ``info["action_mask"]``, else all-true, with one warning for truncations)."""
 
     def __init__(self, n_actions: int) -> None:
         super().__init__(n_actions)
@@ -105,12 +99,9 @@ class EnvActionMasks(MaskSource):
 
 
 class ConstraintMasks(MaskSource):
-    """Masks from a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` ``C(s)`` of the observations the network
-    reads (after ``VecNormalize``, if any): from the observations when acting, from the sampled
-    ``next_observations`` at train time. Constraints take ``(B, obs_dim)`` arrays, so observations are 1-D
-    ``Box`` or ``Discrete`` (one column: the state's index).
+    """Masks ``C(s)`` of the observations the network reads, when acting and of the sampled next observations.
 
-    :param constraint: the constraint
+    :param constraint: the constraint ``C``
     :param n_actions: ``A``
     """
 
@@ -147,8 +138,7 @@ class ConstraintMasks(MaskSource):
         return np.ones((env.num_envs, self.n_actions), dtype=bool)  # computed from next_observations at train time
 
     def bootstrap_masks(self, replay_data: ReplayBufferSamples, device: th.device) -> th.Tensor:
-        """Computed for non-terminal transitions; terminal ones get all-true masks (their bootstrap is
-        multiplied by zero)."""
+        """``C(s')`` of the non-terminal transitions; all-true for terminal ones (their bootstrap is zeroed)."""
         live = replay_data.dones.cpu().numpy().reshape(-1) == 0
         masks = np.ones((len(live), self.n_actions), dtype=bool)
         if live.any():
@@ -158,8 +148,7 @@ class ConstraintMasks(MaskSource):
 
 
 def check_env_mask_settings(n_steps: int, replay_buffer_class: type[ReplayBuffer] | None, buffer_type: type) -> None:
-    """Raise when the settings cannot work with env masks, which are stored in a ``MaskableReplayBuffer``
-    (``buffer_type``) with each transition."""
+    """Raise when the settings cannot work with env masks, stored in a ``buffer_type`` (``MaskableReplayBuffer``)."""
     if n_steps > 1:
         raise ValueError(
             f"n_steps={n_steps} needs the mask of the state n steps ahead, which env masks do "

@@ -15,11 +15,8 @@ __all__ = ["CnnPolicy", "MaskableCnnPolicy", "MaskableQRDQNPolicy", "MlpPolicy",
 
 
 class MaskableQRDQNPolicy(QRDQNPolicy):
-    """sb3-contrib's :class:`~sb3_contrib.qrdqn.policies.QRDQNPolicy` with ``action_masks`` in ``predict``.
-
-    The quantile and target networks, the optimiser and all constructor arguments are QRDQNPolicy's. The
-    greedy action is ``argmax_{a allowed} mean_i theta_i(s, a)``; without a mask it is QRDQNPolicy's.
-    """
+    """sb3-contrib's ``QRDQNPolicy`` whose greedy action, given ``action_masks``, is
+    ``argmax_{a allowed} mean_i theta_i(s, a)``."""
 
     def _predict(self, obs: PyTorchObs, deterministic: bool = True, action_masks: th.Tensor | None = None) -> th.Tensor:
         """Greedy actions, among the allowed ones when ``action_masks`` ``(B, A)`` bool is given."""
@@ -36,15 +33,8 @@ class MaskableQRDQNPolicy(QRDQNPolicy):
         deterministic: bool = False,
         action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Greedy action for one observation or a batch, restricted to the allowed actions.
-
-        :param observation: one observation or a batch
-        :param state: unused (no recurrent state), returned as is
-        :param episode_start: unused (no recurrent state)
-        :param deterministic: unused: the policy is greedy; exploration lives in the algorithm
-        :param action_masks: ``True`` = allowed, ``(A,)`` or ``(B, A)``; ``None`` = every action allowed
-        :return: the actions and ``state``
-        """
+        """Greedy action for one observation or a batch, among ``action_masks`` ``(A,)`` or ``(B, A)`` (True = allowed;
+        ``None`` = all); ``state`` is returned as is, ``episode_start`` and ``deterministic`` are unused."""
         if action_masks is None:
             return super().predict(observation, state, episode_start, deterministic)
         self.set_training_mode(False)

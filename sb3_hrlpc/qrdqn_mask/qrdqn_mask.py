@@ -1,5 +1,4 @@
-"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks (``True`` = allowed) wherever an action is chosen or
-maximised."""
+"""MaskableQRDQN: sb3-contrib's QR-DQN with action masks (``True`` = allowed), and its replay buffer."""
 
 from __future__ import annotations
 
@@ -36,12 +35,10 @@ SelfMaskableQRDQN = TypeVar("SelfMaskableQRDQN", bound="MaskableQRDQN")
 
 
 class ActionMaskInInfo(gym.Wrapper):
-    """Puts the env's ``action_masks()`` for the observation each step returns into ``info["action_mask"]``.
+    """Puts the env's ``action_masks()`` of each step's observation into ``info["action_mask"]``.
 
-    A VecEnv resets a finished env inside ``step``, so afterwards ``action_masks()`` describes the *reset*
-    observation. This wrapper keeps the mask of the terminal observation, which :class:`MaskableQRDQN` stores
-    as the next-state mask of a time-limit truncation (whose bootstrap is not cut by ``done``). Wrap it around
-    the whole env, ``TimeLimit`` included; the env (or an inner wrapper) must provide ``action_masks()``.
+    It keeps a terminal observation's mask past the VecEnv's reset; wrap it around the whole env, ``TimeLimit``
+    included.
 
     :param env: the env that provides ``action_masks()``
     """
@@ -65,13 +62,9 @@ class MaskableReplayBufferSamples(NamedTuple):
 
 
 class MaskableReplayBuffer(ReplayBuffer):
-    """An SB3 :class:`~stable_baselines3.common.buffers.ReplayBuffer` that also stores next-state masks.
+    """SB3's ``ReplayBuffer`` that also stores ``next_action_masks[pos, env]``, the mask of ``next_observations``.
 
-    ``next_action_masks[pos, env]`` (bool, ``True`` = allowed) is the mask of ``next_observations[pos, env]``:
-    the bootstrap ``max_{a' allowed in s'}`` needs it. :meth:`add` takes it as ``next_action_masks=`` or, when
-    called by SB3's ``_store_transition`` (which passes no extra argument), from
-    :meth:`stage_next_action_masks` called just before; :meth:`extend` takes them as ``next_action_masks=``.
-    The other parameters are ReplayBuffer's.
+    :meth:`add` takes it as ``next_action_masks=`` or from :meth:`stage_next_action_masks` called just before.
 
     :param buffer_size: the maximum number of transitions kept
     :param observation_space: the observation space (not ``Dict``)
@@ -125,9 +118,8 @@ class MaskableReplayBuffer(ReplayBuffer):
         infos: list[dict[str, Any]],
         next_action_masks: np.ndarray | None = None,
     ) -> None:
-        """ReplayBuffer's ``add`` plus the mask of ``next_obs``.
+        """ReplayBuffer's ``add`` plus the ``(n_envs, A)`` mask of ``next_obs`` (``None``: the staged one).
 
-        :param next_action_masks: ``(n_envs, A)`` bool mask of ``next_obs``; ``None`` = the staged one
         :raises ValueError: when no mask is given and none was staged
         """
         if next_action_masks is None:
@@ -142,11 +134,7 @@ class MaskableReplayBuffer(ReplayBuffer):
         super().add(obs, next_obs, action, reward, done, infos)
 
     def extend(self, *args: Any, next_action_masks: np.ndarray | None = None) -> None:
-        """ReplayBuffer's ``extend`` (``add`` along a leading batch axis of each argument) with the masks.
-
-        :param next_action_masks: ``(n_adds, n_envs, A)`` masks of the next observations; ``None`` stores
-            all-true masks (with a warning: the bootstrap of these transitions then maximises over every action)
-        """
+        """ReplayBuffer's ``extend`` with ``(n_adds, n_envs, A)`` next masks (``None``: all-true, with a warning)."""
         n_adds = len(args[0])
         if next_action_masks is None:
             warnings.warn(
@@ -160,9 +148,7 @@ class MaskableReplayBuffer(ReplayBuffer):
     def _get_samples(  # type: ignore[override]
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
     ) -> MaskableReplayBufferSamples:
-        # ReplayBuffer._get_samples draws each sample's env index inside and exposes no hook to read it, so
-        # the lookup is restated here (with the same draws from SB3's global numpy generator) to fetch the
-        # matching next-state masks.
+        # ReplayBuffer._get_samples restated (same draws from SB3's global generator) to fetch the matching masks
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # noqa: NPY002
         if self.optimize_memory_usage:
             next_obs = self.observations[(batch_inds + 1) % self.buffer_size, env_indices, :]
@@ -183,65 +169,45 @@ class MaskableReplayBuffer(ReplayBuffer):
 class MaskableQRDQN(QRDQN):
     """sb3-contrib's Quantile Regression DQN with action masks (``True`` = allowed).
 
-    Masks are honoured wherever an action is chosen or maximised: warm-up sampling before
-    ``learning_starts`` (uniform among allowed actions), epsilon-greedy exploration (uniform among allowed
-    actions), the greedy action ``argmax_{a allowed} mean_i theta_i(s, a)``, and the bootstrap of the TD
-    target, whose next action is ``argmax_{a' in C(s')}`` of the target network's mean quantiles. Everything
-    else is QRDQN's: with every action allowed, MaskableQRDQN takes the same actions and makes the same
-    updates as QRDQN with the same seed.
+    Masks are honoured in warm-up sampling, epsilon-greedy exploration, the greedy action and the bootstrap's
+    ``argmax_{a' in C(s')}``; everything else is QRDQN's (with every action allowed: QRDQN's actions and updates
+    for the same seed). The masks (``mask_source``) come from:
 
-    Where the masks come from (one :class:`~sb3_hrlpc.qrdqn_mask.mask_sources.MaskSource`, ``mask_source``):
+    * ``constraint=None``: the env's ``action_masks()``, the next state's stored in a :class:`MaskableReplayBuffer`
+      (a terminal state's from ``info["action_mask"]``, :class:`ActionMaskInInfo`; else all-true, with one warning
+      for truncations). ``predict`` sees them only through ``action_masks=`` (sb3-contrib's ``evaluate_policy``
+      passes them). No n-step returns.
+    * ``constraint=C``: a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` ``C(s)`` of the observations the
+      network reads (after ``VecNormalize``), applied by ``predict`` too; saved with the model. Needs 1-D ``Box``
+      or ``Discrete`` observations.
 
-    * ``constraint=None``: the env's ``action_masks()`` (sb3-contrib's convention, e.g. ``ActionMasker`` or
-      :class:`~sb3_hrlpc.envs.wrappers.ConstraintActionMask`). The next state's mask is stored in a
-      :class:`MaskableReplayBuffer`. A VecEnv resets a finished env inside ``step``, so the terminal state's
-      mask is read from ``info["action_mask"]`` (see :class:`ActionMaskInInfo`); where it is missing an
-      all-true mask is stored. That is harmless for terminations (the bootstrap is multiplied by
-      ``1 - done``) but not for time-limit truncations (``handle_timeout_termination`` bootstraps from
-      them): a warning says so once.
-      At evaluation, env masks reach the model only through ``predict(..., action_masks=...)``: SB3's
-      ``evaluate_policy`` does not pass them, sb3-contrib's
-      ``sb3_contrib.common.maskable.evaluation.evaluate_policy`` does. N-step returns are not supported here.
-    * ``constraint=C``: a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` ``C(s)``, applied to the
-      observations the network reads (after ``VecNormalize``, if any); the env's own masks are not used. Masks
-      are computed from observations when acting and from the sampled ``next_observations`` at train time, and
-      ``predict`` applies the constraint by itself, so SB3's ``evaluate_policy`` honours it. The constraint is
-      saved with the model (SB3 pickles it with cloudpickle, lambdas included).
-
-    ``Dict`` observations are refused at construction (there is no ``MultiInputPolicy``); a constraint needs
-    1-D ``Box`` or ``Discrete`` observations, checked at construction too.
-
-    :param policy: the policy model to use (``"MlpPolicy"``, ``"CnnPolicy"`` or a
-        :class:`MaskableQRDQNPolicy` subclass)
-    :param env: the environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: the learning rate, constant or a function of the remaining progress (from 1 to 0)
+    :param policy: ``"MlpPolicy"``, ``"CnnPolicy"`` or a :class:`MaskableQRDQNPolicy` subclass
+    :param env: the environment (or a registered id); ``Dict`` observations are refused
+    :param learning_rate: the learning rate, or a schedule of the remaining progress
     :param buffer_size: size of the replay buffer
-    :param learning_starts: how many steps of the model to collect transitions for before learning starts
-        (actions are then drawn uniformly among the allowed ones)
-    :param batch_size: minibatch size for each gradient update
-    :param tau: the soft update coefficient ("Polyak update", between 0 and 1), 1 for a hard update
+    :param learning_starts: steps of uniform allowed actions before learning starts
+    :param batch_size: minibatch size
+    :param tau: the soft update coefficient in [0, 1] (1 = hard update)
     :param gamma: the discount factor
-    :param train_freq: update the model every ``train_freq`` steps, or a tuple like ``(5, "step")``
-    :param gradient_steps: gradient steps after each rollout (-1: as many as environment steps)
-    :param replay_buffer_class: replay buffer class (default: :class:`MaskableReplayBuffer` with env masks,
-        SB3's choice with a constraint); with env masks it must be a :class:`MaskableReplayBuffer`
+    :param train_freq: update every ``train_freq`` steps, or a tuple like ``(5, "step")``
+    :param gradient_steps: gradient steps after each rollout (-1: as many as env steps)
+    :param replay_buffer_class: replay buffer class (with env masks a :class:`MaskableReplayBuffer`, the default)
     :param replay_buffer_kwargs: keyword arguments for the replay buffer
-    :param optimize_memory_usage: enable ReplayBuffer's memory-efficient variant
+    :param optimize_memory_usage: ReplayBuffer's memory-efficient variant
     :param n_steps: n-step returns (only with a constraint)
-    :param target_update_interval: update the target network every ``target_update_interval`` env steps
-    :param exploration_fraction: fraction of the training period over which epsilon decays
-    :param exploration_initial_eps: initial probability of a random (allowed) action
-    :param exploration_final_eps: final probability of a random (allowed) action
+    :param target_update_interval: env steps between target-network updates
+    :param exploration_fraction: fraction of training over which epsilon decays
+    :param exploration_initial_eps: initial probability of a random allowed action
+    :param exploration_final_eps: final probability of a random allowed action
     :param max_grad_norm: the maximum gradient norm (``None``: no clipping)
-    :param stats_window_size: window size for the rollout logging (episodes)
-    :param tensorboard_log: the log location for tensorboard (``None``: no logging)
-    :param policy_kwargs: additional arguments for the policy (``n_quantiles``, ``net_arch``, ...)
-    :param verbose: verbosity level: 0 no output, 1 info, 2 debug
-    :param seed: seed for the pseudo random generators
-    :param device: device (cpu, cuda, ...) on which the code should be run
-    :param constraint: the policy constraint ``C(s)`` that gives the masks; ``None`` = the env's
-        ``action_masks()``
-    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    :param stats_window_size: window of the rollout logging (episodes)
+    :param tensorboard_log: TensorBoard log folder (``None``: off)
+    :param policy_kwargs: keyword arguments of the policy (``n_quantiles``, ``net_arch``, ...)
+    :param verbose: 0 no output, 1 info, 2 debug
+    :param seed: random seed
+    :param device: torch device
+    :param constraint: the policy constraint ``C(s)`` that gives the masks; ``None`` = the env's ``action_masks()``
+    :param _init_setup_model: whether to build the network now
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "CnnPolicy": CnnPolicy}
@@ -292,34 +258,15 @@ class MaskableQRDQN(QRDQN):
         # set before QRDQN.__init__, which may call _setup_model()
         self.constraint = constraint
         self._uses_constraint = constraint is not None
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=optimize_memory_usage,
-            n_steps=n_steps,
-            target_update_interval=target_update_interval,
-            exploration_fraction=exploration_fraction,
-            exploration_initial_eps=exploration_initial_eps,
-            exploration_final_eps=exploration_final_eps,
-            max_grad_norm=max_grad_norm,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-        )
+        kwargs = dict(learning_rate=learning_rate, buffer_size=buffer_size, learning_starts=learning_starts)
+        kwargs.update(batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps)
+        kwargs.update(replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs)
+        kwargs.update(optimize_memory_usage=optimize_memory_usage, n_steps=n_steps)
+        kwargs.update(target_update_interval=target_update_interval, exploration_fraction=exploration_fraction)
+        kwargs.update(exploration_initial_eps=exploration_initial_eps, exploration_final_eps=exploration_final_eps)
+        kwargs.update(max_grad_norm=max_grad_norm, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log)
+        kwargs.update(policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device)
+        super().__init__(policy, env, **kwargs, _init_setup_model=_init_setup_model)
         if _init_setup_model:
             self.mask_source.check_env(self.env)
 
@@ -359,14 +306,12 @@ class MaskableQRDQN(QRDQN):
         return [*super()._excluded_save_params(), "mask_source"]  # rebuilt from the constraint by _setup_model
 
     def _n_batch(self, observation: np.ndarray | dict[str, np.ndarray]) -> int:
-        if not self.policy.is_vectorized_observation(observation):
-            return 1
-        return len(observation)
+        return len(observation) if self.policy.is_vectorized_observation(observation) else 1
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The rollout action: uniform among allowed ones before ``learning_starts``, else :meth:`predict`."""
+        """Uniform among the allowed actions before ``learning_starts``, else :meth:`predict`."""
         masks = self.mask_source.rollout_masks(self.env, self._last_obs)  # type: ignore[arg-type]
         if self.num_timesteps < learning_starts:
             action = sample_allowed(masks, space=self.action_space)  # type: ignore[arg-type]
@@ -395,17 +340,13 @@ class MaskableQRDQN(QRDQN):
         deterministic: bool = False,
         action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """The action for one observation or a batch, among the allowed actions.
-
-        With probability ``exploration_rate`` (unless ``deterministic``) a uniformly random allowed action,
-        else the greedy allowed action.
+        """The greedy allowed action for one observation or a batch (epsilon-greedy unless ``deterministic``).
 
         :param observation: one observation or a batch
-        :param state: unused (no recurrent state), returned as is
-        :param episode_start: unused (no recurrent state)
+        :param state: unused, returned as is
+        :param episode_start: unused
         :param deterministic: whether to skip epsilon-greedy exploration
-        :param action_masks: ``True`` = allowed, ``(A,)`` or ``(B, A)``; ``None`` = the constraint's mask of
-            ``observation`` when a constraint is set, else every action allowed (env masks are not read here)
+        :param action_masks: ``(A,)`` or ``(B, A)``, True = allowed; ``None`` = the constraint's masks, or all
         :return: the actions and ``state``
         :raises ValueError: when the mask's shape does not match the observations and the action space
         """
@@ -425,11 +366,7 @@ class MaskableQRDQN(QRDQN):
         return self.policy.predict(observation, state, episode_start, deterministic, action_masks=masks)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """QRDQN's update, with the bootstrap action ``argmax_{a' in C(s')}`` of the target's mean quantiles.
-
-        QRDQN.train has no hook for the bootstrap action, so the update is restated; the loss (sb3-contrib's
-        ``quantile_huber_loss``), optimiser step, clipping and logging are QRDQN's.
-        """
+        """QRDQN's update restated (it has no hook) with the bootstrap action ``argmax_{a' in C(s')}``."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
 
@@ -468,11 +405,9 @@ class MaskableQRDQN(QRDQN):
     def load(  # type: ignore[override]
         cls: type[SelfMaskableQRDQN], path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any
     ) -> SelfMaskableQRDQN:
-        """Load a model saved with ``save`` (SB3's ``load``: same arguments, ``env``, ``device``,
-        ``custom_objects``, ...).
+        """Load a model saved with ``save`` (SB3's ``load`` arguments).
 
-        The file is checked first: a missing, truncated or damaged file, or a model of another algorithm (a plain
-        ``QRDQN``, an ``HRLPC``), is a :class:`ValueError` that says what is wrong, and nothing is loaded.
+        :raises ValueError: for a missing, damaged or other algorithm's file (nothing is loaded)
         """
         check_model_file(path, cls.__name__, ("_uses_constraint",), hint="e.g. QRDQN.load or HRLPC.load")
         with explain_missing_module(path):
@@ -489,11 +424,4 @@ class MaskableQRDQN(QRDQN):
     ) -> SelfMaskableQRDQN:
         """QRDQN's ``learn``; raises first when no masks can be had from the env."""
         self.mask_source.check_env(self.env)
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
