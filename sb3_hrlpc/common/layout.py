@@ -1,8 +1,5 @@
-"""The world's layout: the observation's indices, the actions, the target range, the pad and the time limit.
-
-One place for the numbers that the env, the pilots, the shared-autonomy wrapper, the intent decoders and the
-shared-control policy must agree on. Every module that reads an observation by index or names an action
-imports them from here. The module is pure Python (no Box2D), so anything may import it.
+"""The world's layout, which every module that reads an observation by index or names an action imports (pure
+Python: no Box2D).
 
 **Observation** of :class:`~sb3_hrlpc.envs.LunarLanderTarget` (``OBS_DIM`` = 9 floats)::
 
@@ -39,8 +36,7 @@ FIRE_RIGHT = 3
 
 #: Default range ``(low, high)`` from which the env draws the pad's centre each episode (observation units).
 DEFAULT_TARGET_RANGE = (-0.5, 0.5)
-#: Half-width of the landing pad in observation units (the standard pad spans two terrain chunks: 4 of the
-#: screen's 20 world units, so 0.4 observation units). A target estimate within it points at the pad.
+#: Half-width of the landing pad in observation units (the standard pad: 4 of the screen's 20 world units).
 PAD_HALF_WIDTH_OBS = 0.2
 #: Margin (observation units) kept between the pad's edge and the screen's edge.
 SCREEN_MARGIN = 0.05

@@ -1,11 +1,4 @@
-"""Checks on a saved model file before SB3 rebuilds a model from it.
-
-SB3's ``load`` reports a damaged file with the error of whichever library tripped over it (``zipfile``, torch's
-``PytorchStreamReader``) and a file of another algorithm with an error from deep inside the model's constructor.
-:func:`check_model_file` looks at the archive first and raises one :class:`ValueError` that says what is wrong with
-the file and what to do. :func:`class_path` and :func:`import_class` record and find again the class of a saved
-object (one way to name classes in saved files).
-"""
+"""Checks on a saved model file before SB3 rebuilds a model from it, and how saved files name classes."""
 
 from __future__ import annotations
 
@@ -21,11 +14,9 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.save_util import open_path
 
-#: Members of the zip archive that SB3's ``save`` writes and ``load`` needs.
+#: The archive parts SB3's ``load`` needs, and those that mark a copilot and an intent decoder file (not SB3 models).
 REQUIRED_ARCHIVE_MEMBERS = ("data", "policy.pth")
-#: The part that marks a copilot file (``sb3_hrlpc.shared_control.copilot_file``), which is not an SB3 model.
 COPILOT_CONFIG = "copilot.json"
-#: The part that marks an intent decoder file (``sb3_hrlpc.shared_control.decoder_file``), which is not an SB3 model.
 DECODER_CONFIG = "decoder.json"
 
 _REPAIR = "Save the model again, or use another copy of the file."
@@ -37,12 +28,11 @@ def check_model_file(
     """Check that ``path`` is a complete, undamaged SB3 model archive saved by ``algorithm``.
 
     :param path: what the user passed to ``load`` (a file object is not checked)
-    :param algorithm: the class that is loading, for the messages (``"HRLPC"``)
-    :param marker_keys: keys of the saved ``data`` that every model of that class has and other algorithms lack
-    :param hint: what to do with a model of another algorithm (appended to that message)
+    :param algorithm: the loading class's name, for the messages
+    :param marker_keys: keys of the saved ``data`` that its models have and other algorithms' lack
+    :param hint: what to do with another algorithm's model (appended to that message)
     :raises FileNotFoundError: when the file does not exist
-    :raises ValueError: when the file is not a zip archive, is truncated or damaged (a CRC check fails, torch
-        cannot read a saved network), lacks a part of an SB3 model, or holds a model of another algorithm
+    :raises ValueError: when it is not a zip, truncated, damaged, not an SB3 model or another algorithm's
     """
     if not isinstance(path, (str, pathlib.Path)):
         return  # a file object: SB3 reads it as it is, and reading it here would move its position
@@ -112,11 +102,7 @@ def check_model_file(
 
 @contextlib.contextmanager
 def explain_missing_module(path: Any) -> Iterator[None]:
-    """Turn a ``ModuleNotFoundError`` while SB3 unpickles a model into a ``ValueError`` that says what to do.
-
-    A model file pickles its constraints and pilots (and the functions of rule constraints) by reference to the
-    module that defined them; that module must be importable where the model is loaded.
-    """
+    """Turn a ``ModuleNotFoundError`` while SB3 unpickles a model (constraints, pilots, rules) into a ``ValueError``."""
     try:
         yield
     except ModuleNotFoundError as e:
@@ -128,15 +114,13 @@ def explain_missing_module(path: Any) -> Iterator[None]:
 
 
 def class_path(cls: type) -> str:
-    """``"module:qualname"`` of a class, the name a saved file records to find the class again with
-    :func:`import_class`."""
+    """``"module:qualname"`` of a class, as saved files record it for :func:`import_class`."""
     return f"{cls.__module__}:{cls.__qualname__}"
 
 
 def import_class(path: str, base: type | None = None) -> type:
-    """The class that :func:`class_path` named.
+    """The class that :func:`class_path` named (``qualname`` may be dotted).
 
-    :param path: ``"module:qualname"`` (``qualname`` may be dotted, for a nested class)
     :param base: when given, the class must be ``base`` or a subclass of it
     :raises ValueError: when ``path`` is malformed, its module or class cannot be found, or it is not a ``base``
     """

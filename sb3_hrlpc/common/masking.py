@@ -1,11 +1,6 @@
-"""The one place for boolean action-mask helpers (``True`` = allowed), shared by MaskableQRDQN, HRLPC and the
-shared-control code.
+"""Boolean action-mask helpers (``True`` = allowed) shared by MaskableQRDQN, HRLPC and shared control.
 
-* :func:`as_mask_batch` checks a mask's shape and returns it as ``(B, A)``; :func:`check_masks_allow_an_action`
-  is the empty-mask check every mask goes through.
-* :func:`masked_argmax` / :func:`masked_max` (torch) and :func:`masked_argmax_np` / :func:`masked_max_np` (numpy)
-  maximise over the allowed actions only (ties go to the lowest index, as ``argmax`` does).
-* :func:`sample_allowed` draws one allowed action per row.
+The maxima run over the allowed actions only (ties to the lowest index, as ``argmax``).
 """
 
 from __future__ import annotations
@@ -16,11 +11,9 @@ from gymnasium import spaces
 
 
 def check_masks_allow_an_action(masks: np.ndarray, what: str = "Action mask") -> None:
-    """Raise when a row of ``masks`` ``(B, A)`` allows no action.
+    """Raise a :class:`ValueError` naming the first row of ``masks`` ``(B, A)`` that allows no action.
 
-    :param masks: boolean masks, one row per state
-    :param what: how the message names the masks (``"Action mask"``)
-    :raises ValueError: naming the first empty row and how many rows are empty
+    :param what: how the message names the masks
     """
     empty = ~np.asarray(masks, dtype=bool).any(axis=-1).reshape(-1)
     if empty.any():
@@ -31,12 +24,11 @@ def check_masks_allow_an_action(masks: np.ndarray, what: str = "Action mask") ->
 
 
 def as_mask_batch(action_masks: np.ndarray | th.Tensor, n_batch: int, n_actions: int) -> np.ndarray:
-    """Check a boolean action mask (``True`` = allowed) and return it as a ``(n_batch, n_actions)`` array.
+    """Check a boolean action mask and return it as a ``(n_batch, n_actions)`` array.
 
-    :param action_masks: ``(n_actions,)`` for one observation, ``(n_batch, n_actions)`` for a batch (a flat
-        ``(n_batch * n_actions,)`` array is accepted too, as in sb3-contrib's MaskablePPO)
+    :param action_masks: ``(n_actions,)``, ``(n_batch, n_actions)`` or flat ``(n_batch * n_actions,)`` (MaskablePPO)
     :param n_batch: the number of observations the mask is for
-    :param n_actions: the size ``A`` of the discrete action space
+    :param n_actions: ``A``, the size of the discrete action space
     :raises ValueError: when the shape does not match, or a row allows no action
     """
     if isinstance(action_masks, th.Tensor):
@@ -53,31 +45,23 @@ def as_mask_batch(action_masks: np.ndarray | th.Tensor, n_batch: int, n_actions:
     return masks
 
 
-def masked_fill_disallowed(values: th.Tensor, mask: th.Tensor, fill: float = -float("inf")) -> th.Tensor:
-    """Return ``values`` with disallowed entries (``mask == False``) replaced by ``fill``.
-
-    ``mask`` broadcasts against ``values`` over the last (action) dimension.
-    """
-    return values.masked_fill(~mask.bool(), fill)
-
-
 def masked_argmax(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
-    """Argmax over the last dimension among allowed actions only."""
-    return masked_fill_disallowed(values, mask).argmax(dim=-1)
+    """Argmax over the last dimension among allowed actions (``mask`` broadcasts against ``values``)."""
+    return values.masked_fill(~mask.bool(), -float("inf")).argmax(dim=-1)
 
 
 def masked_max(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
-    """Max over the last dimension among allowed actions only."""
-    return masked_fill_disallowed(values, mask).max(dim=-1).values
+    """Max over the last dimension among allowed actions."""
+    return values.masked_fill(~mask.bool(), -float("inf")).max(dim=-1).values
 
 
 def masked_argmax_np(values: np.ndarray, masks: np.ndarray) -> np.ndarray:
-    """Numpy argmax over the last dimension among allowed actions (``masks`` True = allowed)."""
+    """Numpy argmax over the last dimension among allowed actions."""
     return np.where(np.asarray(masks, dtype=bool), values, -np.inf).argmax(axis=-1)
 
 
 def masked_max_np(values: np.ndarray, masks: np.ndarray, keepdims: bool = False) -> np.ndarray:
-    """Numpy max over the last dimension among allowed actions (``masks`` True = allowed)."""
+    """Numpy max over the last dimension among allowed actions."""
     return np.where(np.asarray(masks, dtype=bool), values, -np.inf).max(axis=-1, keepdims=keepdims)
 
 
@@ -86,14 +70,9 @@ def sample_allowed(
 ) -> np.ndarray:
     """Draw one action per row of ``masks`` ``(B, A)``, uniformly among the allowed ones.
 
-    Two sources of randomness, one of them given:
-
-    * ``rng``: a numpy generator; the ``k``-th allowed action with ``k`` uniform in ``[0, count)``, all rows in
-      one vectorised draw (HRLPC's own generator);
-    * ``space``: the action space's generator through ``space.sample(mask=row)``, and ``space.sample()`` for a
-      row that allows every action, so that with nothing masked the draws are SB3's own (MaskableQRDQN draws
-      exactly what QRDQN draws).
-
+    :param rng: a numpy generator: one vectorised draw for all rows (HRLPC)
+    :param space: the action space's own generator, ``space.sample()`` for full rows, so that unmasked draws are
+        SB3's (MaskableQRDQN)
     :raises ValueError: when a row allows no action, or not exactly one of ``rng`` and ``space`` is given
     """
     masks = np.asarray(masks, dtype=bool)
