@@ -8,8 +8,7 @@ import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn
 
 from sb3_hrlpc.common.masking import sample_allowed
 from sb3_hrlpc.hrlpc import checks
@@ -209,21 +208,10 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         """SB3's callback set-up with a :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` first."""
         return super()._init_callback(with_scheduler_callback(callback), progress_bar)
 
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: Any = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        # the previous update (if any) is done: the episodes before it can be processed now
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> RolloutReturn:
+        """SB3's ``collect_rollouts`` after processing the episodes finished before the previous update."""
         self._process_finished_episodes()
-        return super().collect_rollouts(
-            env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
-        )
+        return super().collect_rollouts(*args, **kwargs)
 
     def learn(
         self: SelfEpisodicEnsembleAlgorithm,

@@ -119,13 +119,9 @@ class EpisodeTracker:
         steps = self._steps[env_idx]
         arrays = None
         if steps:
-            arrays = {
-                "obs": np.stack([s[0] for s in steps]),
-                "next_obs": np.stack([s[1] for s in steps]),
-                "actions": np.array([s[2] for s in steps], dtype=np.int64),
-                "rewards": np.array([s[3] for s in steps], dtype=np.float32),
-                "terminated": np.array([s[4] for s in steps], dtype=np.float32),
-            }
+            obs, next_obs, actions, rewards, terminated = ([s[i] for s in steps] for i in range(5))
+            arrays = dict(obs=np.stack(obs), next_obs=np.stack(next_obs), actions=np.array(actions, dtype=np.int64))
+            arrays.update(rewards=np.array(rewards, np.float32), terminated=np.array(terminated, np.float32))
         self._finished.append(FinishedEpisode(int(self.acting_members[env_idx]), arrays, for_td_error))
         self._steps[env_idx] = []
         self._credited_not_stored[env_idx] = False
@@ -133,11 +129,7 @@ class EpisodeTracker:
 
 def last_stored_step(replay_buffer: ReplayBuffer, n_envs: int) -> tuple[np.ndarray, ...]:
     """``(obs, next_obs, actions, rewards, terminated)`` the buffer stored at its latest step, for every env."""
-    idx = (replay_buffer.pos - 1) % replay_buffer.buffer_size
-    return (
-        replay_buffer.observations[idx],
-        replay_buffer.next_observations[idx],
-        replay_buffer.actions[idx].reshape(n_envs),
-        replay_buffer.rewards[idx],
-        replay_buffer.dones[idx] * (1.0 - replay_buffer.timeouts[idx]),  # terminated
-    )
+    rb = replay_buffer
+    idx = (rb.pos - 1) % rb.buffer_size
+    terminated = rb.dones[idx] * (1.0 - rb.timeouts[idx])
+    return rb.observations[idx], rb.next_observations[idx], rb.actions[idx].reshape(n_envs), rb.rewards[idx], terminated

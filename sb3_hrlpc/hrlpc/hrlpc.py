@@ -161,32 +161,13 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
         self.td_error_scale = checks.check_choice("td_error_scale", td_error_scale, checks.TD_ERROR_SCALES)
         self.bootstrap = checks.check_choice("bootstrap", bootstrap, checks.BOOTSTRAPS)
         self.conservative_weight = checks.check_conservative_weight(conservative_weight)
-        super().__init__(
-            policy,
-            env,  # type: ignore[arg-type]
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise=None,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            optimize_memory_usage=False,
-            n_steps=n_steps,
-            policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),  # HRLPC adds keys: copy
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            sde_support=False,
-            supported_action_spaces=(spaces.Discrete,),
-            support_multi_env=True,
-        )
+        args = (policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma, train_freq)
+        sb3 = dict(replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs, n_steps=n_steps)
+        sb3.update(policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs))  # HRLPC adds keys: copy
+        sb3.update(stats_window_size=stats_window_size, tensorboard_log=tensorboard_log, verbose=verbose)
+        sb3.update(device=device, seed=seed, sde_support=False, supported_action_spaces=(spaces.Discrete,))
+        sb3.update(action_noise=None, optimize_memory_usage=False, support_multi_env=True)
+        super().__init__(*args, gradient_steps, **sb3)  # type: ignore[arg-type,misc]
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_fraction = exploration_fraction

@@ -124,26 +124,6 @@ def compiled_member_losses() -> Any:
     return _COMPILED_MEMBER_LOSSES
 
 
-def online_loss(
-    net: QuantileEnsemble,
-    observations: th.Tensor,
-    actions: th.Tensor,
-    target: th.Tensor,
-    rows: th.Tensor | None,
-    conservative_weight: float,
-    compiled: bool,
-) -> tuple[th.Tensor, bool]:
-    """:func:`member_losses`, compiled when ``compiled``; returns it and whether to keep compiling (a failed compile
-    warns and falls back to the eager function for good)."""
-    args = (net, observations, actions, target, rows, conservative_weight)
-    if compiled:
-        try:
-            return compiled_member_losses()(*args), True
-        except Exception as e:
-            warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
-    return member_losses(*args), False
-
-
 def optimizer_step(
     optimizer: th.optim.Optimizer,
     summed: th.Tensor,
@@ -179,27 +159,6 @@ def clip_grad_per_member(params: list[th.nn.Parameter], max_norm: float) -> None
         p.grad.mul_(scale.view(-1, *([1] * (p.grad.ndim - 1))))  # type: ignore[union-attr]
 
 
-def mean_abs_td_error(
-    q: th.Tensor, next_q: th.Tensor, episode: dict[str, np.ndarray], next_masks: th.Tensor, gamma: float
-) -> tuple[float, float]:
-    """``(mean |r + gamma (1 - terminated) max_{a' allowed} Q(s', a') - Q(s, a)|, mean |Q(s, a)|)`` of one episode.
-
-    :param q: ``(T, A)`` the member's mean-quantile Q-values of the episode's observations
-    :param next_q: ``(T, A)`` the same of its next observations
-    :param episode: arrays ``actions``, ``rewards``, ``terminated`` ``(T,)``
-    :param next_masks: ``(T, A)`` bool: the actions allowed in each next observation
-    :param gamma: the discount factor
-    """
-    device = q.device
-    actions = th.as_tensor(episode["actions"], device=device).long().view(-1, 1)
-    q_sa = q.gather(1, actions).squeeze(1)
-    next_v = masked_max(next_q, next_masks)
-    rewards = th.as_tensor(episode["rewards"], device=device)
-    not_done = 1.0 - th.as_tensor(episode["terminated"], device=device)
-    td = (rewards + gamma * not_done * next_v - q_sa).abs().mean().item()
-    return td, q_sa.abs().mean().item()
-
-
 def episode_td_error(
     net: QuantileEnsemble,
     k: int,
@@ -208,24 +167,25 @@ def episode_td_error(
     gamma: float,
     normalize_obs: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[float, float]:
-    """:func:`mean_abs_td_error` of member ``k`` on one episode, from the online net (in eval mode).
+    """``(mean |r + gamma (1 - terminated) max_{a' allowed} Q^k(s', a') - Q^k(s, a)|, mean |Q^k(s, a)|)`` of member
+    ``k`` on one episode, from the online net's mean quantiles (in eval mode).
 
     :param episode: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated`` (bool or 0/1)
     :param next_masks: ``(T, A)`` bool: the actions member ``k`` allows in each next observation
     :param normalize_obs: the network's input normalisation (VecNormalize), ``None`` = none
     """
-    episode = {
-        **episode,
-        "rewards": np.asarray(episode["rewards"], dtype=np.float32),
-        "terminated": np.asarray(episode["terminated"], dtype=np.float32),
-    }
-    n = len(episode["obs"])
+    n, device = len(episode["obs"]), net.device
     net_in = np.concatenate([episode["obs"], episode["next_obs"]]).astype(np.float32)
     if normalize_obs is not None:
         net_in = normalize_obs(net_in)
     with th.no_grad():
-        q = net.q_values(th.as_tensor(net_in, device=net.device))[k]
-    return mean_abs_td_error(q[:n], q[n:], episode, th.as_tensor(next_masks, device=net.device), gamma)
+        q = net.q_values(th.as_tensor(net_in, device=device))[k]
+    q_sa = q[:n].gather(1, th.as_tensor(episode["actions"], device=device).long().view(-1, 1)).squeeze(1)
+    next_v = masked_max(q[n:], th.as_tensor(next_masks, device=device))
+    rewards = th.as_tensor(np.asarray(episode["rewards"], dtype=np.float32), device=device)
+    not_done = 1.0 - th.as_tensor(np.asarray(episode["terminated"], dtype=np.float32), device=device)
+    td = (rewards + gamma * not_done * next_v - q_sa).abs().mean().item()
+    return td, q_sa.abs().mean().item()
 
 
 def reward_scale(replay_buffer: ReplayBuffer | None) -> float:
@@ -245,12 +205,7 @@ def td_error_scale(kind: str, value_scale: float, replay_buffer: ReplayBuffer | 
     :param replay_buffer: the shared replay buffer
     :param return_scale: the bandit's return scale ``high - low``
     """
-    if kind == "reward":
-        scale = reward_scale(replay_buffer)
-    elif kind == "value":
-        scale = value_scale
-    else:
-        scale = return_scale
+    scale = reward_scale(replay_buffer) if kind == "reward" else value_scale if kind == "value" else return_scale
     return max(scale, 1e-8)
 
 
@@ -277,11 +232,16 @@ class LossMixin:
     def _online_loss(
         self, observations: th.Tensor, actions: th.Tensor, target: th.Tensor, rows: th.Tensor | None
     ) -> th.Tensor:
-        """The summed loss of the learning members on one batch (:func:`online_loss`)."""
+        """The summed loss of the learning members on one batch (:func:`member_losses`), compiled while
+        ``compile_loss``: a failed compile warns and turns it off for good (the eager loss gives the same values)."""
         args = (self.quantile_net, observations, actions, target, rows, self.conservative_weight)
-        # compile_loss turns False for good after a failed torch.compile (and is saved so)
-        summed, self.compile_loss = online_loss(*args, compiled=self.compile_loss)
-        return summed
+        if self.compile_loss:
+            try:
+                return compiled_member_losses()(*args)
+            except Exception as e:
+                warnings.warn(f"torch.compile of the HRLPC loss failed ({e!r}); using the eager loss.")
+                self.compile_loss = False
+        return member_losses(*args)
 
     def episode_td_error(self, member: int | str, episode: dict[str, np.ndarray]) -> float:
         """``delta_tau^k`` of one episode: ``mean |r + gamma max_{a' in C_k(s')} Q^k(s', a') - Q^k(s, a)|`` / scale.

@@ -170,13 +170,8 @@ class UCBScheduler:
 
     def state_dict(self) -> dict:
         """The bandit statistics, for inspection and tests."""
-        return {
-            "n_started": self.n_started.copy(),
-            "n_finished": self.n_finished.copy(),
-            "return_sums": self.return_sums.copy(),
-            "observed_low": self.observed_low,
-            "observed_high": self.observed_high,
-        }
+        arrays = {name: getattr(self, name).copy() for name in ("n_started", "n_finished", "return_sums")}
+        return {**arrays, "observed_low": self.observed_low, "observed_high": self.observed_high}
 
 
 #: The bandit's settings that :class:`BanditSettings` reads and sets on the bandit.
