@@ -24,15 +24,9 @@ OBS_DIM = STATE_DIM + 1
 
 #: Number of discrete actions.
 N_ACTIONS = 4
-#: Do nothing (coast).
-NOOP = 0
-#: Fire the left orientation engine: the lander turns counter-clockwise (angle grows) and is pushed to the left
-#: (vx falls); measured in ``tests/test_pilots.py``.
-FIRE_LEFT = 1
-#: Fire the main engine.
-FIRE_MAIN = 2
-#: Fire the right orientation engine: the lander turns clockwise and is pushed to the right.
-FIRE_RIGHT = 3
+#: The actions; the left engine turns the lander counter-clockwise (angle grows) and pushes it left (vx falls),
+#: the right one the other way (measured in ``tests/test_pilots.py``).
+NOOP, FIRE_LEFT, FIRE_MAIN, FIRE_RIGHT = 0, 1, 2, 3
 
 #: Default range ``(low, high)`` from which the env draws the pad's centre each episode (observation units).
 DEFAULT_TARGET_RANGE = (-0.5, 0.5)

@@ -12,17 +12,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Rollout
 
 from sb3_hrlpc.common.masking import sample_allowed
 from sb3_hrlpc.hrlpc import checks
+from sb3_hrlpc.hrlpc import members as records
 from sb3_hrlpc.hrlpc.elimination import sample_observations
 from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
-from sb3_hrlpc.hrlpc.members import (
-    MemberRecord,
-    best_member,
-    find_member,
-    mean_allowed_actions,
-    member_masks,
-    members_table,
-    record_member_logs,
-)
+from sb3_hrlpc.hrlpc.members import MemberRecord
 from sb3_hrlpc.hrlpc.policies import HRLPCPolicy
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, with_scheduler_callback
 
@@ -49,10 +42,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         self.members: list[MemberRecord] = []
         self.scheduler: UCBScheduler | None = None
         self.episodes = EpisodeTracker()
-        self.n_finished_episodes = 0
-        self.n_successes = 0
-        self.n_crashes = 0
-        self.n_feedback_given = 0
+        self.n_finished_episodes = self.n_successes = self.n_crashes = self.n_feedback_given = 0
         self._explorers_since_update: set[int] = set()  # the members that took an action since the latest update
         self._last_ucb = np.zeros(0)  # the bandit's UCB values at the latest pick
         self._np_rng: np.random.Generator | None = None  # the ensemble's own generator (allowed-action sampling)
@@ -73,11 +63,11 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         :raises IndexError: for an index out of range
         :raises KeyError: for a name no member has
         """
-        return self.best_member().index if member is None else find_member(self.members, member)
+        return self.best_member().index if member is None else records.find_member(self.members, member)
 
     def best_member(self) -> MemberRecord:
         """The active member with the highest recent mean return (:func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
-        return best_member(self.members)
+        return records.best_member(self.members)
 
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
         """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
@@ -92,13 +82,13 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
 
     def members_table(self, observations: np.ndarray | None = None) -> str:
         """A printable members table with each one's mean allowed actions on raw ``observations`` (default: replay)."""
-        return members_table(self.members, self.mean_allowed_actions(observations))
+        return records.members_table(self.members, self.mean_allowed_actions(observations))
 
     def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
         """``(K,)`` mean allowed actions per member on ``observations`` (default: replay sample; ``None`` if empty)."""
         if observations is None:
             observations = self._sample_observations()
-        return None if observations is None else mean_allowed_actions(self.members, observations)
+        return None if observations is None else records.mean_allowed_actions(self.members, observations)
 
     def _sample_observations(self) -> np.ndarray | None:
         """``looser_check_observations`` raw replay observations (looser-than check, tables)."""
@@ -120,14 +110,9 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
 
     def record_member_logs(self) -> None:
         """Record each member's scalars and the run's totals."""
-        totals = dict(
-            episodes=self.n_finished_episodes,
-            successes=self.n_successes,
-            crashes=self.n_crashes,
-            feedback_given=self.n_feedback_given,
-            active_members=int(self.active_mask().sum()),
-        )
-        record_member_logs(self.logger, self.members, self._last_ucb, totals)
+        totals = dict(episodes=self.n_finished_episodes, successes=self.n_successes, crashes=self.n_crashes)
+        totals.update(feedback_given=self.n_feedback_given, active_members=int(self.active_mask().sum()))
+        records.record_member_logs(self.logger, self.members, self._last_ucb, totals)
 
     def _process_finished_episodes(self) -> None:
         """Handle ``episodes.pop_finished()``; called before each rollout and at the end of :meth:`learn`."""
@@ -163,7 +148,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         raw = self._last_original_obs if self._vec_normalize_env is not None else obs
         members = self.episodes.act()  # who takes this step's actions (the pick may change at on_step)
         self._explorers_since_update.update(int(k) for k in np.unique(members))
-        masks = member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
+        masks = records.member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
         if self.num_timesteps < learning_starts:
             actions = sample_allowed(masks, self._np_rng)
         else:

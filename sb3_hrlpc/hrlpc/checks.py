@@ -165,18 +165,6 @@ def check_constraints(
             c.check_observation_space(observation_space)
 
 
-def check_policy_kwargs(policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool) -> None:
-    """Raise when ``policy_kwargs`` sets what HRLPC sets itself to another value."""
-    for key, value in (("n_members", n_members), ("n_quantiles", n_quantiles)):
-        if key in policy_kwargs and policy_kwargs[key] != value:
-            raise ValueError(
-                f"policy_kwargs[{key!r}]={policy_kwargs[key]!r} conflicts with HRLPC's {key}={value}; "
-                "drop it from policy_kwargs (HRLPC sets it)."
-            )
-    if "dueling" in policy_kwargs and bool(policy_kwargs["dueling"]) != dueling:
-        raise ValueError("policy_kwargs['dueling'] conflicts with HRLPC's dueling argument; drop one.")
-
-
 def check_observation(observation: np.ndarray, observation_space: spaces.Box, where: str) -> tuple[np.ndarray, bool]:
     """Return ``observation`` as a float32 batch ``(B, obs_dim)`` and whether it was one observation.
 
@@ -198,9 +186,19 @@ def check_observation(observation: np.ndarray, observation_space: spaces.Box, wh
 def hrlpc_policy_kwargs(
     policy_kwargs: dict[str, Any], n_members: int, n_quantiles: int, dueling: bool, batch_size: int, device: th.device
 ) -> dict[str, Any]:
-    """Checked ``policy_kwargs`` with ``n_members``, ``n_quantiles``, ``dueling`` and, unless an optimizer is given,
-    (fused) Adam with sb3_contrib.QRDQN's ``eps``."""
-    check_policy_kwargs(policy_kwargs, n_members, n_quantiles, dueling)
+    """``policy_kwargs`` with ``n_members``, ``n_quantiles``, ``dueling`` and, unless an optimizer is given, (fused)
+    Adam with sb3_contrib.QRDQN's ``eps``.
+
+    :raises ValueError: when ``policy_kwargs`` sets one of the first three to another value
+    """
+    for key, value in (("n_members", n_members), ("n_quantiles", n_quantiles)):
+        if key in policy_kwargs and policy_kwargs[key] != value:
+            raise ValueError(
+                f"policy_kwargs[{key!r}]={policy_kwargs[key]!r} conflicts with HRLPC's {key}={value}; "
+                "drop it from policy_kwargs (HRLPC sets it)."
+            )
+    if "dueling" in policy_kwargs and bool(policy_kwargs["dueling"]) != dueling:
+        raise ValueError("policy_kwargs['dueling'] conflicts with HRLPC's dueling argument; drop one.")
     kwargs = {**policy_kwargs, "n_members": n_members, "n_quantiles": n_quantiles, "dueling": dueling}
     if "optimizer_class" not in kwargs:
         kwargs["optimizer_class"] = th.optim.Adam

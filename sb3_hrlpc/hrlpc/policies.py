@@ -128,19 +128,9 @@ class QuantileEnsemble(BasePolicy):
 class HRLPCPolicy(BasePolicy):
     """Online and target :class:`QuantileEnsemble` of HRLPC's members, with one (element-wise) optimizer.
 
-    :param observation_space: observation space
-    :param action_space: ``Discrete(A)`` action space
-    :param lr_schedule: learning-rate schedule
-    :param n_members: ``K``, set by HRLPC from its constraints
-    :param n_quantiles: ``N``
-    :param net_arch: hidden layer sizes of each member (default ``[128, 128]``)
-    :param activation_fn: activation function
-    :param dueling: dueling heads
-    :param features_extractor_class: features extractor (shared by the members)
-    :param features_extractor_kwargs: its keyword arguments
-    :param normalize_images: whether to divide image observations by 255
-    :param optimizer_class: optimizer (default Adam)
-    :param optimizer_kwargs: optimizer keyword arguments, without the learning rate
+    ``n_members``, ``n_quantiles``, ``net_arch``, ``activation_fn``, ``dueling`` and ``normalize_images`` are passed to
+    the ensembles; the other parameters are SB3's ``BasePolicy``'s (``lr_schedule``, the features extractor shared
+    by the members, the optimizer, default Adam).
     """
 
     quantile_net: QuantileEnsemble

@@ -65,14 +65,7 @@ class MaskableReplayBuffer(ReplayBuffer):
     """SB3's ``ReplayBuffer`` that also stores ``next_action_masks[pos, env]``, the mask of ``next_observations``.
 
     :meth:`add` takes it as ``next_action_masks=`` or from :meth:`stage_next_action_masks` called just before.
-
-    :param buffer_size: the maximum number of transitions kept
-    :param observation_space: the observation space (not ``Dict``)
-    :param action_space: the action space (``Discrete``)
-    :param device: the PyTorch device of the sampled tensors
-    :param n_envs: the number of parallel environments
-    :param optimize_memory_usage: ReplayBuffer's memory-efficient variant
-    :param handle_timeout_termination: treat time-limit truncations as non-terminal (bootstrap from them)
+    The parameters are ReplayBuffer's (``Discrete`` actions, no ``Dict`` observations).
     """
 
     next_action_masks: np.ndarray
@@ -170,16 +163,11 @@ class MaskableQRDQN(QRDQN):
     """sb3-contrib's Quantile Regression DQN with action masks (``True`` = allowed).
 
     Masks are honoured in warm-up sampling, epsilon-greedy exploration, the greedy action and the bootstrap's
-    ``argmax_{a' in C(s')}``; everything else is QRDQN's (with every action allowed: QRDQN's actions and updates
-    for the same seed). The masks (``mask_source``) come from:
-
-    * ``constraint=None``: the env's ``action_masks()``, the next state's stored in a :class:`MaskableReplayBuffer`
-      (a terminal state's from ``info["action_mask"]``, :class:`ActionMaskInInfo`; else all-true, with one warning
-      for truncations). ``predict`` sees them only through ``action_masks=`` (sb3-contrib's ``evaluate_policy``
-      passes them). No n-step returns.
-    * ``constraint=C``: a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` ``C(s)`` of the observations the
-      network reads (after ``VecNormalize``), applied by ``predict`` too; saved with the model. Needs 1-D ``Box``
-      or ``Discrete`` observations.
+    ``argmax_{a' in C(s')}``; the rest is QRDQN's (all actions allowed: QRDQN's actions and updates). Masks come
+    from the env's ``action_masks()`` (``constraint=None``; next-state masks stored in a :class:`MaskableReplayBuffer`,
+    a terminal one via :class:`ActionMaskInInfo`; ``predict`` gets them only as ``action_masks=``; no n-step
+    returns) or from a constraint ``C(s)`` of the observations the network reads (1-D ``Box`` or ``Discrete``;
+    applied by ``predict`` too, saved with the model).
 
     :param policy: ``"MlpPolicy"``, ``"CnnPolicy"`` or a :class:`MaskableQRDQNPolicy` subclass
     :param env: the environment (or a registered id); ``Dict`` observations are refused
@@ -369,12 +357,10 @@ class MaskableQRDQN(QRDQN):
         """QRDQN's update restated (it has no hook) with the bootstrap action ``argmax_{a' in C(s')}``."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
-
         losses = []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-
             with th.no_grad():
                 next_quantiles = self.quantile_net_target(replay_data.next_observations)
                 # greedy next action among the allowed ones only: (B,) -> (B, n_quantiles, 1)
@@ -383,20 +369,16 @@ class MaskableQRDQN(QRDQN):
                 next_greedy_actions = next_greedy_actions.view(-1, 1, 1).expand(batch_size, self.n_quantiles, 1)
                 next_quantiles = next_quantiles.gather(dim=2, index=next_greedy_actions).squeeze(dim=2)
                 target_quantiles = replay_data.rewards + (1 - replay_data.dones) * discounts * next_quantiles
-
             current_quantiles = self.quantile_net(replay_data.observations)
             actions = replay_data.actions[..., None].long().expand(batch_size, self.n_quantiles, 1)
             current_quantiles = th.gather(current_quantiles, dim=2, index=actions).squeeze(dim=2)
-
             loss = quantile_huber_loss(current_quantiles, target_quantiles, sum_over_quantiles=True)
             losses.append(loss.item())
-
             self.policy.optimizer.zero_grad()
             loss.backward()
             if self.max_grad_norm is not None:
                 th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
-
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", np.mean(losses))
