@@ -27,10 +27,8 @@ __all__ = ["EpisodicEnsembleAlgorithm"]
 class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
     """An off-policy algorithm over an ensemble of members, one of which explores each whole episode.
 
-    It holds the rollouts (who explores, acting, storing, episode bookkeeping) and the member queries; the
-    subclass brings the networks, ``train``, ``_on_step`` and :meth:`_process_finished_episodes`. Its ``__init__``
-    calls :meth:`_init_episode_state` and sets ``exploration_rate`` and ``looser_check_observations``; its
-    ``_setup_model`` creates :attr:`members` and :attr:`scheduler`.
+    It holds the rollouts and the member queries; the subclass brings the networks, ``train``, ``_on_step``,
+    :meth:`_process_finished_episodes`, and sets up :attr:`members` and :attr:`scheduler`.
     """
 
     policy: HRLPCPolicy
@@ -168,7 +166,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         """Store the transition (SB3) and hand what the buffer stored to :attr:`episodes`."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         step = last_stored_step(replay_buffer, self.n_envs)
-        self.episodes.store(*step, dones, for_td_error=self.num_timesteps > self.learning_starts)
+        self.episodes.store(step, dones, for_td_error=self.num_timesteps > self.learning_starts)
 
     def _setup_learn(
         self,

@@ -33,8 +33,7 @@ class EliminationRule:
     An active member ``k`` is eliminated when (a) it is stable: its last ``T_n`` TD errors ``delta_tau^k`` are
     all strictly below ``T_l`` (``nan`` never is), and (b) another active member ``j`` has a strictly looser
     constraint and ``mean_j - mean_k > z sqrt(se_j^2 + se_k^2)`` (raw mean returns, standard errors; ``z = 0``:
-    simply higher). All members are judged against the active set before the call, so a loosest member is never
-    eliminated. Margin measurements: ``docs/results.md``.
+    simply higher), judged against the active set before the call: a loosest member stays (``docs/results.md``).
 
     :param stable_episodes: ``T_n`` >= 1
     :param stability_threshold: ``T_l`` in (0, 1], on the normalised TD error (HRLPC's ``td_error_scale``)
@@ -164,8 +163,7 @@ def eliminate_members(
 ) -> list[MemberRecord]:
     """Apply ``rule``: deactivate the eliminated members in place, with their reason, and return them.
 
-    :param observations: gives the looser-than check's states (called only when an active member is stable: it
-        costs random draws)
+    :param observations: gives the looser-than check's states (called only when an active member is stable)
     :param at_episode: finished episodes, kept on the eliminated records
     :param at_timestep: ``num_timesteps``, kept on the eliminated records
     """

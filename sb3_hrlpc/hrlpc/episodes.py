@@ -13,8 +13,7 @@ class FinishedEpisode:
     """One finished episode, as the replay buffer stored it.
 
     :param member: the member ``k`` that took its actions
-    :param steps: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated``; ``None`` if no step
-        was stored
+    :param steps: arrays ``obs``, ``next_obs`` (raw), ``actions``, ``rewards``, ``terminated`` (``None``: no step)
     :param for_td_error: whether learning had started when it ended
     """
 
@@ -76,17 +75,9 @@ class EpisodeTracker:
         self._credited_not_stored[env_idx] = True
         return int(self.members[env_idx]), episode_return
 
-    def store(
-        self,
-        obs: np.ndarray,
-        next_obs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        terminated: np.ndarray,
-        dones: np.ndarray,
-        for_td_error: bool,
-    ) -> None:
-        """Keep one stored step of every env; close the episodes that ended (``dones``), with ``for_td_error``."""
+    def store(self, step: tuple[np.ndarray, ...], dones: np.ndarray, for_td_error: bool) -> None:
+        """Keep one stored step of every env (:func:`last_stored_step`); close the episodes that ended (``dones``)."""
+        obs, next_obs, actions, rewards, terminated = step
         for i in range(self.n_envs):
             self._steps[i].append((obs[i].copy(), next_obs[i].copy(), actions[i], rewards[i], terminated[i]))
             if dones[i]:

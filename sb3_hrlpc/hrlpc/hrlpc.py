@@ -69,14 +69,11 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     :param stable_episodes: ``T_n``, episodes over which the TD error must stay below ``T_l`` (paper: 40)
     :param stability_threshold: ``T_l`` in (0, 1], threshold of the normalised TD error (paper: 0.0125)
     :param elimination_margin: ``z`` >= 0, standard errors a looser member's mean return must win by (0 = paper)
-    :param td_error_scale: what ``delta_tau^k`` is divided by: ``"reward"``, ``"value"`` or ``"return"``
-        (:func:`~sb3_hrlpc.hrlpc.loss.td_error_scale`)
+    :param td_error_scale: the divisor of ``delta_tau^k``: ``"reward"`` or ``"return"`` range, or ``"value"`` scale
     :param min_explore_share: the bandit's exploration floor in [0, 1] (0 = pure UCB, the paper's)
-    :param bootstrap: ``"constraint"`` (over ``C_k(s')``, the paper's) or ``"supported"``
-        (:func:`~sb3_hrlpc.hrlpc.loss.bootstrap_masks`); the TD error always takes ``C_k(s')``
+    :param bootstrap: ``"constraint"`` (over ``C_k(s')``, the paper's) or ``"supported"`` (:mod:`.loss`)
     :param conservative_weight: ``w`` >= 0 of a conservative-Q term in each member's loss (0 = off)
-    :param update_members: ``"active"`` (all active members learn) or ``"explorer"`` (those that explored since
-        the previous update, else all active)
+    :param update_members: ``"active"`` (all active members learn) or ``"explorer"`` (those that explored)
     :param double_q: double-Q targets (Rainbow part)
     :param dueling: dueling heads (Rainbow part)
     :param looser_check_observations: replay observations the looser-than relation is checked on, if not declared
@@ -256,12 +253,8 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
 
     # training
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """Gradient steps on the learning members, all on the same sampled batches.
-
-        The targets of up to ``STEPS_PER_DRAW`` steps come from one replay draw (the target nets are fixed within
-        a call); with ``double_q`` they are computed step by step. TD errors and elimination run at the next
-        rollout's start.
-        """
+        """Gradient steps on the learning members, all on the same batches; the targets of up to ``STEPS_PER_DRAW``
+        steps come from one draw (step by step with ``double_q``)."""
         assert self.replay_buffer is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
@@ -331,7 +324,7 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
     ) -> SelfHRLPC:
         """Train for ``total_timesteps`` env steps (SB3's ``learn``); returns the model.
 
-        :raises ValueError: when ``total_timesteps`` is not a positive integer
+        :raises ValueError: unless ``total_timesteps`` is a positive integer
         """
         checks.check_positive_int("total_timesteps", total_timesteps)
         return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)

@@ -197,8 +197,7 @@ def reward_scale(replay_buffer: ReplayBuffer | None) -> float:
 
 
 def td_error_scale(kind: str, value_scale: float, replay_buffer: ReplayBuffer | None, return_scale: float) -> float:
-    """What ``delta_tau^k`` is divided by (HRLPC's ``td_error_scale``), floored at 1e-8 (why the default:
-    ``docs/results.md``).
+    """What ``delta_tau^k`` is divided by, floored at 1e-8 (why the default: ``docs/results.md``).
 
     :param kind: ``"reward"`` (:func:`reward_scale`), ``"value"`` (``value_scale``) or ``"return"`` (``return_scale``)
     :param value_scale: the episode's mean ``|Q^k(s, a)|``

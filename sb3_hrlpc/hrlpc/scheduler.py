@@ -43,13 +43,10 @@ def check_min_share(min_share: float) -> float:
 class UCBScheduler:
     """Upper-confidence-bound choice of the exploring member.
 
-    Before an episode ``k* = argmax_k ( mu_k + c * sqrt(log t) / sqrt(n_k) )`` over the active members explores
-    (``t``: episodes started, all members; ``n_k``: started by ``k``); never-picked members go first, ties to the
-    earlier member. ``mu_k = (mean_k - low) / (high - low)`` with ``(low, high)`` the fixed ``return_range`` or the
-    running min/max of all returns (scale floored at ``eps``); a member started but unfinished gets ``mu_k = 1``.
-    Counting started episodes makes several envs work (one env: exactly the rule above). With ``min_share > 0``
-    the most starved active member below ``min_share * t / K_active`` episodes goes first (measured:
-    ``docs/results.md``).
+    ``k* = argmax_k ( mu_k + c * sqrt(log t) / sqrt(n_k) )`` over the active members, with ``t`` and ``n_k`` counting
+    started episodes (so several envs work) and ``mu_k = (mean_k - low) / (high - low)`` (1 before a finished
+    episode); never-picked members go first, ties to the earlier one. With ``min_share > 0`` the most starved
+    active member below ``min_share * t / K_active`` episodes goes first (measured: ``docs/results.md``).
 
     :param n_members: ``K`` >= 1
     :param c: ``c`` >= 0 (``sqrt(2)`` is UCB1)
@@ -231,13 +228,10 @@ class BanditSettings:
 
 
 class UCBSchedulerCallback(BaseCallback):
-    """The SB3 hook that runs HRLPC's bandit: at each episode end it credits the return and picks the env's next
-    explorer.
+    """The SB3 hook that runs HRLPC's bandit: at each episode end it credits the return, counts successes,
+    crashes and feedback given, and picks the env's next explorer.
 
-    HRLPC puts one in front of the user's callbacks in every ``learn``, so they see the new pick and
-    ``info["hrlpc_explorer"]``, the name of the member that flew the finished episode. At each end it records the
-    return (bandit, member) and counts episodes, successes (``info["is_success"]``), crashes (``info["outcome"]``)
-    and feedback given (``info["feedback_given"]``). Transitions stay with the member that took the action.
+    It runs before the user's callbacks, which see the new pick and ``info["hrlpc_explorer"]`` (who flew it).
     """
 
     #: Key of the finished episode's ``info`` that names the member that explored it.

@@ -37,8 +37,7 @@ SelfMaskableQRDQN = TypeVar("SelfMaskableQRDQN", bound="MaskableQRDQN")
 class ActionMaskInInfo(gym.Wrapper):
     """Puts the env's ``action_masks()`` of each step's observation into ``info["action_mask"]``.
 
-    It keeps a terminal observation's mask past the VecEnv's reset; wrap it around the whole env, ``TimeLimit``
-    included.
+    It keeps a terminal observation's mask past the VecEnv's reset; wrap the whole env, ``TimeLimit`` included.
 
     :param env: the env that provides ``action_masks()``
     """
@@ -71,28 +70,13 @@ class MaskableReplayBuffer(ReplayBuffer):
     next_action_masks: np.ndarray
 
     def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
+        self, buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space, *args: Any, **kwargs: Any
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"MaskableReplayBuffer needs a Discrete action space, got {action_space}.")
         if isinstance(observation_space, spaces.Dict):
             raise ValueError("MaskableReplayBuffer does not support Dict observation spaces.")
-        super().__init__(
-            buffer_size,
-            observation_space,
-            action_space,
-            device=device,
-            n_envs=n_envs,
-            optimize_memory_usage=optimize_memory_usage,
-            handle_timeout_termination=handle_timeout_termination,
-        )
+        super().__init__(buffer_size, observation_space, action_space, *args, **kwargs)
         self.n_actions = int(action_space.n)
         self.next_action_masks = np.ones((self.buffer_size, self.n_envs, self.n_actions), dtype=bool)
         self._staged_next_action_masks: np.ndarray | None = None
