@@ -9,8 +9,6 @@ Python: no Box2D).
 The first ``STATE_DIM`` = 8 values are gymnasium's LunarLander state; the target's x is at ``TARGET_INDEX``, in
 the same units as ``x`` (observation units: -1 and +1 are the screen's edges). In shared control the target is
 hidden: :class:`~sb3_hrlpc.envs.SharedAutonomyEnv` gives ``s* = [state (8); one-hot(a_h) (N_ACTIONS)]``.
-
-**Actions** (``Discrete(N_ACTIONS)``): ``NOOP`` 0, ``FIRE_LEFT`` 1, ``FIRE_MAIN`` 2, ``FIRE_RIGHT`` 3.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -18,8 +18,6 @@ from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
 from sb3_hrlpc.hrlpc.members import MemberRecord
 from sb3_hrlpc.hrlpc.policies import HRLPCPolicy
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, with_scheduler_callback
-
-SelfEpisodicEnsembleAlgorithm = TypeVar("SelfEpisodicEnsembleAlgorithm", bound="EpisodicEnsembleAlgorithm")
 
 __all__ = ["EpisodicEnsembleAlgorithm"]
 
@@ -195,20 +193,3 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         """SB3's ``collect_rollouts`` after processing the episodes finished before the previous update."""
         self._process_finished_episodes()
         return super().collect_rollouts(*args, **kwargs)
-
-    def learn(
-        self: SelfEpisodicEnsembleAlgorithm,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "run",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfEpisodicEnsembleAlgorithm:
-        """SB3's ``learn``; then cut-off episodes are closed (even if it raises) and the closed ones processed."""
-        try:
-            super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
-        finally:
-            self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
-        self._process_finished_episodes()
-        return self

@@ -63,10 +63,8 @@ class EliminationRule:
 
     def is_stable(self, td_errors: Sequence[float]) -> bool:
         """Condition (a): at least ``T_n`` TD errors and the last ``T_n`` all below ``T_l``."""
-        if len(td_errors) < self.stable_episodes:
-            return False
         last = np.asarray(td_errors[-self.stable_episodes :], dtype=np.float64)
-        return bool(np.all(last < self.stability_threshold))
+        return len(td_errors) >= self.stable_episodes and bool(np.all(last < self.stability_threshold))
 
     def __call__(
         self,

@@ -322,12 +322,18 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfHRLPC:
-        """Train for ``total_timesteps`` env steps (SB3's ``learn``); returns the model.
+        """Train for ``total_timesteps`` env steps (SB3's ``learn``), then process the finished episodes (the cut-off
+        ones are closed even when it raises); returns the model.
 
         :raises ValueError: unless ``total_timesteps`` is a positive integer
         """
         checks.check_positive_int("total_timesteps", total_timesteps)
-        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        try:
+            super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+        finally:
+            self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
+        self._process_finished_episodes()
+        return self
 
     # save and load
     def _excluded_save_params(self) -> list[str]:

@@ -1,8 +1,7 @@
 """Named settings of the members' learner: ``"paper"`` (HRLPC's defaults, the paper's Table 1) and ``"tuned"``.
 
-``"tuned"`` takes RL Zoo's tuned QR-DQN settings for LunarLander where they measured better and keeps HRLPC's
-schedule, width, batch and quantiles (measured: ``benchmarks/results/learner.md``). ``hrlpc train``, ``hrlpc demo``
-and the benchmarks use ``"tuned"``; ``--paper-settings`` gives the paper's::
+``"tuned"``: RL Zoo's tuned QR-DQN settings for LunarLander where they measured better
+(``benchmarks/results/learner.md``); the command line and the benchmarks use it unless ``--paper-settings``::
 
     model = HRLPC("MlpPolicy", env, constraints=family, **learner_settings("tuned"))
 """
