@@ -29,13 +29,8 @@ from sb3_hrlpc.hrlpc.policies import EnsembleLinear, HRLPCPolicy, MlpPolicy, Qua
 from sb3_hrlpc.hrlpc.scheduler import BANDIT_SETTINGS, BanditSettings, UCBScheduler
 
 SelfHRLPC = TypeVar("SelfHRLPC", bound="HRLPC")
-
 logger = logging.getLogger(__name__)
-
 __all__ = ["HRLPC"]
-
-#: The model's settings that live in its bandit and its elimination rule (properties of :class:`HRLPC`).
-BANDIT_AND_RULE_SETTINGS = (*BANDIT_SETTINGS, *RULE_SETTINGS)
 
 
 class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgorithm):
@@ -368,7 +363,7 @@ class HRLPC(BanditSettings, EliminationSettings, LossMixin, EpisodicEnsembleAlgo
 
     def _apply_loaded_settings(self, settings: dict[str, Any]) -> None:
         """Drop the copies SB3's ``load`` wrote into ``__dict__`` and set the given settings through the properties."""
-        for name in BANDIT_AND_RULE_SETTINGS:
+        for name in (*BANDIT_SETTINGS, *RULE_SETTINGS):
             self.__dict__.pop(name, None)  # the properties are data descriptors: setattr never writes __dict__
             if name in settings:
                 setattr(self, name, settings[name])

@@ -61,9 +61,8 @@ class MemberRecord:
     @property
     def return_standard_error(self) -> float:
         """``se_k``: the standard error of :attr:`mean_return` (``nan`` before its second episode)."""
-        if len(self.returns) < 2:
-            return float("nan")
-        return float(np.std(self.returns, ddof=1) / np.sqrt(len(self.returns)))
+        n = len(self.returns)
+        return float(np.std(self.returns, ddof=1) / np.sqrt(n)) if n >= 2 else float("nan")
 
     def add_td_error(self, td_error: float, raw: float, value_scale: float) -> None:
         """Record one episode's ``delta_tau^k`` (normalised and raw) and its mean ``|Q^k(s, a)|``."""

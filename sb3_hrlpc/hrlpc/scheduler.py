@@ -88,9 +88,7 @@ class UCBScheduler:
         """``(low, high)`` of the normalisation (``(0, 1)`` before any return when the range is running)."""
         if self.return_range is not None:
             return self.return_range
-        if not np.isfinite(self.observed_low):
-            return 0.0, 1.0
-        return self.observed_low, self.observed_high
+        return (self.observed_low, self.observed_high) if np.isfinite(self.observed_low) else (0.0, 1.0)
 
     @property
     def scale(self) -> float:
