@@ -36,9 +36,8 @@ def as_mask_batch(action_masks: np.ndarray | th.Tensor, n_batch: int, n_actions:
     masks = np.asarray(action_masks)
     if masks.size != n_batch * n_actions:
         raise ValueError(
-            f"Action mask of shape {masks.shape} does not match {n_batch} observation(s) and the action "
-            f"space Discrete({n_actions}): expected shape {(n_batch, n_actions)} "
-            f"(or {(n_actions,)} for one observation)."
+            f"Action mask of shape {masks.shape} does not match {n_batch} observation(s) and the action space "
+            f"Discrete({n_actions}): expected shape {(n_batch, n_actions)} (or {(n_actions,)} for one observation)."
         )
     masks = masks.astype(bool).reshape(n_batch, n_actions)
     check_masks_allow_an_action(masks)

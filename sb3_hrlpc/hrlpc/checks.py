@@ -104,9 +104,8 @@ def warn_target_update_interval(n_envs: int, target_update_interval: int) -> Non
     if n_envs > target_update_interval:
         warnings.warn(
             "The number of environments used is greater than the target network update interval "
-            f"({n_envs} > {target_update_interval}), therefore the target network will be "
-            "updated after each call to env.step() which corresponds to "
-            f"{n_envs} steps."
+            f"({n_envs} > {target_update_interval}), therefore the target network will be updated after each call "
+            f"to env.step() which corresponds to {n_envs} steps."
         )
 
 

@@ -133,13 +133,8 @@ def best_member(members: Sequence[MemberRecord], window: int | None = RECENT_EPI
     if window is not None and int(window) < 1:
         raise ValueError(f"window must be a positive number of episodes or None, got {window!r}.")
     active = [m for m in members if m.active]
-
-    def score(m: MemberRecord) -> float:
-        if not m.n_episodes:
-            return -np.inf
-        return m.mean_return if window is None else m.recent_mean_return(int(window))
-
-    means = np.array([score(m) for m in active])
+    means = np.array([m.mean_return if window is None else m.recent_mean_return(int(window)) for m in active])
+    means = np.where([m.n_episodes > 0 for m in active], means, -np.inf)
     tied = [m for m, v in zip(active, means, strict=True) if v == means.max()]
     for m in tied:
         if not any(o is not m and o.constraint.declared_looser_than(m.constraint) for o in tied):

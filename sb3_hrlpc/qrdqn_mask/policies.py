@@ -41,14 +41,11 @@ class MaskableQRDQNPolicy(QRDQNPolicy):
         obs_tensor, vectorized_env = self.obs_to_tensor(observation)
         assert isinstance(self.action_space, spaces.Discrete)
         n_batch = len(next(iter(obs_tensor.values()))) if isinstance(obs_tensor, dict) else len(obs_tensor)
-        masks_np = as_mask_batch(action_masks, n_batch, int(self.action_space.n))
-        masks = th.as_tensor(masks_np, device=self.device)
+        masks = th.as_tensor(as_mask_batch(action_masks, n_batch, int(self.action_space.n)), device=self.device)
         with th.no_grad():
             actions = self._predict(obs_tensor, deterministic=deterministic, action_masks=masks)
         actions_np = actions.cpu().numpy().reshape((-1, *self.action_space.shape))
-        if not vectorized_env:
-            actions_np = actions_np.squeeze(axis=0)
-        return actions_np, state
+        return (actions_np if vectorized_env else actions_np.squeeze(axis=0)), state
 
 
 MlpPolicy = MaskableQRDQNPolicy
