@@ -1,65 +1,32 @@
-"""The base class of HRLPC: SB3's off-policy rollouts for an ensemble of members that explore whole episodes.
-
-:class:`EpisodicEnsembleAlgorithm` is to :class:`~sb3_hrlpc.hrlpc.HRLPC` what SB3's ``OffPolicyAlgorithm`` is to
-``DQN``: the collection loop and its bookkeeping, so that the algorithm's file holds the algorithm.
-"""
+"""The base class of HRLPC: SB3's off-policy rollouts for an ensemble of members that explore whole episodes."""
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn
 
 from sb3_hrlpc.common.masking import sample_allowed
 from sb3_hrlpc.hrlpc import checks
+from sb3_hrlpc.hrlpc import members as records
 from sb3_hrlpc.hrlpc.elimination import sample_observations
 from sb3_hrlpc.hrlpc.episodes import EpisodeTracker, last_stored_step
-from sb3_hrlpc.hrlpc.members import (
-    MemberRecord,
-    best_member,
-    find_member,
-    mean_allowed_actions,
-    member_masks,
-    members_table,
-    record_member_logs,
-)
+from sb3_hrlpc.hrlpc.members import MemberRecord
 from sb3_hrlpc.hrlpc.policies import HRLPCPolicy
 from sb3_hrlpc.hrlpc.scheduler import UCBScheduler, with_scheduler_callback
-
-SelfEpisodicEnsembleAlgorithm = TypeVar("SelfEpisodicEnsembleAlgorithm", bound="EpisodicEnsembleAlgorithm")
 
 __all__ = ["EpisodicEnsembleAlgorithm"]
 
 
 class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
-    """An off-policy algorithm over an ensemble of members in which one member explores each whole episode, and
-    the updates run after each episode (or on any SB3 ``train_freq``).
+    """An off-policy algorithm over an ensemble of members, one of which explores each whole episode.
 
-    Its one job is the ensemble's rollouts: who explores, how a member acts, what is stored and the episode
-    bookkeeping. The subclass (:class:`~sb3_hrlpc.hrlpc.HRLPC`) brings the networks, the updates (``train``,
-    ``_on_step``) and what is done with a finished episode (:meth:`_process_finished_episodes`). One episode:
-
-    - :meth:`start_episode`: the bandit (:attr:`scheduler`) picks the exploring member among the active ones;
-      :meth:`_setup_learn` does so for every env whenever SB3 resets the env, and
-      :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback`, which :meth:`_init_callback` puts in front of the
-      user's callbacks, at each episode end, after crediting the return;
-    - :meth:`_sample_action`: each env's member acts epsilon-greedily among the actions its constraint allows
-      (random allowed actions before ``learning_starts``);
-    - :meth:`_store_transition`: what the replay buffer stored goes to :attr:`episodes`, which closes the episode
-      when it ends;
-    - :meth:`collect_rollouts` (before each rollout, so after the previous update) and :meth:`learn` (at its end)
-      hand the closed episodes to :meth:`_process_finished_episodes`.
-
-    It also holds the member queries (:meth:`member_index`, :meth:`best_member`, :meth:`q_values`,
-    :meth:`members_table`, ...) and the ensemble's own generator (:meth:`set_random_seed`). The subclass's
-    ``__init__`` calls :meth:`_init_episode_state` and sets ``exploration_rate`` (the epsilon of
-    :meth:`_sample_action`) and ``looser_check_observations`` (how many replay observations
-    :meth:`_sample_observations` draws); its ``_setup_model`` creates the :attr:`members` and the :attr:`scheduler`.
+    It holds the rollouts and the member queries; the subclass brings the networks, ``train``, ``_on_step``,
+    :meth:`_process_finished_episodes`, and sets up :attr:`members` and :attr:`scheduler`.
     """
 
     policy: HRLPCPolicy
@@ -67,15 +34,11 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
     looser_check_observations: int
 
     def _init_episode_state(self) -> None:
-        """The members, the bandit, the episodes and the episode counters, all empty (``_setup_model`` creates the
-        members and the bandit, ``load`` restores everything)."""
+        """Empty members, bandit, episodes and counters (filled by ``_setup_model`` or ``load``)."""
         self.members: list[MemberRecord] = []
         self.scheduler: UCBScheduler | None = None
         self.episodes = EpisodeTracker()
-        self.n_finished_episodes = 0
-        self.n_successes = 0
-        self.n_crashes = 0
-        self.n_feedback_given = 0
+        self.n_finished_episodes = self.n_successes = self.n_crashes = self.n_feedback_given = 0
         self._explorers_since_update: set[int] = set()  # the members that took an action since the latest update
         self._last_ucb = np.zeros(0)  # the bandit's UCB values at the latest pick
         self._np_rng: np.random.Generator | None = None  # the ensemble's own generator (allowed-action sampling)
@@ -96,12 +59,11 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         :raises IndexError: for an index out of range
         :raises KeyError: for a name no member has
         """
-        return self.best_member().index if member is None else find_member(self.members, member)
+        return self.best_member().index if member is None else records.find_member(self.members, member)
 
     def best_member(self) -> MemberRecord:
-        """The active member with the highest mean return over its latest episodes (see
-        :func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
-        return best_member(self.members)
+        """The active member with the highest recent mean return (:func:`~sb3_hrlpc.hrlpc.members.best_member`)."""
+        return records.best_member(self.members)
 
     def q_values(self, observation: np.ndarray, member: int | str | None = None) -> np.ndarray:
         """Mean-over-quantiles Q-values of one member, disallowed actions included (unmasked).
@@ -115,19 +77,17 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return self.policy.member_q_values(obs, np.full(len(obs), k))
 
     def members_table(self, observations: np.ndarray | None = None) -> str:
-        """A printable table of the members (:func:`~sb3_hrlpc.hrlpc.members.members_table`), with the mean number
-        of actions each allows on ``observations`` ``(B, obs_dim)`` (raw; default: a sample of the replay buffer)."""
-        return members_table(self.members, self.mean_allowed_actions(observations))
+        """A printable members table with each one's mean allowed actions on raw ``observations`` (default: replay)."""
+        return records.members_table(self.members, self.mean_allowed_actions(observations))
 
     def mean_allowed_actions(self, observations: np.ndarray | None = None) -> np.ndarray | None:
-        """``(K,)`` each member's mean number of allowed actions on ``observations`` (default: a sample of the
-        replay buffer; ``None`` when there is neither)."""
+        """``(K,)`` mean allowed actions per member on ``observations`` (default: replay sample; ``None`` if empty)."""
         if observations is None:
             observations = self._sample_observations()
-        return None if observations is None else mean_allowed_actions(self.members, observations)
+        return None if observations is None else records.mean_allowed_actions(self.members, observations)
 
     def _sample_observations(self) -> np.ndarray | None:
-        """Raw replay observations (``looser_check_observations`` of them) for the looser-than check and tables."""
+        """``looser_check_observations`` raw replay observations (looser-than check, tables)."""
         return sample_observations(self.replay_buffer, self.looser_check_observations, self._np_rng)  # type: ignore[arg-type]
 
     def _raw(self, obs: np.ndarray) -> np.ndarray:
@@ -136,8 +96,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
 
     # episodes
     def start_episode(self, env_idx: int) -> int:
-        """Pick (UCB, among the active members) and return the member that explores env ``env_idx``'s next
-        episode."""
+        """Pick (UCB, among active members) and return the member exploring env ``env_idx``'s next episode."""
         assert self.scheduler is not None
         active = self.active_mask()
         self._last_ucb = self.scheduler.ucb_values(active)
@@ -146,26 +105,18 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return k
 
     def record_member_logs(self) -> None:
-        """Record each member's scalars (mean return, UCB value, episodes, TD error, active) and the totals."""
-        totals = dict(
-            episodes=self.n_finished_episodes,
-            successes=self.n_successes,
-            crashes=self.n_crashes,
-            feedback_given=self.n_feedback_given,
-            active_members=int(self.active_mask().sum()),
-        )
-        record_member_logs(self.logger, self.members, self._last_ucb, totals)
+        """Record each member's scalars and the run's totals."""
+        totals = dict(episodes=self.n_finished_episodes, successes=self.n_successes, crashes=self.n_crashes)
+        totals.update(feedback_given=self.n_feedback_given, active_members=int(self.active_mask().sum()))
+        records.record_member_logs(self.logger, self.members, self._last_ucb, totals)
 
     def _process_finished_episodes(self) -> None:
-        """The subclass's work on the episodes :attr:`episodes` closed since the previous call
-        (``episodes.pop_finished()``); called before each rollout, so after the previous update, and at the end of
-        :meth:`learn`."""
+        """Handle ``episodes.pop_finished()``; called before each rollout and at the end of :meth:`learn`."""
         raise NotImplementedError()
 
     # SB3 hooks
     def _setup_model(self) -> None:
-        """SB3's set-up (a replay buffer that stores next observations) and the ensemble's own generator (a loaded
-        model keeps the one it brings)."""
+        """SB3's set-up and the ensemble's own generator (a loaded model keeps its own)."""
         loaded_rng = self._np_rng
         super()._setup_model()
         if isinstance(self.replay_buffer, ReplayBuffer) and self.replay_buffer.optimize_memory_usage:
@@ -174,7 +125,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         self._np_rng = loaded_rng if loaded_rng is not None else np.random.default_rng(self.seed)
 
     def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed SB3's generators and the ensemble's own (allowed-action sampling)."""
+        """Seed SB3's generators and the ensemble's own."""
         super().set_random_seed(seed)
         if seed is not None:
             self._np_rng = np.random.default_rng(seed)
@@ -193,7 +144,7 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         raw = self._last_original_obs if self._vec_normalize_env is not None else obs
         members = self.episodes.act()  # who takes this step's actions (the pick may change at on_step)
         self._explorers_since_update.update(int(k) for k in np.unique(members))
-        masks = member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
+        masks = records.member_masks(self.members, np.asarray(raw, dtype=np.float32), members, self.action_space.n)  # type: ignore[attr-defined]
         if self.num_timesteps < learning_starts:
             actions = sample_allowed(masks, self._np_rng)
         else:
@@ -210,10 +161,10 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Store the transition (SB3) and give what the buffer stored to :attr:`episodes`, for the TD error."""
+        """Store the transition (SB3) and hand what the buffer stored to :attr:`episodes`."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         step = last_stored_step(replay_buffer, self.n_envs)
-        self.episodes.store(*step, dones, for_td_error=self.num_timesteps > self.learning_starts)
+        self.episodes.store(step, dones, for_td_error=self.num_timesteps > self.learning_starts)
 
     def _setup_learn(
         self,
@@ -235,51 +186,10 @@ class EpisodicEnsembleAlgorithm(OffPolicyAlgorithm):
         return out
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        """SB3's callback set-up with :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` in front of the
-        user's callbacks."""
+        """SB3's callback set-up with a :class:`~sb3_hrlpc.hrlpc.scheduler.UCBSchedulerCallback` first."""
         return super()._init_callback(with_scheduler_callback(callback), progress_bar)
 
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: Any = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        # the previous update (if any) is done: the episodes before it can be processed now
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> RolloutReturn:
+        """SB3's ``collect_rollouts`` after processing the episodes finished before the previous update."""
         self._process_finished_episodes()
-        return super().collect_rollouts(
-            env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
-        )
-
-    def learn(
-        self: SelfEpisodicEnsembleAlgorithm,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "run",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfEpisodicEnsembleAlgorithm:
-        """SB3's ``learn``, then the episodes a callback cut off are closed and every closed episode processed.
-
-        The cut-off episodes are closed even when ``learn`` raises (an exception in a callback, Ctrl-C at an
-        episode's last step), so that the model saved afterwards has one TD error per episode and a later ``learn``
-        does not merge that episode's steps into the next one.
-        """
-        try:
-            super().learn(
-                total_timesteps=total_timesteps,
-                callback=callback,
-                log_interval=log_interval,
-                tb_log_name=tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
-        finally:
-            self.episodes.close_cut_off(for_td_error=self.num_timesteps > self.learning_starts)
-        self._process_finished_episodes()
-        return self
+        return super().collect_rollouts(*args, **kwargs)

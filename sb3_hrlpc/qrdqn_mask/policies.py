@@ -15,11 +15,8 @@ __all__ = ["CnnPolicy", "MaskableCnnPolicy", "MaskableQRDQNPolicy", "MlpPolicy",
 
 
 class MaskableQRDQNPolicy(QRDQNPolicy):
-    """sb3-contrib's :class:`~sb3_contrib.qrdqn.policies.QRDQNPolicy` with ``action_masks`` in ``predict``.
-
-    The quantile and target networks, the optimiser and all constructor arguments are QRDQNPolicy's. The
-    greedy action is ``argmax_{a allowed} mean_i theta_i(s, a)``; without a mask it is QRDQNPolicy's.
-    """
+    """sb3-contrib's ``QRDQNPolicy`` whose greedy action, given ``action_masks``, is
+    ``argmax_{a allowed} mean_i theta_i(s, a)``."""
 
     def _predict(self, obs: PyTorchObs, deterministic: bool = True, action_masks: th.Tensor | None = None) -> th.Tensor:
         """Greedy actions, among the allowed ones when ``action_masks`` ``(B, A)`` bool is given."""
@@ -36,29 +33,19 @@ class MaskableQRDQNPolicy(QRDQNPolicy):
         deterministic: bool = False,
         action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Greedy action for one observation or a batch, restricted to the allowed actions.
-
-        :param observation: one observation or a batch
-        :param state: unused (no recurrent state), returned as is
-        :param episode_start: unused (no recurrent state)
-        :param deterministic: unused: the policy is greedy; exploration lives in the algorithm
-        :param action_masks: ``True`` = allowed, ``(A,)`` or ``(B, A)``; ``None`` = every action allowed
-        :return: the actions and ``state``
-        """
+        """Greedy action for one observation or a batch, among ``action_masks`` ``(A,)`` or ``(B, A)`` (True = allowed;
+        ``None`` = all); ``state`` is returned as is, ``episode_start`` and ``deterministic`` are unused."""
         if action_masks is None:
             return super().predict(observation, state, episode_start, deterministic)
         self.set_training_mode(False)
         obs_tensor, vectorized_env = self.obs_to_tensor(observation)
         assert isinstance(self.action_space, spaces.Discrete)
         n_batch = len(next(iter(obs_tensor.values()))) if isinstance(obs_tensor, dict) else len(obs_tensor)
-        masks_np = as_mask_batch(action_masks, n_batch, int(self.action_space.n))
-        masks = th.as_tensor(masks_np, device=self.device)
+        masks = th.as_tensor(as_mask_batch(action_masks, n_batch, int(self.action_space.n)), device=self.device)
         with th.no_grad():
             actions = self._predict(obs_tensor, deterministic=deterministic, action_masks=masks)
         actions_np = actions.cpu().numpy().reshape((-1, *self.action_space.shape))
-        if not vectorized_env:
-            actions_np = actions_np.squeeze(axis=0)
-        return actions_np, state
+        return (actions_np if vectorized_env else actions_np.squeeze(axis=0)), state
 
 
 MlpPolicy = MaskableQRDQNPolicy
