@@ -1,9 +1,5 @@
-"""Policy constraints C_k(s) built from human prior knowledge (True = allowed, as in sb3-contrib).
-
-From tight to loose: a pilot's top-1 action (:class:`PilotConstraint`), a pilot's set of acceptable actions
-(:class:`PilotSetConstraint`), unions of pilots, safety rules (:class:`SafetyConstraint`), unions of constraints
-(:class:`UnionConstraint`) and :class:`Unconstrained`. Every constraint describes itself as JSON with
-``get_config()`` and is rebuilt with :func:`constraint_from_config`.
+"""Policy constraints ``C_k(s)`` built from human prior knowledge (True = allowed, as in sb3-contrib); each
+describes itself as JSON with ``get_config()`` and is rebuilt with :func:`constraint_from_config`.
 """
 
 from sb3_hrlpc.constraints.base import (

@@ -1,7 +1,4 @@
-"""Policy constraints C(s): the set of actions a member may take in state ``s``.
-
-Masks follow sb3-contrib's convention: a boolean array with ``True`` = allowed.
-"""
+"""Policy constraints ``C(s)``: the actions a member may take in state ``s`` (``True`` = allowed, as sb3-contrib)."""
 
 from __future__ import annotations
 
@@ -39,16 +36,13 @@ def _same_code(a: Any, b: Any) -> bool:
 class PolicyConstraint(ABC):
     """A policy constraint ``C_k(s)``: which of the ``n_actions`` discrete actions are allowed in ``s``.
 
-    Subclasses implement :meth:`_batch_mask` on a 2-D batch of observations. :meth:`mask` accepts a single
-    observation ``(obs_dim,)`` or a batch ``(B, obs_dim)``, checks that every state allows at least one action
-    and raises :class:`EmptyMaskError` otherwise (the mask is never silently replaced).
+    Subclasses implement :meth:`_batch_mask` on a ``(B, obs_dim)`` batch.
 
     :param name: a short name used in logs, tables and error messages
     :param n_actions: the size ``A`` of the discrete action space
     """
 
-    #: The number of values an observation must have for this constraint to read it (``None``: any number). HRLPC
-    #: checks it against the env's observation space before training.
+    #: The observation size this constraint reads (``None``: any); checked against the env before training.
     obs_dim: int | None = None
 
     def __init__(self, name: str, n_actions: int) -> None:
@@ -83,14 +77,12 @@ class PolicyConstraint(ABC):
         return masks[0] if single else masks
 
     def mask_or_empty(self, obs: np.ndarray) -> np.ndarray:
-        """:meth:`mask` without the check that every state allows an action: for a part of a union, whose other
-        parts may allow what this one does not."""
+        """:meth:`mask` without the non-empty check (for a part of a union)."""
         masks, _, single = self._checked_masks(obs)
         return masks[0] if single else masks
 
     def _checked_masks(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-        """``(masks (B, A) bool, batch (B, obs_dim), single)``: :meth:`_batch_mask` on the batch, its shape and its
-        values checked, and an error in it named with this constraint."""
+        """``(masks (B, A) bool, batch (B, obs_dim), single)``: :meth:`_batch_mask` checked, errors named."""
         obs = np.asarray(obs, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
@@ -124,11 +116,11 @@ class PolicyConstraint(ABC):
         return raw.astype(bool, copy=False), batch, single
 
     def check_observation_space(self, observation_space: Any) -> None:
-        """Raise a ValueError, before any training, unless this constraint can read the observations of
-        ``observation_space`` (a 1-D Box): its declared :attr:`obs_dim`, then the masks of a few probe observations
-        (a zero observation and random ones): of the right shape for the batch, and not empty in every one.
+        """Check, before training, that this constraint reads ``observation_space`` (:attr:`obs_dim`, probe masks).
 
-        :param observation_space: the env's observation space
+        :param observation_space: the env's observation space (a 1-D Box)
+        :raises ValueError: when it cannot read them
+        :raises EmptyMaskError: when every probe observation's mask is empty
         """
         # a Discrete state reaches a constraint as one value (sb3_hrlpc.qrdqn_mask's masks)
         shape = (1,) if not observation_space.shape else tuple(observation_space.shape)
@@ -164,19 +156,14 @@ class PolicyConstraint(ABC):
             )
 
     def mean_allowed_actions(self, observations: np.ndarray) -> float:
-        """Mean number of actions the constraint allows on a sample of states (1.0: a fixed policy there).
-
-        :param observations: ``(B, obs_dim)`` states, for example states visited by the pilots
-        """
+        """Mean number of actions allowed on ``observations`` ``(B, obs_dim)`` (1.0: a fixed policy there)."""
         masks = self.mask(np.atleast_2d(np.asarray(observations, dtype=np.float32)))
         return float(masks.sum(axis=1).mean())
 
     def get_config(self) -> dict[str, Any]:
-        """A JSON-serialisable description from which :func:`~sb3_hrlpc.constraints.constraint_from_config`
-        rebuilds an equal constraint; it has a ``"type"`` key (the registered class name).
+        """A JSON-serialisable description with a ``"type"`` key, for :func:`constraint_from_config`.
 
-        :raises NotImplementedError: for a class that does not implement it (decorate it with
-            ``@register_constraint`` and implement ``get_config``)
+        :raises NotImplementedError: for a class that does not implement it
         """
         raise NotImplementedError(
             f"{type(self).__name__} cannot describe itself as a config: implement get_config() and decorate the "
@@ -193,18 +180,11 @@ class PolicyConstraint(ABC):
         return {"type": type(self).__name__, "name": self.name, "n_actions": self.n_actions}
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
-        """The structural looser-than relation, where it is known without looking at states.
-
-        :return: ``True``/``False`` when the structure decides it, ``None`` when it does not.
-        """
+        """The structural looser-than relation: ``True``/``False`` where declared, ``None`` where not."""
         return None
 
     def is_looser_than(self, other: PolicyConstraint, observations: np.ndarray | None = None) -> bool:
-        """Whether this constraint is strictly looser than ``other``.
-
-        Looser means: every action ``other`` allows, this one allows too, and strictly more somewhere. The
-        relation is taken from the structure where it is declared (for example a superset of pilots), else it
-        is checked on ``observations``.
+        """Whether this constraint allows every action ``other`` allows, and strictly more somewhere.
 
         :param other: the constraint to compare with
         :param observations: ``(B, obs_dim)`` states to check on when no structural relation is declared
@@ -228,9 +208,9 @@ class PolicyConstraint(ABC):
 
 
 def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
-    """Rebuild a constraint from the ``dict`` its ``get_config()`` returned (for example after ``json.loads``).
+    """Rebuild a constraint from its ``get_config()`` dict.
 
-    :param config: a mapping with a ``"type"`` key naming a class registered with :func:`register_constraint`
+    :param config: a mapping with a ``"type"`` key naming a registered class
     :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
     :raises KeyError: when the type is not registered
     """
@@ -249,10 +229,7 @@ def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
 
 @register_constraint
 class Unconstrained(PolicyConstraint):
-    """Every action allowed in every state: the loosest constraint, never eliminated.
-
-    It is declared looser than any constraint that is not itself unconstrained.
-    """
+    """Every action allowed in every state: the loosest constraint, never eliminated."""
 
     def __init__(self, n_actions: int = 4, name: str = "unconstrained") -> None:
         super().__init__(name, n_actions)
@@ -269,13 +246,9 @@ class Unconstrained(PolicyConstraint):
 
 @register_constraint
 class RuleConstraint(PolicyConstraint):
-    """A constraint written as a function of a batch of observations.
+    """A constraint written as a function; only a rule registered with :func:`register_rule` saves as a config.
 
-    A rule given as a function works everywhere but cannot be saved as a config; a rule registered by name
-    (:func:`~sb3_hrlpc.constraints.register_rule`) can: pass the name, or the registered function.
-
-    :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed; or the name of a
-        registered rule
+    :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, or a registered rule's name
     :param name: the constraint's name; defaults to the rule's registered name
     :param n_actions: the size of the action space
     """
@@ -291,8 +264,7 @@ class RuleConstraint(PolicyConstraint):
                 raise ValueError("RuleConstraint with an unregistered function needs a name=...")
         super().__init__(name, n_actions)
         self.rule = rule
-        #: the rule's registered name when the constraint was built: a model file pickles the function itself, so
-        #: after loading it (in a process that registers the rule again) the name still finds the rule
+        #: the rule's registered name when built: it still finds the rule after unpickling the function
         self.rule_registered_as = rule_name(rule)
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
@@ -313,6 +285,4 @@ class RuleConstraint(PolicyConstraint):
         return {**self._base_config(), "rule": registered}
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
-        if isinstance(other, Unconstrained):
-            return False
-        return None
+        return False if isinstance(other, Unconstrained) else None

@@ -23,12 +23,7 @@ def _same_structure(a: PolicyConstraint, b: PolicyConstraint) -> bool:
 
 
 def declared_contains(a: PolicyConstraint, b: PolicyConstraint) -> bool:
-    """Whether the structure of ``a`` and ``b`` says that ``a`` allows every action ``b`` allows.
-
-    True for the same constraint or equal configs, for ``a`` unconstrained, for a union ``a`` with a part that
-    contains ``b``, for a union ``b`` whose every part ``a`` contains, and where ``a.declared_looser_than(b)``.
-    False where the structure does not say so (the masks may still include each other).
-    """
+    """Whether the structure says that ``a`` allows every action ``b`` allows (False where it says nothing)."""
     if a is b or _same_structure(a, b):
         return True
     if isinstance(a, Unconstrained):
@@ -44,12 +39,7 @@ def declared_contains(a: PolicyConstraint, b: PolicyConstraint) -> bool:
 
 @register_constraint
 class UnionConstraint(PolicyConstraint):
-    """``C(s) = C_1(s) ∪ C_2(s) ∪ ...``: every action some part allows.
-
-    For example ``UnionConstraint([pilots_set, SafetyConstraint()])`` allows every safe action and, where a rule
-    calls one of the pilots' acceptable actions dangerous, the pilots' action too (the pilots are trusted over the
-    rules). A union is declared looser than each of its parts and than whatever its parts are declared looser
-    than (:func:`declared_contains`); where the structure says nothing, the relation is checked on states.
+    """``C(s) = C_1(s) ∪ C_2(s) ∪ ...``: every action some part allows; declared looser than each part.
 
     :param parts: the constraints to unite (two or more)
     :param name: the constraint's name; defaults to the parts' names joined by `` or ``

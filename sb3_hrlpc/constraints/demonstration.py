@@ -1,18 +1,5 @@
-"""A constraint learned from recorded flights: allow what the person would plausibly do in a state.
-
-:class:`DemonstrationConstraint` fits a small classifier ``p(a | s)`` of the pilot's actions given the 9-float
-observation (a torch MLP trained with cross-entropy on the steps of :mod:`sb3_hrlpc.demonstrations` flights) and
-allows, in each state, the actions the person would plausibly take: the ``top_k`` most probable ones, or every
-action of probability at least ``threshold``. The most probable action is always allowed, so a mask is never
-empty.
-
-Place in the hierarchy: two constraints that share one classifier (the same flights, the same fit) are ordered by
-their allowance: a larger ``top_k``, or a lower ``threshold``, is looser (it allows every action the other allows).
-``Unconstrained`` is looser than any of them. Other pairs are compared on states.
-
-Saved without pickle: :meth:`DemonstrationConstraint.get_config` is plain JSON, with the classifier's weights as
-a base64 string of a `safetensors <https://huggingface.co/docs/safetensors>`_ buffer; the class is registered,
-so :func:`~sb3_hrlpc.constraints.constraint_from_config` rebuilds it (inside a copilot file too).
+"""A constraint learned from recorded flights: the actions a classifier ``p(a | s)`` of the pilot's actions rates
+most probable. Its config is plain JSON (weights: base64 safetensors), nothing pickled.
 """
 
 from __future__ import annotations
@@ -45,10 +32,7 @@ def encode_tensors(tensors: dict[str, th.Tensor]) -> str:
 
 
 def decode_tensors(text: str) -> dict[str, th.Tensor]:
-    """The inverse of :func:`encode_tensors`.
-
-    :raises ValueError: when ``text`` is not a base64 safetensors buffer
-    """
+    """The inverse of :func:`encode_tensors` (a ValueError for anything else)."""
     from safetensors.torch import load
 
     try:
@@ -63,7 +47,7 @@ class ActionClassifier(nn.Module):
     :param obs_mean: ``(obs_dim,)`` mean of the training observations
     :param obs_std: ``(obs_dim,)`` their standard deviation (floored at 1e-3)
     :param hidden_sizes: sizes of the hidden layers (ReLU between them)
-    :param n_actions: the number of actions A
+    :param n_actions: the number of actions ``A``
     """
 
     def __init__(
@@ -105,14 +89,11 @@ def fit_action_classifier(
     """Fit :class:`ActionClassifier` with cross-entropy on ``(observation, action)`` pairs (Adam, minibatches).
 
     :param observations: ``(N, obs_dim)`` states
-    :param actions: ``(N,)`` the actions taken there
-    :param hidden_sizes: hidden layer sizes
-    :param n_actions: A
-    :param gradient_steps: Adam updates (a few seconds on one CPU thread for the default sizes)
-    :param batch_size: minibatch size
-    :param learning_rate: Adam's step size
-    :param weight_decay: L2 penalty (keeps the probabilities of rare actions from collapsing to 0 or 1)
+    :param actions: ``(N,)`` the actions taken there, in ``[0, n_actions)``
+    :param gradient_steps: Adam updates
+    :param weight_decay: L2 penalty (keeps rare actions' probabilities off 0 and 1)
     :param seed: seeds the initialisation and the minibatches
+    :raises ValueError: for mismatched or empty arrays, or actions out of range
     """
     observations = np.asarray(observations, dtype=np.float32)
     actions = np.asarray(actions, dtype=np.int64).reshape(-1)
@@ -141,17 +122,16 @@ def fit_action_classifier(
 
 @register_constraint
 class DemonstrationConstraint(PolicyConstraint):
-    """``C(s)``: the actions the demonstrating pilot would plausibly take in ``s``, learned from their flights.
+    """``C(s)``: the actions the demonstrating pilot would plausibly take in ``s`` (the most probable always).
 
-    Give exactly one of ``top_k`` (allow the ``k`` most probable actions) and ``threshold`` (allow every action
-    with ``p(a | s) >= threshold``); the most probable action is allowed in any case. Build one from flights with
-    :meth:`from_flights`, a looser or tighter one on the same classifier with :meth:`with_allowance`.
+    On one classifier a larger ``top_k`` or a lower ``threshold`` is declared looser.
 
     :param classifier: the fitted ``p(a | s)`` (:class:`ActionClassifier`)
     :param top_k: allow the ``k`` most probable actions, ``1 <= k <= A``
     :param threshold: allow the actions of probability at least this, in ``(0, 1]``
     :param name: the constraint's name; default ``"demo(<source>,top<k>)"`` or ``"demo(<source>,p>=<t>)"``
-    :param source: where the flights came from (for example the pilot's name), used in the default name
+    :param source: where the flights came from (for example the pilot's name)
+    :raises ValueError: unless exactly one of ``top_k`` and ``threshold`` is given, in range
     """
 
     def __init__(
@@ -181,7 +161,6 @@ class DemonstrationConstraint(PolicyConstraint):
         self.classifier_id = _fingerprint(classifier)
         self.obs_dim = len(classifier.obs_mean)
 
-    # ------------------------------------------------------------------ building
     @classmethod
     def from_flights(
         cls,
@@ -194,19 +173,16 @@ class DemonstrationConstraint(PolicyConstraint):
         gradient_steps: int = 1500,
         seed: int = 0,
     ) -> DemonstrationConstraint:
-        """Learn the constraint from recorded flights (:class:`~sb3_hrlpc.demonstrations.Flight` objects, or
-        the paths of flight files).
-
-        With neither ``top_k`` nor ``threshold`` it allows the 2 most probable actions.
+        """Learn the constraint from :class:`~sb3_hrlpc.demonstrations.Flight` objects or flight files.
 
         :param flights: flights, or one or more flight files (``hrlpc play --record``)
-        :param top_k: allow the ``k`` most probable actions
+        :param top_k: allow the ``k`` most probable actions (with no ``threshold`` either: 2)
         :param threshold: allow the actions of probability at least this
-        :param name: the constraint's name
         :param source: where the flights came from; default: the pilots' names joined by ``+``
         :param hidden_sizes: the classifier's hidden layers
         :param gradient_steps: Adam updates of the fit
         :param seed: seeds the fit
+        :raises ValueError: for flights with no steps or observations of another size
         """
         from sb3_hrlpc.demonstrations import Flight, flight_arrays, read_flights
 
@@ -235,11 +211,9 @@ class DemonstrationConstraint(PolicyConstraint):
     def with_allowance(
         self, top_k: int | None = None, threshold: float | None = None, name: str | None = None
     ) -> DemonstrationConstraint:
-        """A constraint on the same classifier with another allowance (larger ``top_k`` / lower ``threshold``:
-        looser)."""
+        """A constraint on the same classifier with another allowance."""
         return type(self)(self.classifier, top_k=top_k, threshold=threshold, name=name, source=self.source)
 
-    # ------------------------------------------------------------------ masks
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
         """``p(a | s)``: the classifier's probabilities, ``(A,)`` for one observation or ``(B, A)`` for a batch."""
         obs = np.asarray(obs, dtype=np.float32)
@@ -277,7 +251,6 @@ class DemonstrationConstraint(PolicyConstraint):
             return self.threshold < other.threshold
         return None
 
-    # ------------------------------------------------------------------ saving
     def get_config(self) -> dict[str, Any]:
         """Everything needed to rebuild the constraint, as plain JSON (weights: base64 safetensors)."""
         return {
@@ -295,10 +268,7 @@ class DemonstrationConstraint(PolicyConstraint):
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> DemonstrationConstraint:
-        """Rebuild a constraint from :meth:`get_config`'s output.
-
-        :raises ValueError: when the config is not a demonstration constraint's or its weights do not fit
-        """
+        """Rebuild a constraint from :meth:`get_config`'s output (a ValueError when it is not one or does not fit)."""
         if not isinstance(config, dict) or config.get("type") != CONFIG_TYPE:
             raise ValueError(f"Not a {CONFIG_TYPE!r} constraint config: {str(config)[:200]}")
         if config.get("weights_encoding") != _WEIGHTS_ENCODING:
@@ -351,9 +321,6 @@ def demonstration_constraints(
     flights: Any, top_ks: Sequence[int] = (1, 2), source: str | None = None, seed: int = 0
 ) -> list[DemonstrationConstraint]:
     """A small hierarchy learned from one set of flights: one classifier, one constraint per ``top_k``.
-
-    With the default ``(1, 2)`` the family gets the person's most likely action (``top1``) and a looser member that
-    also allows their second choice (``top2``); HRLPC's elimination then decides how much of the person to trust.
 
     :param flights: flights, or one or more flight files
     :param top_ks: the allowances, each in ``[1, A]``, distinct

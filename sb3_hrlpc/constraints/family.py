@@ -14,24 +14,17 @@ from sb3_hrlpc.pilots.base import PreferencePilot
 
 
 def calibrated_tolerance(
-    pilots: Sequence[PreferencePilot],
-    allowed_actions: float,
-    top_k: int = 1,
-    observations: np.ndarray | None = None,
+    pilots: Sequence[PreferencePilot], allowed_actions: float, top_k: int = 1, observations: np.ndarray | None = None
 ) -> float:
-    """The tolerance at which the pilots' own sets allow ``allowed_actions`` actions on average, whatever the scale
-    of their scores.
-
-    A tolerance is a share of each state's spread of scores, so the same value allows more actions for pilots
-    whose scores crowd near their best. This finds, by bisection, the tolerance whose mean size of the single
-    pilots' acceptable sets (:func:`~sb3_hrlpc.constraints.pilot.acceptable_actions`) over ``observations`` is
-    ``allowed_actions`` (the mean grows with the tolerance).
+    """The tolerance (found by bisection) at which a single pilot's acceptable set allows ``allowed_actions``
+    actions on average, whatever the scale of the pilots' scores.
 
     :param pilots: pilots with ``action_preferences``
     :param allowed_actions: the mean number of actions a single pilot's set should allow, in ``[top_k, n_actions]``
     :param top_k: the best-ranked actions each pilot always accepts
     :param observations: ``(B, obs_dim)`` states to measure on; ``None``: ``probe_observations()``
     :return: the tolerance in ``[0, 1]``
+    :raises ValueError: when ``allowed_actions`` is out of range
     """
     obs = probe_observations() if observations is None else np.asarray(observations)
     scores = [np.asarray(p.action_preferences(obs), dtype=float) for p in pilots]
@@ -63,34 +56,16 @@ def graded_constraint_family(
     safety_rules: Sequence[str] = DEFAULT_SAFETY_RULES,
     allowed_actions: float | None = None,
 ) -> list[PolicyConstraint]:
-    """Constraints from tight to loose that a person could state, with declared looser-than chains.
+    """Constraints from loose to tight that a person could state, with declared looser-than chains.
 
-    In order, from the loosest (first, as in :func:`~sb3_hrlpc.constraints.pilot_constraint_family`) to the
-    tightest:
-
-    1. ``unconstrained``: every action (never eliminated);
-    2. ``pilots_or_safe`` (only with ``include_union_with_safety``): a :class:`UnionConstraint` of the next two,
-       anything safe and whatever the pilots accept even where a rule calls it dangerous. On the flawed pilots'
-       states it allows hardly more than ``safe`` alone (``benchmarks/results/constraints.md``), so it is off
-       by default: every member costs training time;
-    3. ``safe``: a :class:`SafetyConstraint` over ``safety_rules`` (unconstrained minus the dangerous actions);
-    4. ``all_pilots~<tolerance>``: the union of every pilot's acceptable actions (:class:`PilotSetConstraint`);
-    5. ``all_pilots``: the union of their top-1 intended actions (:class:`PilotConstraint`);
-    6. ``<pilot>~<tolerance>`` for each pilot: one pilot's acceptable actions;
-    7. ``<pilot>`` for each pilot (``include_pilot_policies``): that pilot's intended policy, its top-1 action
-       (:class:`PilotConstraint`, the paper's members), so the bandit always holds each pilot's own policy, the best
-       pilot's included, while the looser members learn.
-
-    The declared relations form chains up to ``unconstrained``: ``<pilot>~t ⊂ all_pilots~t ⊂ unconstrained``,
-    ``all_pilots ⊂ all_pilots~t``, ``safe ⊂ unconstrained`` (and, with the union, ``all_pilots~t ⊂ pilots_or_safe``
-    and ``safe ⊂ pilots_or_safe``, ``<pilot> ⊂ <pilot>~t``). With 5 pilots that is 14 members by default (9 without
-    ``include_pilot_policies``). Member 3 needs ``include_safety``, 5 ``include_top1_union``, 6 ``include_singles``
-    and 7 ``include_pilot_policies`` (left out when ``top_k=1, tolerance=0``: it would repeat member 6); members
-    4-5 are left out for a single pilot (they would repeat member 6).
+    In order: ``unconstrained``; ``pilots_or_safe`` (the union of the next two; off by default, it allows hardly
+    more than ``safe``: benchmarks/results/constraints.md); ``safe`` (:class:`SafetyConstraint`);
+    ``all_pilots~<t>`` (every pilot's acceptable actions); ``all_pilots`` (their top-1 actions); ``<pilot>~<t>``
+    per pilot; ``<pilot>`` per pilot (its top-1 policy, the paper's members). Members that would repeat another
+    are left out (the unions for one pilot, the top-1 ones when ``top_k=1, tolerance=0``). 5 pilots: 14 members.
 
     :param pilots: the pilots, each with ``name``, ``intended_action`` and ``action_preferences``
-    :param tolerance: the share of a state's score spread within which a pilot accepts an action (see
-        :func:`~sb3_hrlpc.constraints.pilot.acceptable_actions`)
+    :param tolerance: the share of a state's score spread within which a pilot accepts an action, in [0, 1]
     :param top_k: how many best-ranked actions each pilot always accepts in the ``~tolerance`` members
     :param n_actions: the size of the action space
     :param include_singles: add each pilot's own acceptable set
@@ -100,9 +75,9 @@ def graded_constraint_family(
     :param include_union_with_safety: add the union of the pilots' sets with the safety rules
     :param include_unconstrained: put ``Unconstrained`` first
     :param safety_rules: registered rule names of the ``safe`` member
-    :param allowed_actions: instead of ``tolerance``, the mean number of actions a single pilot's set allows:
-        the tolerance is :func:`calibrated_tolerance` of these pilots, so pilots whose scores are on another scale
-        get sets of the same size
+    :param allowed_actions: instead of ``tolerance``, the mean size of a single pilot's set
+        (:func:`calibrated_tolerance`)
+    :raises ValueError: for no pilots or an empty family
     """
     if len(pilots) == 0:
         raise ValueError("graded_constraint_family needs at least one pilot.")

@@ -24,12 +24,15 @@ def probe_observations(n: int = 256, seed: int = 0) -> np.ndarray:
     return obs
 
 
+def level_suffix(top_k: int, tolerance: float) -> str:
+    """The name suffix of a pilot set's allowance: ``@top<k>`` where ``k > 1``, ``~<tolerance>`` where positive."""
+    return (f"@top{top_k}" if top_k > 1 else "") + (f"~{tolerance:g}" if tolerance > 0 else "")
+
+
 def check_rebuildable(pilot: KnowledgePilot, preferences: bool = False) -> None:
-    """Check that ``make_pilot(pilot.name)`` rebuilds a pilot with the same knowledge as ``pilot``.
+    """Check that ``make_pilot(pilot.name)`` rebuilds the same knowledge on :func:`probe_observations`.
 
-    The knowledge is compared on :func:`probe_observations`: the intended actions, and the action preferences
-    when ``preferences`` is True.
-
+    :param preferences: compare the action preferences too, not only the intended actions
     :raises ValueError: when no pilot of that name can be built, or the rebuilt one knows something else
     """
     from sb3_hrlpc.pilots.populations import make_pilot
@@ -53,19 +56,16 @@ def check_rebuildable(pilot: KnowledgePilot, preferences: bool = False) -> None:
 
 @register_constraint
 class PilotConstraint(PolicyConstraint):
-    """``C(s) = { pi_i(s) : i in pilots }``: the union of the listed pilots' intended (top-1) actions.
+    """``C(s) = { pi_i(s) : i in pilots }``: the union of the pilots' intended (top-1) actions.
 
-    The looser-than relation is declared from the pilot sets: a strict superset of pilots is looser (it allows every
-    action the subset allows). Pilots are identified by their ``name``. A config stores the pilots' names, which
-    :func:`sb3_hrlpc.pilots.make_pilot` must rebuild.
+    A strict superset of pilots (by ``name``) is declared looser; a config stores the names (``make_pilot``).
 
     :param pilots: pilots with a ``name`` and a vectorised, deterministic ``intended_action(obs (B, obs_dim)) -> (B,)``
     :param n_actions: the size of the action space
     :param name: the constraint's name; defaults to the pilots' names joined by ``+``
     """
 
-    #: The pilots read the observation of :class:`~sb3_hrlpc.envs.LunarLanderTarget`: 8 state values and the
-    #: target's x.
+    #: The pilots read :class:`~sb3_hrlpc.envs.LunarLanderTarget`'s observation (with the target's x).
     obs_dim: int | None = OBS_DIM
     #: Number of top-ranked actions of each pilot that are allowed (1: its intended action).
     top_k: int = 1
@@ -85,14 +85,13 @@ class PilotConstraint(PolicyConstraint):
         names = [pilot.name for pilot in pilots]
         if len(set(names)) != len(names):
             raise ValueError(f"Pilot names must be unique within a constraint, got {names}.")
-        super().__init__(name if name is not None else self._default_name(names), n_actions)
+        super().__init__(
+            name if name is not None else "+".join(names) + level_suffix(self.top_k, self.tolerance), n_actions
+        )
         self.pilots = list(pilots)
         self.pilot_names = frozenset(names)
         # All (wrapped) HeuristicPilots: every pilot's commands in one vectorised pass (same values).
         self._bank = HeuristicBank.from_models(self.pilots)
-
-    def _default_name(self, names: list[str]) -> str:
-        return "+".join(names)
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         masks = np.zeros((len(observations), self.n_actions), dtype=bool)
@@ -107,8 +106,7 @@ class PilotConstraint(PolicyConstraint):
         return masks
 
     def contains(self, other: PilotConstraint) -> bool:
-        """Declared inclusion between pilot constraints: a superset of pilots, a larger ``top_k`` and a larger
-        ``tolerance`` each allow at least as much (``PilotConstraint`` is ``top_k=1, tolerance=0``)."""
+        """Declared inclusion: a superset of pilots with ``top_k`` and ``tolerance`` at least as large."""
         return self.pilot_names >= other.pilot_names and self.top_k >= other.top_k and self.tolerance >= other.tolerance
 
     def _level(self) -> tuple[frozenset[str], int, float]:
@@ -123,7 +121,7 @@ class PilotConstraint(PolicyConstraint):
 
     def get_config(self) -> dict[str, Any]:
         for pilot in self.pilots:
-            check_rebuildable(pilot)
+            check_rebuildable(pilot, preferences=isinstance(self, PilotSetConstraint))
         return {**self._base_config(), "pilots": [pilot.name for pilot in self.pilots]}
 
     @classmethod
@@ -138,10 +136,7 @@ class PilotConstraint(PolicyConstraint):
 def acceptable_actions(scores: np.ndarray, top_k: int = 1, tolerance: float = 0.0) -> np.ndarray:
     """Which actions a pilot accepts, from its scores ``(B, A)``: ``(B, A)`` bool.
 
-    An action is accepted when it is among the ``top_k`` best (ties ranked by action index, as ``np.argmax``) or
-    when its score is within ``tolerance`` of the best, measured as a share of the state's spread of scores:
-    ``score >= best - tolerance * (best - worst)``. ``top_k=1, tolerance=0`` accepts the argmax alone when it is
-    unique; ``tolerance=1`` accepts every action.
+    Accepted: the ``top_k`` best (ties by action index) and every ``score >= best - tolerance * (best - worst)``.
 
     :param scores: the pilot's action preferences, higher is preferred
     :param top_k: how many best-ranked actions are always accepted (>= 1)
@@ -169,23 +164,15 @@ def acceptable_actions(scores: np.ndarray, top_k: int = 1, tolerance: float = 0.
 
 @register_constraint
 class PilotSetConstraint(PilotConstraint):
-    """The union of the listed pilots' sets of *acceptable* actions: room to learn inside the pilots' knowledge.
+    """The union of the pilots' sets of acceptable actions (:func:`acceptable_actions` of ``action_preferences``).
 
-    Each pilot accepts its ``top_k`` best-rated actions and every action it rates within ``tolerance`` of its
-    best (a share of that state's spread of scores; see :func:`acceptable_actions`), rated by its vectorised
-    ``action_preferences`` (:class:`~sb3_hrlpc.pilots.base.PreferencePilot`). The pilot's intended action is always
-    accepted, so the mask is never empty; ``top_k=1, tolerance=0`` is :class:`PilotConstraint`.
-
-    Declared hierarchy (:meth:`PilotConstraint.contains`): a superset of pilots, a larger ``top_k`` or a larger
-    ``tolerance`` is looser, so ``k=1 ⊂ k=2 ⊂ ...``, a smaller tolerance ⊂ a larger one, and the union of several
-    pilots is looser than any subset of them at the same ``top_k`` and ``tolerance``.
+    Never empty (the intended action is accepted); declared looser as :meth:`PilotConstraint.contains` says.
 
     :param pilots: pilots with ``name``, ``intended_action`` and ``action_preferences``
     :param top_k: number of best-ranked actions each pilot accepts (1 to ``n_actions``)
     :param tolerance: share of the score spread within which an action counts as close to the best, in [0, 1]
     :param n_actions: the size of the action space
-    :param name: the constraint's name; defaults to the pilots' names joined by ``+`` with ``@top<k>`` and
-        ``~<tolerance>`` where they are not 1 and 0
+    :param name: the constraint's name; default ``a+b`` with ``@top<k>`` and ``~<tolerance>`` where not 1 and 0
     """
 
     def __init__(
@@ -211,14 +198,6 @@ class PilotSetConstraint(PilotConstraint):
                 )
         super().__init__(pilots, n_actions=n_actions, name=name)
 
-    def _default_name(self, names: list[str]) -> str:
-        name = "+".join(names)
-        if self.top_k > 1:
-            name += f"@top{self.top_k}"
-        if self.tolerance > 0:
-            name += f"~{self.tolerance:g}"
-        return name
-
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
         masks = np.zeros((len(observations), self.n_actions), dtype=bool)
         if self._bank is not None and self.n_actions == 4:
@@ -235,14 +214,7 @@ class PilotSetConstraint(PilotConstraint):
         return masks
 
     def get_config(self) -> dict[str, Any]:
-        for pilot in self.pilots:
-            check_rebuildable(pilot, preferences=True)
-        return {
-            **self._base_config(),
-            "pilots": [pilot.name for pilot in self.pilots],
-            "top_k": self.top_k,
-            "tolerance": self.tolerance,
-        }
+        return {**super().get_config(), "top_k": self.top_k, "tolerance": self.tolerance}
 
 
 def pilot_constraint_family(
@@ -252,19 +224,16 @@ def pilot_constraint_family(
     include_unconstrained: bool = True,
     include_singles: bool = True,
 ) -> list[PolicyConstraint]:
-    """The paper's constraint family built from a pilot population.
+    """The paper's constraint family: ``Unconstrained``, each pilot alone, then the ``unions`` of pilots.
 
-    In order: ``Unconstrained`` (the loosest member, never eliminated), each pilot alone, and the unions listed in
-    ``unions`` (indices into ``pilots``). By default the unions are the pairs of neighbours in the population's order
-    among its first four pilots, ``(0, 1), (1, 2), (2, 3)``, and the first three together ``(0, 1, 2)``, so that a
-    hierarchy exists: ``{0,1,2}`` is looser than ``{0,1}`` and ``{1,2}``, which are looser than the singles. With the
-    10 pilots of :func:`sb3_hrlpc.pilots.pilot_population` that is 1 + 10 + 4 = 15 constraints.
+    With the 10 pilots of :func:`sb3_hrlpc.pilots.pilot_population` and the default unions: 15 constraints.
 
     :param pilots: the pilot population (each with ``name`` and ``intended_action``)
     :param n_actions: the size of the action space
-    :param unions: index tuples of pilots to unite; ``None`` uses the default above, ``[]`` none
+    :param unions: index tuples of pilots to unite; ``None``: ``(0, 1), (1, 2), (2, 3), (0, 1, 2)`` (with 4+ pilots)
     :param include_unconstrained: put an ``Unconstrained`` member first
     :param include_singles: add one constraint per pilot
+    :raises ValueError: for a bad union or an empty family
     """
     family: list[PolicyConstraint] = []
     if include_unconstrained:

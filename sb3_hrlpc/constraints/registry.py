@@ -1,10 +1,4 @@
-"""Registries that make constraints rebuildable from plain JSON: constraint types and named rules.
-
-A constraint's :meth:`~sb3_hrlpc.constraints.PolicyConstraint.get_config` returns a JSON-serialisable ``dict``
-with a ``"type"`` key (the class name it was registered under); :func:`constraint_from_config` looks the type up
-here and calls the class's ``from_config``. Rule constraints hold functions, which JSON cannot carry, so a rule is
-stored by the name it was registered under with :func:`register_rule`.
-"""
+"""Registries of constraint types (by class name) and named rules, so that configs rebuild from plain JSON."""
 
 from __future__ import annotations
 
@@ -23,10 +17,7 @@ T = TypeVar("T", bound=type)
 
 
 def register_constraint(cls: T) -> T:
-    """Class decorator: make ``cls`` rebuildable by :func:`constraint_from_config` under ``cls.__name__``.
-
-    The class must implement ``get_config()`` (returning ``{"type": cls.__name__, ...}``) and may override the
-    classmethod ``from_config(config)`` (by default ``cls(**config_without_type)``).
+    """Class decorator: make ``cls`` (with ``get_config()``) rebuildable by ``constraint_from_config``.
 
     :raises ValueError: when another class is already registered under the same name
     """
@@ -47,10 +38,7 @@ def registered_constraint_types() -> dict[str, type]:
 
 
 def register_rule(name: str, rule: Rule | None = None) -> Any:
-    """Register a rule function under ``name`` so that rule constraints using it can be saved as JSON.
-
-    Use it as ``register_rule("my_rule", fn)`` or as a decorator ``@register_rule("my_rule")``; it returns the
-    function. Registering the same function again under the same name is allowed.
+    """Register a rule under ``name`` (``register_rule("r", fn)`` or ``@register_rule("r")``); returns the function.
 
     :param name: the rule's name, stored in the constraint's config
     :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed
@@ -72,10 +60,7 @@ def register_rule(name: str, rule: Rule | None = None) -> Any:
 
 
 def get_rule(name: str) -> Rule:
-    """The rule function registered under ``name``.
-
-    :raises KeyError: when no rule has that name
-    """
+    """The rule registered under ``name`` (a KeyError when there is none)."""
     try:
         return _RULES[name]
     except KeyError:

@@ -1,10 +1,7 @@
-"""Safety rules a person would write for the lander, registered by name, and the constraint that applies them.
+"""Registered safety rules for the lander and :class:`SafetyConstraint`, which applies them.
 
-Each rule maps a batch of LunarLanderTarget observations ``(B, 9)`` (``x, y, vx, vy, angle, angular velocity,
-left leg, right leg, target x``) to a ``(B, 4)`` boolean mask of the actions it *allows* (actions 0 noop,
-1 left engine, 2 main engine, 3 right engine). A rule forbids what it calls dangerous and allows everything else.
-The thresholds are in observation units and were chosen from states visited by ``pilot_population()`` (heights
-run from 1.4 at the start to 0 on the pad; the pilots descend at ``vy`` about -0.2 and rarely lean past 0.3 rad).
+A rule maps observations ``(B, 9)`` to a ``(B, 4)`` mask of the actions it allows (it forbids what it calls
+dangerous). Thresholds are in observation units, chosen from states ``pilot_population()`` visits.
 """
 
 from __future__ import annotations
@@ -53,10 +50,7 @@ def no_main_cut_falling_fast_near_ground(observations: np.ndarray) -> np.ndarray
 
 @register_rule("no_steering_into_large_tilt")
 def no_steering_into_large_tilt(observations: np.ndarray) -> np.ndarray:
-    """Leaning more than ``LARGE_TILT``, do not fire the side engine that leans the lander further.
-
-    The left engine (1) turns counter-clockwise (the angle grows), the right engine (3) clockwise.
-    """
+    """Leaning more than ``LARGE_TILT``, do not fire the side engine that leans further (left: angle grows)."""
     allowed = _allow_all(observations)
     allowed[observations[:, 4] > LARGE_TILT, FIRE_LEFT] = False
     allowed[observations[:, 4] < -LARGE_TILT, FIRE_RIGHT] = False
@@ -75,22 +69,12 @@ ON_EMPTY = ("raise", "allow_all")
 
 @register_constraint
 class SafetyConstraint(PolicyConstraint):
-    """Every action that none of the named rules forbids: "unconstrained minus the dangerous actions".
+    """Every action that none of the named rules forbids (the intersection of their allowed sets).
 
-    The allowed set is the intersection of the rules' allowed sets. The default rules never forbid the main
-    engine, so their intersection is never empty. Rules registered by a user may contradict each other in some
-    state; ``on_empty`` says what happens then:
-
-    - ``"raise"`` (default): :meth:`mask` raises :class:`~sb3_hrlpc.constraints.EmptyMaskError`, naming the
-      constraint and the state;
-    - ``"allow_all"``: where the rules together forbid every action they say nothing useful, and every action is
-      allowed in that state (the constraint falls back to ``Unconstrained`` there).
-
-    Declared hierarchy: fewer rules are looser (a strict subset of the rules, both with ``on_empty="raise"``, is
-    declared looser); ``Unconstrained`` is looser than any safety constraint.
+    A strict subset of the rules is declared looser (both with ``on_empty="raise"``).
 
     :param rules: names of rules registered with :func:`~sb3_hrlpc.constraints.register_rule`
-    :param on_empty: ``"raise"`` or ``"allow_all"`` (see above)
+    :param on_empty: where the rules forbid every action: ``"raise"`` (``EmptyMaskError``) or ``"allow_all"``
     :param n_actions: the size of the action space (the rules return ``(B, n_actions)`` masks)
     :param name: the constraint's name
     """
