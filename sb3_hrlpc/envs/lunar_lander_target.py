@@ -1,9 +1,4 @@
-"""LunarLander with a landing pad drawn at random each episode.
-
-Built on gymnasium's :class:`~gymnasium.envs.box2d.lunar_lander.LunarLander`: the parent builds the world, the lander
-and its legs; this subclass then replaces the terrain with one whose flat pad (and flags) sit at a random target, adds
-the target's x to the observation, recomputes the reward relative to the target and reports the episode's outcome.
-"""
+"""LunarLander with a landing pad drawn at random each episode (a subclass that rebuilds the terrain and reward)."""
 
 from __future__ import annotations
 
@@ -34,8 +29,7 @@ except ImportError as e:  # pragma: no cover - gymnasium[box2d] brings it
 # World units (Box2D metres) of the viewport.
 WORLD_W = VIEWPORT_W / SCALE  # 20.0
 WORLD_H = VIEWPORT_H / SCALE  # 13.33
-#: Half-width of the landing pad in world units (``PAD_HALF_WIDTH_OBS`` of :mod:`sb3_hrlpc.common.layout` in
-#: observation units): the standard pad spans two terrain chunks (4 units).
+#: Half-width of the landing pad in world units: the standard pad spans two terrain chunks (4 units).
 PAD_HALF_WIDTH = PAD_HALF_WIDTH_OBS * (WORLD_W / 2)
 #: Height of the pad (and of the lander's reference y = 0), as in LunarLander.
 PAD_Y = WORLD_H / 4
@@ -44,47 +38,30 @@ __all__ = ["OUTCOMES", "PAD_HALF_WIDTH", "PAD_Y", "LunarLanderTarget", "obs_to_w
 
 
 def world_to_obs_x(x: float) -> float:
-    """Convert a world x coordinate to observation units (index 0 and 8 of the observation)."""
+    """World x to observation units (index 0 and 8 of the observation)."""
     return (x - WORLD_W / 2) / (WORLD_W / 2)
 
 
 def obs_to_world_x(x: float) -> float:
-    """Convert an observation x (index 0 or 8) to world units."""
+    """Observation x (index 0 or 8) to world units."""
     return x * (WORLD_W / 2) + WORLD_W / 2
 
 
 class LunarLanderTarget(LunarLander):
     """LunarLander whose landing pad is at a random target, ``sb3_hrlpc/LunarLanderTarget-v0``.
 
-    **Target.** At each ``reset`` the pad's centre is drawn uniformly from ``target_range`` (observation units, the
-    same units as ``x`` at index 0: -1 and +1 are the screen edges; default ``(-0.5, 0.5)``, i.e. world x in [5, 15]).
-    The pad has the standard width (0.4 in observation units), the ground under it is flat and the flags are drawn at
-    its edges. ``reset(options={"target_x": x})`` fixes the target instead. All randomness comes from the env's own
-    generator, seeded by ``reset(seed=...)`` only.
-
-    **Observation** (9 floats): the 8 LunarLander values ``x, y, vx, vy, angle, angular velocity, left leg contact,
-    right leg contact`` and, at index 8, the target's x. **Actions**: ``Discrete(4)``: 0 noop, 1 fire left engine,
-    2 main engine, 3 fire right engine.
-
-    **Outcome.** ``info["outcome"]`` at the end of an episode is one of:
-
-    - ``"landed"``: the lander came to rest, or kept both legs on the ground for ``landed_steps`` consecutive steps,
-      with its centre over the pad;
-    - ``"landed_off_target"``: the same, elsewhere;
-    - ``"crashed"``: the lander's body touched the ground;
-    - ``"out_of_bounds"``: ``|x| >= 1``;
-    - ``"timeout"``: ``max_episode_steps`` steps passed (truncation).
-
-    ``info["is_success"]`` is True only for ``"landed"``; ``info["target_x"]`` always holds the target.
-
-    **Reward R_task** (per step): the difference of a target-relative shaping potential
-    ``-100 |(x - x_target, y)| - 100 |(vx, vy)| - 100 |angle| + 10 (left leg) + 10 (right leg)``, minus fuel
-    (0.3 for the main engine, 0.03 for a side engine), minus ``danger_penalty`` for a dangerous action, plus a terminal
-    reward: +100 landed, ``off_target_reward`` (default 0) landed off target. A crash or leaving the screen gives
-    exactly -100 for that step (as in LunarLander, the impact's shaping is not counted).
-    A dangerous action is one that makes a dangerous state worse: not firing the main engine while low
-    (``y < 0.5``) and falling fast (``vy < -0.5``), or firing the side engine that tilts the lander further when it is
-    already tilted beyond ``0.4`` rad.
+    **Target**: at each ``reset`` the pad's centre (standard width, flat ground, flags) is drawn uniformly from
+    ``target_range`` (observation units: -1 and +1 are the screen edges), or fixed by
+    ``reset(options={"target_x": x})``; seeded by ``reset(seed=...)`` only.
+    **Observation** (9 floats): LunarLander's 8 values and, at index 8, the target's x. **Actions**: ``Discrete(4)``:
+    0 noop, 1 left engine, 2 main engine, 3 right engine.
+    **Outcome** ``info["outcome"]``: ``"landed"`` (at rest, or both legs down for ``landed_steps`` steps, over the
+    pad), ``"landed_off_target"``, ``"crashed"`` (body contact), ``"out_of_bounds"`` (``|x| >= 1``), ``"timeout"``
+    (``max_episode_steps``); ``info["is_success"]`` only for ``"landed"``; ``info["target_x"]`` always.
+    **Reward R_task**: the step's change of ``-100 |(x - x_target, y)| - 100 |(vx, vy)| - 100 |angle| + 10 per leg
+    down``, minus fuel (main 0.3, side 0.03), minus ``danger_penalty`` for a dangerous action (no main engine while
+    airborne, ``y < 0.5`` and ``vy < -0.5``, or the side engine that tilts further beyond 0.4 rad), plus +100 landed or
+    ``off_target_reward`` off target; a crash or leaving the screen gives exactly -100.
 
     :param render_mode: ``None``, ``"human"`` or ``"rgb_array"``
     :param target_range: ``(low, high)`` range of the pad's centre, in observation units, within
@@ -135,7 +112,6 @@ class LunarLanderTarget(LunarLander):
         self._steps = 0
         self._in_parent_reset = False
 
-    # ------------------------------------------------------------------ terrain
     def _build_terrain(self, target_world_x: float) -> None:
         """Replace the parent's terrain with random hills and a flat pad centred on ``target_world_x``."""
         self.world.DestroyBody(self.moon)
@@ -162,7 +138,6 @@ class LunarLanderTarget(LunarLander):
             self.sky_polys.append([p1, p2, (p2[0], WORLD_H), (p1[0], WORLD_H)])
         self.helipad_x1, self.helipad_x2, self.helipad_y = x1, x2, PAD_Y
 
-    # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode with a new target (see the class docstring)."""
         self._in_parent_reset = True
@@ -225,14 +200,13 @@ class LunarLanderTarget(LunarLander):
         if outcome in ("crashed", "out_of_bounds"):
             reward = -100.0  # as in LunarLander: a crash is not softened by the shaping of the impact
         else:
-            reward += self._terminal_reward(outcome)
+            reward += {"landed": 100.0, "landed_off_target": self.off_target_reward}.get(outcome, 0.0)
         info: dict[str, Any] = {"target_x": self.target_x}
         if outcome is not None:
             info["outcome"] = outcome
             info["is_success"] = outcome == "landed"
         return obs, float(reward), terminated, truncated, info
 
-    # ------------------------------------------------------------------ helpers
     def _observation(self) -> np.ndarray:
         pos, vel = self.lander.position, self.lander.linearVelocity
         return np.array(
@@ -249,13 +223,6 @@ class LunarLanderTarget(LunarLander):
             ],
             dtype=np.float32,
         )
-
-    def _terminal_reward(self, outcome: str | None) -> float:
-        if outcome == "landed":
-            return 100.0
-        if outcome == "landed_off_target":
-            return self.off_target_reward
-        return 0.0
 
     @staticmethod
     def _potential(obs: np.ndarray) -> float:

@@ -24,21 +24,15 @@ __all__ = ["PILOT_SEED_OFFSET", "STATE_DIM", "ConstraintActionMask", "HumanFeedb
 class HumanFeedback(gym.Wrapper, RecordConstructorArgs):
     """Adds the human's verdict ``R_feedback`` at the end of each episode: ``R = R_task + R_feedback``.
 
-    At the last step of an episode (terminated or truncated) the reward gets ``+success_bonus`` when
-    ``info["is_success"]`` is True (a safe landing at the target) and ``-failure_penalty`` otherwise. Feedback can stop
-    once the agent has succeeded: after ``stop_after_successes`` successful episodes no more feedback is given (the
-    human's effort is bounded), which ``info["feedback_active"]`` shows.
-
-    ``info`` at the end of every episode holds ``feedback`` (the reward added this episode, 0.0 once stopped),
-    ``feedback_given`` (episodes that received feedback so far) and ``feedback_active``.
+    The last step gets ``+success_bonus`` when ``info["is_success"]``, else ``-failure_penalty``; its ``info`` holds
+    ``feedback`` (0.0 once stopped), ``feedback_given`` (episodes so far) and ``feedback_active``. It records its
+    constructor arguments, so ``gym.make(env.spec)`` rebuilds the wrapped env.
 
     :param env: an env whose final ``info`` has ``is_success`` (such as LunarLanderTarget)
     :param success_bonus: reward added for a success (>= 0)
     :param failure_penalty: magnitude of the penalty for a failure (>= 0)
     :param stop_after_successes: stop giving feedback after this many successes; ``None`` never stops
-
-    It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``), so ``env.spec`` lists it and
-    ``gym.make(env.spec)`` rebuilds the wrapped env.
+    :raises ValueError: for a negative magnitude or ``stop_after_successes < 1``
     """
 
     def __init__(
@@ -100,30 +94,18 @@ class HumanFeedback(gym.Wrapper, RecordConstructorArgs):
 class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
     """The test-time world: a pilot who knows the target flies with an agent who does not.
 
-    The wrapped env gives the full 9-float observation; the pilot (a human or a simulated one) sees it and proposes an
-    action ``a_h`` each step. The agent observes ``s* = [8 state values; one-hot(a_h)]`` (``8 + n_actions`` floats,
-    the target hidden) and the action passed to :meth:`step` is the final (arbitrated) action that is applied.
-
-    ``info`` holds ``pilot_action`` (the pilot's proposal for the new observation), ``target_x`` and, at the end of
-    an episode, the env's ``outcome`` and ``is_success``. :attr:`full_observation` is the last full observation, for
-    evaluation and for training intent decoders; the agent must not use it.
-
-    **Seeding.** The pilot's own randomness (a noisy or laggy pilot) is seeded at every ``reset``:
-    ``reset(seed=s)`` seeds it with ``s + PILOT_SEED_OFFSET``; ``reset()`` (no seed, as vectorised envs do after the
-    first episode) seeds it from a child spawned from the env's own generator ``np_random`` (``Generator.spawn``, which
-    draws nothing from the env's stream, so the env's episodes stay those of the unwrapped env). So an env seeded once
-    repeats all its episodes, the pilot's included.
-
-    It records its constructor arguments (``gymnasium.utils.RecordConstructorArgs``; the pilot object itself, not a
-    copy), so ``env.spec`` lists it and ``gym.make(env.spec)`` rebuilds it around a copy of the pilot (Gymnasium
-    deep-copies the spec; a pilot that cannot be copied, such as the keyboard, cannot be rebuilt that way).
+    The pilot sees the full 9-float observation and proposes ``a_h``; the agent observes ``s* = [8 state values;
+    one-hot(a_h)]`` and :meth:`step` applies the final (arbitrated) action. ``info`` holds ``pilot_action``,
+    ``target_x`` and the env's ``outcome`` and ``is_success``; :attr:`full_observation` is for evaluation and intent
+    decoders, not the agent. ``reset(seed=s)`` seeds the pilot with ``s + PILOT_SEED_OFFSET``, ``reset()`` from a
+    child spawned from ``np_random`` (its stream untouched). The spec records the pilot itself (not a copy).
 
     :param env: a LunarLanderTarget (or a wrapper of it) with 9-float observations
     :param pilot: any object with ``reset(seed)`` and ``act(obs) -> int``
     """
 
     def __init__(self, env: gym.Env, pilot: Pilot) -> None:
-        # the pilot is recorded as is, not deep-copied: a pilot may hold a keyboard, a window or other live state
+        # not deep-copied: a pilot may hold a keyboard, a window or other live state
         RecordConstructorArgs.__init__(self, pilot=pilot, _disable_deepcopy=True)
         gym.Wrapper.__init__(self, env)
         if not isinstance(env.action_space, spaces.Discrete):
@@ -172,10 +154,8 @@ class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
 
 
 class ConstraintActionMask(gym.Wrapper):
-    """Serves a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` as the env's ``action_masks()``.
-
-    This is sb3-contrib's convention (``True`` = allowed), so MaskablePPO, ``get_action_masks`` and
-    :class:`~sb3_hrlpc.qrdqn_mask.MaskableQRDQN` can use any constraint.
+    """Serves a :class:`~sb3_hrlpc.constraints.base.PolicyConstraint` as the env's ``action_masks()`` (sb3-contrib's
+    convention, for MaskablePPO and :class:`~sb3_hrlpc.qrdqn_mask.MaskableQRDQN`).
 
     :param env: the env whose observations the constraint reads
     :param constraint: the policy constraint
