@@ -1,38 +1,11 @@
-"""Recorded flights: what a pilot (a person at the keyboard or a simulated one) did, episode by episode.
+"""Recorded flights: what a pilot (a person or a simulated one) did in each episode of LunarLanderTarget.
 
-A flight is one episode of :class:`~sb3_hrlpc.envs.LunarLanderTarget` flown by a pilot, alone or with a copilot:
-the 9-float observations the pilot saw (with the target's x), the actions the pilot chose, the actions applied
-(the copilot's, when it took over), the target, the outcome and where the flight came from. Flights are the raw
-material of :class:`~sb3_hrlpc.constraints.demonstration.DemonstrationConstraint`: people's own flying turned into
-the knowledge HRLPC trains on.
-
-File format (``sb3_hrlpc.flights/1``)
--------------------------------------
-A flight file is UTF-8 `JSON Lines <https://jsonlines.org>`_: one JSON object per line, one line per flight, so
-recording appends lines and never rewrites what is there. Nothing in it is pickled; any JSON reader opens it.
-Each line has these keys:
-
-================  =================================================================================
-key               value
-================  =================================================================================
-``format``        ``"sb3_hrlpc.flights/1"``
-``pilot``         the pilot's name (``"keyboard"`` for a person at the keyboard)
-``timestamp``     when the flight ended, ISO 8601 with the UTC offset
-``seed``          the env's reset seed (``null`` when none was given)
-``mode``          ``"solo"`` (the pilot's actions were applied) or ``"shared"`` (a copilot arbitrated)
-``target_x``      the landing target's x (observation units)
-``outcome``       ``landed``, ``landed_off_target``, ``crashed``, ``out_of_bounds``, ``timeout``,
-                  ``quit`` (the person closed the window or pressed ESC) or ``stopped`` (cut at a step limit)
-``return``        the sum of the env's rewards
-``steps``         T, the number of steps
-``observations``  T lists of 9 floats: the observation the pilot saw before each action
-                  (``x, y, vx, vy, angle, angular velocity, left leg, right leg, target x``)
-``actions``       T integers in ``{0, 1, 2, 3}``: the pilot's actions (0 noop, 1 left, 2 main, 3 right engine)
-``applied``       T integers: the actions the env executed (equal to ``actions`` in solo flights)
-================  =================================================================================
-
-Use :func:`record_flights` to let any pilot fly and record it, :func:`append_flights` / :func:`read_flights` to
-write and read files, and :class:`FlightRecorder` to record step by step (``hrlpc play --record`` uses it).
+File format ``sb3_hrlpc.flights/1``: UTF-8 JSON Lines, one flight per line (recording only appends), no pickle.
+Keys: ``format`` (``"sb3_hrlpc.flights/1"``); ``pilot`` (name, ``"keyboard"`` for a person); ``timestamp`` (end,
+ISO 8601 with UTC offset); ``seed`` (the env's reset seed or ``null``); ``mode`` (``"solo"`` or ``"shared"``: a
+copilot arbitrated); ``target_x`` (observation units); ``outcome`` (the env's, or ``quit``: the person quit, or
+``stopped``: cut at a step limit); ``return`` (sum of rewards); ``steps`` (T); ``observations`` (T lists of 9
+floats, seen before each action); ``actions`` (T pilot actions in 0..3); ``applied`` (T executed actions).
 """
 
 from __future__ import annotations
@@ -51,20 +24,7 @@ from sb3_hrlpc.common.seeding import check_seed
 from sb3_hrlpc.pilots.base import N_ACTIONS, OBS_DIM, spawn_seeds
 
 FLIGHT_FORMAT = "sb3_hrlpc.flights/1"
-_KEYS = (
-    "format",
-    "pilot",
-    "timestamp",
-    "seed",
-    "mode",
-    "target_x",
-    "outcome",
-    "return",
-    "steps",
-    "observations",
-    "actions",
-    "applied",
-)
+_KEYS = tuple("format pilot timestamp seed mode target_x outcome return steps observations actions applied".split())
 
 
 @dataclass(frozen=True)
@@ -174,7 +134,7 @@ def _now() -> str:
 
 
 class FlightRecorder:
-    """Records one flight step by step: :meth:`step` for every action, :meth:`finish` at the end.
+    """Records one flight: :meth:`step` for every action, :meth:`finish` at the end.
 
     :param pilot: the pilot's name
     :param seed: the env's reset seed
@@ -193,23 +153,13 @@ class FlightRecorder:
         return len(self._actions)
 
     def step(self, observation: np.ndarray, action: int, applied: int | None = None) -> None:
-        """Record one step.
-
-        :param observation: the 9-float observation the pilot saw
-        :param action: the pilot's action
-        :param applied: the action executed (default: the pilot's)
-        """
+        """Record the 9-float observation the pilot saw, its action and the one executed (default: the pilot's)."""
         self._observations.append(np.asarray(observation, dtype=np.float32).reshape(OBS_DIM))
         self._actions.append(int(action))
         self._applied.append(int(action if applied is None else applied))
 
     def finish(self, outcome: str, episode_return: float, target_x: float) -> Flight:
-        """The recorded flight.
-
-        :param outcome: how the episode ended
-        :param episode_return: the sum of the env's rewards
-        :param target_x: the landing target's x
-        """
+        """The recorded flight, with how it ended, the sum of its rewards and the target's x."""
         observations = np.stack(self._observations) if self._observations else np.zeros((0, OBS_DIM), np.float32)
         return Flight(
             observations=observations,
@@ -226,11 +176,7 @@ class FlightRecorder:
 
 
 def check_flight_file(path: str | os.PathLike) -> None:
-    """Raise a ValueError when ``path`` is an existing, non-empty file whose first line is not a flight: flights
-    appended to it would spoil a file of something else.
-
-    :param path: the file flights are to be appended to
-    """
+    """Raise a ValueError when ``path`` is a non-empty file whose first line is not a flight (not to spoil it)."""
     path = pathlib.Path(path)
     if not path.is_file() or path.stat().st_size == 0:
         return
@@ -254,8 +200,8 @@ def append_flights(path: str | os.PathLike, flights: Iterable[Flight]) -> pathli
 
     :param path: the file (conventionally ``*.jsonl``)
     :param flights: the flights to add
-    :return: the file's path
-    :raises ValueError: when ``path`` holds something other than flights (:func:`check_flight_file`)
+    :raises ValueError: when ``path`` holds something other than flights
+    :raises IsADirectoryError: when ``path`` is a folder
     """
     path = pathlib.Path(path)
     if path.is_dir():
@@ -273,8 +219,7 @@ def read_flights(paths: str | os.PathLike | Sequence[str | os.PathLike]) -> list
 
     :param paths: one file or a sequence of files
     :raises FileNotFoundError: when a file does not exist
-    :raises ValueError: when a line is not a flight of this format, or a flight holds a non-finite number or an
-        action out of range (the message names the file, the line and the episode)
+    :raises ValueError: when a line is not a valid flight (naming the file, the line and the episode)
     """
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -315,19 +260,16 @@ def record_flights(
     env_kwargs: dict[str, Any] | None = None,
     max_steps: int | None = None,
 ) -> list[Flight]:
-    """Let ``pilot`` fly ``n_flights`` solo episodes of :class:`~sb3_hrlpc.envs.LunarLanderTarget` and record them.
+    """Let ``pilot`` (``reset(seed)``, ``act(obs)``) fly ``n_flights`` solo episodes and record them.
 
-    Works with any pilot (``reset(seed)`` and ``act(obs)``): the simulated ones of :mod:`sb3_hrlpc.pilots`, or a
-    :class:`~sb3_hrlpc.pilots.KeyboardPilot`. Flight ``i`` resets the env with ``seed + i`` and the pilot with an
-    independent stream derived from it.
+    Flight ``i`` resets the env with ``seed + i`` and the pilot with a stream spawned from it.
 
     :param pilot: who flies
-    :param n_flights: how many episodes (0 records nothing)
+    :param n_flights: how many episodes (>= 0)
     :param path: when given, the flights are appended to this flight file
     :param seed: the first env seed (``None``: random episodes)
     :param env_kwargs: keyword arguments of :class:`~sb3_hrlpc.envs.LunarLanderTarget`
     :param max_steps: cut a flight after this many steps (its outcome is then ``"stopped"``)
-    :return: the flights
     """
     from sb3_hrlpc.envs.lunar_lander_target import LunarLanderTarget
 
