@@ -64,8 +64,7 @@ class LunarLanderTarget(LunarLander):
     ``off_target_reward`` off target; a crash or leaving the screen gives exactly -100.
 
     :param render_mode: ``None``, ``"human"`` or ``"rgb_array"``
-    :param target_range: ``(low, high)`` range of the pad's centre, in observation units, within
-        ``[-TARGET_LIMIT, TARGET_LIMIT]`` = [-0.75, 0.75]
+    :param target_range: ``(low, high)`` range of the pad's centre, in observation units, within [-0.75, 0.75]
     :param landed_steps: consecutive steps with both legs down that count as a landing
     :param danger_penalty: penalty for a dangerous action (>= 0)
     :param off_target_reward: terminal reward for landing off the pad
@@ -208,21 +207,12 @@ class LunarLanderTarget(LunarLander):
         return obs, float(reward), terminated, truncated, info
 
     def _observation(self) -> np.ndarray:
-        pos, vel = self.lander.position, self.lander.linearVelocity
-        return np.array(
-            [
-                world_to_obs_x(pos.x),
-                (pos.y - (self.helipad_y + LEG_DOWN / SCALE)) / (WORLD_H / 2),
-                vel.x * (WORLD_W / 2) / FPS,
-                vel.y * (WORLD_H / 2) / FPS,
-                self.lander.angle,
-                20.0 * self.lander.angularVelocity / FPS,
-                1.0 if self.legs[0].ground_contact else 0.0,
-                1.0 if self.legs[1].ground_contact else 0.0,
-                self.target_x,
-            ],
-            dtype=np.float32,
-        )
+        pos, vel, lander = self.lander.position, self.lander.linearVelocity, self.lander
+        x, y = world_to_obs_x(pos.x), (pos.y - (self.helipad_y + LEG_DOWN / SCALE)) / (WORLD_H / 2)
+        vx, vy = vel.x * (WORLD_W / 2) / FPS, vel.y * (WORLD_H / 2) / FPS
+        legs = [1.0 if leg.ground_contact else 0.0 for leg in self.legs[:2]]
+        state = [x, y, vx, vy, lander.angle, 20.0 * lander.angularVelocity / FPS, *legs, self.target_x]
+        return np.array(state, dtype=np.float32)
 
     @staticmethod
     def _potential(obs: np.ndarray) -> float:
