@@ -82,12 +82,8 @@ class HumanFeedback(gym.Wrapper, RecordConstructorArgs):
                 self.feedback_given += 1
             self.successes += int(success)
             reward = float(reward) + feedback
-            info = {
-                **info,
-                "feedback": feedback,
-                "feedback_given": self.feedback_given,
-                "feedback_active": self.feedback_active,
-            }
+            given, active = self.feedback_given, self.feedback_active
+            info = {**info, "feedback": feedback, "feedback_given": given, "feedback_active": active}
         return obs, reward, terminated, truncated, info
 
 
@@ -133,16 +129,13 @@ class SharedAutonomyEnv(gym.Wrapper, RecordConstructorArgs):
         self.pilot_action = int(self.pilot.act(self.full_observation))
         if not 0 <= self.pilot_action < self.n_actions:
             raise ValueError(f"Pilot {getattr(self.pilot, 'name', self.pilot)!r} returned action {self.pilot_action}.")
-        one_hot = np.zeros(self.n_actions, dtype=np.float32)
-        one_hot[self.pilot_action] = 1.0
+        one_hot = np.eye(self.n_actions, dtype=np.float32)[self.pilot_action]
         return np.concatenate([self.full_observation[:STATE_DIM], one_hot])
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         full_obs, info = self.env.reset(seed=seed, options=options)
-        if seed is None:  # a child of the env's generator: repeatable once the env is seeded, its stream untouched
-            pilot_seed = int(self.np_random.spawn(1)[0].integers(2**31 - 1))
-        else:
-            pilot_seed = seed + PILOT_SEED_OFFSET
+        # no seed: a child of the env's generator, repeatable once the env is seeded, its stream untouched
+        pilot_seed = int(self.np_random.spawn(1)[0].integers(2**31 - 1)) if seed is None else seed + PILOT_SEED_OFFSET
         self.pilot.reset(seed=pilot_seed)
         obs = self._agent_observation(full_obs)
         return obs, {**info, "pilot_action": self.pilot_action}
