@@ -7,13 +7,12 @@ from sb3_hrlpc.constraints.base import (
     PolicyConstraint,
     RuleConstraint,
     Unconstrained,
-    constraint_from_config,
 )
 from sb3_hrlpc.constraints.combine import UnionConstraint
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
 from sb3_hrlpc.constraints.family import calibrated_tolerance, graded_constraint_family
 from sb3_hrlpc.constraints.pilot import PilotConstraint, PilotSetConstraint, pilot_constraint_family
-from sb3_hrlpc.constraints.registry import register_constraint, register_rule
+from sb3_hrlpc.constraints.registry import constraint_from_config, register_constraint, register_rule
 from sb3_hrlpc.constraints.rules import DEFAULT_SAFETY_RULES, SafetyConstraint
 
 __all__ = [

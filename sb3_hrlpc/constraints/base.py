@@ -7,14 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.constraints.registry import (
-    Rule,
-    get_rule,
-    register_constraint,
-    registered_constraint_types,
-    registered_rules,
-    rule_name,
-)
+from sb3_hrlpc.constraints.registry import Rule, get_rule, register_constraint, rule_name
 
 
 class EmptyMaskError(ValueError):
@@ -23,14 +16,6 @@ class EmptyMaskError(ValueError):
 
 #: How many observations :meth:`PolicyConstraint.check_observation_space` probes a constraint with.
 PROBE_STATES = 16
-
-
-def _same_code(a: Any, b: Any) -> bool:
-    """Whether two functions have the same code and constants (one unpickled from the other, say)."""
-    code_a, code_b = getattr(a, "__code__", None), getattr(b, "__code__", None)
-    if code_a is None or code_b is None:
-        return False
-    return code_a.co_code == code_b.co_code and repr(code_a.co_consts) == repr(code_b.co_consts)
 
 
 class PolicyConstraint(ABC):
@@ -207,26 +192,6 @@ class PolicyConstraint(ABC):
         return f"{type(self).__name__}(name={self.name!r}, n_actions={self.n_actions})"
 
 
-def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
-    """Rebuild a constraint from its ``get_config()`` dict.
-
-    :param config: a mapping with a ``"type"`` key naming a registered class
-    :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
-    :raises KeyError: when the type is not registered
-    """
-    if not isinstance(config, dict) or "type" not in config:
-        raise ValueError(f"A constraint config is a dict with a 'type' key (from get_config()), got {config!r}.")
-    kind = config["type"]
-    types = registered_constraint_types()
-    cls = types.get(kind)
-    if cls is None:
-        raise KeyError(
-            f"No constraint type {kind!r} is registered (known: {sorted(types)}). Decorate the class "
-            "with @sb3_hrlpc.constraints.register_constraint and import its module before loading."
-        )
-    return cls.from_config(dict(config))
-
-
 @register_constraint
 class Unconstrained(PolicyConstraint):
     """Every action allowed in every state: the loosest constraint, never eliminated."""
@@ -271,10 +236,8 @@ class RuleConstraint(PolicyConstraint):
         return self.rule(observations)
 
     def get_config(self) -> dict[str, Any]:
-        registered = rule_name(self.rule)
-        earlier = getattr(self, "rule_registered_as", None)  # absent in constraints pickled before it existed
-        if registered is None and earlier in registered_rules() and _same_code(registered_rules()[earlier], self.rule):
-            registered = earlier  # the registered function is this one, unpickled: same name, same code
+        # rule_registered_as is absent in constraints pickled before it existed
+        registered = rule_name(self.rule, getattr(self, "rule_registered_as", None))
         if registered is None:
             raise ValueError(
                 f"Rule constraint '{self.name}' uses the function {self.rule!r}, which is not registered, so it "

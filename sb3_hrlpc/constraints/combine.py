@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained, constraint_from_config
-from sb3_hrlpc.constraints.registry import register_constraint
+from sb3_hrlpc.constraints.base import PolicyConstraint, Unconstrained
+from sb3_hrlpc.constraints.registry import constraint_from_config, register_constraint
 
 
 def _same_structure(a: PolicyConstraint, b: PolicyConstraint) -> bool:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sb3_hrlpc.constraints.base import PolicyConstraint
 
 #: A rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed.
 Rule = Callable[[np.ndarray], np.ndarray]
@@ -32,9 +35,23 @@ def register_constraint(cls: T) -> T:
     return cls
 
 
-def registered_constraint_types() -> dict[str, type]:
-    """The registered constraint classes by type name (a copy)."""
-    return dict(_CONSTRAINT_TYPES)
+def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
+    """Rebuild a constraint from its ``get_config()`` dict.
+
+    :param config: a mapping with a ``"type"`` key naming a registered class
+    :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
+    :raises KeyError: when the type is not registered
+    """
+    if not isinstance(config, dict) or "type" not in config:
+        raise ValueError(f"A constraint config is a dict with a 'type' key (from get_config()), got {config!r}.")
+    kind = config["type"]
+    cls = _CONSTRAINT_TYPES.get(kind)
+    if cls is None:
+        raise KeyError(
+            f"No constraint type {kind!r} is registered (known: {sorted(_CONSTRAINT_TYPES)}). Decorate the class "
+            "with @sb3_hrlpc.constraints.register_constraint and import its module before loading."
+        )
+    return cls.from_config(dict(config))
 
 
 def register_rule(name: str, rule: Rule | None = None) -> Any:
@@ -70,14 +87,18 @@ def get_rule(name: str) -> Rule:
         ) from None
 
 
-def rule_name(rule: Rule) -> str | None:
-    """The name ``rule`` is registered under, or ``None`` when it is not registered."""
+def _same_code(a: Any, b: Any) -> bool:
+    """Whether two functions have the same code and constants (one unpickled from the other, say)."""
+    code_a, code_b = getattr(a, "__code__", None), getattr(b, "__code__", None)
+    if code_a is None or code_b is None:
+        return False
+    return code_a.co_code == code_b.co_code and repr(code_a.co_consts) == repr(code_b.co_consts)
+
+
+def rule_name(rule: Rule, registered_as: str | None = None) -> str | None:
+    """The name ``rule`` is registered under, else ``registered_as`` where that rule has the same code (``rule``
+    unpickled from it), else ``None``."""
     for name, fn in _RULES.items():
         if fn is rule:
             return name
-    return None
-
-
-def registered_rules() -> dict[str, Rule]:
-    """The registered rules by name (a copy)."""
-    return dict(_RULES)
+    return registered_as if registered_as in _RULES and _same_code(_RULES[registered_as], rule) else None
