@@ -1,8 +1,7 @@
 """sb3_hrlpc: human-in-the-loop reinforcement learning with policy constraints for shared autonomy.
 
-``import sb3_hrlpc`` registers ``sb3_hrlpc/LunarLanderTarget-v0`` with Gymnasium. The algorithms are imported when
-first used (``from sb3_hrlpc import HRLPC``), so that ``hrlpc --help`` and a mistyped option answer without loading
-torch and Stable-Baselines3 first.
+``import sb3_hrlpc`` registers ``sb3_hrlpc/LunarLanderTarget-v0``; the algorithms are imported on first use (so that
+``hrlpc --help`` answers without loading torch).
 """
 
 from __future__ import annotations

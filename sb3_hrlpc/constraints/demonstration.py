@@ -64,11 +64,8 @@ class ActionClassifier(nn.Module):
         self.register_buffer("obs_mean", mean)
         self.register_buffer("obs_std", th.as_tensor(np.asarray(obs_std), dtype=th.float32).reshape(-1).clamp_min(1e-3))
         sizes = [len(mean), *self.hidden_sizes]
-        layers: list[nn.Module] = []
-        for i, o in zip(sizes[:-1], sizes[1:], strict=True):
-            layers += [nn.Linear(i, o), nn.ReLU()]
-        layers.append(nn.Linear(sizes[-1], self.n_actions))
-        self.net = nn.Sequential(*layers)
+        layers = [layer for i, o in zip(sizes[:-1], sizes[1:], strict=True) for layer in (nn.Linear(i, o), nn.ReLU())]
+        self.net = nn.Sequential(*layers, nn.Linear(sizes[-1], self.n_actions))
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
         """Logits ``(B, A)`` for observations ``(B, obs_dim)``."""
