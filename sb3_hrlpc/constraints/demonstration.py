@@ -238,10 +238,8 @@ class DemonstrationConstraint(PolicyConstraint):
         return masks
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
-        if isinstance(other, Unconstrained):
-            return False
         if not isinstance(other, DemonstrationConstraint) or other.classifier_id != self.classifier_id:
-            return None
+            return False if isinstance(other, Unconstrained) else None
         if self.top_k is not None and other.top_k is not None:
             return self.top_k > other.top_k
         if self.threshold is not None and other.threshold is not None:

@@ -24,11 +24,6 @@ def probe_observations(n: int = 256, seed: int = 0) -> np.ndarray:
     return obs
 
 
-def level_suffix(top_k: int, tolerance: float) -> str:
-    """The name suffix of a pilot set's allowance: ``@top<k>`` where ``k > 1``, ``~<tolerance>`` where positive."""
-    return (f"@top{top_k}" if top_k > 1 else "") + (f"~{tolerance:g}" if tolerance > 0 else "")
-
-
 def check_rebuildable(pilot: KnowledgePilot, preferences: bool = False) -> None:
     """Check that ``make_pilot(pilot.name)`` rebuilds the same knowledge on :func:`probe_observations`.
 
@@ -85,9 +80,10 @@ class PilotConstraint(PolicyConstraint):
         names = [pilot.name for pilot in pilots]
         if len(set(names)) != len(names):
             raise ValueError(f"Pilot names must be unique within a constraint, got {names}.")
-        super().__init__(
-            name if name is not None else "+".join(names) + level_suffix(self.top_k, self.tolerance), n_actions
-        )
+        if name is None:  # a+b, then @top<k> and ~<tolerance> where they are not 1 and 0
+            name = "+".join(names) + (f"@top{self.top_k}" if self.top_k > 1 else "")
+            name += f"~{self.tolerance:g}" if self.tolerance > 0 else ""
+        super().__init__(name, n_actions)
         self.pilots = list(pilots)
         self.pilot_names = frozenset(names)
         # All (wrapped) HeuristicPilots: every pilot's commands in one vectorised pass (same values).
@@ -109,15 +105,10 @@ class PilotConstraint(PolicyConstraint):
         """Declared inclusion: a superset of pilots with ``top_k`` and ``tolerance`` at least as large."""
         return self.pilot_names >= other.pilot_names and self.top_k >= other.top_k and self.tolerance >= other.tolerance
 
-    def _level(self) -> tuple[frozenset[str], int, float]:
-        return self.pilot_names, self.top_k, self.tolerance
-
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
-        if isinstance(other, Unconstrained):
-            return False
         if isinstance(other, PilotConstraint):
-            return self.contains(other) and self._level() != other._level()
-        return None
+            return self.contains(other) and not other.contains(self)  # and not the same level
+        return False if isinstance(other, Unconstrained) else None
 
     def get_config(self) -> dict[str, Any]:
         for pilot in self.pilots:

@@ -104,11 +104,9 @@ class SafetyConstraint(PolicyConstraint):
         return allowed
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
-        if isinstance(other, Unconstrained):
-            return False
         if isinstance(other, SafetyConstraint) and self.on_empty == other.on_empty == "raise":
             return set(self.rules) < set(other.rules)
-        return None
+        return False if isinstance(other, Unconstrained) else None
 
     def get_config(self) -> dict[str, Any]:
         return {**self._base_config(), "rules": list(self.rules), "on_empty": self.on_empty}
