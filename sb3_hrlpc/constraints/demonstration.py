@@ -267,21 +267,17 @@ class DemonstrationConstraint(PolicyConstraint):
         if not isinstance(config, dict) or config.get("type") != CONFIG_TYPE:
             raise ValueError(f"Not a {CONFIG_TYPE!r} constraint config: {str(config)[:200]}")
         if config.get("weights_encoding") != _WEIGHTS_ENCODING:
-            encoding = config.get("weights_encoding")
-            raise ValueError(f"Unknown weights encoding {encoding!r}, expected {_WEIGHTS_ENCODING}.")
+            raise ValueError(
+                f"Unknown weights encoding {config.get('weights_encoding')!r}, expected {_WEIGHTS_ENCODING}."
+            )
         try:
             dim, n_actions = int(config["obs_dim"]), int(config["n_actions"])
             classifier = ActionClassifier(np.zeros(dim), np.ones(dim), config["hidden_sizes"], n_actions)
             classifier.load_state_dict(decode_tensors(config["weights"]))
         except (KeyError, TypeError, RuntimeError) as e:
             raise ValueError(f"A demonstration constraint config that does not fit its weights ({e}).") from e
-        return cls(
-            classifier,
-            top_k=config.get("top_k"),
-            threshold=config.get("threshold"),
-            name=config.get("name"),
-            source=config.get("source", "flights"),
-        )
+        allowance = {key: config.get(key) for key in ("top_k", "threshold", "name")}
+        return cls(classifier, **allowance, source=config.get("source", "flights"))
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
         """Write :meth:`get_config` to a JSON file."""

@@ -72,6 +72,11 @@ class PilotConstraint(PolicyConstraint):
             raise ValueError(f"{type(self).__name__} needs at least one pilot; use Unconstrained for no constraint.")
         for pilot in pilots:
             refuse_a_name(pilot)
+            if isinstance(self, PilotSetConstraint) and not isinstance(pilot, PreferencePilot):
+                raise TypeError(
+                    f"{pilot!r} has no action_preferences(obs); PilotSetConstraint rates actions with it. Use "
+                    "PilotConstraint for a pilot that only has an intended action."
+                )
             if not isinstance(pilot, KnowledgePilot):
                 raise TypeError(
                     f"{pilot!r} has no name or no intended_action(obs); {type(self).__name__} needs pilots whose "
@@ -180,13 +185,6 @@ class PilotSetConstraint(PilotConstraint):
             raise ValueError(f"tolerance is a share of the score spread, in [0, 1]; got {tolerance}.")
         self.top_k = int(top_k)
         self.tolerance = float(tolerance)
-        for pilot in pilots:
-            refuse_a_name(pilot)
-            if not isinstance(pilot, PreferencePilot):
-                raise TypeError(
-                    f"{pilot!r} has no action_preferences(obs); PilotSetConstraint rates actions with it. Use "
-                    "PilotConstraint for a pilot that only has an intended action."
-                )
         super().__init__(pilots, n_actions=n_actions, name=name)
 
     def _batch_mask(self, observations: np.ndarray) -> np.ndarray:
