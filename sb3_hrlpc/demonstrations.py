@@ -74,9 +74,8 @@ class Flight:
             raise ValueError(f"Flight observations must be finite numbers, got {obs[step].tolist()} at step {step}.")
         if self.mode not in ("solo", "shared"):
             raise ValueError(f"Flight mode must be 'solo' or 'shared', got {self.mode!r}.")
-        object.__setattr__(self, "observations", obs)
-        object.__setattr__(self, "actions", actions)
-        object.__setattr__(self, "applied", applied)
+        for key, value in (("observations", obs), ("actions", actions), ("applied", applied)):
+            object.__setattr__(self, key, value)
 
     @property
     def steps(self) -> int:
@@ -85,20 +84,10 @@ class Flight:
 
     def to_json(self) -> dict[str, Any]:
         """The flight as one JSON object of the file format (plain Python numbers and lists)."""
-        return {
-            "format": FLIGHT_FORMAT,
-            "pilot": self.pilot,
-            "timestamp": self.timestamp,
-            "seed": None if self.seed is None else int(self.seed),
-            "mode": self.mode,
-            "target_x": float(self.target_x),
-            "outcome": self.outcome,
-            "return": float(self.episode_return),
-            "steps": self.steps,
-            "observations": self.observations.tolist(),
-            "actions": self.actions.tolist(),
-            "applied": self.applied.tolist(),
-        }
+        seed = None if self.seed is None else int(self.seed)
+        values = (FLIGHT_FORMAT, self.pilot, self.timestamp, seed, self.mode, float(self.target_x), self.outcome)
+        arrays = (self.observations.tolist(), self.actions.tolist(), self.applied.tolist())
+        return dict(zip(_KEYS, (*values, float(self.episode_return), self.steps, *arrays), strict=True))
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Flight:
@@ -115,18 +104,12 @@ class Flight:
             raise ValueError(f"The flight lacks the keys {missing}.")
         if int(data["steps"]) != len(data["actions"]):
             raise ValueError(f"The flight says it has {data['steps']} steps but holds {len(data['actions'])} actions.")
-        return cls(
-            observations=np.asarray(data["observations"], dtype=np.float32).reshape(-1, OBS_DIM),
-            actions=np.asarray(data["actions"], dtype=np.int64),
-            applied=np.asarray(data["applied"], dtype=np.int64),
-            target_x=float(data["target_x"]),
-            outcome=str(data["outcome"]),
-            episode_return=float(data["return"]),
-            pilot=str(data["pilot"]),
-            seed=None if data["seed"] is None else int(data["seed"]),
-            mode=str(data["mode"]),
-            timestamp=str(data["timestamp"]),
-        )
+        observations = np.asarray(data["observations"], dtype=np.float32).reshape(-1, OBS_DIM)
+        actions, applied = (np.asarray(data[key], dtype=np.int64) for key in ("actions", "applied"))
+        target_x, episode_return = float(data["target_x"]), float(data["return"])
+        seed = None if data["seed"] is None else int(data["seed"])
+        text = {key: str(data[key]) for key in ("outcome", "pilot", "mode", "timestamp")}
+        return cls(observations, actions, applied, target_x, episode_return=episode_return, seed=seed, **text)
 
 
 def _now() -> str:
@@ -160,18 +143,9 @@ class FlightRecorder:
 
     def finish(self, outcome: str, episode_return: float, target_x: float) -> Flight:
         """The recorded flight, with how it ended, the sum of its rewards and the target's x."""
-        observations = np.stack(self._observations) if self._observations else np.zeros((0, OBS_DIM), np.float32)
+        arrays = (self._observations, self._actions, self._applied)  # Flight makes arrays of them
         return Flight(
-            observations=observations,
-            actions=np.asarray(self._actions, dtype=np.int64),
-            applied=np.asarray(self._applied, dtype=np.int64),
-            target_x=float(target_x),
-            outcome=outcome,
-            episode_return=float(episode_return),
-            pilot=self.pilot,
-            seed=self.seed,
-            mode=self.mode,
-            timestamp=_now(),
+            *arrays, float(target_x), outcome, float(episode_return), self.pilot, self.seed, self.mode, _now()
         )
 
 
