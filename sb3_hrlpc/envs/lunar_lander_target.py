@@ -97,18 +97,15 @@ class LunarLanderTarget(LunarLander):
         if danger_penalty < 0:
             raise ValueError(f"danger_penalty must be >= 0, got {danger_penalty}.")
         super().__init__(render_mode=render_mode, continuous=False, **kwargs)
-        self.target_range = (low, high)
-        self.landed_steps = int(landed_steps)
-        self.danger_penalty = float(danger_penalty)
-        self.off_target_reward = float(off_target_reward)
+        self.target_range, self.landed_steps = (low, high), int(landed_steps)
         self.max_episode_steps = int(max_episode_steps)
+        self.danger_penalty, self.off_target_reward = float(danger_penalty), float(off_target_reward)
         low_obs = np.concatenate([self.observation_space.low, [-1.0]]).astype(np.float32)
         high_obs = np.concatenate([self.observation_space.high, [1.0]]).astype(np.float32)
         self.observation_space = spaces.Box(low_obs, high_obs, dtype=np.float32)
         self.target_x = 0.0
         self._shaping: float | None = None
-        self._legs_down_steps = 0
-        self._steps = 0
+        self._legs_down_steps = self._steps = 0
         self._in_parent_reset = False
 
     def _build_terrain(self, target_world_x: float) -> None:
@@ -129,8 +126,7 @@ class LunarLanderTarget(LunarLander):
         points.sort()
 
         self.moon = self.world.CreateStaticBody(shapes=edgeShape(vertices=[(0, 0), (WORLD_W, 0)]))
-        self.moon.color1 = (0.0, 0.0, 0.0)
-        self.moon.color2 = (0.0, 0.0, 0.0)
+        self.moon.color1 = self.moon.color2 = (0.0, 0.0, 0.0)
         self.sky_polys = []
         for p1, p2 in zip(points[:-1], points[1:]):
             self.moon.CreateEdgeFixture(vertices=[p1, p2], density=0, friction=0.1)
@@ -154,8 +150,7 @@ class LunarLanderTarget(LunarLander):
         else:
             self.target_x = float(self.np_random.uniform(*self.target_range))
         self._build_terrain(obs_to_world_x(self.target_x))
-        self._legs_down_steps = 0
-        self._steps = 0
+        self._legs_down_steps = self._steps = 0
         obs = self._observation()
         self._shaping = self._potential(obs)
         if self.render_mode == "human":
