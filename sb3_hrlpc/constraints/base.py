@@ -142,8 +142,7 @@ class PolicyConstraint(ABC):
 
     def mean_allowed_actions(self, observations: np.ndarray) -> float:
         """Mean number of actions allowed on ``observations`` ``(B, obs_dim)`` (1.0: a fixed policy there)."""
-        masks = self.mask(np.atleast_2d(np.asarray(observations, dtype=np.float32)))
-        return float(masks.sum(axis=1).mean())
+        return float(self.mask(np.atleast_2d(np.asarray(observations, dtype=np.float32))).sum(axis=1).mean())
 
     def get_config(self) -> dict[str, Any]:
         """A JSON-serialisable description with a ``"type"`` key, for :func:`constraint_from_config`.

@@ -32,8 +32,7 @@ def no_side_engine_with_leg_down(observations: np.ndarray) -> np.ndarray:
     """With a leg on the ground, do not fire a side engine (it tips the lander over its leg)."""
     allowed = _allow_all(observations)
     leg_down = (observations[:, 6] > 0.5) | (observations[:, 7] > 0.5)
-    allowed[leg_down, FIRE_LEFT] = False
-    allowed[leg_down, FIRE_RIGHT] = False
+    allowed[np.ix_(leg_down, [FIRE_LEFT, FIRE_RIGHT])] = False
     return allowed
 
 
@@ -42,9 +41,7 @@ def no_main_cut_falling_fast_near_ground(observations: np.ndarray) -> np.ndarray
     """Falling fast (``vy < FAST_FALL``) near the ground (``y < NEAR_GROUND``), keep the main engine on."""
     allowed = _allow_all(observations)
     danger = (observations[:, 1] < NEAR_GROUND) & (observations[:, 3] < FAST_FALL)
-    allowed[danger, NOOP] = False
-    allowed[danger, FIRE_LEFT] = False
-    allowed[danger, FIRE_RIGHT] = False
+    allowed[np.ix_(danger, [NOOP, FIRE_LEFT, FIRE_RIGHT])] = False
     return allowed
 
 

@@ -56,11 +56,9 @@ class HumanFeedback(gym.Wrapper, RecordConstructorArgs):
             )
         if stop_after_successes is not None and stop_after_successes < 1:
             raise ValueError(f"stop_after_successes must be None or >= 1, got {stop_after_successes}.")
-        self.success_bonus = float(success_bonus)
-        self.failure_penalty = float(failure_penalty)
+        self.success_bonus, self.failure_penalty = float(success_bonus), float(failure_penalty)
         self.stop_after_successes = stop_after_successes
-        self.feedback_given = 0
-        self.successes = 0
+        self.feedback_given = self.successes = 0
 
     @property
     def feedback_active(self) -> bool:
