@@ -55,9 +55,8 @@ class PolicyConstraint(ABC):
             i = int(np.flatnonzero(empty)[0])
             raise EmptyMaskError(
                 f"Constraint '{self.name}' allows no action for observation {np.array2string(batch[i], precision=4)} "
-                f"({int(empty.sum())} of {len(batch)} states in this batch). A constraint must allow at least one "
-                "action in every state: widen the rule, or combine it with a fallback such as Unconstrained "
-                "(UnionConstraint([constraint, Unconstrained(n_actions)]))."
+                f"({int(empty.sum())} of {len(batch)} states in this batch); it must allow one in every state: widen "
+                "the rule, or add a fallback: UnionConstraint([constraint, Unconstrained(n_actions)])."
             )
         return masks[0] if single else masks
 
@@ -135,9 +134,8 @@ class PolicyConstraint(ABC):
             ) from e
         if not masks.any(axis=1).any():  # one empty state may be a rare one; all of them is a broken rule
             raise EmptyMaskError(
-                f"Constraint '{self.name}' allows no action in any of {PROBE_STATES} probe observations (a zero "
-                "observation and random ones): a constraint must allow at least one action in every state. Check "
-                "its rule, or combine it with a fallback: UnionConstraint([constraint, Unconstrained(n_actions)])."
+                f"Constraint '{self.name}' allows no action in any of {PROBE_STATES} probe observations: "
+                "check its rule, or add a fallback: UnionConstraint([constraint, Unconstrained(n_actions)])."
             )
 
     def mean_allowed_actions(self, observations: np.ndarray) -> float:
@@ -239,10 +237,9 @@ class RuleConstraint(PolicyConstraint):
         registered = rule_name(self.rule, getattr(self, "rule_registered_as", None))
         if registered is None:
             raise ValueError(
-                f"Rule constraint '{self.name}' uses the function {self.rule!r}, which is not registered, so it "
-                "cannot be saved as a config: register the rule by name with "
-                "sb3_hrlpc.constraints.register_rule('my_rule', fn) (at import time of the code that defines fn) "
-                "and build the constraint as RuleConstraint('my_rule', ...)."
+                f"Rule constraint '{self.name}' uses the function {self.rule!r}, which is not registered, so it cannot "
+                "be saved as a config: register it where fn is defined, sb3_hrlpc.constraints.register_rule('my_rule', "
+                "fn), and build the constraint as RuleConstraint('my_rule', ...)."
             )
         return {**self._base_config(), "rule": registered}
 
