@@ -24,9 +24,7 @@ def _same_structure(a: PolicyConstraint, b: PolicyConstraint) -> bool:
 
 def declared_contains(a: PolicyConstraint, b: PolicyConstraint) -> bool:
     """Whether the structure says that ``a`` allows every action ``b`` allows (False where it says nothing)."""
-    if a is b or _same_structure(a, b):
-        return True
-    if isinstance(a, Unconstrained):
+    if a is b or _same_structure(a, b) or isinstance(a, Unconstrained):
         return True
     if isinstance(b, Unconstrained):
         return False
