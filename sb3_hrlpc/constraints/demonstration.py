@@ -196,10 +196,8 @@ class DemonstrationConstraint(PolicyConstraint):
             )
         if observations.shape[1] != OBS_DIM:
             raise ValueError(f"Flights hold {observations.shape[1]}-float observations, expected {OBS_DIM}.")
-        if source is None:
-            source = "+".join(dict.fromkeys(f.pilot for f in flights))
-        if top_k is None and threshold is None:
-            top_k = 2
+        source = "+".join(dict.fromkeys(f.pilot for f in flights)) if source is None else source
+        top_k = 2 if top_k is None and threshold is None else top_k
         classifier = fit_action_classifier(
             observations, actions, hidden_sizes=hidden_sizes, gradient_steps=gradient_steps, seed=seed
         )

@@ -189,16 +189,14 @@ class LunarLanderTarget(LunarLander):
             outcome = "landed" if on_pad else "landed_off_target"
         terminated = outcome is not None
         truncated = not terminated and self._steps >= self.max_episode_steps
-        if truncated:
-            outcome = "timeout"
+        outcome = "timeout" if truncated else outcome
         if outcome in ("crashed", "out_of_bounds"):
             reward = -100.0  # as in LunarLander: a crash is not softened by the shaping of the impact
         else:
             reward += {"landed": 100.0, "landed_off_target": self.off_target_reward}.get(outcome, 0.0)
         info: dict[str, Any] = {"target_x": self.target_x}
         if outcome is not None:
-            info["outcome"] = outcome
-            info["is_success"] = outcome == "landed"
+            info["outcome"], info["is_success"] = outcome, outcome == "landed"
         return obs, float(reward), terminated, truncated, info
 
     def _observation(self) -> np.ndarray:

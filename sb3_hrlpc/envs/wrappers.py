@@ -73,11 +73,9 @@ class HumanFeedback(gym.Wrapper, RecordConstructorArgs):
                     "HumanFeedback needs info['is_success'] at the end of an episode; wrap an env that reports it "
                     "(such as sb3_hrlpc/LunarLanderTarget-v0)."
                 )
-            success = bool(info["is_success"])
-            feedback = 0.0
-            if self.feedback_active:
-                feedback = self.success_bonus if success else -self.failure_penalty
-                self.feedback_given += 1
+            success, active = bool(info["is_success"]), self.feedback_active
+            feedback = (self.success_bonus if success else -self.failure_penalty) if active else 0.0
+            self.feedback_given += int(active)
             self.successes += int(success)
             reward = float(reward) + feedback
             given, active = self.feedback_given, self.feedback_active
