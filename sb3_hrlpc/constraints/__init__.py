@@ -1,9 +1,5 @@
-"""Policy constraints C_k(s) built from human prior knowledge (True = allowed, as in sb3-contrib).
-
-From tight to loose: a pilot's top-1 action (:class:`PilotConstraint`), a pilot's set of acceptable actions
-(:class:`PilotSetConstraint`), unions of pilots, safety rules (:class:`SafetyConstraint`), unions of constraints
-(:class:`UnionConstraint`) and :class:`Unconstrained`. Every constraint describes itself as JSON with
-``get_config()`` and is rebuilt with :func:`constraint_from_config`.
+"""Policy constraints ``C_k(s)`` built from human prior knowledge (True = allowed, as in sb3-contrib); each
+describes itself as JSON with ``get_config()`` and is rebuilt with :func:`constraint_from_config`.
 """
 
 from sb3_hrlpc.constraints.base import (
@@ -11,13 +7,12 @@ from sb3_hrlpc.constraints.base import (
     PolicyConstraint,
     RuleConstraint,
     Unconstrained,
-    constraint_from_config,
 )
 from sb3_hrlpc.constraints.combine import UnionConstraint
 from sb3_hrlpc.constraints.demonstration import DemonstrationConstraint, demonstration_constraints
 from sb3_hrlpc.constraints.family import calibrated_tolerance, graded_constraint_family
 from sb3_hrlpc.constraints.pilot import PilotConstraint, PilotSetConstraint, pilot_constraint_family
-from sb3_hrlpc.constraints.registry import register_constraint, register_rule
+from sb3_hrlpc.constraints.registry import constraint_from_config, register_constraint, register_rule
 from sb3_hrlpc.constraints.rules import DEFAULT_SAFETY_RULES, SafetyConstraint
 
 __all__ = [

@@ -1,18 +1,5 @@
-"""A constraint learned from recorded flights: allow what the person would plausibly do in a state.
-
-:class:`DemonstrationConstraint` fits a small classifier ``p(a | s)`` of the pilot's actions given the 9-float
-observation (a torch MLP trained with cross-entropy on the steps of :mod:`sb3_hrlpc.demonstrations` flights) and
-allows, in each state, the actions the person would plausibly take: the ``top_k`` most probable ones, or every
-action of probability at least ``threshold``. The most probable action is always allowed, so a mask is never
-empty.
-
-Place in the hierarchy: two constraints that share one classifier (the same flights, the same fit) are ordered by
-their allowance: a larger ``top_k``, or a lower ``threshold``, is looser (it allows every action the other allows).
-``Unconstrained`` is looser than any of them. Other pairs are compared on states.
-
-Saved without pickle: :meth:`DemonstrationConstraint.get_config` is plain JSON, with the classifier's weights as
-a base64 string of a `safetensors <https://huggingface.co/docs/safetensors>`_ buffer; the class is registered,
-so :func:`~sb3_hrlpc.constraints.constraint_from_config` rebuilds it (inside a copilot file too).
+"""A constraint learned from recorded flights: the actions a classifier ``p(a | s)`` of the pilot's actions rates
+most probable. Its config is plain JSON (weights: base64 safetensors), nothing pickled.
 """
 
 from __future__ import annotations
@@ -45,10 +32,7 @@ def encode_tensors(tensors: dict[str, th.Tensor]) -> str:
 
 
 def decode_tensors(text: str) -> dict[str, th.Tensor]:
-    """The inverse of :func:`encode_tensors`.
-
-    :raises ValueError: when ``text`` is not a base64 safetensors buffer
-    """
+    """The inverse of :func:`encode_tensors` (a ValueError for anything else)."""
     from safetensors.torch import load
 
     try:
@@ -63,7 +47,7 @@ class ActionClassifier(nn.Module):
     :param obs_mean: ``(obs_dim,)`` mean of the training observations
     :param obs_std: ``(obs_dim,)`` their standard deviation (floored at 1e-3)
     :param hidden_sizes: sizes of the hidden layers (ReLU between them)
-    :param n_actions: the number of actions A
+    :param n_actions: the number of actions ``A``
     """
 
     def __init__(
@@ -80,11 +64,8 @@ class ActionClassifier(nn.Module):
         self.register_buffer("obs_mean", mean)
         self.register_buffer("obs_std", th.as_tensor(np.asarray(obs_std), dtype=th.float32).reshape(-1).clamp_min(1e-3))
         sizes = [len(mean), *self.hidden_sizes]
-        layers: list[nn.Module] = []
-        for i, o in zip(sizes[:-1], sizes[1:], strict=True):
-            layers += [nn.Linear(i, o), nn.ReLU()]
-        layers.append(nn.Linear(sizes[-1], self.n_actions))
-        self.net = nn.Sequential(*layers)
+        layers = [layer for i, o in zip(sizes[:-1], sizes[1:], strict=True) for layer in (nn.Linear(i, o), nn.ReLU())]
+        self.net = nn.Sequential(*layers, nn.Linear(sizes[-1], self.n_actions))
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
         """Logits ``(B, A)`` for observations ``(B, obs_dim)``."""
@@ -105,14 +86,11 @@ def fit_action_classifier(
     """Fit :class:`ActionClassifier` with cross-entropy on ``(observation, action)`` pairs (Adam, minibatches).
 
     :param observations: ``(N, obs_dim)`` states
-    :param actions: ``(N,)`` the actions taken there
-    :param hidden_sizes: hidden layer sizes
-    :param n_actions: A
-    :param gradient_steps: Adam updates (a few seconds on one CPU thread for the default sizes)
-    :param batch_size: minibatch size
-    :param learning_rate: Adam's step size
-    :param weight_decay: L2 penalty (keeps the probabilities of rare actions from collapsing to 0 or 1)
+    :param actions: ``(N,)`` the actions taken there, in ``[0, n_actions)``
+    :param gradient_steps: Adam updates
+    :param weight_decay: L2 penalty (keeps rare actions' probabilities off 0 and 1)
     :param seed: seeds the initialisation and the minibatches
+    :raises ValueError: for mismatched or empty arrays, or actions out of range
     """
     observations = np.asarray(observations, dtype=np.float32)
     actions = np.asarray(actions, dtype=np.int64).reshape(-1)
@@ -141,17 +119,16 @@ def fit_action_classifier(
 
 @register_constraint
 class DemonstrationConstraint(PolicyConstraint):
-    """``C(s)``: the actions the demonstrating pilot would plausibly take in ``s``, learned from their flights.
+    """``C(s)``: the actions the demonstrating pilot would plausibly take in ``s`` (the most probable always).
 
-    Give exactly one of ``top_k`` (allow the ``k`` most probable actions) and ``threshold`` (allow every action
-    with ``p(a | s) >= threshold``); the most probable action is allowed in any case. Build one from flights with
-    :meth:`from_flights`, a looser or tighter one on the same classifier with :meth:`with_allowance`.
+    On one classifier a larger ``top_k`` or a lower ``threshold`` is declared looser.
 
     :param classifier: the fitted ``p(a | s)`` (:class:`ActionClassifier`)
     :param top_k: allow the ``k`` most probable actions, ``1 <= k <= A``
     :param threshold: allow the actions of probability at least this, in ``(0, 1]``
     :param name: the constraint's name; default ``"demo(<source>,top<k>)"`` or ``"demo(<source>,p>=<t>)"``
-    :param source: where the flights came from (for example the pilot's name), used in the default name
+    :param source: where the flights came from (for example the pilot's name)
+    :raises ValueError: unless exactly one of ``top_k`` and ``threshold`` is given, in range
     """
 
     def __init__(
@@ -181,7 +158,6 @@ class DemonstrationConstraint(PolicyConstraint):
         self.classifier_id = _fingerprint(classifier)
         self.obs_dim = len(classifier.obs_mean)
 
-    # ------------------------------------------------------------------ building
     @classmethod
     def from_flights(
         cls,
@@ -194,19 +170,16 @@ class DemonstrationConstraint(PolicyConstraint):
         gradient_steps: int = 1500,
         seed: int = 0,
     ) -> DemonstrationConstraint:
-        """Learn the constraint from recorded flights (:class:`~sb3_hrlpc.demonstrations.Flight` objects, or
-        the paths of flight files).
-
-        With neither ``top_k`` nor ``threshold`` it allows the 2 most probable actions.
+        """Learn the constraint from :class:`~sb3_hrlpc.demonstrations.Flight` objects or flight files.
 
         :param flights: flights, or one or more flight files (``hrlpc play --record``)
-        :param top_k: allow the ``k`` most probable actions
+        :param top_k: allow the ``k`` most probable actions (with no ``threshold`` either: 2)
         :param threshold: allow the actions of probability at least this
-        :param name: the constraint's name
         :param source: where the flights came from; default: the pilots' names joined by ``+``
         :param hidden_sizes: the classifier's hidden layers
         :param gradient_steps: Adam updates of the fit
         :param seed: seeds the fit
+        :raises ValueError: for flights with no steps or observations of another size
         """
         from sb3_hrlpc.demonstrations import Flight, flight_arrays, read_flights
 
@@ -223,10 +196,8 @@ class DemonstrationConstraint(PolicyConstraint):
             )
         if observations.shape[1] != OBS_DIM:
             raise ValueError(f"Flights hold {observations.shape[1]}-float observations, expected {OBS_DIM}.")
-        if source is None:
-            source = "+".join(dict.fromkeys(f.pilot for f in flights))
-        if top_k is None and threshold is None:
-            top_k = 2
+        source = "+".join(dict.fromkeys(f.pilot for f in flights)) if source is None else source
+        top_k = 2 if top_k is None and threshold is None else top_k
         classifier = fit_action_classifier(
             observations, actions, hidden_sizes=hidden_sizes, gradient_steps=gradient_steps, seed=seed
         )
@@ -235,11 +206,9 @@ class DemonstrationConstraint(PolicyConstraint):
     def with_allowance(
         self, top_k: int | None = None, threshold: float | None = None, name: str | None = None
     ) -> DemonstrationConstraint:
-        """A constraint on the same classifier with another allowance (larger ``top_k`` / lower ``threshold``:
-        looser)."""
+        """A constraint on the same classifier with another allowance."""
         return type(self)(self.classifier, top_k=top_k, threshold=threshold, name=name, source=self.source)
 
-    # ------------------------------------------------------------------ masks
     def action_preferences(self, obs: np.ndarray) -> np.ndarray:
         """``p(a | s)``: the classifier's probabilities, ``(A,)`` for one observation or ``(B, A)`` for a batch."""
         obs = np.asarray(obs, dtype=np.float32)
@@ -267,17 +236,14 @@ class DemonstrationConstraint(PolicyConstraint):
         return masks
 
     def declared_looser_than(self, other: PolicyConstraint) -> bool | None:
-        if isinstance(other, Unconstrained):
-            return False
         if not isinstance(other, DemonstrationConstraint) or other.classifier_id != self.classifier_id:
-            return None
+            return False if isinstance(other, Unconstrained) else None
         if self.top_k is not None and other.top_k is not None:
             return self.top_k > other.top_k
         if self.threshold is not None and other.threshold is not None:
             return self.threshold < other.threshold
         return None
 
-    # ------------------------------------------------------------------ saving
     def get_config(self) -> dict[str, Any]:
         """Everything needed to rebuild the constraint, as plain JSON (weights: base64 safetensors)."""
         return {
@@ -295,28 +261,21 @@ class DemonstrationConstraint(PolicyConstraint):
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> DemonstrationConstraint:
-        """Rebuild a constraint from :meth:`get_config`'s output.
-
-        :raises ValueError: when the config is not a demonstration constraint's or its weights do not fit
-        """
+        """Rebuild a constraint from :meth:`get_config`'s output (a ValueError when it is not one or does not fit)."""
         if not isinstance(config, dict) or config.get("type") != CONFIG_TYPE:
             raise ValueError(f"Not a {CONFIG_TYPE!r} constraint config: {str(config)[:200]}")
         if config.get("weights_encoding") != _WEIGHTS_ENCODING:
-            encoding = config.get("weights_encoding")
-            raise ValueError(f"Unknown weights encoding {encoding!r}, expected {_WEIGHTS_ENCODING}.")
+            raise ValueError(
+                f"Unknown weights encoding {config.get('weights_encoding')!r}, expected {_WEIGHTS_ENCODING}."
+            )
         try:
             dim, n_actions = int(config["obs_dim"]), int(config["n_actions"])
             classifier = ActionClassifier(np.zeros(dim), np.ones(dim), config["hidden_sizes"], n_actions)
             classifier.load_state_dict(decode_tensors(config["weights"]))
         except (KeyError, TypeError, RuntimeError) as e:
             raise ValueError(f"A demonstration constraint config that does not fit its weights ({e}).") from e
-        return cls(
-            classifier,
-            top_k=config.get("top_k"),
-            threshold=config.get("threshold"),
-            name=config.get("name"),
-            source=config.get("source", "flights"),
-        )
+        allowance = {key: config.get(key) for key in ("top_k", "threshold", "name")}
+        return cls(classifier, **allowance, source=config.get("source", "flights"))
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
         """Write :meth:`get_config` to a JSON file."""
@@ -351,9 +310,6 @@ def demonstration_constraints(
     flights: Any, top_ks: Sequence[int] = (1, 2), source: str | None = None, seed: int = 0
 ) -> list[DemonstrationConstraint]:
     """A small hierarchy learned from one set of flights: one classifier, one constraint per ``top_k``.
-
-    With the default ``(1, 2)`` the family gets the person's most likely action (``top1``) and a looser member that
-    also allows their second choice (``top2``); HRLPC's elimination then decides how much of the person to trust.
 
     :param flights: flights, or one or more flight files
     :param top_ks: the allowances, each in ``[1, A]``, distinct

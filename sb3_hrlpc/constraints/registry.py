@@ -1,17 +1,14 @@
-"""Registries that make constraints rebuildable from plain JSON: constraint types and named rules.
-
-A constraint's :meth:`~sb3_hrlpc.constraints.PolicyConstraint.get_config` returns a JSON-serialisable ``dict``
-with a ``"type"`` key (the class name it was registered under); :func:`constraint_from_config` looks the type up
-here and calls the class's ``from_config``. Rule constraints hold functions, which JSON cannot carry, so a rule is
-stored by the name it was registered under with :func:`register_rule`.
-"""
+"""Registries of constraint types (by class name) and named rules, so that configs rebuild from plain JSON."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sb3_hrlpc.constraints.base import PolicyConstraint
 
 #: A rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed.
 Rule = Callable[[np.ndarray], np.ndarray]
@@ -23,10 +20,7 @@ T = TypeVar("T", bound=type)
 
 
 def register_constraint(cls: T) -> T:
-    """Class decorator: make ``cls`` rebuildable by :func:`constraint_from_config` under ``cls.__name__``.
-
-    The class must implement ``get_config()`` (returning ``{"type": cls.__name__, ...}``) and may override the
-    classmethod ``from_config(config)`` (by default ``cls(**config_without_type)``).
+    """Class decorator: make ``cls`` (with ``get_config()``) rebuildable by ``constraint_from_config``.
 
     :raises ValueError: when another class is already registered under the same name
     """
@@ -41,16 +35,27 @@ def register_constraint(cls: T) -> T:
     return cls
 
 
-def registered_constraint_types() -> dict[str, type]:
-    """The registered constraint classes by type name (a copy)."""
-    return dict(_CONSTRAINT_TYPES)
+def constraint_from_config(config: dict[str, Any]) -> PolicyConstraint:
+    """Rebuild a constraint from its ``get_config()`` dict.
+
+    :param config: a mapping with a ``"type"`` key naming a registered class
+    :raises ValueError: when ``config`` is not a mapping with a ``"type"`` key
+    :raises KeyError: when the type is not registered
+    """
+    if not isinstance(config, dict) or "type" not in config:
+        raise ValueError(f"A constraint config is a dict with a 'type' key (from get_config()), got {config!r}.")
+    kind = config["type"]
+    cls = _CONSTRAINT_TYPES.get(kind)
+    if cls is None:
+        raise KeyError(
+            f"No constraint type {kind!r} is registered (known: {sorted(_CONSTRAINT_TYPES)}). Decorate the class "
+            "with @sb3_hrlpc.constraints.register_constraint and import its module before loading."
+        )
+    return cls.from_config(dict(config))
 
 
 def register_rule(name: str, rule: Rule | None = None) -> Any:
-    """Register a rule function under ``name`` so that rule constraints using it can be saved as JSON.
-
-    Use it as ``register_rule("my_rule", fn)`` or as a decorator ``@register_rule("my_rule")``; it returns the
-    function. Registering the same function again under the same name is allowed.
+    """Register a rule under ``name`` (``register_rule("r", fn)`` or ``@register_rule("r")``); returns the function.
 
     :param name: the rule's name, stored in the constraint's config
     :param rule: ``rule(observations (B, obs_dim)) -> (B, n_actions)`` bool, True = allowed
@@ -72,10 +77,7 @@ def register_rule(name: str, rule: Rule | None = None) -> Any:
 
 
 def get_rule(name: str) -> Rule:
-    """The rule function registered under ``name``.
-
-    :raises KeyError: when no rule has that name
-    """
+    """The rule registered under ``name`` (a KeyError when there is none)."""
     try:
         return _RULES[name]
     except KeyError:
@@ -85,14 +87,18 @@ def get_rule(name: str) -> Rule:
         ) from None
 
 
-def rule_name(rule: Rule) -> str | None:
-    """The name ``rule`` is registered under, or ``None`` when it is not registered."""
+def _same_code(a: Any, b: Any) -> bool:
+    """Whether two functions have the same code and constants (one unpickled from the other, say)."""
+    code_a, code_b = getattr(a, "__code__", None), getattr(b, "__code__", None)
+    if code_a is None or code_b is None:
+        return False
+    return code_a.co_code == code_b.co_code and repr(code_a.co_consts) == repr(code_b.co_consts)
+
+
+def rule_name(rule: Rule, registered_as: str | None = None) -> str | None:
+    """The name ``rule`` is registered under, else ``registered_as`` where that rule has the same code (``rule``
+    unpickled from it), else ``None``."""
     for name, fn in _RULES.items():
         if fn is rule:
             return name
-    return None
-
-
-def registered_rules() -> dict[str, Rule]:
-    """The registered rules by name (a copy)."""
-    return dict(_RULES)
+    return registered_as if registered_as in _RULES and _same_code(_RULES[registered_as], rule) else None
