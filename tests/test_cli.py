@@ -53,6 +53,8 @@ def test_demo_runs_end_to_end_and_says_where_its_outputs_went(tmp_path, capsys):
     trade_off = pd.read_csv(out / "trade_off.csv")
     assert set(trade_off["min_q_range"]) == {0.0, 8.0}  # the paper's rule and the shipped copilot's floor
     assert set(trade_off["cost_memory"].astype(str)) == {"none", "0.5"}  # and its cost budget
+    assert set(trade_off["override_action"]) == {"member", "best"}  # the default and the paper's rule
+    assert "told the target" in " ".join(printed.split())  # the agent alone knows what shared control must infer
 
 
 @pytest.mark.slow
@@ -520,7 +522,7 @@ def test_tune_keeps_the_copilots_own_setting_when_the_best_is_within_noise_and_w
     assert main([*argv, "--pruner", "none", "--out", str(tmp_path / "near")]) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "is not distinguishable from the copilot's own setting, baseline trial 0" in out
-    assert "None is saved as tuned (the copilot keeps alpha = 0.600, beta = 0.300)" in out
+    assert "None is saved as tuned (the copilot keeps alpha = 0.600, beta = 0.600)" in out
     assert re.search(r"About (\d+) episodes per pilot \(instead of 2\) .* Try --episodes \1\.", out)
     assert not (tmp_path / "near" / "copilot_tuned.zip").exists()
     trials = pd.read_csv(tmp_path / "near" / "trials.csv")

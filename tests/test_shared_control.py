@@ -461,3 +461,65 @@ def test_a_negative_seed_is_refused_before_any_episode_is_flown(model):
     copilot = SharedControlPolicy(model, alpha=0.5, beta=0.5, intent=ConstantDecoder())
     with pytest.raises(ValueError, match="seed must be a whole number between 0 and 4294967295, got -1"):
         evaluate_shared_control(copilot, [TowardTargetPilot("a")], n_episodes=1, seed=-1)
+
+
+def test_the_policys_defaults_are_the_copilot_configs_defaults():
+    import dataclasses
+    import inspect
+
+    from sb3_hrlpc.shared_control.config import CopilotConfig
+
+    signature = inspect.signature(SharedControlPolicy.__init__).parameters
+    for field in dataclasses.fields(CopilotConfig):
+        if field.name in signature:
+            assert signature[field.name].default == field.default, field.name
+
+
+def no_engine_right(observations):
+    return np.tile([True, True, False, False], (len(observations), 1))
+
+
+register_rule("shared_control_test_no_engine_right", no_engine_right)
+
+
+@pytest.mark.parametrize("alpha, beta", [(0.6, 0.3), (1.0, 1.0)])
+def test_the_paper_arbitration_executes_a_star_over_all_actions_as_eq_6(alpha, beta):
+    from sb3_hrlpc.shared_control import PAPER_ARBITRATION, arbitrate
+
+    # a member that may not fire the main or the right engine: its own greedy action is never a* where a* is one
+    constraint = RuleConstraint(no_engine_right, "shared_control_test_no_engine_right")
+    narrow = MaskableQRDQN(
+        "MlpPolicy", LunarLanderTarget(), constraint=constraint, policy_kwargs={"net_arch": [16]}, seed=0
+    )
+    paper = SharedControlPolicy(narrow, alpha, beta, intent=ConstantDecoder(0.1), **PAPER_ARBITRATION)
+    venv, q_values = shared_env(n_envs=4), paper.view.q_values
+    obs, executed = venv.reset(), []
+    for _ in range(60):
+        actions, _ = paper.predict(obs, episode_start=np.zeros(4, dtype=bool))
+        agent_obs = np.concatenate([obs[:, :8], np.full((4, 1), 0.1, dtype=np.float32)], axis=1)
+        expected = arbitrate(q_values(agent_obs), obs[:, 8:].argmax(axis=1), alpha, beta, similarity=paper.similarity)
+        assert actions.tolist() == np.asarray(expected).tolist()
+        executed += actions.tolist()
+        obs, *_ = venv.step(actions)
+    assert {2, 3} & set(executed)  # actions the member's own constraint never allows: the paper's a* over all
+
+
+def test_the_readme_models_default_copilot_lifts_the_volunteers_and_keeps_them_on_screen():
+    # the README's training example, shortened as it says; the defaults of SharedControlPolicy were chosen on it
+    import gymnasium as gym
+
+    from sb3_hrlpc import HRLPC
+    from sb3_hrlpc.constraints import graded_constraint_family
+    from sb3_hrlpc.envs import HumanFeedback
+    from sb3_hrlpc.pilots import pilot_population, volunteer_population
+
+    env = HumanFeedback(gym.make("sb3_hrlpc/LunarLanderTarget-v0"))
+    options = dict(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
+    family = graded_constraint_family(pilot_population()[:5])
+    readme = HRLPC("MlpPolicy", env, family, compile_loss=False, gradient_steps=8, seed=0, **options).learn(5000)
+    frame = evaluate_shared_control(
+        SharedControlPolicy(readme), volunteer_population(), 3, seed=10_000, modes=("pilot", "shared")
+    ).to_frame()
+    means = frame.groupby("mode")[["win_rate", "out_of_bounds_rate"]].mean()
+    assert means.loc["shared", "win_rate"] >= means.loc["pilot", "win_rate"]
+    assert means.loc["shared", "out_of_bounds_rate"] <= 0.05

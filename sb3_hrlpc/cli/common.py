@@ -100,6 +100,7 @@ def print_results(console: Any, results: Any, title: str) -> None:
     """The evaluation table (a row per pilot and mode) and the per-mode summary."""
     console.print(frame_table(results.to_frame(), title, EVALUATION_COLUMNS, _NUMBER_FORMATS))
     console.print(frame_table(results.summary_frame(), "Over pilots, per mode", SUMMARY_COLUMNS, _NUMBER_FORMATS))
+    console.print("agent: the agent flies alone and is told the target (in shared control it infers the target)")
     console.print(
         "fidelity: share of steps on which the pilot's own action was executed (agent alone: its agreement with "
         "the pilot)"

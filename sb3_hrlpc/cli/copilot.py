@@ -51,7 +51,7 @@ def add_copilot_options(p: argparse.ArgumentParser, required: bool, thresholds: 
             "--beta",
             type=fraction,
             help="beta in [0, 1], the tolerance for dangerous human actions "
-            "(default: the copilot's saved value, 0.3 for a .zip)",
+            "(default: the copilot's saved value, 0.6 for a .zip)",
         )
     # the arbitration's options and the trust: every command that builds a copilot
     p.add_argument(
@@ -64,7 +64,8 @@ def add_copilot_options(p: argparse.ArgumentParser, required: bool, thresholds: 
         "--override-action",
         choices=["best", "member"],
         help="what is executed when the human is overridden: best (the paper's a*) or member (the assisting "
-        "member's own greedy action over its constraint) (default: the copilot's saved value, best for a .zip)",
+        "member's own greedy action over its constraint) (default: the copilot's saved value, member for a .zip, "
+        "measured best for a newly trained model; best is the paper's rule)",
     )
     p.add_argument(
         "--cost-memory",
@@ -225,8 +226,8 @@ def load_copilot(args: argparse.Namespace) -> Any:
     """The copilot named by ``--model`` (none: the shipped copilot), with the copilot options given applied.
 
     A copilot file (:meth:`SharedControlPolicy.save`) keeps its saved settings for the options not given; an HRLPC
-    model (``.zip`` from ``hrlpc train``) gets ``CopilotConfig()``'s (alpha 0.6, beta 0.3, the Bayesian decoder and
-    its best member) unless told otherwise.
+    model (``.zip`` from ``hrlpc train``) gets ``CopilotConfig()``'s (alpha 0.6, beta 0.6, override with the member's
+    action, the Bayesian decoder and its best member) unless told otherwise.
     """
     from sb3_hrlpc import HRLPC
     from sb3_hrlpc.shared_control.config import CopilotConfig

@@ -44,7 +44,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     demo.add_argument(
         "--beta",
         type=fraction,
-        default=0.3,
+        default=0.6,
         help="beta in [0, 1], the tolerance for dangerous human actions",
     )
     demo.add_argument(
@@ -120,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     print(model.members_table())
 
     console.rule("3. Shared control with the 12 simulated volunteers")
+    # the defaults of SharedControlPolicy: an override executes the member's own action (measured best for a newly
+    # trained model: experiments/results/default_arbitration.md)
     copilot = SharedControlPolicy(model, alpha=args.alpha, beta=args.beta, intent=default_intent_decoder())
     copilot_path = out / "copilot.zip"
     copilot.save(copilot_path)
@@ -127,25 +129,36 @@ def run(args: argparse.Namespace) -> int:
         copilot, volunteer_population(), args.episodes, seed=args.seed + 10_000, progress_bar=True
     )
     print_results(
-        console, results, f"Volunteers alone, the agent alone and shared control ({args.episodes} episodes each)"
+        console,
+        results,
+        f"Volunteers alone (pilot), the agent alone and told the target (agent), and shared control, where the agent "
+        f"must infer the target ({args.episodes} episodes each)",
     )
     summary = results.to_frame().groupby("mode", sort=False)[["win_rate", "crash_rate", "fidelity"]].mean()
-    console.print(frame_table(summary.reset_index(), "Mean over volunteers"))
+    console.print(frame_table(summary.reset_index(), "Mean over volunteers (agent: told the target)"))
     csv_path = results.to_csv(out / "shared_control.csv")
     plot_path = results.plot(out / "shared_control.png")
 
     console.rule("4. The trade-off the thresholds make: win rate against fidelity")
     trade_off = []
-    settings = [(a, b, 0.0, None) for a, b in sorted({(0.0, 0.0), (args.alpha, args.beta), (0.9, 0.8), (1.0, 1.0)})]
+    grid = sorted({(0.0, 0.0), (args.alpha, args.beta), (0.9, 0.8), (1.0, 1.0)})
+    settings = [(a, b, "member", 0.0, None) for a, b in grid]
+    settings.append((0.6, 0.3, "best", 0.0, None))  # the paper's exact rule (PAPER_ARBITRATION)
     try:  # the copilot shipped with the package: the same method, trained far longer than this demo's model
         shipped = SharedControlPolicy.pretrained()
     except FileNotFoundError:
         shipped = None
     else:  # its floor and budget: keep control where it is cheap (the floor), but not cheap mistakes that repeat
-        settings.append((args.alpha, args.beta, shipped.min_q_range, shipped.cost_memory))
-    for alpha, beta, floor, memory in settings:
+        settings.append((args.alpha, args.beta, "member", shipped.min_q_range, shipped.cost_memory))
+    for alpha, beta, override, floor, memory in settings:
         policy = SharedControlPolicy(
-            model, alpha=alpha, beta=beta, intent=default_intent_decoder(), min_q_range=floor, cost_memory=memory
+            model,
+            alpha=alpha,
+            beta=beta,
+            intent=default_intent_decoder(),
+            override_action=override,
+            min_q_range=floor,
+            cost_memory=memory,
         )
         shared = evaluate_shared_control(
             policy, volunteer_population(), args.episodes, seed=args.seed + 10_000, modes=("shared",)
@@ -154,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
             {
                 "alpha": alpha,
                 "beta": beta,
+                "override_action": override,
                 "min_q_range": floor,
                 "cost_memory": "none" if memory is None else memory,
                 "win_rate": shared["win_rate"].mean(),
@@ -168,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
         frame_table(
             trade_off_frame,
             "Mean over volunteers: higher alpha and beta follow the human less often (lower fidelity) and override "
-            "more of their mistakes; a Q-range floor (min_q_range, return units) keeps the human's action where "
+            "more of their mistakes; override_action best is the paper's rule; a Q-range floor (min_q_range, "
+            "return units) keeps the human's action where "
             "every action is about as good, and a cost budget (cost_memory) overrides cheap mistakes that repeat",
         )
     )
@@ -181,9 +196,9 @@ def run(args: argparse.Namespace) -> int:
             frame_table(
                 row,
                 f"The shipped copilot (SharedControlPolicy.pretrained(): 80k training steps, alpha {shipped.alpha}, "
-                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}, cost budget {shipped.cost_memory}; it "
-                "learns from each volunteer's outcomes whom to trust and which kind of pilot flies), same "
-                "volunteers and episodes",
+                f"beta {shipped.beta}, Q-range floor {shipped.min_q_range:g}, cost budget {shipped.cost_memory}; its "
+                "decoder learns from each volunteer's outcomes which kind of pilot flies), same volunteers and "
+                "episodes",
             )
         )
 

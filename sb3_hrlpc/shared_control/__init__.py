@@ -15,7 +15,7 @@ from sb3_hrlpc.shared_control.intent import (
     default_intent_decoder,
     train_lstm_decoder,
 )
-from sb3_hrlpc.shared_control.policy import SharedControlPolicy
+from sb3_hrlpc.shared_control.policy import PAPER_ARBITRATION, SharedControlPolicy
 from sb3_hrlpc.shared_control.similarity import lunar_lander_similarity
 from sb3_hrlpc.shared_control.trust import OutcomeTrust
 
@@ -27,6 +27,7 @@ __all__ = [
     "IntentDecoder",
     "LSTMIntentDecoder",
     "OutcomeTrust",
+    "PAPER_ARBITRATION",
     "SharedControlPolicy",
     "arbitrate",
     "default_intent_decoder",

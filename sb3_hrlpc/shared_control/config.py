@@ -90,10 +90,10 @@ class CopilotConfig:
     """
 
     alpha: float = 0.6
-    beta: float = 0.3
+    beta: float = 0.6
     rule: str = "hrlpc"
     min_q_range: float = 0.0
-    override_action: str = "best"
+    override_action: str = "member"
     cost_memory: float | None = None
     trust: OutcomeTrust | None = None
     decoder: str | os.PathLike | Callable[[], Any] | Any | None = None

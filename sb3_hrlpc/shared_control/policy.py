@@ -40,6 +40,16 @@ def pretrained_copilot_path() -> pathlib.Path | None:
     return pathlib.Path(str(resource)) if resource.is_file() else None
 
 
+#: The paper's exact arbitration (eq. 5-6) as keyword arguments of :class:`SharedControlPolicy`: ``Omega`` over all
+#: actions, an override executes ``a*``, no Q-range floor, no cost budget.
+PAPER_ARBITRATION: dict[str, Any] = {
+    "arbitration_actions": "all",
+    "override_action": "best",
+    "min_q_range": 0.0,
+    "cost_memory": None,
+}
+
+
 class CopilotState(NamedTuple):
     """``predict``'s state with a cost budget: the decoder's state and ``C_{t-1}`` per env, shape ``(B,)``."""
 
@@ -55,6 +65,12 @@ class SharedControlPolicy:
     arbitrated with ``a_h`` (:mod:`~sb3_hrlpc.shared_control.arbitration`). ``predict`` has SB3's signature (the
     decoder's state travels in ``state``), so ``evaluate_policy`` runs it unchanged.
 
+    The defaults are the arbitration measured best for a model you trained (alpha 0.6, beta 0.6, an override
+    executes the member's own greedy action; ``experiments/results/default_arbitration.md``). The paper's exact rule
+    (eq. 6: an override executes ``a*`` over all actions, no floor, no budget) is
+    ``SharedControlPolicy(model, alpha, beta, **PAPER_ARBITRATION)``
+    (:data:`PAPER_ARBITRATION`).
+
     :param model: a trained :class:`~sb3_hrlpc.HRLPC` (or ``MaskableQRDQN``/``QRDQN``) on the 9-float observation
     :param alpha: ``alpha`` in [0, 1], the tolerance for suboptimal human actions (``Omega_alpha``)
     :param beta: ``beta`` in [0, 1], the tolerance for dangerous human actions (``Omega_beta``)
@@ -64,8 +80,8 @@ class SharedControlPolicy:
     :param rule: ``"hrlpc"`` or ``"reddy"`` (Reddy's alpha, ``beta`` ignored)
     :param arbitration_actions: what the ``Omega`` sets run over (:data:`~.member_view.ARBITRATION_ACTIONS`)
     :param min_q_range: ``m`` >= 0, the Q-range floor in return units; 0 is the paper's rule
-    :param override_action: executed on an override (:data:`~.member_view.OVERRIDE_ACTIONS`): ``"best"`` (``a*``)
-        or ``"member"`` (the member's greedy action over ``C_k(s)``)
+    :param override_action: executed on an override (:data:`~.member_view.OVERRIDE_ACTIONS`): ``"member"`` (the
+        default: the member's greedy action over ``C_k(s)``) or ``"best"`` (the paper's ``a*``)
     :param cost_memory: ``lambda`` in [0, 1) of a :class:`~.arbitration.CostBudget`; ``None``: no budget. With a
         budget (or the trust's), ``predict``'s ``state`` is a :class:`CopilotState`
     :param trust: an :class:`~.trust.OutcomeTrust` fed by :meth:`observe_outcome` (``"hrlpc"`` rule only);
@@ -75,15 +91,15 @@ class SharedControlPolicy:
     def __init__(
         self,
         model: Any,
-        alpha: float,
-        beta: float,
+        alpha: float = 0.6,
+        beta: float = 0.6,
         intent: Any | None = None,
         similarity: np.ndarray | None = None,
         member: int | str | None = None,
         rule: str = "hrlpc",
         arbitration_actions: str = "all",
         min_q_range: float = 0.0,
-        override_action: str = "best",
+        override_action: str = "member",
         cost_memory: float | None = None,
         trust: OutcomeTrust | None = None,
     ) -> None:
