@@ -39,7 +39,7 @@ import torch as th
 from sb3_contrib import QRDQN
 
 import sb3_hrlpc  # noqa: F401  (registers the envs)
-from benchmarks.settings import PEER_KWARGS, describe
+from benchmarks.settings import describe, hrlpc_kwargs, qrdqn_kwargs
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC
 
@@ -75,24 +75,22 @@ def constraints(k: int) -> list:
     return [Unconstrained(4), *rules]
 
 
-def common_kwargs(args: argparse.Namespace) -> dict:
-    return {**PEER_KWARGS, "learning_starts": args.learning_starts, "seed": 0}
-
-
-def build(name: str, args: argparse.Namespace):
+def build(name: str, args: argparse.Namespace, learner: str = "tuned"):
+    """``name`` (``"QRDQN"`` or ``"HRLPC K=k"``) with the named learner settings (``"tuned"`` or ``"paper"``)."""
     env, _ = make_env()
-    kwargs = common_kwargs(args)
+    run = {"learning_starts": args.learning_starts, "seed": 0}
     if name == "QRDQN":
-        return QRDQN("MlpPolicy", env, policy_kwargs=dict(net_arch=[128, 128], n_quantiles=25), **kwargs)
+        return QRDQN("MlpPolicy", env, **{**qrdqn_kwargs(learner), **run})
     k = int(name.split("K=")[1])
+    kwargs = {**hrlpc_kwargs(learner), **run}
     if args.loose_member_options:  # what hrlpc train and the shipped copilot use
         kwargs.update(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
-    return HRLPC("MlpPolicy", env, constraints(k), n_quantiles=25, policy_kwargs=dict(net_arch=[128, 128]), **kwargs)
+    return HRLPC("MlpPolicy", env, constraints(k), **kwargs)
 
 
-def time_one(name: str, args: argparse.Namespace) -> float:
+def time_one(name: str, args: argparse.Namespace, learner: str = "tuned") -> float:
     """Env steps per second of ``name`` during ``args.steps`` steps of learning."""
-    model = build(name, args)
+    model = build(name, args, learner)
     model.learn(args.learning_starts)  # warm-up: random (allowed) actions, no update
     model.train(gradient_steps=5, batch_size=64)  # first update (compiles HRLPC's loss), not timed
     start_steps = model.num_timesteps
@@ -115,17 +113,31 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="HRLPC with min_explore_share=0.5, bootstrap='supported', conservative_weight=1.0 (hrlpc train's)",
     )
+    parser.add_argument(
+        "--learners",
+        nargs="+",
+        choices=["tuned", "paper"],
+        default=["tuned"],
+        help="learner settings to measure (sb3_hrlpc.hrlpc.learner_settings); with two, every configuration runs "
+        "with each, and the summary gives the paired ratio tuned / paper",
+    )
     args = parser.parse_args(argv)
-    names = ["QRDQN"] + [f"HRLPC K={k}" for k in args.members]
+    base_names = ["QRDQN"] + [f"HRLPC K={k}" for k in args.members]
+    tag = len(args.learners) > 1  # names carry the learner only when several are measured
+    names = [f"{n} ({learner})" if tag else n for learner in args.learners for n in base_names]
+    learner_of = {f"{n} ({learner})" if tag else n: learner for learner in args.learners for n in base_names}
     configs = [(n, t) for t in args.threads for n in names]
     _, env_id = make_env()
     runs: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
     for r in range(args.rounds):
         for name, threads in configs:
             th.set_num_threads(threads)
-            sps = time_one(name, args)
+            sps = time_one(name.split(" (")[0], args, learner_of[name])
             runs[(name, threads)].append(sps)
-            print(f"round {r + 1}/{args.rounds}  {name:12s} {threads} thread(s) {sps:8.1f} env steps/s", flush=True)
+            print(f"round {r + 1}/{args.rounds}  {name:20s} {threads} thread(s) {sps:8.1f} env steps/s", flush=True)
+
+    def qrdqn_of(name: str) -> str:
+        return f"QRDQN ({learner_of[name]})" if tag else "QRDQN"
 
     def paired_ratio(a: tuple[str, int], b: tuple[str, int]) -> float:
         return float(np.median(np.array(runs[a]) / np.array(runs[b])))
@@ -136,26 +148,34 @@ def main(argv: list[str] | None = None) -> None:
         rows.append(
             dict(
                 algorithm=name,
-                members=1 if name == "QRDQN" else int(name.split("K=")[1]),
+                learner=learner_of[name],
+                members=1 if name.startswith("QRDQN") else int(name.split("K=")[1].split(" ")[0]),
                 threads=threads,
                 steps_per_s_median=round(float(np.median(values)), 1),
                 steps_per_s_runs=" ".join(f"{v:.1f}" for v in values),
-                ratio_to_qrdqn_same_threads=round(paired_ratio((name, threads), ("QRDQN", threads)), 3),
+                ratio_to_qrdqn_same_threads=round(paired_ratio((name, threads), (qrdqn_of(name), threads)), 3),
             )
         )
 
     def best(name: str) -> int:
         return max(args.threads, key=lambda t: np.median(runs[(name, t)]))
 
-    q_best = best("QRDQN")
     summary = []
-    for name in names[1:]:
-        t = best(name)
+    for name in names:
+        if name.startswith("QRDQN"):
+            continue
+        t, q = best(name), qrdqn_of(name)
+        q_best = best(q)
         summary.append(
-            f"- {name}: best at {t} thread(s), {np.median(runs[(name, t)]):.1f} env steps/s; against QRDQN at its "
-            f"best ({q_best} thread(s), {np.median(runs[('QRDQN', q_best)]):.1f}): "
-            f"**{paired_ratio((name, t), ('QRDQN', q_best)):.2f}x**"
+            f"- {name}: best at {t} thread(s), {np.median(runs[(name, t)]):.1f} env steps/s; against {q} at its "
+            f"best ({q_best} thread(s), {np.median(runs[(q, q_best)]):.1f}): "
+            f"**{paired_ratio((name, t), (q, q_best)):.2f}x**"
         )
+    if tag and {"tuned", "paper"} <= set(args.learners):
+        for base in base_names:
+            for t in args.threads:
+                ratio = paired_ratio((f"{base} (tuned)", t), (f"{base} (paper)", t))
+                summary.append(f"- {base}, {t} thread(s): tuned / paper settings, paired: **{ratio:.2f}x**")
     command = "python -m benchmarks.speed " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     RESULTS.mkdir(parents=True, exist_ok=True)
     with open(RESULTS / f"{args.out}.csv", "w", newline="") as f:
@@ -169,7 +189,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Env `{env_id}`; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"torch {th.__version__}. "
-        f"Identical hyperparameters: {describe()}, "
+        f"Identical hyperparameters within a learner's settings ({', '.join(args.learners)}; "
+        f"{'; '.join(describe(learner) for learner in args.learners)}), "
         f"learning_starts={args.learning_starts} (untimed). Timed: {args.steps} env steps of learning per run, "
         f"{args.rounds} interleaved rounds. HRLPC members: Unconstrained + nested rule constraints"
         + (
