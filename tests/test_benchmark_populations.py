@@ -59,3 +59,19 @@ def test_the_rainbow_style_learner_is_hrlpc_with_one_unconstrained_member_and_th
     model = build_model(RunSpec("Rainbow-style", 0, 100, 100, 1, 0))
     assert [m.name for m in model.members] == ["unconstrained"]
     assert model.double_q and model.dueling and model.n_steps == 3
+
+
+@pytest.mark.slow
+def test_the_copilots_benchmark_flies_a_copilot_on_each_learner_with_fidelity(tmp_path):
+    import pandas as pd
+
+    from benchmarks import copilots
+
+    copilots.main(["--timesteps", "300", "--seeds", "0", "--episodes", "1", "--out", str(tmp_path)])
+    table = pd.read_csv(tmp_path / "copilots.csv")
+    assert set(table["learner"]) == set(copilots.LEARNERS)
+    assert {"pilot alone", "HRLPC", "QRDQN", "Rainbow-style", "Rainbow-style alone (told the target)"} <= set(
+        table["mode"]
+    )
+    assert table["fidelity"].between(0, 1).all()
+    assert "| Rainbow-style |" in (tmp_path / "copilots.md").read_text()
