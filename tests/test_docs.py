@@ -129,10 +129,14 @@ def test_calls_in_the_docs_bind(page):
         written = f"{name}({' '.join(args.split())})"
         call = ast.parse("f({})".format(re.sub(r"(\w+)=\s*(?=,|$)", r"\1=...", args)), mode="eval").body
         signature = inspect.signature(known[name])
-        if any(keyword.arg is None for keyword in call.keywords):  # **kwargs
-            kinds = {p.kind for p in signature.parameters.values()}
-            assert inspect.Parameter.VAR_KEYWORD in kinds, f"{page}: {written} takes no **kwargs: {signature}"
         keywords = {k.arg: k.value for k in call.keywords if k.arg is not None}
+        for unpacked in (k.value for k in call.keywords if k.arg is None):
+            settings = getattr(sb3_hrlpc.shared_control, getattr(unpacked, "id", ""), None)
+            if isinstance(settings, dict):  # **PAPER_ARBITRATION: its settings
+                keywords.update(dict.fromkeys(settings, unpacked))
+            else:  # **kwargs in a signature
+                kinds = {p.kind for p in signature.parameters.values()}
+                assert inspect.Parameter.VAR_KEYWORD in kinds, f"{page}: {written} takes no **kwargs: {signature}"
         elided = [a for a in call.args if isinstance(a, ast.Constant) and a.value is Ellipsis]
         args = [a for a in call.args if a not in elided]
         try:  # `...` stands for arguments left out: the rest must still bind
