@@ -75,3 +75,23 @@ def test_the_copilots_benchmark_flies_a_copilot_on_each_learner_with_fidelity(tm
     )
     assert table["fidelity"].between(0, 1).all()
     assert "| Rainbow-style |" in (tmp_path / "copilots.md").read_text()
+
+
+def test_combined_runs_average_seeds_per_checkpoint_and_compare_areas_with_qrdqn(tmp_path):
+    import pandas as pd
+
+    from benchmarks import combine_runs
+
+    def rows(algorithm, seed, successes):
+        return [
+            dict(population="outside", algorithm=algorithm, seed=seed, timestep_bin=step, success=s, command="c")
+            for step, s in zip((100, 200), successes)
+        ]
+
+    pd.DataFrame(rows("HRLPC", 0, (1.0, 1.0)) + rows("HRLPC", 1, (0.0, 1.0))).to_csv(tmp_path / "a.csv", index=False)
+    pd.DataFrame(rows("QRDQN", 0, (0.0, 0.5))).to_csv(tmp_path / "b.csv", index=False)
+    combine_runs.main([str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "--out", str(tmp_path / "c.md")])
+    text = (tmp_path / "c.md").read_text()
+    assert "| HRLPC | 100 | 2 | 0.50 [0.00, 1.00] | 1.00 0.00 |" in text
+    # trapezoids from 0 at step 0: HRLPC (100 * 0.25 + 100 * 0.75) / 200 = 0.5, QRDQN (0 + 100 * 0.25) / 200 = 0.125
+    assert "HRLPC: area under the mean curve 0.500, 4.00x QRDQN's" in text
