@@ -39,6 +39,7 @@ from benchmarks.beyond_pilots import RAINBOW_KWARGS
 from benchmarks.pilot_groups import surrogate_pilots
 from benchmarks.settings import describe, hrlpc_kwargs, qrdqn_kwargs
 from sb3_hrlpc import HRLPC, SharedControlPolicy
+from sb3_hrlpc.cli.common import LOOSE_MEMBER_OPTIONS
 from sb3_hrlpc.common.reporting import markdown_table
 from sb3_hrlpc.constraints import Unconstrained, graded_constraint_family
 from sb3_hrlpc.envs import HumanFeedback
@@ -46,7 +47,6 @@ from sb3_hrlpc.pilots import pilot_population, volunteer_population
 from sb3_hrlpc.shared_control import evaluate_shared_control
 
 LEARNERS = ("HRLPC", "QRDQN", "Rainbow-style")
-LOOSE_MEMBER_OPTIONS = dict(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
 
 
 def train(learner: str, seed: int, timesteps: int):

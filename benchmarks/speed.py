@@ -40,6 +40,7 @@ from sb3_contrib import QRDQN
 
 import sb3_hrlpc  # noqa: F401  (registers the envs)
 from benchmarks.settings import describe, hrlpc_kwargs, qrdqn_kwargs
+from sb3_hrlpc.cli.common import LOOSE_MEMBER_OPTIONS
 from sb3_hrlpc.constraints.base import RuleConstraint, Unconstrained
 from sb3_hrlpc.hrlpc import HRLPC
 
@@ -84,7 +85,7 @@ def build(name: str, args: argparse.Namespace, learner: str = "tuned"):
     k = int(name.split("K=")[1])
     kwargs = {**hrlpc_kwargs(learner), **run}
     if args.loose_member_options:  # what hrlpc train and the shipped copilot use
-        kwargs.update(min_explore_share=0.5, bootstrap="supported", conservative_weight=1.0)
+        kwargs.update(LOOSE_MEMBER_OPTIONS)
     return HRLPC("MlpPolicy", env, constraints(k), **kwargs)
 
 
